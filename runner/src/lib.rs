@@ -1,1 +1,17 @@
+//! softtrack: declarative trajectory-tracking experiments on soft pneumatic actuators.
+//!
+//! One module per idea: `config` (file → plan), `trajectory`, `control` (GPI, PID),
+//! `session` (the loop of one trial), `supervisor` (safety), `record` (MCAP), `metrics`,
+//! `report` (tables), `run` (a whole plan), `provenance`, `cli`.
+
+pub mod cli;
+pub mod config;
 pub mod control;
+pub mod metrics;
+pub mod provenance;
+pub mod record;
+pub mod report;
+pub mod run;
+pub mod session;
+pub mod supervisor;
+pub mod trajectory;

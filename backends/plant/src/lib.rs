@@ -71,11 +71,13 @@ pub struct PlantParams {
     pub disturbance_pwm: f64,
     /// IMU angle resolution in rad: WitMotion angles are int16 over ±180°, so 180/32768 degrees.
     pub imu_quantum_rad: f64,
-    /// Standard deviation of the IMU angle noise at rest, in rad.
+    /// Standard deviation of the IMU angle noise at rest, in rad: a WitMotion's fused angle at
+    /// rest flickers by about one count, so about half of `imu_quantum_rad`.
     pub imu_noise_rad: f64,
     /// Extra IMU noise standard deviation in rad per 100 % of total pump drive: the pumps shake
     /// the rig and the IMUs on the arm pick it up (the paper blames IMU vibration for its
-    /// teach-and-repeat deviations).
+    /// teach-and-repeat deviations). Chosen, with `imu_noise_rad`, so that q1..q8 land near
+    /// the paper's errors as a whole; see the issue note for the fit.
     pub imu_vibration_noise_rad: f64,
 }
 
@@ -103,8 +105,8 @@ impl PlantParams {
                 fe_from_abad_synergy: 0.05,
                 disturbance_pwm: -2.0,
                 imu_quantum_rad: (180.0 / 32768.0_f64).to_radians(),
-                imu_noise_rad: 1.5e-4,
-                imu_vibration_noise_rad: 4.0e-4,
+                imu_noise_rad: 4.0e-5,
+                imu_vibration_noise_rad: 6.0e-5,
             },
         }
     }

@@ -1,0 +1,191 @@
+//! The command line: arguments, the commands, and their exit codes.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::{self, ControllerLaw, Plan};
+use crate::provenance::Provenance;
+use crate::run::{self, RunOptions};
+
+/// Exit codes, as the README documents them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Exit {
+    /// Everything ran and every trial completed.
+    Success = 0,
+    /// Results could not be written, or another runtime failure.
+    Failure = 1,
+    /// Bad command line or experiment file; nothing ran.
+    Config = 2,
+    /// The run finished but some trials were aborted by the supervisor or the backend.
+    TrialsAborted = 4,
+}
+
+impl From<Exit> for ExitCode {
+    fn from(e: Exit) -> ExitCode {
+        ExitCode::from(e as u8)
+    }
+}
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "softtrack",
+    version,
+    about = "Declarative trajectory-tracking experiments on soft pneumatic actuators",
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Cmd>,
+    /// `softtrack FILE` is `softtrack run FILE`.
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Cmd {
+    /// Run an experiment and write results/<name>/<run-id>/.
+    Run(RunArgs),
+    /// Validate an experiment and print its plan; runs nothing.
+    Check(CheckArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// The experiment file (TOML).
+    #[arg(value_name = "EXPERIMENT", required = true)]
+    pub experiment: Option<PathBuf>,
+    /// Override any key of the file, e.g. --set repetitions=2 --set joints.abad.controller.xi=1.0
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
+    /// Where run folders go.
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    pub results: PathBuf,
+    /// No progress line and no table at the end; only the run folder on stdout.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
+}
+
+pub fn main(cli: Cli) -> Exit {
+    match cli.command {
+        Some(Cmd::Run(args)) => run_cmd(args),
+        Some(Cmd::Check(args)) => check_cmd(args),
+        None => run_cmd(cli.run),
+    }
+}
+
+fn load(args: &ExperimentArgs) -> Result<Plan, Exit> {
+    let path = args.experiment.as_ref().expect("clap requires it");
+    config::load(path, &args.set).map_err(|e| {
+        eprintln!("error: {e}");
+        Exit::Config
+    })
+}
+
+fn run_cmd(args: RunArgs) -> Exit {
+    let plan = match load(&args.experiment) {
+        Ok(p) => p,
+        Err(code) => return code,
+    };
+    let provenance = Provenance::now();
+    let opts = RunOptions { results_dir: args.results.clone(), progress: !args.quiet };
+    match run::run(&plan, &opts, &provenance) {
+        Ok(out) => {
+            if !args.quiet {
+                print!("{}", out.summary.to_terminal());
+            }
+            println!("{}", out.run_dir.display());
+            let aborted = out.aborted();
+            if aborted > 0 {
+                eprintln!("error: {aborted} of {} trials aborted; see {}/summary.md", out.outcomes.len(), out.run_dir.display());
+                Exit::TrialsAborted
+            } else {
+                Exit::Success
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                eprintln!("  caused by: {s}");
+                source = s.source();
+            }
+            Exit::Failure
+        }
+    }
+}
+
+fn check_cmd(args: CheckArgs) -> Exit {
+    match load(&args.experiment) {
+        Ok(plan) => {
+            print!("{}", describe(&plan));
+            Exit::Success
+        }
+        Err(code) => code,
+    }
+}
+
+/// The plan as `check` prints it.
+pub fn describe(plan: &Plan) -> String {
+    let mut out = String::new();
+    let total_s: f64 = plan.cases.iter().map(|c| c.duration_s() * f64::from(c.repetitions)).sum();
+    let _ = writeln!(out, "experiment {}: {} case(s), {} trial(s), {:.1} s of trial time", plan.name, plan.cases.len(), plan.trials(), total_s);
+    if !plan.overrides.is_empty() {
+        let _ = writeln!(out, "overrides: {}", plan.overrides.join(" "));
+    }
+    for case in &plan.cases {
+        let config::BackendPlan::Plant { preset, .. } = &case.backend;
+        let _ = writeln!(
+            out,
+            "case {}: {} x {:.2} s at {:.4} Hz ({} steps), steady state [{}, {}] s, backend plant ({preset:?})",
+            case.name,
+            case.repetitions,
+            case.duration_s(),
+            1.0 / case.period_s,
+            case.steps,
+            case.window.start_s,
+            case.window.end_s,
+        );
+        for j in &case.joints {
+            let gains = match &j.law {
+                ControllerLaw::Gpi { k, xi_wn } => {
+                    let design = xi_wn.map_or(String::new(), |(xi, wn)| format!(" from xi = {xi}, wn = {wn} rad/s"));
+                    format!("gpi k0 = {:.6}, k1 = {:.6}, k2 = {:.6}, k3 = {:.6}{design}", k[0], k[1], k[2], k[3])
+                }
+                ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s } => {
+                    format!("pid kp = {kp}, ki = {ki}, kd = {kd}, derivative filter {filter_rad_per_s} rad/s")
+                }
+            };
+            let law = j.controller.feedback;
+            let fmt_poles = |poles: Vec<nalgebra::Complex<f64>>| {
+                poles.iter().map(|p| format!("{:.4}{:+.4}j", p.re, p.im)).collect::<Vec<_>>().join(", ")
+            };
+            let continuous = match &j.law {
+                ControllerLaw::Gpi { k, .. } => crate::control::GpiGains { k: *k }.law(&j.model),
+                ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s } => {
+                    crate::control::PidGains { kp: *kp, ki: *ki, kd: *kd, filter_rad_per_s: *filter_rad_per_s }.law()
+                }
+            };
+            let _ = writeln!(out, "  {} ({}): {gains}", j.joint.key(), j.joint.symbol());
+            let _ = writeln!(out, "    closed-loop poles, s: {}", fmt_poles(continuous.continuous_closed_loop_poles(&j.model)));
+            let _ = writeln!(out, "    closed-loop poles, z: {}", fmt_poles(law.closed_loop_poles(&j.model, case.period_s)));
+        }
+    }
+    out
+}

@@ -1,0 +1,189 @@
+//! Experiment files in two stages, as ripgrep does with its flags: `raw` is the file's shape,
+//! `validate` turns it into a [`Plan`] that holds built objects (controllers, trajectories,
+//! backend parameters). Nothing reaches a backend until the whole plan is valid.
+
+pub mod raw;
+pub mod source;
+mod validate;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use softtrack_api::Joint;
+use softtrack_plant::{JointModel, PlantParams, Preset};
+use toml::{Table, Value};
+
+use crate::control::{Feedforward, JointController};
+use crate::trajectory::Trajectory;
+pub use source::Origin;
+
+/// A configuration error: where, which key, the value found, and what is allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    pub origin: Option<Origin>,
+    pub key: String,
+    pub value: Option<String>,
+    pub message: String,
+}
+
+impl ConfigError {
+    pub fn at(origin: Origin, key: &str, value: Option<String>, message: impl Into<String>) -> Self {
+        ConfigError { origin: Some(origin), key: key.to_string(), value, message: message.into() }
+    }
+
+    /// An error whose message already says where (a file that cannot be read).
+    pub fn bare(message: String) -> Self {
+        ConfigError { origin: None, key: String::new(), value: None, message }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(o) = &self.origin {
+            write!(f, "{o}: ")?;
+        }
+        match (&self.key.is_empty(), &self.value) {
+            (false, Some(v)) => write!(f, "{} = {v}: ", self.key)?,
+            (false, None) => write!(f, "{}: ", self.key)?,
+            _ => {}
+        }
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// The validated experiment: everything needed to run it, nothing left to check.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub name: String,
+    pub description: String,
+    pub source: PathBuf,
+    pub overrides: Vec<String>,
+    pub seed: u64,
+    pub cases: Vec<Case>,
+}
+
+impl Plan {
+    pub fn trials(&self) -> u64 {
+        self.cases.iter().map(|c| u64::from(c.repetitions)).sum()
+    }
+}
+
+/// One case: a set of trials with the same configuration.
+#[derive(Clone, Debug)]
+pub struct Case {
+    pub name: String,
+    pub description: String,
+    pub repetitions: u32,
+    pub period_s: f64,
+    /// Control cycles per trial.
+    pub steps: u64,
+    pub window: Window,
+    pub backend: BackendPlan,
+    /// Both joints' models, driven or not: the plant simulates both.
+    pub models: [JointModel; 2],
+    pub initial_rad: [f64; 2],
+    /// The driven joints, in `Joint` order.
+    pub joints: Vec<JointPlan>,
+    /// The fully merged configuration of this case, as run (for the logs and run.json).
+    pub resolved: Table,
+}
+
+impl Case {
+    pub fn duration_s(&self) -> f64 {
+        self.steps as f64 * self.period_s
+    }
+}
+
+/// The steady-state window over which the metrics are taken, in s from the trial start.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Window {
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum BackendPlan {
+    Plant { preset: Preset, params: PlantParams },
+}
+
+#[derive(Clone, Debug)]
+pub struct JointPlan {
+    pub joint: Joint,
+    pub model: JointModel,
+    pub controller: JointController,
+    pub law: ControllerLaw,
+    pub trajectory: Trajectory,
+    pub abort_margin_rad: f64,
+}
+
+/// What the controller is, for the plan printout and the logs.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ControllerLaw {
+    Gpi { k: [f64; 4], xi_wn: Option<(f64, f64)> },
+    Pid { kp: f64, ki: f64, kd: f64, filter_rad_per_s: f64 },
+}
+
+impl JointPlan {
+    pub fn feedforward(&self) -> Option<Feedforward> {
+        self.controller.feedforward
+    }
+}
+
+/// Load, merge and validate an experiment file with `--set` overrides applied last.
+pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
+    let (mut table, sources) = source::load(path)?;
+    let mut override_sources = source::Sources::default();
+    let mut override_tables = Vec::new();
+    for arg in overrides {
+        override_tables.push(source::parse_override(arg, &mut override_sources)?);
+    }
+    let cases = match table.remove("cases") {
+        None => vec![(None, Table::new())],
+        Some(Value::Table(cases)) if !cases.is_empty() => {
+            let mut out = Vec::new();
+            for (name, v) in cases {
+                match v {
+                    Value::Table(t) => out.push((Some(name), t)),
+                    other => {
+                        let key = format!("cases.{name}");
+                        return Err(ConfigError::at(
+                            sources.value(&key),
+                            &key,
+                            Some(other.to_string()),
+                            "must be a table of keys that this case changes",
+                        ));
+                    }
+                }
+            }
+            out
+        }
+        Some(other) => {
+            return Err(ConfigError::at(
+                sources.value("cases"),
+                "cases",
+                Some(other.to_string()),
+                "must be a non-empty table of named cases, e.g. [cases.gpi]",
+            ));
+        }
+    };
+    let mut plan_cases = Vec::new();
+    let mut header = None;
+    for (case_name, case_table) in cases {
+        let mut merged = table.clone();
+        source::merge(&mut merged, case_table);
+        for o in &override_tables {
+            source::merge(&mut merged, o.clone());
+        }
+        // Keys inside a case were written under `cases.<name>.`; errors in the merged table
+        // name them by their plain path, so the case's origins are laid over the file's.
+        let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
+        let case_sources = sources.layered(&prefix, &override_sources);
+        let (raw_header, case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
+        header.get_or_insert(raw_header);
+        plan_cases.push(case);
+    }
+    let (name, description, seed) = header.expect("at least one case");
+    Ok(Plan { name, description, source: path.to_path_buf(), overrides: overrides.to_vec(), seed, cases: plan_cases })
+}

@@ -1,0 +1,253 @@
+//! Where configuration comes from: experiment files, the defaults they extend, and `--set`
+//! overrides; merged into one TOML table per case, with the origin of every key kept so that
+//! any later error can name the file, line and column it came from.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use toml::{Table, Value};
+
+use super::ConfigError;
+
+/// Where a key or value was written.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Origin {
+    /// A position in a file: the path as the user would type it, 1-based line and column.
+    File { path: PathBuf, line: usize, col: usize },
+    /// A `--set key=value` argument.
+    Override(String),
+}
+
+impl fmt::Display for Origin {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Origin::File { path, line, col } => write!(f, "{}:{line}:{col}", path.display()),
+            Origin::Override(arg) => write!(f, "--set {arg}"),
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Located {
+    key: Origin,
+    value: Origin,
+}
+
+/// The merged configuration of one experiment file and where each dotted key came from.
+#[derive(Clone, Debug, Default)]
+pub struct Sources {
+    origins: HashMap<String, Located>,
+    /// The experiment file itself, for errors with no better place.
+    pub root: PathBuf,
+}
+
+impl Sources {
+    /// The origin of the value at `path` (`a.b[0].c`), or of its nearest ancestor.
+    pub fn value(&self, path: &str) -> Origin {
+        self.find(path, |l| &l.value)
+    }
+
+    /// The origin of the key at `path`, or of its nearest ancestor.
+    pub fn key(&self, path: &str) -> Origin {
+        self.find(path, |l| &l.key)
+    }
+
+    /// These origins with the keys under `prefix` also known without it, then `top` over all.
+    pub fn layered(&self, prefix: &str, top: &Sources) -> Sources {
+        let mut out = self.clone();
+        if !prefix.is_empty() {
+            for (k, v) in &self.origins {
+                if let Some(plain) = k.strip_prefix(prefix) {
+                    out.origins.insert(plain.to_string(), v.clone());
+                }
+            }
+        }
+        out.origins.extend(top.origins.iter().map(|(k, v)| (k.clone(), v.clone())));
+        out
+    }
+
+    fn find(&self, path: &str, pick: impl Fn(&Located) -> &Origin) -> Origin {
+        let mut p = path;
+        loop {
+            if let Some(l) = self.origins.get(p) {
+                return pick(l).clone();
+            }
+            match p.rfind(['.', '[']) {
+                Some(i) => p = &p[..i],
+                None => return Origin::File { path: self.root.clone(), line: 1, col: 1 },
+            }
+        }
+    }
+}
+
+/// Read `path` and every file it `extends`, merged base first.
+pub fn load(path: &Path) -> Result<(Table, Sources), ConfigError> {
+    let mut sources = Sources { root: path.to_path_buf(), ..Sources::default() };
+    let mut chain = Vec::new();
+    let table = load_chain(path, &mut chain, &mut sources)?;
+    Ok((table, sources))
+}
+
+fn load_chain(path: &Path, chain: &mut Vec<PathBuf>, sources: &mut Sources) -> Result<Table, ConfigError> {
+    let canonical = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
+    if chain.contains(&canonical) {
+        let cycle: Vec<String> = chain.iter().map(|p| p.display().to_string()).collect();
+        return Err(ConfigError::bare(format!(
+            "{}: `extends` forms a cycle: {} -> {}",
+            path.display(),
+            cycle.join(" -> "),
+            path.display()
+        )));
+    }
+    chain.push(canonical);
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::bare(format!("{}: cannot read experiment file: {e}", path.display())))?;
+    let mut table: Table = toml::from_str(&text).map_err(|e| {
+        let origin = match e.span() {
+            Some(span) => file_origin(path, &text, span.start),
+            None => Origin::File { path: path.to_path_buf(), line: 1, col: 1 },
+        };
+        ConfigError::at(origin, "", None, format!("invalid TOML: {}", e.message().trim()))
+    })?;
+    let mut own = HashMap::new();
+    if let Ok(doc) = toml::de::DeTable::parse(&text) {
+        record_spans(path, &text, "", doc.get_ref(), &mut own);
+    }
+
+    let base = match table.remove("extends") {
+        None => None,
+        Some(Value::String(rel)) => {
+            let target = path.parent().unwrap_or(Path::new(".")).join(&rel);
+            Some(load_chain(&target, chain, sources).map_err(|e| {
+                if e.origin.is_none() && !target.exists() {
+                    let at = own.get("extends").map(|l: &Located| l.value.clone());
+                    ConfigError {
+                        origin: at,
+                        key: "extends".into(),
+                        value: Some(format!("{rel:?}")),
+                        message: format!("no such file {}", target.display()),
+                    }
+                } else {
+                    e
+                }
+            })?)
+        }
+        Some(other) => {
+            return Err(ConfigError::at(
+                own.get("extends").map(|l| l.value.clone()).unwrap_or_else(|| sources.value("")),
+                "extends",
+                Some(other.to_string()),
+                "must be a string: the path of the file this one extends, relative to it",
+            ));
+        }
+    };
+    chain.pop();
+    // The file's own keys win over those of the file it extends.
+    sources.origins.extend(own);
+    Ok(match base {
+        Some(mut base) => {
+            merge(&mut base, table);
+            base
+        }
+        None => table,
+    })
+}
+
+/// Deep-merge `top` over `base`: tables merge key by key, anything else is replaced. A table
+/// with a `kind` that differs from the base's replaces it whole, so switching a controller
+/// from `gpi` to `pid` does not inherit the GPI's keys.
+pub fn merge(base: &mut Table, top: Table) {
+    for (k, v) in top {
+        match (base.get_mut(&k), v) {
+            (Some(Value::Table(b)), Value::Table(t)) if same_kind(b, &t) => merge(b, t),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn same_kind(base: &Table, top: &Table) -> bool {
+    match (base.get("kind"), top.get("kind")) {
+        (Some(a), Some(b)) => a == b,
+        _ => true,
+    }
+}
+
+/// Parse `key=value` into a one-key nested table and record its origin. The value is read as
+/// a TOML value; if that fails it is taken as a string, so `--set backend.preset=linear`
+/// works without quotes.
+pub fn parse_override(arg: &str, sources: &mut Sources) -> Result<Table, ConfigError> {
+    let origin = Origin::Override(arg.to_string());
+    let Some((key, raw)) = arg.split_once('=') else {
+        return Err(ConfigError::at(origin, arg, None, "expected key=value, e.g. --set repetitions=3"));
+    };
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty() || !p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')) {
+        return Err(ConfigError::at(origin, key, None, "expected a dotted key of letters, digits, `_` and `-`"));
+    }
+    let raw = raw.trim();
+    let value = toml::from_str::<Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| Value::String(raw.to_string()));
+    let mut prefix = String::new();
+    for p in &parts {
+        if !prefix.is_empty() {
+            prefix.push('.');
+        }
+        prefix.push_str(p);
+        sources.origins.insert(prefix.clone(), Located { key: origin.clone(), value: origin.clone() });
+    }
+    let mut table = Table::new();
+    table.insert(parts[parts.len() - 1].to_string(), value);
+    for p in parts[..parts.len() - 1].iter().rev() {
+        let mut outer = Table::new();
+        outer.insert(p.to_string(), Value::Table(table));
+        table = outer;
+    }
+    Ok(table)
+}
+
+fn file_origin(path: &Path, text: &str, offset: usize) -> Origin {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    Origin::File { path: path.to_path_buf(), line, col }
+}
+
+fn record_spans(
+    path: &Path,
+    text: &str,
+    prefix: &str,
+    table: &toml::de::DeTable<'_>,
+    out: &mut HashMap<String, Located>,
+) {
+    for (k, v) in table {
+        let name = if prefix.is_empty() { k.get_ref().to_string() } else { format!("{prefix}.{}", k.get_ref()) };
+        record_value(path, text, name, k.span().start, v, out);
+    }
+}
+
+fn record_value(
+    path: &Path,
+    text: &str,
+    name: String,
+    key_at: usize,
+    v: &toml::Spanned<toml::de::DeValue<'_>>,
+    out: &mut HashMap<String, Located>,
+) {
+    let located = Located { key: file_origin(path, text, key_at), value: file_origin(path, text, v.span().start) };
+    out.insert(name.clone(), located);
+    match v.get_ref() {
+        toml::de::DeValue::Table(t) => record_spans(path, text, &name, t, out),
+        toml::de::DeValue::Array(items) => {
+            for (i, item) in items.iter().enumerate() {
+                record_value(path, text, format!("{name}[{i}]"), item.span().start, item, out);
+            }
+        }
+        _ => {}
+    }
+}

@@ -1,0 +1,206 @@
+//! Tracking metrics per trial and joint over the steady-state window, and their mean and
+//! spread over the trials of a case.
+//!
+//! The error is `e = θ − θd` with θ the measured angle (what the controller and the paper's
+//! tables use); the same statistics of the true angle are kept where the backend knows it.
+//! Everything is in SI units here (rad, rad², %²·s); the tables convert to mrad.
+
+use serde::Serialize;
+
+use crate::config::Window;
+use crate::session::{JointCycle, Observer};
+
+/// Every cycle of one trial, kept for the metrics.
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    pub time_s: Vec<f64>,
+    /// Per cycle, one entry per driven joint.
+    pub cycles: Vec<Vec<JointCycle>>,
+}
+
+impl Observer for Trace {
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        self.time_s.push(time_s);
+        self.cycles.push(joints.to_vec());
+    }
+    fn event(&mut self, _: f64, _: &str, _: &str) {}
+}
+
+/// Statistics of an error signal over the window.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct ErrorStats {
+    pub mse_rad2: f64,
+    pub rmse_rad: f64,
+    pub mean_rad: f64,
+    /// Standard deviation about the mean (population).
+    pub sd_rad: f64,
+    pub max_abs_rad: f64,
+    /// ∫|e| dt.
+    pub iae_rad_s: f64,
+}
+
+impl ErrorStats {
+    fn of(errors: impl Iterator<Item = f64> + Clone, dt: f64) -> ErrorStats {
+        let n = errors.clone().count() as f64;
+        if n == 0.0 {
+            return ErrorStats::default();
+        }
+        let (mut sum, mut sq, mut max, mut abs) = (0.0, 0.0, 0.0_f64, 0.0);
+        for e in errors {
+            sum += e;
+            sq += e * e;
+            max = max.max(e.abs());
+            abs += e.abs();
+        }
+        let mean = sum / n;
+        let mse = sq / n;
+        ErrorStats {
+            mse_rad2: mse,
+            rmse_rad: mse.sqrt(),
+            mean_rad: mean,
+            sd_rad: (mse - mean * mean).max(0.0).sqrt(),
+            max_abs_rad: max,
+            iae_rad_s: abs * dt,
+        }
+    }
+}
+
+/// One joint's metrics in one trial.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct JointMetrics {
+    /// Cycles inside the window.
+    pub samples: u64,
+    pub measured: ErrorStats,
+    pub truth: Option<ErrorStats>,
+    /// ∫u² dt over the window, in %²·s.
+    pub effort_pwm2_s: f64,
+    /// ∫u² dt over the whole trial, in %²·s.
+    pub effort_trial_pwm2_s: f64,
+    /// Share of the window's cycles where the input was at a PWM limit.
+    pub saturated_fraction: f64,
+    /// Mean input over the window, in %: near 100 means the actuator is pinned at full drive.
+    pub u_mean_percent: f64,
+}
+
+impl JointMetrics {
+    /// The scalar metrics by name, in a fixed order: the columns of summary.csv and the keys
+    /// that are averaged over trials.
+    pub fn fields(&self) -> Vec<(&'static str, f64)> {
+        let m = &self.measured;
+        let mut out = vec![
+            ("mse_rad2", m.mse_rad2),
+            ("rmse_rad", m.rmse_rad),
+            ("mean_error_rad", m.mean_rad),
+            ("sd_rad", m.sd_rad),
+            ("max_abs_error_rad", m.max_abs_rad),
+            ("iae_rad_s", m.iae_rad_s),
+            ("effort_pwm2_s", self.effort_pwm2_s),
+            ("effort_trial_pwm2_s", self.effort_trial_pwm2_s),
+            ("saturated_fraction", self.saturated_fraction),
+            ("u_mean_percent", self.u_mean_percent),
+        ];
+        if let Some(t) = &self.truth {
+            out.extend([
+                ("truth_mse_rad2", t.mse_rad2),
+                ("truth_rmse_rad", t.rmse_rad),
+                ("truth_sd_rad", t.sd_rad),
+                ("truth_max_abs_error_rad", t.max_abs_rad),
+            ]);
+        }
+        out
+    }
+}
+
+/// The metrics of driven joint `j` (its position in the case's joints) over `window`.
+pub fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
+    // Half a period of slack so a window edge on a sample instant includes it despite rounding.
+    let eps = period_s * 1e-6;
+    let inside: Vec<&JointCycle> = trace
+        .time_s
+        .iter()
+        .zip(&trace.cycles)
+        .filter(|(t, _)| **t >= window.start_s - eps && **t < window.end_s - eps)
+        .map(|(_, c)| &c[j])
+        .collect();
+    let n = inside.len();
+    let measured = ErrorStats::of(inside.iter().map(|c| c.measured - c.reference.angle), period_s);
+    let truth = inside
+        .iter()
+        .all(|c| c.true_angle.is_some())
+        .then(|| ErrorStats::of(inside.iter().map(|c| c.true_angle.unwrap_or(0.0) - c.reference.angle), period_s))
+        .filter(|_| n > 0);
+    let effort = inside.iter().map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
+    let effort_trial = trace.cycles.iter().map(|c| c[j].output.u * c[j].output.u).sum::<f64>() * period_s;
+    let saturated = inside.iter().filter(|c| c.output.saturated()).count();
+    let u_sum: f64 = inside.iter().map(|c| c.output.u).sum();
+    let per = |x: f64| if n == 0 { 0.0 } else { x / n as f64 };
+    JointMetrics {
+        samples: n as u64,
+        measured,
+        truth,
+        effort_pwm2_s: effort,
+        effort_trial_pwm2_s: effort_trial,
+        saturated_fraction: per(saturated as f64),
+        u_mean_percent: per(u_sum),
+    }
+}
+
+/// Mean and standard deviation over trials (sample SD, n − 1; 0 for one trial).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Spread {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl Spread {
+    pub fn of(xs: &[f64]) -> Spread {
+        let n = xs.len() as f64;
+        if xs.is_empty() {
+            return Spread { mean: f64::NAN, sd: f64::NAN };
+        }
+        let mean = xs.iter().sum::<f64>() / n;
+        let sd = if xs.len() > 1 { (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
+        Spread { mean, sd }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{Output, Reference};
+    use approx::assert_relative_eq;
+
+    fn trace(errors: &[f64]) -> Trace {
+        let mut t = Trace::default();
+        for (k, e) in errors.iter().enumerate() {
+            t.cycle(k as f64 * 0.1, &[JointCycle {
+                reference: Reference { angle: 1.0, ..Default::default() },
+                measured: 1.0 + e,
+                true_angle: Some(1.0),
+                true_velocity: Some(0.0),
+                output: Output { u: 10.0, u_unsat: if k % 2 == 0 { 10.0 } else { 20.0 }, u_d: 0.0 },
+            }]);
+        }
+        t
+    }
+
+    #[test]
+    fn mse_is_sd_squared_plus_mean_squared() {
+        let t = trace(&[0.1, -0.3, 0.2, 0.5, 0.0, 0.4]);
+        let m = joint_metrics(&t, 0, Window { start_s: 0.0, end_s: 0.6 }, 0.1).measured;
+        assert_relative_eq!(m.mse_rad2, m.sd_rad.powi(2) + m.mean_rad.powi(2), max_relative = 1e-12);
+        assert_relative_eq!(m.rmse_rad, m.mse_rad2.sqrt(), max_relative = 1e-15);
+        assert_relative_eq!(m.max_abs_rad, 0.5);
+    }
+
+    #[test]
+    fn window_selects_its_samples_only() {
+        let t = trace(&[9.0, 9.0, 1.0, 1.0, 9.0]);
+        let m = joint_metrics(&t, 0, Window { start_s: 0.2, end_s: 0.4 }, 0.1);
+        assert_eq!(m.samples, 2);
+        assert_relative_eq!(m.measured.mse_rad2, 1.0, max_relative = 1e-12);
+        assert_relative_eq!(m.saturated_fraction, 0.5);
+        assert_relative_eq!(m.effort_pwm2_s, 2.0 * 100.0 * 0.1, max_relative = 1e-12);
+        assert_relative_eq!(m.truth.unwrap().mse_rad2, 0.0);
+    }
+}

@@ -1,0 +1,254 @@
+//! One MCAP file per trial: JSON messages with a JSON Schema per channel, so Foxglove plots
+//! every field by path; events on `/events`; the resolved configuration and provenance as a
+//! metadata record.
+//!
+//! Channels, per driven joint `<j>` (`abad`, `fe`):
+//! - `/<j>/reference`: `angle_rad`, `velocity_rad_per_s`, `acceleration_rad_per_s2`
+//! - `/<j>/measured`: `angle_rad`, as the controller saw it
+//! - `/<j>/truth`: `angle_rad`, `velocity_rad_per_s`, where the backend knows them
+//! - `/<j>/command`: `u_percent`, `u_unsat_percent`, `u_d_percent`, `saturated`
+//! - `/events`: `time_s`, `kind`, `message`
+//!
+//! Log times are trial time in ns. A chunk is closed at least every second of trial time, so
+//! a killed run keeps what it logged up to the last second.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use mcap::records::{MessageHeader, Metadata};
+use serde::Serialize;
+
+use crate::session::{JointCycle, Observer};
+
+/// The metadata record's name.
+pub const METADATA_NAME: &str = "softtrack";
+
+/// A message type: its fields with their JSON Schema types, in order.
+struct Schema {
+    name: &'static str,
+    fields: &'static [(&'static str, &'static str)],
+}
+
+const REFERENCE: Schema = Schema {
+    name: "softtrack.Reference",
+    fields: &[("angle_rad", "number"), ("velocity_rad_per_s", "number"), ("acceleration_rad_per_s2", "number")],
+};
+const MEASURED: Schema = Schema { name: "softtrack.Measured", fields: &[("angle_rad", "number")] };
+const TRUTH: Schema =
+    Schema { name: "softtrack.Truth", fields: &[("angle_rad", "number"), ("velocity_rad_per_s", "number")] };
+const COMMAND: Schema = Schema {
+    name: "softtrack.Command",
+    fields: &[("u_percent", "number"), ("u_unsat_percent", "number"), ("u_d_percent", "number"), ("saturated", "boolean")],
+};
+const EVENT: Schema =
+    Schema { name: "softtrack.Event", fields: &[("time_s", "number"), ("kind", "string"), ("message", "string")] };
+
+impl Schema {
+    fn json(&self) -> String {
+        let props: serde_json::Map<String, serde_json::Value> = self
+            .fields
+            .iter()
+            .map(|(n, t)| (n.to_string(), serde_json::json!({ "type": t })))
+            .collect();
+        let required: Vec<&str> = self.fields.iter().map(|(n, _)| *n).collect();
+        serde_json::json!({
+            "title": self.name,
+            "type": "object",
+            "properties": props,
+            "required": required,
+            "additionalProperties": false,
+        })
+        .to_string()
+    }
+}
+
+#[derive(Serialize)]
+struct ReferenceMsg {
+    angle_rad: f64,
+    velocity_rad_per_s: f64,
+    acceleration_rad_per_s2: f64,
+}
+#[derive(Serialize)]
+struct MeasuredMsg {
+    angle_rad: f64,
+}
+#[derive(Serialize)]
+struct TruthMsg {
+    angle_rad: f64,
+    velocity_rad_per_s: f64,
+}
+#[derive(Serialize)]
+struct CommandMsg {
+    u_percent: f64,
+    u_unsat_percent: f64,
+    u_d_percent: f64,
+    saturated: bool,
+}
+#[derive(Serialize)]
+struct EventMsg<'a> {
+    time_s: f64,
+    kind: &'a str,
+    message: &'a str,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("cannot create {path}: {source}")]
+    Create { path: String, source: std::io::Error },
+    #[error("writing {path}: {source}")]
+    Mcap { path: String, source: mcap::McapError },
+}
+
+struct JointChannels {
+    key: &'static str,
+    reference: u16,
+    measured: u16,
+    command: u16,
+    truth: Option<u16>,
+}
+
+/// Writes one trial's MCAP as the trial runs.
+pub struct TrialWriter {
+    path: String,
+    writer: mcap::Writer<BufWriter<File>>,
+    joints: Vec<JointChannels>,
+    truth_schema: Option<u16>,
+    events: u16,
+    sequence: u32,
+    next_chunk_s: f64,
+    buf: Vec<u8>,
+    /// The first write error; later writes are skipped and `finish` reports it.
+    error: Option<mcap::McapError>,
+}
+
+fn ns(time_s: f64) -> u64 {
+    (time_s * 1e9).round().max(0.0) as u64
+}
+
+impl TrialWriter {
+    pub fn create(path: &Path, joints: &[&'static str], metadata: BTreeMap<String, String>) -> Result<Self, RecordError> {
+        let shown = path.display().to_string();
+        let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
+        let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
+        let opts = mcap::WriteOptions::new().profile("").library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
+        let mut writer = opts.create(BufWriter::new(file)).map_err(mcap_err)?;
+        let add = |w: &mut mcap::Writer<_>, s: &Schema| w.add_schema(s.name, "jsonschema", s.json().as_bytes());
+        let ids = [&REFERENCE, &MEASURED, &COMMAND, &EVENT].map(|s| add(&mut writer, s));
+        let [reference, measured, command, event] = ids;
+        let (reference, measured, command, event) =
+            (reference.map_err(mcap_err)?, measured.map_err(mcap_err)?, command.map_err(mcap_err)?, event.map_err(mcap_err)?);
+        let none = BTreeMap::new();
+        let mut channels = Vec::new();
+        for key in joints {
+            let mut ch = |kind: &str, schema| writer.add_channel(schema, &format!("/{key}/{kind}"), "json", &none);
+            channels.push(JointChannels {
+                key,
+                reference: ch("reference", reference).map_err(mcap_err)?,
+                measured: ch("measured", measured).map_err(mcap_err)?,
+                command: ch("command", command).map_err(mcap_err)?,
+                truth: None,
+            });
+        }
+        let events = writer.add_channel(event, "/events", "json", &none).map_err(mcap_err)?;
+        writer.write_metadata(&Metadata { name: METADATA_NAME.to_string(), metadata }).map_err(mcap_err)?;
+        Ok(TrialWriter {
+            path: shown,
+            writer,
+            joints: channels,
+            truth_schema: None,
+            events,
+            sequence: 0,
+            next_chunk_s: 1.0,
+            buf: Vec::with_capacity(256),
+            error: None,
+        })
+    }
+
+    fn put<T: Serialize>(&mut self, channel: u16, time_s: f64, msg: &T) {
+        if self.error.is_some() {
+            return;
+        }
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, msg).expect("plain structs serialise");
+        let t = ns(time_s);
+        let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: t, publish_time: t };
+        self.sequence = self.sequence.wrapping_add(1);
+        if let Err(e) = self.writer.write_to_known_channel(&header, &self.buf) {
+            self.error = Some(e);
+        }
+    }
+
+    fn truth_channel(&mut self, joint: usize) -> Option<u16> {
+        if let Some(id) = self.joints[joint].truth {
+            return Some(id);
+        }
+        let schema = match self.truth_schema {
+            Some(s) => s,
+            None => {
+                let s = self.writer.add_schema(TRUTH.name, "jsonschema", TRUTH.json().as_bytes());
+                let s = s.map_err(|e| self.error.get_or_insert(e).to_string()).ok()?;
+                self.truth_schema = Some(s);
+                s
+            }
+        };
+        let topic = format!("/{}/truth", self.joints[joint].key);
+        let id = self.writer.add_channel(schema, &topic, "json", &BTreeMap::new());
+        let id = id.map_err(|e| self.error.get_or_insert(e).to_string()).ok()?;
+        self.joints[joint].truth = Some(id);
+        Some(id)
+    }
+
+    /// Close the file; reports the first error met while writing.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        let path = self.path.clone();
+        let mcap_err = |source| RecordError::Mcap { path: path.clone(), source };
+        if let Some(e) = self.error.take() {
+            return Err(mcap_err(e));
+        }
+        self.writer.finish().map_err(mcap_err)?;
+        let mut inner = self.writer.into_inner();
+        inner.flush().map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
+        Ok(())
+    }
+}
+
+impl Observer for TrialWriter {
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        if time_s >= self.next_chunk_s {
+            if let Err(e) = self.writer.flush() {
+                self.error.get_or_insert(e);
+            }
+            self.next_chunk_s = time_s.floor() + 1.0;
+        }
+        for (i, c) in joints.iter().enumerate() {
+            let ch = &self.joints[i];
+            let (reference, measured, command) = (ch.reference, ch.measured, ch.command);
+            let r = c.reference;
+            self.put(reference, time_s, &ReferenceMsg {
+                angle_rad: r.angle,
+                velocity_rad_per_s: r.velocity,
+                acceleration_rad_per_s2: r.acceleration,
+            });
+            self.put(measured, time_s, &MeasuredMsg { angle_rad: c.measured });
+            if let (Some(a), Some(v)) = (c.true_angle, c.true_velocity) {
+                if let Some(id) = self.truth_channel(i) {
+                    self.put(id, time_s, &TruthMsg { angle_rad: a, velocity_rad_per_s: v });
+                }
+            }
+            let o = c.output;
+            self.put(command, time_s, &CommandMsg {
+                u_percent: o.u,
+                u_unsat_percent: o.u_unsat,
+                u_d_percent: o.u_d,
+                saturated: o.saturated(),
+            });
+        }
+    }
+
+    fn event(&mut self, time_s: f64, kind: &str, message: &str) {
+        let events = self.events;
+        self.put(events, time_s, &EventMsg { time_s, kind, message });
+    }
+}

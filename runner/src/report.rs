@@ -1,0 +1,311 @@
+//! Summary tables: per case and joint, the mean and spread over completed trials of every
+//! metric; summary.md laid out like the paper's Tables mse_1 and mse_2 with the paper's value
+//! beside each cell.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+use serde_json::json;
+
+use crate::config::Plan;
+use crate::metrics::Spread;
+use crate::run::TrialOutcome;
+
+/// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: SPEC.md
+/// section 9.4), by case and joint key (SPEC.md section 7).
+pub fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
+    let v = match (case, joint) {
+        ("q1", "abad") => (0.04, 0.20),
+        ("q2", "abad") => (0.08, 0.28),
+        ("q3", "fe") => (0.06, 0.24),
+        ("q4", "fe") => (1.00, 1.00),
+        ("q5" | "q6" | "q7" | "q8", "abad") => (1.00, 1.00),
+        ("q5", "fe") => (1.00, 1.00),
+        ("q6", "fe") => (4.00, 2.00),
+        ("q7", "fe") => (0.70, 0.83),
+        ("q8", "fe") => (2.00, 1.41),
+        _ => return None,
+    };
+    Some(v)
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct JointSummary {
+    pub joint: &'static str,
+    /// Metric name to mean and SD over the case's completed trials.
+    pub metrics: Vec<(&'static str, Spread)>,
+}
+
+impl JointSummary {
+    pub fn get(&self, name: &str) -> Option<Spread> {
+        self.metrics.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CaseSummary {
+    pub case: String,
+    pub description: String,
+    pub trials: u32,
+    pub completed: u32,
+    pub aborted: u32,
+    pub joints: Vec<JointSummary>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Summary {
+    pub experiment: String,
+    pub cases: Vec<CaseSummary>,
+    pub trials: Vec<TrialOutcome>,
+}
+
+pub fn summarise(plan: &Plan, outcomes: &[TrialOutcome]) -> Summary {
+    let cases = plan
+        .cases
+        .iter()
+        .map(|case| {
+            let mine: Vec<&TrialOutcome> = outcomes.iter().filter(|o| o.case == case.name).collect();
+            let completed: Vec<&&TrialOutcome> = mine.iter().filter(|o| o.status == "completed").collect();
+            let joints = case
+                .joints
+                .iter()
+                .map(|jp| {
+                    let key = jp.joint.key();
+                    let per_trial: Vec<Vec<(&'static str, f64)>> =
+                        completed.iter().filter_map(|o| o.metrics.get(key)).map(|m| m.fields()).collect();
+                    let names: Vec<&'static str> = per_trial.first().map(|f| f.iter().map(|(n, _)| *n).collect()).unwrap_or_default();
+                    let metrics = names
+                        .iter()
+                        .enumerate()
+                        .map(|(i, n)| (*n, Spread::of(&per_trial.iter().map(|f| f[i].1).collect::<Vec<_>>())))
+                        .collect();
+                    JointSummary { joint: key, metrics }
+                })
+                .collect();
+            CaseSummary {
+                case: case.name.clone(),
+                description: case.description.clone(),
+                trials: mine.len() as u32,
+                completed: completed.len() as u32,
+                aborted: (mine.len() - completed.len()) as u32,
+                joints,
+            }
+        })
+        .collect();
+    Summary { experiment: plan.name.clone(), cases, trials: outcomes.to_vec() }
+}
+
+fn num(x: f64) -> serde_json::Value {
+    // JSON has no NaN: a metric with no completed trial is null.
+    if x.is_finite() { json!(x) } else { serde_json::Value::Null }
+}
+
+pub fn manifest_json(outcomes: &[TrialOutcome]) -> String {
+    serde_json::to_string_pretty(&json!({ "trials": outcomes })).expect("serialises") + "\n"
+}
+
+impl Summary {
+    /// Everything, deterministically: no time, no path, no run id.
+    pub fn to_json(&self) -> String {
+        let cases: Vec<_> = self
+            .cases
+            .iter()
+            .map(|c| {
+                let joints: serde_json::Map<String, serde_json::Value> = c
+                    .joints
+                    .iter()
+                    .map(|j| {
+                        let m: serde_json::Map<String, serde_json::Value> = j
+                            .metrics
+                            .iter()
+                            .map(|(n, s)| (n.to_string(), json!({ "mean": num(s.mean), "sd": num(s.sd) })))
+                            .collect();
+                        let mut entry = json!({ "metrics": m });
+                        if let Some((mse, rmse)) = paper_value(&c.case, j.joint) {
+                            entry["paper"] = json!({ "mse_mrad2": mse, "rmse_mrad": rmse });
+                        }
+                        (j.joint.to_string(), entry)
+                    })
+                    .collect();
+                json!({
+                    "case": c.case,
+                    "trials": c.trials,
+                    "completed": c.completed,
+                    "aborted": c.aborted,
+                    "joints": joints,
+                })
+            })
+            .collect();
+        let trials: Vec<_> = self
+            .trials
+            .iter()
+            .map(|t| {
+                let metrics: serde_json::Map<String, serde_json::Value> = t
+                    .metrics
+                    .iter()
+                    .map(|(k, m)| (k.to_string(), m.fields().into_iter().map(|(n, v)| (n.to_string(), num(v))).collect()))
+                    .collect();
+                json!({
+                    "case": t.case,
+                    "repetition": t.repetition + 1,
+                    "seed": t.seed,
+                    "status": t.status,
+                    "fault": t.fault,
+                    "metrics": metrics,
+                })
+            })
+            .collect();
+        let v = json!({ "experiment": self.experiment, "cases": cases, "trials": trials });
+        serde_json::to_string_pretty(&v).expect("serialises") + "\n"
+    }
+
+    /// One row per trial and joint, then a `mean` and an `sd` row per case and joint.
+    pub fn to_csv(&self) -> String {
+        let names: Vec<&'static str> = self
+            .trials
+            .iter()
+            .flat_map(|t| t.metrics.values())
+            .map(|m| m.fields().into_iter().map(|(n, _)| n).collect::<Vec<_>>())
+            .max_by_key(Vec::len)
+            .unwrap_or_default();
+        let mut out = String::from("case,joint,row,status,seed");
+        for n in &names {
+            out += ",";
+            out += n;
+        }
+        out += "\n";
+        let cell = |x: Option<f64>| x.filter(|x| x.is_finite()).map_or(String::new(), |x| x.to_string());
+        for t in &self.trials {
+            if t.metrics.is_empty() {
+                let _ = writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()));
+            }
+            for (joint, m) in &t.metrics {
+                let f = m.fields();
+                let _ = write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed);
+                for n in &names {
+                    out += ",";
+                    out += &cell(f.iter().find(|(k, _)| k == n).map(|(_, v)| *v));
+                }
+                out += "\n";
+            }
+        }
+        for c in &self.cases {
+            for j in &c.joints {
+                for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
+                    let _ = write!(out, "{},{},{row},,", c.case, j.joint);
+                    for n in &names {
+                        out += ",";
+                        out += &cell(j.get(n).map(pick));
+                    }
+                    out += "\n";
+                }
+            }
+        }
+        out
+    }
+
+    pub fn to_markdown(&self) -> String {
+        let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
+        out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
+                over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
+                where it has one (its \"SDE\" is an RMSE: SPEC.md section 9.4) and our ratio to it.\n\n";
+        let single: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 1).collect();
+        let both: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 2).collect();
+        for (title, group) in [("Single actuator (layout of Table mse_1)", single), ("Both actuators (layout of Table mse_2)", both)] {
+            if group.is_empty() {
+                continue;
+            }
+            let _ = writeln!(out, "## {title}\n");
+            out += "| |";
+            for c in &group {
+                let _ = write!(out, " {} |", c.case);
+            }
+            out += "\n|---|";
+            out += &"---|".repeat(group.len());
+            out += "\n";
+            for (joint, label) in [("abad", "e_θ1"), ("fe", "e_θ2")] {
+                if !group.iter().any(|c| c.joints.iter().any(|j| j.joint == joint)) {
+                    continue;
+                }
+                let _ = write!(out, "| {label} |");
+                for c in &group {
+                    let cell = c.joints.iter().find(|j| j.joint == joint).map_or(String::new(), |j| mse_cell(&c.case, j));
+                    let _ = write!(out, " {cell} |");
+                }
+                out += "\n";
+            }
+            out += "\n";
+        }
+        out += "## Every metric (mean ± SD over trials)\n\n";
+        out += "| case | joint | trials | MSE mrad² | RMSE mrad | SD mrad | max abs e mrad | IAE mrad·s | effort %²·s | saturated | mean u % |\n";
+        out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
+        for c in &self.cases {
+            for j in &c.joints {
+                let f = |name: &str, scale: f64, digits: usize| {
+                    j.get(name).map_or("–".to_string(), |s| format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits))
+                };
+                let _ = writeln!(
+                    out,
+                    "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    c.case,
+                    j.joint,
+                    c.completed,
+                    c.trials,
+                    f("mse_rad2", 1e6, 3),
+                    f("rmse_rad", 1e3, 3),
+                    f("sd_rad", 1e3, 3),
+                    f("max_abs_error_rad", 1e3, 3),
+                    f("iae_rad_s", 1e3, 3),
+                    f("effort_pwm2_s", 1.0, 0),
+                    f("saturated_fraction", 1.0, 3),
+                    f("u_mean_percent", 1.0, 1),
+                );
+            }
+        }
+        let aborted: Vec<&TrialOutcome> = self.trials.iter().filter(|t| t.status != "completed").collect();
+        if !aborted.is_empty() {
+            out += "\n## Aborted trials\n\n";
+            for t in aborted {
+                let _ = writeln!(out, "- {} repetition {}: {}", t.case, t.repetition + 1, t.fault.as_deref().unwrap_or("?"));
+            }
+        }
+        out
+    }
+
+    /// The short table printed at the end of a run.
+    pub fn to_terminal(&self) -> String {
+        let mut out = format!("{:<12} {:<5} {:>7} {:>12} {:>10} {:>10} {:>8}\n", "case", "joint", "trials", "MSE mrad²", "RMSE mrad", "paper MSE", "mean u%");
+        for c in &self.cases {
+            for j in &c.joints {
+                let mse = j.get("mse_rad2").map_or(f64::NAN, |s| s.mean * 1e6);
+                let rmse = j.get("rmse_rad").map_or(f64::NAN, |s| s.mean * 1e3);
+                let u = j.get("u_mean_percent").map_or(f64::NAN, |s| s.mean);
+                let paper = paper_value(&c.case, j.joint).map_or("–".to_string(), |(m, _)| format!("{m:.2}"));
+                let _ = writeln!(
+                    out,
+                    "{:<12} {:<5} {:>7} {:>12.4} {:>10.4} {:>10} {:>8.1}",
+                    c.case,
+                    j.joint,
+                    format!("{}/{}", c.completed, c.trials),
+                    mse,
+                    rmse,
+                    paper,
+                    u
+                );
+            }
+        }
+        out
+    }
+}
+
+fn mse_cell(case: &str, j: &JointSummary) -> String {
+    let (Some(mse), Some(rmse)) = (j.get("mse_rad2"), j.get("rmse_rad")) else {
+        return "no completed trial".into();
+    };
+    let (m, r) = (mse.mean * 1e6, rmse.mean * 1e3);
+    let mut cell = format!("{m:.3} ({r:.3})");
+    if let Some((pm, pr)) = paper_value(case, j.joint) {
+        let _ = write!(cell, " · paper {pm:.2} ({pr:.2}) · ×{:.2}", m / pm);
+    }
+    cell
+}

@@ -1,0 +1,253 @@
+//! Running a plan: one run folder, every trial through the Backend contract, one MCAP per
+//! trial, then the manifest and the summary tables.
+
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rayon::prelude::*;
+use serde::Serialize;
+use softtrack_api::Backend;
+use softtrack_plant::Plant;
+
+use crate::config::{BackendPlan, Case, Plan};
+use crate::metrics::{JointMetrics, Trace, joint_metrics};
+use crate::provenance::Provenance;
+use crate::record::{RecordError, TrialWriter};
+use crate::report::{self, Summary};
+use crate::session::{Ending, JointCycle, Observer, run_trial};
+use crate::supervisor::Fault;
+
+/// One trial to run: a case and a repetition, with its seed.
+#[derive(Clone, Debug)]
+pub struct TrialSpec<'a> {
+    pub case: &'a Case,
+    pub case_index: usize,
+    pub repetition: u32,
+    pub seed: u64,
+}
+
+impl TrialSpec<'_> {
+    /// The MCAP's file name inside `trials/`.
+    pub fn file_name(&self) -> String {
+        format!("{}-{:03}.mcap", self.case.name, self.repetition + 1)
+    }
+}
+
+/// What one trial produced.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrialOutcome {
+    pub case: String,
+    pub repetition: u32,
+    pub seed: u64,
+    pub file: String,
+    pub status: &'static str,
+    /// Why it aborted, when it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault_time_s: Option<f64>,
+    /// Per driven joint key. Empty for an aborted trial: it has no steady state to measure.
+    pub metrics: BTreeMap<&'static str, JointMetrics>,
+}
+
+/// The seed of one trial from the experiment seed, the case name and the repetition: the same
+/// on every machine and independent of the order trials run in.
+pub fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
+    // FNV-1a over the case name, then SplitMix64 to spread the bits.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in case.bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    let mut z = seed ^ h ^ u64::from(repetition).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
+    plan.cases
+        .iter()
+        .enumerate()
+        .flat_map(|(ci, case)| {
+            (0..case.repetitions).map(move |r| TrialSpec {
+                case,
+                case_index: ci,
+                repetition: r,
+                seed: trial_seed(plan.seed, &case.name, r),
+            })
+        })
+        .collect()
+}
+
+/// Build the backend a case asks for.
+pub fn open_backend(case: &Case) -> Box<dyn Backend + Send> {
+    match &case.backend {
+        BackendPlan::Plant { params, .. } => Box::new(Plant::new(*params, case.models, case.period_s)),
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("cannot create the run folder {path}: {source}")]
+    RunDir { path: String, source: std::io::Error },
+    #[error("cannot write {path}: {source}")]
+    Write { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// Where a run goes and how it reports.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// `results/` by default; the run goes to `<results>/<experiment>/<run-id>/`.
+    pub results_dir: PathBuf,
+    /// Show a progress line on stderr (only when it is a terminal).
+    pub progress: bool,
+}
+
+pub struct RunOutput {
+    pub run_dir: PathBuf,
+    pub summary: Summary,
+    pub outcomes: Vec<TrialOutcome>,
+}
+
+impl RunOutput {
+    pub fn aborted(&self) -> usize {
+        self.outcomes.iter().filter(|o| o.status != "completed").count()
+    }
+}
+
+/// Sends every cycle and event to two observers.
+struct Tee<'a>(&'a mut dyn Observer, &'a mut dyn Observer);
+
+impl Observer for Tee<'_> {
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        self.0.cycle(time_s, joints);
+        self.1.cycle(time_s, joints);
+    }
+    fn event(&mut self, time_s: f64, kind: &str, message: &str) {
+        self.0.event(time_s, kind, message);
+        self.1.event(time_s, kind, message);
+    }
+}
+
+/// Run one trial, logging to `path`. A panic inside the trial is caught here: the backend was
+/// already put in the safe state by the session's guard while unwinding.
+pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Result<TrialOutcome, RecordError> {
+    let case = spec.case;
+    let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
+    let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
+    let mut writer = TrialWriter::create(path, &keys, metadata)?;
+    let mut trace = Trace::default();
+    let mut backend = open_backend(case);
+    let ending = catch_unwind(AssertUnwindSafe(|| {
+        run_trial(case, &mut *backend, spec.seed, &mut Tee(&mut writer, &mut trace))
+    }))
+    .unwrap_or_else(|payload| {
+        let msg = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".into());
+        let fault = Fault::Panic(msg);
+        writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
+        Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
+    });
+    writer.finish()?;
+    let file = format!("trials/{}", spec.file_name());
+    let base = TrialOutcome {
+        case: case.name.clone(),
+        repetition: spec.repetition,
+        seed: spec.seed,
+        file,
+        status: "completed",
+        fault: None,
+        fault_time_s: None,
+        metrics: BTreeMap::new(),
+    };
+    Ok(match ending {
+        Ending::Completed => TrialOutcome {
+            metrics: case
+                .joints
+                .iter()
+                .enumerate()
+                .map(|(j, plan)| (plan.joint.key(), joint_metrics(&trace, j, case.window, case.period_s)))
+                .collect(),
+            ..base
+        },
+        Ending::Aborted { time_s, fault } => {
+            TrialOutcome { status: "aborted", fault: Some(fault.to_string()), fault_time_s: Some(time_s), ..base }
+        }
+    })
+}
+
+/// Run every trial of the plan and write the run folder.
+pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
+    let run_dir = create_run_dir(&opts.results_dir.join(&plan.name), &provenance.run_id)?;
+    let trials_dir = run_dir.join("trials");
+    std::fs::create_dir(&trials_dir).map_err(|source| RunError::RunDir { path: trials_dir.display().to_string(), source })?;
+    write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan))?;
+
+    let specs = trials(plan);
+    let total = specs.len();
+    let done = AtomicUsize::new(0);
+    let show = opts.progress && std::io::stderr().is_terminal();
+    // Trials are independent and seeded by (seed, case, repetition), so running them in
+    // parallel gives the same results as running them one after the other.
+    let outcomes: Vec<Result<TrialOutcome, RecordError>> = specs
+        .par_iter()
+        .map(|spec| {
+            let out = run_one(spec, &trials_dir.join(spec.file_name()), provenance);
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if show {
+                let mut err = std::io::stderr().lock();
+                let _ = write!(err, "\r{} trial {n}/{total} ({})   ", plan.name, spec.case.name);
+                let _ = err.flush();
+            }
+            out
+        })
+        .collect();
+    if show {
+        eprintln!();
+    }
+    let outcomes = outcomes.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let summary = report::summarise(plan, &outcomes);
+    write_atomic(&run_dir.join("manifest.json"), &report::manifest_json(&outcomes))?;
+    write_atomic(&run_dir.join("summary.json"), &summary.to_json())?;
+    write_atomic(&run_dir.join("summary.csv"), &summary.to_csv())?;
+    write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())?;
+    Ok(RunOutput { run_dir, summary, outcomes })
+}
+
+/// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites
+/// another.
+fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
+    std::fs::create_dir_all(parent).map_err(|source| RunError::RunDir { path: parent.display().to_string(), source })?;
+    for n in 1.. {
+        let name = if n == 1 { id.to_string() } else { format!("{id}-{n}") };
+        let dir = parent.join(name);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(source) => return Err(RunError::RunDir { path: dir.display().to_string(), source }),
+        }
+    }
+    unreachable!("some suffix is free")
+}
+
+/// Write to a temporary name, sync, rename: no reader ever sees half a file.
+pub fn write_atomic(path: &Path, contents: &str) -> Result<(), RunError> {
+    let err = |source| RunError::Write { path: path.display().to_string(), source };
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    let mut f = std::fs::File::create(&tmp).map_err(err)?;
+    f.write_all(contents.as_bytes()).map_err(err)?;
+    f.sync_all().map_err(err)?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(err)
+}

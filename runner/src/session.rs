@@ -1,0 +1,121 @@
+//! The loop of one trial: read, check, control, write, log; and the safe stop on every way
+//! out of it.
+
+use std::ops::{Deref, DerefMut};
+
+use softtrack_api::{Backend, Command};
+
+use crate::config::Case;
+use crate::control::{Output, Reference};
+use crate::supervisor::{Fault, Supervisor};
+
+/// One control cycle of one driven joint.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointCycle {
+    pub reference: Reference,
+    pub measured: f64,
+    pub true_angle: Option<f64>,
+    pub true_velocity: Option<f64>,
+    pub output: Output,
+}
+
+/// Receives every cycle as it happens (the MCAP writer, the metrics trace).
+pub trait Observer {
+    /// `joints` has one entry per driven joint of the case, in its order.
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]);
+    fn event(&mut self, time_s: f64, kind: &str, message: &str);
+}
+
+/// How a trial ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Ending {
+    Completed,
+    Aborted { time_s: f64, fault: Fault },
+}
+
+/// Holds a backend for one trial and sends the safe state when dropped, so that an early
+/// return, an error or a panic leaves the pumps off and the valves vented.
+pub struct SafeStop<'a, B: Backend + ?Sized> {
+    backend: &'a mut B,
+}
+
+impl<'a, B: Backend + ?Sized> SafeStop<'a, B> {
+    pub fn new(backend: &'a mut B) -> Self {
+        SafeStop { backend }
+    }
+}
+
+impl<B: Backend + ?Sized> Deref for SafeStop<'_, B> {
+    type Target = B;
+    fn deref(&self) -> &B {
+        self.backend
+    }
+}
+
+impl<B: Backend + ?Sized> DerefMut for SafeStop<'_, B> {
+    fn deref_mut(&mut self) -> &mut B {
+        self.backend
+    }
+}
+
+impl<B: Backend + ?Sized> Drop for SafeStop<'_, B> {
+    fn drop(&mut self) {
+        // Nothing useful can be done with an error here; the backend logs its own.
+        let _ = self.backend.safe_stop();
+    }
+}
+
+/// Run one trial of `case` against `backend`. The safe state is sent on every way out.
+pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, observer: &mut dyn Observer) -> Ending {
+    let mut backend = SafeStop::new(backend);
+    let supervisor = Supervisor::new(&case.joints);
+    let mut controllers: Vec<_> = case.joints.iter().map(|j| j.controller).collect();
+    for c in &mut controllers {
+        c.reset();
+    }
+    let mut cycles = vec![JointCycle::default(); case.joints.len()];
+    let abort = |observer: &mut dyn Observer, time_s: f64, fault: Fault| {
+        observer.event(time_s, fault.kind(), &fault.to_string());
+        Ending::Aborted { time_s, fault }
+    };
+
+    observer.event(0.0, "start", &format!("case {} seed {seed}", case.name));
+    if let Err(e) = backend.reset(case.initial_rad, seed) {
+        return abort(observer, 0.0, Fault::Backend(e.to_string()));
+    }
+    let mut last_time = 0.0;
+    for _ in 0..case.steps {
+        let sample = match backend.read() {
+            Ok(s) => s,
+            Err(e) => return abort(observer, last_time, Fault::Backend(e.to_string())),
+        };
+        last_time = sample.time_s;
+        if let Err(fault) = supervisor.check(&sample) {
+            return abort(observer, sample.time_s, fault);
+        }
+        let mut command = Command::SAFE;
+        for ((plan, ctrl), cycle) in case.joints.iter().zip(&mut controllers).zip(&mut cycles) {
+            let i = plan.joint.index();
+            let js = sample.joints[i];
+            let reference = plan.trajectory.at(sample.time_s);
+            let output = ctrl.update(&reference, js.angle);
+            command.pwm_percent[i] = output.u;
+            *cycle = JointCycle {
+                reference,
+                measured: js.angle,
+                true_angle: js.true_angle,
+                true_velocity: js.true_velocity,
+                output,
+            };
+        }
+        if let Err(e) = backend.write(&command) {
+            return abort(observer, sample.time_s, Fault::Backend(e.to_string()));
+        }
+        observer.cycle(sample.time_s, &cycles);
+    }
+    if let Err(e) = backend.safe_stop() {
+        return abort(observer, last_time, Fault::Backend(format!("safe stop failed: {e}")));
+    }
+    observer.event(last_time, "stop", "completed");
+    Ending::Completed
+}

@@ -1,0 +1,73 @@
+//! The safety supervisor: checks every sample before the controller sees it. A verdict other
+//! than `Ok` ends the trial in the safe state; the run goes on with the next trial.
+
+use softtrack_api::Sample;
+
+use crate::config::JointPlan;
+
+/// Why the supervisor stopped a trial.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Fault {
+    NonFinite { joint: &'static str, value: f64 },
+    OutOfRange { joint: &'static str, angle: f64, lo: f64, hi: f64 },
+    Backend(String),
+    Panic(String),
+}
+
+impl Fault {
+    /// A short machine-readable name, for the event log and the manifest.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Fault::NonFinite { .. } => "non_finite",
+            Fault::OutOfRange { .. } => "out_of_range",
+            Fault::Backend(_) => "backend",
+            Fault::Panic(_) => "panic",
+        }
+    }
+}
+
+impl std::fmt::Display for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Fault::NonFinite { joint, value } => write!(f, "{joint}: measured angle is {value}"),
+            Fault::OutOfRange { joint, angle, lo, hi } => {
+                write!(f, "{joint}: measured angle {angle:.4} rad is outside [{lo:.4}, {hi:.4}] (joint range plus margin)")
+            }
+            Fault::Backend(m) => write!(f, "backend: {m}"),
+            Fault::Panic(m) => write!(f, "panic: {m}"),
+        }
+    }
+}
+
+/// Limits per driven joint, fixed for the trial.
+#[derive(Clone, Debug)]
+pub struct Supervisor {
+    limits: Vec<(usize, &'static str, f64, f64)>,
+}
+
+impl Supervisor {
+    pub fn new(joints: &[JointPlan]) -> Supervisor {
+        Supervisor {
+            limits: joints
+                .iter()
+                .map(|j| {
+                    let m = j.abort_margin_rad;
+                    (j.joint.index(), j.joint.key(), j.model.min_rad - m, j.model.max_rad + m)
+                })
+                .collect(),
+        }
+    }
+
+    pub fn check(&self, sample: &Sample) -> Result<(), Fault> {
+        for &(i, joint, lo, hi) in &self.limits {
+            let angle = sample.joints[i].angle;
+            if !angle.is_finite() {
+                return Err(Fault::NonFinite { joint, value: angle });
+            }
+            if angle < lo || angle > hi {
+                return Err(Fault::OutOfRange { joint, angle, lo, hi });
+            }
+        }
+        Ok(())
+    }
+}
