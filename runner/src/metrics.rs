@@ -103,6 +103,7 @@ impl JointMetrics {
             out.extend([
                 ("truth_mse_rad2", t.mse_rad2),
                 ("truth_rmse_rad", t.rmse_rad),
+                ("truth_mean_error_rad", t.mean_rad),
                 ("truth_sd_rad", t.sd_rad),
                 ("truth_max_abs_error_rad", t.max_abs_rad),
             ]);

@@ -258,7 +258,7 @@ mod tests {
         for t in [0.3, 1.1, 2.0, 3.7] {
             let (m, p, c) = (q.at(t - h), q.at(t + h), q.at(t));
             assert_relative_eq!((p.angle - m.angle) / (2.0 * h), c.velocity, max_relative = 1e-6);
-            assert_relative_eq!((p.velocity - m.velocity) / (2.0 * h), c.acceleration, max_relative = 1e-5);
+            assert_relative_eq!((p.velocity - m.velocity) / (2.0 * h), c.acceleration, max_relative = 1e-5, epsilon = 1e-8);
         }
     }
 

@@ -1,0 +1,9 @@
+//! End-to-end tests of the softtrack binary.
+
+mod util;
+
+mod cli;
+mod determinism;
+mod findings;
+mod mcap_logs;
+mod tracking;

@@ -115,7 +115,9 @@ fn join(a: &str, b: &str) -> String {
 /// Deserialize `value` into `T`, turning serde's error into one that names the key.
 fn shape<T: serde::de::DeserializeOwned>(ctx: &Ctx<'_>, prefix: &str, value: Value) -> Result<T> {
     serde_path_to_error::deserialize(value).map_err(|e| {
-        let inner = e.inner().to_string();
+        // toml's own path suffix ("\nin `a.b`") repeats what the key already says.
+        let full = e.inner().to_string();
+        let inner = full.split("\nin `").next().unwrap_or(&full).trim_end().to_string();
         let path = join(prefix, &e.path().to_string().trim_start_matches('.').replace('?', ""));
         let path = path.trim_end_matches('.').to_string();
         if let Some(field) = between(&inner, "unknown field `", "`") {

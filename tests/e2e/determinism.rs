@@ -1,0 +1,20 @@
+use crate::util::{TempDir, run_experiment};
+
+#[test]
+fn same_seed_gives_a_bit_identical_summary_twice() {
+    let tmp = TempDir::new("determinism");
+    let a = run_experiment("q5.toml", &[], &tmp);
+    let b = run_experiment("q5.toml", &[], &tmp);
+    assert_ne!(a.dir, b.dir, "a second run must get its own folder");
+    let read = |d: &std::path::Path| std::fs::read(d.join("summary.json")).unwrap();
+    assert_eq!(read(&a.dir), read(&b.dir));
+    assert_eq!(std::fs::read(a.dir.join("summary.csv")).unwrap(), std::fs::read(b.dir.join("summary.csv")).unwrap());
+}
+
+#[test]
+fn another_seed_gives_other_numbers() {
+    let tmp = TempDir::new("seed");
+    let a = run_experiment("q1.toml", &["repetitions=2"], &tmp);
+    let b = run_experiment("q1.toml", &["repetitions=2", "seed=7"], &tmp);
+    assert_ne!(a.metric("q1", "abad", "mse_rad2"), b.metric("q1", "abad", "mse_rad2"));
+}
