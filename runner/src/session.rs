@@ -119,3 +119,111 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     observer.event(last_time, "stop", "completed");
     Ending::Completed
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use softtrack_api::{BackendError, JointSample, Sample};
+
+    /// A backend that records every call and can be told to fail.
+    #[derive(Default)]
+    struct Mock {
+        calls: Vec<String>,
+        reads: usize,
+        fail_read_at: Option<usize>,
+        panic_write_at: Option<usize>,
+        angle_at: Option<(usize, f64)>,
+        last_pwm: [f64; 2],
+    }
+
+    impl Backend for Mock {
+        fn reset(&mut self, _: [f64; 2], _: u64) -> Result<(), BackendError> {
+            self.calls.push("reset".into());
+            Ok(())
+        }
+        fn read(&mut self) -> Result<Sample, BackendError> {
+            self.reads += 1;
+            if self.fail_read_at == Some(self.reads) {
+                return Err(BackendError::Sensor("no frame".into()));
+            }
+            let angle = match self.angle_at {
+                Some((at, a)) if self.reads >= at => a,
+                _ => 0.2,
+            };
+            let j = JointSample { angle, ..Default::default() };
+            Ok(Sample { time_s: (self.reads - 1) as f64 * 0.01, joints: [j, j] })
+        }
+        fn write(&mut self, c: &Command) -> Result<(), BackendError> {
+            if self.panic_write_at == Some(self.reads) {
+                panic!("driver bug");
+            }
+            self.last_pwm = c.pwm_percent;
+            self.calls.push("write".into());
+            Ok(())
+        }
+        fn safe_stop(&mut self) -> Result<(), BackendError> {
+            self.last_pwm = [0.0; 2];
+            self.calls.push("safe_stop".into());
+            Ok(())
+        }
+    }
+
+    struct Null;
+    impl Observer for Null {
+        fn cycle(&mut self, _: f64, _: &[JointCycle]) {}
+        fn event(&mut self, _: f64, _: &str, _: &str) {}
+    }
+
+    fn case() -> Case {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/q1.toml");
+        let mut plan = crate::config::load(&path, &["trial.duration_s=1.0".into(), "trial.steady_state_window.start_s=0.5".into()])
+            .expect("q1 loads");
+        plan.cases.remove(0)
+    }
+
+    fn assert_ends_safe(m: &Mock) {
+        assert_eq!(m.calls.last().map(String::as_str), Some("safe_stop"), "{:?}", m.calls);
+        assert_eq!(m.last_pwm, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn normal_end_leaves_the_safe_state() {
+        let mut m = Mock::default();
+        assert_eq!(run_trial(&case(), &mut m, 1, &mut Null), Ending::Completed);
+        assert_eq!(m.calls.iter().filter(|c| *c == "write").count(), 100);
+        assert_ends_safe(&m);
+    }
+
+    #[test]
+    fn backend_error_aborts_in_the_safe_state() {
+        let mut m = Mock { fail_read_at: Some(30), ..Default::default() };
+        let ending = run_trial(&case(), &mut m, 1, &mut Null);
+        assert!(matches!(ending, Ending::Aborted { fault: Fault::Backend(_), .. }), "{ending:?}");
+        assert_ends_safe(&m);
+    }
+
+    #[test]
+    fn angle_outside_the_range_aborts_in_the_safe_state() {
+        let mut m = Mock { angle_at: Some((40, 1.5)), ..Default::default() };
+        let ending = run_trial(&case(), &mut m, 1, &mut Null);
+        assert!(matches!(ending, Ending::Aborted { fault: Fault::OutOfRange { .. }, .. }), "{ending:?}");
+        assert_ends_safe(&m);
+    }
+
+    #[test]
+    fn non_finite_angle_aborts_in_the_safe_state() {
+        let mut m = Mock { angle_at: Some((10, f64::NAN)), ..Default::default() };
+        let ending = run_trial(&case(), &mut m, 1, &mut Null);
+        assert!(matches!(ending, Ending::Aborted { fault: Fault::NonFinite { .. }, .. }), "{ending:?}");
+        assert_ends_safe(&m);
+    }
+
+    #[test]
+    fn panic_inside_the_loop_still_leaves_the_safe_state() {
+        let mut m = Mock { panic_write_at: Some(20), ..Default::default() };
+        let c = case();
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_trial(&c, &mut m, 1, &mut Null)));
+        assert!(result.is_err());
+        assert_ends_safe(&m);
+    }
+}

@@ -38,3 +38,33 @@ fn overrides_are_recorded_in_the_run() {
     assert_eq!(run_json["overrides"][1], "joints.abad.controller.xi=1.0");
     assert_eq!(run_json["cases"][0]["resolved_config"]["joints"]["abad"]["controller"]["xi"], 1.0);
 }
+
+#[test]
+fn supervisor_abort_is_logged_the_run_goes_on_and_exits_4() {
+    use crate::util::run_experiment_with_exit;
+    let tmp = TempDir::new("abort");
+    // A linear arm (no stops) asked for a 1.1 rad move in 2 s overshoots far past its range.
+    let sets = [
+        "backend.preset=linear",
+        "repetitions=2",
+        "joints.abad.trajectory.target_rad=1.3",
+        "joints.abad.trajectory.move_s=2.0",
+    ];
+    let run = run_experiment_with_exit("q1.toml", &sets, &tmp);
+    assert_eq!(run.output.status.code(), Some(4), "{}", run.stderr());
+    assert!(run.stderr().contains("2 of 2 trials aborted"), "{}", run.stderr());
+    let s = run.summary();
+    assert_eq!(s["cases"][0]["aborted"], 2);
+    assert!(s["trials"][0]["fault"].as_str().unwrap().contains("outside"), "{}", s["trials"][0]);
+    // The log of an aborted trial is complete and says why.
+    let bytes = std::fs::read(run.dir.join("trials/q1-001.mcap")).unwrap();
+    let kinds: Vec<String> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/events")
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["kind"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(kinds, ["start", "out_of_range"]);
+    let md = std::fs::read_to_string(run.dir.join("summary.md")).unwrap();
+    assert!(md.contains("## Aborted trials"), "{md}");
+}

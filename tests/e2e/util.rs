@@ -68,6 +68,13 @@ impl Run {
 
 /// Run `experiments/<file>` with the given `--set`s into `tmp`, expecting success.
 pub fn run_experiment(file: &str, sets: &[&str], tmp: &TempDir) -> Run {
+    let run = run_experiment_with_exit(file, sets, tmp);
+    assert!(run.output.status.success(), "softtrack {file} failed: {}", run.stderr());
+    run
+}
+
+/// Run `experiments/<file>` whatever its exit code; it must still print its run folder.
+pub fn run_experiment_with_exit(file: &str, sets: &[&str], tmp: &TempDir) -> Run {
     let mut cmd = softtrack();
     cmd.arg("run").arg(root().join("experiments").join(file)).arg("--quiet").arg("--results").arg(tmp.path());
     for s in sets {
@@ -75,7 +82,12 @@ pub fn run_experiment(file: &str, sets: &[&str], tmp: &TempDir) -> Run {
     }
     let output = cmd.output().expect("run softtrack");
     let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "softtrack {file} failed: {}\n{stdout}", String::from_utf8_lossy(&output.stderr));
-    let dir = PathBuf::from(stdout.lines().last().expect("run folder on stdout").trim());
+    let dir = PathBuf::from(
+        stdout
+            .lines()
+            .last()
+            .unwrap_or_else(|| panic!("no run folder on stdout: {}", String::from_utf8_lossy(&output.stderr)))
+            .trim(),
+    );
     Run { output, dir }
 }

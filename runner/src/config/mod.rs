@@ -187,3 +187,75 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
     let (name, description, seed) = header.expect("at least one case");
     Ok(Plan { name, description, source: path.to_path_buf(), overrides: overrides.to_vec(), seed, cases: plan_cases })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("softtrack-config-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn experiments() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments")
+    }
+
+    #[test]
+    fn every_shipped_experiment_validates() {
+        for entry in std::fs::read_dir(experiments()).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") && path.file_name() != Some("defaults.toml".as_ref()) {
+                load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            }
+        }
+    }
+
+    #[test]
+    fn paper_trial_counts() {
+        let count = |f: &str| load(&experiments().join(f), &[]).unwrap().trials();
+        let q: u64 = (1..=8).map(|i| count(&format!("q{i}.toml"))).sum();
+        assert_eq!(q, 60);
+        let h: u64 = "abcdef".chars().map(|c| count(&format!("harmonic-{c}.toml"))).sum();
+        assert_eq!(h, 25);
+    }
+
+    #[test]
+    fn a_case_that_switches_controller_kind_does_not_inherit_the_old_keys() {
+        let plan = load(&experiments().join("gpi-vs-pid.toml"), &[]).unwrap();
+        assert_eq!(plan.cases.len(), 2);
+        assert!(matches!(plan.cases[0].joints[0].law, ControllerLaw::Gpi { .. }));
+        assert!(matches!(plan.cases[1].joints[0].law, ControllerLaw::Pid { .. }));
+        assert_eq!(plan.cases[1].name, "pid");
+    }
+
+    #[test]
+    fn extends_cycle_is_an_error_not_a_stack_overflow() {
+        let d = dir("cycle");
+        std::fs::write(d.join("a.toml"), "extends = \"b.toml\"\n").unwrap();
+        std::fs::write(d.join("b.toml"), "extends = \"a.toml\"\n").unwrap();
+        let e = load(&d.join("a.toml"), &[]).unwrap_err().to_string();
+        assert!(e.contains("`extends` forms a cycle"), "{e}");
+    }
+
+    #[test]
+    fn error_in_a_case_points_into_the_case_table() {
+        let d = dir("case-error");
+        let defaults = experiments().join("defaults.toml");
+        let text = format!(
+            "extends = {:?}\nname = \"x\"\nactuators = [\"abad\"]\njoints.abad.trajectory = {{ kind = \"quintic\", target_rad = 0.5, move_s = 20.0 }}\n\n[cases.slow.joints.abad.controller]\nwn_rad_per_s = -1.0\n",
+            defaults.display().to_string()
+        );
+        std::fs::write(d.join("x.toml"), text).unwrap();
+        let e = load(&d.join("x.toml"), &[]).unwrap_err();
+        assert_eq!(e.key, "joints.abad.controller.wn_rad_per_s");
+        assert!(matches!(e.origin, Some(Origin::File { line: 7, col: 16, .. })), "{e}");
+    }
+
+    #[test]
+    fn override_wins_over_file_and_case() {
+        let plan = load(&experiments().join("gpi-vs-pid.toml"), &["repetitions=2".into()]).unwrap();
+        assert!(plan.cases.iter().all(|c| c.repetitions == 2));
+    }
+}

@@ -76,3 +76,56 @@ impl JointController {
         Output { u, u_unsat, u_d }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::Quintic;
+    use softtrack_api::{Backend, Command};
+    use softtrack_plant::{JointModel, Plant, PlantParams, Preset};
+
+    const G1: JointModel =
+        JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 };
+
+    /// Largest overshoot past the target (rad) when the GPI drives the linear G1 through a
+    /// quintic too fast for 0..100 % PWM, so that the input saturates for seconds.
+    fn overshoot(anti_windup_rad_per_s: f64, move_s: f64) -> f64 {
+        let (period_s, wn) = (0.01, 6.1);
+        let law = GpiGains::from_design(&G1, 0.9, wn).law(&G1);
+        let mut c = JointController {
+            feedback: TustinRealisation::new(law, period_s, anti_windup_rad_per_s),
+            feedforward: Some(Feedforward { gamma0: G1.gamma0, gamma1: G1.gamma1, gamma2: G1.gamma2 }),
+            pwm_min: 0.0,
+            pwm_max: 100.0,
+        };
+        let mut plant = Plant::new(PlantParams::preset(Preset::Linear), [G1, G1], period_s);
+        plant.reset([0.2, 0.2], 0).unwrap();
+        let q = Quintic { start_rad: 0.2, target_rad: 0.6981, delay_s: 0.0, move_s };
+        let mut worst = f64::NEG_INFINITY;
+        let mut saturated = 0;
+        for _ in 0..6000 {
+            let s = plant.read().unwrap();
+            let out = c.update(&q.at(s.time_s), s.joints[0].angle);
+            saturated += usize::from(out.saturated());
+            plant.write(&Command { pwm_percent: [out.u, 0.0] }).unwrap();
+            worst = worst.max(s.joints[0].angle - q.target_rad);
+        }
+        assert!(saturated > 100, "the test must saturate the input ({saturated} cycles)");
+        worst
+    }
+
+    /// The stated bound: 50 mrad past the end point, 10 % of the 0.5 rad move. (Measured:
+    /// 27 mrad with anti-windup, 1.44 rad without. Faster moves overshoot even with it, since
+    /// at 0 % PWM the arm brakes at only γ2 θ ≈ 0.03 rad/s²: no controller within 0..100 % can
+    /// stop it sooner.)
+    const OVERSHOOT_BOUND_RAD: f64 = 5e-2;
+
+    #[test]
+    fn anti_windup_keeps_overshoot_under_the_bound_where_the_plain_loop_exceeds_it() {
+        // An 8 s move asks for about 110 % while accelerating and below 0 % while braking.
+        let with = overshoot(6.1, 8.0);
+        let without = overshoot(0.0, 8.0);
+        assert!(with < OVERSHOOT_BOUND_RAD, "with anti-windup: {with} rad");
+        assert!(without > OVERSHOOT_BOUND_RAD, "without anti-windup: {without} rad");
+    }
+}
