@@ -1,1 +1,74 @@
-fn main(){}
+//! Speed, measured (never asserted in a test):
+//! - `control_steps`: GPI + plant, two joints, no logging, in joint-steps per second;
+//! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included.
+
+use std::path::Path;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use softtrack::config;
+use softtrack::provenance::Provenance;
+use softtrack::run::{self, RunOptions};
+use softtrack_api::{Backend, Command};
+use softtrack_plant::Plant;
+
+fn experiments() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments")
+}
+
+fn control_steps(c: &mut Criterion) {
+    const STEPS: u64 = 100_000;
+    let mut group = c.benchmark_group("control_steps");
+    group.throughput(Throughput::Elements(2 * STEPS));
+    for preset in ["linear", "mannequin"] {
+        let plan = config::load(&experiments().join("q5.toml"), &[format!("backend.preset={preset}")]).unwrap();
+        let case = &plan.cases[0];
+        let config::BackendPlan::Plant { params, .. } = &case.backend;
+        group.bench_function(preset, |b| {
+            b.iter(|| {
+                let mut plant = Plant::new(*params, case.models, case.period_s);
+                plant.reset(case.initial_rad, 1).unwrap();
+                let mut ctrl: Vec<_> = case.joints.iter().map(|j| j.controller).collect();
+                let mut cmd = Command::SAFE;
+                for _ in 0..STEPS {
+                    let s = plant.read().unwrap();
+                    for (j, c) in case.joints.iter().zip(&mut ctrl) {
+                        let i = j.joint.index();
+                        cmd.pwm_percent[i] = c.update(&j.trajectory.at(s.time_s), s.joints[i].angle).u;
+                    }
+                    plant.write(&cmd).unwrap();
+                }
+                plant.true_angles()
+            })
+        });
+    }
+    group.finish();
+}
+
+fn q1_to_q8(c: &mut Criterion) {
+    let plans: Vec<_> = (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &[]).unwrap()).collect();
+    let out = std::env::temp_dir().join(format!("softtrack-bench-{}", std::process::id()));
+    let opts = RunOptions { results_dir: out.clone(), progress: false };
+    let provenance = Provenance::now();
+    let mut group = c.benchmark_group("end_to_end");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(60));
+    group.bench_function("q1_to_q8_60_trials_with_mcap", |b| {
+        b.iter_batched(
+            // Keep the disk from filling over the iterations, outside the timing.
+            || {
+                let _ = std::fs::remove_dir_all(&out);
+            },
+            |()| {
+                for p in &plans {
+                    run::run(p, &opts, &provenance).unwrap();
+                }
+            },
+            criterion::BatchSize::PerIteration,
+        )
+    });
+    let _ = std::fs::remove_dir_all(&out);
+    group.finish();
+}
+
+criterion_group!(benches, control_steps, q1_to_q8);
+criterion_main!(benches);

@@ -14,14 +14,33 @@ use crate::session::{JointCycle, Observer};
 #[derive(Clone, Debug, Default)]
 pub struct Trace {
     pub time_s: Vec<f64>,
-    /// Per cycle, one entry per driven joint.
-    pub cycles: Vec<Vec<JointCycle>>,
+    /// Driven joints per cycle.
+    pub joints: usize,
+    /// Cycle-major: cycle k, driven joint j is at `k * joints + j`. One flat allocation per
+    /// trial rather than one per cycle.
+    pub cycles: Vec<JointCycle>,
+}
+
+impl Trace {
+    pub fn with_capacity(steps: u64, joints: usize) -> Trace {
+        Trace {
+            time_s: Vec::with_capacity(steps as usize),
+            joints,
+            cycles: Vec::with_capacity(steps as usize * joints),
+        }
+    }
+
+    /// Driven joint `j` over all cycles.
+    fn joint(&self, j: usize) -> impl Iterator<Item = &JointCycle> + Clone {
+        self.cycles.iter().skip(j).step_by(self.joints.max(1))
+    }
 }
 
 impl Observer for Trace {
     fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        self.joints = joints.len();
         self.time_s.push(time_s);
-        self.cycles.push(joints.to_vec());
+        self.cycles.extend_from_slice(joints);
     }
     fn event(&mut self, _: f64, _: &str, _: &str) {}
 }
@@ -114,14 +133,14 @@ impl JointMetrics {
 
 /// The metrics of driven joint `j` (its position in the case's joints) over `window`.
 pub fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
-    // Half a period of slack so a window edge on a sample instant includes it despite rounding.
+    // A little slack so that a window edge on a sample instant includes it despite rounding.
     let eps = period_s * 1e-6;
     let inside: Vec<&JointCycle> = trace
         .time_s
         .iter()
-        .zip(&trace.cycles)
+        .zip(trace.joint(j))
         .filter(|(t, _)| **t >= window.start_s - eps && **t < window.end_s - eps)
-        .map(|(_, c)| &c[j])
+        .map(|(_, c)| c)
         .collect();
     let n = inside.len();
     let measured = ErrorStats::of(inside.iter().map(|c| c.measured - c.reference.angle), period_s);
@@ -131,7 +150,7 @@ pub fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> 
         .then(|| ErrorStats::of(inside.iter().map(|c| c.true_angle.unwrap_or(0.0) - c.reference.angle), period_s))
         .filter(|_| n > 0);
     let effort = inside.iter().map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
-    let effort_trial = trace.cycles.iter().map(|c| c[j].output.u * c[j].output.u).sum::<f64>() * period_s;
+    let effort_trial = trace.joint(j).map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
     let saturated = inside.iter().filter(|c| c.output.saturated()).count();
     let u_sum: f64 = inside.iter().map(|c| c.output.u).sum();
     let per = |x: f64| if n == 0 { 0.0 } else { x / n as f64 };

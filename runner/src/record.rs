@@ -132,7 +132,7 @@ impl TrialWriter {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
-        let opts = mcap::WriteOptions::new().profile("").library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
+        let opts = mcap::WriteOptions::new().compression(None).profile("").library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
         let mut writer = opts.create(BufWriter::new(file)).map_err(mcap_err)?;
         let add = |w: &mut mcap::Writer<_>, s: &Schema| w.add_schema(s.name, "jsonschema", s.json().as_bytes());
         let ids = [&REFERENCE, &MEASURED, &COMMAND, &EVENT].map(|s| add(&mut writer, s));

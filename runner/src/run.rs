@@ -141,7 +141,7 @@ pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Re
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
     let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
     let mut writer = TrialWriter::create(path, &keys, metadata)?;
-    let mut trace = Trace::default();
+    let mut trace = Trace::with_capacity(case.steps, case.joints.len());
     let mut backend = open_backend(case);
     let ending = catch_unwind(AssertUnwindSafe(|| {
         run_trial(case, &mut *backend, spec.seed, &mut Tee(&mut writer, &mut trace))

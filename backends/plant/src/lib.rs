@@ -214,11 +214,15 @@ impl Plant {
     fn effective_input(&self) -> [f64; 2] {
         let p = &self.params;
         let [u1, u2] = self.pwm;
-        let (theta1, theta2) = (self.state[0][0], self.state[1][0]);
+        // Skipped when there is no load, which keeps the linear preset free of trigonometry.
+        let load = if p.fe_gravity_load_pwm == 0.0 {
+            0.0
+        } else {
+            p.fe_gravity_load_pwm * self.state[0][0].cos() * self.state[1][0].sin()
+        };
         [
             u1 + p.abad_from_fe_synergy * u2 + p.disturbance_pwm,
-            u2 + p.fe_from_abad_synergy * u1 + p.disturbance_pwm
-                - p.fe_gravity_load_pwm * theta1.cos() * theta2.sin(),
+            u2 + p.fe_from_abad_synergy * u1 + p.disturbance_pwm - load,
         ]
     }
 
