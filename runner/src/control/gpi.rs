@@ -130,3 +130,49 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use crate::control::TustinRealisation;
+    use proptest::prelude::*;
+
+    /// Plants around the paper's two: γ0 within a decade, γ1, γ2 from near 0 to a few times.
+    fn plant() -> impl Strategy<Value = JointModel> {
+        (1e-4..5e-3f64, 0.0..1.0f64, 0.0..0.2f64).prop_map(|(gamma0, gamma1, gamma2)| JointModel {
+            gamma0,
+            gamma1,
+            gamma2,
+            min_rad: 0.0,
+            max_rad: 1.0,
+        })
+    }
+
+    proptest! {
+        /// The gain formulas make the closed loop's characteristic polynomial exactly
+        /// (s² + 2ξωn s + ωn²)², whatever the plant: compare all four coefficients.
+        #[test]
+        fn characteristic_polynomial_is_the_design_square(m in plant(), xi in 0.3..1.5f64, wn in 0.5..20.0f64) {
+            let [k0, k1, k2, k3] = GpiGains::from_design(&m, xi, wn).k;
+            let got = [k3 + m.gamma1, k2 + k3 * m.gamma1 + m.gamma2, k3 * m.gamma2 + k1, k0];
+            let a = 2.0 * xi * wn;
+            let b = wn * wn;
+            let want = [2.0 * a, a * a + 2.0 * b, 2.0 * a * b, b * b];
+            for (g, w) in got.iter().zip(want) {
+                prop_assert!((g - w).abs() <= 1e-9 * w.abs().max(1.0), "{got:?} vs {want:?}");
+            }
+        }
+
+        /// Sampled fast against the design bandwidth (ωn T ≤ 0.15), the trapezoidal GPI on the
+        /// zero-order-hold plant is stable for any such plant and design.
+        #[test]
+        fn fast_sampled_loop_is_stable(m in plant(), xi in 0.5..1.2f64, wn in 0.5..15.0f64, frac in 0.01..0.15f64) {
+            let period_s = frac / wn;
+            let law = GpiGains::from_design(&m, xi, wn).law(&m);
+            let r = TustinRealisation::new(law, period_s, wn);
+            for z in r.closed_loop_poles(&m, period_s) {
+                prop_assert!(z.norm() < 1.0, "pole {z} at ωn T = {frac}");
+            }
+        }
+    }
+}
