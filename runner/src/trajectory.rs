@@ -17,7 +17,8 @@ pub struct Quintic {
 impl Quintic {
     pub fn at(&self, t: f64) -> Reference {
         let d = self.target_rad - self.start_rad;
-        let tau = ((t - self.delay_s) / self.move_s).clamp(0.0, 1.0);
+        let inv = 1.0 / self.move_s;
+        let tau = ((t - self.delay_s) * inv).clamp(0.0, 1.0);
         if tau <= 0.0 || tau >= 1.0 {
             let angle = if tau <= 0.0 { self.start_rad } else { self.target_rad };
             return Reference { angle, velocity: 0.0, acceleration: 0.0 };
@@ -28,11 +29,10 @@ impl Quintic {
         let s = t3 * (10.0 - 15.0 * tau + 6.0 * t2);
         let ds = 30.0 * t2 * (1.0 - 2.0 * tau + t2);
         let dds = 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2);
-        let tm = self.move_s;
         Reference {
             angle: self.start_rad + d * s,
-            velocity: d * ds / tm,
-            acceleration: d * dds / (tm * tm),
+            velocity: d * ds * inv,
+            acceleration: d * dds * inv * inv,
         }
     }
 }

@@ -176,6 +176,8 @@ pub struct Plant {
     pwm: [f64; 2],
     step: u64,
     rng: ChaCha8Rng,
+    /// 1 / imu_quantum_rad, so that quantising costs a multiplication.
+    inv_quantum: f64,
 }
 
 impl Plant {
@@ -197,6 +199,7 @@ impl Plant {
             pwm: [0.0; 2],
             step: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
+            inv_quantum: if params.imu_quantum_rad > 0.0 { 1.0 / params.imu_quantum_rad } else { 0.0 },
         }
     }
 
@@ -246,7 +249,7 @@ impl Plant {
             y += noise_sd * n;
         }
         let q = self.params.imu_quantum_rad;
-        if q > 0.0 { (y / q).round() * q } else { y }
+        if q > 0.0 { (y * self.inv_quantum).round() * q } else { y }
     }
 }
 
@@ -262,9 +265,11 @@ impl Backend for Plant {
         Ok(())
     }
 
+    // Inlined into the session loop: this is the hot path of every simulated trial.
+    #[inline]
     fn read(&mut self) -> Result<Sample, BackendError> {
-        let p = self.params;
-        let drive = (self.pwm[0] + self.pwm[1]) / 100.0;
+        let p = &self.params;
+        let drive = (self.pwm[0] + self.pwm[1]) * 0.01;
         let noise_sd = p.imu_noise_rad + p.imu_vibration_noise_rad * drive;
         let mut joints = [JointSample::default(); 2];
         for (i, js) in joints.iter_mut().enumerate() {
@@ -279,6 +284,7 @@ impl Backend for Plant {
         Ok(Sample { time_s: self.step as f64 * self.period_s, joints })
     }
 
+    #[inline]
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
         if command.pwm_percent.iter().any(|u| !u.is_finite()) {
             return Err(BackendError::Actuator(format!(

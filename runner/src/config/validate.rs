@@ -315,7 +315,7 @@ fn controller(
             };
             // For explicit gains, k0 = ωn⁴ recovers the design frequency.
             let aw = xi_wn.map_or(gains.k[0].abs().sqrt().sqrt(), |(_, wn)| wn);
-            let ff = Feedforward { gamma0: model.gamma0, gamma1: model.gamma1, gamma2: model.gamma2 };
+            let ff = Feedforward::new(model);
             (gains.law(model), ControllerLaw::Gpi { k: gains.k, xi_wn }, aw, Some(ff))
         }
         ControllerKind::Pid => {
@@ -337,7 +337,7 @@ fn controller(
             let ff = c
                 .feedforward
                 .unwrap_or(false)
-                .then_some(Feedforward { gamma0: model.gamma0, gamma1: model.gamma1, gamma2: model.gamma2 });
+                .then_some(Feedforward::new(model));
             (gains.law(), ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s: filter }, aw, ff)
         }
     };

@@ -39,14 +39,18 @@ impl Output {
 /// The nominal-input feedforward of the GPI, `u_d = (θ̈d + γ1 θ̇d + γ2 θd) / γ0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Feedforward {
-    pub gamma0: f64,
-    pub gamma1: f64,
-    pub gamma2: f64,
+    inv_gamma0: f64,
+    gamma1: f64,
+    gamma2: f64,
 }
 
 impl Feedforward {
+    pub fn new(model: &softtrack_plant::JointModel) -> Feedforward {
+        Feedforward { inv_gamma0: 1.0 / model.gamma0, gamma1: model.gamma1, gamma2: model.gamma2 }
+    }
+
     pub fn at(&self, r: &Reference) -> f64 {
-        (r.acceleration + self.gamma1 * r.velocity + self.gamma2 * r.angle) / self.gamma0
+        (r.acceleration + self.gamma1 * r.velocity + self.gamma2 * r.angle) * self.inv_gamma0
     }
 }
 
@@ -94,7 +98,7 @@ mod tests {
         let law = GpiGains::from_design(&G1, 0.9, wn).law(&G1);
         let mut c = JointController {
             feedback: TustinRealisation::new(law, period_s, anti_windup_rad_per_s),
-            feedforward: Some(Feedforward { gamma0: G1.gamma0, gamma1: G1.gamma1, gamma2: G1.gamma2 }),
+            feedforward: Some(Feedforward::new(&G1)),
             pwm_min: 0.0,
             pwm_max: 100.0,
         };
