@@ -40,6 +40,9 @@ pub struct TustinRealisation {
     pub rho: f64,
     /// The anti-windup observer root, `exp(−a T)`.
     pub alpha: f64,
+    /// The recursion's coefficients on `v[k−1], v[k−2], w[k−1], w[k−2]`, from α and ρ, so
+    /// each cycle is seven multiply-adds.
+    history: [f64; 4],
     /// Past feedback outputs before saturation `v[k−1], v[k−2]`.
     v: [f64; 2],
     /// Past applied feedback `w[k−1], w[k−2]`.
@@ -60,10 +63,13 @@ impl TustinRealisation {
             (-2.0 * n2 * c * c + 2.0 * n0) / a0,
             (n2 * c * c - n1 * c + n0) / a0,
         ];
+        let rho = (c - p) / (c + p);
+        let alpha = (-anti_windup_rad_per_s * period_s).exp();
         TustinRealisation {
             b,
-            rho: (c - p) / (c + p),
-            alpha: (-anti_windup_rad_per_s * period_s).exp(),
+            rho,
+            alpha,
+            history: [alpha + rho, -alpha * rho, 1.0 - alpha, -(1.0 - alpha) * rho],
             v: [0.0; 2],
             w: [0.0; 2],
             eps: [0.0; 2],
@@ -83,13 +89,10 @@ impl TustinRealisation {
 
     /// The feedback part `v[k]` for the controller input `ε[k]`, before saturation.
     pub fn feedback(&self, eps: f64) -> f64 {
-        let (a, r) = (self.alpha, self.rho);
         let [b0, b1, b2] = self.b;
-        (a + r) * self.v[0] - a * r * self.v[1]
-            + b0 * eps
-            + b1 * self.eps[0]
-            + b2 * self.eps[1]
-            + (1.0 - a) * (self.w[0] - r * self.w[1])
+        let [hv1, hv2, hw1, hw2] = self.history;
+        // (α + ρ) v1 − αρ v2 + B(q) ε + (1 − α)(w1 − ρ w2), the new input added last.
+        hv1 * self.v[0] + hv2 * self.v[1] + hw1 * self.w[0] + hw2 * self.w[1] + b1 * self.eps[0] + b2 * self.eps[1] + b0 * eps
     }
 
     /// Shift the history once the applied feedback `w[k]` is known.
