@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use rayon::prelude::*;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use softtrack::config;
 use softtrack::provenance::Provenance;
@@ -58,10 +59,13 @@ fn q1_to_q8(c: &mut Criterion) {
             || {
                 let _ = std::fs::remove_dir_all(&out);
             },
+            // The eight files at once, as one protocol run would take them: every trial is
+            // independent, so the two cores stay busy to the end instead of idling on each
+            // file's last odd trial.
             |()| {
-                for p in &plans {
+                plans.par_iter().for_each(|p| {
                     run::run(p, &opts, &provenance).unwrap();
-                }
+                })
             },
             criterion::BatchSize::PerIteration,
         )
