@@ -133,7 +133,8 @@ impl TrialWriter {
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
         let opts = mcap::WriteOptions::new().compression(None).profile("").library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
-        let mut writer = opts.create(BufWriter::new(file)).map_err(mcap_err)?;
+        // Uncompressed chunks are written straight through to this buffer, record by record.
+        let mut writer = opts.create(BufWriter::with_capacity(1 << 20, file)).map_err(mcap_err)?;
         let add = |w: &mut mcap::Writer<_>, s: &Schema| w.add_schema(s.name, "jsonschema", s.json().as_bytes());
         let ids = [&REFERENCE, &MEASURED, &COMMAND, &EVENT].map(|s| add(&mut writer, s));
         let [reference, measured, command, event] = ids;
