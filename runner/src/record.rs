@@ -18,7 +18,6 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use mcap::records::{MessageHeader, Metadata};
-use serde::Serialize;
 
 use crate::session::{JointCycle, Observer};
 
@@ -64,33 +63,34 @@ impl Schema {
     }
 }
 
-#[derive(Serialize)]
-struct ReferenceMsg {
-    angle_rad: f64,
-    velocity_rad_per_s: f64,
-    acceleration_rad_per_s2: f64,
+/// One field value of a message, in the order of its schema's fields.
+enum Field<'a> {
+    Num(f64),
+    Bool(bool),
+    Str(&'a str),
 }
-#[derive(Serialize)]
-struct MeasuredMsg {
-    angle_rad: f64,
-}
-#[derive(Serialize)]
-struct TruthMsg {
-    angle_rad: f64,
-    velocity_rad_per_s: f64,
-}
-#[derive(Serialize)]
-struct CommandMsg {
-    u_percent: f64,
-    u_unsat_percent: f64,
-    u_d_percent: f64,
-    saturated: bool,
-}
-#[derive(Serialize)]
-struct EventMsg<'a> {
-    time_s: f64,
-    kind: &'a str,
-    message: &'a str,
+
+/// Append the flat JSON object `{"<field>": value, …}` of `schema`. The keys are the schema's
+/// own (plain ASCII, nothing to escape), so message and schema cannot drift apart; the values
+/// go through serde_json.
+fn encode(buf: &mut Vec<u8>, schema: &Schema, values: &[Field<'_>]) {
+    debug_assert_eq!(schema.fields.len(), values.len(), "{}", schema.name);
+    buf.push(b'{');
+    for (i, ((name, _), value)) in schema.fields.iter().zip(values).enumerate() {
+        if i > 0 {
+            buf.push(b',');
+        }
+        buf.push(b'"');
+        buf.extend_from_slice(name.as_bytes());
+        buf.extend_from_slice(b"\":");
+        let written = match value {
+            Field::Num(x) => serde_json::to_writer(&mut *buf, x),
+            Field::Bool(b) => serde_json::to_writer(&mut *buf, b),
+            Field::Str(s) => serde_json::to_writer(&mut *buf, s),
+        };
+        written.expect("writing to a Vec cannot fail");
+    }
+    buf.push(b'}');
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -132,7 +132,14 @@ impl TrialWriter {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
-        let opts = mcap::WriteOptions::new().compression(None).profile("").library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
+        // Uncompressed (LZ4 made q1..q8 1.7 times slower end to end) and without per-chunk
+        // CRCs: the writer updates a chunk CRC on every small record write, which cost 12 % of
+        // the run. The data-section CRC still covers every byte of a finished file.
+        let opts = mcap::WriteOptions::new()
+            .compression(None)
+            .calculate_chunk_crcs(false)
+            .profile("")
+            .library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
         // Uncompressed chunks are written straight through to this buffer, record by record.
         let mut writer = opts.create(BufWriter::with_capacity(1 << 20, file)).map_err(mcap_err)?;
         let add = |w: &mut mcap::Writer<_>, s: &Schema| w.add_schema(s.name, "jsonschema", s.json().as_bytes());
@@ -167,12 +174,12 @@ impl TrialWriter {
         })
     }
 
-    fn put<T: Serialize>(&mut self, channel: u16, time_s: f64, msg: &T) {
+    fn put(&mut self, channel: u16, time_s: f64, schema: &Schema, values: &[Field<'_>]) {
         if self.error.is_some() {
             return;
         }
         self.buf.clear();
-        serde_json::to_writer(&mut self.buf, msg).expect("plain structs serialise");
+        encode(&mut self.buf, schema, values);
         let t = ns(time_s);
         let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: t, publish_time: t };
         self.sequence = self.sequence.wrapping_add(1);
@@ -223,33 +230,25 @@ impl Observer for TrialWriter {
             }
             self.next_chunk_s = time_s.floor() + 1.0;
         }
+        use Field::{Bool, Num};
         for (i, c) in joints.iter().enumerate() {
             let ch = &self.joints[i];
             let (reference, measured, command) = (ch.reference, ch.measured, ch.command);
             let r = c.reference;
-            self.put(reference, time_s, &ReferenceMsg {
-                angle_rad: r.angle,
-                velocity_rad_per_s: r.velocity,
-                acceleration_rad_per_s2: r.acceleration,
-            });
-            self.put(measured, time_s, &MeasuredMsg { angle_rad: c.measured });
+            self.put(reference, time_s, &REFERENCE, &[Num(r.angle), Num(r.velocity), Num(r.acceleration)]);
+            self.put(measured, time_s, &MEASURED, &[Num(c.measured)]);
             if let (Some(a), Some(v)) = (c.true_angle, c.true_velocity) {
                 if let Some(id) = self.truth_channel(i) {
-                    self.put(id, time_s, &TruthMsg { angle_rad: a, velocity_rad_per_s: v });
+                    self.put(id, time_s, &TRUTH, &[Num(a), Num(v)]);
                 }
             }
             let o = c.output;
-            self.put(command, time_s, &CommandMsg {
-                u_percent: o.u,
-                u_unsat_percent: o.u_unsat,
-                u_d_percent: o.u_d,
-                saturated: o.saturated(),
-            });
+            self.put(command, time_s, &COMMAND, &[Num(o.u), Num(o.u_unsat), Num(o.u_d), Bool(o.saturated())]);
         }
     }
 
     fn event(&mut self, time_s: f64, kind: &str, message: &str) {
         let events = self.events;
-        self.put(events, time_s, &EventMsg { time_s, kind, message });
+        self.put(events, time_s, &EVENT, &[Field::Num(time_s), Field::Str(kind), Field::Str(message)]);
     }
 }
