@@ -34,7 +34,7 @@ fn control_steps(c: &mut Criterion) {
                     let s = plant.read().unwrap();
                     for (j, c) in case.joints.iter().zip(&mut ctrl) {
                         let i = j.joint.index();
-                        cmd.pwm_percent[i] = c.update(&j.trajectory.at(s.time_s), s.joints[i].angle).u;
+                        cmd.pwm_percent[i] = c.update(j.trajectory.at(s.time_s), s.joints[i].angle).u;
                     }
                     plant.write(&cmd).unwrap();
                 }

@@ -292,7 +292,11 @@ impl Backend for Plant {
                 command.pwm_percent
             )));
         }
-        self.pwm = command.pwm_percent;
+        // Element by element: the runner fills the command one joint at a time, and one
+        // 16-byte load of two 8-byte stores stalls on store forwarding.
+        let [u1, u2] = &command.pwm_percent;
+        self.pwm[0] = *u1;
+        self.pwm[1] = *u2;
         for _ in 0..self.substeps {
             let v = self.effective_input();
             for i in 0..2 {

@@ -49,7 +49,7 @@ impl Feedforward {
         Feedforward { inv_gamma0: 1.0 / model.gamma0, gamma1: model.gamma1, gamma2: model.gamma2 }
     }
 
-    pub fn at(&self, r: &Reference) -> f64 {
+    pub fn at(&self, r: Reference) -> f64 {
         (r.acceleration + self.gamma1 * r.velocity + self.gamma2 * r.angle) * self.inv_gamma0
     }
 }
@@ -70,7 +70,7 @@ impl JointController {
     }
 
     /// One control cycle: `u = sat(u_d − C(z) e)` with `e = θ − θd`.
-    pub fn update(&mut self, reference: &Reference, measured: f64) -> Output {
+    pub fn update(&mut self, reference: Reference, measured: f64) -> Output {
         let u_d = self.feedforward.map_or(0.0, |f| f.at(reference));
         let eps = reference.angle - measured;
         let v = self.feedback.feedback(eps);
@@ -109,7 +109,7 @@ mod tests {
         let mut saturated = 0;
         for _ in 0..6000 {
             let s = plant.read().unwrap();
-            let out = c.update(&q.at(s.time_s), s.joints[0].angle);
+            let out = c.update(q.at(s.time_s), s.joints[0].angle);
             saturated += usize::from(out.saturated());
             plant.write(&Command { pwm_percent: [out.u, 0.0] }).unwrap();
             worst = worst.max(s.joints[0].angle - q.target_rad);
