@@ -19,18 +19,16 @@ impl Quintic {
         let d = self.target_rad - self.start_rad;
         let inv = 1.0 / self.move_s;
         let tau = ((t - self.delay_s) * inv).clamp(0.0, 1.0);
-        if tau <= 0.0 || tau >= 1.0 {
-            let angle = if tau <= 0.0 { self.start_rad } else { self.target_rad };
-            return Reference { angle, velocity: 0.0, acceleration: 0.0 };
-        }
         // s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ is the unique quintic with s(0)=0, s(1)=1 and zero first
-        // and second derivatives at both ends.
+        // and second derivatives at both ends, so the holds before and after the move need no
+        // branch of their own: at τ = 0 and τ = 1 both derivatives come out exactly 0. Only
+        // the held target is selected, so that it is exactly `target_rad`.
         let (t2, t3) = (tau * tau, tau * tau * tau);
         let s = t3 * (10.0 - 15.0 * tau + 6.0 * t2);
         let ds = 30.0 * t2 * (1.0 - 2.0 * tau + t2);
         let dds = 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2);
         Reference {
-            angle: self.start_rad + d * s,
+            angle: if tau >= 1.0 { self.target_rad } else { self.start_rad + d * s },
             velocity: d * ds * inv,
             acceleration: d * dds * inv * inv,
         }
@@ -210,13 +208,15 @@ impl Trajectory {
     }
 
     pub fn at(&self, t: f64) -> Reference {
-        let r = self.formula_at(t);
+        let Reference { angle, velocity, acceleration } = self.formula_at(t);
         let (lo, hi) = self.range;
-        match self.out_of_range {
-            OutOfRange::Clamp if r.angle < lo || r.angle > hi => {
-                Reference { angle: r.angle.clamp(lo, hi), velocity: 0.0, acceleration: 0.0 }
-            }
-            _ => r,
+        // Selects rather than an early return: a reference built on two paths goes through
+        // memory, and the controller's next load of it stalls on store forwarding.
+        let keep = self.out_of_range == OutOfRange::Reject || (lo..=hi).contains(&angle);
+        Reference {
+            angle: if keep { angle } else { angle.clamp(lo, hi) },
+            velocity: if keep { velocity } else { 0.0 },
+            acceleration: if keep { acceleration } else { 0.0 },
         }
     }
 
