@@ -188,24 +188,31 @@ impl TrialWriter {
         }
     }
 
+    /// The truth channel of driven joint `joint`, added at its first message: only backends
+    /// that know the true state have one.
     fn truth_channel(&mut self, joint: usize) -> Option<u16> {
         if let Some(id) = self.joints[joint].truth {
             return Some(id);
         }
-        let schema = match self.truth_schema {
-            Some(s) => s,
-            None => {
-                let s = self.writer.add_schema(TRUTH.name, "jsonschema", TRUTH.json().as_bytes());
-                let s = s.map_err(|e| self.error.get_or_insert(e).to_string()).ok()?;
-                self.truth_schema = Some(s);
-                s
+        let added = match self.truth_schema {
+            Some(s) => Ok(s),
+            None => self.writer.add_schema(TRUTH.name, "jsonschema", TRUTH.json().as_bytes()),
+        }
+        .and_then(|schema| {
+            self.truth_schema = Some(schema);
+            let topic = format!("/{}/truth", self.joints[joint].key);
+            self.writer.add_channel(schema, &topic, "json", &BTreeMap::new())
+        });
+        match added {
+            Ok(id) => {
+                self.joints[joint].truth = Some(id);
+                Some(id)
             }
-        };
-        let topic = format!("/{}/truth", self.joints[joint].key);
-        let id = self.writer.add_channel(schema, &topic, "json", &BTreeMap::new());
-        let id = id.map_err(|e| self.error.get_or_insert(e).to_string()).ok()?;
-        self.joints[joint].truth = Some(id);
-        Some(id)
+            Err(e) => {
+                self.error.get_or_insert(e);
+                None
+            }
+        }
     }
 
     /// Close the file; reports the first error met while writing.

@@ -13,7 +13,7 @@ use softtrack_api::Joint;
 use softtrack_plant::{JointModel, PlantParams, Preset};
 use toml::{Table, Value};
 
-use crate::control::{Feedforward, JointController};
+use crate::control::JointController;
 use crate::trajectory::Trajectory;
 pub use source::Origin;
 
@@ -123,12 +123,6 @@ pub struct JointPlan {
 pub enum ControllerLaw {
     Gpi { k: [f64; 4], xi_wn: Option<(f64, f64)> },
     Pid { kp: f64, ki: f64, kd: f64, filter_rad_per_s: f64 },
-}
-
-impl JointPlan {
-    pub fn feedforward(&self) -> Option<Feedforward> {
-        self.controller.feedforward
-    }
 }
 
 /// Load, merge and validate an experiment file with `--set` overrides applied last.

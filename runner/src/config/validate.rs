@@ -162,6 +162,14 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
     if steps < 2 {
         return Err(ctx.err("trial.duration_s", format!("must last at least two loop periods ({:.4} s)", 2.0 * period_s)));
     }
+    // A trial is kept in memory for its metrics (about 100 bytes a cycle and joint).
+    const MAX_STEPS: u64 = 10_000_000;
+    if steps > MAX_STEPS {
+        return Err(ctx.err(
+            "trial.duration_s",
+            format!("must be at most {MAX_STEPS} loop periods ({:.0} s at {rate} Hz); split a long session into trials", MAX_STEPS as f64 * period_s),
+        ));
+    }
     let w = &raw.trial.steady_state_window;
     let start_s = ctx.non_negative("trial.steady_state_window.start_s", w.start_s)?;
     let end_s = match w.end_s {
