@@ -142,3 +142,22 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
         (**self).safe_stop()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_keys_round_trip_and_index_the_arrays() {
+        for (i, j) in Joint::ALL.into_iter().enumerate() {
+            assert_eq!(Joint::from_key(j.key()), Some(j));
+            assert_eq!(j.index(), i);
+        }
+        assert_eq!(Joint::from_key("elbow"), None);
+    }
+
+    #[test]
+    fn safe_command_is_every_pump_off() {
+        assert!(Command::SAFE.pwm_percent.iter().all(|&u| u == 0.0));
+    }
+}
