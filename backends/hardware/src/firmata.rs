@@ -1,0 +1,320 @@
+//! The Firmata protocol (v2.x), which StandardFirmata gives any Arduino-class board: the
+//! default way to drive the pneumatic board's pumps (PWM) and valves (digital outputs).
+//!
+//! Firmata is framed like MIDI: a message starts with a command byte (high bit set) and
+//! carries 7-bit data bytes; a sysex runs from 0xF0 to 0xF7. Both directions use the same
+//! framing, so one [`Message`] type and one [`Parser`] serve the host and the emulator.
+
+pub const DIGITAL_MESSAGE: u8 = 0x90;
+pub const ANALOG_MESSAGE: u8 = 0xE0;
+pub const REPORT_ANALOG: u8 = 0xC0;
+pub const REPORT_DIGITAL: u8 = 0xD0;
+pub const SET_PIN_MODE: u8 = 0xF4;
+pub const SET_DIGITAL_PIN_VALUE: u8 = 0xF5;
+pub const REPORT_VERSION: u8 = 0xF9;
+pub const SYSTEM_RESET: u8 = 0xFF;
+pub const START_SYSEX: u8 = 0xF0;
+pub const END_SYSEX: u8 = 0xF7;
+/// Sysex commands.
+pub const EXTENDED_ANALOG: u8 = 0x6F;
+pub const REPORT_FIRMWARE: u8 = 0x79;
+
+/// Pin modes of SET_PIN_MODE.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum PinMode {
+    Input = 0,
+    Output = 1,
+    Analog = 2,
+    Pwm = 3,
+}
+
+/// One Firmata message, in either direction.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Message {
+    /// The 8 pins of `port` (pins 8·port .. 8·port+7) as a bit mask.
+    DigitalPort { port: u8, mask: u8 },
+    /// A 14-bit value on `pin`: PWM duty (0..255 on an 8-bit PWM) to the board, an analog
+    /// reading from it. Pins above 15 travel as an EXTENDED_ANALOG sysex.
+    Analog { pin: u8, value: u16 },
+    SetPinMode { pin: u8, mode: u8 },
+    SetDigitalPin { pin: u8, high: bool },
+    ReportAnalog { pin: u8, enable: bool },
+    ReportDigital { port: u8, enable: bool },
+    /// To the board: ask for the version; from it: the version.
+    Version { major: u8, minor: u8 },
+    /// Ask for (empty name) or report the firmware name and version.
+    Firmware { major: u8, minor: u8, name: String },
+    SystemReset,
+    /// Any other sysex, its 7-bit payload as received.
+    Sysex { command: u8, data: Vec<u8> },
+}
+
+fn lsb_msb(v: u16) -> [u8; 2] {
+    [(v & 0x7F) as u8, ((v >> 7) & 0x7F) as u8]
+}
+
+impl Message {
+    /// Append the wire bytes of this message.
+    pub fn encode(&self, out: &mut Vec<u8>) {
+        match self {
+            Message::DigitalPort { port, mask } => {
+                out.push(DIGITAL_MESSAGE | (port & 0x0F));
+                out.extend_from_slice(&lsb_msb(u16::from(*mask)));
+            }
+            Message::Analog { pin, value } if *pin < 16 => {
+                out.push(ANALOG_MESSAGE | pin);
+                out.extend_from_slice(&lsb_msb(*value));
+            }
+            Message::Analog { pin, value } => {
+                out.extend_from_slice(&[START_SYSEX, EXTENDED_ANALOG, pin & 0x7F]);
+                out.extend_from_slice(&lsb_msb(*value));
+                out.push(END_SYSEX);
+            }
+            Message::SetPinMode { pin, mode } => out.extend_from_slice(&[SET_PIN_MODE, pin & 0x7F, mode & 0x7F]),
+            Message::SetDigitalPin { pin, high } => {
+                out.extend_from_slice(&[SET_DIGITAL_PIN_VALUE, pin & 0x7F, u8::from(*high)]);
+            }
+            Message::ReportAnalog { pin, enable } => out.extend_from_slice(&[REPORT_ANALOG | (pin & 0x0F), u8::from(*enable)]),
+            Message::ReportDigital { port, enable } => {
+                out.extend_from_slice(&[REPORT_DIGITAL | (port & 0x0F), u8::from(*enable)]);
+            }
+            Message::Version { major, minor } => out.extend_from_slice(&[REPORT_VERSION, major & 0x7F, minor & 0x7F]),
+            Message::Firmware { major, minor, name } => {
+                out.extend_from_slice(&[START_SYSEX, REPORT_FIRMWARE]);
+                if !(name.is_empty() && *major == 0 && *minor == 0) {
+                    out.extend_from_slice(&[major & 0x7F, minor & 0x7F]);
+                    // Each character as two 7-bit bytes.
+                    for b in name.bytes() {
+                        out.extend_from_slice(&[b & 0x7F, b >> 7]);
+                    }
+                }
+                out.push(END_SYSEX);
+            }
+            Message::SystemReset => out.push(SYSTEM_RESET),
+            Message::Sysex { command, data } => {
+                out.extend_from_slice(&[START_SYSEX, command & 0x7F]);
+                out.extend(data.iter().map(|b| b & 0x7F));
+                out.push(END_SYSEX);
+            }
+        }
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut v = Vec::new();
+        self.encode(&mut v);
+        v
+    }
+}
+
+/// How many data bytes follow a command byte, for the fixed-length commands.
+fn data_len(command: u8) -> Option<usize> {
+    match command & 0xF0 {
+        DIGITAL_MESSAGE | ANALOG_MESSAGE => Some(2),
+        REPORT_ANALOG | REPORT_DIGITAL => Some(1),
+        _ => match command {
+            SET_PIN_MODE | SET_DIGITAL_PIN_VALUE | REPORT_VERSION => Some(2),
+            SYSTEM_RESET => Some(0),
+            _ => None,
+        },
+    }
+}
+
+/// Longest sysex accepted; longer ones are dropped as garbage.
+const MAX_SYSEX: usize = 1024;
+
+/// A streaming parser for either direction. Data bytes with no command before them, unknown
+/// commands and messages cut off by a new command byte are dropped and counted, and parsing
+/// goes on with the next command byte.
+#[derive(Clone, Debug, Default)]
+pub struct Parser {
+    command: Option<u8>,
+    data: Vec<u8>,
+    in_sysex: bool,
+    /// Bytes dropped as not part of any well-formed message.
+    pub dropped: u64,
+}
+
+impl Parser {
+    pub fn new() -> Parser {
+        Parser::default()
+    }
+
+    pub fn push(&mut self, bytes: &[u8], mut out: impl FnMut(Message)) {
+        for &b in bytes {
+            if self.in_sysex {
+                match b {
+                    END_SYSEX => {
+                        self.in_sysex = false;
+                        if let Some(m) = sysex(&self.data) {
+                            out(m);
+                        } else {
+                            self.dropped += self.data.len() as u64 + 2;
+                        }
+                        self.data.clear();
+                    }
+                    b if b & 0x80 != 0 => {
+                        // A command byte inside a sysex: the sysex was cut off.
+                        self.dropped += self.data.len() as u64 + 1;
+                        self.in_sysex = false;
+                        self.data.clear();
+                        self.start(b, &mut out);
+                    }
+                    b if self.data.len() < MAX_SYSEX => self.data.push(b),
+                    _ => {
+                        self.dropped += self.data.len() as u64 + 2;
+                        self.in_sysex = false;
+                        self.data.clear();
+                    }
+                }
+                continue;
+            }
+            if b & 0x80 != 0 {
+                if self.command.is_some() {
+                    self.dropped += self.data.len() as u64 + 1;
+                }
+                self.start(b, &mut out);
+                continue;
+            }
+            match self.command {
+                None => self.dropped += 1,
+                Some(c) => {
+                    self.data.push(b);
+                    if Some(self.data.len()) == data_len(c) {
+                        out(fixed(c, &self.data));
+                        self.command = None;
+                        self.data.clear();
+                    }
+                }
+            }
+        }
+    }
+
+    fn start(&mut self, b: u8, out: &mut impl FnMut(Message)) {
+        self.data.clear();
+        self.command = None;
+        if b == START_SYSEX {
+            self.in_sysex = true;
+        } else if b == SYSTEM_RESET {
+            out(Message::SystemReset);
+        } else if data_len(b).is_some() {
+            self.command = Some(b);
+        } else {
+            self.dropped += 1;
+        }
+    }
+
+    pub fn messages(&mut self, bytes: &[u8]) -> Vec<Message> {
+        let mut v = Vec::new();
+        self.push(bytes, |m| v.push(m));
+        v
+    }
+}
+
+fn fixed(c: u8, d: &[u8]) -> Message {
+    let value = || u16::from(d[0]) | (u16::from(d[1]) << 7);
+    match c & 0xF0 {
+        DIGITAL_MESSAGE => Message::DigitalPort { port: c & 0x0F, mask: (value() & 0xFF) as u8 },
+        ANALOG_MESSAGE => Message::Analog { pin: c & 0x0F, value: value() },
+        REPORT_ANALOG => Message::ReportAnalog { pin: c & 0x0F, enable: d[0] != 0 },
+        REPORT_DIGITAL => Message::ReportDigital { port: c & 0x0F, enable: d[0] != 0 },
+        _ => match c {
+            SET_PIN_MODE => Message::SetPinMode { pin: d[0], mode: d[1] },
+            SET_DIGITAL_PIN_VALUE => Message::SetDigitalPin { pin: d[0], high: d[1] != 0 },
+            _ => Message::Version { major: d[0], minor: d[1] },
+        },
+    }
+}
+
+fn sysex(d: &[u8]) -> Option<Message> {
+    let (&command, rest) = d.split_first()?;
+    Some(match command {
+        REPORT_FIRMWARE if rest.is_empty() => Message::Firmware { major: 0, minor: 0, name: String::new() },
+        REPORT_FIRMWARE if rest.len() >= 2 && rest.len() % 2 == 0 => {
+            let name: Vec<u8> = rest[2..].chunks(2).map(|c| c[0] | (c[1] << 7)).collect();
+            Message::Firmware { major: rest[0], minor: rest[1], name: String::from_utf8_lossy(&name).into_owned() }
+        }
+        EXTENDED_ANALOG if rest.len() >= 2 => {
+            let value = rest[1..].iter().take(2).enumerate().fold(0u16, |v, (i, b)| v | (u16::from(*b) << (7 * i)));
+            Message::Analog { pin: rest[0], value }
+        }
+        command => Message::Sysex { command, data: rest.to_vec() },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn known_messages_have_the_protocol_bytes() {
+        // PWM 200 on pin 9: 0xE9, 200 & 0x7F = 0x48, 200 >> 7 = 1.
+        assert_eq!(Message::Analog { pin: 9, value: 200 }.to_bytes(), [0xE9, 0x48, 0x01]);
+        assert_eq!(Message::SetPinMode { pin: 9, mode: PinMode::Pwm as u8 }.to_bytes(), [0xF4, 9, 3]);
+        // Port 1 (pins 8..15), pins 8 and 15 high: mask 0x81 → 0x01, 0x01.
+        assert_eq!(Message::DigitalPort { port: 1, mask: 0x81 }.to_bytes(), [0x91, 0x01, 0x01]);
+        assert_eq!(Message::Version { major: 2, minor: 5 }.to_bytes(), [0xF9, 2, 5]);
+        assert_eq!(Message::Analog { pin: 20, value: 255 }.to_bytes(), [0xF0, 0x6F, 20, 0x7F, 0x01, 0xF7]);
+        assert_eq!(
+            Message::Firmware { major: 2, minor: 5, name: "SF".into() }.to_bytes(),
+            [0xF0, 0x79, 2, 5, b'S', 0, b'F', 0, 0xF7]
+        );
+    }
+
+    #[test]
+    fn board_greeting_parses() {
+        let mut bytes = Message::Version { major: 2, minor: 5 }.to_bytes();
+        Message::Firmware { major: 2, minor: 5, name: "StandardFirmata.ino".into() }.encode(&mut bytes);
+        let got = Parser::new().messages(&bytes);
+        assert_eq!(got, [
+            Message::Version { major: 2, minor: 5 },
+            Message::Firmware { major: 2, minor: 5, name: "StandardFirmata.ino".into() },
+        ]);
+    }
+
+    #[test]
+    fn cut_off_messages_are_dropped_and_parsing_goes_on() {
+        // A stray data byte, an analog message cut by a new command, a sysex cut by a command.
+        let bytes = [0x12, 0xE9, 0x48, 0xF4, 9, 3, 0xF0, 0x79, 2, 0xE3, 0x10, 0x00];
+        let mut p = Parser::new();
+        let got = p.messages(&bytes);
+        assert_eq!(got, [Message::SetPinMode { pin: 9, mode: 3 }, Message::Analog { pin: 3, value: 0x10 }]);
+        assert!(p.dropped >= 4, "{}", p.dropped);
+    }
+
+    fn message() -> impl Strategy<Value = Message> {
+        prop_oneof![
+            (0u8..16, any::<u8>()).prop_map(|(port, mask)| Message::DigitalPort { port, mask }),
+            (0u8..128, 0u16..16384).prop_map(|(pin, value)| Message::Analog { pin, value }),
+            (0u8..128, 0u8..128).prop_map(|(pin, mode)| Message::SetPinMode { pin, mode }),
+            (0u8..128, any::<bool>()).prop_map(|(pin, high)| Message::SetDigitalPin { pin, high }),
+            (0u8..128, 0u8..128).prop_map(|(major, minor)| Message::Version { major, minor }),
+            (1u8..128, 0u8..128, "[ -~]{0,20}").prop_map(|(major, minor, name)| Message::Firmware { major, minor, name }),
+        ]
+    }
+
+    proptest! {
+        /// Any sequence of messages, encoded and fed in pieces of any size, parses back to itself.
+        #[test]
+        fn encode_parse_round_trip(msgs in prop::collection::vec(message(), 0..30), chunk in 1usize..16) {
+            let mut bytes = Vec::new();
+            for m in &msgs {
+                m.encode(&mut bytes);
+            }
+            let mut p = Parser::new();
+            let mut got = Vec::new();
+            for piece in bytes.chunks(chunk) {
+                p.push(piece, |m| got.push(m));
+            }
+            prop_assert_eq!(got, msgs);
+            prop_assert_eq!(p.dropped, 0);
+        }
+
+        /// Arbitrary bytes never panic the parser.
+        #[test]
+        fn arbitrary_bytes_do_not_panic(bytes in prop::collection::vec(any::<u8>(), 0..512)) {
+            let _ = Parser::new().messages(&bytes);
+        }
+    }
+}
