@@ -2,9 +2,11 @@
 //!
 //! So far this crate holds the wire protocols, each a plain codec with no I/O: the
 //! WitMotion standard protocol (`witmotion`), Firmata (`firmata`) and the softtrack line
-//! protocol with its heartbeat, for custom firmware (`line`). The serial backend, the board protocols and the
+//! protocol with its heartbeat, for custom firmware (`line`); and the joint angles from the
+//! upper-arm IMU (`kinematics`). The serial backend, the board protocols and the
 //! emulator build on them (issue 3).
 
 pub mod firmata;
+pub mod kinematics;
 pub mod line;
 pub mod witmotion;
