@@ -3,9 +3,10 @@
 //! So far this crate holds the wire protocols, each a plain codec with no I/O: the
 //! WitMotion standard protocol (`witmotion`), Firmata (`firmata`) and the softtrack line
 //! protocol with its heartbeat, for custom firmware (`line`); and the joint angles from the
-//! upper-arm IMU (`kinematics`). The serial backend, the board protocols and the
-//! emulator build on them (issue 3).
+//! upper-arm IMU (`kinematics`); the board trait with its two protocols, host and board side
+//! (`board`). The serial backend, the paced loop and the emulator build on them (issue 3).
 
+pub mod board;
 pub mod firmata;
 pub mod kinematics;
 pub mod line;
