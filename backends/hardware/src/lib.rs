@@ -4,9 +4,12 @@
 //! WitMotion standard protocol (`witmotion`), Firmata (`firmata`) and the softtrack line
 //! protocol with its heartbeat, for custom firmware (`line`); and the joint angles from the
 //! upper-arm IMU (`kinematics`); the board trait with its two protocols, host and board side
-//! (`board`). The serial backend, the paced loop and the emulator build on them (issue 3).
+//! (`board`); and the emulator's I/O-free parts, the IMU frames for given joint angles and
+//! the injected faults (`emulator`). The serial backend, the paced loop and the emulator's
+//! pseudo-terminal loop build on them (issue 3).
 
 pub mod board;
+pub mod emulator;
 pub mod firmata;
 pub mod kinematics;
 pub mod line;

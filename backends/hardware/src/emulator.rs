@@ -1,0 +1,147 @@
+//! The parts of the emulator that need no I/O: what the upper-arm IMU reports for given
+//! joint angles, and the faults injected into its byte stream. The emulator's loop (issue 3)
+//! runs the plant model, feeds the board bytes to the board state machines of `board`, and
+//! writes these frames to a pseudo-terminal at the IMU rate.
+
+use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
+
+use crate::kinematics::direction;
+use crate::witmotion::Frame;
+
+/// How the emulated IMU sits: the rotation from its world frame to the shoulder frame
+/// (which must send world up, z, to shoulder up, −x) and the sensor axis along the arm.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rig {
+    pub world_to_shoulder: Rotation3<f64>,
+    pub arm_axis: Unit<Vector3<f64>>,
+}
+
+impl Rig {
+    /// A rig facing `heading_rad` about the vertical, sensor x along the arm.
+    pub fn facing(heading_rad: f64) -> Rig {
+        let upright = Rotation3::rotation_between(&Vector3::z(), &-Vector3::x()).expect("not antiparallel");
+        Rig {
+            world_to_shoulder: upright * Rotation3::from_axis_angle(&Vector3::z_axis(), heading_rad),
+            arm_axis: Vector3::x_axis(),
+        }
+    }
+
+    /// The sensor orientation (sensor to world) with the arm at `theta`. The sensor's roll
+    /// about the arm is whatever the shortest rotation gives; the angles do not depend on it.
+    pub fn imu_orientation(&self, theta: [f64; 2]) -> UnitQuaternion<f64> {
+        let arm_world = self.world_to_shoulder.inverse() * direction(theta);
+        UnitQuaternion::rotation_between(&self.arm_axis.into_inner(), &arm_world)
+            .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI))
+    }
+
+    /// The frames the IMU sends each period: quaternion (0x59) and Euler angles (0x53).
+    pub fn frames(&self, theta: [f64; 2]) -> [Frame; 2] {
+        let q = self.imu_orientation(theta);
+        let (roll, pitch, yaw) = q.euler_angles();
+        [
+            Frame::Quaternion { wxyz: [q.w, q.i, q.j, q.k] },
+            Frame::Angle { deg: [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()], extra: 0 },
+        ]
+    }
+}
+
+/// Faults the emulator injects into the IMU stream, each a switch.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Faults {
+    /// Drop every n-th frame.
+    pub drop_every: Option<u32>,
+    /// Flip a data bit in every n-th frame (its sum then fails).
+    pub corrupt_every: Option<u32>,
+    /// Send nothing from this time on (s), the port staying open.
+    pub stall_after_s: Option<f64>,
+    /// Keep sending, but the same values from this time on (s): a frozen sensor.
+    pub freeze_after_s: Option<f64>,
+    /// Close the port at this time (s).
+    pub disconnect_after_s: Option<f64>,
+}
+
+/// What the emulator does with frame number `n` at time `t`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fate {
+    Send,
+    Drop,
+    Corrupt,
+    Stall,
+    Disconnect,
+}
+
+impl Faults {
+    pub fn fate(&self, n: u64, t_s: f64) -> Fate {
+        let every = |k: Option<u32>| k.is_some_and(|k| k > 0 && (n + 1) % u64::from(k) == 0);
+        if self.disconnect_after_s.is_some_and(|d| t_s >= d) {
+            Fate::Disconnect
+        } else if self.stall_after_s.is_some_and(|s| t_s >= s) {
+            Fate::Stall
+        } else if every(self.drop_every) {
+            Fate::Drop
+        } else if every(self.corrupt_every) {
+            Fate::Corrupt
+        } else {
+            Fate::Send
+        }
+    }
+
+    /// Whether the values are frozen at time `t`.
+    pub fn frozen(&self, t_s: f64) -> bool {
+        self.freeze_after_s.is_some_and(|f| t_s >= f)
+    }
+}
+
+/// The bytes of `frame` with one data bit flipped, so that its sum fails.
+pub fn corrupted(frame: &Frame) -> [u8; 11] {
+    let mut b = frame.encode();
+    b[4] ^= 0x01;
+    b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::OrientationMapping;
+    use crate::witmotion::Parser;
+
+    #[test]
+    fn emulated_frames_decode_to_the_joint_angles_after_calibration() {
+        let rig = Rig::facing(0.7);
+        let map = OrientationMapping::default();
+        let start = [0.2, 0.2];
+        let quaternion = |theta| {
+            let bytes: Vec<u8> = rig.frames(theta).iter().flat_map(Frame::encode).collect();
+            let frames = Parser::new().frames(&bytes);
+            let Frame::Quaternion { wxyz } = frames[0] else { panic!("{frames:?}") };
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
+        };
+        let cal = map.calibrate(&quaternion(start), start).unwrap();
+        for theta in [[0.6981, 0.2], [1.3963, 0.5585], [0.3, 0.3491]] {
+            let got = cal.angles(&quaternion(theta));
+            // The int16 quaternion resolves about 1/32768 per component: a few 1e-4 rad.
+            for i in 0..2 {
+                assert!((got[i] - theta[i]).abs() < 3e-4, "{got:?} vs {theta:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn faults_pick_their_frames() {
+        let f = Faults { drop_every: Some(5), corrupt_every: Some(3), stall_after_s: Some(2.0), ..Faults::default() };
+        let fates: Vec<Fate> = (0..6).map(|n| f.fate(n, 0.0)).collect();
+        assert_eq!(fates, [Fate::Send, Fate::Send, Fate::Corrupt, Fate::Send, Fate::Drop, Fate::Corrupt]);
+        assert_eq!(f.fate(0, 2.5), Fate::Stall);
+        let d = Faults { disconnect_after_s: Some(1.0), stall_after_s: Some(0.5), ..Faults::default() };
+        assert_eq!(d.fate(0, 1.0), Fate::Disconnect);
+        assert!(!Faults::default().frozen(1e9));
+    }
+
+    #[test]
+    fn corrupted_frames_are_refused_by_the_parser() {
+        let frame = Rig::facing(0.0).frames([0.5, 0.3])[0];
+        let mut p = Parser::new();
+        assert!(p.frames(&corrupted(&frame)).is_empty());
+        assert_eq!(p.bad_sums, 1);
+    }
+}
