@@ -1,10 +1,18 @@
-//! The parts of the emulator that need no I/O: what the upper-arm IMU reports for given
-//! joint angles, and the faults injected into its byte stream. The emulator's loop (issue 3)
-//! runs the plant model, feeds the board bytes to the board state machines of `board`, and
-//! writes these frames to a pseudo-terminal at the IMU rate.
+//! The emulator: the plant model behind the same bytes a rig sends and hears. Each IMU
+//! period it takes the board bytes that arrived, lets the board state machine of `board`
+//! act on them, drives the plant with the resulting pump duties, and writes the upper-arm
+//! IMU's frames for the new joint angles, with any injected fault. Links are any
+//! `Read`/`Write`: pseudo-terminals for the real thing, buffers in tests.
+
+use std::io::{ErrorKind, Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
+use softtrack_api::{Backend, Command};
+use softtrack_plant::Plant;
 
+use crate::board::{FirmataBoardState, LineBoardState, Outputs};
 use crate::kinematics::direction;
 use crate::witmotion::Frame;
 
@@ -97,6 +105,126 @@ pub fn corrupted(frame: &Frame) -> [u8; 11] {
     let mut b = frame.encode();
     b[4] ^= 0x01;
     b
+}
+
+/// The board firmware the emulator plays.
+#[derive(Clone, Debug)]
+pub enum BoardSide {
+    Firmata(FirmataBoardState),
+    Line(LineBoardState),
+}
+
+impl BoardSide {
+    fn outputs(&self) -> Outputs {
+        match self {
+            BoardSide::Firmata(b) => b.outputs(),
+            BoardSide::Line(b) => b.outputs().clone(),
+        }
+    }
+}
+
+/// The emulated rig.
+pub struct Emulator {
+    pub plant: Plant,
+    pub rig: Rig,
+    pub board: BoardSide,
+    /// Which pump (and the valve of the same index) drives each joint.
+    pub pump_of_joint: [usize; 2],
+    pub period: Duration,
+    pub faults: Faults,
+    frame_no: u64,
+    frozen: Option<[f64; 2]>,
+}
+
+impl Emulator {
+    pub fn new(plant: Plant, rig: Rig, board: BoardSide, pump_of_joint: [usize; 2], period: Duration, faults: Faults) -> Self {
+        Emulator { plant, rig, board, pump_of_joint, period, faults, frame_no: 0, frozen: None }
+    }
+
+    /// One IMU period at emulator time `t`: board bytes in, plant step, IMU frames out.
+    /// Returns the board's outputs after this period, or `None` once the fault switches
+    /// have disconnected the IMU.
+    pub fn tick(&mut self, t: Duration, board_rx: &[u8], board_tx: &mut Vec<u8>, imu_tx: &mut Vec<u8>) -> Option<Outputs> {
+        match &mut self.board {
+            BoardSide::Firmata(b) => board_tx.extend(b.receive(board_rx)),
+            BoardSide::Line(b) => {
+                board_tx.extend(b.receive(board_rx, t).into_bytes());
+                if let Some(msg) = b.tick(t) {
+                    board_tx.extend(msg.into_bytes());
+                }
+            }
+        }
+        let outputs = self.board.outputs();
+        // A vented valve lets the air out: its pump's drive does not reach the actuator.
+        let drive = |pump: usize| match (outputs.pwm_percent.get(pump), outputs.vented.get(pump)) {
+            (Some(&u), Some(false)) | (Some(&u), None) => u,
+            _ => 0.0,
+        };
+        let command = Command { pwm_percent: self.pump_of_joint.map(drive) };
+        // The plant cannot fail on a finite command.
+        let _ = self.plant.write(&command);
+        let ts = t.as_secs_f64();
+        let theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(self.plant.true_angles()) } else { self.plant.true_angles() };
+        for frame in self.rig.frames(theta) {
+            match self.faults.fate(self.frame_no, ts) {
+                Fate::Send => imu_tx.extend_from_slice(&frame.encode()),
+                Fate::Corrupt => imu_tx.extend_from_slice(&corrupted(&frame)),
+                Fate::Drop | Fate::Stall => {}
+                Fate::Disconnect => return None,
+            }
+            self.frame_no += 1;
+        }
+        Some(outputs)
+    }
+
+    /// Run in real time until `stop` is set or the IMU is disconnected by a fault.
+    /// `board` must return from `read` at once when nothing is waiting (a port with a zero
+    /// timeout). `observe` sees the board's outputs every period, for tests and logs.
+    pub fn serve<I: Write, B: Read + Write>(
+        &mut self,
+        imu: &mut I,
+        board: &mut B,
+        stop: &AtomicBool,
+        mut observe: impl FnMut(Duration, &Outputs),
+    ) -> std::io::Result<()> {
+        let start = Instant::now();
+        let (mut rx, mut board_tx, mut imu_tx) = (Vec::new(), Vec::new(), Vec::new());
+        let mut buf = [0u8; 1024];
+        for k in 1u32.. {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            rx.clear();
+            loop {
+                match board.read(&mut buf) {
+                    Ok(0) => break,
+                    Ok(n) => rx.extend_from_slice(&buf[..n]),
+                    Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => break,
+                    // A pseudo-terminal whose other side is not open yet, or was closed.
+                    Err(e) if e.raw_os_error() == Some(5) => break,
+                    Err(e) => return Err(e),
+                }
+            }
+            let t = start.elapsed();
+            board_tx.clear();
+            imu_tx.clear();
+            let Some(outputs) = self.tick(t, &rx, &mut board_tx, &mut imu_tx) else {
+                return Ok(());
+            };
+            observe(t, &outputs);
+            for (link, bytes) in [(board as &mut dyn Write, &board_tx), (imu as &mut dyn Write, &imu_tx)] {
+                match link.write_all(bytes) {
+                    Err(e) if e.raw_os_error() == Some(5) => {}
+                    other => other?,
+                }
+            }
+            let next = self.period * k;
+            if let Some(wait) = next.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -1,14 +1,18 @@
 //! The real rig: WitMotion IMUs and the serial pneumatic board.
 //!
-//! So far this crate holds the wire protocols, each a plain codec with no I/O: the
-//! WitMotion standard protocol (`witmotion`), Firmata (`firmata`) and the softtrack line
-//! protocol with its heartbeat, for custom firmware (`line`); and the joint angles from the
-//! upper-arm IMU (`kinematics`); the board trait with its two protocols, host and board side
-//! (`board`); and the emulator's I/O-free parts, the IMU frames for given joint angles and
-//! the injected faults (`emulator`); and one IMU read over a link, with the sensor-side
-//! checks of the supervisor: silence, frozen values, a closed or failing link (`imu`). The serial backend, the paced loop and the emulator's
-//! pseudo-terminal loop build on them (issue 3).
+//! - `witmotion`, `firmata`, `line`: the wire protocols, each a plain codec with no I/O
+//!   (the line protocol, with its heartbeat, is for custom firmware);
+//! - `kinematics`: joint angles from the upper-arm IMU, calibrated at each trial's start;
+//! - `imu`: one IMU read over a link, with the sensor-side checks of the supervisor
+//!   (silence, frozen values, a closed or failing link, an implausible reading);
+//! - `board`: the board trait, its two protocol drivers, and each protocol's board side as a
+//!   state machine (with the line protocol's watchdog);
+//! - `backend`: the Backend contract over an IMU link and a board;
+//! - `emulator`: the plant model behind the same bytes, with fault switches.
+//!
+//! Not yet wired into experiment files or the CLI (issue 3).
 
+pub mod backend;
 pub mod board;
 pub mod emulator;
 pub mod firmata;

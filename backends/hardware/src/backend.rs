@@ -1,0 +1,114 @@
+//! The hardware backend: the Backend contract over one upper-arm IMU and one board.
+//!
+//! The loop is paced by the IMU stream: `read` blocks until the next quaternion frame. Each
+//! trial starts by sending the safe state, then calibrating the joint mapping with the arm
+//! at the trial's initial angles. During a trial every valve holds pressure and each driven
+//! joint's pump gets the controller's PWM; `safe_stop` sets every pump to 0 and vents every
+//! valve.
+
+use std::io::Read;
+use std::time::Instant;
+
+use softtrack_api::{Backend, BackendError, Command, JointSample, Sample};
+
+use crate::board::{Board, Outputs};
+use crate::imu::{ImuLimits, ImuReader};
+use crate::kinematics::{AxisMapping, Calibration, OrientationMapping};
+
+/// How joint angles come from the IMU.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mapping {
+    Orientation(OrientationMapping),
+    Axis(AxisMapping),
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Calibrated {
+    Orientation(Calibration),
+    Axis(AxisMapping),
+}
+
+/// Which pump drives each joint, and how many pumps and valves the board has.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Actuators {
+    pub pump_of_joint: [usize; 2],
+    pub pumps: usize,
+    pub valves: usize,
+}
+
+pub struct Hardware<R: Read, B: Board> {
+    imu: ImuReader<R>,
+    board: B,
+    mapping: Mapping,
+    calibrated: Option<Calibrated>,
+    actuators: Actuators,
+    trial_start: Instant,
+}
+
+fn sensor(e: impl std::fmt::Display) -> BackendError {
+    BackendError::Sensor(e.to_string())
+}
+
+fn actuator(e: impl std::fmt::Display) -> BackendError {
+    BackendError::Actuator(e.to_string())
+}
+
+impl<R: Read, B: Board> Hardware<R, B> {
+    /// Connect: the first thing the board hears is the safe state.
+    pub fn connect(imu: R, limits: ImuLimits, mut board: B, mapping: Mapping, actuators: Actuators) -> Result<Self, BackendError> {
+        board.connect().map_err(|e| BackendError::Open(format!("board: {e}")))?;
+        Ok(Hardware { imu: ImuReader::new(imu, limits), board, mapping, calibrated: None, actuators, trial_start: Instant::now() })
+    }
+
+    pub fn board(&self) -> &B {
+        &self.board
+    }
+
+    fn angles(&self, q: &nalgebra::UnitQuaternion<f64>) -> [f64; 2] {
+        match self.calibrated {
+            Some(Calibrated::Orientation(c)) => c.angles(q),
+            Some(Calibrated::Axis(m)) => m.angles(euler_deg(q)),
+            None => [f64::NAN; 2],
+        }
+    }
+}
+
+fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
+    let (r, p, y) = q.euler_angles();
+    [r.to_degrees(), p.to_degrees(), y.to_degrees()]
+}
+
+impl<R: Read, B: Board> Backend for Hardware<R, B> {
+    fn reset(&mut self, initial_angle: [f64; 2], _seed: u64) -> Result<(), BackendError> {
+        self.board.safe_state().map_err(actuator)?;
+        let q = self.imu.next().map_err(sensor)?.orientation;
+        self.calibrated = Some(match self.mapping {
+            Mapping::Orientation(m) => Calibrated::Orientation(m.calibrate(&q, initial_angle).map_err(sensor)?),
+            Mapping::Axis(m) => Calibrated::Axis(m.calibrated(euler_deg(&q), initial_angle)),
+        });
+        self.trial_start = Instant::now();
+        Ok(())
+    }
+
+    fn read(&mut self) -> Result<Sample, BackendError> {
+        let s = self.imu.next().map_err(sensor)?;
+        let [a1, a2] = self.angles(&s.orientation);
+        let joint = |angle| JointSample { angle, ..JointSample::default() };
+        Ok(Sample { time_s: s.at.saturating_duration_since(self.trial_start).as_secs_f64(), joints: [joint(a1), joint(a2)] })
+    }
+
+    fn write(&mut self, command: &Command) -> Result<(), BackendError> {
+        let a = self.actuators;
+        let mut outputs = Outputs { pwm_percent: vec![0.0; a.pumps], vented: vec![false; a.valves] };
+        for (joint, &pump) in a.pump_of_joint.iter().enumerate() {
+            if let Some(u) = outputs.pwm_percent.get_mut(pump) {
+                *u = command.pwm_percent[joint];
+            }
+        }
+        self.board.apply(&outputs).map_err(actuator)
+    }
+
+    fn safe_stop(&mut self) -> Result<(), BackendError> {
+        self.board.safe_state().map_err(actuator)
+    }
+}
