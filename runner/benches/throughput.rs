@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use rayon::prelude::*;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use rayon::prelude::*;
 use softtrack::config;
 use softtrack::provenance::Provenance;
 use softtrack::run::{self, RunOptions};
@@ -46,7 +46,8 @@ fn control_steps(c: &mut Criterion) {
 }
 
 fn q1_to_q8(c: &mut Criterion) {
-    let plans: Vec<_> = (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &[]).unwrap()).collect();
+    let plans: Vec<_> =
+        (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &[]).unwrap()).collect();
     let out = std::env::temp_dir().join(format!("softtrack-bench-{}", std::process::id()));
     let opts = RunOptions { results_dir: out.clone(), progress: false };
     let provenance = Provenance::now();

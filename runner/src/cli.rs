@@ -113,7 +113,11 @@ fn run_cmd(args: RunArgs) -> Exit {
             println!("{}", out.run_dir.display());
             let aborted = out.aborted();
             if aborted > 0 {
-                eprintln!("error: {aborted} of {} trials aborted; see {}/summary.md", out.outcomes.len(), out.run_dir.display());
+                eprintln!(
+                    "error: {aborted} of {} trials aborted; see {}/summary.md",
+                    out.outcomes.len(),
+                    out.run_dir.display()
+                );
                 Exit::TrialsAborted
             } else {
                 Exit::Success
@@ -145,15 +149,27 @@ fn check_cmd(args: CheckArgs) -> Exit {
 pub fn describe(plan: &Plan) -> String {
     let mut out = String::new();
     let total_s: f64 = plan.cases.iter().map(|c| c.duration_s() * f64::from(c.repetitions)).sum();
-    let _ = writeln!(out, "experiment {}: {} case(s), {} trial(s), {:.1} s of trial time", plan.name, plan.cases.len(), plan.trials(), total_s);
+    let _ = writeln!(
+        out,
+        "experiment {}: {} case(s), {} trial(s), {:.1} s of trial time",
+        plan.name,
+        plan.cases.len(),
+        plan.trials(),
+        total_s
+    );
     if !plan.overrides.is_empty() {
         let _ = writeln!(out, "overrides: {}", plan.overrides.join(" "));
     }
     for case in &plan.cases {
-        let config::BackendPlan::Plant { preset, .. } = &case.backend;
+        let backend = match &case.backend {
+            config::BackendPlan::Plant { preset, .. } => format!("plant ({preset:?})"),
+            config::BackendPlan::Hardware(hw) => {
+                format!("hardware (IMU {}, board {} over {:?})", hw.imu.port, hw.board.port, hw.board.protocol)
+            }
+        };
         let _ = writeln!(
             out,
-            "case {}: {} x {:.2} s at {:.4} Hz ({} steps), steady state [{}, {}] s, backend plant ({preset:?})",
+            "case {}: {} x {:.2} s at {:.4} Hz ({} steps), steady state [{}, {}] s, backend {backend}",
             case.name,
             case.repetitions,
             case.duration_s(),
@@ -183,8 +199,16 @@ pub fn describe(plan: &Plan) -> String {
                 }
             };
             let _ = writeln!(out, "  {} ({}): {gains}", j.joint.key(), j.joint.symbol());
-            let _ = writeln!(out, "    closed-loop poles, s: {}", fmt_poles(continuous.continuous_closed_loop_poles(&j.model)));
-            let _ = writeln!(out, "    closed-loop poles, z: {}", fmt_poles(law.closed_loop_poles(&j.model, case.period_s)));
+            let _ = writeln!(
+                out,
+                "    closed-loop poles, s: {}",
+                fmt_poles(continuous.continuous_closed_loop_poles(&j.model))
+            );
+            let _ = writeln!(
+                out,
+                "    closed-loop poles, z: {}",
+                fmt_poles(law.closed_loop_poles(&j.model, case.period_s))
+            );
         }
     }
     out

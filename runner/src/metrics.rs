@@ -179,7 +179,8 @@ impl Spread {
             return Spread { mean: f64::NAN, sd: f64::NAN };
         }
         let mean = xs.iter().sum::<f64>() / n;
-        let sd = if xs.len() > 1 { (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
+        let sd =
+            if xs.len() > 1 { (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
         Spread { mean, sd }
     }
 }
@@ -193,13 +194,16 @@ mod tests {
     fn trace(errors: &[f64]) -> Trace {
         let mut t = Trace::default();
         for (k, e) in errors.iter().enumerate() {
-            t.cycle(k as f64 * 0.1, &[JointCycle {
-                reference: Reference { angle: 1.0, ..Default::default() },
-                measured: 1.0 + e,
-                true_angle: Some(1.0),
-                true_velocity: Some(0.0),
-                output: Output { u: 10.0, u_unsat: if k % 2 == 0 { 10.0 } else { 20.0 }, u_d: 0.0 },
-            }]);
+            t.cycle(
+                k as f64 * 0.1,
+                &[JointCycle {
+                    reference: Reference { angle: 1.0, ..Default::default() },
+                    measured: 1.0 + e,
+                    true_angle: Some(1.0),
+                    true_velocity: Some(0.0),
+                    output: Output { u: 10.0, u_unsat: if k % 2 == 0 { 10.0 } else { 20.0 }, u_d: 0.0 },
+                }],
+            );
         }
         t
     }

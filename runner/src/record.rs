@@ -39,18 +39,20 @@ const TRUTH: Schema =
     Schema { name: "softtrack.Truth", fields: &[("angle_rad", "number"), ("velocity_rad_per_s", "number")] };
 const COMMAND: Schema = Schema {
     name: "softtrack.Command",
-    fields: &[("u_percent", "number"), ("u_unsat_percent", "number"), ("u_d_percent", "number"), ("saturated", "boolean")],
+    fields: &[
+        ("u_percent", "number"),
+        ("u_unsat_percent", "number"),
+        ("u_d_percent", "number"),
+        ("saturated", "boolean"),
+    ],
 };
 const EVENT: Schema =
     Schema { name: "softtrack.Event", fields: &[("time_s", "number"), ("kind", "string"), ("message", "string")] };
 
 impl Schema {
     fn json(&self) -> String {
-        let props: serde_json::Map<String, serde_json::Value> = self
-            .fields
-            .iter()
-            .map(|(n, t)| (n.to_string(), serde_json::json!({ "type": t })))
-            .collect();
+        let props: serde_json::Map<String, serde_json::Value> =
+            self.fields.iter().map(|(n, t)| (n.to_string(), serde_json::json!({ "type": t }))).collect();
         let required: Vec<&str> = self.fields.iter().map(|(n, _)| *n).collect();
         serde_json::json!({
             "title": self.name,
@@ -128,7 +130,11 @@ fn ns(time_s: f64) -> u64 {
 }
 
 impl TrialWriter {
-    pub fn create(path: &Path, joints: &[&'static str], metadata: BTreeMap<String, String>) -> Result<Self, RecordError> {
+    pub fn create(
+        path: &Path,
+        joints: &[&'static str],
+        metadata: BTreeMap<String, String>,
+    ) -> Result<Self, RecordError> {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
@@ -145,8 +151,12 @@ impl TrialWriter {
         let add = |w: &mut mcap::Writer<_>, s: &Schema| w.add_schema(s.name, "jsonschema", s.json().as_bytes());
         let ids = [&REFERENCE, &MEASURED, &COMMAND, &EVENT].map(|s| add(&mut writer, s));
         let [reference, measured, command, event] = ids;
-        let (reference, measured, command, event) =
-            (reference.map_err(mcap_err)?, measured.map_err(mcap_err)?, command.map_err(mcap_err)?, event.map_err(mcap_err)?);
+        let (reference, measured, command, event) = (
+            reference.map_err(mcap_err)?,
+            measured.map_err(mcap_err)?,
+            command.map_err(mcap_err)?,
+            event.map_err(mcap_err)?,
+        );
         let none = BTreeMap::new();
         let mut channels = Vec::new();
         for key in joints {

@@ -73,7 +73,8 @@ pub fn summarise(plan: &Plan, outcomes: &[TrialOutcome]) -> Summary {
                     let key = jp.joint.key();
                     let per_trial: Vec<Vec<(&'static str, f64)>> =
                         completed.iter().filter_map(|o| o.metrics.get(key)).map(|m| m.fields()).collect();
-                    let names: Vec<&'static str> = per_trial.first().map(|f| f.iter().map(|(n, _)| *n).collect()).unwrap_or_default();
+                    let names: Vec<&'static str> =
+                        per_trial.first().map(|f| f.iter().map(|(n, _)| *n).collect()).unwrap_or_default();
                     let metrics = names
                         .iter()
                         .enumerate()
@@ -143,7 +144,9 @@ impl Summary {
                 let metrics: serde_json::Map<String, serde_json::Value> = t
                     .metrics
                     .iter()
-                    .map(|(k, m)| (k.to_string(), m.fields().into_iter().map(|(n, v)| (n.to_string(), num(v))).collect()))
+                    .map(|(k, m)| {
+                        (k.to_string(), m.fields().into_iter().map(|(n, v)| (n.to_string(), num(v))).collect())
+                    })
                     .collect();
                 json!({
                     "case": t.case,
@@ -177,7 +180,15 @@ impl Summary {
         let cell = |x: Option<f64>| x.filter(|x| x.is_finite()).map_or(String::new(), |x| x.to_string());
         for t in &self.trials {
             if t.metrics.is_empty() {
-                let _ = writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()));
+                let _ = writeln!(
+                    out,
+                    "{},,{},{},{}{}",
+                    t.case,
+                    t.repetition + 1,
+                    t.status,
+                    t.seed,
+                    ",".repeat(names.len())
+                );
             }
             for (joint, m) in &t.metrics {
                 let f = m.fields();
@@ -211,7 +222,9 @@ impl Summary {
                 where it has one (its \"SDE\" is an RMSE: SPEC.md section 9.4) and our ratio to it.\n\n";
         let single: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 1).collect();
         let both: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 2).collect();
-        for (title, group) in [("Single actuator (layout of Table mse_1)", single), ("Both actuators (layout of Table mse_2)", both)] {
+        for (title, group) in
+            [("Single actuator (layout of Table mse_1)", single), ("Both actuators (layout of Table mse_2)", both)]
+        {
             if group.is_empty() {
                 continue;
             }
@@ -229,7 +242,8 @@ impl Summary {
                 }
                 let _ = write!(out, "| {label} |");
                 for c in &group {
-                    let cell = c.joints.iter().find(|j| j.joint == joint).map_or(String::new(), |j| mse_cell(&c.case, j));
+                    let cell =
+                        c.joints.iter().find(|j| j.joint == joint).map_or(String::new(), |j| mse_cell(&c.case, j));
                     let _ = write!(out, " {cell} |");
                 }
                 out += "\n";
@@ -242,7 +256,9 @@ impl Summary {
         for c in &self.cases {
             for j in &c.joints {
                 let f = |name: &str, scale: f64, digits: usize| {
-                    j.get(name).map_or("–".to_string(), |s| format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits))
+                    j.get(name).map_or("–".to_string(), |s| {
+                        format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits)
+                    })
                 };
                 let _ = writeln!(
                     out,
@@ -266,7 +282,13 @@ impl Summary {
         if !aborted.is_empty() {
             out += "\n## Aborted trials\n\n";
             for t in aborted {
-                let _ = writeln!(out, "- {} repetition {}: {}", t.case, t.repetition + 1, t.fault.as_deref().unwrap_or("?"));
+                let _ = writeln!(
+                    out,
+                    "- {} repetition {}: {}",
+                    t.case,
+                    t.repetition + 1,
+                    t.fault.as_deref().unwrap_or("?")
+                );
             }
         }
         out
@@ -274,7 +296,10 @@ impl Summary {
 
     /// The short table printed at the end of a run.
     pub fn to_terminal(&self) -> String {
-        let mut out = format!("{:<12} {:<5} {:>7} {:>12} {:>10} {:>10} {:>8}\n", "case", "joint", "trials", "MSE mrad²", "RMSE mrad", "paper MSE", "mean u%");
+        let mut out = format!(
+            "{:<12} {:<5} {:>7} {:>12} {:>10} {:>10} {:>8}\n",
+            "case", "joint", "trials", "MSE mrad²", "RMSE mrad", "paper MSE", "mean u%"
+        );
         for c in &self.cases {
             for j in &c.joints {
                 let mse = j.get("mse_rad2").map_or(f64::NAN, |s| s.mean * 1e6);

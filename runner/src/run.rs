@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
 use serde::Serialize;
-use softtrack_api::Backend;
+use softtrack_api::{Backend, BackendError};
 use softtrack_plant::Plant;
 
 use crate::config::{BackendPlan, Case, Plan};
@@ -83,9 +83,10 @@ pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
 }
 
 /// Build the backend a case asks for.
-pub fn open_backend(case: &Case) -> Box<dyn Backend + Send> {
+pub fn open_backend(case: &Case) -> Result<Box<dyn Backend + Send>, BackendError> {
     match &case.backend {
-        BackendPlan::Plant { params, .. } => Box::new(Plant::new(*params, case.models, case.period_s)),
+        BackendPlan::Plant { params, .. } => Ok(Box::new(Plant::new(*params, case.models, case.period_s))),
+        BackendPlan::Hardware(hw) => hw.open(),
     }
 }
 
@@ -142,10 +143,16 @@ pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Re
     let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
     let mut writer = TrialWriter::create(path, &keys, metadata)?;
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let mut backend = open_backend(case);
-    let ending = catch_unwind(AssertUnwindSafe(|| {
-        run_trial(case, &mut *backend, spec.seed, &mut Tee(&mut writer, &mut trace))
-    }))
+    let ending = match open_backend(case) {
+        Ok(mut backend) => catch_unwind(AssertUnwindSafe(|| {
+            run_trial(case, &mut *backend, spec.seed, &mut Tee(&mut writer, &mut trace))
+        })),
+        Err(e) => {
+            let fault = Fault::Backend(e.to_string());
+            writer.event(0.0, fault.kind(), &fault.to_string());
+            Ok(Ending::Aborted { time_s: 0.0, fault })
+        }
+    }
     .unwrap_or_else(|payload| {
         let msg = payload
             .downcast_ref::<&str>()
@@ -188,28 +195,30 @@ pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Re
 pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
     let run_dir = create_run_dir(&opts.results_dir.join(&plan.name), &provenance.run_id)?;
     let trials_dir = run_dir.join("trials");
-    std::fs::create_dir(&trials_dir).map_err(|source| RunError::RunDir { path: trials_dir.display().to_string(), source })?;
+    std::fs::create_dir(&trials_dir)
+        .map_err(|source| RunError::RunDir { path: trials_dir.display().to_string(), source })?;
     write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan))?;
 
     let specs = trials(plan);
     let total = specs.len();
     let done = AtomicUsize::new(0);
     let show = opts.progress && std::io::stderr().is_terminal();
-    // Trials are independent and seeded by (seed, case, repetition), so running them in
-    // parallel gives the same results as running them one after the other.
-    let outcomes: Vec<Result<TrialOutcome, RecordError>> = specs
-        .par_iter()
-        .map(|spec| {
-            let out = run_one(spec, &trials_dir.join(spec.file_name()), provenance);
-            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if show {
-                let mut err = std::io::stderr().lock();
-                let _ = write!(err, "\r{} trial {n}/{total} ({})   ", plan.name, spec.case.name);
-                let _ = err.flush();
-            }
-            out
-        })
-        .collect();
+    let one = |spec: &TrialSpec<'_>| {
+        let out = run_one(spec, &trials_dir.join(spec.file_name()), provenance);
+        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+        if show {
+            let mut err = std::io::stderr().lock();
+            let _ = write!(err, "\r{} trial {n}/{total} ({})   ", plan.name, spec.case.name);
+            let _ = err.flush();
+        }
+        out
+    };
+    // A rig is one arm: its trials run one after the other. Simulated trials are
+    // independent and seeded by (seed, case, repetition), so running them in parallel gives
+    // the same results as running them one after the other.
+    let on_rig = plan.cases.iter().any(|c| matches!(c.backend, BackendPlan::Hardware(_)));
+    let outcomes: Vec<Result<TrialOutcome, RecordError>> =
+        if on_rig { specs.iter().map(one).collect() } else { specs.par_iter().map(one).collect() };
     if show {
         eprintln!();
     }
@@ -225,7 +234,8 @@ pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<Ru
 /// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites
 /// another.
 fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
-    std::fs::create_dir_all(parent).map_err(|source| RunError::RunDir { path: parent.display().to_string(), source })?;
+    std::fs::create_dir_all(parent)
+        .map_err(|source| RunError::RunDir { path: parent.display().to_string(), source })?;
     for n in 1.. {
         let name = if n == 1 { id.to_string() } else { format!("{id}-{n}") };
         let dir = parent.join(name);
@@ -241,10 +251,7 @@ fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
 /// Write to a temporary name, sync, rename: no reader ever sees half a file.
 pub fn write_atomic(path: &Path, contents: &str) -> Result<(), RunError> {
     let err = |source| RunError::Write { path: path.display().to_string(), source };
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
     let mut f = std::fs::File::create(&tmp).map_err(err)?;
     f.write_all(contents.as_bytes()).map_err(err)?;
     f.sync_all().map_err(err)?;

@@ -176,8 +176,11 @@ mod tests {
 
     fn case() -> Case {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/q1.toml");
-        let mut plan = crate::config::load(&path, &["trial.duration_s=1.0".into(), "trial.steady_state_window.start_s=0.5".into()])
-            .expect("q1 loads");
+        let mut plan = crate::config::load(
+            &path,
+            &["trial.duration_s=1.0".into(), "trial.steady_state_window.start_s=0.5".into()],
+        )
+        .expect("q1 loads");
         plan.cases.remove(0)
     }
 

@@ -31,7 +31,10 @@ impl std::fmt::Display for Fault {
         match self {
             Fault::NonFinite { joint, value } => write!(f, "{joint}: measured angle is {value}"),
             Fault::OutOfRange { joint, angle, lo, hi } => {
-                write!(f, "{joint}: measured angle {angle:.4} rad is outside [{lo:.4}, {hi:.4}] (joint range plus margin)")
+                write!(
+                    f,
+                    "{joint}: measured angle {angle:.4} rad is outside [{lo:.4}, {hi:.4}] (joint range plus margin)"
+                )
             }
             Fault::Backend(m) => write!(f, "backend: {m}"),
             Fault::Panic(m) => write!(f, "panic: {m}"),

@@ -56,11 +56,7 @@ impl Harmonic {
     pub fn at(&self, t: f64) -> Reference {
         let (a, f) = (self.amplitude_rad / 2.0, self.frequency_rad_per_s);
         let arg = f * t + self.phase_rad;
-        Reference {
-            angle: a * arg.sin() + a,
-            velocity: a * f * arg.cos(),
-            acceleration: -a * f * f * arg.sin(),
-        }
+        Reference { angle: a * arg.sin() + a, velocity: a * f * arg.cos(), acceleration: -a * f * f * arg.sin() }
     }
 }
 
@@ -93,8 +89,8 @@ impl Recorded {
     /// steps into spikes the feedforward would send straight to the pumps.
     pub fn from_csv(path: &Path, column: &str, smoothing_s: f64) -> Result<Recorded, RecordingError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| RecordingError::Io { path: shown.clone(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| RecordingError::Io { path: shown.clone(), source })?;
         let fmt = |line: usize, message: String| RecordingError::Format { path: shown.clone(), line, message };
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
         let (hline, header) = lines.next().ok_or_else(|| fmt(1, "empty file, expected a header".into()))?;
@@ -258,7 +254,12 @@ mod tests {
         for t in [0.3, 1.1, 2.0, 3.7] {
             let (m, p, c) = (q.at(t - h), q.at(t + h), q.at(t));
             assert_relative_eq!((p.angle - m.angle) / (2.0 * h), c.velocity, max_relative = 1e-6);
-            assert_relative_eq!((p.velocity - m.velocity) / (2.0 * h), c.acceleration, max_relative = 1e-5, epsilon = 1e-8);
+            assert_relative_eq!(
+                (p.velocity - m.velocity) / (2.0 * h),
+                c.acceleration,
+                max_relative = 1e-5,
+                epsilon = 1e-8
+            );
         }
     }
 

@@ -25,7 +25,8 @@ fn mannequin_run_keeps_completed_trials_and_reports_them() {
     assert_eq!(s["cases"][0]["completed"], 8);
     let md = std::fs::read_to_string(run.dir.join("summary.md")).unwrap();
     assert!(md.contains("| e_θ1 |") && md.contains("paper 1.00 (1.00)"), "{md}");
-    let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.dir.join("run.json")).unwrap()).unwrap();
+    let run_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.dir.join("run.json")).unwrap()).unwrap();
     assert_eq!(run_json["cases"][0]["trial_seeds"].as_array().unwrap().len(), 8);
     assert_eq!(run_json["cases"][0]["resolved_config"]["joints"]["fe"]["trajectory"]["target_rad"], 0.3491);
 }
@@ -34,7 +35,8 @@ fn mannequin_run_keeps_completed_trials_and_reports_them() {
 fn overrides_are_recorded_in_the_run() {
     let tmp = TempDir::new("overrides");
     let run = run_experiment("q1.toml", &["repetitions=1", "joints.abad.controller.xi=1.0"], &tmp);
-    let run_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.dir.join("run.json")).unwrap()).unwrap();
+    let run_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.dir.join("run.json")).unwrap()).unwrap();
     assert_eq!(run_json["overrides"][1], "joints.abad.controller.xi=1.0");
     assert_eq!(run_json["cases"][0]["resolved_config"]["joints"]["abad"]["controller"]["xi"], 1.0);
 }

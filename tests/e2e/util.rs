@@ -61,8 +61,15 @@ impl Run {
     /// `metric` (mean over trials) of `joint` in `case`.
     pub fn metric(&self, case: &str, joint: &str, metric: &str) -> f64 {
         let s = self.summary();
-        let c = s["cases"].as_array().unwrap().iter().find(|c| c["case"] == case).unwrap_or_else(|| panic!("no case {case}"));
-        c["joints"][joint]["metrics"][metric]["mean"].as_f64().unwrap_or_else(|| panic!("no {metric} for {case}/{joint}"))
+        let c = s["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["case"] == case)
+            .unwrap_or_else(|| panic!("no case {case}"));
+        c["joints"][joint]["metrics"][metric]["mean"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {metric} for {case}/{joint}"))
     }
 }
 

@@ -55,9 +55,22 @@ fn actuator(e: impl std::fmt::Display) -> BackendError {
 
 impl<R: Read, B: Board> Hardware<R, B> {
     /// Connect: the first thing the board hears is the safe state.
-    pub fn connect(imu: R, limits: ImuLimits, mut board: B, mapping: Mapping, actuators: Actuators) -> Result<Self, BackendError> {
+    pub fn connect(
+        imu: R,
+        limits: ImuLimits,
+        mut board: B,
+        mapping: Mapping,
+        actuators: Actuators,
+    ) -> Result<Self, BackendError> {
         board.connect().map_err(|e| BackendError::Open(format!("board: {e}")))?;
-        Ok(Hardware { imu: ImuReader::new(imu, limits), board, mapping, calibrated: None, actuators, trial_start: Instant::now() })
+        Ok(Hardware {
+            imu: ImuReader::new(imu, limits),
+            board,
+            mapping,
+            calibrated: None,
+            actuators,
+            trial_start: Instant::now(),
+        })
     }
 
     pub fn board(&self) -> &B {
@@ -94,7 +107,10 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
         let s = self.imu.next().map_err(sensor)?;
         let [a1, a2] = self.angles(&s.orientation);
         let joint = |angle| JointSample { angle, ..JointSample::default() };
-        Ok(Sample { time_s: s.at.saturating_duration_since(self.trial_start).as_secs_f64(), joints: [joint(a1), joint(a2)] })
+        Ok(Sample {
+            time_s: s.at.saturating_duration_since(self.trial_start).as_secs_f64(),
+            joints: [joint(a1), joint(a2)],
+        })
     }
 
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {

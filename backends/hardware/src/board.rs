@@ -40,6 +40,18 @@ pub trait Board {
     fn safe_state(&mut self) -> std::io::Result<()>;
 }
 
+impl<T: Board + ?Sized> Board for Box<T> {
+    fn connect(&mut self) -> std::io::Result<()> {
+        (**self).connect()
+    }
+    fn apply(&mut self, outputs: &Outputs) -> std::io::Result<()> {
+        (**self).apply(outputs)
+    }
+    fn safe_state(&mut self) -> std::io::Result<()> {
+        (**self).safe_state()
+    }
+}
+
 /// Which Firmata pins drive which pump and valve.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PinMap {
@@ -175,7 +187,13 @@ pub struct FirmataBoardState {
 
 impl FirmataBoardState {
     pub fn new(pins: PinMap) -> Self {
-        FirmataBoardState { parser: firmata::Parser::new(), pins, modes: [None; 128], analog: [0; 128], digital: [false; 128] }
+        FirmataBoardState {
+            parser: firmata::Parser::new(),
+            pins,
+            modes: [None; 128],
+            analog: [0; 128],
+            digital: [false; 128],
+        }
     }
 
     /// What the board says when the host opens the port.
@@ -217,7 +235,11 @@ impl FirmataBoardState {
                 .iter()
                 .map(|&p| {
                     let p = usize::from(p);
-                    if self.modes[p] == Some(PinMode::Pwm as u8) { f64::from(self.analog[p].min(255)) / 255.0 * 100.0 } else { 0.0 }
+                    if self.modes[p] == Some(PinMode::Pwm as u8) {
+                        f64::from(self.analog[p].min(255)) / 255.0 * 100.0
+                    } else {
+                        0.0
+                    }
                 })
                 .collect(),
             vented: self
@@ -225,7 +247,8 @@ impl FirmataBoardState {
                 .valves
                 .iter()
                 .map(|v| {
-                    let level = self.modes[usize::from(v.pin)] == Some(PinMode::Output as u8) && self.digital[usize::from(v.pin)];
+                    let level = self.modes[usize::from(v.pin)] == Some(PinMode::Output as u8)
+                        && self.digital[usize::from(v.pin)];
                     level == v.vent_high
                 })
                 .collect(),
@@ -322,7 +345,10 @@ mod tests {
     use super::*;
 
     fn pins() -> PinMap {
-        PinMap { pumps: vec![9, 10], valves: vec![ValvePin { pin: 7, vent_high: false }, ValvePin { pin: 8, vent_high: true }] }
+        PinMap {
+            pumps: vec![9, 10],
+            valves: vec![ValvePin { pin: 7, vent_high: false }, ValvePin { pin: 8, vent_high: true }],
+        }
     }
 
     fn running() -> Outputs {

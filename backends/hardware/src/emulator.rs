@@ -137,14 +137,27 @@ pub struct Emulator {
 }
 
 impl Emulator {
-    pub fn new(plant: Plant, rig: Rig, board: BoardSide, pump_of_joint: [usize; 2], period: Duration, faults: Faults) -> Self {
+    pub fn new(
+        plant: Plant,
+        rig: Rig,
+        board: BoardSide,
+        pump_of_joint: [usize; 2],
+        period: Duration,
+        faults: Faults,
+    ) -> Self {
         Emulator { plant, rig, board, pump_of_joint, period, faults, frame_no: 0, frozen: None }
     }
 
     /// One IMU period at emulator time `t`: board bytes in, plant step, IMU frames out.
     /// Returns the board's outputs after this period, or `None` once the fault switches
     /// have disconnected the IMU.
-    pub fn tick(&mut self, t: Duration, board_rx: &[u8], board_tx: &mut Vec<u8>, imu_tx: &mut Vec<u8>) -> Option<Outputs> {
+    pub fn tick(
+        &mut self,
+        t: Duration,
+        board_rx: &[u8],
+        board_tx: &mut Vec<u8>,
+        imu_tx: &mut Vec<u8>,
+    ) -> Option<Outputs> {
         match &mut self.board {
             BoardSide::Firmata(b) => board_tx.extend(b.receive(board_rx)),
             BoardSide::Line(b) => {
@@ -164,7 +177,11 @@ impl Emulator {
         // The plant cannot fail on a finite command.
         let _ = self.plant.write(&command);
         let ts = t.as_secs_f64();
-        let theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(self.plant.true_angles()) } else { self.plant.true_angles() };
+        let theta = if self.faults.frozen(ts) {
+            *self.frozen.get_or_insert(self.plant.true_angles())
+        } else {
+            self.plant.true_angles()
+        };
         for frame in self.rig.frames(theta) {
             match self.faults.fate(self.frame_no, ts) {
                 Fate::Send => imu_tx.extend_from_slice(&frame.encode()),
@@ -199,7 +216,11 @@ impl Emulator {
                 match board.read(&mut buf) {
                     Ok(0) => break,
                     Ok(n) => rx.extend_from_slice(&buf[..n]),
-                    Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => break,
+                    Err(e)
+                        if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) =>
+                    {
+                        break;
+                    }
                     // A pseudo-terminal whose other side is not open yet, or was closed.
                     Err(e) if e.raw_os_error() == Some(5) => break,
                     Err(e) => return Err(e),

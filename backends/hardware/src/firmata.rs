@@ -33,21 +33,49 @@ pub enum PinMode {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Message {
     /// The 8 pins of `port` (pins 8·port .. 8·port+7) as a bit mask.
-    DigitalPort { port: u8, mask: u8 },
+    DigitalPort {
+        port: u8,
+        mask: u8,
+    },
     /// A 14-bit value on `pin`: PWM duty (0..255 on an 8-bit PWM) to the board, an analog
     /// reading from it. Pins above 15 travel as an EXTENDED_ANALOG sysex.
-    Analog { pin: u8, value: u16 },
-    SetPinMode { pin: u8, mode: u8 },
-    SetDigitalPin { pin: u8, high: bool },
-    ReportAnalog { pin: u8, enable: bool },
-    ReportDigital { port: u8, enable: bool },
+    Analog {
+        pin: u8,
+        value: u16,
+    },
+    SetPinMode {
+        pin: u8,
+        mode: u8,
+    },
+    SetDigitalPin {
+        pin: u8,
+        high: bool,
+    },
+    ReportAnalog {
+        pin: u8,
+        enable: bool,
+    },
+    ReportDigital {
+        port: u8,
+        enable: bool,
+    },
     /// To the board: ask for the version; from it: the version.
-    Version { major: u8, minor: u8 },
+    Version {
+        major: u8,
+        minor: u8,
+    },
     /// Ask for (empty name) or report the firmware name and version.
-    Firmware { major: u8, minor: u8, name: String },
+    Firmware {
+        major: u8,
+        minor: u8,
+        name: String,
+    },
     SystemReset,
     /// Any other sysex, its 7-bit payload as received.
-    Sysex { command: u8, data: Vec<u8> },
+    Sysex {
+        command: u8,
+        data: Vec<u8>,
+    },
 }
 
 fn lsb_msb(v: u16) -> [u8; 2] {
@@ -75,7 +103,9 @@ impl Message {
             Message::SetDigitalPin { pin, high } => {
                 out.extend_from_slice(&[SET_DIGITAL_PIN_VALUE, pin & 0x7F, u8::from(*high)]);
             }
-            Message::ReportAnalog { pin, enable } => out.extend_from_slice(&[REPORT_ANALOG | (pin & 0x0F), u8::from(*enable)]),
+            Message::ReportAnalog { pin, enable } => {
+                out.extend_from_slice(&[REPORT_ANALOG | (pin & 0x0F), u8::from(*enable)])
+            }
             Message::ReportDigital { port, enable } => {
                 out.extend_from_slice(&[REPORT_DIGITAL | (port & 0x0F), u8::from(*enable)]);
             }
@@ -267,10 +297,13 @@ mod tests {
         let mut bytes = Message::Version { major: 2, minor: 5 }.to_bytes();
         Message::Firmware { major: 2, minor: 5, name: "StandardFirmata.ino".into() }.encode(&mut bytes);
         let got = Parser::new().messages(&bytes);
-        assert_eq!(got, [
-            Message::Version { major: 2, minor: 5 },
-            Message::Firmware { major: 2, minor: 5, name: "StandardFirmata.ino".into() },
-        ]);
+        assert_eq!(
+            got,
+            [
+                Message::Version { major: 2, minor: 5 },
+                Message::Firmware { major: 2, minor: 5, name: "StandardFirmata.ino".into() },
+            ]
+        );
     }
 
     #[test]
@@ -290,7 +323,11 @@ mod tests {
             (0u8..128, 0u8..128).prop_map(|(pin, mode)| Message::SetPinMode { pin, mode }),
             (0u8..128, any::<bool>()).prop_map(|(pin, high)| Message::SetDigitalPin { pin, high }),
             (0u8..128, 0u8..128).prop_map(|(major, minor)| Message::Version { major, minor }),
-            (1u8..128, 0u8..128, "[ -~]{0,20}").prop_map(|(major, minor, name)| Message::Firmware { major, minor, name }),
+            (1u8..128, 0u8..128, "[ -~]{0,20}").prop_map(|(major, minor, name)| Message::Firmware {
+                major,
+                minor,
+                name
+            }),
         ]
     }
 

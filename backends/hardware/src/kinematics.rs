@@ -143,7 +143,12 @@ mod tests {
 
     /// A rig: the IMU's world frame relates to the shoulder frame by some rotation that keeps
     /// "up" consistent; the sensor sits on the arm with some roll about the arm's axis.
-    fn imu_reading(world_to_shoulder: &Rotation3<f64>, map: &OrientationMapping, theta: [f64; 2], roll: f64) -> UnitQuaternion<f64> {
+    fn imu_reading(
+        world_to_shoulder: &Rotation3<f64>,
+        map: &OrientationMapping,
+        theta: [f64; 2],
+        roll: f64,
+    ) -> UnitQuaternion<f64> {
         let arm_world = world_to_shoulder.inverse() * direction(theta);
         let align = UnitQuaternion::rotation_between(&map.arm_axis.into_inner(), &arm_world)
             .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI));

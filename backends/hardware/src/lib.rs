@@ -7,13 +7,15 @@
 //!   (silence, frozen values, a closed or failing link, an implausible reading);
 //! - `board`: the board trait, its two protocol drivers, and each protocol's board side as a
 //!   state machine (with the line protocol's watchdog);
-//! - `backend`: the Backend contract over an IMU link and a board;
+//! - `backend`: the Backend contract over an IMU link and a board; `config`: the file's
+//!   `[backend.hardware]` section, and opening the rig from it;
 //! - `emulator`: the plant model behind the same bytes, with fault switches.
 //!
 //! Not yet wired into experiment files or the CLI (issue 3).
 
 pub mod backend;
 pub mod board;
+pub mod config;
 pub mod emulator;
 pub mod firmata;
 pub mod imu;

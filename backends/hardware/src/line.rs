@@ -140,7 +140,9 @@ impl HostLine {
 impl BoardLine {
     pub fn encode(&self) -> String {
         framed(&match self {
-            BoardLine::Hello { version, pumps, valves } => format!("HELLO softtrack-line {version} pumps={pumps} valves={valves}"),
+            BoardLine::Hello { version, pumps, valves } => {
+                format!("HELLO softtrack-line {version} pumps={pumps} valves={valves}")
+            }
             BoardLine::Ack { seq } => format!("ACK {seq}"),
             BoardLine::Vented { reason } => format!("VENTED {reason}"),
             BoardLine::Error { text } => format!("ERR {text}"),
@@ -154,7 +156,8 @@ impl BoardLine {
         Ok(match word {
             "HELLO" => {
                 let mut w = rest.split(' ');
-                let (Some("softtrack-line"), Some(v), Some(p), Some(va), None) = (w.next(), w.next(), w.next(), w.next(), w.next())
+                let (Some("softtrack-line"), Some(v), Some(p), Some(va), None) =
+                    (w.next(), w.next(), w.next(), w.next(), w.next())
                 else {
                     return Err(m());
                 };
@@ -211,7 +214,10 @@ mod tests {
     #[test]
     fn lines_carry_an_xor_checksum() {
         assert_eq!(HostLine::Safe.encode(), format!("SAFE*{:02X}\n", b'S' ^ b'A' ^ b'F' ^ b'E'));
-        assert_eq!(HostLine::Pwm { pump: 0, percent: 42.5 }.encode(), format!("PWM 0 42.5*{:02X}\n", xor("PWM 0 42.5")));
+        assert_eq!(
+            HostLine::Pwm { pump: 0, percent: 42.5 }.encode(),
+            format!("PWM 0 42.5*{:02X}\n", xor("PWM 0 42.5"))
+        );
         assert_eq!(HostLine::parse("SAFE*0A"), Err(LineError::Checksum { got: 0x0A, want: xor("SAFE") }));
         assert_eq!(HostLine::parse("SAFE"), Err(LineError::NoChecksum));
     }

@@ -15,15 +15,20 @@ use softtrack_hardware::imu::ImuLimits;
 use softtrack_hardware::kinematics::OrientationMapping;
 use softtrack_plant::{JointModel, Plant, PlantParams, Preset};
 
-const G1: JointModel = JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 };
-const G2: JointModel = JointModel { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079, min_rad: 0.1745, max_rad: 0.5585 };
+const G1: JointModel =
+    JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 };
+const G2: JointModel =
+    JointModel { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079, min_rad: 0.1745, max_rad: 0.5585 };
 const PERIOD: Duration = Duration::from_millis(10);
 /// The safe state must reach the board within this after `safe_stop` returns: the next
 /// emulator period reads it, so two periods and scheduling slack.
 const SAFE_DEADLINE: Duration = Duration::from_millis(100);
 
 fn pins() -> PinMap {
-    PinMap { pumps: vec![9, 10], valves: vec![ValvePin { pin: 7, vent_high: false }, ValvePin { pin: 8, vent_high: false }] }
+    PinMap {
+        pumps: vec![9, 10],
+        valves: vec![ValvePin { pin: 7, vent_high: false }, ValvePin { pin: 8, vent_high: false }],
+    }
 }
 
 struct EmulatedRig {
@@ -45,13 +50,22 @@ impl EmulatedRig {
         imu_master.set_timeout(Duration::from_millis(10)).unwrap();
         let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), [G1, G2], PERIOD.as_secs_f64());
         plant.reset([0.2, 0.2], 1).unwrap();
-        let mut emu = Emulator::new(plant, Rig::facing(0.4), BoardSide::Firmata(FirmataBoardState::new(pins())), [0, 1], PERIOD, faults);
+        let mut emu = Emulator::new(
+            plant,
+            Rig::facing(0.4),
+            BoardSide::Firmata(FirmataBoardState::new(pins())),
+            [0, 1],
+            PERIOD,
+            faults,
+        );
         let stop = Arc::new(AtomicBool::new(false));
         let seen = Arc::new(Mutex::new(Vec::new()));
         let (s, v) = (stop.clone(), seen.clone());
         let thread = std::thread::spawn(move || {
             let _keep = (imu_slave, board_slave);
-            emu.serve(&mut imu_master, &mut board_master, &s, |_, o| v.lock().unwrap().push((Instant::now(), o.clone())))
+            emu.serve(&mut imu_master, &mut board_master, &s, |_, o| {
+                v.lock().unwrap().push((Instant::now(), o.clone()))
+            })
         });
         EmulatedRig { stop, seen, thread: Some(thread), imu_path, board_path }
     }
@@ -61,8 +75,14 @@ impl EmulatedRig {
         let board = serialport::new(&self.board_path, 57_600).timeout(Duration::from_millis(5)).open_native().unwrap();
         let limits = ImuLimits { silence: Duration::from_millis(200), max_repeats: 50 };
         let actuators = Actuators { pump_of_joint: [0, 1], pumps: 2, valves: 2 };
-        Hardware::connect(imu, limits, FirmataBoard::new(board, pins()), Mapping::Orientation(OrientationMapping::default()), actuators)
-            .unwrap()
+        Hardware::connect(
+            imu,
+            limits,
+            FirmataBoard::new(board, pins()),
+            Mapping::Orientation(OrientationMapping::default()),
+            actuators,
+        )
+        .unwrap()
     }
 
     /// When the emulator first saw the safe state at or after `since`.

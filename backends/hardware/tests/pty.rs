@@ -28,7 +28,8 @@ fn imu_frames_and_board_bytes_cross_a_pseudo_terminal() {
     let (mut emulator_side, slave) = TTYPort::pair().expect("a pseudo-terminal pair");
     let path = slave.name().expect("the slave has a path");
     // The host opens the port by its path, as it would /dev/ttyUSB0.
-    let mut host = serialport::new(&path, 115_200).timeout(Duration::from_millis(20)).open_native().expect("open by path");
+    let mut host =
+        serialport::new(&path, 115_200).timeout(Duration::from_millis(20)).open_native().expect("open by path");
     drop(slave);
     emulator_side.set_timeout(Duration::from_millis(20)).unwrap();
 
@@ -38,7 +39,10 @@ fn imu_frames_and_board_bytes_cross_a_pseudo_terminal() {
     let got = read_until(&mut host, bytes.len(), Duration::from_secs(5));
     let parsed = Parser::new().frames(&got);
     assert_eq!(parsed.len(), frames.len());
-    assert_eq!(parsed.iter().map(Frame::encode).collect::<Vec<_>>(), frames.iter().map(Frame::encode).collect::<Vec<_>>());
+    assert_eq!(
+        parsed.iter().map(Frame::encode).collect::<Vec<_>>(),
+        frames.iter().map(Frame::encode).collect::<Vec<_>>()
+    );
 
     let pins = PinMap { pumps: vec![9], valves: vec![ValvePin { pin: 7, vent_high: false }] };
     let mut board = FirmataBoard::new(host, pins.clone());

@@ -157,10 +157,7 @@ impl Discrete {
             0.0, 0.0, 0.0,
         ) * h;
         let e = aug.exp();
-        Discrete {
-            phi: e.fixed_view::<2, 2>(0, 0).into_owned(),
-            gamma: e.fixed_view::<2, 1>(0, 2).into_owned(),
-        }
+        Discrete { phi: e.fixed_view::<2, 2>(0, 0).into_owned(), gamma: e.fixed_view::<2, 1>(0, 2).into_owned() }
     }
 }
 
@@ -183,11 +180,7 @@ pub struct Plant {
 impl Plant {
     /// A plant for the given joints, sampled every `period_s`.
     pub fn new(params: PlantParams, models: [JointModel; 2], period_s: f64) -> Plant {
-        let substeps = if params.substep_s > 0.0 {
-            (period_s / params.substep_s).ceil().max(1.0) as u32
-        } else {
-            1
-        };
+        let substeps = if params.substep_s > 0.0 { (period_s / params.substep_s).ceil().max(1.0) as u32 } else { 1 };
         let h = period_s / f64::from(substeps);
         Plant {
             params,
@@ -287,10 +280,7 @@ impl Backend for Plant {
     #[inline]
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
         if command.pwm_percent.iter().any(|u| !u.is_finite()) {
-            return Err(BackendError::Actuator(format!(
-                "non-finite PWM command {:?}",
-                command.pwm_percent
-            )));
+            return Err(BackendError::Actuator(format!("non-finite PWM command {:?}", command.pwm_percent)));
         }
         // Element by element: the runner fills the command one joint at a time, and one
         // 16-byte load of two 8-byte stores stalls on store forwarding.

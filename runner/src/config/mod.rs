@@ -10,6 +10,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use softtrack_api::Joint;
+use softtrack_hardware::config::HardwareConfig;
 use softtrack_plant::{JointModel, PlantParams, Preset};
 use toml::{Table, Value};
 
@@ -106,6 +107,7 @@ pub struct Window {
 #[derive(Clone, Debug, PartialEq)]
 pub enum BackendPlan {
     Plant { preset: Preset, params: PlantParams },
+    Hardware(HardwareConfig),
 }
 
 #[derive(Clone, Debug)]

@@ -40,6 +40,7 @@ pub struct RawWindow {
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
     Plant,
+    Hardware,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -50,6 +51,8 @@ pub struct RawBackend {
     pub preset: Option<Preset>,
     /// For `plant`: overrides of any model parameter, checked against the preset's fields.
     pub plant: Option<toml::Table>,
+    /// For `hardware`: ports, board protocol and pins, IMU mapping.
+    pub hardware: Option<toml::Table>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]

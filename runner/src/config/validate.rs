@@ -123,7 +123,11 @@ fn shape<T: serde::de::DeserializeOwned>(ctx: &Ctx<'_>, prefix: &str, value: Val
         if let Some(field) = between(&inner, "unknown field `", "`") {
             let key = if path.ends_with(field) { path.clone() } else { join(&path, field) };
             let expected = inner.split_once(", expected ").map_or(String::new(), |(_, e)| e.to_string());
-            let message = if expected.is_empty() { "unknown key".to_string() } else { format!("unknown key, expected {expected}") };
+            let message = if expected.is_empty() {
+                "unknown key".to_string()
+            } else {
+                format!("unknown key, expected {expected}")
+            };
             ConfigError::at(ctx.sources.key(&key), &key, None, message)
         } else if let Some(field) = between(&inner, "missing field `", "`") {
             ctx.missing(&path, field, "missing key")
@@ -145,7 +149,9 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
     let raw: RawExperiment = shape(&ctx, "", Value::Table(merged.clone()))?;
 
     if raw.name.is_empty() || !raw.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-        return Err(ctx.err("name", "must be a non-empty name of letters, digits, `-` and `_` (it names the results folder)"));
+        return Err(
+            ctx.err("name", "must be a non-empty name of letters, digits, `-` and `_` (it names the results folder)")
+        );
     }
     if raw.repetitions == 0 {
         return Err(ctx.err("repetitions", "must be at least 1"));
@@ -160,14 +166,19 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
     let duration = ctx.positive("trial.duration_s", raw.trial.duration_s)?;
     let steps = (duration * rate).round() as u64;
     if steps < 2 {
-        return Err(ctx.err("trial.duration_s", format!("must last at least two loop periods ({:.4} s)", 2.0 * period_s)));
+        return Err(
+            ctx.err("trial.duration_s", format!("must last at least two loop periods ({:.4} s)", 2.0 * period_s))
+        );
     }
     // A trial is kept in memory for its metrics (about 100 bytes a cycle and joint).
     const MAX_STEPS: u64 = 10_000_000;
     if steps > MAX_STEPS {
         return Err(ctx.err(
             "trial.duration_s",
-            format!("must be at most {MAX_STEPS} loop periods ({:.0} s at {rate} Hz); split a long session into trials", MAX_STEPS as f64 * period_s),
+            format!(
+                "must be at most {MAX_STEPS} loop periods ({:.0} s at {rate} Hz); split a long session into trials",
+                MAX_STEPS as f64 * period_s
+            ),
         ));
     }
     let w = &raw.trial.steady_state_window;
@@ -177,10 +188,15 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         None => duration,
     };
     if start_s >= duration {
-        return Err(ctx.err("trial.steady_state_window.start_s", format!("must be before the end of the trial ({duration} s)")));
+        return Err(
+            ctx.err("trial.steady_state_window.start_s", format!("must be before the end of the trial ({duration} s)"))
+        );
     }
     if end_s <= start_s || end_s > duration {
-        return Err(ctx.err("trial.steady_state_window.end_s", format!("must be after start_s ({start_s} s) and at most duration_s ({duration} s)")));
+        return Err(ctx.err(
+            "trial.steady_state_window.end_s",
+            format!("must be after start_s ({start_s} s) and at most duration_s ({duration} s)"),
+        ));
     }
 
     // Active joints.
@@ -203,7 +219,8 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
     let mut models = [None, None];
     let mut initial_rad = [0.0; 2];
     for (i, (key, j)) in raw_joints.iter().enumerate() {
-        let j = j.ok_or_else(|| ctx.missing("joints", key, "missing table: every joint needs its model, driven or not"))?;
+        let j =
+            j.ok_or_else(|| ctx.missing("joints", key, "missing table: every joint needs its model, driven or not"))?;
         let (m, init) = joint_model(&ctx, &format!("joints.{key}"), j)?;
         models[i] = Some(m);
         initial_rad[i] = init;
@@ -215,7 +232,16 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         let key = joint.key();
         let prefix = format!("joints.{key}");
         let j = raw_joints[joint.index()].1.expect("checked above");
-        joints.push(joint_plan(&ctx, &prefix, joint, j, models[joint.index()], initial_rad[joint.index()], period_s, steps)?);
+        joints.push(joint_plan(
+            &ctx,
+            &prefix,
+            joint,
+            j,
+            models[joint.index()],
+            initial_rad[joint.index()],
+            period_s,
+            steps,
+        )?);
     }
 
     let backend = backend(&ctx, &raw.backend)?;
@@ -313,7 +339,10 @@ fn controller(
                     (GpiGains { k: g }, None)
                 }
                 (None, xi, wn) => {
-                    let xi = ctx.positive(&k("xi"), ctx.required(prefix, "xi", xi, "the damping ratio ξ > 0 (or explicit k)")?)?;
+                    let xi = ctx.positive(
+                        &k("xi"),
+                        ctx.required(prefix, "xi", xi, "the damping ratio ξ > 0 (or explicit k)")?,
+                    )?;
                     let wn = ctx.positive(
                         &k("wn_rad_per_s"),
                         ctx.required(prefix, "wn_rad_per_s", wn, "the natural frequency ωn in rad/s (or explicit k)")?,
@@ -332,20 +361,24 @@ fn controller(
                 &["kind", "kp", "ki", "kd", "derivative_filter_rad_per_s", "feedforward", "anti_windup_rad_per_s"],
                 "kind = \"pid\"",
             )?;
-            let kp = ctx.non_negative(&k("kp"), ctx.required(prefix, "kp", c.kp, "the proportional gain in percent/rad")?)?;
-            let ki = ctx.non_negative(&k("ki"), ctx.required(prefix, "ki", c.ki, "the integral gain in percent/(rad s)")?)?;
+            let kp =
+                ctx.non_negative(&k("kp"), ctx.required(prefix, "kp", c.kp, "the proportional gain in percent/rad")?)?;
+            let ki =
+                ctx.non_negative(&k("ki"), ctx.required(prefix, "ki", c.ki, "the integral gain in percent/(rad s)")?)?;
             let kd = ctx.non_negative(&k("kd"), c.kd.unwrap_or(0.0))?;
             let filter = ctx.positive(
                 &k("derivative_filter_rad_per_s"),
-                ctx.required(prefix, "derivative_filter_rad_per_s", c.derivative_filter_rad_per_s, "the derivative filter corner in rad/s")?,
+                ctx.required(
+                    prefix,
+                    "derivative_filter_rad_per_s",
+                    c.derivative_filter_rad_per_s,
+                    "the derivative filter corner in rad/s",
+                )?,
             )?;
             let gains = PidGains { kp, ki, kd, filter_rad_per_s: filter };
             // Back-calculation at the integral corner ki/kp, the classical tracking time.
             let aw = if kp > 0.0 && ki > 0.0 { ki / kp } else { 1.0 };
-            let ff = c
-                .feedforward
-                .unwrap_or(false)
-                .then_some(Feedforward::new(model));
+            let ff = c.feedforward.unwrap_or(false).then_some(Feedforward::new(model));
             (gains.law(), ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s: filter }, aw, ff)
         }
     };
@@ -396,16 +429,29 @@ fn trajectory(
     };
     let shape = match t.kind {
         TrajectoryKind::Quintic => {
-            ctx.only_keys(prefix, &["kind", "out_of_range", "start_rad", "target_rad", "delay_s", "move_s"], "kind = \"quintic\"")?;
+            ctx.only_keys(
+                prefix,
+                &["kind", "out_of_range", "start_rad", "target_rad", "delay_s", "move_s"],
+                "kind = \"quintic\"",
+            )?;
             let start_rad = in_range(&k("start_rad"), t.start_rad.unwrap_or(initial_rad))?;
-            let target_rad = in_range(&k("target_rad"), ctx.required(prefix, "target_rad", t.target_rad, "the end-point angle in rad")?)?;
-            let move_s = ctx.positive(&k("move_s"), ctx.required(prefix, "move_s", t.move_s, "the duration of the move in s")?)?;
+            let target_rad = in_range(
+                &k("target_rad"),
+                ctx.required(prefix, "target_rad", t.target_rad, "the end-point angle in rad")?,
+            )?;
+            let move_s =
+                ctx.positive(&k("move_s"), ctx.required(prefix, "move_s", t.move_s, "the duration of the move in s")?)?;
             let delay_s = ctx.non_negative(&k("delay_s"), t.delay_s.unwrap_or(0.0))?;
             Shape::Quintic(Quintic { start_rad, target_rad, delay_s, move_s })
         }
         TrajectoryKind::Harmonic => {
-            ctx.only_keys(prefix, &["kind", "out_of_range", "amplitude_rad", "frequency_rad_per_s", "phase_rad"], "kind = \"harmonic\"")?;
-            let amplitude_rad = ctx.positive(&k("amplitude_rad"), ctx.required(prefix, "amplitude_rad", t.amplitude_rad, "A in rad")?)?;
+            ctx.only_keys(
+                prefix,
+                &["kind", "out_of_range", "amplitude_rad", "frequency_rad_per_s", "phase_rad"],
+                "kind = \"harmonic\"",
+            )?;
+            let amplitude_rad =
+                ctx.positive(&k("amplitude_rad"), ctx.required(prefix, "amplitude_rad", t.amplitude_rad, "A in rad")?)?;
             let frequency_rad_per_s = ctx.positive(
                 &k("frequency_rad_per_s"),
                 ctx.required(prefix, "frequency_rad_per_s", t.frequency_rad_per_s, "f in rad/s")?,
@@ -415,7 +461,10 @@ fn trajectory(
         }
         TrajectoryKind::Recorded => {
             ctx.only_keys(prefix, &["kind", "out_of_range", "file", "column", "smoothing_s"], "kind = \"recorded\"")?;
-            let file = t.file.as_ref().ok_or_else(|| ctx.missing(prefix, "file", "missing key, expected the CSV of the demonstration"))?;
+            let file = t
+                .file
+                .as_ref()
+                .ok_or_else(|| ctx.missing(prefix, "file", "missing key, expected the CSV of the demonstration"))?;
             let smoothing = ctx.non_negative(&k("smoothing_s"), t.smoothing_s.unwrap_or(0.1))?;
             // Relative to the file that names it.
             let base = match ctx.sources.value(&k("file")) {
@@ -423,7 +472,8 @@ fn trajectory(
                 super::Origin::Override(_) => Default::default(),
             };
             let column = t.column.clone().unwrap_or_else(|| joint.key().to_string());
-            let rec = Recorded::from_csv(&base.join(file), &column, smoothing).map_err(|e| ctx.err(&k("file"), e.to_string()))?;
+            let rec = Recorded::from_csv(&base.join(file), &column, smoothing)
+                .map_err(|e| ctx.err(&k("file"), e.to_string()))?;
             Shape::Recorded(rec)
         }
     };
@@ -458,8 +508,24 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
                 super::source::merge(&mut params, user.clone());
             }
             let params: PlantParams = shape(ctx, "backend.plant", Value::Table(params))?;
-            params.check().map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
+            params
+                .check()
+                .map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
             Ok(BackendPlan::Plant { preset, params })
+        }
+        BackendKind::Hardware => {
+            let table = b.hardware.clone().ok_or_else(|| {
+                ctx.missing(
+                    "backend",
+                    "hardware",
+                    "missing table: kind = \"hardware\" needs [backend.hardware] with imu.port and board.port",
+                )
+            })?;
+            let hw: softtrack_hardware::config::HardwareConfig = shape(ctx, "backend.hardware", Value::Table(table))?;
+            hw.check().map_err(|(field, allowed)| {
+                ctx.err(&format!("backend.hardware.{field}"), format!("must be {allowed}"))
+            })?;
+            Ok(BackendPlan::Hardware(hw))
         }
     }
 }

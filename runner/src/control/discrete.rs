@@ -58,11 +58,7 @@ impl TustinRealisation {
         let p = law.p;
         // Numerator and denominator multiplied by (1 + q)²; a0 = c (c + p) normalises.
         let a0 = c * (c + p);
-        let b = [
-            (n2 * c * c + n1 * c + n0) / a0,
-            (-2.0 * n2 * c * c + 2.0 * n0) / a0,
-            (n2 * c * c - n1 * c + n0) / a0,
-        ];
+        let b = [(n2 * c * c + n1 * c + n0) / a0, (-2.0 * n2 * c * c + 2.0 * n0) / a0, (n2 * c * c - n1 * c + n0) / a0];
         let rho = (c - p) / (c + p);
         let alpha = (-anti_windup_rad_per_s * period_s).exp();
         TustinRealisation {
@@ -92,7 +88,13 @@ impl TustinRealisation {
         let [b0, b1, b2] = self.b;
         let [hv1, hv2, hw1, hw2] = self.history;
         // (α + ρ) v1 − αρ v2 + B(q) ε + (1 − α)(w1 − ρ w2), the new input added last.
-        hv1 * self.v[0] + hv2 * self.v[1] + hw1 * self.w[0] + hw2 * self.w[1] + b1 * self.eps[0] + b2 * self.eps[1] + b0 * eps
+        hv1 * self.v[0]
+            + hv2 * self.v[1]
+            + hw1 * self.w[0]
+            + hw2 * self.w[1]
+            + b1 * self.eps[0]
+            + b2 * self.eps[1]
+            + b0 * eps
     }
 
     /// Shift the history once the applied feedback `w[k]` is known.

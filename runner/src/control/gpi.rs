@@ -41,13 +41,7 @@ impl IntegratingLaw {
     pub fn continuous_closed_loop_poles(&self, model: &JointModel) -> Vec<Complex<f64>> {
         let (g0, g1, g2, p) = (model.gamma0, model.gamma1, model.gamma2, self.p);
         let [n0, n1, n2] = self.n;
-        roots_of_monic(&[
-            1.0,
-            p + g1,
-            p * g1 + g2 + g0 * n2,
-            p * g2 + g0 * n1,
-            g0 * n0,
-        ])
+        roots_of_monic(&[1.0, p + g1, p * g1 + g2 + g0 * n2, p * g2 + g0 * n1, g0 * n0])
     }
 }
 

@@ -17,10 +17,7 @@ impl PidGains {
     /// `((kp + kd N) s² + (kp N + ki) s + ki N) / (s (s + N))`.
     pub fn law(&self) -> IntegratingLaw {
         let n = self.filter_rad_per_s;
-        IntegratingLaw {
-            n: [self.ki * n, self.kp * n + self.ki, self.kp + self.kd * n],
-            p: n,
-        }
+        IntegratingLaw { n: [self.ki * n, self.kp * n + self.ki, self.kp + self.kd * n], p: n }
     }
 }
 
