@@ -52,6 +52,8 @@ pub enum Cmd {
     Run(RunArgs),
     /// Validate an experiment and print its plan; runs nothing.
     Check(CheckArgs),
+    /// Emulate the experiment's rig over pseudo-terminals; prints `imu PATH` and `board PATH`.
+    Emulate(EmulateArgs),
 }
 
 #[derive(Debug, Args)]
@@ -82,10 +84,35 @@ pub struct CheckArgs {
     pub experiment: ExperimentArgs,
 }
 
+#[derive(Debug, Args)]
+pub struct EmulateArgs {
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
+    /// Drop every N-th IMU frame.
+    #[arg(long, value_name = "N")]
+    pub drop_every: Option<u32>,
+    /// Corrupt every N-th IMU frame (its sum fails).
+    #[arg(long, value_name = "N")]
+    pub corrupt_every: Option<u32>,
+    /// Stop sending IMU frames after S seconds, the port staying open.
+    #[arg(long, value_name = "S")]
+    pub stall_after: Option<f64>,
+    /// Keep sending, but frozen values, after S seconds.
+    #[arg(long, value_name = "S")]
+    pub freeze_after: Option<f64>,
+    /// Close the IMU stream after S seconds.
+    #[arg(long, value_name = "S")]
+    pub disconnect_after: Option<f64>,
+    /// The rig's heading about the vertical, in rad (calibration must not depend on it).
+    #[arg(long, value_name = "RAD", default_value_t = 0.4)]
+    pub heading: f64,
+}
+
 pub fn main(cli: Cli) -> Exit {
     match cli.command {
         Some(Cmd::Run(args)) => run_cmd(args),
         Some(Cmd::Check(args)) => check_cmd(args),
+        Some(Cmd::Emulate(args)) => emulate_cmd(args),
         None => run_cmd(cli.run),
     }
 }
@@ -130,6 +157,27 @@ fn run_cmd(args: RunArgs) -> Exit {
                 eprintln!("  caused by: {s}");
                 source = s.source();
             }
+            Exit::Failure
+        }
+    }
+}
+
+fn emulate_cmd(args: EmulateArgs) -> Exit {
+    let plan = match load(&args.experiment) {
+        Ok(p) => p,
+        Err(code) => return code,
+    };
+    let faults = softtrack_hardware::emulator::Faults {
+        drop_every: args.drop_every,
+        corrupt_every: args.corrupt_every,
+        stall_after_s: args.stall_after,
+        freeze_after_s: args.freeze_after,
+        disconnect_after_s: args.disconnect_after,
+    };
+    match crate::emulate::run(&plan.cases[0], faults, args.heading) {
+        Ok(()) => Exit::Success,
+        Err(e) => {
+            eprintln!("error: emulator: {e}");
             Exit::Failure
         }
     }

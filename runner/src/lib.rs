@@ -7,6 +7,7 @@
 pub mod cli;
 pub mod config;
 pub mod control;
+pub mod emulate;
 pub mod metrics;
 pub mod provenance;
 pub mod record;

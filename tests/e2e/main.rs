@@ -5,5 +5,6 @@ mod util;
 mod cli;
 mod determinism;
 mod findings;
+mod hardware;
 mod mcap_logs;
 mod tracking;

@@ -159,6 +159,9 @@ impl HardwareConfig {
                 .map_err(|e| BackendError::Open(format!("{port}: {e}")))
         };
         let imu = open(&self.imu.port, self.imu.baud)?;
+        // Frames queued before this trial are stale: the loop must see the arm as it is now.
+        serialport::SerialPort::clear(&imu, serialport::ClearBuffer::Input)
+            .map_err(|e| BackendError::Open(format!("{}: {e}", self.imu.port)))?;
         let link = open(&self.board.port, self.board.baud)?;
         let limits =
             ImuLimits { silence: Duration::from_millis(self.imu.silence_ms), max_repeats: self.imu.max_repeats };

@@ -177,11 +177,10 @@ impl Emulator {
         // The plant cannot fail on a finite command.
         let _ = self.plant.write(&command);
         let ts = t.as_secs_f64();
-        let theta = if self.faults.frozen(ts) {
-            *self.frozen.get_or_insert(self.plant.true_angles())
-        } else {
-            self.plant.true_angles()
-        };
+        // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
+        // rest flickers in the last bits as a real one does.
+        let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
+        let theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(measured) } else { measured };
         for frame in self.rig.frames(theta) {
             match self.faults.fate(self.frame_no, ts) {
                 Fate::Send => imu_tx.extend_from_slice(&frame.encode()),
@@ -246,6 +245,26 @@ impl Emulator {
         }
         Ok(())
     }
+}
+
+/// Open a pseudo-terminal for the IMU and one for the board, tell `ready` their paths (what
+/// the host opens, as it would /dev/ttyUSB0), and serve until `stop` is set.
+pub fn serve_on_ptys(
+    emulator: &mut Emulator,
+    stop: &AtomicBool,
+    ready: impl FnOnce(&str, &str),
+) -> std::io::Result<()> {
+    use serialport::{SerialPort, TTYPort};
+    let (mut imu, imu_slave) = TTYPort::pair().map_err(std::io::Error::other)?;
+    let (mut board, board_slave) = TTYPort::pair().map_err(std::io::Error::other)?;
+    let name = |p: &TTYPort| p.name().ok_or_else(|| std::io::Error::other("pseudo-terminal without a name"));
+    ready(&name(&imu_slave)?, &name(&board_slave)?);
+    board.set_timeout(Duration::ZERO).map_err(std::io::Error::other)?;
+    imu.set_timeout(Duration::from_millis(10)).map_err(std::io::Error::other)?;
+    // The slaves stay open here: a master whose slave is closed fails every read until
+    // the host opens it.
+    let _keep = (imu_slave, board_slave);
+    emulator.serve(&mut imu, &mut board, stop, |_, _| {})
 }
 
 #[cfg(test)]

@@ -1,0 +1,71 @@
+//! An experiment with `backend.kind = "hardware"` against `softtrack emulate`, over
+//! pseudo-terminals and in real time, as a user without a rig would run it.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+use crate::util::{TempDir, root, run_experiment};
+
+/// q1 shortened to 8 s so that CI pays 8 s of real time, not 30 s per trial.
+const SHORT: [&str; 5] = [
+    "repetitions=1",
+    "trial.duration_s=8",
+    "trial.steady_state_window.start_s=6",
+    "joints.abad.trajectory.move_s=5",
+    "joints.abad.trajectory.target_rad=0.3",
+];
+
+struct Emulator(Child);
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Start `softtrack emulate` for q1 and read the two port paths it prints.
+fn emulate() -> (Emulator, String, String) {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softtrack"));
+    cmd.current_dir(root()).arg("emulate").arg("experiments/q1.toml").stdout(Stdio::piped());
+    for s in SHORT {
+        cmd.arg("--set").arg(s);
+    }
+    let mut child = cmd.spawn().expect("start the emulator");
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut path = |what: &str| {
+        let line = lines.next().expect("a line from the emulator").unwrap();
+        line.strip_prefix(&format!("{what} "))
+            .unwrap_or_else(|| panic!("expected `{what} PATH`, got {line}"))
+            .to_string()
+    };
+    let (imu, board) = (path("imu"), path("board"));
+    (Emulator(child), imu, board)
+}
+
+#[test]
+fn q1_on_the_emulated_rig_agrees_with_the_plant() {
+    let tmp = TempDir::new("hardware");
+    let plant = run_experiment("q1.toml", &SHORT, &tmp);
+    let (_emulator, imu, board) = emulate();
+    let imu_set = format!("backend.hardware.imu.port={imu}");
+    let board_set = format!("backend.hardware.board.port={board}");
+    let mut sets: Vec<&str> = SHORT.to_vec();
+    sets.extend(["backend.kind=hardware", &imu_set, &board_set]);
+    let rig = run_experiment("q1.toml", &sets, &tmp);
+    assert_eq!(rig.summary()["cases"][0]["completed"], 1, "{}", rig.stderr());
+    // The input that holds the arm at the target is physics, the same on both; the loop on
+    // the rig has one period more delay (sensor to host to board), so its error is larger
+    // but of the same order. Tolerances: 5 points of PWM, 20 mrad of error.
+    let u = |r: &crate::util::Run| r.metric("q1", "abad", "u_mean_percent");
+    assert!((u(&rig) - u(&plant)).abs() < 5.0, "mean u: rig {} vs plant {}", u(&rig), u(&plant));
+    let e = rig.metric("q1", "abad", "mean_error_rad");
+    assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
+    // The MCAP of the rig's trial reads like any other.
+    let bytes = std::fs::read(rig.dir.join("trials/q1-001.mcap")).unwrap();
+    let n = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .filter(|m| m.as_ref().unwrap().channel.topic == "/abad/measured")
+        .count();
+    assert_eq!(n, 800);
+}
