@@ -22,6 +22,9 @@ pub enum Exit {
     Config = 2,
     /// The run finished but some trials were aborted by the supervisor or the backend.
     TrialsAborted = 4,
+    /// Ctrl-C or SIGTERM: the running trial ended in the safe state, the rest did not start,
+    /// and the results so far were written.
+    Interrupted = 130,
 }
 
 impl From<Exit> for ExitCode {
@@ -130,6 +133,10 @@ fn run_cmd(args: RunArgs) -> Exit {
         Ok(p) => p,
         Err(code) => return code,
     };
+    if let Err(e) = crate::supervisor::catch_interrupts() {
+        eprintln!("error: cannot catch Ctrl-C: {e}");
+        return Exit::Failure;
+    }
     let provenance = Provenance::now();
     let opts = RunOptions { results_dir: args.results.clone(), progress: !args.quiet };
     match run::run(&plan, &opts, &provenance) {
@@ -139,7 +146,10 @@ fn run_cmd(args: RunArgs) -> Exit {
             }
             println!("{}", out.run_dir.display());
             let aborted = out.aborted();
-            if aborted > 0 {
+            if out.interrupted() {
+                eprintln!("interrupted: results so far are in {}", out.run_dir.display());
+                Exit::Interrupted
+            } else if aborted > 0 {
                 eprintln!(
                     "error: {aborted} of {} trials aborted; see {}/summary.md",
                     out.outcomes.len(),

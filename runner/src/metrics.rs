@@ -22,12 +22,11 @@ pub struct Trace {
 }
 
 impl Trace {
+    /// Room for `steps` cycles, up to a million: a very long trial grows as it goes rather
+    /// than reserving gigabytes it may never fill.
     pub fn with_capacity(steps: u64, joints: usize) -> Trace {
-        Trace {
-            time_s: Vec::with_capacity(steps as usize),
-            joints,
-            cycles: Vec::with_capacity(steps as usize * joints),
-        }
+        let n = steps.min(1 << 20) as usize;
+        Trace { time_s: Vec::with_capacity(n), joints, cycles: Vec::with_capacity(n * joints) }
     }
 
     /// Driven joint `j` over all cycles.

@@ -119,6 +119,29 @@ impl RunOutput {
     pub fn aborted(&self) -> usize {
         self.outcomes.iter().filter(|o| o.status != "completed").count()
     }
+
+    /// Whether Ctrl-C or SIGTERM ended the run early.
+    pub fn interrupted(&self) -> bool {
+        self.outcomes
+            .iter()
+            .any(|o| o.status == "skipped" || o.fault.as_deref() == Some(&Fault::Interrupted.to_string()))
+    }
+}
+
+impl TrialOutcome {
+    /// A trial not started because the run was interrupted.
+    fn skipped(spec: &TrialSpec<'_>) -> TrialOutcome {
+        TrialOutcome {
+            case: spec.case.name.clone(),
+            repetition: spec.repetition,
+            seed: spec.seed,
+            file: String::new(),
+            status: "skipped",
+            fault: Some("not started: the run was interrupted".into()),
+            fault_time_s: None,
+            metrics: BTreeMap::new(),
+        }
+    }
 }
 
 /// Sends every cycle and event to two observers.
@@ -204,6 +227,9 @@ pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<Ru
     let done = AtomicUsize::new(0);
     let show = opts.progress && std::io::stderr().is_terminal();
     let one = |spec: &TrialSpec<'_>| {
+        if crate::supervisor::interrupted() {
+            return Ok(TrialOutcome::skipped(spec));
+        }
         let out = run_one(spec, &trials_dir.join(spec.file_name()), provenance);
         let n = done.fetch_add(1, Ordering::Relaxed) + 1;
         if show {

@@ -90,6 +90,9 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
             Err(e) => return abort(observer, last_time, Fault::Backend(e.to_string())),
         };
         last_time = sample.time_s;
+        if crate::supervisor::interrupted() {
+            return abort(observer, sample.time_s, Fault::Interrupted);
+        }
         if let Err(fault) = supervisor.check(&sample) {
             return abort(observer, sample.time_s, fault);
         }

@@ -8,10 +8,33 @@ use crate::config::JointPlan;
 /// Why the supervisor stopped a trial.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Fault {
-    NonFinite { joint: &'static str, value: f64 },
-    OutOfRange { joint: &'static str, angle: f64, lo: f64, hi: f64 },
+    NonFinite {
+        joint: &'static str,
+        value: f64,
+    },
+    OutOfRange {
+        joint: &'static str,
+        angle: f64,
+        lo: f64,
+        hi: f64,
+    },
     Backend(String),
     Panic(String),
+    /// Ctrl-C or SIGTERM.
+    Interrupted,
+}
+
+/// Set by the SIGINT/SIGTERM handler; every trial checks it each cycle.
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Route Ctrl-C and SIGTERM to [`interrupted`] instead of killing the process, so that the
+/// running trial ends in the safe state and the results so far are written.
+pub fn catch_interrupts() -> Result<(), String> {
+    ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst)).map_err(|e| e.to_string())
+}
+
+pub fn interrupted() -> bool {
+    INTERRUPTED.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 impl Fault {
@@ -22,6 +45,7 @@ impl Fault {
             Fault::OutOfRange { .. } => "out_of_range",
             Fault::Backend(_) => "backend",
             Fault::Panic(_) => "panic",
+            Fault::Interrupted => "interrupted",
         }
     }
 }
@@ -38,6 +62,7 @@ impl std::fmt::Display for Fault {
             }
             Fault::Backend(m) => write!(f, "backend: {m}"),
             Fault::Panic(m) => write!(f, "panic: {m}"),
+            Fault::Interrupted => write!(f, "interrupted (Ctrl-C or SIGTERM)"),
         }
     }
 }

@@ -6,5 +6,6 @@ mod cli;
 mod determinism;
 mod findings;
 mod hardware;
+mod interrupt;
 mod mcap_logs;
 mod tracking;
