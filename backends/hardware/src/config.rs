@@ -9,7 +9,8 @@ use softtrack_api::{Backend, BackendError};
 use crate::backend::{Actuators, Hardware, Mapping};
 use crate::board::{Board, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
-use crate::kinematics::OrientationMapping;
+use crate::kinematics::{AxisMap, AxisMapping, EulerAxis, OrientationMapping};
+use crate::witmotion;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -40,6 +41,64 @@ pub struct ImuConfig {
     /// Identical consecutive frames tolerated before the sensor counts as frozen.
     #[serde(default = "default_max_repeats")]
     pub max_repeats: u32,
+    /// Configure the sensor when the port opens. Without this table the sensor is used as
+    /// it is set.
+    pub configure: Option<ImuSetup>,
+}
+
+/// Frame types an IMU can be told to send.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImuOutput {
+    Time,
+    Acceleration,
+    AngularVelocity,
+    Angle,
+    Quaternion,
+}
+
+impl ImuOutput {
+    fn frame_type(self) -> u8 {
+        match self {
+            ImuOutput::Time => 0x50,
+            ImuOutput::Acceleration => 0x51,
+            ImuOutput::AngularVelocity => 0x52,
+            ImuOutput::Angle => 0x53,
+            ImuOutput::Quaternion => 0x59,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuSetup {
+    /// Output rate: one of 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200 Hz.
+    pub rate_hz: f64,
+    /// Frame types to send; the backend needs `quaternion`.
+    #[serde(default = "default_outputs")]
+    pub outputs: Vec<ImuOutput>,
+    /// Also write the settings to the sensor's flash.
+    #[serde(default)]
+    pub save: bool,
+}
+
+fn default_outputs() -> Vec<ImuOutput> {
+    vec![ImuOutput::Quaternion, ImuOutput::Angle]
+}
+
+impl ImuSetup {
+    /// The command bytes: unlock, output content, rate, then save if asked.
+    pub fn commands(&self) -> Option<Vec<u8>> {
+        let content =
+            self.outputs.iter().try_fold(0u16, |bits, o| Some(bits | witmotion::content_bit(o.frame_type())?))?;
+        let mut out = witmotion::unlock().to_vec();
+        out.extend(witmotion::command(witmotion::register::CONTENT, content));
+        out.extend(witmotion::command(witmotion::register::RATE, witmotion::rate_code(self.rate_hz)?));
+        if self.save {
+            out.extend(witmotion::save());
+        }
+        Some(out)
+    }
 }
 
 fn default_imu_baud() -> u32 {
@@ -103,18 +162,98 @@ pub struct ValveConfig {
     pub vent_high: bool,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MappingKind {
+    /// The arm's direction from the IMU's orientation, calibrated each trial.
+    Orientation,
+    /// Each joint from one Euler angle of the IMU, with a sign and an offset.
+    Axis,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EulerAxisConfig {
+    Roll,
+    Pitch,
+    Yaw,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisMapConfig {
+    pub axis: EulerAxisConfig,
+    #[serde(default = "default_sign")]
+    pub sign: f64,
+    /// Calibrated away at each trial's start; kept for rigs that log raw angles.
+    #[serde(default)]
+    pub offset_rad: f64,
+}
+
+fn default_sign() -> f64 {
+    1.0
+}
+
+/// One table for both mappings; `check` says which keys belong to which kind.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MappingConfig {
-    /// The sensor axis along the upper arm, towards the elbow.
+    #[serde(default = "default_mapping_kind")]
+    pub kind: MappingKind,
+    /// orientation: the sensor axis along the upper arm, towards the elbow.
+    #[serde(default = "default_arm_axis")]
     pub arm_axis: [f64; 3],
-    /// "Up" in the shoulder frame (−x: the arm hangs along +x at θ = 0).
+    /// orientation: "up" in the shoulder frame (−x: the arm hangs along +x at θ = 0).
+    #[serde(default = "default_up")]
     pub up: [f64; 3],
+    /// axis: the Euler angle that follows AB/AD.
+    pub abad: Option<AxisMapConfig>,
+    /// axis: the Euler angle that follows F/E.
+    pub fe: Option<AxisMapConfig>,
+}
+
+fn default_mapping_kind() -> MappingKind {
+    MappingKind::Orientation
+}
+fn default_arm_axis() -> [f64; 3] {
+    [1.0, 0.0, 0.0]
+}
+fn default_up() -> [f64; 3] {
+    [-1.0, 0.0, 0.0]
 }
 
 impl Default for MappingConfig {
     fn default() -> Self {
-        MappingConfig { arm_axis: [1.0, 0.0, 0.0], up: [-1.0, 0.0, 0.0] }
+        MappingConfig {
+            kind: MappingKind::Orientation,
+            arm_axis: default_arm_axis(),
+            up: default_up(),
+            abad: None,
+            fe: None,
+        }
+    }
+}
+
+impl MappingConfig {
+    fn mapping(&self) -> Mapping {
+        match self.kind {
+            MappingKind::Orientation => Mapping::Orientation(OrientationMapping {
+                arm_axis: Unit::new_normalize(Vector3::from(self.arm_axis)),
+                up: Unit::new_normalize(Vector3::from(self.up)),
+            }),
+            MappingKind::Axis => {
+                let map = |c: Option<AxisMapConfig>| {
+                    let c = c.expect("checked: both joints are mapped");
+                    let axis = match c.axis {
+                        EulerAxisConfig::Roll => EulerAxis::Roll,
+                        EulerAxisConfig::Pitch => EulerAxis::Pitch,
+                        EulerAxisConfig::Yaw => EulerAxis::Yaw,
+                    };
+                    AxisMap { axis, sign: c.sign, offset_rad: c.offset_rad }
+                };
+                Mapping::Axis(AxisMapping([map(self.abad), map(self.fe)]))
+            }
+        }
     }
 }
 
@@ -122,11 +261,31 @@ impl HardwareConfig {
     /// The first field out of range, as (key under `backend.hardware`, what is allowed).
     pub fn check(&self) -> Result<(), (&'static str, &'static str)> {
         let unit = |v: [f64; 3]| v.iter().all(|x| x.is_finite()) && Vector3::from(v).norm() > 1e-6;
-        if !unit(self.mapping.arm_axis) {
-            return Err(("mapping.arm_axis", "a finite, non-zero vector"));
-        }
-        if !unit(self.mapping.up) {
-            return Err(("mapping.up", "a finite, non-zero vector"));
+        let m = &self.mapping;
+        match m.kind {
+            MappingKind::Orientation => {
+                if !unit(m.arm_axis) {
+                    return Err(("mapping.arm_axis", "a finite, non-zero vector"));
+                }
+                if !unit(m.up) {
+                    return Err(("mapping.up", "a finite, non-zero vector"));
+                }
+                if m.abad.is_some() || m.fe.is_some() {
+                    return Err(("mapping.kind", "\"axis\" when mapping.abad or mapping.fe is given"));
+                }
+            }
+            MappingKind::Axis => {
+                for (key, c) in [("mapping.abad", m.abad), ("mapping.fe", m.fe)] {
+                    match c {
+                        None => return Err((key, "given: kind = \"axis\" maps each joint to an Euler angle")),
+                        Some(c) if !(c.sign == 1.0 || c.sign == -1.0) => {
+                            return Err((key, "a table with sign = 1 or -1"));
+                        }
+                        Some(c) if !c.offset_rad.is_finite() => return Err((key, "a table with a finite offset_rad")),
+                        Some(_) => {}
+                    }
+                }
+            }
         }
         if self.board.pumps.is_empty() {
             return Err(("board.pumps", "at least one pump"));
@@ -139,6 +298,14 @@ impl HardwareConfig {
         }
         if self.imu.silence_ms == 0 {
             return Err(("imu.silence_ms", "more than 0"));
+        }
+        if let Some(setup) = &self.imu.configure {
+            if witmotion::rate_code(setup.rate_hz).is_none() {
+                return Err(("imu.configure.rate_hz", "one of 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200"));
+            }
+            if !setup.outputs.contains(&ImuOutput::Quaternion) {
+                return Err(("imu.configure.outputs", "a list that includes \"quaternion\""));
+            }
         }
         Ok(())
     }
@@ -158,17 +325,20 @@ impl HardwareConfig {
                 .open_native()
                 .map_err(|e| BackendError::Open(format!("{port}: {e}")))
         };
-        let imu = open(&self.imu.port, self.imu.baud)?;
+        let mut imu = open(&self.imu.port, self.imu.baud)?;
+        if let Some(commands) = self.imu.configure.as_ref().and_then(ImuSetup::commands) {
+            std::io::Write::write_all(&mut imu, &commands)
+                .map_err(|e| BackendError::Open(format!("{}: configuring the IMU: {e}", self.imu.port)))?;
+            // The sensor applies each register write within a few milliseconds.
+            std::thread::sleep(Duration::from_millis(50));
+        }
         // Frames queued before this trial are stale: the loop must see the arm as it is now.
         serialport::SerialPort::clear(&imu, serialport::ClearBuffer::Input)
             .map_err(|e| BackendError::Open(format!("{}: {e}", self.imu.port)))?;
         let link = open(&self.board.port, self.board.baud)?;
         let limits =
             ImuLimits { silence: Duration::from_millis(self.imu.silence_ms), max_repeats: self.imu.max_repeats };
-        let mapping = Mapping::Orientation(OrientationMapping {
-            arm_axis: Unit::new_normalize(Vector3::from(self.mapping.arm_axis)),
-            up: Unit::new_normalize(Vector3::from(self.mapping.up)),
-        });
+        let mapping = self.mapping.mapping();
         let actuators = Actuators {
             pump_of_joint: self.pump_of_joint,
             pumps: self.board.pumps.len(),
@@ -179,5 +349,64 @@ impl HardwareConfig {
             Protocol::Line => Box::new(LineBoard::new(link, Duration::from_millis(self.board.watchdog_ms))),
         };
         Ok(Box::new(Hardware::connect(imu, limits, board, mapping, actuators)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> HardwareConfig {
+        toml::from_str(text).unwrap()
+    }
+
+    const PORTS: &str = "imu.port = \"/dev/a\"\nboard.port = \"/dev/b\"\n";
+
+    #[test]
+    fn defaults_are_firmata_on_two_pumps_with_the_orientation_mapping() {
+        let c = parse(PORTS);
+        assert_eq!(c.board.protocol, Protocol::Firmata);
+        assert_eq!(c.pin_map().pumps, [9, 10]);
+        assert!(matches!(c.mapping.mapping(), Mapping::Orientation(_)));
+        assert_eq!(c.check(), Ok(()));
+    }
+
+    #[test]
+    fn imu_setup_sends_unlock_content_rate_and_save() {
+        let c = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, save = true }}"));
+        assert_eq!(c.check(), Ok(()));
+        let bytes = c.imu.configure.unwrap().commands().unwrap();
+        // Quaternion (bit 9) and angle (bit 3): 0x0208.
+        assert_eq!(
+            bytes,
+            [
+                0xFF, 0xAA, 0x69, 0x88, 0xB5, // unlock
+                0xFF, 0xAA, 0x02, 0x08, 0x02, // content
+                0xFF, 0xAA, 0x03, 0x09, 0x00, // rate 100 Hz
+                0xFF, 0xAA, 0x00, 0x00, 0x00, // save
+            ]
+        );
+        let bad_rate = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 150 }}"));
+        assert_eq!(bad_rate.check().unwrap_err().0, "imu.configure.rate_hz");
+        let no_quat = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, outputs = [\"angle\"] }}"));
+        assert_eq!(no_quat.check().unwrap_err().0, "imu.configure.outputs");
+    }
+
+    #[test]
+    fn axis_mapping_needs_both_joints_and_a_unit_sign() {
+        let c = parse(&format!(
+            "{PORTS}mapping = {{ kind = \"axis\", abad = {{ axis = \"roll\", sign = -1 }}, fe = {{ axis = \"pitch\" }} }}"
+        ));
+        assert_eq!(c.check(), Ok(()));
+        let Mapping::Axis(AxisMapping([a, f])) = c.mapping.mapping() else { panic!() };
+        assert_eq!((a.axis, a.sign, f.axis, f.sign), (EulerAxis::Roll, -1.0, EulerAxis::Pitch, 1.0));
+        let one = parse(&format!("{PORTS}mapping = {{ kind = \"axis\", abad = {{ axis = \"roll\" }} }}"));
+        assert_eq!(one.check().unwrap_err().0, "mapping.fe");
+        let sign = parse(&format!(
+            "{PORTS}mapping = {{ kind = \"axis\", abad = {{ axis = \"roll\", sign = 2 }}, fe = {{ axis = \"yaw\" }} }}"
+        ));
+        assert_eq!(sign.check().unwrap_err().0, "mapping.abad");
+        let mixed = parse(&format!("{PORTS}mapping = {{ abad = {{ axis = \"roll\" }} }}"));
+        assert_eq!(mixed.check().unwrap_err().0, "mapping.kind");
     }
 }
