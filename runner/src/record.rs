@@ -8,6 +8,8 @@
 //! - `/<j>/truth`: `angle_rad`, `velocity_rad_per_s`, where the backend knows them
 //! - `/<j>/command`: `u_percent`, `u_unsat_percent`, `u_d_percent`, `saturated`
 //! - `/events`: `time_s`, `kind`, `message`
+//! - `/loop` (real-time backends only): `period_s` since the previous sample, `compute_s`
+//!   from sample to command, `missed` samples skipped, `overrun` (period over 1.5 loop periods)
 //!
 //! Log times are trial time in ns. A chunk is closed at least every second of trial time, so
 //! a killed run keeps what it logged up to the last second.
@@ -45,6 +47,10 @@ const COMMAND: Schema = Schema {
         ("u_d_percent", "number"),
         ("saturated", "boolean"),
     ],
+};
+const LOOP: Schema = Schema {
+    name: "softtrack.Loop",
+    fields: &[("period_s", "number"), ("compute_s", "number"), ("missed", "number"), ("overrun", "boolean")],
 };
 const EVENT: Schema =
     Schema { name: "softtrack.Event", fields: &[("time_s", "number"), ("kind", "string"), ("message", "string")] };
@@ -117,6 +123,9 @@ pub struct TrialWriter {
     writer: mcap::Writer<BufWriter<File>>,
     joints: Vec<JointChannels>,
     truth_schema: Option<u16>,
+    /// The `/loop` channel, added at the first timing record.
+    loop_channel: Option<u16>,
+    period_s: f64,
     events: u16,
     sequence: u32,
     next_chunk_s: f64,
@@ -130,9 +139,11 @@ fn ns(time_s: f64) -> u64 {
 }
 
 impl TrialWriter {
+    /// `period_s` is the nominal loop period, against which `/loop` flags overruns.
     pub fn create(
         path: &Path,
         joints: &[&'static str],
+        period_s: f64,
         metadata: BTreeMap<String, String>,
     ) -> Result<Self, RecordError> {
         let shown = path.display().to_string();
@@ -176,6 +187,8 @@ impl TrialWriter {
             writer,
             joints: channels,
             truth_schema: None,
+            loop_channel: None,
+            period_s,
             events,
             sequence: 0,
             next_chunk_s: 1.0,
@@ -262,6 +275,28 @@ impl Observer for TrialWriter {
             let o = c.output;
             self.put(command, time_s, &COMMAND, &[Num(o.u), Num(o.u_unsat), Num(o.u_d), Bool(o.saturated())]);
         }
+    }
+
+    fn timing(&mut self, time_s: f64, period_s: f64, compute_s: f64, missed: u32) {
+        let id = match self.loop_channel {
+            Some(id) => id,
+            None => {
+                let added = self
+                    .writer
+                    .add_schema(LOOP.name, "jsonschema", LOOP.json().as_bytes())
+                    .and_then(|schema| self.writer.add_channel(schema, "/loop", "json", &BTreeMap::new()));
+                match added {
+                    Ok(id) => *self.loop_channel.insert(id),
+                    Err(e) => {
+                        self.error.get_or_insert(e);
+                        return;
+                    }
+                }
+            }
+        };
+        let overrun = period_s > 1.5 * self.period_s;
+        let values = [Field::Num(period_s), Field::Num(compute_s), Field::Num(f64::from(missed)), Field::Bool(overrun)];
+        self.put(id, time_s, &LOOP, &values);
     }
 
     fn event(&mut self, time_s: f64, kind: &str, message: &str) {

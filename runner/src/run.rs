@@ -156,6 +156,10 @@ impl Observer for Tee<'_> {
         self.0.event(time_s, kind, message);
         self.1.event(time_s, kind, message);
     }
+    fn timing(&mut self, time_s: f64, period_s: f64, compute_s: f64, missed: u32) {
+        self.0.timing(time_s, period_s, compute_s, missed);
+        self.1.timing(time_s, period_s, compute_s, missed);
+    }
 }
 
 /// Run one trial, logging to `path`. A panic inside the trial is caught here: the backend was
@@ -164,7 +168,7 @@ pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Re
     let case = spec.case;
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
     let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
-    let mut writer = TrialWriter::create(path, &keys, metadata)?;
+    let mut writer = TrialWriter::create(path, &keys, case.period_s, metadata)?;
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
     let ending = match open_backend(case) {
         Ok(mut backend) => catch_unwind(AssertUnwindSafe(|| {

@@ -24,6 +24,10 @@ pub trait Observer {
     /// `joints` has one entry per driven joint of the case, in its order.
     fn cycle(&mut self, time_s: f64, joints: &[JointCycle]);
     fn event(&mut self, time_s: f64, kind: &str, message: &str);
+    /// On a real-time backend, each cycle's wall-clock timing: the time since the previous
+    /// sample arrived, the time from this sample to the command sent, and the sensor samples
+    /// skipped because the loop was late.
+    fn timing(&mut self, _time_s: f64, _period_s: f64, _compute_s: f64, _missed: u32) {}
 }
 
 /// How a trial ended.
@@ -84,12 +88,19 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         return abort(observer, 0.0, Fault::Backend(e.to_string()));
     }
     let mut last_time = 0.0;
+    let real_time = backend.is_real_time();
+    let (mut missed, mut last_arrival) = (0u64, None::<std::time::Instant>);
     for _ in 0..case.steps {
         let sample = match backend.read() {
             Ok(s) => s,
             Err(e) => return abort(observer, last_time, Fault::Backend(e.to_string())),
         };
+        let arrival = real_time.then(std::time::Instant::now);
         last_time = sample.time_s;
+        missed += u64::from(sample.missed);
+        if missed > case.max_missed_cycles {
+            return abort(observer, sample.time_s, Fault::MissedCycles { missed, limit: case.max_missed_cycles });
+        }
         if crate::supervisor::interrupted() {
             return abort(observer, sample.time_s, Fault::Interrupted);
         }
@@ -114,6 +125,11 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         if let Err(e) = backend.write(&command) {
             return abort(observer, sample.time_s, Fault::Backend(e.to_string()));
         }
+        if let Some(arrival) = arrival {
+            let period = last_arrival.map_or(case.period_s, |prev: std::time::Instant| (arrival - prev).as_secs_f64());
+            observer.timing(sample.time_s, period, arrival.elapsed().as_secs_f64(), sample.missed);
+            last_arrival = Some(arrival);
+        }
         observer.cycle(sample.time_s, &cycles);
     }
     if let Err(e) = backend.safe_stop() {
@@ -137,6 +153,8 @@ mod tests {
         panic_write_at: Option<usize>,
         angle_at: Option<(usize, f64)>,
         last_pwm: [f64; 2],
+        /// Samples skipped before each read, as a late real-time backend reports.
+        missed_each: u32,
     }
 
     impl Backend for Mock {
@@ -154,7 +172,7 @@ mod tests {
                 _ => 0.2,
             };
             let j = JointSample { angle, ..Default::default() };
-            Ok(Sample { time_s: (self.reads - 1) as f64 * 0.01, joints: [j, j] })
+            Ok(Sample { time_s: (self.reads - 1) as f64 * 0.01, joints: [j, j], missed: self.missed_each })
         }
         fn write(&mut self, c: &Command) -> Result<(), BackendError> {
             if self.panic_write_at == Some(self.reads) {
@@ -221,6 +239,16 @@ mod tests {
         let mut m = Mock { angle_at: Some((10, f64::NAN)), ..Default::default() };
         let ending = run_trial(&case(), &mut m, 1, &mut Null);
         assert!(matches!(ending, Ending::Aborted { fault: Fault::NonFinite { .. }, .. }), "{ending:?}");
+        assert_ends_safe(&m);
+    }
+
+    #[test]
+    fn falling_behind_the_sensor_past_the_limit_aborts_in_the_safe_state() {
+        let mut m = Mock { missed_each: 1, ..Default::default() };
+        let c = case();
+        let ending = run_trial(&c, &mut m, 1, &mut Null);
+        let Ending::Aborted { fault: Fault::MissedCycles { missed, limit }, .. } = ending else { panic!("{ending:?}") };
+        assert_eq!((missed, limit), (c.max_missed_cycles + 1, c.max_missed_cycles));
         assert_ends_safe(&m);
     }
 

@@ -22,6 +22,11 @@ pub enum Fault {
     Panic(String),
     /// Ctrl-C or SIGTERM.
     Interrupted,
+    /// A real-time loop fell behind its sensor by more samples than allowed.
+    MissedCycles {
+        missed: u64,
+        limit: u64,
+    },
 }
 
 /// Set by the SIGINT/SIGTERM handler; every trial checks it each cycle.
@@ -46,6 +51,7 @@ impl Fault {
             Fault::Backend(_) => "backend",
             Fault::Panic(_) => "panic",
             Fault::Interrupted => "interrupted",
+            Fault::MissedCycles { .. } => "missed_cycles",
         }
     }
 }
@@ -63,6 +69,12 @@ impl std::fmt::Display for Fault {
             Fault::Backend(m) => write!(f, "backend: {m}"),
             Fault::Panic(m) => write!(f, "panic: {m}"),
             Fault::Interrupted => write!(f, "interrupted (Ctrl-C or SIGTERM)"),
+            Fault::MissedCycles { missed, limit } => {
+                write!(
+                    f,
+                    "the loop fell behind the sensor by {missed} samples (limit {limit}, trial.max_missed_cycles)"
+                )
+            }
         }
     }
 }

@@ -6,9 +6,13 @@ use std::process::{Child, Command, Stdio};
 
 use crate::util::{TempDir, root, run_experiment};
 
-/// q1 shortened to 8 s so that CI pays 8 s of real time, not 30 s per trial.
-const SHORT: [&str; 5] = [
+/// q1 shortened to 8 s so that CI pays 8 s of real time, not 30 s per trial. The missed-cycle
+/// limit is raised because this shared VM stalls the emulator's thread for 40 to 60 ms a few
+/// times a second (measured with a plain reader on the emulator's port), and each stall makes
+/// the host skip the frames that arrive together after it.
+const SHORT: [&str; 6] = [
     "repetitions=1",
+    "trial.max_missed_cycles=400",
     "trial.duration_s=8",
     "trial.steady_state_window.start_s=6",
     "joints.abad.trajectory.move_s=5",
@@ -51,7 +55,9 @@ fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     let imu_set = format!("backend.hardware.imu.port={imu}");
     let board_set = format!("backend.hardware.board.port={board}");
     let mut sets: Vec<&str> = SHORT.to_vec();
-    sets.extend(["backend.kind=hardware", &imu_set, &board_set]);
+    // A generous silence limit: the other tests of this binary may load both cores and
+    // starve the emulator's thread for longer than the 100 ms default.
+    sets.extend(["backend.kind=hardware", &imu_set, &board_set, "backend.hardware.imu.silence_ms=1000"]);
     let rig = run_experiment("q1.toml", &sets, &tmp);
     assert_eq!(rig.summary()["cases"][0]["completed"], 1, "{}", rig.stderr());
     // The input that holds the arm at the target is physics, the same on both; the loop on
@@ -63,9 +69,12 @@ fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
     // The MCAP of the rig's trial reads like any other.
     let bytes = std::fs::read(rig.dir.join("trials/q1-001.mcap")).unwrap();
-    let n = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .filter(|m| m.as_ref().unwrap().channel.topic == "/abad/measured")
-        .count();
-    assert_eq!(n, 800);
+    let count = |topic: &str| {
+        mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == topic).count()
+    };
+    assert_eq!(count("/abad/measured"), 800);
+    // Each cycle's wall-clock timing is logged on a rig, and only there.
+    assert_eq!(count("/loop"), 800);
+    let plant_mcap = std::fs::read(plant.dir.join("trials/q1-001.mcap")).unwrap();
+    assert!(mcap::MessageStream::new(&plant_mcap).unwrap().all(|m| m.unwrap().channel.topic != "/loop"));
 }

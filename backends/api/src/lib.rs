@@ -75,6 +75,9 @@ pub struct Sample {
     pub time_s: f64,
     /// Per joint, indexed by [`Joint::index`].
     pub joints: [JointSample; 2],
+    /// Sensor samples that arrived since the last read and were skipped for this newer one
+    /// (a real-time backend whose host fell behind). Always 0 in virtual time.
+    pub missed: u32,
 }
 
 /// The command the runner sends each cycle: PWM in percent per actuator, indexed by
@@ -126,6 +129,12 @@ pub trait Backend {
 
     /// Every pump to 0 % and every valve vented. Idempotent.
     fn safe_stop(&mut self) -> Result<(), BackendError>;
+
+    /// Whether `read` is paced by a real sensor stream, so that the loop's wall-clock timing
+    /// means something and is logged.
+    fn is_real_time(&self) -> bool {
+        false
+    }
 }
 
 impl<B: Backend + ?Sized> Backend for Box<B> {
@@ -140,6 +149,9 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
     }
     fn safe_stop(&mut self) -> Result<(), BackendError> {
         (**self).safe_stop()
+    }
+    fn is_real_time(&self) -> bool {
+        (**self).is_real_time()
     }
 }
 

@@ -110,6 +110,7 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
         Ok(Sample {
             time_s: s.at.saturating_duration_since(self.trial_start).as_secs_f64(),
             joints: [joint(a1), joint(a2)],
+            missed: s.missed,
         })
     }
 
@@ -126,5 +127,9 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
 
     fn safe_stop(&mut self) -> Result<(), BackendError> {
         self.board.safe_state().map_err(actuator)
+    }
+
+    fn is_real_time(&self) -> bool {
+        true
     }
 }

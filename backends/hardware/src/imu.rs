@@ -30,6 +30,8 @@ pub struct ImuSample {
     /// When its last byte arrived, on the host's monotonic clock.
     pub at: Instant,
     pub orientation: UnitQuaternion<f64>,
+    /// Newer frames had arrived: this many older ones were skipped.
+    pub missed: u32,
 }
 
 /// Limits of the checks.
@@ -67,10 +69,17 @@ impl<R: Read> ImuReader<R> {
     pub fn next(&mut self) -> Result<ImuSample, ImuFault> {
         let start = Instant::now();
         loop {
-            while let Some(f) = (!self.pending.is_empty()).then(|| self.pending.remove(0)) {
-                if let Frame::Quaternion { wxyz } = f {
-                    return self.accept(wxyz);
-                }
+            // Of the quaternions already here only the newest is current: a host that fell
+            // behind skips the others, and says how many.
+            let quaternions: Vec<[f64; 4]> = self
+                .pending
+                .drain(..)
+                .filter_map(|f| if let Frame::Quaternion { wxyz } = f { Some(wxyz) } else { None })
+                .collect();
+            if let Some((&newest, stale)) = quaternions.split_last() {
+                let mut sample = self.accept(newest)?;
+                sample.missed = stale.len() as u32;
+                return Ok(sample);
             }
             if start.elapsed() > self.limits.silence {
                 return Err(ImuFault::Silent(start.elapsed()));
@@ -104,7 +113,7 @@ impl<R: Read> ImuReader<R> {
         if !(0.98..=1.02).contains(&norm) {
             return Err(ImuFault::Implausible(norm));
         }
-        Ok(ImuSample { at: Instant::now(), orientation: UnitQuaternion::from_quaternion(q) })
+        Ok(ImuSample { at: Instant::now(), orientation: UnitQuaternion::from_quaternion(q), missed: 0 })
     }
 }
 
@@ -112,6 +121,7 @@ impl<R: Read> ImuReader<R> {
 mod tests {
     use super::*;
     use crate::emulator::{Fate, Faults, Rig, corrupted};
+    use crate::witmotion::Parser;
     use std::collections::VecDeque;
 
     /// A link that hands out prepared reads, then times out or closes.
@@ -213,6 +223,18 @@ mod tests {
             LIMITS,
         );
         assert!(matches!(r.next(), Err(ImuFault::Link(m)) if m.contains("error 5")));
+    }
+
+    #[test]
+    fn a_late_reader_skips_to_the_newest_frame_and_counts_the_rest() {
+        let bytes = stream(5, Faults::default());
+        let mut r = ImuReader::new(Script { reads: VecDeque::from([Ok(bytes.clone())]), then_close: false }, LIMITS);
+        let s = r.next().unwrap();
+        assert_eq!(s.missed, 4);
+        let newest = Parser::new().frames(&bytes).pop().unwrap();
+        let Frame::Quaternion { wxyz } = newest else { panic!() };
+        // The reading is normalised; the frames it skipped differ by about 5e-3 in w.
+        assert!((s.orientation.w - wxyz[0]).abs() < 1e-4);
     }
 
     #[test]

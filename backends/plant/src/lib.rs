@@ -274,7 +274,7 @@ impl Backend for Plant {
                 true_velocity: Some(x[1]),
             };
         }
-        Ok(Sample { time_s: self.step as f64 * self.period_s, joints })
+        Ok(Sample { time_s: self.step as f64 * self.period_s, joints, missed: 0 })
     }
 
     #[inline]

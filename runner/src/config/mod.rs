@@ -80,6 +80,8 @@ pub struct Case {
     pub period_s: f64,
     /// Control cycles per trial.
     pub steps: u64,
+    /// Sensor samples a real-time trial may skip before it aborts.
+    pub max_missed_cycles: u64,
     pub window: Window,
     pub backend: BackendPlan,
     /// Both joints' models, driven or not: the plant simulates both.

@@ -26,6 +26,9 @@ pub struct RawTrial {
     pub duration_s: f64,
     pub rate_hz: f64,
     pub steady_state_window: RawWindow,
+    /// On a real-time backend: sensor samples the loop may skip (fall behind by) in one
+    /// trial before it aborts. Default 5 % of the trial's cycles, at least 10.
+    pub max_missed_cycles: Option<u64>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]

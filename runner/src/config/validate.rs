@@ -253,6 +253,7 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         repetitions: raw.repetitions,
         period_s,
         steps,
+        max_missed_cycles: raw.trial.max_missed_cycles.unwrap_or((steps / 20).max(10)),
         window: Window { start_s, end_s },
         backend,
         models,
@@ -500,6 +501,25 @@ fn trajectory(
 }
 
 fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
+    let (kind, foreign) = match b.kind {
+        BackendKind::Plant => ("plant", [("hardware", b.hardware.is_some())]),
+        BackendKind::Hardware => ("hardware", [("plant", b.plant.is_some() || b.preset.is_some())]),
+    };
+    for (key, present) in foreign {
+        if present {
+            let key = if key == "plant" && b.preset.is_some() {
+                "backend.preset".to_string()
+            } else {
+                format!("backend.{key}")
+            };
+            return Err(ConfigError::at(
+                ctx.sources.key(&key),
+                &key,
+                None,
+                format!("does not apply to kind = \"{kind}\""),
+            ));
+        }
+    }
     match b.kind {
         BackendKind::Plant => {
             let preset = b.preset.unwrap_or(Preset::Mannequin);
