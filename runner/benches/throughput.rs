@@ -23,7 +23,9 @@ fn control_steps(c: &mut Criterion) {
     for preset in ["linear", "mannequin"] {
         let plan = config::load(&experiments().join("q5.toml"), &[format!("backend.preset={preset}")]).unwrap();
         let case = &plan.cases[0];
-        let config::BackendPlan::Plant { params, .. } = &case.backend;
+        let config::BackendPlan::Plant { params, .. } = &case.backend else {
+            panic!("q5 runs on the built-in plant");
+        };
         group.bench_function(preset, |b| {
             b.iter(|| {
                 let mut plant = Plant::new(*params, case.models, case.period_s);
