@@ -24,7 +24,6 @@ use crate::supervisor::Fault;
 #[derive(Clone, Debug)]
 pub struct TrialSpec<'a> {
     pub case: &'a Case,
-    pub case_index: usize,
     pub repetition: u32,
     pub seed: u64,
 }
@@ -70,11 +69,9 @@ pub fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
 pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
     plan.cases
         .iter()
-        .enumerate()
-        .flat_map(|(ci, case)| {
+        .flat_map(|case| {
             (0..case.repetitions).map(move |r| TrialSpec {
                 case,
-                case_index: ci,
                 repetition: r,
                 seed: trial_seed(plan.seed, &case.name, r),
             })

@@ -4,11 +4,11 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::util::{TempDir, root};
+use crate::util::{TempDir, event_kinds, root};
 
 fn interrupted_by(signal: &str) {
     let tmp = TempDir::new(&format!("interrupt-{signal}"));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_softtrack"))
+    let child = Command::new(env!("CARGO_BIN_EXE_softtrack"))
         .current_dir(root())
         .args(["run", "experiments/q5.toml", "--quiet", "--results"])
         .arg(tmp.path())
@@ -44,13 +44,7 @@ fn interrupted_by(signal: &str) {
     assert_eq!(statuses.len(), 3);
     assert!(statuses.contains(&"skipped") && statuses.contains(&"aborted"), "{statuses:?}");
     // The interrupted trial's log is complete and says why it ended.
-    let bytes = std::fs::read(run_dir.join("trials/q5-001.mcap")).unwrap();
-    let kinds: Vec<String> = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == "/events")
-        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["kind"].as_str().unwrap().to_string())
-        .collect();
+    let kinds = event_kinds(&run_dir.join("trials/q5-001.mcap"));
     assert_eq!(kinds, ["start", "interrupted"]);
 }
 

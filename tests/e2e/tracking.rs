@@ -43,7 +43,7 @@ fn overrides_are_recorded_in_the_run() {
 
 #[test]
 fn supervisor_abort_is_logged_the_run_goes_on_and_exits_4() {
-    use crate::util::run_experiment_with_exit;
+    use crate::util::{event_kinds, run_experiment_with_exit};
     let tmp = TempDir::new("abort");
     // A linear arm (no stops) asked for a 1.1 rad move in 2 s overshoots far past its range.
     let sets = [
@@ -59,13 +59,7 @@ fn supervisor_abort_is_logged_the_run_goes_on_and_exits_4() {
     assert_eq!(s["cases"][0]["aborted"], 2);
     assert!(s["trials"][0]["fault"].as_str().unwrap().contains("outside"), "{}", s["trials"][0]);
     // The log of an aborted trial is complete and says why.
-    let bytes = std::fs::read(run.dir.join("trials/q1-001.mcap")).unwrap();
-    let kinds: Vec<String> = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == "/events")
-        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["kind"].as_str().unwrap().to_string())
-        .collect();
+    let kinds = event_kinds(&run.dir.join("trials/q1-001.mcap"));
     assert_eq!(kinds, ["start", "out_of_range"]);
     let md = std::fs::read_to_string(run.dir.join("summary.md")).unwrap();
     assert!(md.contains("## Aborted trials"), "{md}");

@@ -98,3 +98,14 @@ pub fn run_experiment_with_exit(file: &str, sets: &[&str], tmp: &TempDir) -> Run
     );
     Run { output, dir }
 }
+
+/// The `kind` of every message on `/events` of an MCAP file, in order.
+pub fn event_kinds(mcap_path: &Path) -> Vec<String> {
+    let bytes = std::fs::read(mcap_path).unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display()));
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/events")
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["kind"].as_str().unwrap().to_string())
+        .collect()
+}
