@@ -22,6 +22,11 @@ pub enum Exit {
     Config = 2,
     /// The run finished but some trials were aborted by the supervisor or the backend.
     TrialsAborted = 4,
+    /// The rig could not be opened (nothing ran, no run folder), or it was not ready for a
+    /// trial: the safe state could not be sent, the sensor did not answer, or the arm did not
+    /// come back to the start. The trials after that one were skipped; the results so far
+    /// were written.
+    RigNotReady = 5,
     /// Ctrl-C or SIGTERM: the running trial ended in the safe state, the rest did not start,
     /// and the results so far were written.
     Interrupted = 130,
@@ -103,9 +108,18 @@ pub struct EmulateArgs {
     /// Keep sending, but frozen values, after S seconds.
     #[arg(long, value_name = "S")]
     pub freeze_after: Option<f64>,
-    /// Close the IMU stream after S seconds.
+    /// Close the IMU's port after S seconds.
     #[arg(long, value_name = "S")]
     pub disconnect_after: Option<f64>,
+    /// Send quaternions of norm 0.5 (valid sums, impossible values) after S seconds.
+    #[arg(long, value_name = "S")]
+    pub implausible_after: Option<f64>,
+    /// Turn the IMU 0.5 rad about the arm's AB/AD axis after S seconds: a slipped strap.
+    #[arg(long, value_name = "S")]
+    pub slip_after: Option<f64>,
+    /// Close the board's port after S seconds (the emulated firmware runs on).
+    #[arg(long, value_name = "S")]
+    pub board_disconnect_after: Option<f64>,
     /// The rig's heading about the vertical, in rad (calibration must not depend on it).
     #[arg(long, value_name = "RAD", default_value_t = 0.4)]
     pub heading: f64,
@@ -149,6 +163,12 @@ fn run_cmd(args: RunArgs) -> Exit {
             if out.interrupted() {
                 eprintln!("interrupted: results so far are in {}", out.run_dir.display());
                 Exit::Interrupted
+            } else if out.rig_not_ready() {
+                eprintln!(
+                    "error: the rig was not ready for a trial, so the run stopped; see {}/summary.md",
+                    out.run_dir.display()
+                );
+                Exit::RigNotReady
             } else if aborted > 0 {
                 eprintln!(
                     "error: {aborted} of {} trials aborted; see {}/summary.md",
@@ -167,7 +187,7 @@ fn run_cmd(args: RunArgs) -> Exit {
                 eprintln!("  caused by: {s}");
                 source = s.source();
             }
-            Exit::Failure
+            if matches!(e, run::RunError::Rig(_)) { Exit::RigNotReady } else { Exit::Failure }
         }
     }
 }
@@ -183,6 +203,9 @@ fn emulate_cmd(args: EmulateArgs) -> Exit {
         stall_after_s: args.stall_after,
         freeze_after_s: args.freeze_after,
         disconnect_after_s: args.disconnect_after,
+        implausible_after_s: args.implausible_after,
+        slip_after_s: args.slip_after,
+        board_disconnect_after_s: args.board_disconnect_after,
     };
     match crate::emulate::run(&plan.cases[0], faults, args.heading) {
         Ok(()) => Exit::Success,

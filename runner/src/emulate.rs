@@ -8,7 +8,7 @@ use std::time::Duration;
 use softtrack_api::Backend;
 use softtrack_hardware::board::{FirmataBoardState, LineBoardState};
 use softtrack_hardware::config::{HardwareConfig, Protocol};
-use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Rig, serve_on_ptys};
+use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig, serve_on_ptys};
 use softtrack_plant::{Plant, PlantParams, Preset};
 
 use crate::config::{BackendPlan, Case};
@@ -16,7 +16,9 @@ use crate::config::{BackendPlan, Case};
 /// Emulate the rig of `case`: its joint models, its plant parameters (the mannequin preset
 /// when the case runs on hardware), its board protocol and pins (Firmata on the default pins
 /// when it names none), at its loop rate. Prints `imu PATH` and `board PATH`, then serves
-/// until killed.
+/// until killed, printing a line at each change of the board between the safe state and any
+/// other (`1.234 board safe`, `1.234 board live`) and at the start of each timed fault
+/// (`2.000 fault stall`), each with its emulator time in seconds.
 pub fn run(case: &Case, faults: Faults, heading_rad: f64) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
@@ -35,11 +37,24 @@ pub fn run(case: &Case, faults: Faults, heading_rad: f64) -> std::io::Result<()>
     let period = Duration::from_secs_f64(case.period_s);
     let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), board, hw.pump_of_joint, period, faults);
     let stop = AtomicBool::new(false);
-    serve_on_ptys(&mut emulator, &stop, |imu, board| {
-        let mut out = std::io::stdout().lock();
-        let _ = writeln!(out, "imu {imu}\nboard {board}");
-        let _ = out.flush();
+    let mut safe = None;
+    let ready = |imu: &str, board: &str| say(format_args!("imu {imu}\nboard {board}"));
+    serve_on_ptys(&mut emulator, &stop, ready, |t, report| match report {
+        Report::Fault(name) => say(format_args!("{:.3} fault {name}", t.as_secs_f64())),
+        Report::Outputs(o) if safe != Some(o.is_safe()) => {
+            safe = Some(o.is_safe());
+            let state = if o.is_safe() { "safe" } else { "live" };
+            say(format_args!("{:.3} board {state}", t.as_secs_f64()));
+        }
+        Report::Outputs(_) => {}
     })
+}
+
+/// A line on stdout, flushed: whoever reads it is watching the rig as it runs.
+fn say(line: std::fmt::Arguments<'_>) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}");
+    let _ = out.flush();
 }
 
 fn default_hardware() -> HardwareConfig {

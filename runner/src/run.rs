@@ -43,6 +43,9 @@ pub struct TrialOutcome {
     pub seed: u64,
     pub file: String,
     pub status: &'static str,
+    /// What kind of fault ended or skipped it (`Fault::kind`), when one did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault_kind: Option<&'static str>,
     /// Why it aborted, when it did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fault: Option<String>,
@@ -79,12 +82,13 @@ pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
         .collect()
 }
 
-/// Build the backend a case asks for.
-pub fn open_backend(case: &Case) -> Result<Box<dyn Backend + Send>, BackendError> {
-    match &case.backend {
-        BackendPlan::Plant { params, .. } => Ok(Box::new(Plant::new(*params, case.models, case.period_s))),
-        BackendPlan::Hardware(hw) => hw.open(),
-    }
+/// The rig a plan drives, if any of its cases runs on hardware. Validation made sure there
+/// is at most one: every hardware case of a file names the same `[backend.hardware]`.
+pub fn rig_config(plan: &Plan) -> Option<&softtrack_hardware::config::HardwareConfig> {
+    plan.cases.iter().find_map(|c| match &c.backend {
+        BackendPlan::Hardware(hw) => Some(hw),
+        BackendPlan::Plant { .. } => None,
+    })
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -95,6 +99,8 @@ pub enum RunError {
     Write { path: String, source: std::io::Error },
     #[error(transparent)]
     Record(#[from] RecordError),
+    #[error("cannot open the rig")]
+    Rig(#[source] BackendError),
 }
 
 /// Where a run goes and how it reports.
@@ -119,22 +125,30 @@ impl RunOutput {
 
     /// Whether Ctrl-C or SIGTERM ended the run early.
     pub fn interrupted(&self) -> bool {
-        self.outcomes
-            .iter()
-            .any(|o| o.status == "skipped" || o.fault.as_deref() == Some(&Fault::Interrupted.to_string()))
+        self.any_fault(Fault::Interrupted.kind())
+    }
+
+    /// Whether the rig was not ready for a trial, which stops a run on a rig.
+    pub fn rig_not_ready(&self) -> bool {
+        self.any_fault("not_ready")
+    }
+
+    fn any_fault(&self, kind: &str) -> bool {
+        self.outcomes.iter().any(|o| o.fault_kind == Some(kind))
     }
 }
 
 impl TrialOutcome {
-    /// A trial not started because the run was interrupted.
-    fn skipped(spec: &TrialSpec<'_>) -> TrialOutcome {
+    /// A trial not started: the run was interrupted, or the rig was not ready.
+    fn skipped(spec: &TrialSpec<'_>, kind: &'static str, why: String) -> TrialOutcome {
         TrialOutcome {
             case: spec.case.name.clone(),
             repetition: spec.repetition,
             seed: spec.seed,
             file: String::new(),
             status: "skipped",
-            fault: Some("not started: the run was interrupted".into()),
+            fault_kind: Some(kind),
+            fault: Some(format!("not started: {why}")),
             fault_time_s: None,
             metrics: BTreeMap::new(),
         }
@@ -159,34 +173,31 @@ impl Observer for Tee<'_> {
     }
 }
 
-/// Run one trial, logging to `path`. A panic inside the trial is caught here: the backend was
-/// already put in the safe state by the session's guard while unwinding.
-pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Result<TrialOutcome, RecordError> {
+/// Run one trial on `backend`, logging to `path`. A panic inside the trial is caught here: the
+/// backend was already put in the safe state by the session's guard while unwinding.
+pub fn run_one(
+    spec: &TrialSpec<'_>,
+    backend: &mut dyn Backend,
+    path: &Path,
+    provenance: &Provenance,
+) -> Result<TrialOutcome, RecordError> {
     let case = spec.case;
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
     let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
     let mut writer = TrialWriter::create(path, &keys, case.period_s, metadata)?;
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let ending = match open_backend(case) {
-        Ok(mut backend) => catch_unwind(AssertUnwindSafe(|| {
-            run_trial(case, &mut *backend, spec.seed, &mut Tee(&mut writer, &mut trace))
-        })),
-        Err(e) => {
-            let fault = Fault::Backend(e.to_string());
-            writer.event(0.0, fault.kind(), &fault.to_string());
-            Ok(Ending::Aborted { time_s: 0.0, fault })
-        }
-    }
-    .unwrap_or_else(|payload| {
-        let msg = payload
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| payload.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "unknown panic".into());
-        let fault = Fault::Panic(msg);
-        writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
-        Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
-    });
+    let ending =
+        catch_unwind(AssertUnwindSafe(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace))))
+            .unwrap_or_else(|payload| {
+                let msg = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".into());
+                let fault = Fault::Panic(msg);
+                writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
+                Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
+            });
     writer.finish()?;
     let file = format!("trials/{}", spec.file_name());
     let base = TrialOutcome {
@@ -195,6 +206,7 @@ pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Re
         seed: spec.seed,
         file,
         status: "completed",
+        fault_kind: None,
         fault: None,
         fault_time_s: None,
         metrics: BTreeMap::new(),
@@ -209,14 +221,30 @@ pub fn run_one(spec: &TrialSpec<'_>, path: &Path, provenance: &Provenance) -> Re
                 .collect(),
             ..base
         },
-        Ending::Aborted { time_s, fault } => {
-            TrialOutcome { status: "aborted", fault: Some(fault.to_string()), fault_time_s: Some(time_s), ..base }
-        }
+        Ending::Aborted { time_s, fault } => TrialOutcome {
+            status: "aborted",
+            fault_kind: Some(fault.kind()),
+            fault: Some(fault.to_string()),
+            fault_time_s: Some(time_s),
+            ..base
+        },
     })
 }
 
-/// Run every trial of the plan and write the run folder.
+/// Run every trial of the plan and write the run folder. A plan with hardware cases opens
+/// the rig once, before anything is written, and its trials run one after the other on it.
 pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
+    let rig = rig_config(plan).map(|hw| hw.open().map_err(RunError::Rig)).transpose()?;
+    run_on(plan, rig, opts, provenance)
+}
+
+/// [`run`] with the rig already open (tests wrap the hardware backend this way).
+pub fn run_on(
+    plan: &Plan,
+    mut rig: Option<Box<dyn Backend + Send>>,
+    opts: &RunOptions,
+    provenance: &Provenance,
+) -> Result<RunOutput, RunError> {
     let run_dir = create_run_dir(&opts.results_dir.join(&plan.name), &provenance.run_id)?;
     let trials_dir = run_dir.join("trials");
     std::fs::create_dir(&trials_dir)
@@ -227,11 +255,19 @@ pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<Ru
     let total = specs.len();
     let done = AtomicUsize::new(0);
     let show = opts.progress && std::io::stderr().is_terminal();
-    let one = |spec: &TrialSpec<'_>| {
+    let one = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| {
         if crate::supervisor::interrupted() {
-            return Ok(TrialOutcome::skipped(spec));
+            return Ok(TrialOutcome::skipped(spec, Fault::Interrupted.kind(), "the run was interrupted".into()));
         }
-        let out = run_one(spec, &trials_dir.join(spec.file_name()), provenance);
+        let path = trials_dir.join(spec.file_name());
+        let out = match (rig, &spec.case.backend) {
+            (Some(rig), BackendPlan::Hardware(_)) => run_one(spec, rig, &path, provenance),
+            (_, BackendPlan::Plant { params, .. }) => {
+                let case = spec.case;
+                run_one(spec, &mut Plant::new(*params, case.models, case.period_s), &path, provenance)
+            }
+            (None, BackendPlan::Hardware(_)) => unreachable!("run_on is given the rig of a plan with hardware cases"),
+        };
         let n = done.fetch_add(1, Ordering::Relaxed) + 1;
         if show {
             let mut err = std::io::stderr().lock();
@@ -240,12 +276,28 @@ pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<Ru
         }
         out
     };
-    // A rig is one arm: its trials run one after the other. Simulated trials are
+    // A rig is one arm: its trials run one after the other, and a trial it was not ready for
+    // stops the run, since the rig needs someone to look at it. Simulated trials are
     // independent and seeded by (seed, case, repetition), so running them in parallel gives
     // the same results as running them one after the other.
-    let on_rig = plan.cases.iter().any(|c| matches!(c.backend, BackendPlan::Hardware(_)));
-    let outcomes: Vec<Result<TrialOutcome, RecordError>> =
-        if on_rig { specs.iter().map(one).collect() } else { specs.par_iter().map(one).collect() };
+    let outcomes: Vec<Result<TrialOutcome, RecordError>> = match rig.as_deref_mut() {
+        Some(rig) => {
+            let mut not_ready: Option<String> = None;
+            let mut out = Vec::with_capacity(specs.len());
+            for spec in &specs {
+                let outcome = match &not_ready {
+                    Some(why) => TrialOutcome::skipped(spec, "not_ready", why.clone()),
+                    None => one(spec, Some(&mut *rig))?,
+                };
+                if not_ready.is_none() && outcome.status == "aborted" && outcome.fault_kind == Some("not_ready") {
+                    not_ready = Some(format!("the rig was not ready for {}", outcome.file));
+                }
+                out.push(Ok(outcome));
+            }
+            out
+        }
+        None => specs.par_iter().map(|s| one(s, None)).collect(),
+    };
     if show {
         eprintln!();
     }

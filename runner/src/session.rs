@@ -85,7 +85,12 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
 
     observer.event(0.0, "start", &format!("case {} seed {seed}", case.name));
     if let Err(e) = backend.reset(case.initial_rad, seed) {
-        return abort(observer, 0.0, Fault::Backend(e.to_string()));
+        // Whatever failed, the trial never started: the rig is not ready.
+        let fault = match Fault::from(e) {
+            Fault::NotReady(m) => Fault::NotReady(m),
+            other => Fault::NotReady(other.to_string()),
+        };
+        return abort(observer, 0.0, fault);
     }
     let mut last_time = 0.0;
     let real_time = backend.is_real_time();
@@ -93,7 +98,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     for _ in 0..case.steps {
         let sample = match backend.read() {
             Ok(s) => s,
-            Err(e) => return abort(observer, last_time, Fault::Backend(e.to_string())),
+            Err(e) => return abort(observer, last_time, e.into()),
         };
         let arrival = real_time.then(std::time::Instant::now);
         last_time = sample.time_s;
@@ -123,7 +128,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
             };
         }
         if let Err(e) = backend.write(&command) {
-            return abort(observer, sample.time_s, Fault::Backend(e.to_string()));
+            return abort(observer, sample.time_s, e.into());
         }
         if let Some(arrival) = arrival {
             let period = last_arrival.map_or(case.period_s, |prev: std::time::Instant| (arrival - prev).as_secs_f64());
@@ -133,7 +138,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         observer.cycle(sample.time_s, &cycles);
     }
     if let Err(e) = backend.safe_stop() {
-        return abort(observer, last_time, Fault::Backend(format!("safe stop failed: {e}")));
+        return abort(observer, last_time, Fault::Actuator(format!("safe stop failed: {e}")));
     }
     observer.event(last_time, "stop", "completed");
     Ending::Completed
@@ -222,7 +227,7 @@ mod tests {
     fn backend_error_aborts_in_the_safe_state() {
         let mut m = Mock { fail_read_at: Some(30), ..Default::default() };
         let ending = run_trial(&case(), &mut m, 1, &mut Null);
-        assert!(matches!(ending, Ending::Aborted { fault: Fault::Backend(_), .. }), "{ending:?}");
+        assert!(matches!(ending, Ending::Aborted { fault: Fault::Sensor(_), .. }), "{ending:?}");
         assert_ends_safe(&m);
     }
 

@@ -1,7 +1,7 @@
 //! The safety supervisor: checks every sample before the controller sees it. A verdict other
 //! than `Ok` ends the trial in the safe state; the run goes on with the next trial.
 
-use softtrack_api::Sample;
+use softtrack_api::{BackendError, Sample};
 
 use crate::config::JointPlan;
 
@@ -18,6 +18,14 @@ pub enum Fault {
         lo: f64,
         hi: f64,
     },
+    /// The sensor stream stopped, froze, became implausible, or its link failed.
+    Sensor(String),
+    /// A command could not be delivered to the board.
+    Actuator(String),
+    /// The trial could not start: the safe state could not be sent, the sensor did not
+    /// answer, or the arm did not come back to the start. On a rig this stops the run.
+    NotReady(String),
+    /// Any other backend failure.
     Backend(String),
     Panic(String),
     /// Ctrl-C or SIGTERM.
@@ -48,10 +56,24 @@ impl Fault {
         match self {
             Fault::NonFinite { .. } => "non_finite",
             Fault::OutOfRange { .. } => "out_of_range",
+            Fault::Sensor(_) => "sensor",
+            Fault::Actuator(_) => "actuator",
+            Fault::NotReady(_) => "not_ready",
             Fault::Backend(_) => "backend",
             Fault::Panic(_) => "panic",
             Fault::Interrupted => "interrupted",
             Fault::MissedCycles { .. } => "missed_cycles",
+        }
+    }
+}
+
+impl From<BackendError> for Fault {
+    fn from(e: BackendError) -> Fault {
+        match e {
+            BackendError::Sensor(m) => Fault::Sensor(m),
+            BackendError::Actuator(m) => Fault::Actuator(m),
+            BackendError::NotReady(m) => Fault::NotReady(m),
+            other => Fault::Backend(other.to_string()),
         }
     }
 }
@@ -66,6 +88,9 @@ impl std::fmt::Display for Fault {
                     "{joint}: measured angle {angle:.4} rad is outside [{lo:.4}, {hi:.4}] (joint range plus margin)"
                 )
             }
+            Fault::Sensor(m) => write!(f, "sensor: {m}"),
+            Fault::Actuator(m) => write!(f, "actuator: {m}"),
+            Fault::NotReady(m) => write!(f, "not ready: {m}"),
             Fault::Backend(m) => write!(f, "backend: {m}"),
             Fault::Panic(m) => write!(f, "panic: {m}"),
             Fault::Interrupted => write!(f, "interrupted (Ctrl-C or SIGTERM)"),

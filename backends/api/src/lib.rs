@@ -105,6 +105,10 @@ pub enum BackendError {
     /// A command could not be delivered to the actuators.
     #[error("actuator fault: {0}")]
     Actuator(String),
+    /// The rig is not in a state to start a trial: after the safe state was sent, the arm did
+    /// not come back to the start pose in time.
+    #[error("not ready: {0}")]
+    NotReady(String),
     /// Input/output error on the link to the backend.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),

@@ -6,7 +6,7 @@ use nalgebra::{Unit, Vector3};
 use serde::{Deserialize, Serialize};
 use softtrack_api::{Backend, BackendError};
 
-use crate::backend::{Actuators, Hardware, Mapping};
+use crate::backend::{Actuators, Hardware, Mapping, StartCheck};
 use crate::board::{Board, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
 use crate::kinematics::{AxisMap, AxisMapping, EulerAxis, OrientationMapping};
@@ -22,6 +22,28 @@ pub struct HardwareConfig {
     /// The pump (and valve) of each joint, `[abad, fe]`.
     #[serde(default = "default_pump_of_joint")]
     pub pump_of_joint: [usize; 2],
+    #[serde(default)]
+    pub start_check: StartCheckConfig,
+}
+
+/// When a trial after the first may start: the arm back at the start pose, at rest.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StartCheckConfig {
+    /// Both angles within this of the trial's initial angles, in rad.
+    pub tolerance_rad: f64,
+    /// For this long without a break, in s.
+    pub hold_s: f64,
+    /// The run stops if the arm is not back by then, in s.
+    pub timeout_s: f64,
+}
+
+impl Default for StartCheckConfig {
+    fn default() -> Self {
+        // 0.05 rad is about 3°: more than an IMU's drift over a trial, less than any move of
+        // the paper. The vented mannequin arm falls back to rest within a few seconds.
+        StartCheckConfig { tolerance_rad: 0.05, hold_s: 0.5, timeout_s: 30.0 }
+    }
 }
 
 fn default_pump_of_joint() -> [usize; 2] {
@@ -77,6 +99,9 @@ pub struct ImuSetup {
     /// Frame types to send; the backend needs `quaternion`.
     #[serde(default = "default_outputs")]
     pub outputs: Vec<ImuOutput>,
+    /// Switch the sensor to this baud rate (4800 to 921600), then talk to it at that rate.
+    /// Without `save` it falls back to `imu.baud` at its next power-up.
+    pub baud: Option<u32>,
     /// Also write the settings to the sensor's flash.
     #[serde(default)]
     pub save: bool,
@@ -87,17 +112,23 @@ fn default_outputs() -> Vec<ImuOutput> {
 }
 
 impl ImuSetup {
-    /// The command bytes: unlock, output content, rate, then save if asked.
-    pub fn commands(&self) -> Option<Vec<u8>> {
+    /// The command bytes, in two parts: unlock, output content, rate and baud, sent at the
+    /// old baud rate; then, at the new one, unlock and save if asked.
+    pub fn commands(&self) -> Option<(Vec<u8>, Vec<u8>)> {
         let content =
             self.outputs.iter().try_fold(0u16, |bits, o| Some(bits | witmotion::content_bit(o.frame_type())?))?;
-        let mut out = witmotion::unlock().to_vec();
-        out.extend(witmotion::command(witmotion::register::CONTENT, content));
-        out.extend(witmotion::command(witmotion::register::RATE, witmotion::rate_code(self.rate_hz)?));
-        if self.save {
-            out.extend(witmotion::save());
+        let mut setup = witmotion::unlock().to_vec();
+        setup.extend(witmotion::command(witmotion::register::CONTENT, content));
+        setup.extend(witmotion::command(witmotion::register::RATE, witmotion::rate_code(self.rate_hz)?));
+        if let Some(baud) = self.baud {
+            setup.extend(witmotion::command(witmotion::register::BAUD, witmotion::baud_code(baud)?));
         }
-        Some(out)
+        let mut save = Vec::new();
+        if self.save {
+            save.extend(witmotion::unlock());
+            save.extend(witmotion::save());
+        }
+        Some((setup, save))
     }
 }
 
@@ -306,6 +337,22 @@ impl HardwareConfig {
             if !setup.outputs.contains(&ImuOutput::Quaternion) {
                 return Err(("imu.configure.outputs", "a list that includes \"quaternion\""));
             }
+            if setup.baud.is_some_and(|b| witmotion::baud_code(b).is_none()) {
+                return Err((
+                    "imu.configure.baud",
+                    "one of 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600",
+                ));
+            }
+        }
+        let sc = self.start_check;
+        if !(sc.tolerance_rad.is_finite() && sc.tolerance_rad > 0.0) {
+            return Err(("start_check.tolerance_rad", "a finite number > 0"));
+        }
+        if !(sc.hold_s.is_finite() && sc.hold_s >= 0.0) {
+            return Err(("start_check.hold_s", "a finite number >= 0"));
+        }
+        if !(sc.timeout_s.is_finite() && sc.timeout_s > sc.hold_s && sc.timeout_s <= 3600.0) {
+            return Err(("start_check.timeout_s", "more than start_check.hold_s and at most 3600"));
         }
         Ok(())
     }
@@ -326,11 +373,20 @@ impl HardwareConfig {
                 .map_err(|e| BackendError::Open(format!("{port}: {e}")))
         };
         let mut imu = open(&self.imu.port, self.imu.baud)?;
-        if let Some(commands) = self.imu.configure.as_ref().and_then(ImuSetup::commands) {
-            std::io::Write::write_all(&mut imu, &commands)
-                .map_err(|e| BackendError::Open(format!("{}: configuring the IMU: {e}", self.imu.port)))?;
+        if let Some(setup) = &self.imu.configure {
+            let (commands, save) = setup.commands().expect("checked: rate and baud have codes");
+            let configuring =
+                |e: &dyn std::fmt::Display| BackendError::Open(format!("{}: configuring the IMU: {e}", self.imu.port));
+            std::io::Write::write_all(&mut imu, &commands).map_err(|e| configuring(&e))?;
             // The sensor applies each register write within a few milliseconds.
             std::thread::sleep(Duration::from_millis(50));
+            if let Some(baud) = setup.baud {
+                serialport::SerialPort::set_baud_rate(&mut imu, baud).map_err(|e| configuring(&e))?;
+            }
+            if !save.is_empty() {
+                std::io::Write::write_all(&mut imu, &save).map_err(|e| configuring(&e))?;
+                std::thread::sleep(Duration::from_millis(50));
+            }
         }
         // Frames queued before this trial are stale: the loop must see the arm as it is now.
         serialport::SerialPort::clear(&imu, serialport::ClearBuffer::Input)
@@ -348,7 +404,13 @@ impl HardwareConfig {
             Protocol::Firmata => Box::new(FirmataBoard::new(link, self.pin_map())),
             Protocol::Line => Box::new(LineBoard::new(link, Duration::from_millis(self.board.watchdog_ms))),
         };
-        Ok(Box::new(Hardware::connect(imu, limits, board, mapping, actuators)?))
+        let sc = self.start_check;
+        let start_check = StartCheck {
+            tolerance_rad: sc.tolerance_rad,
+            hold: Duration::from_secs_f64(sc.hold_s),
+            timeout: Duration::from_secs_f64(sc.timeout_s),
+        };
+        Ok(Box::new(Hardware::connect(imu, limits, board, mapping, actuators, start_check)?))
     }
 }
 
@@ -375,17 +437,25 @@ mod tests {
     fn imu_setup_sends_unlock_content_rate_and_save() {
         let c = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, save = true }}"));
         assert_eq!(c.check(), Ok(()));
-        let bytes = c.imu.configure.unwrap().commands().unwrap();
+        let (setup, save) = c.imu.configure.unwrap().commands().unwrap();
         // Quaternion (bit 9) and angle (bit 3): 0x0208.
         assert_eq!(
-            bytes,
+            setup,
             [
                 0xFF, 0xAA, 0x69, 0x88, 0xB5, // unlock
                 0xFF, 0xAA, 0x02, 0x08, 0x02, // content
                 0xFF, 0xAA, 0x03, 0x09, 0x00, // rate 100 Hz
-                0xFF, 0xAA, 0x00, 0x00, 0x00, // save
             ]
         );
+        assert_eq!(save, [0xFF, 0xAA, 0x69, 0x88, 0xB5, 0xFF, 0xAA, 0x00, 0x00, 0x00]);
+        // A baud change comes last at the old rate; the save then goes at the new one.
+        let fast = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 200, baud = 230400 }}"));
+        assert_eq!(fast.check(), Ok(()));
+        let (setup, save) = fast.imu.configure.unwrap().commands().unwrap();
+        assert_eq!(setup[setup.len() - 5..], [0xFF, 0xAA, 0x04, 0x07, 0x00]);
+        assert!(save.is_empty());
+        let bad_baud = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, baud = 250000 }}"));
+        assert_eq!(bad_baud.check().unwrap_err().0, "imu.configure.baud");
         let bad_rate = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 150 }}"));
         assert_eq!(bad_rate.check().unwrap_err().0, "imu.configure.rate_hz");
         let no_quat = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, outputs = [\"angle\"] }}"));

@@ -53,20 +53,37 @@ impl Rig {
     }
 }
 
-/// Faults the emulator injects into the IMU stream, each a switch.
+/// Faults the emulator injects, each a switch. The timed ones start at a time in seconds
+/// of emulator time and last until it stops.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Faults {
     /// Drop every n-th frame.
     pub drop_every: Option<u32>,
     /// Flip a data bit in every n-th frame (its sum then fails).
     pub corrupt_every: Option<u32>,
-    /// Send nothing from this time on (s), the port staying open.
+    /// Send nothing from this time on, the port staying open.
     pub stall_after_s: Option<f64>,
-    /// Keep sending, but the same values from this time on (s): a frozen sensor.
+    /// Keep sending, but the same values from this time on: a frozen sensor.
     pub freeze_after_s: Option<f64>,
-    /// Close the port at this time (s).
+    /// Close the IMU's port at this time: an unplugged sensor.
     pub disconnect_after_s: Option<f64>,
+    /// Send quaternions of norm 0.5 from this time on: firmware sending garbage with
+    /// valid sums.
+    pub implausible_after_s: Option<f64>,
+    /// Add [`SLIP_RAD`] to the AB/AD angle the IMU sees from this time on: the sensor's strap
+    /// slipping round the arm.
+    pub slip_after_s: Option<f64>,
+    /// Close the board's port at this time: an unplugged board. The emulated firmware keeps
+    /// running, so a line-protocol board's own watchdog is what vents it then.
+    pub board_disconnect_after_s: Option<f64>,
 }
+
+/// How fast a vented actuator lets the arm drop back to rest: the infant-sized arm is light
+/// and the fabric bellows empty through an open valve in well under a second.
+pub const DEFLATE_TIME_CONSTANT_S: f64 = 0.3;
+
+/// How far a slipped IMU strap turns the sensor, in rad: past any joint's range plus margin.
+pub const SLIP_RAD: f64 = 0.5;
 
 /// What the emulator does with frame number `n` at time `t`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -98,6 +115,31 @@ impl Faults {
     pub fn frozen(&self, t_s: f64) -> bool {
         self.freeze_after_s.is_some_and(|f| t_s >= f)
     }
+
+    /// The timed faults by name, with their start times, in the order they start.
+    pub fn timed(&self) -> Vec<(&'static str, f64)> {
+        let mut out: Vec<(&'static str, f64)> = [
+            ("stall", self.stall_after_s),
+            ("freeze", self.freeze_after_s),
+            ("disconnect", self.disconnect_after_s),
+            ("implausible", self.implausible_after_s),
+            ("slip", self.slip_after_s),
+            ("board-disconnect", self.board_disconnect_after_s),
+        ]
+        .into_iter()
+        .filter_map(|(name, t)| Some((name, t?)))
+        .collect();
+        out.sort_by(|a, b| a.1.total_cmp(&b.1));
+        out
+    }
+}
+
+/// What the emulator reports as it runs: the board's outputs every period, and each timed
+/// fault when it starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Report<'a> {
+    Outputs(&'a Outputs),
+    Fault(&'static str),
 }
 
 /// The bytes of `frame` with one data bit flipped, so that its sum fails.
@@ -149,15 +191,8 @@ impl Emulator {
     }
 
     /// One IMU period at emulator time `t`: board bytes in, plant step, IMU frames out.
-    /// Returns the board's outputs after this period, or `None` once the fault switches
-    /// have disconnected the IMU.
-    pub fn tick(
-        &mut self,
-        t: Duration,
-        board_rx: &[u8],
-        board_tx: &mut Vec<u8>,
-        imu_tx: &mut Vec<u8>,
-    ) -> Option<Outputs> {
+    /// Returns the board's outputs after this period.
+    pub fn tick(&mut self, t: Duration, board_rx: &[u8], board_tx: &mut Vec<u8>, imu_tx: &mut Vec<u8>) -> Outputs {
         match &mut self.board {
             BoardSide::Firmata(b) => board_tx.extend(b.receive(board_rx)),
             BoardSide::Line(b) => {
@@ -176,67 +211,87 @@ impl Emulator {
         let command = Command { pwm_percent: self.pump_of_joint.map(drive) };
         // The plant cannot fail on a finite command.
         let _ = self.plant.write(&command);
+        for (joint, &valve) in self.pump_of_joint.iter().enumerate() {
+            if outputs.vented.get(valve) == Some(&true) {
+                self.plant.deflate(joint, self.period.as_secs_f64(), DEFLATE_TIME_CONSTANT_S);
+            }
+        }
         let ts = t.as_secs_f64();
         // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
         // rest flickers in the last bits as a real one does.
         let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
-        let theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(measured) } else { measured };
-        for frame in self.rig.frames(theta) {
+        let mut theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(measured) } else { measured };
+        let after = |at: Option<f64>| at.is_some_and(|at| ts >= at);
+        if after(self.faults.slip_after_s) {
+            theta[0] += SLIP_RAD;
+        }
+        for mut frame in self.rig.frames(theta) {
+            if let Frame::Quaternion { wxyz } = &mut frame
+                && after(self.faults.implausible_after_s)
+            {
+                *wxyz = wxyz.map(|c| 0.5 * c);
+            }
             match self.faults.fate(self.frame_no, ts) {
                 Fate::Send => imu_tx.extend_from_slice(&frame.encode()),
                 Fate::Corrupt => imu_tx.extend_from_slice(&corrupted(&frame)),
-                Fate::Drop | Fate::Stall => {}
-                Fate::Disconnect => return None,
+                Fate::Drop | Fate::Stall | Fate::Disconnect => {}
             }
             self.frame_no += 1;
         }
-        Some(outputs)
+        outputs
     }
 
-    /// Run in real time until `stop` is set or the IMU is disconnected by a fault.
-    /// `board` must return from `read` at once when nothing is waiting (a port with a zero
-    /// timeout). `observe` sees the board's outputs every period, for tests and logs.
+    /// Run in real time until `stop` is set. `board` must return from `read` at once when
+    /// nothing is waiting (a port with a zero timeout). A link is dropped, which closes it,
+    /// when its disconnect fault starts; the plant and the board firmware run on.
+    /// `report` sees the board's outputs every period and each timed fault as it starts.
     pub fn serve<I: Write, B: Read + Write>(
         &mut self,
-        imu: &mut I,
-        board: &mut B,
+        imu: I,
+        board: B,
         stop: &AtomicBool,
-        mut observe: impl FnMut(Duration, &Outputs),
+        mut report: impl FnMut(Duration, Report<'_>),
     ) -> std::io::Result<()> {
         let start = Instant::now();
+        let (mut imu, mut board) = (Some(imu), Some(board));
+        let timed = self.faults.timed();
+        let mut started = 0;
         let (mut rx, mut board_tx, mut imu_tx) = (Vec::new(), Vec::new(), Vec::new());
         let mut buf = [0u8; 1024];
         for k in 1u32.. {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
+            let t = start.elapsed();
+            while let Some(&(name, _)) = timed.get(started).filter(|f| t.as_secs_f64() >= f.1) {
+                report(t, Report::Fault(name));
+                started += 1;
+            }
+            let ts = t.as_secs_f64();
+            if self.faults.disconnect_after_s.is_some_and(|d| ts >= d) {
+                imu = None;
+            }
+            if self.faults.board_disconnect_after_s.is_some_and(|d| ts >= d) {
+                board = None;
+            }
             rx.clear();
-            loop {
-                match board.read(&mut buf) {
+            while let Some(link) = board.as_mut() {
+                match link.read(&mut buf) {
                     Ok(0) => break,
                     Ok(n) => rx.extend_from_slice(&buf[..n]),
-                    Err(e)
-                        if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) =>
-                    {
-                        break;
-                    }
-                    // A pseudo-terminal whose other side is not open yet, or was closed.
-                    Err(e) if e.raw_os_error() == Some(5) => break,
+                    Err(e) if quiet(&e) => break,
                     Err(e) => return Err(e),
                 }
             }
-            let t = start.elapsed();
             board_tx.clear();
             imu_tx.clear();
-            let Some(outputs) = self.tick(t, &rx, &mut board_tx, &mut imu_tx) else {
-                return Ok(());
-            };
-            observe(t, &outputs);
-            for (link, bytes) in [(board as &mut dyn Write, &board_tx), (imu as &mut dyn Write, &imu_tx)] {
-                match link.write_all(bytes) {
-                    Err(e) if e.raw_os_error() == Some(5) => {}
-                    other => other?,
-                }
+            let outputs = self.tick(t, &rx, &mut board_tx, &mut imu_tx);
+            report(t, Report::Outputs(&outputs));
+            if let Some(link) = board.as_mut() {
+                send(link, &board_tx)?;
+            }
+            if let Some(link) = imu.as_mut() {
+                send(link, &imu_tx)?;
             }
             let next = self.period * k;
             if let Some(wait) = next.checked_sub(start.elapsed()) {
@@ -247,12 +302,29 @@ impl Emulator {
     }
 }
 
+/// An error that only means "nothing now": a timeout, or a pseudo-terminal whose other side
+/// is not open yet or was closed (EIO).
+fn quiet(e: &std::io::Error) -> bool {
+    matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted)
+        || e.raw_os_error() == Some(5)
+}
+
+/// Write what a device sends this period. A device does not wait for a host that is not
+/// reading: what does not fit is lost, as on a real serial line.
+fn send(link: &mut impl Write, bytes: &[u8]) -> std::io::Result<()> {
+    match link.write_all(bytes).and_then(|()| link.flush()) {
+        Err(e) if quiet(&e) => Ok(()),
+        other => other,
+    }
+}
+
 /// Open a pseudo-terminal for the IMU and one for the board, tell `ready` their paths (what
 /// the host opens, as it would /dev/ttyUSB0), and serve until `stop` is set.
 pub fn serve_on_ptys(
     emulator: &mut Emulator,
     stop: &AtomicBool,
     ready: impl FnOnce(&str, &str),
+    report: impl FnMut(Duration, Report<'_>),
 ) -> std::io::Result<()> {
     use serialport::{SerialPort, TTYPort};
     let (mut imu, imu_slave) = TTYPort::pair().map_err(std::io::Error::other)?;
@@ -264,7 +336,7 @@ pub fn serve_on_ptys(
     // The slaves stay open here: a master whose slave is closed fails every read until
     // the host opens it.
     let _keep = (imu_slave, board_slave);
-    emulator.serve(&mut imu, &mut board, stop, |_, _| {})
+    emulator.serve(imu, board, stop, report)
 }
 
 #[cfg(test)]

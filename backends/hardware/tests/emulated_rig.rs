@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
 use softtrack_api::{Backend, Command};
-use softtrack_hardware::backend::{Actuators, Hardware, Mapping};
+use softtrack_hardware::backend::{Actuators, Hardware, Mapping, StartCheck};
 use softtrack_hardware::board::{FirmataBoard, FirmataBoardState, Outputs, PinMap, ValvePin};
-use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Rig};
+use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig};
 use softtrack_hardware::imu::ImuLimits;
 use softtrack_hardware::kinematics::OrientationMapping;
 use softtrack_plant::{JointModel, Plant, PlantParams, Preset};
@@ -23,6 +23,8 @@ const PERIOD: Duration = Duration::from_millis(10);
 /// The safe state must reach the board within this after `safe_stop` returns: the next
 /// emulator period reads it, so two periods and scheduling slack.
 const SAFE_DEADLINE: Duration = Duration::from_millis(100);
+const START_CHECK: StartCheck =
+    StartCheck { tolerance_rad: 0.05, hold: Duration::from_millis(300), timeout: Duration::from_millis(2500) };
 
 fn pins() -> PinMap {
     PinMap {
@@ -63,8 +65,10 @@ impl EmulatedRig {
         let (s, v) = (stop.clone(), seen.clone());
         let thread = std::thread::spawn(move || {
             let _keep = (imu_slave, board_slave);
-            emu.serve(&mut imu_master, &mut board_master, &s, |_, o| {
-                v.lock().unwrap().push((Instant::now(), o.clone()))
+            emu.serve(imu_master, board_master, &s, |_, report| {
+                if let Report::Outputs(o) = report {
+                    v.lock().unwrap().push((Instant::now(), o.clone()))
+                }
             })
         });
         EmulatedRig { stop, seen, thread: Some(thread), imu_path, board_path }
@@ -81,6 +85,7 @@ impl EmulatedRig {
             FirmataBoard::new(board, pins()),
             Mapping::Orientation(OrientationMapping::default()),
             actuators,
+            START_CHECK,
         )
         .unwrap()
     }
@@ -149,4 +154,44 @@ fn a_stalled_imu_is_a_sensor_fault_and_the_safe_state_still_gets_through() {
     hw.safe_stop().unwrap();
     let at = rig.safe_at(asked).expect("the safe state reached the emulator");
     assert!(at - asked < SAFE_DEADLINE, "took {:?}", at - asked);
+}
+
+#[test]
+fn the_next_trial_starts_only_once_the_arm_is_back_at_the_start() {
+    let rig = EmulatedRig::start(Faults::default());
+    let mut hw = rig.backend();
+    hw.reset([0.2, 0.2], 0).unwrap();
+    // Up past the tolerance: the slow AB/AD actuator takes a second or two at full drive.
+    let up = loop {
+        let a = hw.read().unwrap().joints[0].angle;
+        if a > 0.2 + 1.5 * START_CHECK.tolerance_rad {
+            break a;
+        }
+        hw.write(&Command { pwm_percent: [100.0, 0.0] }).unwrap();
+    };
+    hw.safe_stop().unwrap();
+    let asked = Instant::now();
+    hw.reset([0.2, 0.2], 1).unwrap();
+    // The vented arm has to fall back 0.1 rad or more, then hold still.
+    assert!(asked.elapsed() >= START_CHECK.hold, "reset returned after {:?} from {up}", asked.elapsed());
+    eprintln!("back from {up} rad in {:?}", asked.elapsed());
+    let back = hw.read().unwrap().joints[0].angle;
+    assert!((back - 0.2).abs() < START_CHECK.tolerance_rad, "{back}");
+}
+
+#[test]
+fn a_sensor_that_slipped_keeps_the_next_trial_from_starting() {
+    let rig = EmulatedRig::start(Faults { slip_after_s: Some(0.3), ..Faults::default() });
+    let mut hw = rig.backend();
+    hw.reset([0.2, 0.2], 0).unwrap();
+    let slipped = loop {
+        let a = hw.read().unwrap().joints[0].angle;
+        if a > 0.6 {
+            break a;
+        }
+    };
+    hw.safe_stop().unwrap();
+    let err = hw.reset([0.2, 0.2], 1).unwrap_err();
+    assert!(matches!(err, softtrack_api::BackendError::NotReady(_)), "{err} after a slip to {slipped}");
+    assert!(err.to_string().contains("did not come back"), "{err}");
 }

@@ -205,6 +205,17 @@ impl Plant {
         [self.state[0][0], self.state[1][0]]
     }
 
+    /// Let joint `i` fall back towards `rest_angle_rad` for `dt_s` with time constant
+    /// `tau_s`, at rest. The linear model describes an inflated actuator; a vented one holds
+    /// no pressure, and the arm drops back under its own weight. The emulator calls this for
+    /// each joint whose valve is open, so that a rig's arm returns to rest between trials.
+    pub fn deflate(&mut self, i: usize, dt_s: f64, tau_s: f64) {
+        let rest = self.params.rest_angle_rad;
+        let x = &mut self.state[i];
+        x[0] = rest + (x[0] - rest) * (-dt_s / tau_s).exp();
+        x[1] = 0.0;
+    }
+
     /// Effective input per joint in PWM percent: pump drive plus the other pump's synergy,
     /// less the gravity load, plus the constant disturbance.
     fn effective_input(&self) -> [f64; 2] {

@@ -180,6 +180,22 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
         let case_sources = sources.layered(&prefix, &override_sources);
         let (raw_header, case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
         header.get_or_insert(raw_header);
+        // A run opens the rig once and runs its trials one after the other on it.
+        let rig = |c: &Case| match &c.backend {
+            BackendPlan::Hardware(hw) => Some(hw.clone()),
+            BackendPlan::Plant { .. } => None,
+        };
+        if let (Some(mine), Some((first, theirs))) =
+            (rig(&case), plan_cases.iter().find_map(|c: &Case| Some((&c.name, rig(c)?))))
+            && mine != theirs
+        {
+            return Err(ConfigError::at(
+                case_sources.key("backend.hardware"),
+                "backend.hardware",
+                None,
+                format!("must be the same as case {first}'s: a run drives one rig, opened once"),
+            ));
+        }
         plan_cases.push(case);
     }
     let (name, description, seed) = header.expect("at least one case");
