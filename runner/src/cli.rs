@@ -8,7 +8,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::config::{self, ControllerLaw, Plan};
 use crate::provenance::Provenance;
-use crate::run::{self, RunOptions};
+use crate::run::{self, RunOptions, RunOutput};
 
 /// Exit codes, as the README documents them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -30,6 +30,21 @@ pub enum Exit {
     /// Ctrl-C or SIGTERM: the running trial ended in the safe state, the rest did not start,
     /// and the results so far were written.
     Interrupted = 130,
+}
+
+impl Exit {
+    /// The exit code of a run that wrote its results.
+    pub fn of(out: &RunOutput) -> Exit {
+        if out.interrupted() {
+            Exit::Interrupted
+        } else if out.rig_not_ready() {
+            Exit::RigNotReady
+        } else if out.aborted() > 0 {
+            Exit::TrialsAborted
+        } else {
+            Exit::Success
+        }
+    }
 }
 
 impl From<Exit> for ExitCode {
@@ -102,22 +117,23 @@ pub struct EmulateArgs {
     /// Corrupt every N-th IMU frame (its sum fails).
     #[arg(long, value_name = "N")]
     pub corrupt_every: Option<u32>,
-    /// Stop sending IMU frames after S seconds, the port staying open.
+    /// Stop sending IMU frames S seconds into the first trial, the port staying open.
+    /// (Every S counts from when the board first leaves the safe state.)
     #[arg(long, value_name = "S")]
     pub stall_after: Option<f64>,
-    /// Keep sending, but frozen values, after S seconds.
+    /// Keep sending, but frozen values, S seconds into the first trial.
     #[arg(long, value_name = "S")]
     pub freeze_after: Option<f64>,
-    /// Close the IMU's port after S seconds.
+    /// Close the IMU's port S seconds into the first trial.
     #[arg(long, value_name = "S")]
     pub disconnect_after: Option<f64>,
-    /// Send quaternions of norm 0.5 (valid sums, impossible values) after S seconds.
+    /// Send quaternions of norm 0.5 (valid sums, impossible values) S seconds into the first trial.
     #[arg(long, value_name = "S")]
     pub implausible_after: Option<f64>,
-    /// Turn the IMU 0.5 rad about the arm's AB/AD axis after S seconds: a slipped strap.
+    /// Add 1.5 rad to the AB/AD angle the IMU sees, S seconds into the first trial: a slipped strap.
     #[arg(long, value_name = "S")]
     pub slip_after: Option<f64>,
-    /// Close the board's port after S seconds (the emulated firmware runs on).
+    /// Close the board's port S seconds into the first trial (the emulated firmware runs on).
     #[arg(long, value_name = "S")]
     pub board_disconnect_after: Option<f64>,
     /// The rig's heading about the vertical, in rad (calibration must not depend on it).
@@ -159,26 +175,19 @@ fn run_cmd(args: RunArgs) -> Exit {
                 print!("{}", out.summary.to_terminal());
             }
             println!("{}", out.run_dir.display());
-            let aborted = out.aborted();
-            if out.interrupted() {
-                eprintln!("interrupted: results so far are in {}", out.run_dir.display());
-                Exit::Interrupted
-            } else if out.rig_not_ready() {
-                eprintln!(
-                    "error: the rig was not ready for a trial, so the run stopped; see {}/summary.md",
-                    out.run_dir.display()
-                );
-                Exit::RigNotReady
-            } else if aborted > 0 {
-                eprintln!(
-                    "error: {aborted} of {} trials aborted; see {}/summary.md",
-                    out.outcomes.len(),
-                    out.run_dir.display()
-                );
-                Exit::TrialsAborted
-            } else {
-                Exit::Success
+            let exit = Exit::of(&out);
+            let dir = out.run_dir.display();
+            match exit {
+                Exit::Interrupted => eprintln!("interrupted: results so far are in {dir}"),
+                Exit::RigNotReady => {
+                    eprintln!("error: the rig was not ready for a trial, so the run stopped; see {dir}/summary.md")
+                }
+                Exit::TrialsAborted => {
+                    eprintln!("error: {} of {} trials aborted; see {dir}/summary.md", out.aborted(), out.outcomes.len())
+                }
+                _ => {}
             }
+            exit
         }
         Err(e) => {
             eprintln!("error: {e}");

@@ -3,8 +3,8 @@ use crate::util::{TempDir, run_experiment};
 #[test]
 fn same_seed_gives_a_bit_identical_summary_twice() {
     let tmp = TempDir::new("determinism");
-    let a = run_experiment("q5.toml", &[], &tmp);
-    let b = run_experiment("q5.toml", &[], &tmp);
+    let a = run_experiment("q5.toml", &[] as &[&str], &tmp);
+    let b = run_experiment("q5.toml", &[] as &[&str], &tmp);
     assert_ne!(a.dir, b.dir, "a second run must get its own folder");
     let read = |d: &std::path::Path| std::fs::read(d.join("summary.json")).unwrap();
     assert_eq!(read(&a.dir), read(&b.dir));

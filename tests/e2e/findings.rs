@@ -23,7 +23,7 @@ fn cells(tmp: &TempDir) -> Vec<Cell> {
     ];
     let mut out = Vec::new();
     for (case, joints) in plan {
-        let run: Run = run_experiment(&format!("{case}.toml"), &[], tmp);
+        let run: Run = run_experiment(&format!("{case}.toml"), &[] as &[&str], tmp);
         for joint in joints {
             out.push(Cell {
                 case,

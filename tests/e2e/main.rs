@@ -8,4 +8,5 @@ mod findings;
 mod hardware;
 mod interrupt;
 mod mcap_logs;
+mod rig_faults;
 mod tracking;

@@ -33,7 +33,7 @@ fn conforms(schema: &serde_json::Value, msg: &serde_json::Value) -> Result<(), S
 #[test]
 fn every_channel_has_a_schema_every_message_parses_and_counts_match() {
     let tmp = TempDir::new("mcap");
-    let run = run_experiment("q5.toml", &[], &tmp);
+    let run = run_experiment("q5.toml", &[] as &[&str], &tmp);
     let mut files: Vec<_> = std::fs::read_dir(run.dir.join("trials")).unwrap().map(|e| e.unwrap().path()).collect();
     files.sort();
     assert_eq!(files.len(), 8, "{files:?}");

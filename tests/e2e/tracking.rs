@@ -17,7 +17,7 @@ fn linear_plant_without_noise_tracks_a_quintic_within_1e_6_rad() {
 #[test]
 fn mannequin_run_keeps_completed_trials_and_reports_them() {
     let tmp = TempDir::new("q5");
-    let run = run_experiment("q5.toml", &[], &tmp);
+    let run = run_experiment("q5.toml", &[] as &[&str], &tmp);
     for f in ["run.json", "manifest.json", "summary.md", "summary.csv", "summary.json"] {
         assert!(run.dir.join(f).is_file(), "missing {f}");
     }

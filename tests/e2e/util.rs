@@ -74,20 +74,30 @@ impl Run {
 }
 
 /// Run `experiments/<file>` with the given `--set`s into `tmp`, expecting success.
-pub fn run_experiment(file: &str, sets: &[&str], tmp: &TempDir) -> Run {
+pub fn run_experiment<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Run {
     let run = run_experiment_with_exit(file, sets, tmp);
     assert!(run.output.status.success(), "softtrack {file} failed: {}", run.stderr());
     run
 }
 
 /// Run `experiments/<file>` whatever its exit code; it must still print its run folder.
-pub fn run_experiment_with_exit(file: &str, sets: &[&str], tmp: &TempDir) -> Run {
+pub fn run_experiment_with_exit<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Run {
+    let output = experiment_command(file, sets, tmp).output().expect("run softtrack");
+    finished(output)
+}
+
+/// The command that runs `experiments/<file>` into `tmp`, to spawn and signal.
+pub fn experiment_command<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Command {
     let mut cmd = softtrack();
     cmd.arg("run").arg(root().join("experiments").join(file)).arg("--quiet").arg("--results").arg(tmp.path());
     for s in sets {
         cmd.arg("--set").arg(s);
     }
-    let output = cmd.output().expect("run softtrack");
+    cmd
+}
+
+/// The run of a finished `softtrack run`.
+pub fn finished(output: Output) -> Run {
     let stdout = String::from_utf8_lossy(&output.stdout);
     let dir = PathBuf::from(
         stdout
@@ -101,11 +111,101 @@ pub fn run_experiment_with_exit(file: &str, sets: &[&str], tmp: &TempDir) -> Run
 
 /// The `kind` of every message on `/events` of an MCAP file, in order.
 pub fn event_kinds(mcap_path: &Path) -> Vec<String> {
+    events(mcap_path).into_iter().map(|(kind, _)| kind).collect()
+}
+
+/// Every message on `/events` of an MCAP file as (kind, message), in order. Reading the
+/// whole file with the mcap crate is also the check that it is a readable MCAP.
+pub fn events(mcap_path: &Path) -> Vec<(String, String)> {
     let bytes = std::fs::read(mcap_path).unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display()));
     mcap::MessageStream::new(&bytes)
         .unwrap()
-        .map(|m| m.unwrap())
+        .map(|m| m.unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display())))
         .filter(|m| m.channel.topic == "/events")
-        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["kind"].as_str().unwrap().to_string())
+        .map(|m| {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            (v["kind"].as_str().unwrap().to_string(), v["message"].as_str().unwrap().to_string())
+        })
         .collect()
+}
+
+/// `softtrack emulate` running in the background, its stdout read as it comes: the port
+/// paths first, then a line at each board change (`1.234 board safe`, `1.234 board live`)
+/// and at each injected fault (`2.000 fault stall`), in emulator seconds. Killed on drop.
+pub struct Emulated {
+    child: std::process::Child,
+    pub imu: String,
+    pub board: String,
+    /// Each event line as (emulator time, what, when the test read it).
+    events: std::sync::Arc<std::sync::Mutex<Vec<(f64, String, std::time::Instant)>>>,
+}
+
+impl Emulated {
+    /// Emulate the rig of `experiments/<file>` with `sets` applied, with the emulator's
+    /// fault `switches` (e.g. `["--stall-after", "1"]`).
+    pub fn start(file: &str, sets: &[&str], switches: &[&str]) -> Emulated {
+        use std::io::BufRead;
+        let mut cmd = softtrack();
+        cmd.arg("emulate").arg(root().join("experiments").join(file)).args(switches);
+        for s in sets {
+            cmd.arg("--set").arg(s);
+        }
+        let mut child = cmd.stdout(std::process::Stdio::piped()).spawn().expect("start the emulator");
+        let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
+        let mut path = |what: &str| {
+            let line = lines.next().expect("a line from the emulator").unwrap();
+            line.strip_prefix(&format!("{what} "))
+                .unwrap_or_else(|| panic!("expected `{what} PATH`, got {line}"))
+                .to_string()
+        };
+        let (imu, board) = (path("imu"), path("board"));
+        let events = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = events.clone();
+        std::thread::spawn(move || {
+            for line in lines.map_while(Result::ok) {
+                let (t, what) = line.split_once(' ').expect("`TIME WHAT`");
+                let t: f64 = t.parse().expect("emulator time");
+                sink.lock().unwrap().push((t, what.to_string(), std::time::Instant::now()));
+            }
+        });
+        Emulated { child, imu, board, events }
+    }
+
+    /// The `--set`s that point a run at this emulator.
+    pub fn host_sets(&self) -> Vec<String> {
+        vec![
+            "backend.kind=hardware".into(),
+            format!("backend.hardware.imu.port={}", self.imu),
+            format!("backend.hardware.board.port={}", self.board),
+        ]
+    }
+
+    /// The first event line `what` at or after emulator time `since`, waiting up to 5 s for it.
+    pub fn event(&self, what: &str, since: f64) -> Option<(f64, std::time::Instant)> {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        loop {
+            let found = self.event_now(what, since);
+            if found.is_some() || std::time::Instant::now() > deadline {
+                return found;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+    }
+
+    /// The first event line `what` at or after `since` among those read so far.
+    pub fn event_now(&self, what: &str, since: f64) -> Option<(f64, std::time::Instant)> {
+        self.events.lock().unwrap().iter().find(|e| e.1 == what && e.0 >= since).map(|e| (e.0, e.2))
+    }
+
+    /// Every event line so far, for failure messages.
+    pub fn log(&self) -> String {
+        self.events.lock().unwrap().iter().map(|(t, w, _)| format!("{t:.3} {w}\n")).collect()
+    }
+}
+
+impl Drop for Emulated {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }

@@ -54,7 +54,8 @@ impl Rig {
 }
 
 /// Faults the emulator injects, each a switch. The timed ones start at a time in seconds
-/// of emulator time and last until it stops.
+/// counted from when the board first leaves the safe state (the first trial starting, however
+/// long the host took to open the ports), and last until the emulator stops.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Faults {
     /// Drop every n-th frame.
@@ -82,8 +83,9 @@ pub struct Faults {
 /// and the fabric bellows empty through an open valve in well under a second.
 pub const DEFLATE_TIME_CONSTANT_S: f64 = 0.3;
 
-/// How far a slipped IMU strap turns the sensor, in rad: past any joint's range plus margin.
-pub const SLIP_RAD: f64 = 0.5;
+/// How far a slipped IMU strap turns the sensor, in rad: from anywhere in the AB/AD range
+/// (0.17 to 1.40 rad) to past its top plus any margin.
+pub const SLIP_RAD: f64 = 1.5;
 
 /// What the emulator does with frame number `n` at time `t`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -176,6 +178,8 @@ pub struct Emulator {
     pub faults: Faults,
     frame_no: u64,
     frozen: Option<[f64; 2]>,
+    /// Emulator time at which the board first left the safe state: zero of the fault clock.
+    live_since: Option<Duration>,
 }
 
 impl Emulator {
@@ -187,7 +191,7 @@ impl Emulator {
         period: Duration,
         faults: Faults,
     ) -> Self {
-        Emulator { plant, rig, board, pump_of_joint, period, faults, frame_no: 0, frozen: None }
+        Emulator { plant, rig, board, pump_of_joint, period, faults, frame_no: 0, frozen: None, live_since: None }
     }
 
     /// One IMU period at emulator time `t`: board bytes in, plant step, IMU frames out.
@@ -203,6 +207,9 @@ impl Emulator {
             }
         }
         let outputs = self.board.outputs();
+        if self.live_since.is_none() && !outputs.is_safe() {
+            self.live_since = Some(t);
+        }
         // A vented valve lets the air out: its pump's drive does not reach the actuator.
         let drive = |pump: usize| match (outputs.pwm_percent.get(pump), outputs.vented.get(pump)) {
             (Some(&u), Some(false)) | (Some(&u), None) => u,
@@ -216,7 +223,7 @@ impl Emulator {
                 self.plant.deflate(joint, self.period.as_secs_f64(), DEFLATE_TIME_CONSTANT_S);
             }
         }
-        let ts = t.as_secs_f64();
+        let ts = self.fault_clock(t);
         // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
         // rest flickers in the last bits as a real one does.
         let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
@@ -241,6 +248,12 @@ impl Emulator {
         outputs
     }
 
+    /// Seconds on the fault clock at emulator time `t`; minus infinity, before which no timed
+    /// fault starts, until the board first goes live.
+    pub fn fault_clock(&self, t: Duration) -> f64 {
+        self.live_since.map_or(f64::NEG_INFINITY, |z| t.saturating_sub(z).as_secs_f64())
+    }
+
     /// Run in real time until `stop` is set. `board` must return from `read` at once when
     /// nothing is waiting (a port with a zero timeout). A link is dropped, which closes it,
     /// when its disconnect fault starts; the plant and the board firmware run on.
@@ -263,11 +276,11 @@ impl Emulator {
                 return Ok(());
             }
             let t = start.elapsed();
-            while let Some(&(name, _)) = timed.get(started).filter(|f| t.as_secs_f64() >= f.1) {
+            let ts = self.fault_clock(t);
+            while let Some(&(name, _)) = timed.get(started).filter(|f| ts >= f.1) {
                 report(t, Report::Fault(name));
                 started += 1;
             }
-            let ts = t.as_secs_f64();
             if self.faults.disconnect_after_s.is_some_and(|d| ts >= d) {
                 imu = None;
             }

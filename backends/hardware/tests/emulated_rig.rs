@@ -184,11 +184,13 @@ fn a_sensor_that_slipped_keeps_the_next_trial_from_starting() {
     let rig = EmulatedRig::start(Faults { slip_after_s: Some(0.3), ..Faults::default() });
     let mut hw = rig.backend();
     hw.reset([0.2, 0.2], 0).unwrap();
+    // Valves closed, pumps off: the board is live, which starts the emulator's fault clock.
     let slipped = loop {
         let a = hw.read().unwrap().joints[0].angle;
         if a > 0.6 {
             break a;
         }
+        hw.write(&Command { pwm_percent: [0.0, 0.0] }).unwrap();
     };
     hw.safe_stop().unwrap();
     let err = hw.reset([0.2, 0.2], 1).unwrap_err();

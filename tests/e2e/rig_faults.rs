@@ -1,0 +1,252 @@
+//! One test per fault the safety supervisor handles, each against `softtrack emulate` over
+//! pseudo-terminals: the fault is injected on the emulated rig, and each test asserts that
+//! every pump at 0 % and every valve vented reached the emulated board within the deadline,
+//! that the fault is on the trial's `/events`, that the MCAP reads, and the exit code.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use softtrack::cli::Exit;
+use softtrack_api::{Backend, BackendError, Command, Sample};
+
+use crate::util::{Emulated, Run, TempDir, events, experiment_command, finished, root, run_experiment_with_exit};
+
+/// One 4 s q1 trial whose AB/AD move lasts 3 s: the board is live when the fault comes 1 s in
+/// (the emulator counts fault times from the board's first command).
+const TRIAL: [&str; 6] = [
+    "repetitions=1",
+    "trial.duration_s=4",
+    "trial.steady_state_window.start_s=3",
+    "joints.abad.trajectory.move_s=3",
+    "joints.abad.trajectory.target_rad=0.3",
+    "trial.max_missed_cycles=400",
+];
+
+/// The host's sets for a run on `emulator`, then `sets`. `backend.kind` comes first, since
+/// changing the kind replaces the table. A silence limit of 1 s keeps a CI machine that
+/// starves a thread from looking like a silent sensor; the stall test sets its own.
+fn host_sets(emulator: &Emulated, sets: &[&str]) -> Vec<String> {
+    let mut all = emulator.host_sets();
+    all.push("backend.hardware.imu.silence_ms=1000".into());
+    all.extend(TRIAL.iter().chain(sets).map(|s| s.to_string()));
+    all
+}
+
+/// From a fault's detection to the safe state at the board: one loop period for the host to
+/// act, one emulator period for the board to read it, and scheduling slack on a loaded
+/// 2-core CI machine. On an idle machine it is one to two periods.
+const DEADLINE_S: f64 = 0.25;
+
+/// A run of q1 on the emulated rig with one fault switched on.
+struct FaultRun {
+    emulator: Emulated,
+    run: Run,
+    _tmp: TempDir,
+}
+
+impl FaultRun {
+    /// `switch` is the emulator's fault flag; `sets` are applied to both sides.
+    fn new(name: &str, switch: &str, sets: &[&str]) -> FaultRun {
+        let tmp = TempDir::new(&format!("fault-{name}"));
+        // The emulator reads the board protocol from the same file; its ports are its own.
+        let mut emulator_sets =
+            vec!["backend.kind=hardware", "backend.hardware.imu.port=-", "backend.hardware.board.port=-"];
+        emulator_sets.extend(TRIAL.iter().chain(sets));
+        let emulator = Emulated::start("q1.toml", &emulator_sets, &[switch, "1"]);
+        let run = run_experiment_with_exit("q1.toml", &host_sets(&emulator, sets), &tmp);
+        FaultRun { emulator, run, _tmp: tmp }
+    }
+
+    fn exit(&self) -> Option<i32> {
+        self.run.output.status.code()
+    }
+
+    /// Emulator seconds from the fault's start to the first safe state after it.
+    fn fault_to_safe_s(&self, fault: &str) -> f64 {
+        let log = || format!("emulator:\n{}host:\n{}", self.emulator.log(), self.run.stderr());
+        let (at, _) = self.emulator.event(&format!("fault {fault}"), 0.0).unwrap_or_else(|| panic!("{}", log()));
+        let (safe, _) = self.emulator.event("board safe", at).unwrap_or_else(|| panic!("never safe: {}", log()));
+        // And it stayed safe: no trial drove the board again after the fault.
+        assert!(self.emulator.event_now("board live", safe).is_none(), "{}", log());
+        eprintln!("{fault}: {:.3} s from the fault to the safe state at the board", safe - at);
+        safe - at
+    }
+
+    /// The (kind, message) events of trial `n` (1-based).
+    fn events(&self, n: u32) -> Vec<(String, String)> {
+        events(&self.run.dir.join(format!("trials/q1-{n:03}.mcap")))
+    }
+
+    fn statuses(&self) -> Vec<String> {
+        let s = self.run.summary();
+        s["trials"].as_array().unwrap().iter().map(|t| t["status"].as_str().unwrap().to_string()).collect()
+    }
+}
+
+/// The events of an aborted trial: its start, then the fault, whose message says `what`.
+fn assert_aborted_by(events: &[(String, String)], kind: &str, what: &str) {
+    assert_eq!(events.len(), 2, "{events:?}");
+    assert_eq!(events[0].0, "start");
+    assert_eq!(events[1].0, kind, "{events:?}");
+    assert!(events[1].1.contains(what), "{events:?}");
+}
+
+#[test]
+fn a_stalled_imu_stream_vents_the_rig_within_the_silence_limit() {
+    let f = FaultRun::new("stall", "--stall-after", &["backend.hardware.imu.silence_ms=300"]);
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("stall");
+    assert!(took <= 0.3 + DEADLINE_S, "stall to safe: {took} s");
+    assert_aborted_by(&f.events(1), "sensor", "no valid IMU frame");
+}
+
+#[test]
+fn a_frozen_imu_stream_vents_the_rig_after_max_repeats_frames() {
+    let f = FaultRun::new("freeze", "--freeze-after", &[]);
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    // 50 repeats (the default imu.max_repeats) of a 100 Hz frame, and the first frozen one.
+    let took = f.fault_to_safe_s("freeze");
+    assert!(took <= 0.51 + DEADLINE_S, "freeze to safe: {took} s");
+    assert_aborted_by(&f.events(1), "sensor", "have not changed");
+}
+
+#[test]
+fn an_implausible_quaternion_vents_the_rig_at_once() {
+    let f = FaultRun::new("implausible", "--implausible-after", &[]);
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("implausible");
+    assert!(took <= DEADLINE_S, "implausible to safe: {took} s");
+    assert_aborted_by(&f.events(1), "sensor", "not a rotation");
+}
+
+/// A slipped strap reads 1.5 rad more AB/AD: outside the range plus margin. The arm never
+/// reads as back at the start, so the next trial does not start and the run stops.
+#[test]
+fn an_angle_past_the_range_vents_the_rig_and_latches_until_the_arm_is_back() {
+    let f = FaultRun::new("slip", "--slip-after", &["repetitions=3", "backend.hardware.start_check.timeout_s=1"]);
+    assert_eq!(f.exit(), Some(Exit::RigNotReady as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("slip");
+    assert!(took <= DEADLINE_S, "slip to safe: {took} s");
+    assert_aborted_by(&f.events(1), "out_of_range", "outside");
+    assert_aborted_by(&f.events(2), "not_ready", "did not come back");
+    assert_eq!(f.statuses(), ["aborted", "aborted", "skipped"]);
+}
+
+/// An unplugged IMU: the host's reads fail (EIO on a pseudo-terminal whose other end closed).
+#[test]
+fn a_lost_imu_port_vents_the_rig_and_stops_the_run() {
+    let f = FaultRun::new("disconnect", "--disconnect-after", &["repetitions=2"]);
+    assert_eq!(f.exit(), Some(Exit::RigNotReady as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("disconnect");
+    assert!(took <= DEADLINE_S, "disconnect to safe: {took} s");
+    assert_aborted_by(&f.events(1), "sensor", "IMU link");
+    assert_aborted_by(&f.events(2), "not_ready", "IMU link");
+}
+
+/// An unplugged board cannot hear the safe state; a board running the line protocol vents
+/// by itself when the host's lines stop for its watchdog time (200 ms by default).
+#[test]
+fn a_lost_board_port_is_vented_by_the_line_protocol_watchdog() {
+    let f = FaultRun::new("board", "--board-disconnect-after", &["backend.hardware.board.protocol=line"]);
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("board-disconnect");
+    assert!(took <= 0.2 + DEADLINE_S, "board disconnect to safe: {took} s");
+    assert_aborted_by(&f.events(1), "actuator", "");
+}
+
+/// What the supervisor cannot do: StandardFirmata has no watchdog, so a Firmata board that
+/// loses its host keeps its last outputs. This is why the README asks for a relief valve and
+/// a board-side watchdog (the line protocol) before the rig is single-fault safe.
+#[test]
+fn a_lost_firmata_board_keeps_its_outputs_which_is_why_the_line_protocol_exists() {
+    let f = FaultRun::new("firmata-board", "--board-disconnect-after", &[]);
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    let (at, _) = f.emulator.event("fault board-disconnect", 0.0).expect("the fault started");
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(f.emulator.event_now("board safe", at).is_none(), "{}", f.emulator.log());
+    assert_aborted_by(&f.events(1), "actuator", "");
+}
+
+#[test]
+fn ctrl_c_on_the_rig_vents_it_at_once_and_exits_130() {
+    let tmp = TempDir::new("fault-sigint");
+    let emulator = Emulated::start("q1.toml", &TRIAL, &[]);
+    let sets = host_sets(&emulator, &["repetitions=2"]);
+    let child = experiment_command("q1.toml", &sets, &tmp)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (live, _) = emulator.event("board live", 0.0).expect("the trial started");
+    std::thread::sleep(Duration::from_millis(500));
+    let sent = Instant::now();
+    assert!(std::process::Command::new("kill").arg("-INT").arg(child.id().to_string()).status().unwrap().success());
+    let run = finished(child.wait_with_output().unwrap());
+    assert_eq!(run.output.status.code(), Some(Exit::Interrupted as i32), "{}", run.stderr());
+    // Measured on the test's clock, from the signal to reading the emulator's line: an
+    // upper bound.
+    let (_, seen) = emulator.event("board safe", live).expect("the board was vented");
+    let took = seen.saturating_duration_since(sent).as_secs_f64();
+    eprintln!("SIGINT: at most {took:.3} s from the signal to the safe state at the board");
+    assert!(took <= DEADLINE_S, "SIGINT to safe: {took} s");
+    assert_aborted_by(&events(&run.dir.join("trials/q1-001.mcap")), "interrupted", "Ctrl-C");
+}
+
+/// A backend that panics in its `n`-th write: a driver bug. The panic cannot be injected
+/// into the binary from outside, so this test runs the library's `run_on` in-process on the
+/// real hardware backend to the emulator, and checks the exit code the binary would give.
+struct PanicsAt {
+    inner: Box<dyn Backend + Send>,
+    writes: usize,
+    at: usize,
+    panicked: Arc<Mutex<Option<Instant>>>,
+}
+
+impl Backend for PanicsAt {
+    fn reset(&mut self, initial: [f64; 2], seed: u64) -> Result<(), BackendError> {
+        self.inner.reset(initial, seed)
+    }
+    fn read(&mut self) -> Result<Sample, BackendError> {
+        self.inner.read()
+    }
+    fn write(&mut self, command: &Command) -> Result<(), BackendError> {
+        self.writes += 1;
+        if self.writes == self.at {
+            *self.panicked.lock().unwrap() = Some(Instant::now());
+            panic!("driver bug in write {}", self.at);
+        }
+        self.inner.write(command)
+    }
+    fn safe_stop(&mut self) -> Result<(), BackendError> {
+        self.inner.safe_stop()
+    }
+    fn is_real_time(&self) -> bool {
+        self.inner.is_real_time()
+    }
+}
+
+#[test]
+fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
+    let tmp = TempDir::new("fault-panic");
+    let emulator = Emulated::start("q1.toml", &TRIAL, &[]);
+    let sets = host_sets(&emulator, &["repetitions=2"]);
+    let plan = softtrack::config::load(&root().join("experiments/q1.toml"), &sets).unwrap();
+    let rig = softtrack::run::rig_config(&plan).unwrap().open().unwrap();
+    let panicked = Arc::new(Mutex::new(None));
+    let backend = PanicsAt { inner: rig, writes: 0, at: 100, panicked: panicked.clone() };
+    let opts = softtrack::run::RunOptions { results_dir: tmp.path().to_path_buf(), progress: false };
+    let provenance = softtrack::provenance::Provenance::now();
+    let out = softtrack::run::run_on(&plan, Some(Box::new(backend)), &opts, &provenance).unwrap();
+    assert_eq!(Exit::of(&out), Exit::TrialsAborted);
+    let at = panicked.lock().unwrap().expect("the backend panicked");
+    let (live, _) = emulator.event("board live", 0.0).unwrap();
+    let (_, seen) = emulator.event("board safe", live).expect("the board was vented");
+    let took = seen.saturating_duration_since(at).as_secs_f64();
+    eprintln!("panic: at most {took:.3} s from the panic to the safe state at the board");
+    assert!(took <= DEADLINE_S, "panic to safe: {took} s");
+    assert_aborted_by(&events(&out.run_dir.join("trials/q1-001.mcap")), "panic", "driver bug");
+    // The panic latched like any fault: the second trial started once the arm was back, and
+    // completed.
+    let statuses: Vec<&str> = out.outcomes.iter().map(|o| o.status).collect();
+    assert_eq!(statuses, ["aborted", "completed"]);
+}
