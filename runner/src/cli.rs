@@ -77,6 +77,9 @@ pub enum Cmd {
     Check(CheckArgs),
     /// Emulate the experiment's rig over pseudo-terminals; prints `imu PATH` and `board PATH`.
     Emulate(EmulateArgs),
+    /// Record a demonstration from the experiment's rig, pumps off and valves vented, as the
+    /// CSV a `kind = "recorded"` trajectory replays.
+    Teach(TeachArgs),
 }
 
 #[derive(Debug, Args)]
@@ -136,9 +139,27 @@ pub struct EmulateArgs {
     /// Close the board's port S seconds into the first trial (the emulated firmware runs on).
     #[arg(long, value_name = "S")]
     pub board_disconnect_after: Option<f64>,
+    /// A person moves the arm whenever the board is safe: AB/AD and F/E follow one 5 s
+    /// out-and-back stroke after another, for `softtrack teach` without a rig.
+    #[arg(long)]
+    pub hand: bool,
     /// The rig's heading about the vertical, in rad (calibration must not depend on it).
     #[arg(long, value_name = "RAD", default_value_t = 0.4)]
     pub heading: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct TeachArgs {
+    /// An experiment with `backend.kind = "hardware"`: its rig, and its first case's initial
+    /// angles, where the arm must be when recording starts.
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
+    /// How long to record, in seconds.
+    #[arg(long, value_name = "S")]
+    pub duration: f64,
+    /// The CSV to write; it must not exist yet.
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
 }
 
 pub fn main(cli: Cli) -> Exit {
@@ -146,6 +167,7 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Run(args)) => run_cmd(args),
         Some(Cmd::Check(args)) => check_cmd(args),
         Some(Cmd::Emulate(args)) => emulate_cmd(args),
+        Some(Cmd::Teach(args)) => teach_cmd(args),
         None => run_cmd(cli.run),
     }
 }
@@ -216,12 +238,82 @@ fn emulate_cmd(args: EmulateArgs) -> Exit {
         slip_after_s: args.slip_after,
         board_disconnect_after_s: args.board_disconnect_after,
     };
-    match crate::emulate::run(&plan.cases[0], faults, args.heading) {
+    match crate::emulate::run(&plan.cases[0], faults, args.hand, args.heading) {
         Ok(()) => Exit::Success,
         Err(e) => {
             eprintln!("error: emulator: {e}");
             Exit::Failure
         }
+    }
+}
+
+fn teach_cmd(args: TeachArgs) -> Exit {
+    let plan = match load(&args.experiment) {
+        Ok(p) => p,
+        Err(code) => return code,
+    };
+    if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
+        eprintln!("error: --duration {}: expected seconds, more than 0 and at most 3600", args.duration);
+        return Exit::Config;
+    }
+    let Some(hw) = run::rig_config(&plan) else {
+        eprintln!(
+            "error: {}: teach records from a rig; expected backend.kind = \"hardware\" with [backend.hardware]",
+            plan.source.display()
+        );
+        return Exit::Config;
+    };
+    if let Err(e) = crate::teach::check_output(&args.out) {
+        eprintln!("error: {e}");
+        return Exit::Failure;
+    }
+    if let Err(e) = crate::supervisor::catch_interrupts() {
+        eprintln!("error: cannot catch Ctrl-C: {e}");
+        return Exit::Failure;
+    }
+    let case = &plan.cases[0];
+    let provenance = Provenance::now();
+    let mut rig = match hw.open() {
+        Ok(rig) => rig,
+        Err(e) => {
+            eprintln!("error: cannot open the rig\n  caused by: {e}");
+            return Exit::RigNotReady;
+        }
+    };
+    eprintln!(
+        "recording {} s from {}: hold the arm at [{}, {}] rad to start; the pumps are off and the valves vented",
+        args.duration, hw.imu.port, case.initial_rad[0], case.initial_rad[1]
+    );
+    let demo = match crate::teach::record(case, &mut *rig, args.duration) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("error: recording stopped, nothing written\n  caused by: {e}");
+            return Exit::RigNotReady;
+        }
+    };
+    let about = format!(
+        "softtrack teach {} (case {}), {} samples over {:.3} s from {}\ncalibrated at [{}, {}] rad; started {}; softtrack {} {}",
+        plan.source.display(),
+        case.name,
+        demo.time_s.len(),
+        demo.time_s.last().copied().unwrap_or(0.0),
+        hw.imu.port,
+        case.initial_rad[0],
+        case.initial_rad[1],
+        provenance.started_utc,
+        env!("CARGO_PKG_VERSION"),
+        provenance.git_commit.as_deref().unwrap_or("(no git)"),
+    );
+    if let Err(e) = run::write_atomic(&args.out, &demo.to_csv(&about)) {
+        eprintln!("error: {e}");
+        return Exit::Failure;
+    }
+    println!("{}", args.out.display());
+    if demo.interrupted {
+        eprintln!("interrupted: the demonstration so far is in {}", args.out.display());
+        Exit::Interrupted
+    } else {
+        Exit::Success
     }
 }
 

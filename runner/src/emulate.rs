@@ -19,7 +19,7 @@ use crate::config::{BackendPlan, Case};
 /// until killed, printing a line at each change of the board between the safe state and any
 /// other (`1.234 board safe`, `1.234 board live`) and at the start of each timed fault
 /// (`2.000 fault stall`), each with its emulator time in seconds.
-pub fn run(case: &Case, faults: Faults, heading_rad: f64) -> std::io::Result<()> {
+pub fn run(case: &Case, faults: Faults, hand: bool, heading_rad: f64) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
         BackendPlan::Hardware(_) => PlantParams::preset(Preset::Mannequin),
@@ -36,6 +36,7 @@ pub fn run(case: &Case, faults: Faults, heading_rad: f64) -> std::io::Result<()>
     plant.reset(case.initial_rad, 0).map_err(std::io::Error::other)?;
     let period = Duration::from_secs_f64(case.period_s);
     let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), board, hw.pump_of_joint, period, faults);
+    emulator.hand = hand;
     let stop = AtomicBool::new(false);
     let mut safe = None;
     let ready = |imu: &str, board: &str| say(format_args!("imu {imu}\nboard {board}"));

@@ -2,7 +2,8 @@
 //!
 //! One module per idea: `config` (file → plan), `trajectory`, `control` (GPI, PID),
 //! `session` (the loop of one trial), `supervisor` (safety), `record` (MCAP), `metrics`,
-//! `report` (tables), `run` (a whole plan), `provenance`, `cli`.
+//! `report` (tables), `run` (a whole plan), `provenance`, `emulate` and `teach` (the rig
+//! without and with hands), `cli`.
 
 pub mod cli;
 pub mod config;
@@ -15,4 +16,5 @@ pub mod report;
 pub mod run;
 pub mod session;
 pub mod supervisor;
+pub mod teach;
 pub mod trajectory;

@@ -9,4 +9,5 @@ mod hardware;
 mod interrupt;
 mod mcap_logs;
 mod rig_faults;
+mod teach;
 mod tracking;

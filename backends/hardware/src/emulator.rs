@@ -180,6 +180,18 @@ pub struct Emulator {
     frozen: Option<[f64; 2]>,
     /// Emulator time at which the board first left the safe state: zero of the fault clock.
     live_since: Option<Duration>,
+    /// A person moves the arm while the board is safe: see [`hand_angles`].
+    pub hand: bool,
+}
+
+/// Where a person's hand takes the limp arm at emulator time `t`, from the rest pose `rest`:
+/// every 7 s, 1 s at rest, then a 5 s out-and-back stroke (the paper's demonstrations last
+/// 5 s), AB/AD up by 0.3 rad and F/E by 0.15 rad, smooth at both ends, then 1 s at rest. A
+/// host that connects in the first second calibrates at rest.
+pub fn hand_angles(t: Duration, rest: f64) -> [f64; 2] {
+    let phase = t.as_secs_f64() % 7.0 - 1.0;
+    let s = if (0.0..5.0).contains(&phase) { (std::f64::consts::PI * phase / 5.0).sin().powi(2) } else { 0.0 };
+    [rest + 0.3 * s, rest + 0.15 * s]
 }
 
 impl Emulator {
@@ -191,7 +203,18 @@ impl Emulator {
         period: Duration,
         faults: Faults,
     ) -> Self {
-        Emulator { plant, rig, board, pump_of_joint, period, faults, frame_no: 0, frozen: None, live_since: None }
+        Emulator {
+            plant,
+            rig,
+            board,
+            pump_of_joint,
+            period,
+            faults,
+            frame_no: 0,
+            frozen: None,
+            live_since: None,
+            hand: false,
+        }
     }
 
     /// One IMU period at emulator time `t`: board bytes in, plant step, IMU frames out.
@@ -227,6 +250,13 @@ impl Emulator {
         // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
         // rest flickers in the last bits as a real one does.
         let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
+        let measured = if self.hand && outputs.is_safe() {
+            // The hand moves the arm; the IMU adds its own noise as ever.
+            let (hand, truth) = (hand_angles(t, self.plant.params().rest_angle_rad), self.plant.true_angles());
+            [0, 1].map(|i| hand[i] + measured[i] - truth[i])
+        } else {
+            measured
+        };
         let mut theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(measured) } else { measured };
         let after = |at: Option<f64>| at.is_some_and(|at| ts >= at);
         if after(self.faults.slip_after_s) {

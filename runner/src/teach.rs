@@ -1,0 +1,76 @@
+//! `softtrack teach`: record a demonstration from the rig's IMU, with every pump off and
+//! every valve vented, as the CSV that a `kind = "recorded"` trajectory replays.
+//!
+//! The person holding the arm starts it at the experiment's initial angles: that pose is the
+//! calibration, as at the start of every trial. The board hears the safe state first and
+//! nothing else until the safe state again at the end, so the actuators stay limp whatever
+//! happens while recording.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use softtrack_api::{Backend, BackendError};
+
+use crate::config::Case;
+use crate::supervisor::interrupted;
+
+/// A recorded demonstration: time from the first sample, and both joint angles.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Demonstration {
+    pub time_s: Vec<f64>,
+    pub angles: Vec<[f64; 2]>,
+    /// True when Ctrl-C or SIGTERM ended the recording before its time.
+    pub interrupted: bool,
+}
+
+/// Record from `rig` for `duration_s`, calibrated at `case`'s initial angles. The rig is left
+/// in the safe state on every way out.
+pub fn record(case: &Case, rig: &mut dyn Backend, duration_s: f64) -> Result<Demonstration, BackendError> {
+    let mut rig = crate::session::SafeStop::new(rig);
+    rig.reset(case.initial_rad, 0)?;
+    let mut demo = Demonstration::default();
+    let mut t0 = None;
+    loop {
+        if interrupted() {
+            demo.interrupted = true;
+            break;
+        }
+        let sample = rig.read()?;
+        let t = sample.time_s - *t0.get_or_insert(sample.time_s);
+        if t > duration_s {
+            break;
+        }
+        demo.time_s.push(t);
+        demo.angles.push(sample.joints.map(|j| j.angle));
+    }
+    rig.safe_stop()?;
+    Ok(demo)
+}
+
+impl Demonstration {
+    /// The CSV: `#` comment lines saying where it came from, then `time_s,abad_rad,fe_rad`.
+    pub fn to_csv(&self, provenance: &str) -> String {
+        let mut out = String::new();
+        for line in provenance.lines() {
+            let _ = writeln!(out, "# {line}");
+        }
+        out += "time_s,abad_rad,fe_rad\n";
+        for (t, [a, f]) in self.time_s.iter().zip(&self.angles) {
+            let _ = writeln!(out, "{t:.6},{a:.6},{f:.6}");
+        }
+        out
+    }
+}
+
+/// Refuse to overwrite: a demonstration is a measurement that cannot be taken again.
+pub fn check_output(path: &Path) -> Result<(), String> {
+    if path.exists() {
+        return Err(format!("{} exists; give another --out or move it away first", path.display()));
+    }
+    match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() && !dir.is_dir() => {
+            Err(format!("{}: no such folder for the demonstration", dir.display()))
+        }
+        _ => Ok(()),
+    }
+}
