@@ -19,6 +19,9 @@ pub struct Trace {
     /// Cycle-major: cycle k, driven joint j is at `k * joints + j`. One flat allocation per
     /// trial rather than one per cycle.
     pub cycles: Vec<JointCycle>,
+    /// On a real-time backend: each cycle's period and compute time in s, and the samples
+    /// it skipped. Empty in simulation.
+    pub timing: Vec<(f64, f64, u32)>,
 }
 
 impl Trace {
@@ -26,7 +29,7 @@ impl Trace {
     /// than reserving gigabytes it may never fill.
     pub fn with_capacity(steps: u64, joints: usize) -> Trace {
         let n = steps.min(1 << 20) as usize;
-        Trace { time_s: Vec::with_capacity(n), joints, cycles: Vec::with_capacity(n * joints) }
+        Trace { time_s: Vec::with_capacity(n), joints, cycles: Vec::with_capacity(n * joints), timing: Vec::new() }
     }
 
     /// Driven joint `j` over all cycles.
@@ -42,6 +45,48 @@ impl Observer for Trace {
         self.cycles.extend_from_slice(joints);
     }
     fn event(&mut self, _: f64, _: &str, _: &str) {}
+    fn timing(&mut self, _: f64, period_s: f64, compute_s: f64, missed: u32) {
+        self.timing.push((period_s, compute_s, missed));
+    }
+}
+
+/// How well a real-time loop kept its period, in milliseconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LoopTiming {
+    pub cycles: usize,
+    /// |period − nominal period| over every cycle after the first.
+    pub jitter_p50_ms: f64,
+    pub jitter_p99_ms: f64,
+    pub jitter_max_ms: f64,
+    /// From a sample's arrival to its command on the wire.
+    pub compute_p99_ms: f64,
+    pub compute_max_ms: f64,
+    /// Cycles whose period exceeded 1.5 nominal periods (as `/loop` flags them).
+    pub overruns: usize,
+    /// Sensor samples skipped because the loop was late.
+    pub missed: u64,
+}
+
+/// The loop timing of a trace, if it has any.
+pub fn loop_timing(trace: &Trace, period_s: f64) -> Option<LoopTiming> {
+    // The first cycle has no previous sample to measure a period from.
+    let cycles = trace.timing.get(1..).filter(|t| !t.is_empty())?;
+    let mut jitter: Vec<f64> = cycles.iter().map(|(p, _, _)| (p - period_s).abs() * 1e3).collect();
+    let mut compute: Vec<f64> = trace.timing.iter().map(|(_, c, _)| c * 1e3).collect();
+    jitter.sort_by(f64::total_cmp);
+    compute.sort_by(f64::total_cmp);
+    // Nearest rank: the smallest value with at least q of the samples at or below it.
+    let pct = |v: &[f64], q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    Some(LoopTiming {
+        cycles: trace.timing.len(),
+        jitter_p50_ms: pct(&jitter, 0.5),
+        jitter_p99_ms: pct(&jitter, 0.99),
+        jitter_max_ms: jitter[jitter.len() - 1],
+        compute_p99_ms: pct(&compute, 0.99),
+        compute_max_ms: compute[compute.len() - 1],
+        overruns: cycles.iter().filter(|(p, _, _)| *p > 1.5 * period_s).count(),
+        missed: trace.timing.iter().map(|(_, _, m)| u64::from(*m)).sum(),
+    })
 }
 
 /// Statistics of an error signal over the window.
@@ -205,6 +250,25 @@ mod tests {
             );
         }
         t
+    }
+
+    #[test]
+    fn loop_timing_counts_jitter_from_the_second_cycle_and_flags_overruns() {
+        let mut t = Trace::default();
+        assert_eq!(loop_timing(&t, 0.01), None);
+        // The first period is a placeholder; then 100 cycles, one of them 20 ms late.
+        t.timing(0.0, 0.5, 1e-4, 0);
+        for k in 0..100 {
+            let period = if k == 50 { 0.03 } else { 0.0101 };
+            t.timing(0.0, period, 2e-4, u32::from(k == 50) * 2);
+        }
+        let l = loop_timing(&t, 0.01).unwrap();
+        assert_eq!((l.cycles, l.overruns, l.missed), (101, 1, 2));
+        assert_relative_eq!(l.jitter_p50_ms, 0.1, max_relative = 1e-9);
+        // 99 of the 100 are 0.1 ms off: the 99th percentile is one of them, the max is not.
+        assert_relative_eq!(l.jitter_p99_ms, 0.1, max_relative = 1e-9);
+        assert_relative_eq!(l.jitter_max_ms, 20.0, max_relative = 1e-9);
+        assert_relative_eq!(l.compute_max_ms, 0.2, max_relative = 1e-9);
     }
 
     #[test]

@@ -148,14 +148,18 @@ impl Summary {
                         (k.to_string(), m.fields().into_iter().map(|(n, v)| (n.to_string(), num(v))).collect())
                     })
                     .collect();
-                json!({
+                let mut trial = json!({
                     "case": t.case,
                     "repetition": t.repetition + 1,
                     "seed": t.seed,
                     "status": t.status,
                     "fault": t.fault,
                     "metrics": metrics,
-                })
+                });
+                if let Some(l) = &t.loop_timing {
+                    trial["loop_timing"] = json!(l);
+                }
+                trial
             })
             .collect();
         let v = json!({ "experiment": self.experiment, "cases": cases, "trials": trials });
@@ -275,6 +279,30 @@ impl Summary {
                     f("effort_pwm2_s", 1.0, 0),
                     f("saturated_fraction", 1.0, 3),
                     f("u_mean_percent", 1.0, 1),
+                );
+            }
+        }
+        let timed: Vec<(&TrialOutcome, &crate::metrics::LoopTiming)> =
+            self.trials.iter().filter_map(|t| Some((t, t.loop_timing.as_ref()?))).collect();
+        if !timed.is_empty() {
+            out += "\n## Loop timing\n\nPeriod jitter is |period − nominal| between consecutive IMU samples as the \
+                    host saw them; an overrun is a period over 1.5 nominal periods.\n\n";
+            out += "| trial | cycles | jitter p50 ms | jitter p99 ms | jitter max ms | compute p99 ms | compute max ms | overruns | missed |\n";
+            out += "|---|---|---|---|---|---|---|---|---|\n";
+            for (t, l) in timed {
+                let _ = writeln!(
+                    out,
+                    "| {} {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} |",
+                    t.case,
+                    t.repetition + 1,
+                    l.cycles,
+                    l.jitter_p50_ms,
+                    l.jitter_p99_ms,
+                    l.jitter_max_ms,
+                    l.compute_p99_ms,
+                    l.compute_max_ms,
+                    l.overruns,
+                    l.missed
                 );
             }
         }

@@ -13,7 +13,7 @@ use softtrack_api::{Backend, BackendError};
 use softtrack_plant::Plant;
 
 use crate::config::{BackendPlan, Case, Plan};
-use crate::metrics::{JointMetrics, Trace, joint_metrics};
+use crate::metrics::{JointMetrics, LoopTiming, Trace, joint_metrics, loop_timing};
 use crate::provenance::Provenance;
 use crate::record::{RecordError, TrialWriter};
 use crate::report::{self, Summary};
@@ -53,6 +53,9 @@ pub struct TrialOutcome {
     pub fault_time_s: Option<f64>,
     /// Per driven joint key. Empty for an aborted trial: it has no steady state to measure.
     pub metrics: BTreeMap<&'static str, JointMetrics>,
+    /// How the real-time loop kept its period, on a rig (completed or not).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loop_timing: Option<LoopTiming>,
 }
 
 /// The seed of one trial from the experiment seed, the case name and the repetition: the same
@@ -151,6 +154,7 @@ impl TrialOutcome {
             fault: Some(format!("not started: {why}")),
             fault_time_s: None,
             metrics: BTreeMap::new(),
+            loop_timing: None,
         }
     }
 }
@@ -210,6 +214,7 @@ pub fn run_one(
         fault: None,
         fault_time_s: None,
         metrics: BTreeMap::new(),
+        loop_timing: loop_timing(&trace, case.period_s),
     };
     Ok(match ending {
         Ending::Completed => TrialOutcome {
