@@ -110,7 +110,7 @@ impl<R: Read, B: Board> Hardware<R, B> {
         let begin = Instant::now();
         let mut held_since = None;
         loop {
-            let s = self.imu.next().map_err(sensor)?;
+            let s = self.imu.next_sample().map_err(sensor)?;
             let angles = self.angles(&s.orientation);
             // NaN compares false: an unreadable angle is not near the start.
             if angles.iter().zip(start).all(|(a, s)| (a - s).abs() <= tolerance_rad) {
@@ -142,7 +142,7 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
         if self.calibrated.is_some() {
             self.wait_for_start(initial_angle)?;
         }
-        let q = self.imu.next().map_err(sensor)?.orientation;
+        let q = self.imu.next_sample().map_err(sensor)?.orientation;
         self.calibrated = Some(match self.mapping {
             Mapping::Orientation(m) => Calibrated::Orientation(m.calibrate(&q, initial_angle).map_err(sensor)?),
             Mapping::Axis(m) => Calibrated::Axis(m.calibrated(euler_deg(&q), initial_angle)),
@@ -152,7 +152,7 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
     }
 
     fn read(&mut self) -> Result<Sample, BackendError> {
-        let s = self.imu.next().map_err(sensor)?;
+        let s = self.imu.next_sample().map_err(sensor)?;
         let [a1, a2] = self.angles(&s.orientation);
         let joint = |angle| JointSample { angle, ..JointSample::default() };
         Ok(Sample {

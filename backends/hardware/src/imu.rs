@@ -66,7 +66,7 @@ impl<R: Read> ImuReader<R> {
     }
 
     /// Block until the next quaternion frame, or a fault.
-    pub fn next(&mut self) -> Result<ImuSample, ImuFault> {
+    pub fn next_sample(&mut self) -> Result<ImuSample, ImuFault> {
         let start = Instant::now();
         loop {
             // Of the quaternions already here only the newest is current: a host that fell
@@ -177,9 +177,9 @@ mod tests {
     fn clean_stream_gives_every_frame() {
         let mut r = reader(stream(20, Faults::default()), false);
         for _ in 0..20 {
-            r.next().unwrap();
+            r.next_sample().unwrap();
         }
-        assert!(matches!(r.next(), Err(ImuFault::Silent(_))));
+        assert!(matches!(r.next_sample(), Err(ImuFault::Silent(_))));
     }
 
     #[test]
@@ -187,7 +187,7 @@ mod tests {
         let faults = Faults { drop_every: Some(4), corrupt_every: Some(7), ..Faults::default() };
         let mut r = reader(stream(28, faults), false);
         let mut got = 0;
-        while r.next().is_ok() {
+        while r.next_sample().is_ok() {
             got += 1;
         }
         // 28 frames, 7 dropped (every 4th), 3 of the rest corrupted (7th, 14th, 21st; the 28th
@@ -200,7 +200,7 @@ mod tests {
     #[test]
     fn a_stall_is_reported_as_silence() {
         let mut r = reader(stream(50, Faults { stall_after_s: Some(0.1), ..Faults::default() }), false);
-        let results: Vec<_> = std::iter::from_fn(|| Some(r.next())).take(11).collect();
+        let results: Vec<_> = std::iter::from_fn(|| Some(r.next_sample())).take(11).collect();
         assert!(results[..10].iter().all(Result::is_ok));
         assert!(matches!(results[10], Err(ImuFault::Silent(_))));
     }
@@ -208,28 +208,28 @@ mod tests {
     #[test]
     fn a_frozen_sensor_is_caught() {
         let mut r = reader(stream(30, Faults { freeze_after_s: Some(0.05), ..Faults::default() }), false);
-        let err = std::iter::from_fn(|| Some(r.next())).find_map(Result::err).unwrap();
+        let err = std::iter::from_fn(|| Some(r.next_sample())).find_map(Result::err).unwrap();
         assert_eq!(err, ImuFault::Frozen(LIMITS.max_repeats + 1));
     }
 
     #[test]
     fn a_closed_link_and_a_link_error_are_faults() {
         let mut r = reader(stream(2, Faults::default()), true);
-        r.next().unwrap();
-        r.next().unwrap();
-        assert_eq!(r.next(), Err(ImuFault::Closed));
+        r.next_sample().unwrap();
+        r.next_sample().unwrap();
+        assert_eq!(r.next_sample(), Err(ImuFault::Closed));
         let mut r = ImuReader::new(
             Script { reads: VecDeque::from([Err(std::io::Error::from_raw_os_error(5))]), then_close: false },
             LIMITS,
         );
-        assert!(matches!(r.next(), Err(ImuFault::Link(m)) if m.contains("error 5")));
+        assert!(matches!(r.next_sample(), Err(ImuFault::Link(m)) if m.contains("error 5")));
     }
 
     #[test]
     fn a_late_reader_skips_to_the_newest_frame_and_counts_the_rest() {
         let bytes = stream(5, Faults::default());
         let mut r = ImuReader::new(Script { reads: VecDeque::from([Ok(bytes.clone())]), then_close: false }, LIMITS);
-        let s = r.next().unwrap();
+        let s = r.next_sample().unwrap();
         assert_eq!(s.missed, 4);
         let newest = Parser::new().frames(&bytes).pop().unwrap();
         let Frame::Quaternion { wxyz } = newest else { panic!() };
@@ -241,6 +241,6 @@ mod tests {
     fn a_quaternion_that_is_not_a_rotation_is_implausible() {
         let bad = Frame::Quaternion { wxyz: [0.5, 0.0, 0.0, 0.0] }.encode().to_vec();
         let mut r = reader(bad, false);
-        assert!(matches!(r.next(), Err(ImuFault::Implausible(n)) if (n - 0.5).abs() < 1e-3));
+        assert!(matches!(r.next_sample(), Err(ImuFault::Implausible(n)) if (n - 0.5).abs() < 1e-3));
     }
 }

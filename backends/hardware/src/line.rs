@@ -70,7 +70,7 @@ fn xor(body: &str) -> u8 {
 fn framed(body: &str) -> String {
     let mut s = String::with_capacity(body.len() + 4);
     s.push_str(body);
-    let _ = write!(s, "*{:02X}\n", xor(body));
+    let _ = writeln!(s, "*{:02X}", xor(body));
     s
 }
 
