@@ -114,9 +114,10 @@ impl Message {
                 out.extend_from_slice(&[START_SYSEX, REPORT_FIRMWARE]);
                 if !(name.is_empty() && *major == 0 && *minor == 0) {
                     out.extend_from_slice(&[major & 0x7F, minor & 0x7F]);
-                    // Each character as two 7-bit bytes.
-                    for b in name.bytes() {
-                        out.extend_from_slice(&[b & 0x7F, b >> 7]);
+                    // Each character as two 7-bit bytes, LSB first: 14 bits per character.
+                    for c in name.chars() {
+                        let v = u32::from(c);
+                        out.extend_from_slice(&[(v & 0x7F) as u8, ((v >> 7) & 0x7F) as u8]);
                     }
                 }
                 out.push(END_SYSEX);
@@ -261,8 +262,13 @@ fn sysex(d: &[u8]) -> Option<Message> {
     Some(match command {
         REPORT_FIRMWARE if rest.is_empty() => Message::Firmware { major: 0, minor: 0, name: String::new() },
         REPORT_FIRMWARE if rest.len() >= 2 && rest.len() % 2 == 0 => {
-            let name: Vec<u8> = rest[2..].chunks(2).map(|c| c[0] | (c[1] << 7)).collect();
-            Message::Firmware { major: rest[0], minor: rest[1], name: String::from_utf8_lossy(&name).into_owned() }
+            // Each pair is one 14-bit character (ASCII in practice). Every 14-bit value is a
+            // Unicode scalar value, so the name decodes without loss whatever the board sent.
+            let name = rest[2..]
+                .chunks(2)
+                .map(|c| char::from_u32(u32::from(c[0]) | (u32::from(c[1]) << 7)).expect("below the surrogates"))
+                .collect();
+            Message::Firmware { major: rest[0], minor: rest[1], name }
         }
         EXTENDED_ANALOG if rest.len() >= 2 => {
             let value = rest[1..].iter().take(2).enumerate().fold(0u16, |v, (i, b)| v | (u16::from(*b) << (7 * i)));
@@ -276,6 +282,18 @@ fn sysex(d: &[u8]) -> Option<Message> {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// Found by the `firmata_messages` fuzz target: a firmware name whose 7-bit pairs were not
+    /// ASCII was folded to 8 bits and decoded as lossy UTF-8, so it re-encoded to different
+    /// (and longer) bytes.
+    #[test]
+    fn regression_firmware_name_of_any_14_bit_characters_round_trips() {
+        let bytes = [START_SYSEX, REPORT_FIRMWARE, 2, 5, 0x66, 0x66, 0x7F, 0x01, b'S', 0, END_SYSEX];
+        let m = Parser::new().messages(&bytes);
+        let [Message::Firmware { major: 2, minor: 5, name }] = &m[..] else { panic!("{m:?}") };
+        assert_eq!(name.chars().map(u32::from).collect::<Vec<_>>(), [0x66 | 0x66 << 7, 0xFF, u32::from(b'S')]);
+        assert_eq!(m[0].to_bytes(), bytes);
+    }
 
     #[test]
     fn known_messages_have_the_protocol_bytes() {
