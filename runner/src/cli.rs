@@ -284,11 +284,15 @@ fn teach_cmd(args: TeachArgs) -> Exit {
         "recording {} s from {}: hold the arm at [{}, {}] rad to start; the pumps are off and the valves vented",
         args.duration, hw.imu.port, case.initial_rad[0], case.initial_rad[1]
     );
-    let demo = match crate::teach::record(case, &mut *rig, args.duration) {
-        Ok(d) => d,
-        Err(e) => {
+    let demo = match crate::supervisor::guarded(|| crate::teach::record(case, &mut *rig, args.duration)) {
+        Ok(Ok(d)) => d,
+        Ok(Err(e)) => {
             eprintln!("error: recording stopped, nothing written\n  caused by: {e}");
             return Exit::RigNotReady;
+        }
+        Err((msg, _)) => {
+            eprintln!("error: recording panicked, nothing written (the rig was left safe)\n  caused by: {msg}");
+            return Exit::Failure;
         }
     };
     let about = format!(
@@ -346,7 +350,12 @@ pub fn describe(plan: &Plan) -> String {
         let backend = match &case.backend {
             config::BackendPlan::Plant { preset, .. } => format!("plant ({preset:?})"),
             config::BackendPlan::Hardware(hw) => {
-                format!("hardware (IMU {}, board {} over {:?})", hw.imu.port, hw.board.port, hw.board.protocol)
+                let mut parts = vec![format!("IMU {}", hw.imu.port)];
+                parts.extend(hw.second_imu.as_ref().map(|i| format!("second IMU {}", i.port)));
+                parts.extend(
+                    hw.boards().map(|(t, b)| format!("{} {} over {:?}", t.replace('_', " "), b.port, b.protocol)),
+                );
+                format!("hardware ({})", parts.join(", "))
             }
         };
         let _ = writeln!(

@@ -28,18 +28,29 @@ pub fn run(case: &Case, faults: Faults, hand: bool, heading_rad: f64) -> std::io
         BackendPlan::Hardware(hw) => hw.clone(),
         BackendPlan::Plant { .. } => default_hardware(),
     };
-    let board = match hw.board.protocol {
-        Protocol::Firmata => BoardSide::Firmata(FirmataBoardState::new(hw.pin_map())),
-        Protocol::Line => BoardSide::Line(LineBoardState::new(hw.board.pumps.len(), hw.board.valves.len())),
-    };
+    let boards = hw
+        .boards()
+        .map(|(_, b)| match b.protocol {
+            Protocol::Firmata => BoardSide::Firmata(FirmataBoardState::new(b.pin_map())),
+            Protocol::Line => BoardSide::Line(LineBoardState::new(b.pumps.len(), b.valves.len())),
+        })
+        .collect();
     let mut plant = Plant::new(params, case.models, case.period_s);
     plant.reset(case.initial_rad, 0).map_err(std::io::Error::other)?;
     let period = Duration::from_secs_f64(case.period_s);
-    let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), board, hw.pump_of_joint, period, faults);
+    let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), boards, hw.pump_of_joint, period, faults);
     emulator.hand = hand;
+    emulator.second_imu = hw.second_imu.is_some();
     let stop = AtomicBool::new(false);
     let mut safe = None;
-    let ready = |imu: &str, board: &str| say(format_args!("imu {imu}\nboard {board}"));
+    // One line per port, named by its table under [backend.hardware], then `ready`.
+    let tables: Vec<&str> = hw.boards().map(|(table, _)| table).collect();
+    let ready = |imus: &[String], boards: &[String]| {
+        for (table, path) in ["imu", "second_imu"].iter().zip(imus).chain(tables.iter().zip(boards)) {
+            say(format_args!("{table} {path}"));
+        }
+        say(format_args!("ready"));
+    };
     serve_on_ptys(&mut emulator, &stop, ready, |t, report| match report {
         Report::Fault(name) => say(format_args!("{:.3} fault {name}", t.as_secs_f64())),
         Report::Outputs(o) if safe != Some(o.is_safe()) => {

@@ -3,7 +3,6 @@
 
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
-use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -190,18 +189,17 @@ pub fn run_one(
     let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
     let mut writer = TrialWriter::create(path, &keys, case.period_s, metadata)?;
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let ending =
-        catch_unwind(AssertUnwindSafe(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace))))
-            .unwrap_or_else(|payload| {
-                let msg = payload
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| payload.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "unknown panic".into());
-                let fault = Fault::Panic(msg);
-                writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
-                Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
-            });
+    let ending = crate::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
+        .unwrap_or_else(|(msg, backtrace)| {
+            // The safe state is already out: the guard sent it while unwinding.
+            eprintln!("trial {} panicked: {msg}", spec.file_name());
+            if backtrace.status() == std::backtrace::BacktraceStatus::Captured {
+                eprintln!("{backtrace}");
+            }
+            let fault = Fault::Panic(msg);
+            writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
+            Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
+        });
     writer.finish()?;
     let file = format!("trials/{}", spec.file_name());
     let base = TrialOutcome {

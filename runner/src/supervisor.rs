@@ -50,6 +50,46 @@ pub fn interrupted() -> bool {
     INTERRUPTED.load(std::sync::atomic::Ordering::Relaxed)
 }
 
+thread_local! {
+    /// Set while this thread runs a trial: its panics are the trial's, handled by `guarded`.
+    static IN_TRIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// The last trial panic on this thread: its message with location, and its backtrace.
+    static LAST_PANIC: std::cell::RefCell<Option<(String, std::backtrace::Backtrace)>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Run `trial`, catching a panic inside it. The panic hook runs before the stack unwinds,
+/// and so before the safe-stop guard: the default hook, printing a symbolised backtrace
+/// under RUST_BACKTRACE, held the pumps on for 400 ms on a loaded machine. Inside a trial
+/// the hook only records the message and captures the backtrace unresolved; the caller
+/// prints them once the safe state is out. Panics elsewhere go to the previous hook.
+pub fn guarded<T>(trial: impl FnOnce() -> T) -> Result<T, (String, std::backtrace::Backtrace)> {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if IN_TRIAL.get() {
+                let payload = info.payload();
+                let msg = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".into());
+                let at = info.location().map(|l| format!(" at {}:{}", l.file(), l.line())).unwrap_or_default();
+                LAST_PANIC.set(Some((format!("{msg}{at}"), std::backtrace::Backtrace::capture())));
+            } else {
+                previous(info);
+            }
+        }));
+    });
+    let was = IN_TRIAL.replace(true);
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(trial));
+    IN_TRIAL.set(was);
+    result.map_err(|_| {
+        LAST_PANIC.take().unwrap_or_else(|| ("unknown panic".into(), std::backtrace::Backtrace::disabled()))
+    })
+}
+
 impl Fault {
     /// A short machine-readable name, for the event log and the manifest.
     pub fn kind(&self) -> &'static str {

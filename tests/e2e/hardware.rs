@@ -16,6 +16,13 @@ const SHORT: [&str; 6] = [
     "joints.abad.trajectory.target_rad=0.3",
 ];
 
+/// How far the rig's mean PWM over the window may be from the plant's, in points. The
+/// window starts 1 s after the 5 s move, so it still sees the end of the transient, and a
+/// loaded CI machine makes the rig's loop skip samples, which changes that transient: 2 points
+/// apart on an idle machine, 5 seen under a full test run with a fuzzer beside it. The full
+/// 30 s q1 on the emulated rig agrees within 1 point (issue 3's note).
+const PU_TOLERANCE: f64 = 8.0;
+
 #[test]
 fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     let tmp = TempDir::new("hardware");
@@ -30,9 +37,9 @@ fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     assert_eq!(rig.summary()["cases"][0]["completed"], 1, "{}", rig.stderr());
     // The input that holds the arm at the target is physics, the same on both; the loop on
     // the rig has one period more delay (sensor to host to board), so its error is larger
-    // but of the same order. Tolerances: 5 points of PWM, 20 mrad of error.
+    // but of the same order. Tolerances: PU_TOLERANCE points of PWM, 20 mrad of error.
     let u = |r: &Run| r.metric("q1", "abad", "u_mean_percent");
-    assert!((u(&rig) - u(&plant)).abs() < 5.0, "mean u: rig {} vs plant {}", u(&rig), u(&plant));
+    assert!((u(&rig) - u(&plant)).abs() < PU_TOLERANCE, "mean u: rig {} vs plant {}", u(&rig), u(&plant));
     let e = rig.metric("q1", "abad", "mean_error_rad");
     assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
     // The MCAP of the rig's trial reads like any other.
@@ -48,4 +55,43 @@ fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     // The board was driven during the trial and left in the safe state after it.
     let live = emulator.event("board live", 0.0).expect("the board went live").0;
     emulator.event("board safe", live).expect("the board was left safe");
+}
+
+/// The paper's rig has two IMUs and one microcontroller per actuator. Here AB/AD's pump and
+/// valve are on the second board (line protocol) and F/E's on the first (Firmata), and a
+/// second IMU, turned 0.7 rad about the arm against the first, cross-checks every reading.
+#[test]
+fn q1_on_two_boards_with_a_second_imu_agrees_with_the_plant() {
+    let tmp = TempDir::new("two-boards");
+    let layout = [
+        "backend.hardware.board.pumps=[9]",
+        "backend.hardware.board.valves=[{ pin = 7 }]",
+        "backend.hardware.second_board.protocol=line",
+        "backend.hardware.second_board.pumps=[0]",
+        "backend.hardware.second_board.valves=[{ pin = 0 }]",
+        "backend.hardware.pump_of_joint=[1, 0]",
+    ];
+    let plant = run_experiment("q1.toml", &SHORT, &tmp);
+    let mut emulator_sets = vec![
+        "backend.kind=hardware",
+        "backend.hardware.imu.port=-",
+        "backend.hardware.second_imu.port=-",
+        "backend.hardware.board.port=-",
+        "backend.hardware.second_board.port=-",
+    ];
+    emulator_sets.extend(layout.iter().chain(&SHORT));
+    let emulator = Emulated::start("q1.toml", &emulator_sets, &[]);
+    let tables: Vec<&str> = emulator.ports.iter().map(|(t, _)| t.as_str()).collect();
+    assert_eq!(tables, ["imu", "second_imu", "board", "second_board"]);
+    let ports = emulator.host_sets();
+    let mut sets = vec![ports[0].clone()];
+    sets.push("backend.hardware.imu.silence_ms=1000".into());
+    sets.push("backend.hardware.second_imu.silence_ms=1000".into());
+    sets.extend(layout.iter().chain(&SHORT).map(|s| s.to_string()));
+    sets.extend(ports[1..].iter().cloned());
+    let rig = run_experiment("q1.toml", &sets, &tmp);
+    let u = |r: &Run| r.metric("q1", "abad", "u_mean_percent");
+    assert!((u(&rig) - u(&plant)).abs() < PU_TOLERANCE, "mean u: rig {} vs plant {}", u(&rig), u(&plant));
+    let e = rig.metric("q1", "abad", "mean_error_rad");
+    assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
 }

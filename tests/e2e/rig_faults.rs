@@ -22,13 +22,15 @@ const TRIAL: [&str; 6] = [
     "trial.max_missed_cycles=400",
 ];
 
-/// The host's sets for a run on `emulator`, then `sets`. `backend.kind` comes first, since
+/// The host's sets for a run on `emulator` with `sets`. `backend.kind` comes first, since
 /// changing the kind replaces the table. A silence limit of 1 s keeps a CI machine that
 /// starves a thread from looking like a silent sensor; the stall test sets its own.
 fn host_sets(emulator: &Emulated, sets: &[&str]) -> Vec<String> {
-    let mut all = emulator.host_sets();
-    all.push("backend.hardware.imu.silence_ms=1000".into());
+    let ports = emulator.host_sets();
+    let mut all = vec![ports[0].clone(), "backend.hardware.imu.silence_ms=1000".into()];
     all.extend(TRIAL.iter().chain(sets).map(|s| s.to_string()));
+    // The emulator's ports last, over any placeholder port in `sets`.
+    all.extend(ports[1..].iter().cloned());
     all
 }
 
@@ -130,6 +132,21 @@ fn an_angle_past_the_range_vents_the_rig_and_latches_until_the_arm_is_back() {
     assert_aborted_by(&f.events(1), "out_of_range", "outside");
     assert_aborted_by(&f.events(2), "not_ready", "did not come back");
     assert_eq!(f.statuses(), ["aborted", "aborted", "skipped"]);
+}
+
+/// With a second IMU on the arm, a strap that slips is caught by the two disagreeing, before
+/// the angle need leave its range.
+#[test]
+fn a_second_imu_that_disagrees_vents_the_rig_at_once() {
+    let f = FaultRun::new(
+        "disagree",
+        "--slip-after",
+        &["backend.hardware.second_imu.port=-", "backend.hardware.second_imu.silence_ms=1000"],
+    );
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("slip");
+    assert!(took <= DEADLINE_S, "slip to safe: {took} s");
+    assert_aborted_by(&f.events(1), "sensor", "the two IMUs disagree");
 }
 
 /// An unplugged IMU: the host's reads fail (EIO on a pseudo-terminal whose other end closed).

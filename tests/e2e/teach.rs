@@ -15,6 +15,8 @@ fn teach_records_the_hand_moved_arm_with_the_board_safe_throughout() {
     for s in emulator.host_sets() {
         cmd.arg("--set").arg(s);
     }
+    // A loaded CI machine can starve the emulator's thread past the 100 ms default.
+    cmd.args(["--set", "backend.hardware.imu.silence_ms=1000"]);
     let run = cmd.output().unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     // The hand's stroke: 1 s at rest, then 5 s out to 0.5 rad AB/AD and 0.35 rad F/E and back.

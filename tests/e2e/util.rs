@@ -129,13 +129,14 @@ pub fn events(mcap_path: &Path) -> Vec<(String, String)> {
         .collect()
 }
 
-/// `softtrack emulate` running in the background, its stdout read as it comes: the port
-/// paths first, then a line at each board change (`1.234 board safe`, `1.234 board live`)
-/// and at each injected fault (`2.000 fault stall`), in emulator seconds. Killed on drop.
+/// `softtrack emulate` running in the background, its stdout read as it comes: a `TABLE PATH`
+/// line per port and `ready` first, then a line at each board change (`1.234 board safe`,
+/// `1.234 board live`) and at each injected fault (`2.000 fault stall`), in emulator seconds.
+/// Killed on drop.
 pub struct Emulated {
     child: std::process::Child,
-    pub imu: String,
-    pub board: String,
+    /// Each port as (its table under `backend.hardware`, its path).
+    pub ports: Vec<(String, String)>,
     /// Each event line as (emulator time, what, when the test read it).
     events: std::sync::Arc<std::sync::Mutex<Vec<(f64, String, std::time::Instant)>>>,
 }
@@ -152,13 +153,15 @@ impl Emulated {
         }
         let mut child = cmd.stdout(std::process::Stdio::piped()).spawn().expect("start the emulator");
         let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
-        let mut path = |what: &str| {
+        let mut ports = Vec::new();
+        loop {
             let line = lines.next().expect("a line from the emulator").unwrap();
-            line.strip_prefix(&format!("{what} "))
-                .unwrap_or_else(|| panic!("expected `{what} PATH`, got {line}"))
-                .to_string()
-        };
-        let (imu, board) = (path("imu"), path("board"));
+            if line == "ready" {
+                break;
+            }
+            let (table, path) = line.split_once(' ').unwrap_or_else(|| panic!("expected `TABLE PATH`, got {line}"));
+            ports.push((table.to_string(), path.to_string()));
+        }
         let events = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let sink = events.clone();
         std::thread::spawn(move || {
@@ -168,16 +171,14 @@ impl Emulated {
                 sink.lock().unwrap().push((t, what.to_string(), std::time::Instant::now()));
             }
         });
-        Emulated { child, imu, board, events }
+        Emulated { child, ports, events }
     }
 
     /// The `--set`s that point a run at this emulator.
     pub fn host_sets(&self) -> Vec<String> {
-        vec![
-            "backend.kind=hardware".into(),
-            format!("backend.hardware.imu.port={}", self.imu),
-            format!("backend.hardware.board.port={}", self.board),
-        ]
+        let mut sets = vec!["backend.kind=hardware".to_string()];
+        sets.extend(self.ports.iter().map(|(table, path)| format!("backend.hardware.{table}.port={path}")));
+        sets
     }
 
     /// The first event line `what` at or after emulator time `since`, waiting up to 5 s for it.

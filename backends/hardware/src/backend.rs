@@ -10,12 +10,14 @@
 //! vents every valve.
 
 use std::io::Read;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use softtrack_api::{Backend, BackendError, Command, JointSample, Sample};
 
 use crate::board::{Board, Outputs};
-use crate::imu::{ImuLimits, ImuReader};
+use crate::imu::{ImuFault, ImuLimits, ImuReader, ImuSample};
 use crate::kinematics::{AxisMapping, Calibration, OrientationMapping};
 
 /// How joint angles come from the IMU.
@@ -58,6 +60,68 @@ pub struct Hardware<R: Read, B: Board> {
     actuators: Actuators,
     start_check: StartCheck,
     trial_start: Instant,
+    second: Option<SecondImu>,
+}
+
+/// A second IMU on the arm that cross-checks the first. It is read on its own thread, which
+/// keeps only its newest reading (or why there is none), so it never delays the loop, which
+/// the first IMU paces. With the elbow fixed at full extension, an IMU on the forearm sees
+/// the same arm direction as one on the upper arm, so both give the same joint angles.
+struct SecondImu {
+    latest: Arc<Mutex<Option<Result<ImuSample, ImuFault>>>>,
+    stop: Arc<AtomicBool>,
+    calibrated: Option<Calibrated>,
+    limits: ImuLimits,
+    agreement_rad: f64,
+}
+
+impl SecondImu {
+    fn start<R: Read + Send + 'static>(link: R, limits: ImuLimits, agreement_rad: f64) -> SecondImu {
+        let latest = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (l, st) = (latest.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut reader = ImuReader::new(link, limits);
+            while !st.load(Ordering::Relaxed) {
+                let r = reader.next_sample();
+                let closed = matches!(r, Err(ImuFault::Closed | ImuFault::Link(_)));
+                *l.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(r);
+                if closed {
+                    break;
+                }
+            }
+        });
+        SecondImu { latest, stop, calibrated: None, limits, agreement_rad }
+    }
+
+    /// Its first orientation, waiting up to its silence limit for the thread's first read.
+    fn first(&self) -> Result<nalgebra::UnitQuaternion<f64>, BackendError> {
+        let begin = Instant::now();
+        while self.latest.lock().unwrap_or_else(std::sync::PoisonError::into_inner).is_none()
+            && begin.elapsed() <= self.limits.silence
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        self.newest()
+    }
+
+    /// Its newest orientation, if it is recent enough to compare.
+    fn newest(&self) -> Result<nalgebra::UnitQuaternion<f64>, BackendError> {
+        let latest = self.latest.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+        match latest {
+            Some(Ok(s)) if s.at.elapsed() <= self.limits.silence => Ok(s.orientation),
+            Some(Ok(s)) => Err(sensor(format!("second IMU: {}", ImuFault::Silent(s.at.elapsed())))),
+            Some(Err(fault)) => Err(sensor(format!("second IMU: {fault}"))),
+            None => Err(sensor("second IMU: no frame yet")),
+        }
+    }
+}
+
+impl Drop for SecondImu {
+    fn drop(&mut self) {
+        // The thread sees this within one read timeout and ends; nothing waits for it.
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 fn sensor(e: impl std::fmt::Display) -> BackendError {
@@ -87,7 +151,20 @@ impl<R: Read, B: Board> Hardware<R, B> {
             actuators,
             start_check,
             trial_start: Instant::now(),
+            second: None,
         })
+    }
+
+    /// Cross-check every reading against a second IMU: a trial aborts when the two differ
+    /// by more than `agreement_rad` on either joint, or the second one stops answering.
+    pub fn with_second_imu<R2: Read + Send + 'static>(
+        mut self,
+        link: R2,
+        limits: ImuLimits,
+        agreement_rad: f64,
+    ) -> Self {
+        self.second = Some(SecondImu::start(link, limits, agreement_rad));
+        self
     }
 
     pub fn board(&self) -> &B {
@@ -95,11 +172,14 @@ impl<R: Read, B: Board> Hardware<R, B> {
     }
 
     fn angles(&self, q: &nalgebra::UnitQuaternion<f64>) -> [f64; 2] {
-        match self.calibrated {
-            Some(Calibrated::Orientation(c)) => c.angles(q),
-            Some(Calibrated::Axis(m)) => m.angles(euler_deg(q)),
-            None => [f64::NAN; 2],
-        }
+        angles(self.calibrated, q)
+    }
+
+    fn calibrate(&self, q: &nalgebra::UnitQuaternion<f64>, at: [f64; 2]) -> Result<Calibrated, BackendError> {
+        Ok(match self.mapping {
+            Mapping::Orientation(m) => Calibrated::Orientation(m.calibrate(q, at).map_err(sensor)?),
+            Mapping::Axis(m) => Calibrated::Axis(m.calibrated(euler_deg(q), at)),
+        })
     }
 }
 
@@ -131,6 +211,14 @@ impl<R: Read, B: Board> Hardware<R, B> {
     }
 }
 
+fn angles(calibrated: Option<Calibrated>, q: &nalgebra::UnitQuaternion<f64>) -> [f64; 2] {
+    match calibrated {
+        Some(Calibrated::Orientation(c)) => c.angles(q),
+        Some(Calibrated::Axis(m)) => m.angles(euler_deg(q)),
+        None => [f64::NAN; 2],
+    }
+}
+
 fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
     let (r, p, y) = q.euler_angles();
     [r.to_degrees(), p.to_degrees(), y.to_degrees()]
@@ -143,10 +231,12 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
             self.wait_for_start(initial_angle)?;
         }
         let q = self.imu.next_sample().map_err(sensor)?.orientation;
-        self.calibrated = Some(match self.mapping {
-            Mapping::Orientation(m) => Calibrated::Orientation(m.calibrate(&q, initial_angle).map_err(sensor)?),
-            Mapping::Axis(m) => Calibrated::Axis(m.calibrated(euler_deg(&q), initial_angle)),
-        });
+        self.calibrated = Some(self.calibrate(&q, initial_angle)?);
+        if let Some(second) = &self.second {
+            let q2 = second.first()?;
+            let c = self.calibrate(&q2, initial_angle)?;
+            self.second.as_mut().expect("just seen").calibrated = Some(c);
+        }
         self.trial_start = Instant::now();
         Ok(())
     }
@@ -154,6 +244,18 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
     fn read(&mut self) -> Result<Sample, BackendError> {
         let s = self.imu.next_sample().map_err(sensor)?;
         let [a1, a2] = self.angles(&s.orientation);
+        if let Some(second) = &self.second {
+            let b = angles(second.calibrated, &second.newest()?);
+            let off = (a1 - b[0]).abs().max((a2 - b[1]).abs());
+            // NaN compares false: treat it as a disagreement too.
+            if !(off <= second.agreement_rad) {
+                return Err(sensor(format!(
+                    "the two IMUs disagree: [{a1:.4}, {a2:.4}] against [{:.4}, {:.4}] rad, {off:.4} rad apart \
+                     (limit {} rad, imu_agreement_rad)",
+                    b[0], b[1], second.agreement_rad
+                )));
+            }
+        }
         let joint = |angle| JointSample { angle, ..JointSample::default() };
         Ok(Sample {
             time_s: s.at.saturating_duration_since(self.trial_start).as_secs_f64(),

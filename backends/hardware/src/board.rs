@@ -52,6 +52,59 @@ impl<T: Board + ?Sized> Board for Box<T> {
     }
 }
 
+/// Several boards as one, pumps and valves numbered across them in order: the first board's
+/// pumps are 0, 1, …, the next board's follow. The paper's rig has one microcontroller per
+/// actuator.
+pub struct Boards {
+    /// Each board with its number of pumps and valves.
+    boards: Vec<(Box<dyn Board + Send>, usize, usize)>,
+}
+
+impl Boards {
+    pub fn new(boards: Vec<(Box<dyn Board + Send>, usize, usize)>) -> Boards {
+        Boards { boards }
+    }
+
+    /// Call `f` on every board, all of them even after one fails; the first error wins.
+    fn each(&mut self, mut f: impl FnMut(&mut dyn Board, usize, usize) -> std::io::Result<()>) -> std::io::Result<()> {
+        let (mut pump, mut valve, mut first_error) = (0, 0, None);
+        for (board, pumps, valves) in &mut self.boards {
+            if let Err(e) = f(board.as_mut(), pump, valve) {
+                first_error.get_or_insert(e);
+            }
+            pump += *pumps;
+            valve += *valves;
+        }
+        first_error.map_or(Ok(()), Err)
+    }
+}
+
+impl Board for Boards {
+    fn connect(&mut self) -> std::io::Result<()> {
+        self.each(|b, _, _| b.connect())
+    }
+
+    fn apply(&mut self, outputs: &Outputs) -> std::io::Result<()> {
+        let counts: Vec<(usize, usize)> = self.boards.iter().map(|(_, p, v)| (*p, *v)).collect();
+        let mut k = 0;
+        self.each(|b, pump, valve| {
+            let (pumps, valves) = counts[k];
+            k += 1;
+            let slice = |v: &[f64]| v.get(pump..pump + pumps).map(<[f64]>::to_vec).unwrap_or_default();
+            let mine = Outputs {
+                pwm_percent: slice(&outputs.pwm_percent),
+                vented: outputs.vented.get(valve..valve + valves).map(<[bool]>::to_vec).unwrap_or_default(),
+            };
+            b.apply(&mine)
+        })
+    }
+
+    fn safe_state(&mut self) -> std::io::Result<()> {
+        // Every board hears it, even when an earlier one has gone away.
+        self.each(|b, _, _| b.safe_state())
+    }
+}
+
 /// Which Firmata pins drive which pump and valve.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PinMap {
@@ -353,6 +406,38 @@ mod tests {
 
     fn running() -> Outputs {
         Outputs { pwm_percent: vec![60.0, 35.5], vented: vec![false, false] }
+    }
+
+    /// A board that records what it was asked, and can be made to fail.
+    struct Recording {
+        seen: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+        name: &'static str,
+        fail: bool,
+    }
+
+    impl Board for Recording {
+        fn connect(&mut self) -> std::io::Result<()> {
+            self.safe_state()
+        }
+        fn apply(&mut self, o: &Outputs) -> std::io::Result<()> {
+            self.seen.lock().unwrap().push(format!("{} {:?} {:?}", self.name, o.pwm_percent, o.vented));
+            if self.fail { Err(std::io::Error::from_raw_os_error(5)) } else { Ok(()) }
+        }
+        fn safe_state(&mut self) -> std::io::Result<()> {
+            self.seen.lock().unwrap().push(format!("{} safe", self.name));
+            if self.fail { Err(std::io::Error::from_raw_os_error(5)) } else { Ok(()) }
+        }
+    }
+
+    #[test]
+    fn two_boards_split_the_outputs_and_both_hear_the_safe_state_when_one_is_gone() {
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let board = |name, fail| Box::new(Recording { seen: seen.clone(), name, fail }) as Box<dyn Board + Send>;
+        let mut both = Boards::new(vec![(board("a", true), 1, 1), (board("b", false), 2, 1)]);
+        let outputs = Outputs { pwm_percent: vec![10.0, 20.0, 30.0], vented: vec![false, true] };
+        assert!(both.apply(&outputs).is_err());
+        assert!(both.safe_state().is_err());
+        assert_eq!(*seen.lock().unwrap(), ["a [10.0] [false]", "b [20.0, 30.0] [true]", "a safe", "b safe"],);
     }
 
     #[test]

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use softtrack_api::{Backend, BackendError};
 
 use crate::backend::{Actuators, Hardware, Mapping, StartCheck};
-use crate::board::{Board, FirmataBoard, LineBoard, PinMap, ValvePin};
+use crate::board::{Board, Boards, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
 use crate::kinematics::{AxisMap, AxisMapping, EulerAxis, OrientationMapping};
 use crate::witmotion;
@@ -17,9 +17,18 @@ use crate::witmotion;
 pub struct HardwareConfig {
     pub imu: ImuConfig,
     pub board: BoardConfig,
+    /// A second IMU on the arm, upper arm or forearm, that cross-checks the first (`imu`,
+    /// which paces the loop and gives the angles).
+    pub second_imu: Option<ImuConfig>,
+    /// The largest difference allowed between the two IMUs' joint angles, in rad.
+    #[serde(default = "default_imu_agreement_rad")]
+    pub imu_agreement_rad: f64,
+    /// A second board, for rigs with one microcontroller per actuator. Its pumps and valves
+    /// are numbered after the first board's.
+    pub second_board: Option<BoardConfig>,
     #[serde(default)]
     pub mapping: MappingConfig,
-    /// The pump (and valve) of each joint, `[abad, fe]`.
+    /// The pump (and valve) of each joint, `[abad, fe]`, numbered across the boards.
     #[serde(default = "default_pump_of_joint")]
     pub pump_of_joint: [usize; 2],
     #[serde(default)]
@@ -44,6 +53,12 @@ impl Default for StartCheckConfig {
         // the paper. The vented mannequin arm falls back to rest within a few seconds.
         StartCheckConfig { tolerance_rad: 0.05, hold_s: 0.5, timeout_s: 30.0 }
     }
+}
+
+fn default_imu_agreement_rad() -> f64 {
+    // Two int16 quaternions resolve a few 1e-4 rad, and two straps settle differently by a
+    // few mrad; 0.05 rad (about 3°) is well above both and well below any slipped strap.
+    0.05
 }
 
 fn default_pump_of_joint() -> [usize; 2] {
@@ -166,6 +181,72 @@ pub struct BoardConfig {
     /// Line protocol: the board vents by itself after this long without a valid line.
     #[serde(default = "default_watchdog_ms")]
     pub watchdog_ms: u64,
+}
+
+impl ImuConfig {
+    /// The first field out of range; `keys` name its silence, rate, outputs and baud keys.
+    fn check(&self, keys: [&'static str; 4]) -> Result<(), (&'static str, &'static str)> {
+        if self.silence_ms == 0 {
+            return Err((keys[0], "more than 0"));
+        }
+        if let Some(setup) = &self.configure {
+            if witmotion::rate_code(setup.rate_hz).is_none() {
+                return Err((keys[1], "one of 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200"));
+            }
+            if !setup.outputs.contains(&ImuOutput::Quaternion) {
+                return Err((keys[2], "a list that includes \"quaternion\""));
+            }
+            if setup.baud.is_some_and(|b| witmotion::baud_code(b).is_none()) {
+                return Err((keys[3], "one of 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600"));
+            }
+        }
+        Ok(())
+    }
+
+    fn limits(&self) -> ImuLimits {
+        ImuLimits { silence: Duration::from_millis(self.silence_ms), max_repeats: self.max_repeats }
+    }
+
+    /// Open the port, configure the sensor if asked, and drop what it sent before now.
+    fn open(&self) -> Result<serialport::TTYPort, BackendError> {
+        let mut imu = open_port(&self.port, self.baud)?;
+        if let Some(setup) = &self.configure {
+            let (commands, save) = setup.commands().expect("checked: rate and baud have codes");
+            let configuring =
+                |e: &dyn std::fmt::Display| BackendError::Open(format!("{}: configuring the IMU: {e}", self.port));
+            std::io::Write::write_all(&mut imu, &commands).map_err(|e| configuring(&e))?;
+            // The sensor applies each register write within a few milliseconds.
+            std::thread::sleep(Duration::from_millis(50));
+            if let Some(baud) = setup.baud {
+                serialport::SerialPort::set_baud_rate(&mut imu, baud).map_err(|e| configuring(&e))?;
+            }
+            if !save.is_empty() {
+                std::io::Write::write_all(&mut imu, &save).map_err(|e| configuring(&e))?;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        // Frames queued before this trial are stale: the loop must see the arm as it is now.
+        serialport::SerialPort::clear(&imu, serialport::ClearBuffer::Input)
+            .map_err(|e| BackendError::Open(format!("{}: {e}", self.port)))?;
+        Ok(imu)
+    }
+}
+
+/// A serial port with a short read timeout: each timeout is a chance to check the limits.
+fn open_port(port: &str, baud: u32) -> Result<serialport::TTYPort, BackendError> {
+    serialport::new(port, baud)
+        .timeout(Duration::from_millis(5))
+        .open_native()
+        .map_err(|e| BackendError::Open(format!("{port}: {e}")))
+}
+
+impl BoardConfig {
+    pub fn pin_map(&self) -> PinMap {
+        PinMap {
+            pumps: self.pumps.clone(),
+            valves: self.valves.iter().map(|v| ValvePin { pin: v.pin, vent_high: v.vent_high }).collect(),
+        }
+    }
 }
 
 fn default_protocol() -> Protocol {
@@ -318,31 +399,32 @@ impl HardwareConfig {
                 }
             }
         }
-        if self.board.pumps.is_empty() {
-            return Err(("board.pumps", "at least one pump"));
-        }
-        if self.pump_of_joint.iter().any(|&p| p >= self.board.pumps.len()) {
-            return Err(("pump_of_joint", "pump indices below the number of board.pumps"));
-        }
-        if !(20..=5000).contains(&self.board.watchdog_ms) {
-            return Err(("board.watchdog_ms", "between 20 and 5000"));
-        }
-        if self.imu.silence_ms == 0 {
-            return Err(("imu.silence_ms", "more than 0"));
-        }
-        if let Some(setup) = &self.imu.configure {
-            if witmotion::rate_code(setup.rate_hz).is_none() {
-                return Err(("imu.configure.rate_hz", "one of 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200"));
+        for (table, b) in self.boards() {
+            if b.pumps.is_empty() {
+                return Err((if table == "board" { "board.pumps" } else { "second_board.pumps" }, "at least one pump"));
             }
-            if !setup.outputs.contains(&ImuOutput::Quaternion) {
-                return Err(("imu.configure.outputs", "a list that includes \"quaternion\""));
-            }
-            if setup.baud.is_some_and(|b| witmotion::baud_code(b).is_none()) {
+            if !(20..=5000).contains(&b.watchdog_ms) {
                 return Err((
-                    "imu.configure.baud",
-                    "one of 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600",
+                    if table == "board" { "board.watchdog_ms" } else { "second_board.watchdog_ms" },
+                    "between 20 and 5000",
                 ));
             }
+        }
+        let pumps: usize = self.boards().map(|(_, b)| b.pumps.len()).sum();
+        if self.pump_of_joint.iter().any(|&p| p >= pumps) {
+            return Err(("pump_of_joint", "pump indices below the number of pumps on the boards"));
+        }
+        self.imu.check(["imu.silence_ms", "imu.configure.rate_hz", "imu.configure.outputs", "imu.configure.baud"])?;
+        if let Some(second) = &self.second_imu {
+            second.check([
+                "second_imu.silence_ms",
+                "second_imu.configure.rate_hz",
+                "second_imu.configure.outputs",
+                "second_imu.configure.baud",
+            ])?;
+        }
+        if !(self.imu_agreement_rad.is_finite() && self.imu_agreement_rad > 0.0) {
+            return Err(("imu_agreement_rad", "a finite number > 0"));
         }
         let sc = self.start_check;
         if !(sc.tolerance_rad.is_finite() && sc.tolerance_rad > 0.0) {
@@ -357,52 +439,27 @@ impl HardwareConfig {
         Ok(())
     }
 
-    pub fn pin_map(&self) -> PinMap {
-        PinMap {
-            pumps: self.board.pumps.clone(),
-            valves: self.board.valves.iter().map(|v| ValvePin { pin: v.pin, vent_high: v.vent_high }).collect(),
-        }
+    /// The boards, first then second, each with its table's name.
+    pub fn boards(&self) -> impl Iterator<Item = (&'static str, &BoardConfig)> {
+        std::iter::once(("board", &self.board)).chain(self.second_board.as_ref().map(|b| ("second_board", b)))
     }
 
-    /// Open both ports and connect; the board hears the safe state first.
+    /// Open every port and connect; each board hears the safe state first.
     pub fn open(&self) -> Result<Box<dyn Backend + Send>, BackendError> {
-        let open = |port: &str, baud: u32| {
-            serialport::new(port, baud)
-                .timeout(Duration::from_millis(5))
-                .open_native()
-                .map_err(|e| BackendError::Open(format!("{port}: {e}")))
-        };
-        let mut imu = open(&self.imu.port, self.imu.baud)?;
-        if let Some(setup) = &self.imu.configure {
-            let (commands, save) = setup.commands().expect("checked: rate and baud have codes");
-            let configuring =
-                |e: &dyn std::fmt::Display| BackendError::Open(format!("{}: configuring the IMU: {e}", self.imu.port));
-            std::io::Write::write_all(&mut imu, &commands).map_err(|e| configuring(&e))?;
-            // The sensor applies each register write within a few milliseconds.
-            std::thread::sleep(Duration::from_millis(50));
-            if let Some(baud) = setup.baud {
-                serialport::SerialPort::set_baud_rate(&mut imu, baud).map_err(|e| configuring(&e))?;
-            }
-            if !save.is_empty() {
-                std::io::Write::write_all(&mut imu, &save).map_err(|e| configuring(&e))?;
-                std::thread::sleep(Duration::from_millis(50));
-            }
+        let imu = self.imu.open()?;
+        let mut boards = Vec::new();
+        for (_, b) in self.boards() {
+            let link = open_port(&b.port, b.baud)?;
+            let board: Box<dyn Board + Send> = match b.protocol {
+                Protocol::Firmata => Box::new(FirmataBoard::new(link, b.pin_map())),
+                Protocol::Line => Box::new(LineBoard::new(link, Duration::from_millis(b.watchdog_ms))),
+            };
+            boards.push((board, b.pumps.len(), b.valves.len()));
         }
-        // Frames queued before this trial are stale: the loop must see the arm as it is now.
-        serialport::SerialPort::clear(&imu, serialport::ClearBuffer::Input)
-            .map_err(|e| BackendError::Open(format!("{}: {e}", self.imu.port)))?;
-        let link = open(&self.board.port, self.board.baud)?;
-        let limits =
-            ImuLimits { silence: Duration::from_millis(self.imu.silence_ms), max_repeats: self.imu.max_repeats };
-        let mapping = self.mapping.mapping();
         let actuators = Actuators {
             pump_of_joint: self.pump_of_joint,
-            pumps: self.board.pumps.len(),
-            valves: self.board.valves.len(),
-        };
-        let board: Box<dyn Board + Send> = match self.board.protocol {
-            Protocol::Firmata => Box::new(FirmataBoard::new(link, self.pin_map())),
-            Protocol::Line => Box::new(LineBoard::new(link, Duration::from_millis(self.board.watchdog_ms))),
+            pumps: self.boards().map(|(_, b)| b.pumps.len()).sum(),
+            valves: self.boards().map(|(_, b)| b.valves.len()).sum(),
         };
         let sc = self.start_check;
         let start_check = StartCheck {
@@ -410,7 +467,18 @@ impl HardwareConfig {
             hold: Duration::from_secs_f64(sc.hold_s),
             timeout: Duration::from_secs_f64(sc.timeout_s),
         };
-        Ok(Box::new(Hardware::connect(imu, limits, board, mapping, actuators, start_check)?))
+        let mut rig = Hardware::connect(
+            imu,
+            self.imu.limits(),
+            Boards::new(boards),
+            self.mapping.mapping(),
+            actuators,
+            start_check,
+        )?;
+        if let Some(second) = &self.second_imu {
+            rig = rig.with_second_imu(second.open()?, second.limits(), self.imu_agreement_rad);
+        }
+        Ok(Box::new(rig))
     }
 }
 
@@ -428,9 +496,23 @@ mod tests {
     fn defaults_are_firmata_on_two_pumps_with_the_orientation_mapping() {
         let c = parse(PORTS);
         assert_eq!(c.board.protocol, Protocol::Firmata);
-        assert_eq!(c.pin_map().pumps, [9, 10]);
+        assert_eq!(c.board.pin_map().pumps, [9, 10]);
         assert!(matches!(c.mapping.mapping(), Mapping::Orientation(_)));
         assert_eq!(c.check(), Ok(()));
+    }
+
+    #[test]
+    fn a_second_board_numbers_its_pumps_after_the_first() {
+        let c = parse(&format!(
+            "{PORTS}board.pumps = [9]\nboard.valves = [{{ pin = 7 }}]\nsecond_board = {{ port = \"/dev/c\", pumps = [5], valves = [{{ pin = 4 }}] }}\npump_of_joint = [0, 1]"
+        ));
+        assert_eq!(c.check(), Ok(()));
+        assert_eq!(
+            c.boards().map(|(t, b)| (t, b.pumps.clone())).collect::<Vec<_>>(),
+            [("board", vec![9]), ("second_board", vec![5])]
+        );
+        let one = parse(&format!("{PORTS}board.pumps = [9]\npump_of_joint = [0, 1]"));
+        assert_eq!(one.check().unwrap_err().0, "pump_of_joint");
     }
 
     #[test]

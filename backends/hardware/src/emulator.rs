@@ -171,7 +171,8 @@ impl BoardSide {
 pub struct Emulator {
     pub plant: Plant,
     pub rig: Rig,
-    pub board: BoardSide,
+    /// One or two boards; their pumps and valves are numbered across them in order.
+    pub boards: Vec<BoardSide>,
     /// Which pump (and the valve of the same index) drives each joint.
     pub pump_of_joint: [usize; 2],
     pub period: Duration,
@@ -182,7 +183,14 @@ pub struct Emulator {
     live_since: Option<Duration>,
     /// A person moves the arm while the board is safe: see [`hand_angles`].
     pub hand: bool,
+    /// A second IMU on the arm, turned [`SECOND_IMU_ROLL_RAD`] about it; the fault switches
+    /// act on the first IMU only, so the second one sees what really happens.
+    pub second_imu: bool,
 }
+
+/// How the second IMU is turned about the arm against the first: the joint angles must not
+/// depend on it.
+pub const SECOND_IMU_ROLL_RAD: f64 = 0.7;
 
 /// Where a person's hand takes the limp arm at emulator time `t`, from the rest pose `rest`:
 /// every 7 s, 1 s at rest, then a 5 s out-and-back stroke (the paper's demonstrations last
@@ -198,7 +206,7 @@ impl Emulator {
     pub fn new(
         plant: Plant,
         rig: Rig,
-        board: BoardSide,
+        boards: Vec<BoardSide>,
         pump_of_joint: [usize; 2],
         period: Duration,
         faults: Faults,
@@ -206,7 +214,7 @@ impl Emulator {
         Emulator {
             plant,
             rig,
-            board,
+            boards,
             pump_of_joint,
             period,
             faults,
@@ -214,22 +222,35 @@ impl Emulator {
             frozen: None,
             live_since: None,
             hand: false,
+            second_imu: false,
         }
     }
 
-    /// One IMU period at emulator time `t`: board bytes in, plant step, IMU frames out.
-    /// Returns the board's outputs after this period.
-    pub fn tick(&mut self, t: Duration, board_rx: &[u8], board_tx: &mut Vec<u8>, imu_tx: &mut Vec<u8>) -> Outputs {
-        match &mut self.board {
-            BoardSide::Firmata(b) => board_tx.extend(b.receive(board_rx)),
-            BoardSide::Line(b) => {
-                board_tx.extend(b.receive(board_rx, t).into_bytes());
-                if let Some(msg) = b.tick(t) {
-                    board_tx.extend(msg.into_bytes());
+    /// One IMU period at emulator time `t`: each board's bytes in, plant step, each IMU's
+    /// frames out (`imu_tx` has one buffer per IMU, `board_rx` and `board_tx` one per board).
+    /// Returns the boards' outputs after this period, numbered across the boards.
+    pub fn tick(
+        &mut self,
+        t: Duration,
+        board_rx: &[Vec<u8>],
+        board_tx: &mut [Vec<u8>],
+        imu_tx: &mut [Vec<u8>],
+    ) -> Outputs {
+        let mut outputs = Outputs { pwm_percent: Vec::new(), vented: Vec::new() };
+        for ((board, rx), tx) in self.boards.iter_mut().zip(board_rx).zip(board_tx) {
+            match board {
+                BoardSide::Firmata(b) => tx.extend(b.receive(rx)),
+                BoardSide::Line(b) => {
+                    tx.extend(b.receive(rx, t).into_bytes());
+                    if let Some(msg) = b.tick(t) {
+                        tx.extend(msg.into_bytes());
+                    }
                 }
             }
+            let mine = board.outputs();
+            outputs.pwm_percent.extend(mine.pwm_percent);
+            outputs.vented.extend(mine.vented);
         }
-        let outputs = self.board.outputs();
         if self.live_since.is_none() && !outputs.is_safe() {
             self.live_since = Some(t);
         }
@@ -257,6 +278,12 @@ impl Emulator {
         } else {
             measured
         };
+        if let Some(tx) = imu_tx.get_mut(1).filter(|_| self.second_imu) {
+            let q = self.rig.imu_orientation(measured)
+                * UnitQuaternion::from_axis_angle(&self.rig.arm_axis, SECOND_IMU_ROLL_RAD);
+            tx.extend_from_slice(&Frame::Quaternion { wxyz: [q.w, q.i, q.j, q.k] }.encode());
+        }
+        let imu_tx = &mut imu_tx[0];
         let mut theta = if self.faults.frozen(ts) { *self.frozen.get_or_insert(measured) } else { measured };
         let after = |at: Option<f64>| at.is_some_and(|at| ts >= at);
         if after(self.faults.slip_after_s) {
@@ -284,22 +311,27 @@ impl Emulator {
         self.live_since.map_or(f64::NEG_INFINITY, |z| t.saturating_sub(z).as_secs_f64())
     }
 
-    /// Run in real time until `stop` is set. `board` must return from `read` at once when
-    /// nothing is waiting (a port with a zero timeout). A link is dropped, which closes it,
-    /// when its disconnect fault starts; the plant and the board firmware run on.
-    /// `report` sees the board's outputs every period and each timed fault as it starts.
+    /// Run in real time until `stop` is set, with one link per IMU (the first paces the
+    /// host) and one per board. Each board link must return from `read` at once when nothing
+    /// is waiting (a port with a zero timeout). A link is dropped, which closes it, when its
+    /// disconnect fault starts (the first IMU's, or every board's); the plant and the board
+    /// firmware run on. `report` sees the boards' outputs every period and each timed fault
+    /// as it starts.
     pub fn serve<I: Write, B: Read + Write>(
         &mut self,
-        imu: I,
-        board: B,
+        imus: Vec<I>,
+        boards: Vec<B>,
         stop: &AtomicBool,
         mut report: impl FnMut(Duration, Report<'_>),
     ) -> std::io::Result<()> {
         let start = Instant::now();
-        let (mut imu, mut board) = (Some(imu), Some(board));
+        let mut imus: Vec<Option<I>> = imus.into_iter().map(Some).collect();
+        let mut boards: Vec<Option<B>> = boards.into_iter().map(Some).collect();
         let timed = self.faults.timed();
         let mut started = 0;
-        let (mut rx, mut board_tx, mut imu_tx) = (Vec::new(), Vec::new(), Vec::new());
+        let mut rx = vec![Vec::new(); boards.len()];
+        let mut board_tx = vec![Vec::new(); boards.len()];
+        let mut imu_tx = vec![Vec::new(); imus.len().max(1)];
         let mut buf = [0u8; 1024];
         for k in 1u32.. {
             if stop.load(Ordering::Relaxed) {
@@ -312,29 +344,34 @@ impl Emulator {
                 started += 1;
             }
             if self.faults.disconnect_after_s.is_some_and(|d| ts >= d) {
-                imu = None;
+                imus[0] = None;
             }
             if self.faults.board_disconnect_after_s.is_some_and(|d| ts >= d) {
-                board = None;
+                boards.iter_mut().for_each(|b| *b = None);
             }
-            rx.clear();
-            while let Some(link) = board.as_mut() {
-                match link.read(&mut buf) {
-                    Ok(0) => break,
-                    Ok(n) => rx.extend_from_slice(&buf[..n]),
-                    Err(e) if quiet(&e) => break,
-                    Err(e) => return Err(e),
+            for (board, rx) in boards.iter_mut().zip(&mut rx) {
+                rx.clear();
+                while let Some(link) = board.as_mut() {
+                    match link.read(&mut buf) {
+                        Ok(0) => break,
+                        Ok(n) => rx.extend_from_slice(&buf[..n]),
+                        Err(e) if quiet(&e) => break,
+                        Err(e) => return Err(e),
+                    }
                 }
             }
-            board_tx.clear();
-            imu_tx.clear();
+            board_tx.iter_mut().chain(&mut imu_tx).for_each(Vec::clear);
             let outputs = self.tick(t, &rx, &mut board_tx, &mut imu_tx);
             report(t, Report::Outputs(&outputs));
-            if let Some(link) = board.as_mut() {
-                send(link, &board_tx)?;
+            for (link, tx) in boards.iter_mut().zip(&board_tx) {
+                if let Some(link) = link.as_mut() {
+                    send(link, tx)?;
+                }
             }
-            if let Some(link) = imu.as_mut() {
-                send(link, &imu_tx)?;
+            for (link, tx) in imus.iter_mut().zip(&imu_tx) {
+                if let Some(link) = link.as_mut() {
+                    send(link, tx)?;
+                }
             }
             let next = self.period * k;
             if let Some(wait) = next.checked_sub(start.elapsed()) {
@@ -361,25 +398,36 @@ fn send(link: &mut impl Write, bytes: &[u8]) -> std::io::Result<()> {
     }
 }
 
-/// Open a pseudo-terminal for the IMU and one for the board, tell `ready` their paths (what
-/// the host opens, as it would /dev/ttyUSB0), and serve until `stop` is set.
+/// Open a pseudo-terminal per IMU (one, or two with `second_imu`) and per board, tell
+/// `ready` their paths (what the host opens, as it would /dev/ttyUSB0) as
+/// `(imus, boards)`, and serve until `stop` is set.
 pub fn serve_on_ptys(
     emulator: &mut Emulator,
     stop: &AtomicBool,
-    ready: impl FnOnce(&str, &str),
+    ready: impl FnOnce(&[String], &[String]),
     report: impl FnMut(Duration, Report<'_>),
 ) -> std::io::Result<()> {
     use serialport::{SerialPort, TTYPort};
-    let (mut imu, imu_slave) = TTYPort::pair().map_err(std::io::Error::other)?;
-    let (mut board, board_slave) = TTYPort::pair().map_err(std::io::Error::other)?;
-    let name = |p: &TTYPort| p.name().ok_or_else(|| std::io::Error::other("pseudo-terminal without a name"));
-    ready(&name(&imu_slave)?, &name(&board_slave)?);
-    board.set_timeout(Duration::ZERO).map_err(std::io::Error::other)?;
-    imu.set_timeout(Duration::from_millis(10)).map_err(std::io::Error::other)?;
+    let pairs = |n: usize, timeout: Duration| -> std::io::Result<(Vec<TTYPort>, Vec<TTYPort>)> {
+        let (mut masters, mut slaves) = (Vec::new(), Vec::new());
+        for _ in 0..n {
+            let (mut master, slave) = TTYPort::pair().map_err(std::io::Error::other)?;
+            master.set_timeout(timeout).map_err(std::io::Error::other)?;
+            masters.push(master);
+            slaves.push(slave);
+        }
+        Ok((masters, slaves))
+    };
+    let (imus, imu_slaves) = pairs(1 + usize::from(emulator.second_imu), Duration::from_millis(10))?;
+    let (boards, board_slaves) = pairs(emulator.boards.len(), Duration::ZERO)?;
+    let names = |ports: &[TTYPort]| -> std::io::Result<Vec<String>> {
+        ports.iter().map(|p| p.name().ok_or_else(|| std::io::Error::other("pseudo-terminal without a name"))).collect()
+    };
+    ready(&names(&imu_slaves)?, &names(&board_slaves)?);
     // The slaves stay open here: a master whose slave is closed fails every read until
     // the host opens it.
-    let _keep = (imu_slave, board_slave);
-    emulator.serve(imu, board, stop, report)
+    let _keep = (imu_slaves, board_slaves);
+    emulator.serve(imus, boards, stop, report)
 }
 
 #[cfg(test)]

@@ -55,7 +55,7 @@ impl EmulatedRig {
         let mut emu = Emulator::new(
             plant,
             Rig::facing(0.4),
-            BoardSide::Firmata(FirmataBoardState::new(pins())),
+            vec![BoardSide::Firmata(FirmataBoardState::new(pins()))],
             [0, 1],
             PERIOD,
             faults,
@@ -65,7 +65,7 @@ impl EmulatedRig {
         let (s, v) = (stop.clone(), seen.clone());
         let thread = std::thread::spawn(move || {
             let _keep = (imu_slave, board_slave);
-            emu.serve(imu_master, board_master, &s, |_, report| {
+            emu.serve(vec![imu_master], vec![board_master], &s, |_, report| {
                 if let Report::Outputs(o) = report {
                     v.lock().unwrap().push((Instant::now(), o.clone()))
                 }
