@@ -349,6 +349,10 @@ pub fn describe(plan: &Plan) -> String {
     for case in &plan.cases {
         let backend = match &case.backend {
             config::BackendPlan::Plant { preset, .. } => format!("plant ({preset:?})"),
+            config::BackendPlan::Plugin { library, .. } => {
+                let mode = if library.is_real_time() { ", real time" } else { "" };
+                format!("plugin ({}{mode})", library.path().display())
+            }
             config::BackendPlan::Hardware(hw) => {
                 let mut parts = vec![format!("IMU {}", hw.imu.port)];
                 parts.extend(hw.second_imu.as_ref().map(|i| format!("second IMU {}", i.port)));

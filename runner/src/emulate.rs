@@ -22,11 +22,11 @@ use crate::config::{BackendPlan, Case};
 pub fn run(case: &Case, faults: Faults, hand: bool, heading_rad: f64) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
-        BackendPlan::Hardware(_) => PlantParams::preset(Preset::Mannequin),
+        BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),
     };
     let hw = match &case.backend {
         BackendPlan::Hardware(hw) => hw.clone(),
-        BackendPlan::Plant { .. } => default_hardware(),
+        BackendPlan::Plant { .. } | BackendPlan::Plugin { .. } => default_hardware(),
     };
     let boards = hw
         .boards()

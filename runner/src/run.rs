@@ -89,8 +89,48 @@ pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
 pub fn rig_config(plan: &Plan) -> Option<&softtrack_hardware::config::HardwareConfig> {
     plan.cases.iter().find_map(|c| match &c.backend {
         BackendPlan::Hardware(hw) => Some(hw),
-        BackendPlan::Plant { .. } => None,
+        _ => None,
     })
+}
+
+/// Whether a case's backend lives for the whole run (a rig, or a real-time plugin), rather
+/// than one instance per trial.
+fn is_run_wide(backend: &BackendPlan) -> bool {
+    match backend {
+        BackendPlan::Hardware(_) => true,
+        BackendPlan::Plugin { library, .. } => library.is_real_time(),
+        BackendPlan::Plant { .. } => false,
+    }
+}
+
+/// Open the plan's run-wide backend, if it has one (validation allows at most one).
+pub fn open_run_wide(plan: &Plan) -> Option<Result<Box<dyn Backend + Send>, BackendError>> {
+    let case = plan.cases.iter().find(|c| is_run_wide(&c.backend))?;
+    Some(match &case.backend {
+        BackendPlan::Hardware(hw) => hw.open(),
+        BackendPlan::Plugin { library, config } => library
+            .create(case.period_s, case.models.map(crate::config::abi_model), config)
+            .map(|b| Box::new(b) as Box<dyn Backend + Send>),
+        BackendPlan::Plant { .. } => unreachable!("not run-wide"),
+    })
+}
+
+/// A backend that could not be created for a trial: the trial fails at its start with why.
+struct Unopened(String);
+
+impl Backend for Unopened {
+    fn reset(&mut self, _: [f64; 2], _: u64) -> Result<(), BackendError> {
+        Err(BackendError::Other(self.0.clone()))
+    }
+    fn read(&mut self) -> Result<softtrack_api::Sample, BackendError> {
+        Err(BackendError::Other(self.0.clone()))
+    }
+    fn write(&mut self, _: &softtrack_api::Command) -> Result<(), BackendError> {
+        Err(BackendError::Other(self.0.clone()))
+    }
+    fn safe_stop(&mut self) -> Result<(), BackendError> {
+        Ok(())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -118,6 +158,8 @@ pub struct RunOutput {
     pub run_dir: PathBuf,
     pub summary: Summary,
     pub outcomes: Vec<TrialOutcome>,
+    /// Whether the run drove one backend for all its trials (a rig).
+    pub on_rig: bool,
 }
 
 impl RunOutput {
@@ -132,7 +174,7 @@ impl RunOutput {
 
     /// Whether the rig was not ready for a trial, which stops a run on a rig.
     pub fn rig_not_ready(&self) -> bool {
-        self.any_fault("not_ready")
+        self.on_rig && self.any_fault("not_ready")
     }
 
     fn any_fault(&self, kind: &str) -> bool {
@@ -237,7 +279,7 @@ pub fn run_one(
 /// Run every trial of the plan and write the run folder. A plan with hardware cases opens
 /// the rig once, before anything is written, and its trials run one after the other on it.
 pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
-    let rig = rig_config(plan).map(|hw| hw.open().map_err(RunError::Rig)).transpose()?;
+    let rig = open_run_wide(plan).transpose().map_err(RunError::Rig)?;
     run_on(plan, rig, opts, provenance)
 }
 
@@ -263,13 +305,22 @@ pub fn run_on(
             return Ok(TrialOutcome::skipped(spec, Fault::Interrupted.kind(), "the run was interrupted".into()));
         }
         let path = trials_dir.join(spec.file_name());
-        let out = match (rig, &spec.case.backend) {
-            (Some(rig), BackendPlan::Hardware(_)) => run_one(spec, rig, &path, provenance),
+        let case = spec.case;
+        let out = match (rig, &case.backend) {
+            (Some(rig), backend) if is_run_wide(backend) => run_one(spec, rig, &path, provenance),
+            (None, backend) if is_run_wide(backend) => {
+                unreachable!("run_on is given the run-wide backend of a plan that has one")
+            }
             (_, BackendPlan::Plant { params, .. }) => {
-                let case = spec.case;
                 run_one(spec, &mut Plant::new(*params, case.models, case.period_s), &path, provenance)
             }
-            (None, BackendPlan::Hardware(_)) => unreachable!("run_on is given the rig of a plan with hardware cases"),
+            (_, BackendPlan::Plugin { library, config }) => {
+                match library.create(case.period_s, case.models.map(crate::config::abi_model), config) {
+                    Ok(mut plugin) => run_one(spec, &mut plugin, &path, provenance),
+                    Err(e) => run_one(spec, &mut Unopened(e.to_string()), &path, provenance),
+                }
+            }
+            (_, BackendPlan::Hardware(_)) => unreachable!("hardware is run-wide"),
         };
         let n = done.fetch_add(1, Ordering::Relaxed) + 1;
         if show {
@@ -283,7 +334,11 @@ pub fn run_on(
     // stops the run, since the rig needs someone to look at it. Simulated trials are
     // independent and seeded by (seed, case, repetition), so running them in parallel gives
     // the same results as running them one after the other.
+    let on_rig = rig.is_some();
+    let serial =
+        plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
     let outcomes: Vec<Result<TrialOutcome, RecordError>> = match rig.as_deref_mut() {
+        None if serial => specs.iter().map(|s| one(s, None)).collect(),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
             let mut out = Vec::with_capacity(specs.len());
@@ -310,7 +365,7 @@ pub fn run_on(
     write_atomic(&run_dir.join("summary.json"), &summary.to_json())?;
     write_atomic(&run_dir.join("summary.csv"), &summary.to_csv())?;
     write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())?;
-    Ok(RunOutput { run_dir, summary, outcomes })
+    Ok(RunOutput { run_dir, summary, outcomes, on_rig })
 }
 
 /// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites

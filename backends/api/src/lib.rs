@@ -109,6 +109,9 @@ pub enum BackendError {
     /// not come back to the start pose in time.
     #[error("not ready: {0}")]
     NotReady(String),
+    /// Any other failure, e.g. inside a plugin, with its message.
+    #[error("{0}")]
+    Other(String),
     /// Input/output error on the link to the backend.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),

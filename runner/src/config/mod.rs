@@ -106,10 +106,20 @@ pub struct Window {
     pub end_s: f64,
 }
 
+pub use validate::abi_model;
+
 #[derive(Clone, Debug, PartialEq)]
 pub enum BackendPlan {
-    Plant { preset: Preset, params: PlantParams },
+    Plant {
+        preset: Preset,
+        params: PlantParams,
+    },
     Hardware(HardwareConfig),
+    /// A loaded, checked plugin library and its `backend.config` as TOML text.
+    Plugin {
+        library: softtrack_plugin::Library,
+        config: String,
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -182,18 +192,19 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
         header.get_or_insert(raw_header);
         // A run opens the rig once and runs its trials one after the other on it.
         let rig = |c: &Case| match &c.backend {
-            BackendPlan::Hardware(hw) => Some(hw.clone()),
-            BackendPlan::Plant { .. } => None,
+            BackendPlan::Hardware(_) => Some(c.backend.clone()),
+            BackendPlan::Plugin { library, .. } if library.is_real_time() => Some(c.backend.clone()),
+            _ => None,
         };
         if let (Some(mine), Some((first, theirs))) =
             (rig(&case), plan_cases.iter().find_map(|c: &Case| Some((&c.name, rig(c)?))))
             && mine != theirs
         {
             return Err(ConfigError::at(
-                case_sources.key("backend.hardware"),
-                "backend.hardware",
+                case_sources.key("backend"),
+                "backend",
                 None,
-                format!("must be the same as case {first}'s: a run drives one rig, opened once"),
+                format!("must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"),
             ));
         }
         plan_cases.push(case);

@@ -44,6 +44,7 @@ pub struct RawWindow {
 pub enum BackendKind {
     Plant,
     Hardware,
+    Plugin,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -56,6 +57,10 @@ pub struct RawBackend {
     pub plant: Option<toml::Table>,
     /// For `hardware`: ports, board protocol and pins, IMU mapping.
     pub hardware: Option<toml::Table>,
+    /// For `plugin`: the shared library, relative to the file that names it.
+    pub path: Option<String>,
+    /// For `plugin`: handed to the plugin's create as TOML text, unread by softtrack.
+    pub config: Option<toml::Table>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]

@@ -245,6 +245,15 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
     }
 
     let backend = backend(&ctx, &raw.backend)?;
+    if let BackendPlan::Plugin { library, config } = &backend {
+        // A plugin checks its own config in create: make one instance now, so that a bad
+        // config is an error with its place in the file before anything runs. A real-time
+        // plugin may own hardware, so it is only created when the run opens it.
+        if !library.is_real_time() {
+            let key = if raw.backend.config.is_some() { "backend.config" } else { "backend.path" };
+            library.create(period_s, models.map(abi_model), config).map_err(|e| ctx.err(key, e.to_string()))?;
+        }
+    }
 
     let name = case_name.map_or_else(|| raw.name.clone(), str::to_string);
     let case = Case {
@@ -500,18 +509,33 @@ fn trajectory(
     Ok(traj)
 }
 
+/// A joint's model as the plugin ABI carries it.
+pub fn abi_model(m: JointModel) -> softtrack_plugin::abi::JointModel {
+    softtrack_plugin::abi::JointModel {
+        gamma0: m.gamma0,
+        gamma1: m.gamma1,
+        gamma2: m.gamma2,
+        min_rad: m.min_rad,
+        max_rad: m.max_rad,
+    }
+}
+
 fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
-    let (kind, foreign) = match b.kind {
-        BackendKind::Plant => ("plant", [("hardware", b.hardware.is_some())]),
-        BackendKind::Hardware => ("hardware", [("plant", b.plant.is_some() || b.preset.is_some())]),
+    let present = [
+        ("preset", b.preset.is_some(), BackendKind::Plant),
+        ("plant", b.plant.is_some(), BackendKind::Plant),
+        ("hardware", b.hardware.is_some(), BackendKind::Hardware),
+        ("path", b.path.is_some(), BackendKind::Plugin),
+        ("config", b.config.is_some(), BackendKind::Plugin),
+    ];
+    let kind = match b.kind {
+        BackendKind::Plant => "plant",
+        BackendKind::Hardware => "hardware",
+        BackendKind::Plugin => "plugin",
     };
-    for (key, present) in foreign {
-        if present {
-            let key = if key == "plant" && b.preset.is_some() {
-                "backend.preset".to_string()
-            } else {
-                format!("backend.{key}")
-            };
+    for (key, present, owner) in present {
+        if present && owner != b.kind {
+            let key = format!("backend.{key}");
             return Err(ConfigError::at(
                 ctx.sources.key(&key),
                 &key,
@@ -546,6 +570,20 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
                 ctx.err(&format!("backend.hardware.{field}"), format!("must be {allowed}"))
             })?;
             Ok(BackendPlan::Hardware(hw))
+        }
+        BackendKind::Plugin => {
+            let path = b.path.as_ref().ok_or_else(|| {
+                ctx.missing("backend", "path", "missing key: kind = \"plugin\" needs the shared library's path")
+            })?;
+            // Relative to the file that names it.
+            let base = match ctx.sources.value("backend.path") {
+                super::Origin::File { path, .. } => path.parent().map(Path::to_path_buf).unwrap_or_default(),
+                super::Origin::Override(_) => Default::default(),
+            };
+            let library = softtrack_plugin::Library::load(&base.join(path))
+                .map_err(|e| ctx.err("backend.path", format!("cannot use this plugin: {e}")))?;
+            let config = toml::to_string(&b.config.clone().unwrap_or_default()).expect("a table serialises");
+            Ok(BackendPlan::Plugin { library, config })
         }
     }
 }

@@ -1,0 +1,138 @@
+//! An example plugin: the built-in plant model with a different actuator. Each actuator's
+//! pressure follows its pump's PWM through a first-order lag, as a bellow that takes time to
+//! fill would; with no lag it is the built-in plant exactly, bit for bit, which the host's
+//! tests use to check the ABI end to end.
+//!
+//! `backend.config` keys:
+//! - `preset`: "mannequin" (default) or "linear", the built-in plant's parameters;
+//! - `actuator_lag_s`: the lag's time constant in s (default 0);
+//! - `fail`: `{ at = "create" | "reset" | "read" | "write", after = N, panic = false }`, to make
+//!   the N-th such call (counted over the instance's life) fail or panic: fault injection for
+//!   the host's tests and for anyone checking their runner against a misbehaving plugin.
+
+use serde::Deserialize;
+use softtrack_api::{Backend, BackendError, Command, Sample};
+use softtrack_plant::{JointModel, Plant, PlantParams, Preset};
+use softtrack_plugin::{CreateRequest, Plugin, export_backend};
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Config {
+    #[serde(default)]
+    preset: Option<String>,
+    #[serde(default)]
+    actuator_lag_s: f64,
+    fail: Option<Fail>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(rename_all = "lowercase")]
+enum Call {
+    Create,
+    Reset,
+    Read,
+    Write,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Fail {
+    at: Call,
+    #[serde(default)]
+    after: u64,
+    #[serde(default)]
+    panic: bool,
+}
+
+pub struct LaggedPlant {
+    plant: Plant,
+    /// Per period, the share of the gap between PWM and pressure that closes: 1 − e^(−T/τ).
+    alpha: f64,
+    pressure: [f64; 2],
+    fail: Option<Fail>,
+    calls: u64,
+}
+
+impl LaggedPlant {
+    fn maybe_fail(&mut self, call: Call) -> Result<(), BackendError> {
+        let Some(f) = self.fail.filter(|f| f.at == call) else { return Ok(()) };
+        self.calls += 1;
+        if self.calls > f.after {
+            if f.panic {
+                panic!("injected panic in {call:?} call {}", self.calls);
+            }
+            let message = format!("injected failure in {call:?} call {}", self.calls);
+            return Err(match call {
+                Call::Read => BackendError::Sensor(message),
+                Call::Write => BackendError::Actuator(message),
+                Call::Create | Call::Reset => BackendError::NotReady(message),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Plugin for LaggedPlant {
+    fn create(request: &CreateRequest<'_>) -> Result<Self, String> {
+        let config: Config = toml::from_str(request.config).map_err(|e| format!("backend.config: {e}"))?;
+        let preset = match config.preset.as_deref().unwrap_or("mannequin") {
+            "mannequin" => Preset::Mannequin,
+            "linear" => Preset::Linear,
+            other => return Err(format!("backend.config.preset = {other:?}: expected \"mannequin\" or \"linear\"")),
+        };
+        if !(config.actuator_lag_s.is_finite() && config.actuator_lag_s >= 0.0) {
+            return Err(format!("backend.config.actuator_lag_s = {}: expected seconds >= 0", config.actuator_lag_s));
+        }
+        if let Some(f) = config.fail.filter(|f| f.at == Call::Create) {
+            if f.panic {
+                panic!("injected panic in create");
+            }
+            return Err("injected failure in create".into());
+        }
+        let models = request.joints.map(|j| JointModel {
+            gamma0: j.gamma0,
+            gamma1: j.gamma1,
+            gamma2: j.gamma2,
+            min_rad: j.min_rad,
+            max_rad: j.max_rad,
+        });
+        let alpha =
+            if config.actuator_lag_s == 0.0 { 1.0 } else { 1.0 - (-request.period_s / config.actuator_lag_s).exp() };
+        Ok(LaggedPlant {
+            plant: Plant::new(PlantParams::preset(preset), models, request.period_s),
+            alpha,
+            pressure: [0.0; 2],
+            fail: config.fail,
+            calls: 0,
+        })
+    }
+}
+
+impl Backend for LaggedPlant {
+    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
+        self.maybe_fail(Call::Reset)?;
+        self.pressure = [0.0; 2];
+        self.plant.reset(initial_angle, seed)
+    }
+
+    fn read(&mut self) -> Result<Sample, BackendError> {
+        self.maybe_fail(Call::Read)?;
+        self.plant.read()
+    }
+
+    fn write(&mut self, command: &Command) -> Result<(), BackendError> {
+        self.maybe_fail(Call::Write)?;
+        for (p, &u) in self.pressure.iter_mut().zip(&command.pwm_percent) {
+            // With alpha = 1 this is `*p = u` exactly, so no lag is the built-in plant.
+            *p = if self.alpha == 1.0 { u } else { *p + self.alpha * (u - *p) };
+        }
+        self.plant.write(&Command { pwm_percent: self.pressure })
+    }
+
+    fn safe_stop(&mut self) -> Result<(), BackendError> {
+        self.pressure = [0.0; 2];
+        self.plant.safe_stop()
+    }
+}
+
+export_backend!(LaggedPlant);
