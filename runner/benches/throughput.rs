@@ -1,5 +1,7 @@
 //! Speed, measured (never asserted in a test):
 //! - `control_steps`: GPI + plant, two joints, no logging, in joint-steps per second;
+//! - `plugin_steps`: the same steps on the built-in plant and on the example plugin, both
+//!   behind `dyn Backend`, to price the C ABI;
 //! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included.
 
 use std::path::Path;
@@ -47,6 +49,48 @@ fn control_steps(c: &mut Criterion) {
     group.finish();
 }
 
+/// `STEPS` control steps of `case` on any backend, through the Backend trait.
+fn steps(backend: &mut dyn Backend, case: &config::Case, n: u64) -> f64 {
+    backend.reset(case.initial_rad, 1).unwrap();
+    let mut ctrl: Vec<_> = case.joints.iter().map(|j| j.controller).collect();
+    let mut cmd = Command::SAFE;
+    let mut last = 0.0;
+    for _ in 0..n {
+        let s = backend.read().unwrap();
+        for (j, c) in case.joints.iter().zip(&mut ctrl) {
+            let i = j.joint.index();
+            cmd.pwm_percent[i] = c.update(j.trajectory.at(s.time_s), s.joints[i].angle).u;
+        }
+        backend.write(&cmd).unwrap();
+        last = s.joints[0].angle;
+    }
+    last
+}
+
+/// The built-in plant against the same plant in the example plugin, both behind
+/// `dyn Backend`: what crossing the C ABI costs per step.
+fn plugin_steps(c: &mut Criterion) {
+    const STEPS: u64 = 100_000;
+    let deps = std::env::current_exe().unwrap().parent().unwrap().to_path_buf();
+    let lib =
+        deps.join(format!("{}softtrack_example_plugin{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
+    let plan = config::load(&experiments().join("q5.toml"), &[]).unwrap();
+    let case = &plan.cases[0];
+    let config::BackendPlan::Plant { params, .. } = &case.backend else { panic!("q5 runs on the plant") };
+    let library = softtrack_plugin::Library::load(&lib).unwrap();
+    let mut group = c.benchmark_group("plugin_steps");
+    group.throughput(Throughput::Elements(2 * STEPS));
+    group.bench_function("builtin_plant_dyn", |b| {
+        let mut plant = Plant::new(*params, case.models, case.period_s);
+        b.iter(|| steps(&mut plant, case, STEPS))
+    });
+    group.bench_function("example_plugin", |b| {
+        let mut plugin = library.create(case.period_s, case.models.map(config::abi_model), "").unwrap();
+        b.iter(|| steps(&mut plugin, case, STEPS))
+    });
+    group.finish();
+}
+
 fn q1_to_q8(c: &mut Criterion) {
     let plans: Vec<_> =
         (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &[]).unwrap()).collect();
@@ -77,5 +121,5 @@ fn q1_to_q8(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, control_steps, q1_to_q8);
+criterion_group!(benches, control_steps, plugin_steps, q1_to_q8);
 criterion_main!(benches);

@@ -8,6 +8,7 @@ mod findings;
 mod hardware;
 mod interrupt;
 mod mcap_logs;
+mod plugin;
 mod rig_faults;
 mod teach;
 mod tracking;

@@ -8,7 +8,9 @@
 //! - `actuator_lag_s`: the lag's time constant in s (default 0);
 //! - `fail`: `{ at = "create" | "reset" | "read" | "write", after = N, panic = false }`, to make
 //!   the N-th such call (counted over the instance's life) fail or panic: fault injection for
-//!   the host's tests and for anyone checking their runner against a misbehaving plugin.
+//!   the host's tests and for anyone checking their runner against a misbehaving plugin;
+//! - `trace`: a file to which each instance appends a line per reset, safe stop and injected
+//!   fault, each ending with the trial's seed, so a test can see what the host asked of it.
 
 use serde::Deserialize;
 use softtrack_api::{Backend, BackendError, Command, Sample};
@@ -23,6 +25,7 @@ struct Config {
     #[serde(default)]
     actuator_lag_s: f64,
     fail: Option<Fail>,
+    trace: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
@@ -51,13 +54,26 @@ pub struct LaggedPlant {
     pressure: [f64; 2],
     fail: Option<Fail>,
     calls: u64,
+    trace: Option<std::path::PathBuf>,
+    /// The trial's seed, which tells apart trials that run at the same time in the trace.
+    seed: u64,
 }
 
 impl LaggedPlant {
+    fn trace(&self, line: &str) {
+        if let Some(path) = &self.trace {
+            use std::io::Write;
+            let file = std::fs::OpenOptions::new().create(true).append(true).open(path);
+            // A trace that cannot be written must not change what the backend does.
+            let _ = file.and_then(|mut f| writeln!(f, "{line} {}", self.seed));
+        }
+    }
+
     fn maybe_fail(&mut self, call: Call) -> Result<(), BackendError> {
         let Some(f) = self.fail.filter(|f| f.at == call) else { return Ok(()) };
         self.calls += 1;
         if self.calls > f.after {
+            self.trace(&format!("{} {call:?}", if f.panic { "panic" } else { "fail" }));
             if f.panic {
                 panic!("injected panic in {call:?} call {}", self.calls);
             }
@@ -104,12 +120,16 @@ impl Plugin for LaggedPlant {
             pressure: [0.0; 2],
             fail: config.fail,
             calls: 0,
+            trace: config.trace,
+            seed: 0,
         })
     }
 }
 
 impl Backend for LaggedPlant {
     fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
+        self.seed = seed;
+        self.trace("reset");
         self.maybe_fail(Call::Reset)?;
         self.pressure = [0.0; 2];
         self.plant.reset(initial_angle, seed)
@@ -130,6 +150,7 @@ impl Backend for LaggedPlant {
     }
 
     fn safe_stop(&mut self) -> Result<(), BackendError> {
+        self.trace("safe_stop");
         self.pressure = [0.0; 2];
         self.plant.safe_stop()
     }

@@ -165,9 +165,14 @@ unsafe extern "C" fn read<P: Plugin>(this: *mut Instance, out: *mut abi::Sample)
                 velocity: j.velocity.unwrap_or(0.0),
                 true_angle: j.true_angle.unwrap_or(0.0),
                 true_velocity: j.true_velocity.unwrap_or(0.0),
-                flags: u32::from(j.velocity.is_some()) * abi::HAS_VELOCITY
-                    | u32::from(j.true_angle.is_some()) * abi::HAS_TRUE_ANGLE
-                    | u32::from(j.true_velocity.is_some()) * abi::HAS_TRUE_VELOCITY,
+                flags: [
+                    (j.velocity.is_some(), abi::HAS_VELOCITY),
+                    (j.true_angle.is_some(), abi::HAS_TRUE_ANGLE),
+                    (j.true_velocity.is_some(), abi::HAS_TRUE_VELOCITY),
+                ]
+                .iter()
+                .filter(|(has, _)| *has)
+                .fold(0, |flags, (_, bit)| flags | bit),
             };
             *out = abi::Sample { time_s: s.time_s, joints: s.joints.map(joint), missed: s.missed };
             Ok(())

@@ -1,0 +1,192 @@
+//! Plugin backends through the binary: the example plugins run q1, and every way a plugin
+//! can fail gets its message and exit code, with the results so far written.
+
+use std::path::{Path, PathBuf};
+
+use crate::util::{Run, TempDir, events, root, run_experiment, run_experiment_with_exit};
+
+/// The Rust example plugin, built by cargo as a dev-dependency next to this test binary.
+fn example_plugin() -> PathBuf {
+    let deps = std::env::current_exe().unwrap().parent().unwrap().to_path_buf();
+    let name = format!("{}softtrack_example_plugin{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+    let path = deps.join(&name);
+    assert!(path.exists(), "{} was not built (it is a dev-dependency of softtrack)", path.display());
+    path
+}
+
+/// Compile C `source` into a plugin with the C compiler (`$CC`, else `cc`). `None`, with a
+/// note, when there is none: the tests that need one then check nothing.
+fn c_plugin(tmp: &TempDir, name: &str, source: &str) -> Option<PathBuf> {
+    let src = tmp.path().join(format!("{name}.c"));
+    std::fs::write(&src, source).unwrap();
+    let out = tmp.path().join(format!("{}{name}{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    let include = root().join("backends/plugin/include");
+    let status = std::process::Command::new(&cc)
+        .args(["-shared", "-fPIC", "-O2", "-Wall", "-Werror", "-I"])
+        .arg(&include)
+        .arg(&src)
+        .arg("-o")
+        .arg(&out)
+        .status();
+    match status {
+        Ok(s) if s.success() => Some(out),
+        Ok(s) => panic!("{cc} failed on {name}.c: {s}"),
+        Err(e) => {
+            eprintln!("note: no C compiler ({cc}: {e}); skipping the C plugin {name}");
+            None
+        }
+    }
+}
+
+fn plugin_sets(path: &Path, config: &[&str]) -> Vec<String> {
+    let mut sets = vec!["backend.kind=plugin".to_string(), format!("backend.path={}", path.display())];
+    sets.extend(config.iter().map(|c| format!("backend.config.{c}")));
+    sets
+}
+
+fn with(sets: &[String], more: &[&str]) -> Vec<String> {
+    sets.iter().cloned().chain(more.iter().map(|s| s.to_string())).collect()
+}
+
+#[test]
+fn the_rust_example_plugin_without_lag_gives_the_plants_tables_bit_for_bit() {
+    let tmp = TempDir::new("plugin-rust");
+    let plant = run_experiment("q1.toml", &["repetitions=2"], &tmp);
+    let plugin = run_experiment("q1.toml", &with(&plugin_sets(&example_plugin(), &[]), &["repetitions=2"]), &tmp);
+    let csv = |r: &Run| std::fs::read(r.dir.join("summary.csv")).unwrap();
+    assert_eq!(csv(&plugin), csv(&plant));
+    // A lagging actuator is another plant: it still tracks, with other numbers.
+    let lagged = run_experiment(
+        "q1.toml",
+        &with(&plugin_sets(&example_plugin(), &["actuator_lag_s=0.3"]), &["repetitions=1"]),
+        &tmp,
+    );
+    assert_eq!(lagged.summary()["cases"][0]["completed"], 1);
+    assert_ne!(lagged.metric("q1", "abad", "u_mean_percent"), plant.metric("q1", "abad", "u_mean_percent"));
+}
+
+#[test]
+fn the_c_example_plugin_agrees_with_the_linear_plant() {
+    let tmp = TempDir::new("plugin-c");
+    let source = std::fs::read_to_string(root().join("backends/example-plugin/c/linear_plant.c")).unwrap();
+    let Some(lib) = c_plugin(&tmp, "linear_plant", &source) else { return };
+    let plant = run_experiment("q1.toml", &["repetitions=1", "backend.preset=linear"], &tmp);
+    let c = run_experiment("q1.toml", &with(&plugin_sets(&lib, &[]), &["repetitions=1"]), &tmp);
+    // Runge-Kutta over 20 sub-steps against the exact zero-order hold: the same model, to
+    // far below anything the tables show.
+    for metric in ["mse_rad2", "rmse_rad", "max_abs_error_rad", "mean_error_rad"] {
+        let (a, b) = (c.metric("q1", "abad", metric), plant.metric("q1", "abad", metric));
+        assert!((a - b).abs() <= 1e-9, "{metric}: C {a} vs plant {b}");
+    }
+    for metric in ["u_mean_percent", "effort_pwm2_s"] {
+        let (a, b) = (c.metric("q1", "abad", metric), plant.metric("q1", "abad", metric));
+        assert!((a - b).abs() <= 1e-6 * b.abs(), "{metric}: C {a} vs plant {b}");
+    }
+}
+
+/// A run that must be refused before anything runs, with `message` on stderr.
+fn refused(tmp: &TempDir, sets: &[String], message: &str) {
+    let out = crate::util::experiment_command("q1.toml", sets, tmp).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(message), "expected {message:?} in: {stderr}");
+    assert!(stderr.starts_with("error: --set backend.path=") || stderr.contains("backend.config"), "{stderr}");
+}
+
+#[test]
+fn a_plugin_that_cannot_be_used_is_refused_before_anything_runs() {
+    let tmp = TempDir::new("plugin-load");
+    refused(&tmp, &plugin_sets(Path::new("/no/such/plugin.so"), &[]), "/no/such/plugin.so: no such file");
+    let text = tmp.path().join("notes.so");
+    std::fs::write(&text, "not a library\n").unwrap();
+    refused(&tmp, &plugin_sets(&text, &[]), "notes.so: not a loadable library");
+    if let Some(lib) = c_plugin(&tmp, "no_symbol", "int softtrack_nothing(void) { return 0; }\n") {
+        refused(&tmp, &plugin_sets(&lib, &[]), "no symbol softtrack_backend_v1: not a softtrack plugin");
+    }
+    if let Some(lib) = c_plugin(&tmp, "v2", "void softtrack_backend_v2(void) {}\n") {
+        refused(&tmp, &plugin_sets(&lib, &[]), "built for plugin ABI version 2, this softtrack speaks version 1");
+    }
+    // The right symbol with a vtable of another version, then one of another size.
+    let header = |version: &str, size: &str| {
+        format!(
+            "#include <stdint.h>\nstatic const uint32_t v[3] = {{ {version}, {size}, 0 }};\n\
+             const void *softtrack_backend_v1(void) {{ return v; }}\n"
+        )
+    };
+    if let Some(lib) = c_plugin(&tmp, "v7", &header("7", "72")) {
+        refused(&tmp, &plugin_sets(&lib, &[]), "built for plugin ABI version 7, this softtrack speaks version 1");
+    }
+    if let Some(lib) = c_plugin(&tmp, "short", &header("1", "40")) {
+        refused(&tmp, &plugin_sets(&lib, &[]), "its vtable is 40 bytes, ABI version 1 has 72");
+    }
+}
+
+#[test]
+fn a_plugin_that_refuses_its_config_is_an_error_at_that_key() {
+    let tmp = TempDir::new("plugin-create");
+    let lib = example_plugin();
+    refused(
+        &tmp,
+        &plugin_sets(&lib, &["fail={ at = \"create\" }"]),
+        "create failed (error): injected failure in create",
+    );
+    refused(&tmp, &plugin_sets(&lib, &["preset=\"stiff\""]), "expected \"mannequin\" or \"linear\"");
+    refused(
+        &tmp,
+        &plugin_sets(&lib, &["fail={ at = \"create\", panic = true }"]),
+        "create failed (the plugin panicked)",
+    );
+}
+
+/// A run whose plugin fails in every trial: each trial is aborted with the fault on its
+/// `/events`, the safe state still went through the plugin, the process exits 4 and the
+/// run folder has its summary.
+fn fails_in_every_trial(name: &str, fail: &str, kind: &str, message: &str) {
+    let tmp = TempDir::new(&format!("plugin-{name}"));
+    let trace = tmp.path().join("trace.txt");
+    let config = [fail, &format!("trace=\"{}\"", trace.display())];
+    let run =
+        run_experiment_with_exit("q1.toml", &with(&plugin_sets(&example_plugin(), &config), &["repetitions=2"]), &tmp);
+    assert_eq!(run.output.status.code(), Some(4), "{}", run.stderr());
+    assert_eq!(run.summary()["cases"][0]["aborted"], 2);
+    for n in 1..=2 {
+        let events = events(&run.dir.join(format!("trials/q1-{n:03}.mcap")));
+        assert_eq!(events.len(), 2, "{events:?}");
+        assert_eq!(events[1].0, kind, "{events:?}");
+        assert!(events[1].1.contains(message), "{events:?}");
+    }
+    // Per trial (the trials run at once; each line ends with its trial's seed): reset, the
+    // injected fault, then the safe stop through the plugin, last.
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let mut seeds: Vec<&str> = text.lines().filter_map(|l| l.strip_prefix("reset ")).collect();
+    seeds.sort();
+    seeds.dedup();
+    assert_eq!(seeds.len(), 2, "{text}");
+    for seed in seeds {
+        let calls: Vec<&str> = text.lines().filter_map(|l| l.strip_suffix(&format!(" {seed}"))).collect();
+        assert_eq!(calls.first(), Some(&"reset"), "{text}");
+        assert!(calls[1].starts_with("fail") || calls[1].starts_with("panic"), "{text}");
+        assert_eq!(calls.last(), Some(&"safe_stop"), "{text}");
+    }
+}
+
+#[test]
+fn a_plugin_read_error_aborts_each_trial_in_the_safe_state() {
+    fails_in_every_trial("read", "fail={ at = \"read\", after = 500 }", "sensor", "injected failure in Read");
+}
+
+#[test]
+fn a_plugin_write_error_aborts_each_trial_in_the_safe_state() {
+    fails_in_every_trial("write", "fail={ at = \"write\", after = 500 }", "actuator", "injected failure in Write");
+}
+
+#[test]
+fn a_plugin_that_panics_aborts_each_trial_and_the_host_survives() {
+    fails_in_every_trial(
+        "panic",
+        "fail={ at = \"read\", after = 500, panic = true }",
+        "backend",
+        "panicked: injected panic in Read",
+    );
+}
