@@ -17,6 +17,10 @@ fn example_plugin() -> PathBuf {
 /// Compile C `source` into a plugin with the C compiler (`$CC`, else `cc`). `None`, with a
 /// note, when there is none: the tests that need one then check nothing.
 fn c_plugin(tmp: &TempDir, name: &str, source: &str) -> Option<PathBuf> {
+    c_plugin_with(tmp, name, source, &[])
+}
+
+fn c_plugin_with(tmp: &TempDir, name: &str, source: &str, defines: &[&str]) -> Option<PathBuf> {
     let src = tmp.path().join(format!("{name}.c"));
     std::fs::write(&src, source).unwrap();
     let out = tmp.path().join(format!("{}{name}{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
@@ -25,6 +29,7 @@ fn c_plugin(tmp: &TempDir, name: &str, source: &str) -> Option<PathBuf> {
     let status = std::process::Command::new(&cc)
         .args(["-shared", "-fPIC", "-O2", "-Wall", "-Werror", "-I"])
         .arg(&include)
+        .args(defines)
         .arg(&src)
         .arg("-o")
         .arg(&out)
@@ -82,6 +87,30 @@ fn the_c_example_plugin_agrees_with_the_linear_plant() {
     for metric in ["u_mean_percent", "effort_pwm2_s"] {
         let (a, b) = (c.metric("q1", "abad", metric), plant.metric("q1", "abad", metric));
         assert!((a - b).abs() <= 1e-6 * b.abs(), "{metric}: C {a} vs plant {b}");
+    }
+}
+
+/// A real-time plugin gets one instance for the whole run, its trials one after the other,
+/// and its loop timing logged as on a rig; it is created when the run starts, not while the
+/// file is checked.
+#[test]
+fn a_real_time_plugin_runs_its_trials_in_turn_with_loop_timing() {
+    let tmp = TempDir::new("plugin-real-time");
+    let source = std::fs::read_to_string(root().join("backends/example-plugin/c/linear_plant.c")).unwrap();
+    let Some(lib) = c_plugin_with(&tmp, "rt_plant", &source, &["-DLINEAR_PLANT_FLAGS=ST_FLAG_REAL_TIME"]) else {
+        return;
+    };
+    let run = run_experiment(
+        "q1.toml",
+        &with(&plugin_sets(&lib, &[]), &["repetitions=2", "trial.duration_s=2", "trial.steady_state_window.start_s=1"]),
+        &tmp,
+    );
+    assert_eq!(run.summary()["cases"][0]["completed"], 2);
+    for n in 1..=2 {
+        let bytes = std::fs::read(run.dir.join(format!("trials/q1-{n:03}.mcap"))).unwrap();
+        let loops =
+            mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/loop").count();
+        assert_eq!(loops, 200, "trial {n}");
     }
 }
 

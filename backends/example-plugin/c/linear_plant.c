@@ -7,12 +7,18 @@
  *   cc -shared -fPIC -O2 -I../../plugin/include linear_plant.c -o liblinear_plant.so
  *
  * backend.config: `substeps = N` (default 20) is the one key it reads.
+ * Build with -DLINEAR_PLANT_FLAGS=ST_FLAG_SERIAL (or ST_FLAG_REAL_TIME) to see how the host
+ * runs a plugin that asks for one trial at a time (or one instance for the whole run).
  */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "softtrack_plugin.h"
+
+#ifndef LINEAR_PLANT_FLAGS
+#define LINEAR_PLANT_FLAGS 0
+#endif
 
 struct st_instance {
     st_joint_model joints[2];
@@ -134,7 +140,7 @@ static void destroy(st_instance *self) {
 static const st_vtable VTABLE = {
     .abi_version = SOFTTRACK_ABI_VERSION,
     .struct_size = sizeof(st_vtable),
-    .flags = 0,
+    .flags = LINEAR_PLANT_FLAGS,
     .create = create,
     .reset = reset,
     .read = read,

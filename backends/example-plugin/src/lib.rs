@@ -64,8 +64,9 @@ impl LaggedPlant {
         if let Some(path) = &self.trace {
             use std::io::Write;
             let file = std::fs::OpenOptions::new().create(true).append(true).open(path);
-            // A trace that cannot be written must not change what the backend does.
-            let _ = file.and_then(|mut f| writeln!(f, "{line} {}", self.seed));
+            // One write per line: trials running at once append to the same file. A trace
+            // that cannot be written must not change what the backend does.
+            let _ = file.and_then(|mut f| f.write_all(format!("{line} {}\n", self.seed).as_bytes()));
         }
     }
 
