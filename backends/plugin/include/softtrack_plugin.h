@@ -17,6 +17,10 @@
  *   once (one per trial), so instances must not share mutable state.
  * - Real time: with ST_FLAG_REAL_TIME the plugin is paced by hardware; the host then creates
  *   one instance for the whole run and runs its trials one after the other.
+ * - Checking: for a plugin without ST_FLAG_REAL_TIME, the host creates and destroys one
+ *   instance while it checks the experiment file, so that create can refuse a bad config
+ *   before anything runs. A plugin whose create has side effects (opening a port) must set
+ *   ST_FLAG_REAL_TIME.
  * - Safety: safe_stop sets every pump to 0 and vents every valve. The host calls it on every
  *   way out of a trial, including after an error or a panic in the plugin; it must work in
  *   any state, and may be called more than once.
