@@ -158,3 +158,56 @@ impl Backend for LaggedPlant {
 }
 
 export_backend!(LaggedPlant);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use softtrack_plugin::abi;
+
+    const G: [abi::JointModel; 2] = [
+        abi::JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 },
+        abi::JointModel { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079, min_rad: 0.1745, max_rad: 0.5585 },
+    ];
+
+    fn request(config: &str) -> CreateRequest<'_> {
+        CreateRequest { period_s: 0.01, joints: G, config }
+    }
+
+    /// Drive both with the same commands; the angles they report after each step.
+    fn angles(b: &mut dyn Backend) -> Vec<[f64; 2]> {
+        b.reset([0.2, 0.2], 7).unwrap();
+        (0..500)
+            .map(|k| {
+                let s = b.read().unwrap();
+                b.write(&Command { pwm_percent: [60.0 * f64::from(k % 3 != 0), 40.0] }).unwrap();
+                s.joints.map(|j| j.angle)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn without_lag_it_is_the_builtin_plant_bit_for_bit_and_with_lag_it_is_slower() {
+        let models = G.map(|j| JointModel {
+            gamma0: j.gamma0,
+            gamma1: j.gamma1,
+            gamma2: j.gamma2,
+            min_rad: j.min_rad,
+            max_rad: j.max_rad,
+        });
+        let mut builtin = Plant::new(PlantParams::preset(Preset::Mannequin), models, 0.01);
+        let mut plugin = LaggedPlant::create(&request("")).unwrap();
+        assert_eq!(angles(&mut plugin), angles(&mut builtin));
+        let mut lagged = LaggedPlant::create(&request("actuator_lag_s = 0.5")).unwrap();
+        let (fast, slow) = (angles(&mut builtin), angles(&mut lagged));
+        // The pressure lags the pump, so the arm rises later.
+        assert!(slow[100][0] < fast[100][0], "{:?} vs {:?}", slow[100], fast[100]);
+    }
+
+    #[test]
+    fn a_bad_config_is_refused_with_its_key() {
+        let err = LaggedPlant::create(&request("actuator_lag_s = -1.0")).err().unwrap();
+        assert!(err.contains("backend.config.actuator_lag_s"), "{err}");
+        let err = LaggedPlant::create(&request("stiffness = 2")).err().unwrap();
+        assert!(err.contains("unknown field `stiffness`"), "{err}");
+    }
+}
