@@ -11,7 +11,8 @@
  * - Errors: every call but last_error and destroy returns an st_status. On failure the
  *   instance keeps a message that last_error copies out; create writes its message straight
  *   into the buffer it is given. A plugin must never let an exception, a Rust panic or a
- *   longjmp cross the boundary: catch it and return ST_PANIC.
+ *   longjmp cross the boundary: catch it and return ST_PANIC. A crash (a bad pointer, abort)
+ *   ends the host process with it: the host can only check what a plugin returns.
  * - Threads: the host calls an instance from one thread at a time, but not always the same
  *   thread. Without ST_FLAG_SERIAL it may use different instances on different threads at
  *   once (one per trial), so instances must not share mutable state.
