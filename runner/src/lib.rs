@@ -9,6 +9,7 @@ pub mod cli;
 pub mod config;
 pub mod control;
 pub mod emulate;
+pub mod heartbeat;
 pub mod metrics;
 pub mod provenance;
 pub mod record;

@@ -4,7 +4,6 @@
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rayon::prelude::*;
 use serde::Serialize;
@@ -297,9 +296,8 @@ pub fn run_on(
     write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan))?;
 
     let specs = trials(plan);
-    let total = specs.len();
-    let done = AtomicUsize::new(0);
-    let show = opts.progress && std::io::stderr().is_terminal();
+    let heartbeat = crate::heartbeat::Heartbeat::start(&run_dir, specs.len());
+    let progress = progress_bar(&plan.name, specs.len() as u64, opts.progress);
     let one = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| {
         if crate::supervisor::interrupted() {
             return Ok(TrialOutcome::skipped(spec, Fault::Interrupted.kind(), "the run was interrupted".into()));
@@ -322,12 +320,9 @@ pub fn run_on(
             }
             (_, BackendPlan::Hardware(_)) => unreachable!("hardware is run-wide"),
         };
-        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-        if show {
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "\r{} trial {n}/{total} ({})   ", plan.name, spec.case.name);
-            let _ = err.flush();
-        }
+        heartbeat.trial_done();
+        progress.set_message(spec.case.name.clone());
+        progress.inc(1);
         out
     };
     // A rig is one arm: its trials run one after the other, and a trial it was not ready for
@@ -356,16 +351,31 @@ pub fn run_on(
         }
         None => specs.par_iter().map(|s| one(s, None)).collect(),
     };
-    if show {
-        eprintln!();
-    }
+    progress.finish_and_clear();
     let outcomes = outcomes.into_iter().collect::<Result<Vec<_>, _>>()?;
     let summary = report::summarise(plan, &outcomes);
     write_atomic(&run_dir.join("manifest.json"), &report::manifest_json(&outcomes))?;
     write_atomic(&run_dir.join("summary.json"), &summary.to_json())?;
     write_atomic(&run_dir.join("summary.csv"), &summary.to_csv())?;
     write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())?;
+    heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
     Ok(RunOutput { run_dir, summary, outcomes, on_rig })
+}
+
+/// A bar over the run's trials with the time left, on stderr when it is a terminal and
+/// `wanted`; hidden otherwise, so logs and CI output stay clean.
+fn progress_bar(name: &str, trials: u64, wanted: bool) -> indicatif::ProgressBar {
+    if !(wanted && std::io::stderr().is_terminal()) {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(trials).with_prefix(name.to_string());
+    let style = indicatif::ProgressStyle::with_template(
+        "{prefix} [{bar:30}] {pos}/{len} trials, {elapsed} elapsed, about {eta} left ({msg})",
+    )
+    .expect("a valid template")
+    .progress_chars("=> ");
+    bar.set_style(style);
+    bar
 }
 
 /// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites

@@ -31,7 +31,20 @@ fn interrupted_by(signal: &str) {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(200));
+    // The heartbeat says the run is alive, and beats again within two intervals.
+    let run_dir = std::fs::read_dir(&trials).unwrap().next().unwrap().unwrap().path();
+    let beat = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("heartbeat.json")).unwrap()).unwrap()
+    };
+    let first = beat();
+    assert_eq!(first["state"], "running");
+    assert_eq!(first["pid"], child.id());
+    assert_eq!(first["trials_total"], 3);
+    let deadline = Instant::now() + 2 * softtrack::heartbeat::INTERVAL + Duration::from_secs(1);
+    while beat()["updated_unix_s"] == first["updated_unix_s"] {
+        assert!(Instant::now() < deadline, "the heartbeat stopped: {first}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let status = Command::new("kill").arg(format!("-{signal}")).arg(child.id().to_string()).status().unwrap();
     assert!(status.success());
     let out = child.wait_with_output().unwrap();
@@ -46,6 +59,7 @@ fn interrupted_by(signal: &str) {
     // The interrupted trial's log is complete and says why it ended.
     let kinds = event_kinds(&run_dir.join("trials/q5-001.mcap"));
     assert_eq!(kinds, ["start", "interrupted"]);
+    assert_eq!(beat()["state"], "interrupted");
 }
 
 #[test]

@@ -34,6 +34,9 @@ fn conforms(schema: &serde_json::Value, msg: &serde_json::Value) -> Result<(), S
 fn every_channel_has_a_schema_every_message_parses_and_counts_match() {
     let tmp = TempDir::new("mcap");
     let run = run_experiment("q5.toml", &[] as &[&str], &tmp);
+    let heartbeat: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.dir.join("heartbeat.json")).unwrap()).unwrap();
+    assert_eq!((heartbeat["state"].as_str(), heartbeat["trials_done"].as_u64()), (Some("finished"), Some(8)));
     let mut files: Vec<_> = std::fs::read_dir(run.dir.join("trials")).unwrap().map(|e| e.unwrap().path()).collect();
     files.sort();
     assert_eq!(files.len(), 8, "{files:?}");
