@@ -26,6 +26,16 @@ pub struct Heartbeat {
     total: usize,
 }
 
+/// Write to a temporary name and rename, so a watcher never reads half a file. Not synced:
+/// a heartbeat is about now, and a power cut makes it stale either way.
+fn write(path: &std::path::Path, total: usize, done: usize, state: &str) {
+    let tmp = path.with_extension("json.tmp");
+    // A heartbeat that cannot be written must not stop the run it reports on.
+    if std::fs::write(&tmp, contents(total, done, state)).is_ok() {
+        let _ = std::fs::rename(&tmp, path);
+    }
+}
+
 fn contents(total: usize, done: usize, state: &str) -> String {
     let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
     let v = serde_json::json!({
@@ -44,17 +54,17 @@ impl Heartbeat {
     pub fn start(run_dir: &std::path::Path, total: usize) -> Heartbeat {
         let path = run_dir.join("heartbeat.json");
         let state = Arc::new(State::default());
-        // A heartbeat that cannot be written must not stop the run it reports on.
-        let _ = crate::run::write_atomic(&path, &contents(total, 0, "running"));
+        write(&path, total, 0, "running");
         let (s, p) = (state.clone(), path.clone());
         let thread = std::thread::spawn(move || {
-            let mut last = std::time::Instant::now();
-            while !s.stop.load(Ordering::Relaxed) {
-                std::thread::sleep(Duration::from_millis(50));
-                if last.elapsed() >= INTERVAL {
-                    last = std::time::Instant::now();
-                    let _ = crate::run::write_atomic(&p, &contents(total, s.done.load(Ordering::Relaxed), "running"));
+            // Parked between beats; `stop` unparks it, so a short run does not wait out an
+            // interval at its end.
+            loop {
+                std::thread::park_timeout(INTERVAL);
+                if s.stop.load(Ordering::Relaxed) {
+                    return;
                 }
+                write(&p, total, s.done.load(Ordering::Relaxed), "running");
             }
         });
         Heartbeat { state, thread: Some(thread), path, total }
@@ -73,11 +83,11 @@ impl Heartbeat {
     fn stop(&mut self) {
         self.state.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
+            t.thread().unpark();
             let _ = t.join();
         }
         let state = self.state.finished.lock().unwrap_or_else(std::sync::PoisonError::into_inner).unwrap_or("failed");
-        let _ =
-            crate::run::write_atomic(&self.path, &contents(self.total, self.state.done.load(Ordering::Relaxed), state));
+        write(&self.path, self.total, self.state.done.load(Ordering::Relaxed), state);
     }
 }
 
