@@ -102,6 +102,9 @@ pub struct RunArgs {
     /// No progress line and no table at the end; only the run folder on stdout.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Simulated trials to run at once; all cores by default. The results do not depend on it.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: Option<u16>,
 }
 
 #[derive(Debug, Args)]
@@ -191,7 +194,17 @@ fn run_cmd(args: RunArgs) -> Exit {
     }
     let provenance = Provenance::now();
     let opts = RunOptions { results_dir: args.results.clone(), progress: !args.quiet };
-    match run::run(&plan, &opts, &provenance) {
+    let result = match args.jobs {
+        None => run::run(&plan, &opts, &provenance),
+        Some(n) => match rayon::ThreadPoolBuilder::new().num_threads(usize::from(n)).build() {
+            Ok(pool) => pool.install(|| run::run(&plan, &opts, &provenance)),
+            Err(e) => {
+                eprintln!("error: cannot start {n} worker threads: {e}");
+                return Exit::Failure;
+            }
+        },
+    };
+    match result {
         Ok(out) => {
             if !args.quiet {
                 print!("{}", out.summary.to_terminal());
