@@ -61,7 +61,8 @@ impl Provenance {
                 json!({
                     "name": c.name,
                     "repetitions": c.repetitions,
-                    "trial_seeds": (0..c.repetitions).map(|r| trial_seed(plan.seed, &c.name, r)).collect::<Vec<_>>(),
+                    "seed": c.seed,
+                    "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
                     "resolved_config": toml_to_json(&c.resolved),
                 })
             })

@@ -77,7 +77,7 @@ pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
             (0..case.repetitions).map(move |r| TrialSpec {
                 case,
                 repetition: r,
-                seed: trial_seed(plan.seed, &case.name, r),
+                seed: trial_seed(case.seed, &case.name, r),
             })
         })
         .collect()

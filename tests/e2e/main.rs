@@ -9,6 +9,7 @@ mod hardware;
 mod interrupt;
 mod mcap_logs;
 mod plugin;
+mod protocol;
 mod rig_faults;
 mod teach;
 mod tracking;

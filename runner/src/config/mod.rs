@@ -2,6 +2,7 @@
 //! `validate` turns it into a [`Plan`] that holds built objects (controllers, trajectories,
 //! backend parameters). Nothing reaches a backend until the whole plan is valid.
 
+mod protocol;
 pub mod raw;
 pub mod source;
 mod validate;
@@ -76,6 +77,9 @@ impl Plan {
 pub struct Case {
     pub name: String,
     pub description: String,
+    /// The seed of the file the case comes from: with the case name and the repetition it
+    /// seeds each trial, so a case gives the same trials alone or inside a protocol.
+    pub seed: u64,
     pub repetitions: u32,
     pub period_s: f64,
     /// Control cycles per trial.
@@ -139,9 +143,13 @@ pub enum ControllerLaw {
     Pid { kp: f64, ki: f64, kd: f64, filter_rad_per_s: f64 },
 }
 
-/// Load, merge and validate an experiment file with `--set` overrides applied last.
+/// Load, merge and validate an experiment file with `--set` overrides applied last. A file
+/// with `entries` is a protocol: see [`protocol`].
 pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
     let (mut table, sources) = source::load(path)?;
+    if table.contains_key("entries") {
+        return protocol::load(path, table, &sources, overrides);
+    }
     let mut override_sources = source::Sources::default();
     let mut override_tables = Vec::new();
     for arg in overrides {

@@ -113,6 +113,16 @@ fn join(a: &str, b: &str) -> String {
 }
 
 /// Deserialize `value` into `T`, turning serde's error into one that names the key.
+/// A whole file's table as `T`, with errors at their keys.
+pub(super) fn whole<T: serde::de::DeserializeOwned>(table: &Table, sources: &Sources) -> Result<T> {
+    shape(&Ctx { table, sources }, "", Value::Table(table.clone()))
+}
+
+/// An error at `key` of a file's table.
+pub(super) fn error_at(table: &Table, sources: &Sources, key: &str, message: impl Into<String>) -> ConfigError {
+    Ctx { table, sources }.err(key, message)
+}
+
 fn shape<T: serde::de::DeserializeOwned>(ctx: &Ctx<'_>, prefix: &str, value: Value) -> Result<T> {
     serde_path_to_error::deserialize(value).map_err(|e| {
         // toml's own path suffix ("\nin `a.b`") repeats what the key already says.
@@ -259,6 +269,7 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
     let case = Case {
         name,
         description: raw.description.clone(),
+        seed: raw.seed,
         repetitions: raw.repetitions,
         period_s,
         steps,
