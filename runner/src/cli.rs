@@ -142,10 +142,11 @@ pub struct EmulateArgs {
     /// Close the board's port S seconds into the first trial (the emulated firmware runs on).
     #[arg(long, value_name = "S")]
     pub board_disconnect_after: Option<f64>,
-    /// A person moves the arm whenever the board is safe: AB/AD and F/E follow one 5 s
-    /// out-and-back stroke after another, for `softtrack teach` without a rig.
-    #[arg(long)]
-    pub hand: bool,
+    /// A person moves the arm whenever the board is safe, for `softtrack teach` without a
+    /// rig: one out-and-back stroke after another, AB/AD up by ABAD rad and F/E by FE rad
+    /// over S seconds, with 1 s at rest on either side. `--hand` alone is 0.3,0.15,5.
+    #[arg(long, value_name = "ABAD,FE,S", num_args = 0..=1, default_missing_value = "0.3,0.15,5", value_parser = parse_stroke)]
+    pub hand: Option<softtrack_hardware::emulator::Stroke>,
     /// The rig's heading about the vertical, in rad (calibration must not depend on it).
     #[arg(long, value_name = "RAD", default_value_t = 0.4)]
     pub heading: f64,
@@ -163,6 +164,17 @@ pub struct TeachArgs {
     /// The CSV to write; it must not exist yet.
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
+}
+
+fn parse_stroke(s: &str) -> Result<softtrack_hardware::emulator::Stroke, String> {
+    let parts: Vec<f64> =
+        s.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    match parts[..] {
+        [abad_rad, fe_rad, period_s] if parts.iter().all(|x| x.is_finite()) && period_s > 0.0 => {
+            Ok(softtrack_hardware::emulator::Stroke { abad_rad, fe_rad, period_s })
+        }
+        _ => Err("expected ABAD_RAD,FE_RAD,SECONDS, e.g. 0.3,0.15,5".into()),
+    }
 }
 
 pub fn main(cli: Cli) -> Exit {

@@ -8,7 +8,7 @@ use std::time::Duration;
 use softtrack_api::Backend;
 use softtrack_hardware::board::{FirmataBoardState, LineBoardState};
 use softtrack_hardware::config::{HardwareConfig, Protocol};
-use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig, serve_on_ptys};
+use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig, Stroke, serve_on_ptys};
 use softtrack_plant::{Plant, PlantParams, Preset};
 
 use crate::config::{BackendPlan, Case};
@@ -19,7 +19,7 @@ use crate::config::{BackendPlan, Case};
 /// until killed, printing a line at each change of the board between the safe state and any
 /// other (`1.234 board safe`, `1.234 board live`) and at the start of each timed fault
 /// (`2.000 fault stall`), each with its emulator time in seconds.
-pub fn run(case: &Case, faults: Faults, hand: bool, heading_rad: f64) -> std::io::Result<()> {
+pub fn run(case: &Case, faults: Faults, hand: Option<Stroke>, heading_rad: f64) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
         BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),

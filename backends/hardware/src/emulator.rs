@@ -181,8 +181,8 @@ pub struct Emulator {
     frozen: Option<[f64; 2]>,
     /// Emulator time at which the board first left the safe state: zero of the fault clock.
     live_since: Option<Duration>,
-    /// A person moves the arm while the board is safe: see [`hand_angles`].
-    pub hand: bool,
+    /// A person moves the arm while the board is safe: see [`Stroke`].
+    pub hand: Option<Stroke>,
     /// A second IMU on the arm, turned [`SECOND_IMU_ROLL_RAD`] about it; the fault switches
     /// act on the first IMU only, so the second one sees what really happens.
     pub second_imu: bool,
@@ -192,14 +192,28 @@ pub struct Emulator {
 /// depend on it.
 pub const SECOND_IMU_ROLL_RAD: f64 = 0.7;
 
-/// Where a person's hand takes the limp arm at emulator time `t`, from the rest pose `rest`:
-/// every 7 s, 1 s at rest, then a 5 s out-and-back stroke (the paper's demonstrations last
-/// 5 s), AB/AD up by 0.3 rad and F/E by 0.15 rad, smooth at both ends, then 1 s at rest. A
-/// host that connects in the first second calibrates at rest.
-pub fn hand_angles(t: Duration, rest: f64) -> [f64; 2] {
-    let phase = t.as_secs_f64() % 7.0 - 1.0;
-    let s = if (0.0..5.0).contains(&phase) { (std::f64::consts::PI * phase / 5.0).sin().powi(2) } else { 0.0 };
-    [rest + 0.3 * s, rest + 0.15 * s]
+/// How a person's hand moves the limp arm: one out-and-back stroke after another, each
+/// `period_s` long (the paper's demonstrations last 5 s), taking AB/AD up by `abad_rad` and
+/// F/E by `fe_rad` and back, smooth at both ends (sin²), with 1 s at rest before and after.
+/// A host that connects in the first second calibrates at rest.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stroke {
+    pub abad_rad: f64,
+    pub fe_rad: f64,
+    pub period_s: f64,
+}
+
+impl Stroke {
+    /// Where the hand has the arm at emulator time `t`, from the rest pose `rest`.
+    pub fn angles(&self, t: Duration, rest: f64) -> [f64; 2] {
+        let phase = t.as_secs_f64() % (self.period_s + 2.0) - 1.0;
+        let s = if (0.0..self.period_s).contains(&phase) {
+            (std::f64::consts::PI * phase / self.period_s).sin().powi(2)
+        } else {
+            0.0
+        };
+        [rest + self.abad_rad * s, rest + self.fe_rad * s]
+    }
 }
 
 impl Emulator {
@@ -221,7 +235,7 @@ impl Emulator {
             frame_no: 0,
             frozen: None,
             live_since: None,
-            hand: false,
+            hand: None,
             second_imu: false,
         }
     }
@@ -271,9 +285,9 @@ impl Emulator {
         // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
         // rest flickers in the last bits as a real one does.
         let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
-        let measured = if self.hand && outputs.is_safe() {
+        let measured = if let Some(stroke) = self.hand.filter(|_| outputs.is_safe()) {
             // The hand moves the arm; the IMU adds its own noise as ever.
-            let (hand, truth) = (hand_angles(t, self.plant.params().rest_angle_rad), self.plant.true_angles());
+            let (hand, truth) = (stroke.angles(t, self.plant.params().rest_angle_rad), self.plant.true_angles());
             [0, 1].map(|i| hand[i] + measured[i] - truth[i])
         } else {
             measured
