@@ -125,6 +125,16 @@ impl Recorded {
         if time_s.len() < 3 {
             return Err(fmt(1, format!("{} samples, need at least 3", time_s.len())));
         }
+        // A real sensor's sample times are irregular: two frames read together are
+        // microseconds apart, and a difference over them turns the angle's last-bit noise into
+        // a velocity spike that no moving average hides. So differentiate on a uniform grid
+        // at the recording's mean interval.
+        let grid = uniform_grid(&time_s);
+        angle = resample(&time_s, &angle, &grid);
+        if v_col.is_some() {
+            velocity = resample(&time_s, &velocity, &grid);
+        }
+        time_s = grid;
         if v_col.is_none() {
             velocity = central_difference(&time_s, &angle);
         }
@@ -155,6 +165,24 @@ impl Recorded {
         let lerp = |v: &[f64]| v[i] + w * (v[i + 1] - v[i]);
         Reference { angle: lerp(&self.angle), velocity: lerp(&self.velocity), acceleration: lerp(&self.acceleration) }
     }
+}
+
+/// As many points as `t`, evenly spaced over the same span.
+fn uniform_grid(t: &[f64]) -> Vec<f64> {
+    let (t0, n) = (t[0], t.len());
+    let dt = (t[n - 1] - t0) / (n - 1) as f64;
+    (0..n).map(|k| if k == n - 1 { t[n - 1] } else { t0 + k as f64 * dt }).collect()
+}
+
+/// `x(t)` linearly interpolated at the times `at`, which lie within `t`.
+fn resample(t: &[f64], x: &[f64], at: &[f64]) -> Vec<f64> {
+    at.iter()
+        .map(|&s| {
+            let i = t.partition_point(|&u| u <= s).clamp(1, t.len() - 1) - 1;
+            let w = (s - t[i]) / (t[i + 1] - t[i]);
+            x[i] + w * (x[i + 1] - x[i])
+        })
+        .collect()
 }
 
 fn central_difference(t: &[f64], x: &[f64]) -> Vec<f64> {
@@ -310,5 +338,30 @@ mod tests {
         assert_relative_eq!(mid.acceleration, 0.2, epsilon = 1e-6);
         let err = Recorded::from_csv(&path, "fe", 0.05).unwrap_err().to_string();
         assert!(err.contains("no column `fe_rad`"), "{err}");
+    }
+
+    /// Found replaying a demonstration from `softtrack teach`: two IMU frames read together
+    /// were 6 µs apart, and a difference over them turned one count of angle noise into a
+    /// 16 rad/s velocity, whose acceleration saturated the pump for most of the replay.
+    #[test]
+    fn regression_samples_microseconds_apart_do_not_spike_the_derivatives() {
+        let dir = std::env::temp_dir().join(format!("softtrack-rec-close-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("demo.csv");
+        let mut csv = String::from("time_s,abad_rad\n");
+        for k in 0..=500 {
+            // A still arm; every 50th frame arrives 6 µs after the one before, one count
+            // (1e-4 rad) apart, and the next is late by as much.
+            let t = k as f64 * 0.01 - if k % 50 == 1 { 0.01 - 6e-6 } else { 0.0 };
+            let a = 0.3 + if k % 50 == 1 { 1e-4 } else { 0.0 };
+            csv += &format!("{t},{a}\n");
+        }
+        std::fs::write(&path, csv).unwrap();
+        let r = Recorded::from_csv(&path, "abad", 0.05).unwrap();
+        for k in 0..500 {
+            let at = r.at(k as f64 * 0.01);
+            // Without the uniform grid: 16 rad/s and thousands of rad/s².
+            assert!(at.velocity.abs() < 0.02 && at.acceleration.abs() < 1.0, "{at:?} at {k}");
+        }
     }
 }

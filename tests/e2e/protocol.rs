@@ -8,11 +8,11 @@ fn the_paper_protocol_runs_each_entry_exactly_as_alone() {
     let paper = run_experiment("paper.toml", &[] as &[&str], &tmp);
     let summary = paper.summary();
     let trials = summary["trials"].as_array().unwrap();
-    assert_eq!(trials.len(), 60 + 25, "the end-point and harmonic trials");
+    assert_eq!(trials.len(), 60 + 25 + 25, "the end-point, harmonic and teach-and-repeat trials");
     assert!(trials.iter().all(|t| t["status"] == "completed"));
     // Same cases, same seeds, same trials: the protocol's rows for q5 and harmonic-e are the
     // ones each file gives alone, bit for bit.
-    for name in ["q5", "harmonic-e"] {
+    for name in ["q5", "harmonic-e", "teach-m"] {
         let alone = run_experiment(&format!("{name}.toml"), &[] as &[&str], &tmp).summary();
         let case = |s: &serde_json::Value| s["cases"].as_array().unwrap().iter().find(|c| c["case"] == name).cloned();
         assert_eq!(case(&summary), case(&alone), "{name}");
