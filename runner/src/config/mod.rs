@@ -5,6 +5,7 @@
 mod protocol;
 pub mod raw;
 pub mod source;
+pub mod sweep;
 mod validate;
 
 use std::fmt;
@@ -184,19 +185,22 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
             ));
         }
     };
+    let points = sweep::points(table.remove("sweep"), &sources)?;
     let mut plan_cases = Vec::new();
     let mut header = None;
-    for (case_name, case_table) in cases {
+    for ((case_name, case_table), point) in cases.iter().flat_map(|c| points.iter().map(move |p| (c, p))) {
         let mut merged = table.clone();
-        source::merge(&mut merged, case_table);
-        for o in &override_tables {
+        source::merge(&mut merged, case_table.clone());
+        for o in point.tables.iter().chain(&override_tables) {
             source::merge(&mut merged, o.clone());
         }
         // Keys inside a case were written under `cases.<name>.`; errors in the merged table
-        // name them by their plain path, so the case's origins are laid over the file's.
+        // name them by their plain path, so the case's origins are laid over the file's, then
+        // the sweep point's, then the command line's.
         let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
-        let case_sources = sources.layered(&prefix, &override_sources);
-        let (raw_header, case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
+        let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
+        let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
+        case.name += &point.suffix;
         header.get_or_insert(raw_header);
         // A run opens the rig once and runs its trials one after the other on it.
         let rig = |c: &Case| match &c.backend {

@@ -193,8 +193,14 @@ pub fn parse_override(arg: &str, sources: &mut Sources) -> Result<Table, ConfigE
         .ok()
         .and_then(|mut t| t.remove("v"))
         .unwrap_or_else(|| Value::String(raw.to_string()));
+    Ok(override_table(&parts, value, origin, sources))
+}
+
+/// The table that sets the dotted key `parts` to `value`, with `origin` recorded for it and
+/// each of its parents: how `--set` and a sweep point change a file.
+pub fn override_table(parts: &[&str], value: Value, origin: Origin, sources: &mut Sources) -> Table {
     let mut prefix = String::new();
-    for p in &parts {
+    for p in parts {
         if !prefix.is_empty() {
             prefix.push('.');
         }
@@ -208,7 +214,7 @@ pub fn parse_override(arg: &str, sources: &mut Sources) -> Result<Table, ConfigE
         outer.insert(p.to_string(), Value::Table(table));
         table = outer;
     }
-    Ok(table)
+    table
 }
 
 fn file_origin(path: &Path, text: &str, offset: usize) -> Origin {

@@ -1,0 +1,120 @@
+//! Sweeps: a file's `[sweep]` expands each of its cases into one case per point.
+//!
+//! ```toml
+//! [sweep.grid]                 # every combination
+//! "joints.abad.controller.wn_rad_per_s" = [4.0, 6.1, 8.0]
+//! "joints.abad.controller.xi" = [0.7, 0.9]
+//! [sweep.list]                 # side by side: equal lengths, the n-th values together
+//! "backend.plant.imu_noise_rad" = [0.0, 4e-5]
+//! "backend.plant.imu_vibration_noise_rad" = [0.0, 6e-5]
+//! ```
+//!
+//! A point's values are applied like `--set`, after the file's keys and before the command
+//! line's. Its case is named `<case>-<leaf>=<value>-…` by the last part of each key, so each
+//! point has its own trials and seeds, the same whichever other points run.
+
+use toml::{Table, Value};
+
+use super::ConfigError;
+use super::source::{Sources, override_table};
+
+/// Most cases one sweep may make: a typo in a grid should not plan a billion trials.
+pub const MAX_POINTS: usize = 100_000;
+
+/// One point: the suffix of its case names, and its overrides with their origins.
+pub struct Point {
+    pub suffix: String,
+    pub tables: Vec<Table>,
+    pub sources: Sources,
+}
+
+fn err(sources: &Sources, key: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::at(sources.value(key), key, None, message)
+}
+
+/// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
+pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Vec<Point>, ConfigError> {
+    let Some(sweep) = sweep else {
+        return Ok(vec![Point { suffix: String::new(), tables: Vec::new(), sources: Sources::default() }]);
+    };
+    let Value::Table(mut sweep) = sweep else {
+        return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
+    };
+    // Per axis, its points; per point, each key's path, the value's index and the value.
+    let mut axes: Vec<Vec<Vec<(String, usize, Value)>>> = Vec::new();
+    let take = |sweep: &mut Table, kind: &str| -> Result<Vec<(String, Vec<Value>)>, ConfigError> {
+        let table = format!("sweep.{kind}");
+        match sweep.remove(kind) {
+            None => Ok(Vec::new()),
+            Some(Value::Table(t)) => t
+                .into_iter()
+                .map(|(key, v)| match v {
+                    Value::Array(values) if !values.is_empty() => Ok((key, values)),
+                    _ => Err(err(sources, &format!("{table}.{key}"), "must be a non-empty list of values")),
+                })
+                .collect(),
+            Some(_) => Err(err(sources, &table, "must be a table of \"dotted.key\" = [values]")),
+        }
+    };
+    let grid = take(&mut sweep, "grid")?;
+    let list = take(&mut sweep, "list")?;
+    if let Some(other) = sweep.keys().next() {
+        return Err(err(sources, &format!("sweep.{other}"), "unknown key, expected `grid` or `list`"));
+    }
+    for (key, values) in &grid {
+        axes.push(values.iter().enumerate().map(|(i, v)| vec![(format!("sweep.grid.{key}"), i, v.clone())]).collect());
+    }
+    if let Some((first, values)) = list.first() {
+        for (key, other) in &list[1..] {
+            if other.len() != values.len() {
+                return Err(err(
+                    sources,
+                    &format!("sweep.list.{key}"),
+                    format!(
+                        "has {} values, but sweep.list.{first} has {}: a list sweeps its keys side by side",
+                        other.len(),
+                        values.len()
+                    ),
+                ));
+            }
+        }
+        axes.push(
+            (0..values.len())
+                .map(|i| list.iter().map(|(key, vs)| (format!("sweep.list.{key}"), i, vs[i].clone())).collect())
+                .collect(),
+        );
+    }
+    let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
+    if count > MAX_POINTS {
+        return Err(err(sources, "sweep", format!("makes {count} cases, more than {MAX_POINTS}")));
+    }
+    // Every combination of one entry per axis, the first axis slowest.
+    let mut combos: Vec<Vec<(String, usize, Value)>> = vec![Vec::new()];
+    for axis in &axes {
+        combos = combos
+            .into_iter()
+            .flat_map(|c| axis.iter().map(move |entry| c.iter().cloned().chain(entry.iter().cloned()).collect()))
+            .collect();
+    }
+    combos
+        .into_iter()
+        .map(|combo| {
+            let mut point = Point { suffix: String::new(), tables: Vec::new(), sources: Sources::default() };
+            for (path, index, value) in combo {
+                let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
+                let parts: Vec<&str> = key.split('.').collect();
+                if parts.iter().any(|p| p.is_empty()) {
+                    return Err(err(sources, &path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
+                }
+                let shown = match &value {
+                    Value::String(s) => s.clone(),
+                    v => v.to_string(),
+                };
+                point.suffix += &format!("-{}={shown}", parts[parts.len() - 1]);
+                let origin = sources.value(&format!("{path}[{index}]"));
+                point.tables.push(override_table(&parts, value, origin, &mut point.sources));
+            }
+            Ok(point)
+        })
+        .collect()
+}
