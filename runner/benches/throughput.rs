@@ -2,7 +2,8 @@
 //! - `control_steps`: GPI + plant, two joints, no logging, in joint-steps per second;
 //! - `plugin_steps`: the same steps on the built-in plant and on the example plugin, both
 //!   behind `dyn Backend`, to price the C ABI;
-//! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included.
+//! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included;
+//! - `paper_protocol`: experiments/paper.toml's 110 trials end to end, the same way.
 
 use std::path::Path;
 
@@ -121,5 +122,27 @@ fn q1_to_q8(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, control_steps, plugin_steps, q1_to_q8);
+/// experiments/paper.toml, the paper's 110 trials, end to end: MCAP logs and tables.
+fn paper_protocol(c: &mut Criterion) {
+    let plan = config::load(&experiments().join("paper.toml"), &[]).unwrap();
+    let out = std::env::temp_dir().join(format!("softtrack-bench-paper-{}", std::process::id()));
+    let opts = RunOptions { results_dir: out.clone(), progress: false };
+    let provenance = Provenance::now();
+    let mut group = c.benchmark_group("end_to_end");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(plan.trials()));
+    group.bench_function("paper_protocol_110_trials_with_mcap", |b| {
+        b.iter_batched(
+            || {
+                let _ = std::fs::remove_dir_all(&out);
+            },
+            |()| run::run(&plan, &opts, &provenance).unwrap(),
+            criterion::BatchSize::PerIteration,
+        )
+    });
+    let _ = std::fs::remove_dir_all(&out);
+    group.finish();
+}
+
+criterion_group!(benches, control_steps, plugin_steps, q1_to_q8, paper_protocol);
 criterion_main!(benches);
