@@ -147,10 +147,20 @@ pub enum ControllerLaw {
 /// Load, merge and validate an experiment file with `--set` overrides applied last. A file
 /// with `entries` is a protocol: see [`protocol`].
 pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
-    let (mut table, sources) = source::load(path)?;
+    let (table, sources) = source::load(path)?;
     if table.contains_key("entries") {
         return protocol::load(path, table, &sources, overrides);
     }
+    experiment(path, table, &sources, overrides)
+}
+
+/// An experiment file's plan, from its table as read and merged with what it extends.
+fn experiment(
+    path: &Path,
+    mut table: Table,
+    sources: &source::Sources,
+    overrides: &[String],
+) -> Result<Plan, ConfigError> {
     let mut override_sources = source::Sources::default();
     let mut override_tables = Vec::new();
     for arg in overrides {

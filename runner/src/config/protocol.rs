@@ -49,7 +49,7 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
     for (i, entry) in raw.entries.iter().enumerate() {
         let key = format!("entries[{i}].file");
         let file = base.join(&entry.file);
-        let (entry_table, _) = super::source::load(&file).map_err(|e| match e.origin {
+        let (entry_table, entry_sources) = super::source::load(&file).map_err(|e| match e.origin {
             // A file that cannot be read is reported at the entry that names it.
             None => error_at(&table, sources, &key, e.message.clone()),
             Some(_) => e,
@@ -60,7 +60,7 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
         let mut sets: Vec<String> = raw.seed.map(|s| format!("seed={s}")).into_iter().collect();
         sets.extend(entry.set.iter().cloned());
         sets.extend(overrides.iter().cloned());
-        let plan = super::load(&file, &sets)?;
+        let plan = super::experiment(&file, entry_table, &entry_sources, &sets)?;
         for case in plan.cases {
             if let Some(earlier) = cases.iter().position(|c: &super::Case| c.name == case.name) {
                 return Err(error_at(
