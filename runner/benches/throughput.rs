@@ -96,7 +96,7 @@ fn q1_to_q8(c: &mut Criterion) {
     let plans: Vec<_> =
         (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &[]).unwrap()).collect();
     let out = std::env::temp_dir().join(format!("softtrack-bench-{}", std::process::id()));
-    let opts = RunOptions { results_dir: out.clone(), progress: false };
+    let opts = RunOptions::new(&out);
     let provenance = Provenance::now();
     let mut group = c.benchmark_group("end_to_end");
     group.sample_size(10);
@@ -126,7 +126,7 @@ fn q1_to_q8(c: &mut Criterion) {
 fn paper_protocol(c: &mut Criterion) {
     let plan = config::load(&experiments().join("paper.toml"), &[]).unwrap();
     let out = std::env::temp_dir().join(format!("softtrack-bench-paper-{}", std::process::id()));
-    let opts = RunOptions { results_dir: out.clone(), progress: false };
+    let opts = RunOptions::new(&out);
     let provenance = Provenance::now();
     let mut group = c.benchmark_group("end_to_end");
     group.sample_size(10);

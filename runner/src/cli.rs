@@ -1,7 +1,7 @@
 //! The command line: arguments, the commands, and their exit codes.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
@@ -80,6 +80,58 @@ pub enum Cmd {
     /// Record a demonstration from the experiment's rig, pumps off and valves vented, as the
     /// CSV a `kind = "recorded"` trajectory replays.
     Teach(TeachArgs),
+    /// Finish a run that was killed or interrupted: run only the trials that did not finish,
+    /// in the same run folder, and rewrite its tables over all of them.
+    Resume(ResumeArgs),
+    /// Join the run folders of every shard of a `--shard K/N` run into one run folder, with
+    /// the tables a single run would have given.
+    Merge(MergeArgs),
+    /// Rebuild a run folder's tables from its MCAP logs alone, and draw its plots and report.
+    Report(ReportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ResumeArgs {
+    /// The run folder, results/<experiment>/<run-id>.
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+    #[command(flatten)]
+    pub batch: BatchArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The run folders of the shards, in any order.
+    #[arg(value_name = "SHARD_DIR", required = true)]
+    pub shards: Vec<PathBuf>,
+    /// The run folder to create; it must not exist yet.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The run folder, results/<experiment>/<run-id>.
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+}
+
+/// How a batch of trials runs, for `run` and `resume`.
+#[derive(Debug, Args)]
+pub struct BatchArgs {
+    /// No progress line and no table at the end; only the run folder on stdout.
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// Simulated trials to run at once; all cores by default. The results do not depend on it.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: Option<u16>,
+    /// Once a trial aborts, start no more trials (they are recorded as skipped, and
+    /// `resume` runs them).
+    #[arg(long, conflicts_with = "keep_going")]
+    pub fail_fast: bool,
+    /// Run every trial whatever the others do (the default).
+    #[arg(long)]
+    pub keep_going: bool,
 }
 
 #[derive(Debug, Args)]
@@ -99,12 +151,12 @@ pub struct RunArgs {
     /// Where run folders go.
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub results: PathBuf,
-    /// No progress line and no table at the end; only the run folder on stdout.
-    #[arg(long, short)]
-    pub quiet: bool,
-    /// Simulated trials to run at once; all cores by default. The results do not depend on it.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
-    pub jobs: Option<u16>,
+    /// Run only shard K of N: the trials whose index is K − 1 modulo N, into
+    /// <results>/<experiment>/<run-id>-shard-K-of-N. `softtrack merge` joins the shards.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<run::Shard>,
+    #[command(flatten)]
+    pub batch: BatchArgs,
 }
 
 #[derive(Debug, Args)]
@@ -183,6 +235,9 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Check(args)) => check_cmd(args),
         Some(Cmd::Emulate(args)) => emulate_cmd(args),
         Some(Cmd::Teach(args)) => teach_cmd(args),
+        Some(Cmd::Resume(args)) => resume_cmd(args),
+        Some(Cmd::Merge(args)) => merge_cmd(args),
+        Some(Cmd::Report(args)) => report_cmd(args),
         None => run_cmd(cli.run),
     }
 }
@@ -200,16 +255,101 @@ fn run_cmd(args: RunArgs) -> Exit {
         Ok(p) => p,
         Err(code) => return code,
     };
+    let provenance = Provenance::now();
+    let opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results) };
+    run_batch(&args.batch, || run::run(&plan, &opts, &provenance))
+}
+
+fn resume_cmd(args: ResumeArgs) -> Exit {
+    let opts = batch_options(&args.batch, Path::new("results"));
+    let resumed = match crate::batch::prepare_resume(&args.run_dir) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return e.exit();
+        }
+    };
+    if !args.batch.quiet {
+        eprintln!(
+            "resuming {}: {} trial(s) finished, {} to run{}",
+            args.run_dir.display(),
+            resumed.kept.len(),
+            resumed.todo.len(),
+            match resumed.set_aside.len() {
+                0 => String::new(),
+                n => format!(", {n} partial log(s) moved to trials/partial/"),
+            }
+        );
+    }
+    run_batch(&args.batch, || resumed.run(&opts))
+}
+
+fn merge_cmd(args: MergeArgs) -> Exit {
+    match crate::batch::merge(&args.shards, &args.out) {
+        Ok(summary) => {
+            println!("{}", args.out.display());
+            if summary.trials.iter().any(|t| t.status != run::Status::Completed) {
+                Exit::TrialsAborted
+            } else {
+                Exit::Success
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            e.exit()
+        }
+    }
+}
+
+/// Tables from the logs alone (summary.*; the manifest stays the run's own record), then the
+/// plots and the report page.
+fn rebuild_report(run_dir: &Path) -> Result<Vec<PathBuf>, crate::plots::PlotError> {
+    let (experiment, cases) = crate::logs::run_cases(run_dir)?;
+    let bands = crate::plots::Collector::new(&cases);
+    let outcomes = crate::logs::outcomes(run_dir, &cases, &bands)?;
+    let summary = crate::report::summarise(&experiment, &cases, outcomes);
+    run::write_summaries(run_dir, &summary)?;
+    let mut written: Vec<PathBuf> =
+        ["summary.json", "summary.csv", "summary.md"].iter().map(|f| run_dir.join(f)).collect();
+    written.extend(crate::plots::draw(run_dir, &cases, &bands.into_bands(), &summary)?);
+    Ok(written)
+}
+
+fn report_cmd(args: ReportArgs) -> Exit {
+    match rebuild_report(&args.run_dir) {
+        Ok(written) => {
+            for path in written {
+                println!("{}", path.display());
+            }
+            Exit::Success
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                eprintln!("  caused by: {s}");
+                source = s.source();
+            }
+            Exit::Failure
+        }
+    }
+}
+
+fn batch_options(batch: &BatchArgs, results: &Path) -> RunOptions {
+    RunOptions { progress: !batch.quiet, fail_fast: batch.fail_fast, ..RunOptions::new(results) }
+}
+
+/// Run a batch (`run` or `resume`) on `--jobs` threads with Ctrl-C caught, print its table
+/// and folder, and give its exit code.
+fn run_batch(batch: &BatchArgs, go: impl FnOnce() -> Result<RunOutput, run::RunError> + Send) -> Exit {
     if let Err(e) = crate::supervisor::catch_interrupts() {
         eprintln!("error: cannot catch Ctrl-C: {e}");
         return Exit::Failure;
     }
-    let provenance = Provenance::now();
-    let opts = RunOptions { results_dir: args.results.clone(), progress: !args.quiet };
-    let result = match args.jobs {
-        None => run::run(&plan, &opts, &provenance),
+    let result = match batch.jobs {
+        None => go(),
         Some(n) => match rayon::ThreadPoolBuilder::new().num_threads(usize::from(n)).build() {
-            Ok(pool) => pool.install(|| run::run(&plan, &opts, &provenance)),
+            Ok(pool) => pool.install(go),
             Err(e) => {
                 eprintln!("error: cannot start {n} worker threads: {e}");
                 return Exit::Failure;
@@ -218,20 +358,24 @@ fn run_cmd(args: RunArgs) -> Exit {
     };
     match result {
         Ok(out) => {
-            if !args.quiet {
+            if !batch.quiet {
                 print!("{}", out.summary.to_terminal());
             }
             println!("{}", out.run_dir.display());
             let exit = Exit::of(&out);
             let dir = out.run_dir.display();
             match exit {
-                Exit::Interrupted => eprintln!("interrupted: results so far are in {dir}"),
+                Exit::Interrupted => {
+                    eprintln!("interrupted: results so far are in {dir}; `softtrack resume {dir}` runs the rest")
+                }
                 Exit::RigNotReady => {
                     eprintln!("error: the rig was not ready for a trial, so the run stopped; see {dir}/summary.md")
                 }
-                Exit::TrialsAborted => {
-                    eprintln!("error: {} of {} trials aborted; see {dir}/summary.md", out.aborted(), out.outcomes.len())
-                }
+                Exit::TrialsAborted => eprintln!(
+                    "error: {} of {} trials aborted; see {dir}/summary.md",
+                    out.aborted(),
+                    out.outcomes().len()
+                ),
                 _ => {}
             }
             exit

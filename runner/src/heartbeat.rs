@@ -50,11 +50,12 @@ fn contents(total: usize, done: usize, state: &str) -> String {
 }
 
 impl Heartbeat {
-    /// Start beating into `<run_dir>/heartbeat.json`.
-    pub fn start(run_dir: &std::path::Path, total: usize) -> Heartbeat {
+    /// Start beating into `<run_dir>/heartbeat.json`, `done` of `total` trials already done
+    /// (a resumed run).
+    pub fn start(run_dir: &std::path::Path, total: usize, done: usize) -> Heartbeat {
         let path = run_dir.join("heartbeat.json");
-        let state = Arc::new(State::default());
-        write(&path, total, 0, "running");
+        let state = Arc::new(State { done: AtomicUsize::new(done), ..State::default() });
+        write(&path, total, done, "running");
         let (s, p) = (state.clone(), path.clone());
         let thread = std::thread::spawn(move || {
             // Parked between beats; `stop` unparks it, so a short run does not wait out an

@@ -5,12 +5,16 @@
 //! `report` (tables), `run` (a whole plan), `provenance`, `emulate` and `teach` (the rig
 //! without and with hands), `cli`.
 
+pub mod batch;
 pub mod cli;
 pub mod config;
 pub mod control;
 pub mod emulate;
 pub mod heartbeat;
+pub mod journal;
+pub mod logs;
 pub mod metrics;
+pub mod plots;
 pub mod provenance;
 pub mod record;
 pub mod report;

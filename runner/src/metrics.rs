@@ -5,7 +5,7 @@
 //! tables use); the same statistics of the true angle are kept where the backend knows it.
 //! Everything is in SI units here (rad, rad², %²·s); the tables convert to mrad.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::Window;
 use crate::session::{JointCycle, Observer};
@@ -51,7 +51,7 @@ impl Observer for Trace {
 }
 
 /// How well a real-time loop kept its period, in milliseconds.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LoopTiming {
     pub cycles: usize,
     /// |period − nominal period| over every cycle after the first.
@@ -90,7 +90,7 @@ pub fn loop_timing(trace: &Trace, period_s: f64) -> Option<LoopTiming> {
 }
 
 /// Statistics of an error signal over the window.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ErrorStats {
     pub mse_rad2: f64,
     pub rmse_rad: f64,
@@ -129,7 +129,7 @@ impl ErrorStats {
 }
 
 /// One joint's metrics in one trial.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointMetrics {
     /// Cycles inside the window.
     pub samples: u64,

@@ -9,7 +9,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde_json::json;
 
 use crate::config::{Case, Plan};
-use crate::run::trial_seed;
+use crate::run::{TrialSpec, trial_seed};
 
 #[derive(Clone, Debug)]
 pub struct Provenance {
@@ -53,14 +53,21 @@ impl Provenance {
         })
     }
 
-    pub fn run_json(&self, plan: &Plan) -> String {
+    /// run.json: everything about the run but its results. `softtrack resume` reloads the
+    /// plan from `experiment_file` with `overrides` and checks it against `cases`;
+    /// `softtrack merge` and `report` read the case list from it.
+    pub fn run_json(&self, plan: &Plan, shard: Option<crate::run::Shard>) -> String {
         let cases: Vec<_> = plan
             .cases
             .iter()
             .map(|c| {
                 json!({
                     "name": c.name,
+                    "description": c.description,
+                    "joints": c.joints.iter().map(|j| j.joint.key()).collect::<Vec<_>>(),
                     "repetitions": c.repetitions,
+                    "steps": c.steps,
+                    "period_s": c.period_s,
                     "seed": c.seed,
                     "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
                     "resolved_config": toml_to_json(&c.resolved),
@@ -71,7 +78,10 @@ impl Provenance {
             "experiment": plan.name,
             "description": plan.description,
             "experiment_file": plan.source.display().to_string(),
+            // Where resume finds it again from any working directory.
+            "experiment_file_absolute": std::fs::canonicalize(&plan.source).unwrap_or_else(|_| plan.source.clone()),
             "overrides": plan.overrides,
+            "shard": shard,
             "seed": plan.seed,
             "started_utc": self.started_utc,
             "command_line": self.command_line,
@@ -82,13 +92,23 @@ impl Provenance {
         serde_json::to_string_pretty(&v).expect("json values serialise") + "\n"
     }
 
-    /// The MCAP metadata record of one trial.
-    pub fn trial_metadata(&self, case: &Case, repetition: u32, seed: u64) -> BTreeMap<String, String> {
+    /// The MCAP metadata record of one trial: with it, `softtrack report` rebuilds the
+    /// trial's row of the tables from the log alone. Numbers are written by `Display`, which
+    /// reads back as the same f64.
+    pub fn trial_metadata(&self, spec: &TrialSpec<'_>) -> BTreeMap<String, String> {
+        let case: &Case = spec.case;
         let mut m = BTreeMap::new();
+        m.insert("experiment".into(), spec.experiment.to_string());
+        m.insert("trial".into(), spec.index.to_string());
         m.insert("case".into(), case.name.clone());
-        m.insert("repetition".into(), (repetition + 1).to_string());
-        m.insert("seed".into(), seed.to_string());
+        m.insert("description".into(), case.description.clone());
+        m.insert("joints".into(), case.joints.iter().map(|j| j.joint.key()).collect::<Vec<_>>().join(","));
+        m.insert("repetition".into(), (spec.repetition + 1).to_string());
+        m.insert("repetitions".into(), case.repetitions.to_string());
+        m.insert("seed".into(), spec.seed.to_string());
         m.insert("period_s".into(), case.period_s.to_string());
+        m.insert("window_start_s".into(), case.window.start_s.to_string());
+        m.insert("window_end_s".into(), case.window.end_s.to_string());
         m.insert("resolved_config".into(), toml::to_string(&case.resolved).unwrap_or_default());
         m.insert("run_id".into(), self.run_id.clone());
         m.insert("git_commit".into(), self.git_commit.clone().unwrap_or_default());

@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::Path;
 
 use mcap::records::{MessageHeader, Metadata};
@@ -36,7 +36,10 @@ const REFERENCE: Schema = Schema {
     name: "softtrack.Reference",
     fields: &[("angle_rad", "number"), ("velocity_rad_per_s", "number"), ("acceleration_rad_per_s2", "number")],
 };
-const MEASURED: Schema = Schema { name: "softtrack.Measured", fields: &[("angle_rad", "number")] };
+// `time_s` is the sample's own time, exact; a log time is that rounded to the ns, and
+// `softtrack report` needs the exact one to put a sample on the right side of a window edge.
+const MEASURED: Schema =
+    Schema { name: "softtrack.Measured", fields: &[("time_s", "number"), ("angle_rad", "number")] };
 const TRUTH: Schema =
     Schema { name: "softtrack.Truth", fields: &[("angle_rad", "number"), ("velocity_rad_per_s", "number")] };
 const COMMAND: Schema = Schema {
@@ -246,8 +249,10 @@ impl TrialWriter {
             return Err(mcap_err(e));
         }
         self.writer.finish().map_err(mcap_err)?;
-        let mut inner = self.writer.into_inner();
-        inner.flush().map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
+        // Synced before the journal says the trial finished: after a power cut, a trial the
+        // journal calls finished has its whole log on disk.
+        let file = self.writer.into_inner().into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))?;
+        file.sync_data().map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
         Ok(())
     }
 }
@@ -266,7 +271,7 @@ impl Observer for TrialWriter {
             let (reference, measured, command) = (ch.reference, ch.measured, ch.command);
             let r = c.reference;
             self.put(reference, time_s, &REFERENCE, &[Num(r.angle), Num(r.velocity), Num(r.acceleration)]);
-            self.put(measured, time_s, &MEASURED, &[Num(c.measured)]);
+            self.put(measured, time_s, &MEASURED, &[Num(time_s), Num(c.measured)]);
             if let (Some(a), Some(v)) = (c.true_angle, c.true_velocity) {
                 if let Some(id) = self.truth_channel(i) {
                     self.put(id, time_s, &TRUTH, &[Num(a), Num(v)]);

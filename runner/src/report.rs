@@ -4,12 +4,43 @@
 
 use std::fmt::Write as _;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use crate::config::Plan;
 use crate::metrics::Spread;
-use crate::run::TrialOutcome;
+use crate::run::{Status, TrialOutcome};
+
+/// What the tables need to know about a case besides its trials' outcomes: run.json and
+/// each trial's MCAP metadata carry it, so merge and report need no experiment file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CaseInfo {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Driven joint keys, in the case's order.
+    pub joints: Vec<String>,
+    pub repetitions: u32,
+    /// Cycles per trial, and the loop period: the plots' time grid.
+    pub steps: u64,
+    pub period_s: f64,
+}
+
+impl CaseInfo {
+    pub fn of(plan: &Plan) -> Vec<CaseInfo> {
+        plan.cases
+            .iter()
+            .map(|c| CaseInfo {
+                name: c.name.clone(),
+                description: c.description.clone(),
+                joints: c.joints.iter().map(|j| j.joint.key().to_string()).collect(),
+                repetitions: c.repetitions,
+                steps: c.steps,
+                period_s: c.period_s,
+            })
+            .collect()
+    }
+}
 
 /// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: SPEC.md
 /// section 9.4), by case and joint key (SPEC.md section 7).
@@ -31,7 +62,7 @@ pub fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct JointSummary {
-    pub joint: &'static str,
+    pub joint: String,
     /// Metric name to mean and SD over the case's completed trials.
     pub metrics: Vec<(&'static str, Spread)>,
 }
@@ -59,18 +90,18 @@ pub struct Summary {
     pub trials: Vec<TrialOutcome>,
 }
 
-pub fn summarise(plan: &Plan, outcomes: &[TrialOutcome]) -> Summary {
-    let cases = plan
-        .cases
+/// The tables over `outcomes`, which are in plan order (by `trial`).
+pub fn summarise(experiment: &str, infos: &[CaseInfo], outcomes: Vec<TrialOutcome>) -> Summary {
+    let cases = infos
         .iter()
         .map(|case| {
             let mine: Vec<&TrialOutcome> = outcomes.iter().filter(|o| o.case == case.name).collect();
-            let completed: Vec<&&TrialOutcome> = mine.iter().filter(|o| o.status == "completed").collect();
+            let completed: Vec<&&TrialOutcome> = mine.iter().filter(|o| o.status == Status::Completed).collect();
             let joints = case
                 .joints
                 .iter()
-                .map(|jp| {
-                    let key = jp.joint.key();
+                .map(|key| {
+                    let key = key.as_str();
                     let per_trial: Vec<Vec<(&'static str, f64)>> =
                         completed.iter().filter_map(|o| o.metrics.get(key)).map(|m| m.fields()).collect();
                     let names: Vec<&'static str> =
@@ -80,7 +111,7 @@ pub fn summarise(plan: &Plan, outcomes: &[TrialOutcome]) -> Summary {
                         .enumerate()
                         .map(|(i, n)| (*n, Spread::of(&per_trial.iter().map(|f| f[i].1).collect::<Vec<_>>())))
                         .collect();
-                    JointSummary { joint: key, metrics }
+                    JointSummary { joint: key.to_string(), metrics }
                 })
                 .collect();
             CaseSummary {
@@ -93,7 +124,7 @@ pub fn summarise(plan: &Plan, outcomes: &[TrialOutcome]) -> Summary {
             }
         })
         .collect();
-    Summary { experiment: plan.name.clone(), cases, trials: outcomes.to_vec() }
+    Summary { experiment: experiment.to_string(), cases, trials: outcomes }
 }
 
 fn num(x: f64) -> serde_json::Value {
@@ -122,7 +153,7 @@ impl Summary {
                             .map(|(n, s)| (n.to_string(), json!({ "mean": num(s.mean), "sd": num(s.sd) })))
                             .collect();
                         let mut entry = json!({ "metrics": m });
-                        if let Some((mse, rmse)) = paper_value(&c.case, j.joint) {
+                        if let Some((mse, rmse)) = paper_value(&c.case, &j.joint) {
                             entry["paper"] = json!({ "mse_mrad2": mse, "rmse_mrad": rmse });
                         }
                         (j.joint.to_string(), entry)
@@ -306,7 +337,7 @@ impl Summary {
                 );
             }
         }
-        let aborted: Vec<&TrialOutcome> = self.trials.iter().filter(|t| t.status != "completed").collect();
+        let aborted: Vec<&TrialOutcome> = self.trials.iter().filter(|t| t.status != Status::Completed).collect();
         if !aborted.is_empty() {
             out += "\n## Aborted trials\n\n";
             for t in aborted {
@@ -333,7 +364,7 @@ impl Summary {
                 let mse = j.get("mse_rad2").map_or(f64::NAN, |s| s.mean * 1e6);
                 let rmse = j.get("rmse_rad").map_or(f64::NAN, |s| s.mean * 1e3);
                 let u = j.get("u_mean_percent").map_or(f64::NAN, |s| s.mean);
-                let paper = paper_value(&c.case, j.joint).map_or("–".to_string(), |(m, _)| format!("{m:.2}"));
+                let paper = paper_value(&c.case, &j.joint).map_or("–".to_string(), |(m, _)| format!("{m:.2}"));
                 let _ = writeln!(
                     out,
                     "{:<12} {:<5} {:>7} {:>12.4} {:>10.4} {:>10} {:>8.1}",
@@ -357,7 +388,7 @@ fn mse_cell(case: &str, j: &JointSummary) -> String {
     };
     let (m, r) = (mse.mean * 1e6, rmse.mean * 1e3);
     let mut cell = format!("{m:.3} ({r:.3})");
-    if let Some((pm, pr)) = paper_value(case, j.joint) {
+    if let Some((pm, pr)) = paper_value(case, &j.joint) {
         let _ = write!(cell, " · paper {pm:.2} ({pr:.2}) · ×{:.2}", m / pm);
     }
     cell

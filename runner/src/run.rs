@@ -6,7 +6,7 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use softtrack_api::{Backend, BackendError};
 use softtrack_plant::Plant;
 
@@ -21,6 +21,11 @@ use crate::supervisor::Fault;
 /// One trial to run: a case and a repetition, with its seed.
 #[derive(Clone, Debug)]
 pub struct TrialSpec<'a> {
+    /// Its place among all the plan's trials (every case's repetitions, in order): what the
+    /// journal, shards and merge know it by.
+    pub index: usize,
+    /// The plan's name.
+    pub experiment: &'a str,
     pub case: &'a Case,
     pub repetition: u32,
     pub seed: u64,
@@ -29,31 +34,76 @@ pub struct TrialSpec<'a> {
 impl TrialSpec<'_> {
     /// The MCAP's file name inside `trials/`.
     pub fn file_name(&self) -> String {
-        format!("{}-{:03}.mcap", self.case.name, self.repetition + 1)
+        trial_file_name(&self.case.name, self.repetition)
     }
 }
 
-/// What one trial produced.
-#[derive(Clone, Debug, Serialize)]
+/// How a trial ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    /// It ran to its end: its metrics count.
+    Completed,
+    /// The supervisor or the backend stopped it; its log is kept.
+    Aborted,
+    /// It never started (Ctrl-C, the rig not ready, `--fail-fast`).
+    Skipped,
+}
+
+impl Status {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Completed => "completed",
+            Status::Aborted => "aborted",
+            Status::Skipped => "skipped",
+        }
+    }
+}
+
+impl std::fmt::Display for Status {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What one trial produced: a line of the manifest and of the journal.
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrialOutcome {
+    /// The trial's index in the plan ([`TrialSpec::index`]).
+    pub trial: usize,
     pub case: String,
     pub repetition: u32,
     pub seed: u64,
     pub file: String,
-    pub status: &'static str,
+    pub status: Status,
     /// What kind of fault ended or skipped it (`Fault::kind`), when one did.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub fault_kind: Option<&'static str>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault_kind: Option<String>,
     /// Why it aborted, when it did.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fault: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fault_time_s: Option<f64>,
     /// Per driven joint key. Empty for an aborted trial: it has no steady state to measure.
-    pub metrics: BTreeMap<&'static str, JointMetrics>,
+    pub metrics: BTreeMap<String, JointMetrics>,
     /// How the real-time loop kept its period, on a rig (completed or not).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub loop_timing: Option<LoopTiming>,
+}
+
+impl TrialOutcome {
+    /// Whether `softtrack resume` must run this trial again: it never started, or Ctrl-C cut
+    /// it off midway, or the rig was not ready for it. A trial the supervisor aborted for
+    /// its own reasons is a result, and is kept.
+    pub fn unfinished(&self) -> bool {
+        self.status == Status::Skipped
+            || matches!(self.fault_kind.as_deref(), Some(k) if k == Fault::Interrupted.kind() || k == "not_ready")
+    }
+}
+
+/// The MCAP's file name inside `trials/` of repetition `repetition` (0-based) of `case`.
+pub fn trial_file_name(case: &str, repetition: u32) -> String {
+    format!("{case}-{:03}.mcap", repetition + 1)
 }
 
 /// The seed of one trial from the experiment seed, the case name and the repetition: the same
@@ -75,12 +125,50 @@ pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
         .iter()
         .flat_map(|case| {
             (0..case.repetitions).map(move |r| TrialSpec {
+                index: 0,
+                experiment: &plan.name,
                 case,
                 repetition: r,
                 seed: trial_seed(case.seed, &case.name, r),
             })
         })
+        .enumerate()
+        .map(|(index, spec)| TrialSpec { index, ..spec })
         .collect()
+}
+
+/// A deterministic slice of a plan's trials for one job of a cluster array: shard `k` of `n`
+/// runs the trials whose index is `k − 1` modulo `n`. Dealt round-robin rather than in
+/// blocks, so every shard gets a share of every case and the shards take about as long.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub k: u32,
+    pub n: u32,
+}
+
+impl Shard {
+    pub fn holds(self, trial: usize) -> bool {
+        trial % self.n as usize == (self.k - 1) as usize
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Shard, String> {
+        let bad = || format!("expected K/N with 1 <= K <= N, e.g. 2/8; got {s:?}");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let (k, n) = (k.trim().parse::<u32>().map_err(|_| bad())?, n.trim().parse::<u32>().map_err(|_| bad())?);
+        if k == 0 || n == 0 || k > n {
+            return Err(bad());
+        }
+        Ok(Shard { k, n })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.k, self.n)
+    }
 }
 
 /// The rig a plan drives, if any of its cases runs on hardware. Validation made sure there
@@ -142,6 +230,10 @@ pub enum RunError {
     Record(#[from] RecordError),
     #[error("cannot open the rig")]
     Rig(#[source] BackendError),
+    #[error(transparent)]
+    Journal(#[from] crate::journal::JournalError),
+    #[error(transparent)]
+    Plot(Box<crate::plots::PlotError>),
 }
 
 /// Where a run goes and how it reports.
@@ -151,19 +243,33 @@ pub struct RunOptions {
     pub results_dir: PathBuf,
     /// Show a progress line on stderr (only when it is a terminal).
     pub progress: bool,
+    /// Run only this slice of the trials.
+    pub shard: Option<Shard>,
+    /// Skip every trial not yet started once one aborts (the default keeps going).
+    pub fail_fast: bool,
+}
+
+impl RunOptions {
+    pub fn new(results_dir: impl Into<PathBuf>) -> RunOptions {
+        RunOptions { results_dir: results_dir.into(), progress: false, shard: None, fail_fast: false }
+    }
 }
 
 pub struct RunOutput {
     pub run_dir: PathBuf,
+    /// The tables, and every trial's outcome (`summary.trials`) in plan order.
     pub summary: Summary,
-    pub outcomes: Vec<TrialOutcome>,
     /// Whether the run drove one backend for all its trials (a rig).
     pub on_rig: bool,
 }
 
 impl RunOutput {
+    pub fn outcomes(&self) -> &[TrialOutcome] {
+        &self.summary.trials
+    }
+
     pub fn aborted(&self) -> usize {
-        self.outcomes.iter().filter(|o| o.status != "completed").count()
+        self.outcomes().iter().filter(|o| o.status != Status::Completed).count()
     }
 
     /// Whether Ctrl-C or SIGTERM ended the run early.
@@ -177,7 +283,7 @@ impl RunOutput {
     }
 
     fn any_fault(&self, kind: &str) -> bool {
-        self.outcomes.iter().any(|o| o.fault_kind == Some(kind))
+        self.outcomes().iter().any(|o| o.fault_kind.as_deref() == Some(kind))
     }
 }
 
@@ -185,12 +291,13 @@ impl TrialOutcome {
     /// A trial not started: the run was interrupted, or the rig was not ready.
     fn skipped(spec: &TrialSpec<'_>, kind: &'static str, why: String) -> TrialOutcome {
         TrialOutcome {
+            trial: spec.index,
             case: spec.case.name.clone(),
             repetition: spec.repetition,
             seed: spec.seed,
             file: String::new(),
-            status: "skipped",
-            fault_kind: Some(kind),
+            status: Status::Skipped,
+            fault_kind: Some(kind.to_string()),
             fault: Some(format!("not started: {why}")),
             fault_time_s: None,
             metrics: BTreeMap::new(),
@@ -224,10 +331,11 @@ pub fn run_one(
     backend: &mut dyn Backend,
     path: &Path,
     provenance: &Provenance,
+    bands: &crate::plots::Collector,
 ) -> Result<TrialOutcome, RecordError> {
     let case = spec.case;
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
-    let metadata = provenance.trial_metadata(case, spec.repetition, spec.seed);
+    let metadata = provenance.trial_metadata(spec);
     let mut writer = TrialWriter::create(path, &keys, case.period_s, metadata)?;
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
     let ending = crate::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
@@ -244,11 +352,12 @@ pub fn run_one(
     writer.finish()?;
     let file = format!("trials/{}", spec.file_name());
     let base = TrialOutcome {
+        trial: spec.index,
         case: case.name.clone(),
         repetition: spec.repetition,
         seed: spec.seed,
         file,
-        status: "completed",
+        status: Status::Completed,
         fault_kind: None,
         fault: None,
         fault_time_s: None,
@@ -256,18 +365,23 @@ pub fn run_one(
         loop_timing: loop_timing(&trace, case.period_s),
     };
     Ok(match ending {
-        Ending::Completed => TrialOutcome {
-            metrics: case
-                .joints
-                .iter()
-                .enumerate()
-                .map(|(j, plan)| (plan.joint.key(), joint_metrics(&trace, j, case.window, case.period_s)))
-                .collect(),
-            ..base
-        },
+        Ending::Completed => {
+            bands.add(&case.name, &trace);
+            TrialOutcome {
+                metrics: case
+                    .joints
+                    .iter()
+                    .enumerate()
+                    .map(|(j, plan)| {
+                        (plan.joint.key().to_string(), joint_metrics(&trace, j, case.window, case.period_s))
+                    })
+                    .collect(),
+                ..base
+            }
+        }
         Ending::Aborted { time_s, fault } => TrialOutcome {
-            status: "aborted",
-            fault_kind: Some(fault.kind()),
+            status: Status::Aborted,
+            fault_kind: Some(fault.kind().to_string()),
             fault: Some(fault.to_string()),
             fault_time_s: Some(time_s),
             ..base
@@ -285,45 +399,83 @@ pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<Ru
 /// [`run`] with the rig already open (tests wrap the hardware backend this way).
 pub fn run_on(
     plan: &Plan,
-    mut rig: Option<Box<dyn Backend + Send>>,
+    rig: Option<Box<dyn Backend + Send>>,
     opts: &RunOptions,
     provenance: &Provenance,
 ) -> Result<RunOutput, RunError> {
-    let run_dir = create_run_dir(&opts.results_dir.join(&plan.name), &provenance.run_id)?;
+    let id = match opts.shard {
+        Some(s) => format!("{}-shard-{}-of-{}", provenance.run_id, s.k, s.n),
+        None => provenance.run_id.clone(),
+    };
+    let run_dir = create_run_dir(&opts.results_dir.join(&plan.name), &id)?;
     let trials_dir = run_dir.join("trials");
     std::fs::create_dir(&trials_dir)
         .map_err(|source| RunError::RunDir { path: trials_dir.display().to_string(), source })?;
-    write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan))?;
+    write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan, opts.shard))?;
+    let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
+    execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
+}
 
-    let specs = trials(plan);
-    let heartbeat = crate::heartbeat::Heartbeat::start(&run_dir, specs.len());
+/// Run the trials `todo` (indices into [`trials`]) of `plan` into the existing `run_dir`,
+/// journalling each, then write the manifest and the tables over those and `kept`, the
+/// outcomes of trials that finished before (a resumed run).
+pub fn execute(
+    plan: &Plan,
+    mut rig: Option<Box<dyn Backend + Send>>,
+    run_dir: &Path,
+    todo: Vec<usize>,
+    kept: Vec<TrialOutcome>,
+    opts: &RunOptions,
+    provenance: &Provenance,
+) -> Result<RunOutput, RunError> {
+    let trials_dir = run_dir.join("trials");
+    let all = trials(plan);
+    let specs: Vec<&TrialSpec<'_>> = todo.iter().map(|&i| &all[i]).collect();
+    let journal = crate::journal::Journal::open(run_dir)?;
+    let heartbeat = crate::heartbeat::Heartbeat::start(run_dir, kept.len() + specs.len(), kept.len());
     let progress = progress_bar(&plan.name, specs.len() as u64, opts.progress);
-    let one = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| {
+    let infos = report::CaseInfo::of(plan);
+    // Trials that finished before a resume are in their logs, not in memory.
+    let bands = crate::plots::Collector::new(&infos);
+    let kept_logs: Vec<String> =
+        kept.iter().filter(|o| o.status == Status::Completed).map(|o| o.file.clone()).collect();
+    // Set by the first aborted trial under --fail-fast: the trials not yet started are skipped.
+    let failed = std::sync::Mutex::new(None::<String>);
+    let one = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| -> Result<TrialOutcome, RunError> {
         if crate::supervisor::interrupted() {
             return Ok(TrialOutcome::skipped(spec, Fault::Interrupted.kind(), "the run was interrupted".into()));
         }
-        let path = trials_dir.join(spec.file_name());
+        if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
+            return Ok(TrialOutcome::skipped(spec, "fail_fast", format!("--fail-fast, and {first} aborted")));
+        }
+        let name = spec.file_name();
+        journal.started(spec.index, &name)?;
+        let path = trials_dir.join(&name);
         let case = spec.case;
         let out = match (rig, &case.backend) {
-            (Some(rig), backend) if is_run_wide(backend) => run_one(spec, rig, &path, provenance),
+            (Some(rig), backend) if is_run_wide(backend) => run_one(spec, rig, &path, provenance, &bands),
             (None, backend) if is_run_wide(backend) => {
                 unreachable!("run_on is given the run-wide backend of a plan that has one")
             }
             (_, BackendPlan::Plant { params, .. }) => {
-                run_one(spec, &mut Plant::new(*params, case.models, case.period_s), &path, provenance)
+                run_one(spec, &mut Plant::new(*params, case.models, case.period_s), &path, provenance, &bands)
             }
             (_, BackendPlan::Plugin { library, config }) => {
                 match library.create(case.period_s, case.models.map(crate::config::abi_model), config) {
-                    Ok(mut plugin) => run_one(spec, &mut plugin, &path, provenance),
-                    Err(e) => run_one(spec, &mut Unopened(e.to_string()), &path, provenance),
+                    Ok(mut plugin) => run_one(spec, &mut plugin, &path, provenance, &bands),
+                    Err(e) => run_one(spec, &mut Unopened(e.to_string()), &path, provenance, &bands),
                 }
             }
             (_, BackendPlan::Hardware(_)) => unreachable!("hardware is run-wide"),
-        };
+        }?;
+        journal.finished(spec.index, &out)?;
+        if opts.fail_fast && out.status == Status::Aborted {
+            failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
+        }
         heartbeat.trial_done();
         progress.set_message(spec.case.name.clone());
         progress.inc(1);
-        out
+        Ok(out)
     };
     // A rig is one arm: its trials run one after the other, and a trial it was not ready for
     // stops the run, since the rig needs someone to look at it. Simulated trials are
@@ -332,7 +484,7 @@ pub fn run_on(
     let on_rig = rig.is_some();
     let serial =
         plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
-    let outcomes: Vec<Result<TrialOutcome, RecordError>> = match rig.as_deref_mut() {
+    let outcomes: Vec<Result<TrialOutcome, RunError>> = match rig.as_deref_mut() {
         None if serial => specs.iter().map(|s| one(s, None)).collect(),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
@@ -342,7 +494,10 @@ pub fn run_on(
                     Some(why) => TrialOutcome::skipped(spec, "not_ready", why.clone()),
                     None => one(spec, Some(&mut *rig))?,
                 };
-                if not_ready.is_none() && outcome.status == "aborted" && outcome.fault_kind == Some("not_ready") {
+                if not_ready.is_none()
+                    && outcome.status == Status::Aborted
+                    && outcome.fault_kind.as_deref() == Some("not_ready")
+                {
                     not_ready = Some(format!("the rig was not ready for {}", outcome.file));
                 }
                 out.push(Ok(outcome));
@@ -352,14 +507,32 @@ pub fn run_on(
         None => specs.par_iter().map(|s| one(s, None)).collect(),
     };
     progress.finish_and_clear();
-    let outcomes = outcomes.into_iter().collect::<Result<Vec<_>, _>>()?;
-    let summary = report::summarise(plan, &outcomes);
-    write_atomic(&run_dir.join("manifest.json"), &report::manifest_json(&outcomes))?;
+    let mut outcomes = outcomes.into_iter().collect::<Result<Vec<_>, _>>()?;
+    outcomes.extend(kept);
+    outcomes.sort_by_key(|o| o.trial);
+    let summary = report::summarise(&plan.name, &infos, outcomes);
+    write_tables(run_dir, &summary)?;
+    let plot_err = |e| RunError::Plot(Box::new(e));
+    for file in &kept_logs {
+        let log = crate::logs::read(&run_dir.join(file)).map_err(|e| plot_err(e.into()))?;
+        bands.add(&log.case, &log.trace);
+    }
+    crate::plots::draw(run_dir, &infos, &bands.into_bands(), &summary).map_err(plot_err)?;
+    heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
+    Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary, on_rig })
+}
+
+/// The manifest and the three summary files, each written atomically.
+pub fn write_tables(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
+    write_atomic(&run_dir.join("manifest.json"), &report::manifest_json(&summary.trials))?;
+    write_summaries(run_dir, summary)
+}
+
+/// summary.json, summary.csv and summary.md, each written atomically.
+pub fn write_summaries(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
     write_atomic(&run_dir.join("summary.json"), &summary.to_json())?;
     write_atomic(&run_dir.join("summary.csv"), &summary.to_csv())?;
-    write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())?;
-    heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
-    Ok(RunOutput { run_dir, summary, outcomes, on_rig })
+    write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())
 }
 
 /// A bar over the run's trials with the time left, on stderr when it is a terminal and
@@ -380,7 +553,7 @@ fn progress_bar(name: &str, trials: u64, wanted: bool) -> indicatif::ProgressBar
 
 /// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites
 /// another.
-fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
+pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
     std::fs::create_dir_all(parent)
         .map_err(|source| RunError::RunDir { path: parent.display().to_string(), source })?;
     for n in 1.. {

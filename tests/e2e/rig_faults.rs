@@ -251,7 +251,7 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     let rig = softtrack::run::rig_config(&plan).unwrap().open().unwrap();
     let panicked = Arc::new(Mutex::new(None));
     let backend = PanicsAt { inner: rig, writes: 0, at: 100, panicked: panicked.clone() };
-    let opts = softtrack::run::RunOptions { results_dir: tmp.path().to_path_buf(), progress: false };
+    let opts = softtrack::run::RunOptions::new(tmp.path());
     let provenance = softtrack::provenance::Provenance::now();
     let out = softtrack::run::run_on(&plan, Some(Box::new(backend)), &opts, &provenance).unwrap();
     assert_eq!(Exit::of(&out), Exit::TrialsAborted);
@@ -264,6 +264,6 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     assert_aborted_by(&events(&out.run_dir.join("trials/q1-001.mcap")), "panic", "driver bug");
     // The panic latched like any fault: the second trial started once the arm was back, and
     // completed.
-    let statuses: Vec<&str> = out.outcomes.iter().map(|o| o.status).collect();
+    let statuses: Vec<&str> = out.outcomes().iter().map(|o| o.status.as_str()).collect();
     assert_eq!(statuses, ["aborted", "completed"]);
 }

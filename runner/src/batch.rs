@@ -1,0 +1,282 @@
+//! Batches that outlive one process: `softtrack resume` finishes a run folder from its
+//! journal, `softtrack merge` joins the folders of a `--shard K/N` run into one.
+//!
+//! Both rest on the same facts: run.json says what the run is (the experiment file, its
+//! overrides, every case's resolved configuration and seeds, the shard), and journal.jsonl
+//! says which trials finished and with what outcome. The tables are then a function of the
+//! outcomes in plan order, so a resumed or merged run gives the tables of one that ran
+//! straight through.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::cli::Exit;
+use crate::config::{self, Plan};
+use crate::journal;
+use crate::provenance::Provenance;
+use crate::report::{self, CaseInfo, Summary};
+use crate::run::{self, RunError, RunOptions, RunOutput, Shard, TrialOutcome};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BatchError {
+    #[error("{dir}: not a run folder ({why})")]
+    NotARun { dir: String, why: String },
+    #[error("{dir} is still running (pid {pid}, heartbeat {age_s} s ago); stop it first, or wait")]
+    StillRunning { dir: String, pid: u64, age_s: u64 },
+    #[error("cannot reload the experiment the run started from")]
+    Reload(#[source] config::ConfigError),
+    #[error(
+        "{file} is not the experiment {dir} started with: {what}. A resume runs the same plan; \
+         put the file back as it was, or start a new run"
+    )]
+    Changed { file: String, dir: String, what: String },
+    #[error("{0}")]
+    Shards(String),
+    #[error(transparent)]
+    Journal(#[from] journal::JournalError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+impl BatchError {
+    /// The exit code `main` gives for it.
+    pub fn exit(&self) -> Exit {
+        match self {
+            BatchError::Reload(_) | BatchError::Changed { .. } | BatchError::Shards(_) | BatchError::NotARun { .. } => {
+                Exit::Config
+            }
+            _ => Exit::Failure,
+        }
+    }
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> BatchError + '_ {
+    move |source| BatchError::Io { path: path.display().to_string(), source }
+}
+
+/// The parts of run.json a batch needs.
+#[derive(Debug, Deserialize)]
+struct RunJson {
+    experiment: String,
+    experiment_file: String,
+    #[serde(default)]
+    experiment_file_absolute: Option<PathBuf>,
+    #[serde(default)]
+    overrides: Vec<String>,
+    #[serde(default)]
+    shard: Option<Shard>,
+    cases: Vec<CaseInfo>,
+}
+
+fn read_run_json(dir: &Path) -> Result<(RunJson, serde_json::Value), BatchError> {
+    let path = dir.join("run.json");
+    let not_a_run = |why: String| BatchError::NotARun { dir: dir.display().to_string(), why };
+    let text = std::fs::read_to_string(&path).map_err(|e| not_a_run(format!("cannot read run.json: {e}")))?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| not_a_run(format!("run.json does not parse: {e}")))?;
+    let run = RunJson::deserialize(&value).map_err(|e| not_a_run(format!("run.json: {e}")))?;
+    Ok((run, value))
+}
+
+/// A run folder ready to be resumed: what is kept, what will run.
+pub struct Resumed {
+    plan: Plan,
+    run_dir: PathBuf,
+    /// Indices of the trials to run.
+    pub todo: Vec<usize>,
+    /// Outcomes of the trials that finished.
+    pub kept: Vec<TrialOutcome>,
+    /// Partial logs moved to trials/partial/.
+    pub set_aside: Vec<PathBuf>,
+    provenance: Provenance,
+}
+
+/// Check that `run_dir` can be resumed, reload its plan, and move the logs of trials that
+/// will run again to `trials/partial/`.
+pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
+    let (meta, mut value) = read_run_json(run_dir)?;
+    refuse_if_alive(run_dir)?;
+    let file = meta.experiment_file_absolute.clone().unwrap_or_else(|| PathBuf::from(&meta.experiment_file));
+    let plan = config::load(&file, &meta.overrides).map_err(BatchError::Reload)?;
+    let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
+    // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
+    let now: serde_json::Value =
+        serde_json::from_str(&provenance.run_json(&plan, meta.shard)).expect("run.json parses");
+    let changed = |what: String| BatchError::Changed {
+        file: meta.experiment_file.clone(),
+        dir: run_dir.display().to_string(),
+        what,
+    };
+    let (old_cases, new_cases) = (&value["cases"], &now["cases"]);
+    if old_cases.as_array().map(Vec::len) != new_cases.as_array().map(Vec::len) {
+        return Err(changed("it has a different number of cases".into()));
+    }
+    for (old, new) in old_cases.as_array().into_iter().flatten().zip(new_cases.as_array().into_iter().flatten()) {
+        if old != new {
+            let field = ["name", "repetitions", "seed", "resolved_config", "joints", "description"]
+                .into_iter()
+                .find(|k| old[k] != new[k])
+                .unwrap_or("cases");
+            return Err(changed(format!("case {} differs in {field}", old["name"])));
+        }
+    }
+    let replay = journal::read(run_dir)?;
+    let kept: Vec<TrialOutcome> = replay.finished.into_values().filter(|o| !o.unfinished()).collect();
+    let done: BTreeSet<usize> = kept.iter().map(|o| o.trial).collect();
+    let todo: Vec<usize> = run::trials(&plan)
+        .iter()
+        .map(|t| t.index)
+        .filter(|&i| meta.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i))
+        .collect();
+    // A trial that runs again starts its log afresh; what it logged before is kept aside.
+    let all = run::trials(&plan);
+    let mut set_aside = Vec::new();
+    for &i in &todo {
+        let name = all[i].file_name();
+        let log = run_dir.join("trials").join(&name);
+        if log.exists() {
+            let partial = run_dir.join("trials").join("partial");
+            std::fs::create_dir_all(&partial).map_err(io(&partial))?;
+            let stem = name.trim_end_matches(".mcap");
+            let to =
+                (1..).map(|n| partial.join(format!("{stem}.{n}.mcap"))).find(|p| !p.exists()).expect("a free name");
+            std::fs::rename(&log, &to).map_err(io(&log))?;
+            set_aside.push(to);
+        }
+    }
+    // Say in run.json when and by what the run was resumed.
+    let entry = serde_json::json!({
+        "started_utc": provenance.started_utc,
+        "command_line": provenance.command_line,
+        "git": { "commit": provenance.git_commit, "dirty": provenance.git_dirty },
+        "trials_kept": kept.len(),
+        "trials_to_run": todo.len(),
+    });
+    match value.get_mut("resumed").and_then(serde_json::Value::as_array_mut) {
+        Some(list) => list.push(entry),
+        None => value["resumed"] = serde_json::json!([entry]),
+    }
+    run::write_atomic(&run_dir.join("run.json"), &(serde_json::to_string_pretty(&value).expect("json") + "\n"))?;
+    Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, provenance })
+}
+
+impl Resumed {
+    /// Run what is left, opening the rig first if the plan has one.
+    pub fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
+        let rig = if self.todo.is_empty() {
+            None
+        } else {
+            run::open_run_wide(&self.plan).transpose().map_err(RunError::Rig)?
+        };
+        run::execute(&self.plan, rig, &self.run_dir, self.todo, self.kept, opts, &self.provenance)
+    }
+}
+
+fn dir_name(dir: &Path) -> String {
+    dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// A run whose heartbeat says `running` and beat within the last three intervals is alive:
+/// two processes must not write one run folder.
+fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
+    let Ok(text) = std::fs::read_to_string(run_dir.join("heartbeat.json")) else {
+        return Ok(());
+    };
+    let Ok(beat) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return Ok(());
+    };
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let age_s = now.saturating_sub(beat["updated_unix_s"].as_u64().unwrap_or(0));
+    if beat["state"] == "running" && age_s <= 3 * crate::heartbeat::INTERVAL.as_secs() {
+        return Err(BatchError::StillRunning {
+            dir: run_dir.display().to_string(),
+            pid: beat["pid"].as_u64().unwrap_or(0),
+            age_s,
+        });
+    }
+    Ok(())
+}
+
+/// Join the shard folders `dirs` into a new run folder `out`: their logs (hard-linked where
+/// the file system allows, else copied), one journal, and the tables over every trial.
+pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
+    let shards_err = |m: String| BatchError::Shards(m);
+    let mut shards = Vec::new();
+    for dir in dirs {
+        let (meta, value) = read_run_json(dir)?;
+        let shard = meta
+            .shard
+            .ok_or_else(|| shards_err(format!("{} is not a shard: it was not run with --shard K/N", dir.display())))?;
+        shards.push((dir, meta, value, shard));
+    }
+    let (first_dir, first, first_value, first_shard) = &shards[0];
+    for (dir, meta, value, shard) in &shards[1..] {
+        if meta.experiment != first.experiment || value["cases"] != first_value["cases"] {
+            return Err(shards_err(format!(
+                "{} and {} are shards of different runs (their experiments or resolved configurations differ)",
+                first_dir.display(),
+                dir.display()
+            )));
+        }
+        if shard.n != first_shard.n {
+            return Err(shards_err(format!(
+                "{} is shard {shard} but {} is shard {first_shard}: all must split the run the same way",
+                dir.display(),
+                first_dir.display()
+            )));
+        }
+    }
+    let n = first_shard.n;
+    for k in 1..=n {
+        match shards.iter().filter(|s| s.3.k == k).count() {
+            0 => return Err(shards_err(format!("shard {k}/{n} is missing: merge needs every shard"))),
+            1 => {}
+            _ => return Err(shards_err(format!("shard {k}/{n} is given more than once"))),
+        }
+    }
+    // Every trial of every shard must have finished; a shard cut short is resumed first.
+    let mut outcomes = Vec::new();
+    for (dir, _, _, shard) in &shards {
+        let replay = journal::read(dir)?;
+        let expected = first.cases.iter().map(|c| c.repetitions as usize).sum::<usize>();
+        let mine: Vec<usize> = (0..expected).filter(|&i| shard.holds(i)).collect();
+        let missing = mine.iter().filter(|i| replay.finished.get(i).is_none_or(TrialOutcome::unfinished)).count();
+        if missing > 0 {
+            return Err(shards_err(format!(
+                "shard {shard} ({}) has {missing} trial(s) that did not finish; run `softtrack resume {}` first",
+                dir.display(),
+                dir.display()
+            )));
+        }
+        outcomes.extend(mine.iter().map(|i| (dir.to_path_buf(), replay.finished[i].clone())));
+    }
+    outcomes.sort_by_key(|(_, o)| o.trial);
+
+    if out.exists() {
+        return Err(shards_err(format!("{} exists; merge writes a new run folder", out.display())));
+    }
+    let trials_dir = out.join("trials");
+    std::fs::create_dir_all(&trials_dir).map_err(io(&trials_dir))?;
+    let journal = journal::Journal::open(out)?;
+    for (dir, o) in &outcomes {
+        if !o.file.is_empty() {
+            let (from, to) = (dir.join(&o.file), out.join(&o.file));
+            if std::fs::hard_link(&from, &to).is_err() {
+                std::fs::copy(&from, &to).map_err(io(&from))?;
+            }
+        }
+        journal.started(o.trial, o.file.trim_start_matches("trials/"))?;
+        journal.finished(o.trial, o)?;
+    }
+    let mut run_json = first_value.clone();
+    run_json["shard"] = serde_json::Value::Null;
+    run_json["merged_from"] = dirs.iter().map(|d| d.display().to_string()).collect();
+    run::write_atomic(&out.join("run.json"), &(serde_json::to_string_pretty(&run_json).expect("json") + "\n"))?;
+    let summary = report::summarise(&first.experiment, &first.cases, outcomes.into_iter().map(|(_, o)| o).collect());
+    run::write_tables(out, &summary)?;
+    Ok(summary)
+}

@@ -1,0 +1,312 @@
+//! Reading a trial's MCAP back: its metadata, every cycle as the loop saw it, and how it
+//! ended. `softtrack report` rebuilds the tables from this alone; the numbers are the same
+//! f64s the run computed its metrics from (serde_json writes the shortest repr that reads
+//! back exactly, and reads with `float_roundtrip`), so the tables are the same bit for bit.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::config::Window;
+use crate::control::{Output, Reference};
+use crate::metrics::{Trace, joint_metrics, loop_timing};
+use crate::record::METADATA_NAME;
+use crate::run::{Status, TrialOutcome};
+use crate::session::JointCycle;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("cannot read {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("{path}: not a readable MCAP: {source}")]
+    Mcap { path: String, source: mcap::McapError },
+    #[error("{path}: {what}")]
+    Content { path: String, what: String },
+}
+
+/// One trial as its log tells it.
+#[derive(Debug)]
+pub struct TrialLog {
+    pub experiment: String,
+    /// The trial's index in the plan.
+    pub trial: usize,
+    pub case: String,
+    /// Driven joint keys, in order.
+    pub joints: Vec<String>,
+    /// 0-based.
+    pub repetition: u32,
+    pub seed: u64,
+    pub period_s: f64,
+    pub window: Window,
+    pub trace: Trace,
+    /// `None` when it ran to its end; else the fault's kind, message and time.
+    pub fault: Option<(String, String, f64)>,
+}
+
+#[derive(Deserialize)]
+struct ReferenceMsg {
+    angle_rad: Option<f64>,
+    velocity_rad_per_s: Option<f64>,
+    acceleration_rad_per_s2: Option<f64>,
+}
+#[derive(Deserialize)]
+struct MeasuredMsg {
+    time_s: Option<f64>,
+    angle_rad: Option<f64>,
+}
+#[derive(Deserialize)]
+struct TruthMsg {
+    angle_rad: Option<f64>,
+    velocity_rad_per_s: Option<f64>,
+}
+#[derive(Deserialize)]
+struct CommandMsg {
+    u_percent: Option<f64>,
+    u_unsat_percent: Option<f64>,
+    u_d_percent: Option<f64>,
+}
+#[derive(Deserialize)]
+struct LoopMsg {
+    period_s: Option<f64>,
+    compute_s: Option<f64>,
+    missed: Option<f64>,
+}
+#[derive(Deserialize)]
+struct EventMsg {
+    time_s: Option<f64>,
+    kind: String,
+    message: String,
+}
+
+/// JSON has no NaN: a non-finite value was logged as null.
+fn n(x: Option<f64>) -> f64 {
+    x.unwrap_or(f64::NAN)
+}
+
+/// One joint's messages, cycle by cycle.
+#[derive(Default)]
+struct Series {
+    reference: Vec<Reference>,
+    measured: Vec<(f64, f64)>,
+    truth: Vec<(f64, f64)>,
+    command: Vec<Output>,
+}
+
+pub fn read(path: &Path) -> Result<TrialLog, LogError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| LogError::Read { path: shown.clone(), source })?;
+    let mcap_err = |source| LogError::Mcap { path: shown.clone(), source };
+    let content = |what: String| LogError::Content { path: shown.clone(), what };
+    let summary = mcap::read::Summary::read(&bytes)
+        .map_err(mcap_err)?
+        .ok_or_else(|| content("no summary section: the log was cut off before it was closed".into()))?;
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == METADATA_NAME)
+        .ok_or_else(|| content(format!("no `{METADATA_NAME}` metadata record")))?;
+    let meta = mcap::read::metadata(&bytes, index).map_err(mcap_err)?.metadata;
+    let get = |key: &str| meta.get(key).ok_or_else(|| content(format!("metadata has no `{key}`")));
+    let num = |key: &str| -> Result<f64, LogError> {
+        get(key)?.parse::<f64>().map_err(|e| content(format!("metadata `{key}`: {e}")))
+    };
+    let int = |key: &str| -> Result<u64, LogError> {
+        get(key)?.parse::<u64>().map_err(|e| content(format!("metadata `{key}`: {e}")))
+    };
+    let joints: Vec<String> = get("joints")?.split(',').filter(|s| !s.is_empty()).map(String::from).collect();
+    let mut series: BTreeMap<String, Series> = joints.iter().map(|j| (j.clone(), Series::default())).collect();
+    let mut timing = Vec::new();
+    let mut events = Vec::new();
+    for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+        let m = message.map_err(mcap_err)?;
+        let topic = m.channel.topic.as_str();
+        let bad = |e: serde_json::Error| content(format!("a message on {topic}: {e}"));
+        if topic == "/events" {
+            let e: EventMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+            events.push((n(e.time_s), e.kind, e.message));
+            continue;
+        }
+        if topic == "/loop" {
+            let l: LoopMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+            timing.push((n(l.period_s), n(l.compute_s), n(l.missed) as u32));
+            continue;
+        }
+        let Some((joint, kind)) = topic.trim_start_matches('/').split_once('/') else { continue };
+        let Some(s) = series.get_mut(joint) else { continue };
+        match kind {
+            "reference" => {
+                let r: ReferenceMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+                s.reference.push(Reference {
+                    angle: n(r.angle_rad),
+                    velocity: n(r.velocity_rad_per_s),
+                    acceleration: n(r.acceleration_rad_per_s2),
+                });
+            }
+            "measured" => {
+                let r: MeasuredMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+                s.measured.push((n(r.time_s), n(r.angle_rad)));
+            }
+            "truth" => {
+                let r: TruthMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+                s.truth.push((n(r.angle_rad), n(r.velocity_rad_per_s)));
+            }
+            "command" => {
+                let r: CommandMsg = serde_json::from_slice(&m.data).map_err(bad)?;
+                s.command.push(Output { u: n(r.u_percent), u_unsat: n(r.u_unsat_percent), u_d: n(r.u_d_percent) });
+            }
+            _ => {}
+        }
+    }
+    // Every cycle logs every channel of every joint; a log cut off mid-cycle has a few more
+    // of the first ones, which do not make a cycle.
+    let ordered: Vec<&Series> = joints.iter().map(|j| &series[j]).collect();
+    let cycles =
+        ordered.iter().map(|s| s.reference.len().min(s.measured.len()).min(s.command.len())).min().unwrap_or(0);
+    let mut trace = Trace::with_capacity(cycles as u64, joints.len());
+    trace.joints = joints.len();
+    trace.timing = timing;
+    for k in 0..cycles {
+        trace.time_s.push(ordered[0].measured[k].0);
+        for s in &ordered {
+            let truth = s.truth.get(k);
+            trace.cycles.push(JointCycle {
+                reference: s.reference[k],
+                measured: s.measured[k].1,
+                true_angle: truth.map(|t| t.0),
+                true_velocity: truth.map(|t| t.1),
+                output: s.command[k],
+            });
+        }
+    }
+    let fault = if events.iter().any(|(_, kind, _)| kind == "stop") {
+        None
+    } else {
+        Some(
+            events
+                .iter()
+                .rev()
+                .find(|(_, kind, _)| kind != "start")
+                .map(|(t, kind, message)| (kind.clone(), message.clone(), *t))
+                .unwrap_or_else(|| ("cut_off".into(), "the log ends without a stop event".into(), f64::NAN)),
+        )
+    };
+    Ok(TrialLog {
+        experiment: get("experiment")?.clone(),
+        trial: int("trial")? as usize,
+        case: get("case")?.clone(),
+        joints,
+        repetition: (int("repetition")? as u32).saturating_sub(1),
+        seed: int("seed")?,
+        period_s: num("period_s")?,
+        window: Window { start_s: num("window_start_s")?, end_s: num("window_end_s")? },
+        trace,
+        fault,
+    })
+}
+
+impl TrialLog {
+    /// The trial's outcome, computed as the run computed it.
+    pub fn outcome(&self, file: String) -> TrialOutcome {
+        let base = TrialOutcome {
+            trial: self.trial,
+            case: self.case.clone(),
+            repetition: self.repetition,
+            seed: self.seed,
+            file,
+            status: Status::Completed,
+            fault_kind: None,
+            fault: None,
+            fault_time_s: None,
+            metrics: BTreeMap::new(),
+            loop_timing: loop_timing(&self.trace, self.period_s),
+        };
+        match &self.fault {
+            None => TrialOutcome {
+                metrics: self
+                    .joints
+                    .iter()
+                    .enumerate()
+                    .map(|(j, key)| (key.clone(), joint_metrics(&self.trace, j, self.window, self.period_s)))
+                    .collect(),
+                ..base
+            },
+            Some((kind, message, time_s)) => TrialOutcome {
+                status: Status::Aborted,
+                fault_kind: Some(kind.clone()),
+                fault: Some(message.clone()),
+                fault_time_s: Some(*time_s).filter(|t| t.is_finite()),
+                ..base
+            },
+        }
+    }
+}
+
+/// The experiment name and the cases of a run folder, from its run.json.
+pub fn run_cases(run_dir: &Path) -> Result<(String, Vec<crate::report::CaseInfo>), LogError> {
+    #[derive(Deserialize)]
+    struct RunJson {
+        experiment: String,
+        cases: Vec<crate::report::CaseInfo>,
+    }
+    let path = run_dir.join("run.json");
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(&path).map_err(|source| LogError::Read { path: shown.clone(), source })?;
+    let run: RunJson =
+        serde_json::from_str(&text).map_err(|e| LogError::Content { path: shown, what: e.to_string() })?;
+    Ok((run.experiment, run.cases))
+}
+
+/// Every trial's outcome in plan order, computed from its log in `trials/`, each completed
+/// trial added to `bands` for the plots. A trial without a log (it never started) is
+/// `skipped`. Logs are read in parallel; the order is the plan's.
+pub fn outcomes(
+    run_dir: &Path,
+    cases: &[crate::report::CaseInfo],
+    bands: &crate::plots::Collector,
+) -> Result<Vec<TrialOutcome>, LogError> {
+    use rayon::prelude::*;
+    let trials: Vec<(usize, &crate::report::CaseInfo, u32)> = cases
+        .iter()
+        .flat_map(|c| (0..c.repetitions).map(move |r| (c, r)))
+        .enumerate()
+        .map(|(i, (c, r))| (i, c, r))
+        .collect();
+    trials
+        .par_iter()
+        .map(|&(trial, case, repetition)| {
+            let name = crate::run::trial_file_name(&case.name, repetition);
+            let path = run_dir.join("trials").join(&name);
+            if !path.exists() {
+                return Ok(TrialOutcome {
+                    trial,
+                    case: case.name.clone(),
+                    repetition,
+                    seed: 0,
+                    file: String::new(),
+                    status: Status::Skipped,
+                    fault_kind: Some("no_log".into()),
+                    fault: Some(format!("not started: no trials/{name}")),
+                    fault_time_s: None,
+                    metrics: BTreeMap::new(),
+                    loop_timing: None,
+                });
+            }
+            let log = read(&path)?;
+            if log.trial != trial || log.case != case.name {
+                return Err(LogError::Content {
+                    path: path.display().to_string(),
+                    what: format!(
+                        "is trial {} of case {}, but run.json puts trial {trial} of case {} here",
+                        log.trial, log.case, case.name
+                    ),
+                });
+            }
+            let outcome = log.outcome(format!("trials/{name}"));
+            if outcome.status == Status::Completed {
+                bands.add(&log.case, &log.trace);
+            }
+            Ok(outcome)
+        })
+        .collect()
+}
