@@ -176,12 +176,20 @@ impl Resumed {
     }
 }
 
+/// Whether a process `pid` exists. Where /proc does not tell, assume it does: the heartbeat's
+/// age then decides alone.
+fn process_exists(pid: u64) -> bool {
+    let proc = Path::new("/proc");
+    !proc.is_dir() || proc.join(pid.to_string()).exists()
+}
+
 fn dir_name(dir: &Path) -> String {
     dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
 
-/// A run whose heartbeat says `running` and beat within the last three intervals is alive:
-/// two processes must not write one run folder.
+/// A run whose heartbeat says `running`, beat within the last three intervals and whose
+/// process still exists is alive: two processes must not write one run folder. (A run killed
+/// a second ago has a fresh heartbeat but no process, and can be resumed at once.)
 fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
     let Ok(text) = std::fs::read_to_string(run_dir.join("heartbeat.json")) else {
         return Ok(());
@@ -191,12 +199,9 @@ fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
     };
     let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let age_s = now.saturating_sub(beat["updated_unix_s"].as_u64().unwrap_or(0));
-    if beat["state"] == "running" && age_s <= 3 * crate::heartbeat::INTERVAL.as_secs() {
-        return Err(BatchError::StillRunning {
-            dir: run_dir.display().to_string(),
-            pid: beat["pid"].as_u64().unwrap_or(0),
-            age_s,
-        });
+    let pid = beat["pid"].as_u64().unwrap_or(0);
+    if beat["state"] == "running" && age_s <= 3 * crate::heartbeat::INTERVAL.as_secs() && process_exists(pid) {
+        return Err(BatchError::StillRunning { dir: run_dir.display().to_string(), pid, age_s });
     }
     Ok(())
 }

@@ -262,6 +262,11 @@ fn run_cmd(args: RunArgs) -> Exit {
 
 fn resume_cmd(args: ResumeArgs) -> Exit {
     let opts = batch_options(&args.batch, Path::new("results"));
+    // Before anything moves: a Ctrl-C from here on ends the resume cleanly.
+    if let Err(e) = crate::supervisor::catch_interrupts() {
+        eprintln!("error: cannot catch Ctrl-C: {e}");
+        return Exit::Failure;
+    }
     let resumed = match crate::batch::prepare_resume(&args.run_dir) {
         Ok(r) => r,
         Err(e) => {

@@ -42,8 +42,15 @@ static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBoo
 
 /// Route Ctrl-C and SIGTERM to [`interrupted`] instead of killing the process, so that the
 /// running trial ends in the safe state and the results so far are written.
+/// Idempotent: the handler is installed once per process.
 pub fn catch_interrupts() -> Result<(), String> {
-    ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst)).map_err(|e| e.to_string())
+    static INSTALLED: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    INSTALLED
+        .get_or_init(|| {
+            ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst))
+                .map_err(|e| e.to_string())
+        })
+        .clone()
 }
 
 pub fn interrupted() -> bool {

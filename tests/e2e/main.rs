@@ -10,6 +10,8 @@ mod interrupt;
 mod mcap_logs;
 mod plugin;
 mod protocol;
+mod report;
+mod resume;
 mod rig_faults;
 mod teach;
 mod tracking;
