@@ -10,6 +10,7 @@ mod interrupt;
 mod mcap_logs;
 mod plugin;
 mod protocol;
+mod reference;
 mod report;
 mod resume;
 mod rig_faults;
