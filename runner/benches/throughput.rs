@@ -3,7 +3,8 @@
 //! - `plugin_steps`: the same steps on the built-in plant and on the example plugin, both
 //!   behind `dyn Backend`, to price the C ABI;
 //! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included;
-//! - `paper_protocol`: experiments/paper.toml's 110 trials end to end, the same way.
+//! - `paper_protocol`: experiments/paper.toml's 110 trials end to end, the same way, with
+//!   the journal, the plots and the report page.
 
 use std::path::Path;
 
@@ -122,7 +123,8 @@ fn q1_to_q8(c: &mut Criterion) {
     group.finish();
 }
 
-/// experiments/paper.toml, the paper's 110 trials, end to end: MCAP logs and tables.
+/// experiments/paper.toml, the paper's 110 trials, end to end: MCAP logs, journal, tables,
+/// plots and the report page, every file synced.
 fn paper_protocol(c: &mut Criterion) {
     let plan = config::load(&experiments().join("paper.toml"), &[]).unwrap();
     let out = std::env::temp_dir().join(format!("softtrack-bench-paper-{}", std::process::id()));
@@ -131,7 +133,7 @@ fn paper_protocol(c: &mut Criterion) {
     let mut group = c.benchmark_group("end_to_end");
     group.sample_size(10);
     group.throughput(Throughput::Elements(plan.trials()));
-    group.bench_function("paper_protocol_110_trials_with_mcap", |b| {
+    group.bench_function("paper_protocol_110_trials_with_mcap_tables_and_plots", |b| {
         b.iter_batched(
             || {
                 let _ = std::fs::remove_dir_all(&out);

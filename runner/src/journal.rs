@@ -137,7 +137,7 @@ mod tests {
             fault_kind: None,
             fault: None,
             fault_time_s: None,
-            metrics: [("abad".to_string(), m)].into(),
+            metrics: [("abad".to_string(), m)].into_iter().collect(),
             loop_timing: None,
         }
     }

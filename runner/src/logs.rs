@@ -218,7 +218,7 @@ impl TrialLog {
             fault_kind: None,
             fault: None,
             fault_time_s: None,
-            metrics: BTreeMap::new(),
+            metrics: Default::default(),
             loop_timing: loop_timing(&self.trace, self.period_s),
         };
         match &self.fault {
@@ -288,7 +288,7 @@ pub fn outcomes(
                     fault_kind: Some("no_log".into()),
                     fault: Some(format!("not started: no trials/{name}")),
                     fault_time_s: None,
-                    metrics: BTreeMap::new(),
+                    metrics: Default::default(),
                     loop_timing: None,
                 });
             }

@@ -175,6 +175,76 @@ impl JointMetrics {
     }
 }
 
+/// One trial's metrics by driven joint key, in the case's order; a JSON object in the
+/// manifest and the journal. A short list rather than a map: a run holds one per trial, and
+/// a map's smallest node is several times the size of the one or two entries it holds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ByJoint(Vec<(String, JointMetrics)>);
+
+impl ByJoint {
+    pub fn get(&self, key: &str) -> Option<&JointMetrics> {
+        self.0.iter().find(|(k, _)| k == key).map(|(_, m)| m)
+    }
+    pub fn iter(&self) -> impl Iterator<Item = (&String, &JointMetrics)> {
+        self.0.iter().map(|(k, m)| (k, m))
+    }
+    pub fn values(&self) -> impl Iterator<Item = &JointMetrics> {
+        self.0.iter().map(|(_, m)| m)
+    }
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl FromIterator<(String, JointMetrics)> for ByJoint {
+    fn from_iter<I: IntoIterator<Item = (String, JointMetrics)>>(iter: I) -> ByJoint {
+        ByJoint(iter.into_iter().collect())
+    }
+}
+
+impl<'a> IntoIterator for &'a ByJoint {
+    type Item = (&'a String, &'a JointMetrics);
+    type IntoIter =
+        std::iter::Map<std::slice::Iter<'a, (String, JointMetrics)>, fn(&'a (String, JointMetrics)) -> Self::Item>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter().map(|(k, m)| (k, m))
+    }
+}
+
+impl std::ops::Index<&str> for ByJoint {
+    type Output = JointMetrics;
+    fn index(&self, key: &str) -> &JointMetrics {
+        self.get(key).unwrap_or_else(|| panic!("no metrics for joint {key}"))
+    }
+}
+
+impl Serialize for ByJoint {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(self.0.iter().map(|(k, m)| (k, m)))
+    }
+}
+
+impl<'de> Deserialize<'de> for ByJoint {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<ByJoint, D::Error> {
+        // In the order written: the case's order of joints.
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = ByJoint;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("an object of joint metrics by joint key")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<ByJoint, A::Error> {
+                let mut out = Vec::new();
+                while let Some(entry) = map.next_entry::<String, JointMetrics>()? {
+                    out.push(entry);
+                }
+                Ok(ByJoint(out))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
 /// The metrics of driven joint `j` (its position in the case's joints) over `window`.
 pub fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
     // A little slack so that a window edge on a sample instant includes it despite rounding.

@@ -20,7 +20,7 @@ use crate::run::RunError;
 
 /// Points per curve at most: enough for a smooth curve in a figure, few enough to keep an
 /// SVG small.
-const POINTS: usize = 600;
+const POINTS: usize = 400;
 
 /// A run with more cases than this is a sweep: a plot per point would be thousands of files
 /// nobody opens. Its report page says so; the tables hold every case.
@@ -38,16 +38,17 @@ pub enum PlotError {
 
 /// Running sums of one quantity at each plotted instant, over trials, in fixed point: integer
 /// sums do not depend on the order they are added in, so trials finishing in any order on
-/// any number of threads give the same plot, byte for byte. The quantum (2⁻³² of the unit)
-/// is far below what a plot can show.
+/// any number of threads give the same plot, byte for byte. The quantum (2⁻²⁰ of the unit,
+/// about 10⁻⁶) is far below what a plot can show, and leaves room for 10⁵ trials of squared
+/// errors of 10³ mrad before a sum saturates.
 #[derive(Clone, Debug, Default)]
 struct Band {
-    sum: Vec<i128>,
-    sq: Vec<i128>,
+    sum: Vec<i64>,
+    sq: Vec<i64>,
     n: Vec<u32>,
 }
 
-const SCALE: f64 = 4_294_967_296.0;
+const SCALE: f64 = 1_048_576.0;
 
 impl Band {
     fn sized(points: usize) -> Band {
@@ -56,8 +57,8 @@ impl Band {
     fn add(&mut self, values: impl Iterator<Item = f64>) {
         for (k, v) in values.take(self.sum.len()).enumerate() {
             if v.is_finite() {
-                self.sum[k] += (v * SCALE).round() as i128;
-                self.sq[k] += (v * v * SCALE).round() as i128;
+                self.sum[k] = self.sum[k].saturating_add((v * SCALE).round() as i64);
+                self.sq[k] = self.sq[k].saturating_add((v * v * SCALE).round() as i64);
                 self.n[k] += 1;
             }
         }
@@ -88,10 +89,14 @@ struct JointBands {
 }
 
 /// A case's averages over its completed trials, on the nominal grid t = k·stride·period.
+/// The sums are allocated at the first trial: a case none of whose trials completed costs
+/// nothing.
 #[derive(Debug)]
 pub struct CaseBands {
     period_s: f64,
     stride: usize,
+    points: usize,
+    driven: usize,
     trials: u32,
     joints: Vec<JointBands>,
 }
@@ -102,18 +107,22 @@ impl CaseBands {
         let steps = usize::try_from(steps).unwrap_or(usize::MAX).max(1);
         let stride = steps.div_ceil(POINTS).max(1);
         let points = steps.div_ceil(stride);
-        let band = JointBands {
-            desired: Band::sized(points),
-            measured: Band::sized(points),
-            truth: Band::sized(points),
-            input: Band::sized(points),
-            error: Band::sized(points),
-        };
-        CaseBands { period_s, stride, trials: 0, joints: vec![band; joints] }
+        CaseBands { period_s, stride, points, driven: joints, trials: 0, joints: Vec::new() }
     }
 
     /// Add one completed trial's cycles.
     pub fn add(&mut self, trace: &Trace) {
+        if self.joints.is_empty() {
+            let n = self.points;
+            let band = JointBands {
+                desired: Band::sized(n),
+                measured: Band::sized(n),
+                truth: Band::sized(n),
+                input: Band::sized(n),
+                error: Band::sized(n),
+            };
+            self.joints = vec![band; self.driven];
+        }
         let joints = trace.joints.max(1);
         for (j, bands) in self.joints.iter_mut().enumerate() {
             let cycles = || trace.cycles.iter().skip(j).step_by(joints).step_by(self.stride);
@@ -137,9 +146,11 @@ pub struct Collector {
 }
 
 impl Collector {
+    /// Bands for every case, or for none when there are too many to plot.
     pub fn new(cases: &[CaseInfo]) -> Collector {
         let cases = cases
             .iter()
+            .filter(|_| cases.len() <= MAX_PLOTTED_CASES)
             .map(|c| (c.name.clone(), std::sync::Mutex::new(CaseBands::new(c.steps, c.period_s, c.joints.len()))))
             .collect();
         Collector { cases }
@@ -287,7 +298,7 @@ pub fn draw(
     bands: &[CaseBands],
     summary: &Summary,
 ) -> Result<Vec<PathBuf>, PlotError> {
-    let plotted: Vec<Option<PathBuf>> = if cases.len() <= MAX_PLOTTED_CASES {
+    let plotted: Vec<Option<PathBuf>> = if cases.len() <= MAX_PLOTTED_CASES && bands.len() == cases.len() {
         cases.par_iter().zip(bands).map(|(c, b)| draw_case(run_dir, c, b)).collect::<Result<_, _>>()?
     } else {
         vec![None; cases.len()]

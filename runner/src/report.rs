@@ -2,10 +2,11 @@
 //! metric; summary.md laid out like the paper's Tables mse_1 and mse_2 with the paper's value
 //! beside each cell.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::io::Write;
 
 use serde::{Deserialize, Serialize};
-use serde_json::json;
 
 use crate::config::Plan;
 use crate::metrics::Spread;
@@ -127,78 +128,131 @@ pub fn summarise(experiment: &str, infos: &[CaseInfo], outcomes: Vec<TrialOutcom
     Summary { experiment: experiment.to_string(), cases, trials: outcomes }
 }
 
-fn num(x: f64) -> serde_json::Value {
-    // JSON has no NaN: a metric with no completed trial is null.
-    if x.is_finite() { json!(x) } else { serde_json::Value::Null }
+/// A number in JSON: JSON has no NaN, so a metric with no completed trial is null.
+#[derive(Clone, Copy)]
+struct Num(f64);
+
+impl Serialize for Num {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if self.0.is_finite() { s.serialize_f64(self.0) } else { s.serialize_none() }
+    }
 }
 
-pub fn manifest_json(outcomes: &[TrialOutcome]) -> String {
-    serde_json::to_string_pretty(&json!({ "trials": outcomes })).expect("serialises") + "\n"
+/// Serialises an iterator as a JSON array without collecting it: a table of 10 000 trials
+/// is written row by row, never held whole in memory.
+struct Rows<I>(std::cell::RefCell<Option<I>>);
+
+impl<I: Iterator<Item = T>, T: Serialize> Serialize for Rows<I> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.borrow_mut().take().into_iter().flatten())
+    }
+}
+
+fn rows<I: Iterator<Item = T>, T: Serialize>(iter: I) -> Rows<I> {
+    Rows(std::cell::RefCell::new(Some(iter)))
+}
+
+/// manifest.json: every trial's outcome, as the journal has it.
+pub fn write_manifest(w: &mut dyn Write, outcomes: &[TrialOutcome]) -> std::io::Result<()> {
+    #[derive(Serialize)]
+    struct Manifest<'a> {
+        trials: &'a [TrialOutcome],
+    }
+    serde_json::to_writer_pretty(&mut *w, &Manifest { trials: outcomes })?;
+    w.write_all(b"\n")
+}
+
+#[derive(Serialize)]
+struct MeanSd {
+    mean: Num,
+    sd: Num,
+}
+
+#[derive(Serialize)]
+struct PaperCell {
+    mse_mrad2: f64,
+    rmse_mrad: f64,
+}
+
+#[derive(Serialize)]
+struct JointJson {
+    metrics: BTreeMap<&'static str, MeanSd>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    paper: Option<PaperCell>,
+}
+
+#[derive(Serialize)]
+struct CaseJson<'a> {
+    case: &'a str,
+    trials: u32,
+    completed: u32,
+    aborted: u32,
+    joints: BTreeMap<&'a str, JointJson>,
+}
+
+#[derive(Serialize)]
+struct TrialJson<'a> {
+    case: &'a str,
+    repetition: u32,
+    seed: u64,
+    status: Status,
+    fault: Option<&'a str>,
+    metrics: BTreeMap<&'a str, BTreeMap<&'static str, Num>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    loop_timing: Option<&'a crate::metrics::LoopTiming>,
 }
 
 impl Summary {
-    /// Everything, deterministically: no time, no path, no run id.
-    pub fn to_json(&self) -> String {
-        let cases: Vec<_> = self
-            .cases
-            .iter()
-            .map(|c| {
-                let joints: serde_json::Map<String, serde_json::Value> = c
+    /// summary.json: everything, deterministically (no time, no path, no run id), written
+    /// as it is serialised.
+    pub fn write_json(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        #[derive(Serialize)]
+        struct SummaryJson<'a, C, T> {
+            experiment: &'a str,
+            cases: C,
+            trials: T,
+        }
+        let cases = rows(self.cases.iter().map(|c| {
+            CaseJson {
+                case: &c.case,
+                trials: c.trials,
+                completed: c.completed,
+                aborted: c.aborted,
+                joints: c
                     .joints
                     .iter()
                     .map(|j| {
-                        let m: serde_json::Map<String, serde_json::Value> = j
-                            .metrics
-                            .iter()
-                            .map(|(n, s)| (n.to_string(), json!({ "mean": num(s.mean), "sd": num(s.sd) })))
-                            .collect();
-                        let mut entry = json!({ "metrics": m });
-                        if let Some((mse, rmse)) = paper_value(&c.case, &j.joint) {
-                            entry["paper"] = json!({ "mse_mrad2": mse, "rmse_mrad": rmse });
-                        }
-                        (j.joint.to_string(), entry)
+                        let metrics =
+                            j.metrics.iter().map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) })).collect();
+                        let paper = paper_value(&c.case, &j.joint)
+                            .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
+                        (j.joint.as_str(), JointJson { metrics, paper })
                     })
-                    .collect();
-                json!({
-                    "case": c.case,
-                    "trials": c.trials,
-                    "completed": c.completed,
-                    "aborted": c.aborted,
-                    "joints": joints,
-                })
-            })
-            .collect();
-        let trials: Vec<_> = self
-            .trials
-            .iter()
-            .map(|t| {
-                let metrics: serde_json::Map<String, serde_json::Value> = t
+                    .collect(),
+            }
+        }));
+        let trials = rows(self.trials.iter().map(|t| {
+            TrialJson {
+                case: &t.case,
+                repetition: t.repetition + 1,
+                seed: t.seed,
+                status: t.status,
+                fault: t.fault.as_deref(),
+                metrics: t
                     .metrics
                     .iter()
-                    .map(|(k, m)| {
-                        (k.to_string(), m.fields().into_iter().map(|(n, v)| (n.to_string(), num(v))).collect())
-                    })
-                    .collect();
-                let mut trial = json!({
-                    "case": t.case,
-                    "repetition": t.repetition + 1,
-                    "seed": t.seed,
-                    "status": t.status,
-                    "fault": t.fault,
-                    "metrics": metrics,
-                });
-                if let Some(l) = &t.loop_timing {
-                    trial["loop_timing"] = json!(l);
-                }
-                trial
-            })
-            .collect();
-        let v = json!({ "experiment": self.experiment, "cases": cases, "trials": trials });
-        serde_json::to_string_pretty(&v).expect("serialises") + "\n"
+                    .map(|(k, m)| (k.as_str(), m.fields().into_iter().map(|(n, v)| (n, Num(v))).collect()))
+                    .collect(),
+                loop_timing: t.loop_timing.as_ref(),
+            }
+        }));
+        serde_json::to_writer_pretty(&mut *w, &SummaryJson { experiment: &self.experiment, cases, trials })?;
+        w.write_all(b"\n")
     }
 
-    /// One row per trial and joint, then a `mean` and an `sd` row per case and joint.
-    pub fn to_csv(&self) -> String {
+    /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
+    /// joint.
+    pub fn write_csv(&self, out: &mut dyn Write) -> std::io::Result<()> {
         let names: Vec<&'static str> = self
             .trials
             .iter()
@@ -206,48 +260,37 @@ impl Summary {
             .map(|m| m.fields().into_iter().map(|(n, _)| n).collect::<Vec<_>>())
             .max_by_key(Vec::len)
             .unwrap_or_default();
-        let mut out = String::from("case,joint,row,status,seed");
+        write!(out, "case,joint,row,status,seed")?;
         for n in &names {
-            out += ",";
-            out += n;
+            write!(out, ",{n}")?;
         }
-        out += "\n";
+        writeln!(out)?;
         let cell = |x: Option<f64>| x.filter(|x| x.is_finite()).map_or(String::new(), |x| x.to_string());
         for t in &self.trials {
             if t.metrics.is_empty() {
-                let _ = writeln!(
-                    out,
-                    "{},,{},{},{}{}",
-                    t.case,
-                    t.repetition + 1,
-                    t.status,
-                    t.seed,
-                    ",".repeat(names.len())
-                );
+                writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()))?;
             }
             for (joint, m) in &t.metrics {
                 let f = m.fields();
-                let _ = write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed);
+                write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed)?;
                 for n in &names {
-                    out += ",";
-                    out += &cell(f.iter().find(|(k, _)| k == n).map(|(_, v)| *v));
+                    write!(out, ",{}", cell(f.iter().find(|(k, _)| k == n).map(|(_, v)| *v)))?;
                 }
-                out += "\n";
+                writeln!(out)?;
             }
         }
         for c in &self.cases {
             for j in &c.joints {
                 for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
-                    let _ = write!(out, "{},{},{row},,", c.case, j.joint);
+                    write!(out, "{},{},{row},,", c.case, j.joint)?;
                     for n in &names {
-                        out += ",";
-                        out += &cell(j.get(n).map(pick));
+                        write!(out, ",{}", cell(j.get(n).map(pick)))?;
                     }
-                    out += "\n";
+                    writeln!(out)?;
                 }
             }
         }
-        out
+        Ok(())
     }
 
     pub fn to_markdown(&self) -> String {

@@ -1,7 +1,6 @@
 //! Running a plan: one run folder, every trial through the Backend contract, one MCAP per
 //! trial, then the manifest and the summary tables.
 
-use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
@@ -11,7 +10,7 @@ use softtrack_api::{Backend, BackendError};
 use softtrack_plant::Plant;
 
 use crate::config::{BackendPlan, Case, Plan};
-use crate::metrics::{JointMetrics, LoopTiming, Trace, joint_metrics, loop_timing};
+use crate::metrics::{LoopTiming, Trace, joint_metrics, loop_timing};
 use crate::provenance::Provenance;
 use crate::record::{RecordError, TrialWriter};
 use crate::report::{self, Summary};
@@ -85,7 +84,7 @@ pub struct TrialOutcome {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fault_time_s: Option<f64>,
     /// Per driven joint key. Empty for an aborted trial: it has no steady state to measure.
-    pub metrics: BTreeMap<String, JointMetrics>,
+    pub metrics: crate::metrics::ByJoint,
     /// How the real-time loop kept its period, on a rig (completed or not).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub loop_timing: Option<LoopTiming>,
@@ -300,7 +299,7 @@ impl TrialOutcome {
             fault_kind: Some(kind.to_string()),
             fault: Some(format!("not started: {why}")),
             fault_time_s: None,
-            metrics: BTreeMap::new(),
+            metrics: Default::default(),
             loop_timing: None,
         }
     }
@@ -361,7 +360,7 @@ pub fn run_one(
         fault_kind: None,
         fault: None,
         fault_time_s: None,
-        metrics: BTreeMap::new(),
+        metrics: Default::default(),
         loop_timing: loop_timing(&trace, case.period_s),
     };
     Ok(match ending {
@@ -484,8 +483,19 @@ pub fn execute(
     let on_rig = rig.is_some();
     let serial =
         plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
-    let outcomes: Vec<Result<TrialOutcome, RunError>> = match rig.as_deref_mut() {
-        None if serial => specs.iter().map(|s| one(s, None)).collect(),
+    // A trial whose log or journal line cannot be written fails the run, after the others
+    // have run. Outcomes are collected as `Option`s, the same size as outcomes, so the
+    // unwrapping below reuses the one allocation: a run of 10 000 trials holds each once.
+    let first_error = std::sync::Mutex::new(None::<RunError>);
+    let kept_going = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| match one(spec, rig) {
+        Ok(o) => Some(o),
+        Err(e) => {
+            first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
+            None
+        }
+    };
+    let outcomes: Vec<Option<TrialOutcome>> = match rig.as_deref_mut() {
+        None if serial => specs.iter().map(|s| kept_going(s, None)).collect(),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
             let mut out = Vec::with_capacity(specs.len());
@@ -500,14 +510,18 @@ pub fn execute(
                 {
                     not_ready = Some(format!("the rig was not ready for {}", outcome.file));
                 }
-                out.push(Ok(outcome));
+                out.push(Some(outcome));
             }
             out
         }
-        None => specs.par_iter().map(|s| one(s, None)).collect(),
+        None => specs.par_iter().map(|s| kept_going(s, None)).collect(),
     };
     progress.finish_and_clear();
-    let mut outcomes = outcomes.into_iter().collect::<Result<Vec<_>, _>>()?;
+    if let Some(e) = first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        return Err(e);
+    }
+    let mut outcomes: Vec<TrialOutcome> =
+        outcomes.into_iter().map(|o| o.expect("no trial failed, so each has an outcome")).collect();
     outcomes.extend(kept);
     outcomes.sort_by_key(|o| o.trial);
     let summary = report::summarise(&plan.name, &infos, outcomes);
@@ -524,14 +538,14 @@ pub fn execute(
 
 /// The manifest and the three summary files, each written atomically.
 pub fn write_tables(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
-    write_atomic(&run_dir.join("manifest.json"), &report::manifest_json(&summary.trials))?;
+    write_atomic_with(&run_dir.join("manifest.json"), |w| report::write_manifest(w, &summary.trials))?;
     write_summaries(run_dir, summary)
 }
 
 /// summary.json, summary.csv and summary.md, each written atomically.
 pub fn write_summaries(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
-    write_atomic(&run_dir.join("summary.json"), &summary.to_json())?;
-    write_atomic(&run_dir.join("summary.csv"), &summary.to_csv())?;
+    write_atomic_with(&run_dir.join("summary.json"), |w| summary.write_json(w))?;
+    write_atomic_with(&run_dir.join("summary.csv"), |w| summary.write_csv(w))?;
     write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())
 }
 
@@ -570,10 +584,20 @@ pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
 
 /// Write to a temporary name, sync, rename: no reader ever sees half a file.
 pub fn write_atomic(path: &Path, contents: &str) -> Result<(), RunError> {
+    write_atomic_with(path, |w| w.write_all(contents.as_bytes()))
+}
+
+/// [`write_atomic`] of what `write` writes, streamed through a buffer rather than built in
+/// memory first.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), RunError> {
     let err = |source| RunError::Write { path: path.display().to_string(), source };
     let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
-    let mut f = std::fs::File::create(&tmp).map_err(err)?;
-    f.write_all(contents.as_bytes()).map_err(err)?;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(err)?);
+    write(&mut w).map_err(err)?;
+    let f = w.into_inner().map_err(|e| err(e.into_error()))?;
     f.sync_all().map_err(err)?;
     drop(f);
     std::fs::rename(&tmp, path).map_err(err)

@@ -77,6 +77,20 @@ fn cut_off(dir: &Path) -> usize {
     started.difference(&done).count()
 }
 
+/// Logs in trials/ of the trials cut off midway.
+fn cut_off_logs(dir: &Path) -> usize {
+    let text = std::fs::read_to_string(dir.join("journal.jsonl")).unwrap_or_default();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    // A trial cut off twice has two `started` lines: count it once.
+    let files: std::collections::BTreeSet<&str> = lines
+        .iter()
+        .filter(|l| l["state"] == "started")
+        .filter(|s| !lines.iter().any(|l| l["state"] == "finished" && l["trial"] == s["trial"]))
+        .map(|s| s["file"].as_str().unwrap())
+        .collect();
+    files.iter().filter(|f| dir.join("trials").join(f).exists()).count()
+}
+
 /// The single run folder under `results/resumable/`, once it exists.
 fn run_dir(results: &Path) -> PathBuf {
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -141,6 +155,7 @@ fn sigkill_at_several_points_then_resume_gives_the_uninterrupted_tables() {
     // Kill before the first trial finished, then each time two more have.
     let mut kills = 0;
     let mut cut = 0;
+    let mut logged_cut = 0;
     for target in [0, 2, 2, 2] {
         if target > 0 {
             child = start_resume(&dir);
@@ -158,6 +173,8 @@ fn sigkill_at_several_points_then_resume_gives_the_uninterrupted_tables() {
         let _ = child.wait();
         kills += 1;
         cut += cut_off(&dir);
+        // A trial can be killed after its `started` line but before its log was created.
+        logged_cut += cut_off_logs(&dir);
     }
     assert!(kills >= 3, "the run finished before it could be killed three times");
     assert!(cut > 0, "no kill landed inside a trial");
@@ -169,7 +186,7 @@ fn sigkill_at_several_points_then_resume_gives_the_uninterrupted_tables() {
     assert_each_completed_once(&dir);
     // Every cut-off trial's partial log was kept aside, none lost.
     let partial = std::fs::read_dir(dir.join("trials/partial")).map(|d| d.count()).unwrap_or(0);
-    assert!(partial >= cut, "{partial} partial logs for {cut} cut-off trials");
+    assert_eq!(partial, logged_cut, "{partial} partial logs for {logged_cut} cut-off trials with a log");
     assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
     let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
     assert_eq!(run["resumed"].as_array().unwrap().len(), kills);
