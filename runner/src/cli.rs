@@ -88,6 +88,55 @@ pub enum Cmd {
     Merge(MergeArgs),
     /// Rebuild a run folder's tables from its MCAP logs alone, and draw its plots and report.
     Report(ReportArgs),
+    /// Fit G(s) = γ0 / (s² + γ1 s + γ2) to a record of PWM input and angle output (a trial's
+    /// MCAP, or a CSV time_s,u_percent,angle_rad), and print the TOML to paste.
+    Identify(IdentifyArgs),
+    /// The GPI gains and closed-loop poles for a model and a design; with an experiment file,
+    /// those of its joints and the nominal input its trajectories ask for.
+    Gains(GainsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// A trial's MCAP log, or a CSV with the columns time_s, u_percent and angle_rad.
+    #[arg(value_name = "LOG_OR_CSV")]
+    pub record: PathBuf,
+    /// Which joint of an MCAP that drives two (abad or fe); the name to print for a CSV.
+    #[arg(long, value_name = "JOINT")]
+    pub joint: Option<String>,
+    /// 2 for γ0 / (s² + γ1 s + γ2), 1 for b0 / (s + a1).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub order: u8,
+}
+
+#[derive(Debug, Args)]
+#[command(group = clap::ArgGroup::new("source").required(true).args(["experiment", "gamma0"]))]
+pub struct GainsArgs {
+    /// An experiment file: every GPI joint's gains, poles and nominal input.
+    #[arg(value_name = "EXPERIMENT", conflicts_with_all = ["gamma0", "gamma1", "gamma2", "xi", "wn", "poles"])]
+    pub experiment: Option<PathBuf>,
+    /// Override any key of the file, as for `run`.
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "experiment")]
+    pub set: Vec<String>,
+    #[arg(long, requires_all = ["gamma1", "gamma2"], allow_negative_numbers = true)]
+    pub gamma0: Option<f64>,
+    #[arg(long, allow_negative_numbers = true)]
+    pub gamma1: Option<f64>,
+    #[arg(long, allow_negative_numbers = true)]
+    pub gamma2: Option<f64>,
+    /// The damping ratio of the double pole pair.
+    #[arg(long, requires = "wn", allow_negative_numbers = true)]
+    pub xi: Option<f64>,
+    /// The natural frequency of the double pole pair, rad/s.
+    #[arg(long, requires = "xi", allow_negative_numbers = true)]
+    pub wn: Option<f64>,
+    /// Four closed-loop poles instead of xi and wn, e.g. "-5.49+2.659j,-5.49+2.659j" (a complex
+    /// pole brings its conjugate).
+    #[arg(long, conflicts_with_all = ["xi", "wn"], allow_hyphen_values = true)]
+    pub poles: Option<String>,
+    /// The loop rate for the discrete poles, Hz.
+    #[arg(long, value_name = "HZ", default_value_t = 100.0)]
+    pub rate_hz: f64,
 }
 
 #[derive(Debug, Args)]
@@ -238,6 +287,8 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Resume(args)) => resume_cmd(args),
         Some(Cmd::Merge(args)) => merge_cmd(args),
         Some(Cmd::Report(args)) => report_cmd(args),
+        Some(Cmd::Identify(args)) => identify_cmd(args),
+        Some(Cmd::Gains(args)) => gains_cmd(args),
         None => run_cmd(cli.run),
     }
 }
@@ -336,6 +387,90 @@ fn report_cmd(args: ReportArgs) -> Exit {
                 source = s.source();
             }
             Exit::Failure
+        }
+    }
+}
+
+fn identify_cmd(args: IdentifyArgs) -> Exit {
+    use crate::identify::{Record, describe, identify};
+    let is_mcap = args.record.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
+    let record =
+        if is_mcap { Record::from_mcap(&args.record, args.joint.as_deref()) } else { Record::from_csv(&args.record) };
+    let record = match record {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Exit::Config;
+        }
+    };
+    match identify(&record.u, &record.y, record.ts, usize::from(args.order)) {
+        Ok(fit) => {
+            let joint = record.joint.clone().or(args.joint).unwrap_or_else(|| "abad".into());
+            print!("{}", describe(&args.record.display().to_string(), &joint, &record, &fit));
+            Exit::Success
+        }
+        Err(e) => {
+            eprintln!("error: {}: {e}", args.record.display());
+            Exit::Failure
+        }
+    }
+}
+
+fn gains_cmd(args: GainsArgs) -> Exit {
+    use crate::gains::{Design, describe, nominal_inputs, parse_poles};
+    if let Some(path) = &args.experiment {
+        let plan = match config::load(path, &args.set) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Exit::Config;
+            }
+        };
+        for case in &plan.cases {
+            for j in &case.joints {
+                let ControllerLaw::Gpi { xi_wn: Some((xi, wn)), .. } = j.law else { continue };
+                println!("case {} {}:", case.name, j.joint.key());
+                match describe(&j.model, &Design::XiWn { xi, wn }, 1.0 / case.period_s) {
+                    Ok(text) => print!("{}", text.lines().map(|l| format!("  {l}\n")).collect::<String>()),
+                    Err(e) => {
+                        eprintln!("error: case {} {}: {e}", case.name, j.joint.key());
+                        return Exit::Config;
+                    }
+                }
+            }
+        }
+        let (text, beyond) = nominal_inputs(&plan);
+        print!("{text}");
+        // A warning, not a failure: the run would still be safe, only saturated.
+        let _ = beyond;
+        return Exit::Success;
+    }
+    let (Some(gamma0), Some(gamma1), Some(gamma2)) = (args.gamma0, args.gamma1, args.gamma2) else {
+        unreachable!("clap requires gamma0..2 without an experiment");
+    };
+    let model = softtrack_plant::JointModel { gamma0, gamma1, gamma2, min_rad: 0.0, max_rad: 0.0 };
+    let design = match (&args.poles, args.xi, args.wn) {
+        (Some(p), _, _) => match parse_poles(p) {
+            Ok(p) => Design::Poles(p),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Exit::Config;
+            }
+        },
+        (None, Some(xi), Some(wn)) => Design::XiWn { xi, wn },
+        _ => {
+            eprintln!("error: give --xi and --wn, or --poles");
+            return Exit::Config;
+        }
+    };
+    match describe(&model, &design, args.rate_hz) {
+        Ok(text) => {
+            print!("{text}");
+            Exit::Success
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            Exit::Config
         }
     }
 }

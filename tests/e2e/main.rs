@@ -6,6 +6,7 @@ mod cli;
 mod determinism;
 mod findings;
 mod hardware;
+mod identify;
 mod interrupt;
 mod mcap_logs;
 mod plugin;

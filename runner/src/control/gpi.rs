@@ -28,6 +28,26 @@ impl GpiGains {
         }
     }
 
+    /// Gains that place the closed loop's four poles at `poles` (complex ones with their
+    /// conjugates): the characteristic polynomial `s⁴ + (k3 + γ1) s³ + (k2 + k3 γ1 + γ2) s²
+    /// + (k3 γ2 + k1) s + k0` matched to `∏ (s − p)`.
+    pub fn from_poles(model: &JointModel, poles: &[Complex<f64>; 4]) -> GpiGains {
+        // ∏ (s − p), highest power first; real for a conjugate-closed set.
+        let mut c = vec![Complex::new(1.0, 0.0)];
+        for p in poles {
+            let mut next = vec![Complex::new(0.0, 0.0); c.len() + 1];
+            for (i, ci) in c.iter().enumerate() {
+                next[i] += ci;
+                next[i + 1] -= ci * p;
+            }
+            c = next;
+        }
+        let [c3, c2, c1, c0] = [c[1].re, c[2].re, c[3].re, c[4].re];
+        let (g1, g2) = (model.gamma1, model.gamma2);
+        let k3 = c3 - g1;
+        GpiGains { k: [c0, c1 - k3 * g2, c2 - k3 * g1 - g2, k3] }
+    }
+
     /// `K_GPI(s) / γ0`, the law of eq:imple.
     pub fn law(&self, model: &JointModel) -> IntegratingLaw {
         let [k0, k1, k2, k3] = self.k;

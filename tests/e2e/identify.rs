@@ -1,0 +1,72 @@
+//! `softtrack identify` end to end: from a run's MCAP, and from a CSV.
+
+use crate::util::{TempDir, run_experiment, softtrack};
+
+/// γ0, γ1, γ2 from the TOML snippet `identify` prints.
+fn gammas(stdout: &str) -> [f64; 3] {
+    let get = |key: &str| -> f64 {
+        let line = stdout.lines().find(|l| l.starts_with(&format!("{key} = "))).unwrap_or_else(|| panic!("{stdout}"));
+        line[key.len() + 3..].parse().unwrap()
+    };
+    [get("gamma0"), get("gamma1"), get("gamma2")]
+}
+
+#[test]
+fn round_trip_simulate_with_the_runner_then_identify_from_its_mcap() {
+    let tmp = TempDir::new("identify-mcap");
+    // The linear plant (SPEC.md's G1, no stops, no noise), driven by q1's GPI loop.
+    let run = run_experiment("q1.toml", &["repetitions=1", "backend.preset=linear"], &tmp);
+    let out = softtrack().arg("identify").arg(run.dir.join("trials/q1-001.mcap")).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("(joint abad): 3000 samples at 0.010000 s"), "{stdout}");
+    assert!(stdout.contains("[joints.abad]"), "{stdout}");
+    let g = gammas(&stdout);
+    for (got, truth) in g.iter().zip([0.0005725, 0.05725, 0.044]) {
+        assert!((got - truth).abs() <= 1e-5 * truth, "{g:?}\n{stdout}");
+    }
+    // q5 drives two joints: identify asks which.
+    let both = run_experiment("q5.toml", &["repetitions=1", "backend.preset=linear"], &tmp);
+    let log = both.dir.join("trials/q5-001.mcap");
+    let out = softtrack().arg("identify").arg(&log).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the log drives abad and fe: say which with --joint"));
+    let out = softtrack().arg("identify").arg(&log).args(["--joint", "fe"]).output().unwrap();
+    let g = gammas(&String::from_utf8_lossy(&out.stdout));
+    for (got, truth) in g.iter().zip([0.0003665, 0.213, 0.04079]) {
+        assert!((got - truth).abs() <= 1e-5 * truth, "{g:?}");
+    }
+}
+
+#[test]
+fn identify_from_a_csv_of_the_paper_s_sampling() {
+    use softtrack::identify::{Model, prbs};
+    let tmp = TempDir::new("identify-csv");
+    // 700 samples at 0.065 s, as the paper's tfest; a PRBS of 20..60 % and a start at 0.2 rad.
+    let g2 = Model::Second { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079 };
+    let u = prbs(700, 20, 20.0, 60.0);
+    let y = g2.simulate(&u, 0.065, [0.2, 0.0]);
+    let mut csv = String::from("# synthetic: SPEC.md's G2\ntime_s,u_percent,angle_rad\n");
+    for (k, (u, y)) in u.iter().zip(&y).enumerate() {
+        csv += &format!("{},{u},{y}\n", k as f64 * 0.065);
+    }
+    let path = tmp.path().join("fe.csv");
+    std::fs::write(&path, csv).unwrap();
+    let out = softtrack().arg("identify").arg(&path).args(["--joint", "fe"]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("700 samples at 0.065000 s") && stdout.contains("fit 100.00 %"), "{stdout}");
+    let g = gammas(&stdout);
+    for (got, truth) in g.iter().zip([0.0003665, 0.213, 0.04079]) {
+        assert!((got - truth).abs() <= 1e-5 * truth, "{g:?}");
+    }
+    // Samples that are not evenly spaced are refused with where.
+    std::fs::write(&path, "time_s,u_percent,angle_rad\n0,10,0.2\n0.065,10,0.2\n0.2,10,0.2\n0.265,20,0.2\n").unwrap();
+    let out = softtrack().arg("identify").arg(&path).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("samples are not evenly spaced"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
