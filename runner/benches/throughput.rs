@@ -40,7 +40,7 @@ fn control_steps(c: &mut Criterion) {
                     let s = plant.read().unwrap();
                     for (j, c) in case.joints.iter().zip(&mut ctrl) {
                         let i = j.joint.index();
-                        cmd.pwm_percent[i] = c.update(j.trajectory.at(s.time_s), s.joints[i].angle).u;
+                        cmd.pwm_percent[i] = c.update(s.time_s, j.trajectory.at(s.time_s), s.joints[i].angle).u;
                     }
                     plant.write(&cmd).unwrap();
                 }
@@ -61,7 +61,7 @@ fn steps(backend: &mut dyn Backend, case: &config::Case, n: u64) -> f64 {
         let s = backend.read().unwrap();
         for (j, c) in case.joints.iter().zip(&mut ctrl) {
             let i = j.joint.index();
-            cmd.pwm_percent[i] = c.update(j.trajectory.at(s.time_s), s.joints[i].angle).u;
+            cmd.pwm_percent[i] = c.update(s.time_s, j.trajectory.at(s.time_s), s.joints[i].angle).u;
         }
         backend.write(&cmd).unwrap();
         last = s.joints[0].angle;

@@ -691,6 +691,18 @@ pub fn describe(plan: &Plan) -> String {
                 ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s } => {
                     format!("pid kp = {kp}, ki = {ki}, kd = {kd}, derivative filter {filter_rad_per_s} rad/s")
                 }
+                ControllerLaw::OpenLoop(p) => {
+                    let _ = writeln!(
+                        out,
+                        "  {} ({}): open loop, PRBS of {} % and {} %, bits of {} s (no feedback)",
+                        j.joint.key(),
+                        j.joint.symbol(),
+                        p.low,
+                        p.high,
+                        p.bit_s
+                    );
+                    continue;
+                }
             };
             let law = j.controller.feedback;
             let fmt_poles = |poles: Vec<nalgebra::Complex<f64>>| {
@@ -701,6 +713,7 @@ pub fn describe(plan: &Plan) -> String {
                 ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s } => {
                     crate::control::PidGains { kp: *kp, ki: *ki, kd: *kd, filter_rad_per_s: *filter_rad_per_s }.law()
                 }
+                ControllerLaw::OpenLoop(_) => unreachable!("handled above"),
             };
             let _ = writeln!(out, "  {} ({}): {gains}", j.joint.key(), j.joint.symbol());
             let _ = writeln!(

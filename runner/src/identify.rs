@@ -95,8 +95,12 @@ impl Model {
 #[derive(Clone, Debug)]
 pub struct Fit {
     pub model: Model,
-    /// Estimated initial angle and velocity.
+    /// Estimated initial state (angle and velocity) of the model's own output, without the
+    /// offset.
     pub initial: [f64; 2],
+    /// A constant on the output, in rad: `-offset_rad / dc_gain` percent of input are lost to
+    /// a load.
+    pub offset_rad: f64,
     /// 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) of the simulated output ŷ, as MATLAB's `compare`.
     pub fit_percent: f64,
     pub residuals: Residuals,
@@ -194,7 +198,7 @@ pub fn estimate(u: &[f64], y: &[f64], ts: f64, order: usize, method: Method) -> 
 /// Fit `order` (1 or 2) to `u`, `y` sampled every `ts`: SRIVC, then output error with the
 /// initial state.
 pub fn identify(u: &[f64], y: &[f64], ts: f64, order: usize) -> Result<Fit, IdentifyError> {
-    let n_params = order + 1 + order;
+    let n_params = order + 1 + order + 1;
     if u.len() < 10 * n_params {
         return Err(IdentifyError::TooFew(u.len(), order + 1));
     }
@@ -211,16 +215,23 @@ pub fn identify(u: &[f64], y: &[f64], ts: f64, order: usize) -> Result<Fit, Iden
         let (ee, _) = estimate(u, y, ts, order, Method::EquationError)?;
         ee
     };
-    // Output error over [model parameters, initial angle, (initial velocity)].
+    // Output error over [model parameters, initial angle, (initial velocity), offset]. The
+    // offset is a constant on the output: what a constant load on the input (the forearm's
+    // weight against F/E) comes to once its start is in the initial state.
     let mut p: Vec<f64> = start.params();
     p.push(y0);
     if order == 2 {
         p.push(0.0);
     }
+    p.push(0.0);
+    let offset_at = p.len() - 1;
     let simulate = |p: &[f64]| {
         let model = start.with_params(&p[..order + 1]);
         let x0 = [p[order + 1], if order == 2 { p[order + 2] } else { 0.0 }];
-        model.simulate(u, ts, x0)
+        let c = p[offset_at];
+        let mut y = model.simulate(u, ts, x0);
+        y.iter_mut().for_each(|v| *v += c);
+        y
     };
     let cost = |p: &[f64]| simulate(p).iter().zip(y).map(|(a, b)| (b - a).powi(2)).sum::<f64>();
     let mut current = cost(&p);
@@ -277,11 +288,13 @@ pub fn identify(u: &[f64], y: &[f64], ts: f64, order: usize) -> Result<Fit, Iden
     }
     let model = start.with_params(&p[..order + 1]);
     let initial = [p[order + 1], if order == 2 { p[order + 2] } else { 0.0 }];
-    let y_hat = model.simulate(u, ts, initial);
+    let offset_rad = p[offset_at];
+    let y_hat = simulate(&p);
     let e: Vec<f64> = y.iter().zip(&y_hat).map(|(a, b)| a - b).collect();
     Ok(Fit {
         model,
         initial,
+        offset_rad,
         fit_percent: fit_percent(y, &y_hat),
         residuals: Residuals::of(&e, u, 25),
         srivc,
@@ -290,21 +303,10 @@ pub fn identify(u: &[f64], y: &[f64], ts: f64, order: usize) -> Result<Fit, Iden
     })
 }
 
-/// A maximum-length pseudo-random binary sequence of `n` values, `low` or `high`, each bit
-/// held for `hold` samples: a 9-bit Fibonacci LFSR (x⁹ + x⁵ + 1, period 511 bits), the same
-/// sequence every time.
+/// `n` samples of the open-loop input the runner's `open_loop` controller applies: a
+/// maximum-length PRBS (`control::Prbs`), `low` or `high`, each bit held `hold` samples.
 pub fn prbs(n: usize, hold: usize, low: f64, high: f64) -> Vec<f64> {
-    let mut state: u16 = 0x1ff;
-    let mut out = Vec::with_capacity(n);
-    let mut bit = 1;
-    for k in 0..n {
-        if k % hold.max(1) == 0 {
-            bit = (state ^ (state >> 4)) & 1;
-            state = (state >> 1) | (bit << 8);
-        }
-        out.push(if bit == 1 { high } else { low });
-    }
-    out
+    (0..n).map(|k| if crate::control::Prbs::bit(k / hold.max(1)) { high } else { low }).collect()
 }
 
 /// A record to identify from: the input and the output, sampled every `ts`.
@@ -437,8 +439,14 @@ pub fn describe(source: &str, joint: &str, record: &Record, fit: &Fit) -> String
         "  output error ({} iterations): {}; starting at {:.4} rad, {:.4} rad/s",
         fit.oe_iterations,
         params(&fit.model),
-        fit.initial[0],
+        fit.initial[0] + fit.offset_rad,
         fit.initial[1]
+    );
+    let _ = writeln!(
+        out,
+        "  offset {:.4} rad on the output: a constant load of {:.2} % PWM on the input",
+        fit.offset_rad,
+        -fit.offset_rad / fit.model.dc_gain()
     );
     let _ = writeln!(out, "  fit {:.2} % (100 (1 - |y - y_sim| / |y - mean y|), as MATLAB's compare)", fit.fit_percent);
     let _ = writeln!(out, "  DC gain {:.5} rad per % PWM", fit.model.dc_gain());
@@ -618,7 +626,7 @@ mod tests {
         let fit = identify(&u, &y, TS, 2).unwrap();
         let e = errors(fit.model, G2);
         assert!(e.iter().all(|&x| x < 1e-3), "{:?}: {e:?}", fit.model);
-        approx::assert_relative_eq!(fit.initial[0], 0.2, max_relative = 1e-3);
+        approx::assert_relative_eq!(fit.initial[0] + fit.offset_rad, 0.2, max_relative = 1e-3);
         approx::assert_relative_eq!(fit.initial[1], 0.05, max_relative = 1e-2);
         assert!(fit.fit_percent > 99.9);
     }

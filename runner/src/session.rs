@@ -117,7 +117,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
             let i = plan.joint.index();
             let js = sample.joints[i];
             let reference = plan.trajectory.at(sample.time_s);
-            let output = ctrl.update(reference, js.angle);
+            let output = ctrl.update(sample.time_s, reference, js.angle);
             command.pwm_percent[i] = output.u;
             *cycle = JointCycle {
                 reference,

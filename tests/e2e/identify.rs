@@ -70,3 +70,28 @@ fn identify_from_a_csv_of_the_paper_s_sampling() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// identify-abad.toml on the mannequin plant (noise, quantisation, stops, a load) and
+/// identify-fe.toml on the linear plant: an open-loop PRBS record identified back.
+#[test]
+fn round_trip_from_the_open_loop_identification_experiments() {
+    let tmp = TempDir::new("identify-open-loop");
+    let abad = run_experiment("identify-abad.toml", &[] as &[&str], &tmp);
+    let out = softtrack().arg("identify").arg(abad.dir.join("trials/identify-abad-001.mcap")).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("700 samples at 0.065000 s"), "{stdout}");
+    // Within 0.5 % of G1 despite the IMU's noise and quantisation, and the mannequin's
+    // constant disturbance (-2 % PWM) comes out as the load.
+    for (got, truth) in gammas(&stdout).iter().zip([0.0005725, 0.05725, 0.044]) {
+        assert!((got - truth).abs() <= 5e-3 * truth, "{stdout}");
+    }
+    assert!(stdout.contains("a constant load of 2.0"), "{stdout}");
+    // Without the forearm's weight, 75..100 % would lift F/E past its range: half of that.
+    let sets = ["backend.preset=linear", "joints.fe.controller.low_percent=25", "joints.fe.controller.high_percent=50"];
+    let fe = run_experiment("identify-fe.toml", &sets, &tmp);
+    let out = softtrack().arg("identify").arg(fe.dir.join("trials/identify-fe-001.mcap")).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for (got, truth) in gammas(&stdout).iter().zip([0.0003665, 0.213, 0.04079]) {
+        assert!((got - truth).abs() <= 1e-5 * truth, "{stdout}");
+    }
+}

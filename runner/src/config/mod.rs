@@ -142,6 +142,7 @@ pub struct JointPlan {
 pub enum ControllerLaw {
     Gpi { k: [f64; 4], xi_wn: Option<(f64, f64)> },
     Pid { kp: f64, ki: f64, kd: f64, filter_rad_per_s: f64 },
+    OpenLoop(crate::control::Prbs),
 }
 
 /// Load, merge and validate an experiment file with `--set` overrides applied last. A file

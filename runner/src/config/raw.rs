@@ -95,6 +95,9 @@ pub struct RawJoint {
 pub enum ControllerKind {
     Gpi,
     Pid,
+    /// No feedback: a pseudo-random binary PWM sequence, for identifying the plant.
+    #[serde(rename = "open_loop")]
+    OpenLoop,
 }
 
 /// Every controller's keys in one table; `validate` checks that only those of `kind` are set.
@@ -117,6 +120,10 @@ pub struct RawController {
     // both
     /// The anti-windup observer pole in rad/s; 0 turns anti-windup off.
     pub anti_windup_rad_per_s: Option<f64>,
+    // open_loop
+    pub low_percent: Option<f64>,
+    pub high_percent: Option<f64>,
+    pub bit_s: Option<f64>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]

@@ -342,6 +342,31 @@ fn controller(
     period_s: f64,
 ) -> Result<(JointController, ControllerLaw)> {
     let k = |name: &str| format!("{prefix}.{name}");
+    if c.kind == ControllerKind::OpenLoop {
+        ctx.only_keys(prefix, &["kind", "low_percent", "high_percent", "bit_s"], "kind = \"open_loop\"")?;
+        let level = |name: &str, v: Option<f64>| -> Result<f64> {
+            let v = ctx.finite(&k(name), ctx.required(prefix, name, v, "a PWM level in percent")?)?;
+            if !(pwm_min..=pwm_max).contains(&v) {
+                return Err(ctx.err(&k(name), format!("must be within the joint's PWM limits [{pwm_min}, {pwm_max}]")));
+            }
+            Ok(v)
+        };
+        let (low, high) = (level("low_percent", c.low_percent)?, level("high_percent", c.high_percent)?);
+        if !(low < high) {
+            return Err(ctx.err(&k("high_percent"), format!("must be above low_percent = {low}")));
+        }
+        let bit_s =
+            ctx.positive(&k("bit_s"), ctx.required(prefix, "bit_s", c.bit_s, "how long each bit is held, in s")?)?;
+        if bit_s < period_s {
+            return Err(ctx.err(&k("bit_s"), format!("must be at least one loop period ({period_s} s)")));
+        }
+        let prbs = crate::control::Prbs { low, high, bit_s };
+        // The feedback law is never used; a zero one keeps the struct whole.
+        let zero = crate::control::IntegratingLaw { n: [0.0; 3], p: 0.0 };
+        let feedback = TustinRealisation::new(zero, period_s, 0.0);
+        let controller = JointController { feedback, feedforward: None, pwm_min, pwm_max, open_loop: Some(prbs) };
+        return Ok((controller, ControllerLaw::OpenLoop(prbs)));
+    }
     let (law, controller_law, default_aw, feedforward) = match c.kind {
         ControllerKind::Gpi => {
             ctx.only_keys(prefix, &["kind", "xi", "wn_rad_per_s", "k", "anti_windup_rad_per_s"], "kind = \"gpi\"")?;
@@ -402,6 +427,7 @@ fn controller(
             let ff = c.feedforward.unwrap_or(false).then_some(Feedforward::new(model));
             (gains.law(), ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s: filter }, aw, ff)
         }
+        ControllerKind::OpenLoop => unreachable!("returned above"),
     };
     let aw = match c.anti_windup_rad_per_s {
         Some(a) => ctx.non_negative(&k("anti_windup_rad_per_s"), a)?,
@@ -424,7 +450,7 @@ fn controller(
             ),
         ));
     }
-    Ok((JointController { feedback, feedforward, pwm_min, pwm_max }, controller_law))
+    Ok((JointController { feedback, feedforward, pwm_min, pwm_max, open_loop: None }, controller_law))
 }
 
 #[allow(clippy::too_many_arguments)]

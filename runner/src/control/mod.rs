@@ -54,14 +54,45 @@ impl Feedforward {
     }
 }
 
+/// An open-loop input for identifying the plant: a maximum-length pseudo-random binary
+/// sequence (9-bit LFSR, x⁹ + x⁵ + 1, 511 bits before it repeats), `low` or `high` percent,
+/// each bit held `bit_s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prbs {
+    pub low: f64,
+    pub high: f64,
+    pub bit_s: f64,
+}
+
+impl Prbs {
+    /// Bit `n` of the sequence (the same every run).
+    pub fn bit(n: usize) -> bool {
+        let mut state: u16 = 0x1ff;
+        let mut bit = 1;
+        for _ in 0..=n % 511 {
+            bit = (state ^ (state >> 4)) & 1;
+            state = (state >> 1) | (bit << 8);
+        }
+        bit == 1
+    }
+
+    pub fn at(&self, time_s: f64) -> f64 {
+        // A hair of slack so that a sample on a bit edge belongs to the new bit.
+        let n = ((time_s + 1e-9 * self.bit_s) / self.bit_s).floor().max(0.0) as usize;
+        if Prbs::bit(n) { self.high } else { self.low }
+    }
+}
+
 /// One joint's controller: a feedback law realised in discrete time, an optional
-/// feedforward, and the PWM limits it saturates at.
+/// feedforward, and the PWM limits it saturates at; or, for identification, an open-loop
+/// input that ignores the angle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointController {
     pub feedback: TustinRealisation,
     pub feedforward: Option<Feedforward>,
     pub pwm_min: f64,
     pub pwm_max: f64,
+    pub open_loop: Option<Prbs>,
 }
 
 impl JointController {
@@ -69,8 +100,13 @@ impl JointController {
         self.feedback.reset();
     }
 
-    /// One control cycle: `u = sat(u_d − C(z) e)` with `e = θ − θd`.
-    pub fn update(&mut self, reference: Reference, measured: f64) -> Output {
+    /// One control cycle at `time_s`: `u = sat(u_d − C(z) e)` with `e = θ − θd`, or the
+    /// open-loop input.
+    pub fn update(&mut self, time_s: f64, reference: Reference, measured: f64) -> Output {
+        if let Some(p) = self.open_loop {
+            let v = p.at(time_s);
+            return Output { u: v.clamp(self.pwm_min, self.pwm_max), u_unsat: v, u_d: v };
+        }
         let u_d = self.feedforward.map_or(0.0, |f| f.at(reference));
         let eps = reference.angle - measured;
         let v = self.feedback.feedback(eps);
@@ -101,6 +137,7 @@ mod tests {
             feedforward: Some(Feedforward::new(&G1)),
             pwm_min: 0.0,
             pwm_max: 100.0,
+            open_loop: None,
         };
         let mut plant = Plant::new(PlantParams::preset(Preset::Linear), [G1, G1], period_s);
         plant.reset([0.2, 0.2], 0).unwrap();
@@ -109,7 +146,7 @@ mod tests {
         let mut saturated = 0;
         for _ in 0..6000 {
             let s = plant.read().unwrap();
-            let out = c.update(q.at(s.time_s), s.joints[0].angle);
+            let out = c.update(s.time_s, q.at(s.time_s), s.joints[0].angle);
             saturated += usize::from(out.saturated());
             plant.write(&Command { pwm_percent: [out.u, 0.0] }).unwrap();
             worst = worst.max(s.joints[0].angle - q.target_rad);
