@@ -68,6 +68,7 @@ impl Provenance {
                     "repetitions": c.repetitions,
                     "steps": c.steps,
                     "period_s": c.period_s,
+                    "sweep": c.sweep,
                     "seed": c.seed,
                     "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
                     "resolved_config": toml_to_json(&c.resolved),

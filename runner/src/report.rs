@@ -25,6 +25,9 @@ pub struct CaseInfo {
     /// Cycles per trial, and the loop period: the plots' time grid.
     pub steps: u64,
     pub period_s: f64,
+    /// The sweep point, as (dotted key, value); empty outside a sweep.
+    #[serde(default)]
+    pub sweep: Vec<(String, String)>,
 }
 
 impl CaseInfo {
@@ -38,6 +41,7 @@ impl CaseInfo {
                 repetitions: c.repetitions,
                 steps: c.steps,
                 period_s: c.period_s,
+                sweep: c.sweep.clone(),
             })
             .collect()
     }
@@ -82,6 +86,8 @@ pub struct CaseSummary {
     pub completed: u32,
     pub aborted: u32,
     pub joints: Vec<JointSummary>,
+    /// The sweep point, as (dotted key, value); empty outside a sweep.
+    pub sweep: Vec<(String, String)>,
 }
 
 #[derive(Clone, Debug)]
@@ -116,6 +122,7 @@ pub fn summarise(experiment: &str, infos: &[CaseInfo], outcomes: Vec<TrialOutcom
                 })
                 .collect();
             CaseSummary {
+                sweep: case.sweep.clone(),
                 case: case.name.clone(),
                 description: case.description.clone(),
                 trials: mine.len() as u32,
@@ -328,6 +335,7 @@ impl Summary {
             }
             out += "\n";
         }
+        out += &self.sweep_markdown();
         out += "## Every metric (mean ± SD over trials)\n\n";
         out += "| case | joint | trials | MSE mrad² | RMSE mrad | SD mrad | max abs e mrad | IAE mrad·s | effort %²·s | saturated | mean u % |\n";
         out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
@@ -391,6 +399,96 @@ impl Summary {
                     t.repetition + 1,
                     t.fault.as_deref().unwrap_or("?")
                 );
+            }
+        }
+        out
+    }
+
+    /// For a sweep: per driven joint, MSE and control effort over the grid of the first two
+    /// swept keys (one grid per value of any others), to choose gains by.
+    fn sweep_markdown(&self) -> String {
+        let swept: Vec<&CaseSummary> = self.cases.iter().filter(|c| !c.sweep.is_empty()).collect();
+        let Some(first) = swept.first() else { return String::new() };
+        let keys: Vec<&str> = first.sweep.iter().map(|(k, _)| k.as_str()).collect();
+        let mut out = String::from("## Sweep\n\n");
+        out += "Each cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
+                the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
+                high share at the limit means the gains ask for more than the actuator has.\n\n";
+        let value = |c: &CaseSummary, key: &str| c.sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone());
+        let distinct = |key: &str| {
+            let mut seen: Vec<String> = Vec::new();
+            for c in &swept {
+                if let Some(v) = value(c, key)
+                    && !seen.contains(&v)
+                {
+                    seen.push(v);
+                }
+            }
+            seen
+        };
+        let leaf = |key: &str| key.rsplit('.').next().unwrap_or(key).to_string();
+        let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
+        let rows = distinct(rows_key);
+        let cols = cols_key.map(distinct).unwrap_or_else(|| vec![String::new()]);
+        // One grid per combination of the remaining keys, in the order they first appear.
+        let mut groups: Vec<Vec<(String, String)>> = Vec::new();
+        for c in &swept {
+            let rest: Vec<(String, String)> = c.sweep.iter().skip(2).cloned().collect();
+            if !groups.contains(&rest) {
+                groups.push(rest);
+            }
+        }
+        let joints: Vec<String> = {
+            let mut j: Vec<String> = Vec::new();
+            for c in &swept {
+                for js in &c.joints {
+                    if !j.contains(&js.joint) {
+                        j.push(js.joint.clone());
+                    }
+                }
+            }
+            j
+        };
+        for joint in &joints {
+            for group in &groups {
+                let at = if group.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        ", {}",
+                        group.iter().map(|(k, v)| format!("{} = {v}", leaf(k))).collect::<Vec<_>>().join(", ")
+                    )
+                };
+                let _ = writeln!(out, "### {joint}{at}\n");
+                let _ = write!(out, "| {} \\ {} |", leaf(rows_key), cols_key.map(leaf).unwrap_or_default());
+                for col in &cols {
+                    let _ = write!(out, " {col} |");
+                }
+                out += "\n|---|";
+                out += &"---|".repeat(cols.len());
+                out += "\n";
+                for row in &rows {
+                    let _ = write!(out, "| {row} |");
+                    for col in &cols {
+                        let case = swept.iter().find(|c| {
+                            value(c, rows_key).as_ref() == Some(row)
+                                && cols_key.is_none_or(|k| value(c, k).as_ref() == Some(col))
+                                && c.sweep.iter().skip(2).cloned().collect::<Vec<_>>() == *group
+                        });
+                        let cell = case.and_then(|c| c.joints.iter().find(|j| &j.joint == joint)).map_or(
+                            "–".to_string(),
+                            |j| match (j.get("mse_rad2"), j.get("effort_pwm2_s"), j.get("saturated_fraction")) {
+                                (Some(m), Some(e), Some(s)) if m.mean.is_finite() => {
+                                    format!("{:.3} · {:.0} · {:.2}", m.mean * 1e6, e.mean, s.mean)
+                                }
+                                _ => "no completed trial".into(),
+                            },
+                        );
+                        let _ = write!(out, " {cell} |");
+                    }
+                    out += "\n";
+                }
+                out += "\n";
             }
         }
         out

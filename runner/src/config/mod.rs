@@ -96,6 +96,8 @@ pub struct Case {
     pub joints: Vec<JointPlan>,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
     pub resolved: Table,
+    /// The sweep point this case is, as (dotted key, value); empty outside a sweep.
+    pub sweep: Vec<(String, String)>,
 }
 
 impl Case {
@@ -212,6 +214,7 @@ fn experiment(
         let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
         let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
         case.name += &point.suffix;
+        case.sweep = point.values.clone();
         header.get_or_insert(raw_header);
         // A run opens the rig once and runs its trials one after the other on it.
         let rig = |c: &Case| match &c.backend {

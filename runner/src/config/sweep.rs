@@ -24,6 +24,8 @@ pub const MAX_POINTS: usize = 100_000;
 /// One point: the suffix of its case names, and its overrides with their origins.
 pub struct Point {
     pub suffix: String,
+    /// Each swept key (its full dotted path) with its value here, as shown in the name.
+    pub values: Vec<(String, String)>,
     pub tables: Vec<Table>,
     pub sources: Sources,
 }
@@ -35,7 +37,12 @@ fn err(sources: &Sources, key: &str, message: impl Into<String>) -> ConfigError 
 /// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
 pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Vec<Point>, ConfigError> {
     let Some(sweep) = sweep else {
-        return Ok(vec![Point { suffix: String::new(), tables: Vec::new(), sources: Sources::default() }]);
+        return Ok(vec![Point {
+            suffix: String::new(),
+            values: Vec::new(),
+            tables: Vec::new(),
+            sources: Sources::default(),
+        }]);
     };
     let Value::Table(mut sweep) = sweep else {
         return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
@@ -99,7 +106,8 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Vec<Point>, Con
     combos
         .into_iter()
         .map(|combo| {
-            let mut point = Point { suffix: String::new(), tables: Vec::new(), sources: Sources::default() };
+            let mut point =
+                Point { suffix: String::new(), values: Vec::new(), tables: Vec::new(), sources: Sources::default() };
             for (path, index, value) in combo {
                 let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
                 let parts: Vec<&str> = key.split('.').collect();
@@ -111,6 +119,7 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Vec<Point>, Con
                     v => v.to_string(),
                 };
                 point.suffix += &format!("-{}={shown}", parts[parts.len() - 1]);
+                point.values.push((key.to_string(), shown));
                 let origin = sources.value(&format!("{path}[{index}]"));
                 point.tables.push(override_table(&parts, value, origin, &mut point.sources));
             }

@@ -280,6 +280,7 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         initial_rad,
         joints,
         resolved: merged.clone(),
+        sweep: Vec::new(),
     };
     Ok(((raw.name, raw.description, raw.seed), case))
 }
