@@ -380,12 +380,7 @@ fn report_cmd(args: ReportArgs) -> Exit {
             Exit::Success
         }
         Err(e) => {
-            eprintln!("error: {e}");
-            let mut source = std::error::Error::source(&e);
-            while let Some(s) = source {
-                eprintln!("  caused by: {s}");
-                source = s.source();
-            }
+            print_error_chain(&e);
             Exit::Failure
         }
     }
@@ -475,6 +470,16 @@ fn gains_cmd(args: GainsArgs) -> Exit {
     }
 }
 
+/// `error: …` and each cause on its own line, as `main` reports every failure.
+fn print_error_chain(e: &dyn std::error::Error) {
+    eprintln!("error: {e}");
+    let mut source = e.source();
+    while let Some(s) = source {
+        eprintln!("  caused by: {s}");
+        source = s.source();
+    }
+}
+
 fn batch_options(batch: &BatchArgs, results: &Path) -> RunOptions {
     RunOptions { progress: !batch.quiet, fail_fast: batch.fail_fast, ..RunOptions::new(results) }
 }
@@ -521,12 +526,7 @@ fn run_batch(batch: &BatchArgs, go: impl FnOnce() -> Result<RunOutput, run::RunE
             exit
         }
         Err(e) => {
-            eprintln!("error: {e}");
-            let mut source = std::error::Error::source(&e);
-            while let Some(s) = source {
-                eprintln!("  caused by: {s}");
-                source = s.source();
-            }
+            print_error_chain(&e);
             if matches!(e, run::RunError::Rig(_)) { Exit::RigNotReady } else { Exit::Failure }
         }
     }

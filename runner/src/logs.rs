@@ -10,7 +10,7 @@ use serde::Deserialize;
 
 use crate::config::Window;
 use crate::control::{Output, Reference};
-use crate::metrics::{Trace, joint_metrics, loop_timing};
+use crate::metrics::Trace;
 use crate::record::METADATA_NAME;
 use crate::run::{Status, TrialOutcome};
 use crate::session::JointCycle;
@@ -208,37 +208,14 @@ pub fn read(path: &Path) -> Result<TrialLog, LogError> {
 impl TrialLog {
     /// The trial's outcome, computed as the run computed it.
     pub fn outcome(&self, file: String) -> TrialOutcome {
-        let base = TrialOutcome {
-            trial: self.trial,
-            case: self.case.clone(),
-            repetition: self.repetition,
-            seed: self.seed,
-            file,
-            status: Status::Completed,
-            fault_kind: None,
-            fault: None,
-            fault_time_s: None,
-            metrics: Default::default(),
-            loop_timing: loop_timing(&self.trace, self.period_s),
-        };
-        match &self.fault {
-            None => TrialOutcome {
-                metrics: self
-                    .joints
-                    .iter()
-                    .enumerate()
-                    .map(|(j, key)| (key.clone(), joint_metrics(&self.trace, j, self.window, self.period_s)))
-                    .collect(),
-                ..base
-            },
-            Some((kind, message, time_s)) => TrialOutcome {
-                status: Status::Aborted,
-                fault_kind: Some(kind.clone()),
-                fault: Some(message.clone()),
-                fault_time_s: Some(*time_s).filter(|t| t.is_finite()),
-                ..base
-            },
-        }
+        let fault = self.fault.clone().map(|(kind, message, t)| (kind, message, Some(t).filter(|t| t.is_finite())));
+        TrialOutcome::started(self.trial, &self.case, self.repetition, self.seed, file).ended(
+            &self.trace,
+            &self.joints,
+            self.window,
+            self.period_s,
+            fault,
+        )
     }
 }
 

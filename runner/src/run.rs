@@ -349,43 +349,79 @@ pub fn run_one(
             Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
         });
     writer.finish()?;
-    let file = format!("trials/{}", spec.file_name());
-    let base = TrialOutcome {
-        trial: spec.index,
-        case: case.name.clone(),
-        repetition: spec.repetition,
-        seed: spec.seed,
-        file,
-        status: Status::Completed,
-        fault_kind: None,
-        fault: None,
-        fault_time_s: None,
-        metrics: Default::default(),
-        loop_timing: loop_timing(&trace, case.period_s),
-    };
+    let base = TrialOutcome::started(
+        spec.index,
+        &case.name,
+        spec.repetition,
+        spec.seed,
+        format!("trials/{}", spec.file_name()),
+    );
+    let keys: Vec<String> = case.joints.iter().map(|j| j.joint.key().to_string()).collect();
     Ok(match ending {
         Ending::Completed => {
             bands.add(&case.name, &trace);
-            TrialOutcome {
-                metrics: case
-                    .joints
+            base.ended(&trace, &keys, case.window, case.period_s, None)
+        }
+        Ending::Aborted { time_s, fault } => base.ended(
+            &trace,
+            &keys,
+            case.window,
+            case.period_s,
+            Some((fault.kind().to_string(), fault.to_string(), Some(time_s))),
+        ),
+    })
+}
+
+impl TrialOutcome {
+    /// A trial's identity, before it has an ending.
+    pub fn started(trial: usize, case: &str, repetition: u32, seed: u64, file: String) -> TrialOutcome {
+        TrialOutcome {
+            trial,
+            case: case.to_string(),
+            repetition,
+            seed,
+            file,
+            status: Status::Completed,
+            fault_kind: None,
+            fault: None,
+            fault_time_s: None,
+            metrics: Default::default(),
+            loop_timing: None,
+        }
+    }
+
+    /// The outcome of a trial that ran: the metrics of each of `joints` (keys, in the
+    /// trace's order) over `window` if it completed, else the fault (kind, message, time) that
+    /// ended it. The run computes it from its trace, `softtrack report` from the log.
+    pub fn ended(
+        self,
+        trace: &Trace,
+        joints: &[String],
+        window: crate::config::Window,
+        period_s: f64,
+        fault: Option<(String, String, Option<f64>)>,
+    ) -> TrialOutcome {
+        let loop_timing = loop_timing(trace, period_s);
+        match fault {
+            None => TrialOutcome {
+                metrics: joints
                     .iter()
                     .enumerate()
-                    .map(|(j, plan)| {
-                        (plan.joint.key().to_string(), joint_metrics(&trace, j, case.window, case.period_s))
-                    })
+                    .map(|(j, key)| (key.clone(), joint_metrics(trace, j, window, period_s)))
                     .collect(),
-                ..base
-            }
+                loop_timing,
+                ..self
+            },
+            Some((kind, message, time_s)) => TrialOutcome {
+                status: Status::Aborted,
+                fault_kind: Some(kind),
+                fault: Some(message),
+                fault_time_s: time_s,
+                loop_timing,
+                ..self
+            },
         }
-        Ending::Aborted { time_s, fault } => TrialOutcome {
-            status: Status::Aborted,
-            fault_kind: Some(fault.kind().to_string()),
-            fault: Some(fault.to_string()),
-            fault_time_s: Some(time_s),
-            ..base
-        },
-    })
+    }
 }
 
 /// Run every trial of the plan and write the run folder. A plan with hardware cases opens
