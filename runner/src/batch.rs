@@ -281,7 +281,8 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     run_json["shard"] = serde_json::Value::Null;
     run_json["merged_from"] = dirs.iter().map(|d| d.display().to_string()).collect();
     run::write_atomic(&out.join("run.json"), &(serde_json::to_string_pretty(&run_json).expect("json") + "\n"))?;
-    let summary = report::summarise(&first.experiment, &first.cases, outcomes.into_iter().map(|(_, o)| o).collect());
+    let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
+    let summary = report::summarise(&first.experiment, &first.cases, held).map_err(BatchError::Shards)?;
     run::write_tables(out, &summary)?;
     Ok(summary)
 }

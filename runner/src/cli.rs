@@ -344,11 +344,7 @@ fn merge_cmd(args: MergeArgs) -> Exit {
     match crate::batch::merge(&args.shards, &args.out) {
         Ok(summary) => {
             println!("{}", args.out.display());
-            if summary.trials.iter().any(|t| t.status != run::Status::Completed) {
-                Exit::TrialsAborted
-            } else {
-                Exit::Success
-            }
+            if summary.counts.not_completed > 0 { Exit::TrialsAborted } else { Exit::Success }
         }
         Err(e) => {
             eprintln!("error: {e}");
@@ -363,7 +359,8 @@ fn rebuild_report(run_dir: &Path) -> Result<Vec<PathBuf>, crate::plots::PlotErro
     let (experiment, cases) = crate::logs::run_cases(run_dir)?;
     let bands = crate::plots::Collector::new(&cases);
     let outcomes = crate::logs::outcomes(run_dir, &cases, &bands)?;
-    let summary = crate::report::summarise(&experiment, &cases, outcomes);
+    let summary = crate::report::summarise(&experiment, &cases, crate::report::Trials::Held(outcomes))
+        .map_err(|e| crate::logs::LogError::Content { path: run_dir.display().to_string(), what: e })?;
     run::write_summaries(run_dir, &summary)?;
     let mut written: Vec<PathBuf> =
         ["summary.json", "summary.csv", "summary.md"].iter().map(|f| run_dir.join(f)).collect();
@@ -519,7 +516,7 @@ fn run_batch(batch: &BatchArgs, go: impl FnOnce() -> Result<RunOutput, run::RunE
                 Exit::TrialsAborted => eprintln!(
                     "error: {} of {} trials aborted; see {dir}/summary.md",
                     out.aborted(),
-                    out.outcomes().len()
+                    out.summary.trials.len()
                 ),
                 _ => {}
             }

@@ -81,6 +81,57 @@ impl Journal {
     }
 }
 
+/// The outcome on one `finished` line of a journal.
+pub fn outcome_of_line(line: &str) -> Result<TrialOutcome, String> {
+    match serde_json::from_str::<Line>(line.trim_end()) {
+        Ok(Line::Finished { outcome, .. }) => Ok(outcome),
+        Ok(Line::Started { trial, .. }) => {
+            Err(format!("expected trial {trial}'s finished line, found its started line"))
+        }
+        Err(e) => Err(format!("not a journal line: {e}")),
+    }
+}
+
+/// The byte offset of each trial's last `finished` line, by trial index (for trials
+/// `0..total`), read without holding any outcome: what a run's tables are written from.
+pub fn finished_offsets(run_dir: &Path, total: usize) -> Result<Vec<Option<u64>>, JournalError> {
+    use std::io::BufRead;
+    #[derive(Deserialize)]
+    struct Head {
+        state: String,
+        trial: usize,
+    }
+    let path = run_dir.join(FILE_NAME);
+    let shown = path.display().to_string();
+    let file = File::open(&path).map_err(|source| JournalError::Read { path: shown.clone(), source })?;
+    let mut reader = std::io::BufReader::new(file);
+    let mut offsets = vec![None; total];
+    let (mut offset, mut number, mut line) = (0u64, 0usize, String::new());
+    loop {
+        line.clear();
+        let n = reader.read_line(&mut line).map_err(|source| JournalError::Read { path: shown.clone(), source })?;
+        // The end, or a torn last line.
+        if n == 0 || !line.ends_with('\n') {
+            break;
+        }
+        number += 1;
+        if !line.trim().is_empty() {
+            let head: Head = serde_json::from_str(&line).map_err(|e| JournalError::Corrupt {
+                path: shown.clone(),
+                line: number,
+                message: e.to_string(),
+            })?;
+            if head.state == "finished"
+                && let Some(slot) = offsets.get_mut(head.trial)
+            {
+                *slot = Some(offset);
+            }
+        }
+        offset += n as u64;
+    }
+    Ok(offsets)
+}
+
 /// What a journal says about a run's trials.
 #[derive(Debug, Default)]
 pub struct Replay {

@@ -90,49 +90,182 @@ pub struct CaseSummary {
     pub sweep: Vec<(String, String)>,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Summary {
     pub experiment: String,
     pub cases: Vec<CaseSummary>,
-    pub trials: Vec<TrialOutcome>,
+    pub trials: Trials,
+    pub counts: Counts,
 }
 
-/// The tables over `outcomes`, which are in plan order (by `trial`).
-pub fn summarise(experiment: &str, infos: &[CaseInfo], outcomes: Vec<TrialOutcome>) -> Summary {
-    let cases = infos
-        .iter()
-        .map(|case| {
-            let mine: Vec<&TrialOutcome> = outcomes.iter().filter(|o| o.case == case.name).collect();
-            let completed: Vec<&&TrialOutcome> = mine.iter().filter(|o| o.status == Status::Completed).collect();
-            let joints = case
-                .joints
-                .iter()
-                .map(|key| {
-                    let key = key.as_str();
-                    let per_trial: Vec<Vec<(&'static str, f64)>> =
-                        completed.iter().filter_map(|o| o.metrics.get(key)).map(|m| m.fields()).collect();
-                    let names: Vec<&'static str> =
-                        per_trial.first().map(|f| f.iter().map(|(n, _)| *n).collect()).unwrap_or_default();
-                    let metrics = names
-                        .iter()
-                        .enumerate()
-                        .map(|(i, n)| (*n, Spread::of(&per_trial.iter().map(|f| f[i].1).collect::<Vec<_>>())))
-                        .collect();
-                    JointSummary { joint: key.to_string(), metrics }
-                })
-                .collect();
-            CaseSummary {
-                sweep: case.sweep.clone(),
-                case: case.name.clone(),
-                description: case.description.clone(),
-                trials: mine.len() as u32,
-                completed: completed.len() as u32,
-                aborted: (mine.len() - completed.len()) as u32,
-                joints,
+/// What the exit code needs, counted over every trial.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    pub trials: usize,
+    /// Aborted or skipped.
+    pub not_completed: usize,
+    /// Some trial was cut off or skipped by Ctrl-C or SIGTERM.
+    pub interrupted: bool,
+    /// Some trial found the rig not ready.
+    pub not_ready: bool,
+}
+
+/// Every trial's outcome, in plan order: held in memory (merge, report), or read back from
+/// the run's journal one at a time, so that a run of any number of trials holds none of
+/// them (`offsets`: the byte offset of each trial's last `finished` line).
+#[derive(Debug)]
+pub enum Trials {
+    Held(Vec<TrialOutcome>),
+    Journal { path: std::path::PathBuf, offsets: Vec<u64> },
+}
+
+impl Trials {
+    pub fn len(&self) -> usize {
+        match self {
+            Trials::Held(v) => v.len(),
+            Trials::Journal { offsets, .. } => offsets.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// `f` on each outcome in order. A journal that cannot be read back is an error that
+    /// `err` makes from its message.
+    pub fn visit<E>(
+        &self,
+        err: impl Fn(String) -> E,
+        mut f: impl FnMut(&TrialOutcome) -> Result<(), E>,
+    ) -> Result<(), E> {
+        match self {
+            Trials::Held(v) => v.iter().try_for_each(f),
+            Trials::Journal { path, offsets } => {
+                use std::io::{BufRead, Seek};
+                let shown = path.display();
+                let file = std::fs::File::open(path).map_err(|e| err(format!("{shown}: {e}")))?;
+                let mut reader = std::io::BufReader::new(file);
+                let mut line = String::new();
+                for &offset in offsets {
+                    line.clear();
+                    reader
+                        .seek(std::io::SeekFrom::Start(offset))
+                        .and_then(|_| reader.read_line(&mut line))
+                        .map_err(|e| err(format!("{shown}: {e}")))?;
+                    let outcome = crate::journal::outcome_of_line(&line).map_err(|e| err(format!("{shown}: {e}")))?;
+                    f(&outcome)?;
+                }
+                Ok(())
             }
-        })
+        }
+    }
+
+    /// Every outcome, in memory.
+    pub fn collect(&self) -> Result<Vec<TrialOutcome>, String> {
+        let mut out = Vec::with_capacity(self.len());
+        self.visit(
+            |e| e,
+            |t| {
+                out.push(t.clone());
+                Ok(())
+            },
+        )?;
+        Ok(out)
+    }
+}
+
+/// One case's completed trials' metric fields per joint, as they are visited.
+struct CaseAccumulator {
+    trials: u32,
+    completed: u32,
+    /// Per joint of the case: each completed trial's fields.
+    per_trial: Vec<Vec<Vec<(&'static str, f64)>>>,
+}
+
+impl CaseAccumulator {
+    fn new(joints: usize) -> CaseAccumulator {
+        CaseAccumulator { trials: 0, completed: 0, per_trial: vec![Vec::new(); joints] }
+    }
+
+    fn finish(self, case: &CaseInfo) -> CaseSummary {
+        let joints = case
+            .joints
+            .iter()
+            .zip(self.per_trial)
+            .map(|(key, per_trial)| {
+                let names: Vec<&'static str> =
+                    per_trial.first().map(|f| f.iter().map(|(n, _)| *n).collect()).unwrap_or_default();
+                let metrics = names
+                    .iter()
+                    .enumerate()
+                    .map(|(i, n)| (*n, Spread::of(&per_trial.iter().map(|f| f[i].1).collect::<Vec<_>>())))
+                    .collect();
+                JointSummary { joint: key.to_string(), metrics }
+            })
+            .collect();
+        CaseSummary {
+            sweep: case.sweep.clone(),
+            case: case.name.clone(),
+            description: case.description.clone(),
+            trials: self.trials,
+            completed: self.completed,
+            aborted: self.trials - self.completed,
+            joints,
+        }
+    }
+}
+
+/// The tables over `trials`, which are in plan order (by `trial`): one pass, holding one
+/// case's metric values at a time.
+pub fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result<Summary, String> {
+    let mut cases: Vec<Option<CaseSummary>> = (0..infos.len()).map(|_| None).collect();
+    let mut current: Option<(usize, CaseAccumulator)> = None;
+    let mut counts = Counts::default();
+    trials.visit(
+        |e| e,
+        |o| {
+            counts.trials += 1;
+            if o.status != Status::Completed {
+                counts.not_completed += 1;
+            }
+            match o.fault_kind.as_deref() {
+                Some("interrupted") => counts.interrupted = true,
+                Some("not_ready") => counts.not_ready = true,
+                _ => {}
+            }
+            let i = infos
+                .iter()
+                .position(|c| c.name == o.case)
+                .ok_or_else(|| format!("trial {} is of case {}, which the run does not have", o.trial, o.case))?;
+            if current.as_ref().is_some_and(|(c, _)| *c != i) {
+                let (c, acc) = current.take().expect("checked just now");
+                cases[c] = Some(acc.finish(&infos[c]));
+            }
+            if cases[i].is_some() {
+                return Err(format!("trial {} of case {} is out of plan order", o.trial, o.case));
+            }
+            let (_, acc) = current.get_or_insert_with(|| (i, CaseAccumulator::new(infos[i].joints.len())));
+            acc.trials += 1;
+            if o.status == Status::Completed {
+                acc.completed += 1;
+                for (j, key) in infos[i].joints.iter().enumerate() {
+                    if let Some(m) = o.metrics.get(key) {
+                        acc.per_trial[j].push(m.fields());
+                    }
+                }
+            }
+            Ok(())
+        },
+    )?;
+    if let Some((c, acc)) = current {
+        cases[c] = Some(acc.finish(&infos[c]));
+    }
+    let cases = cases
+        .into_iter()
+        .zip(infos)
+        .map(|(c, info)| c.unwrap_or_else(|| CaseAccumulator::new(info.joints.len()).finish(info)))
         .collect();
-    Summary { experiment: experiment.to_string(), cases, trials: outcomes }
+    Ok(Summary { experiment: experiment.to_string(), cases, trials, counts })
 }
 
 /// A number in JSON: JSON has no NaN, so a metric with no completed trial is null.
@@ -160,12 +293,21 @@ fn rows<I: Iterator<Item = T>, T: Serialize>(iter: I) -> Rows<I> {
 }
 
 /// manifest.json: every trial's outcome, as the journal has it.
-pub fn write_manifest(w: &mut dyn Write, outcomes: &[TrialOutcome]) -> std::io::Result<()> {
+pub fn write_manifest(w: &mut dyn Write, trials: &Trials) -> std::io::Result<()> {
+    struct All<'a>(&'a Trials);
+    impl Serialize for All<'_> {
+        fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            use serde::ser::{Error, SerializeSeq};
+            let mut seq = s.serialize_seq(Some(self.0.len()))?;
+            self.0.visit(S::Error::custom, |t| seq.serialize_element(t))?;
+            seq.end()
+        }
+    }
     #[derive(Serialize)]
     struct Manifest<'a> {
-        trials: &'a [TrialOutcome],
+        trials: All<'a>,
     }
-    serde_json::to_writer_pretty(&mut *w, &Manifest { trials: outcomes })?;
+    serde_json::to_writer_pretty(&mut *w, &Manifest { trials: All(trials) })?;
     w.write_all(b"\n")
 }
 
@@ -238,21 +380,31 @@ impl Summary {
                     .collect(),
             }
         }));
-        let trials = rows(self.trials.iter().map(|t| {
-            TrialJson {
-                case: &t.case,
-                repetition: t.repetition + 1,
-                seed: t.seed,
-                status: t.status,
-                fault: t.fault.as_deref(),
-                metrics: t
-                    .metrics
-                    .iter()
-                    .map(|(k, m)| (k.as_str(), m.fields().into_iter().map(|(n, v)| (n, Num(v))).collect()))
-                    .collect(),
-                loop_timing: t.loop_timing.as_ref(),
+        /// The trials' rows, read one at a time.
+        struct TrialRows<'a>(&'a Trials);
+        impl Serialize for TrialRows<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                use serde::ser::{Error, SerializeSeq};
+                let mut seq = s.serialize_seq(Some(self.0.len()))?;
+                self.0.visit(S::Error::custom, |t| {
+                    seq.serialize_element(&TrialJson {
+                        case: &t.case,
+                        repetition: t.repetition + 1,
+                        seed: t.seed,
+                        status: t.status,
+                        fault: t.fault.as_deref(),
+                        metrics: t
+                            .metrics
+                            .iter()
+                            .map(|(k, m)| (k.as_str(), m.fields().into_iter().map(|(n, v)| (n, Num(v))).collect()))
+                            .collect(),
+                        loop_timing: t.loop_timing.as_ref(),
+                    })
+                })?;
+                seq.end()
             }
-        }));
+        }
+        let trials = TrialRows(&self.trials);
         serde_json::to_writer_pretty(&mut *w, &SummaryJson { experiment: &self.experiment, cases, trials })?;
         w.write_all(b"\n")
     }
@@ -260,20 +412,24 @@ impl Summary {
     /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
     /// joint.
     pub fn write_csv(&self, out: &mut dyn Write) -> std::io::Result<()> {
-        let names: Vec<&'static str> = self
-            .trials
-            .iter()
-            .flat_map(|t| t.metrics.values())
-            .map(|m| m.fields().into_iter().map(|(n, _)| n).collect::<Vec<_>>())
-            .max_by_key(Vec::len)
-            .unwrap_or_default();
+        let io = std::io::Error::other;
+        // The columns: the longest list of fields any trial has (a truth column or not).
+        let mut names: Vec<&'static str> = Vec::new();
+        self.trials.visit(io, |t| {
+            for m in t.metrics.values() {
+                if m.fields().len() > names.len() {
+                    names = m.fields().into_iter().map(|(n, _)| n).collect();
+                }
+            }
+            Ok(())
+        })?;
         write!(out, "case,joint,row,status,seed")?;
         for n in &names {
             write!(out, ",{n}")?;
         }
         writeln!(out)?;
         let cell = |x: Option<f64>| x.filter(|x| x.is_finite()).map_or(String::new(), |x| x.to_string());
-        for t in &self.trials {
+        self.trials.visit(io, |t| {
             if t.metrics.is_empty() {
                 writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()))?;
             }
@@ -285,7 +441,8 @@ impl Summary {
                 }
                 writeln!(out)?;
             }
-        }
+            Ok(())
+        })?;
         for c in &self.cases {
             for j in &c.joints {
                 for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
@@ -300,7 +457,7 @@ impl Summary {
         Ok(())
     }
 
-    pub fn to_markdown(&self) -> String {
+    pub fn to_markdown(&self) -> std::io::Result<String> {
         let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
         out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
                 over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
@@ -364,19 +521,29 @@ impl Summary {
                 );
             }
         }
-        let timed: Vec<(&TrialOutcome, &crate::metrics::LoopTiming)> =
-            self.trials.iter().filter_map(|t| Some((t, t.loop_timing.as_ref()?))).collect();
+        // Only rig trials have loop timing and few trials abort: these lists stay short.
+        let mut timed: Vec<(String, u32, crate::metrics::LoopTiming)> = Vec::new();
+        let mut aborted: Vec<(String, u32, String)> = Vec::new();
+        self.trials.visit(std::io::Error::other, |t| {
+            if let Some(l) = t.loop_timing {
+                timed.push((t.case.clone(), t.repetition, l));
+            }
+            if t.status != Status::Completed {
+                aborted.push((t.case.clone(), t.repetition, t.fault.clone().unwrap_or_else(|| "?".into())));
+            }
+            Ok(())
+        })?;
         if !timed.is_empty() {
             out += "\n## Loop timing\n\nPeriod jitter is |period − nominal| between consecutive IMU samples as the \
                     host saw them; an overrun is a period over 1.5 nominal periods.\n\n";
             out += "| trial | cycles | jitter p50 ms | jitter p99 ms | jitter max ms | compute p99 ms | compute max ms | overruns | missed |\n";
             out += "|---|---|---|---|---|---|---|---|---|\n";
-            for (t, l) in timed {
+            for (case, repetition, l) in timed {
                 let _ = writeln!(
                     out,
                     "| {} {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} |",
-                    t.case,
-                    t.repetition + 1,
+                    case,
+                    repetition + 1,
                     l.cycles,
                     l.jitter_p50_ms,
                     l.jitter_p99_ms,
@@ -388,20 +555,13 @@ impl Summary {
                 );
             }
         }
-        let aborted: Vec<&TrialOutcome> = self.trials.iter().filter(|t| t.status != Status::Completed).collect();
         if !aborted.is_empty() {
             out += "\n## Aborted trials\n\n";
-            for t in aborted {
-                let _ = writeln!(
-                    out,
-                    "- {} repetition {}: {}",
-                    t.case,
-                    t.repetition + 1,
-                    t.fault.as_deref().unwrap_or("?")
-                );
+            for (case, repetition, why) in aborted {
+                let _ = writeln!(out, "- {case} repetition {}: {why}", repetition + 1);
             }
         }
-        out
+        Ok(out)
     }
 
     /// For a sweep: per driven joint, MSE and control effort over the grid of the first two

@@ -233,6 +233,8 @@ pub enum RunError {
     Journal(#[from] crate::journal::JournalError),
     #[error(transparent)]
     Plot(Box<crate::plots::PlotError>),
+    #[error("cannot write the tables: {0}")]
+    Tables(String),
 }
 
 /// Where a run goes and how it reports.
@@ -263,26 +265,24 @@ pub struct RunOutput {
 }
 
 impl RunOutput {
-    pub fn outcomes(&self) -> &[TrialOutcome] {
-        &self.summary.trials
+    /// Every trial's outcome, read back (tests look at them; the run itself never holds them).
+    pub fn outcomes(&self) -> Result<Vec<TrialOutcome>, String> {
+        self.summary.trials.collect()
     }
 
+    /// Trials that did not complete.
     pub fn aborted(&self) -> usize {
-        self.outcomes().iter().filter(|o| o.status != Status::Completed).count()
+        self.summary.counts.not_completed
     }
 
     /// Whether Ctrl-C or SIGTERM ended the run early.
     pub fn interrupted(&self) -> bool {
-        self.any_fault(Fault::Interrupted.kind())
+        self.summary.counts.interrupted
     }
 
     /// Whether the rig was not ready for a trial, which stops a run on a rig.
     pub fn rig_not_ready(&self) -> bool {
-        self.on_rig && self.any_fault("not_ready")
-    }
-
-    fn any_fault(&self, kind: &str) -> bool {
-        self.outcomes().iter().any(|o| o.fault_kind.as_deref() == Some(kind))
+        self.on_rig && self.summary.counts.not_ready
     }
 }
 
@@ -476,12 +476,18 @@ pub fn execute(
         kept.iter().filter(|o| o.status == Status::Completed).map(|o| o.file.clone()).collect();
     // Set by the first aborted trial under --fail-fast: the trials not yet started are skipped.
     let failed = std::sync::Mutex::new(None::<String>);
+    // A trial that does not start is journalled as skipped, so the tables list it too.
+    let skip = |spec: &TrialSpec<'_>, kind: &'static str, why: String| -> Result<TrialOutcome, RunError> {
+        let out = TrialOutcome::skipped(spec, kind, why);
+        journal.finished(spec.index, &out)?;
+        Ok(out)
+    };
     let one = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| -> Result<TrialOutcome, RunError> {
         if crate::supervisor::interrupted() {
-            return Ok(TrialOutcome::skipped(spec, Fault::Interrupted.kind(), "the run was interrupted".into()));
+            return skip(spec, Fault::Interrupted.kind(), "the run was interrupted".into());
         }
         if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
-            return Ok(TrialOutcome::skipped(spec, "fail_fast", format!("--fail-fast, and {first} aborted")));
+            return skip(spec, "fail_fast", format!("--fail-fast, and {first} aborted"));
         }
         let name = spec.file_name();
         journal.started(spec.index, &name)?;
@@ -520,24 +526,21 @@ pub fn execute(
     let serial =
         plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
     // A trial whose log or journal line cannot be written fails the run, after the others
-    // have run. Outcomes are collected as `Option`s, the same size as outcomes, so the
-    // unwrapping below reuses the one allocation: a run of 10 000 trials holds each once.
+    // have run. Outcomes are not collected: each is in the journal, and the tables are
+    // written from there, so a run of any number of trials holds none of them.
     let first_error = std::sync::Mutex::new(None::<RunError>);
-    let kept_going = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| match one(spec, rig) {
-        Ok(o) => Some(o),
-        Err(e) => {
+    let kept_going = |spec: &TrialSpec<'_>| {
+        if let Err(e) = one(spec, None) {
             first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
-            None
         }
     };
-    let outcomes: Vec<Option<TrialOutcome>> = match rig.as_deref_mut() {
-        None if serial => specs.iter().map(|s| kept_going(s, None)).collect(),
+    match rig.as_deref_mut() {
+        None if serial => specs.iter().for_each(|s| kept_going(s)),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
-            let mut out = Vec::with_capacity(specs.len());
             for spec in &specs {
                 let outcome = match &not_ready {
-                    Some(why) => TrialOutcome::skipped(spec, "not_ready", why.clone()),
+                    Some(why) => skip(spec, "not_ready", why.clone())?,
                     None => one(spec, Some(&mut *rig))?,
                 };
                 if not_ready.is_none()
@@ -546,21 +549,21 @@ pub fn execute(
                 {
                     not_ready = Some(format!("the rig was not ready for {}", outcome.file));
                 }
-                out.push(Some(outcome));
             }
-            out
         }
-        None => specs.par_iter().map(|s| kept_going(s, None)).collect(),
-    };
+        None => specs.par_iter().for_each(|s| kept_going(s)),
+    }
     progress.finish_and_clear();
     if let Some(e) = first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
         return Err(e);
     }
-    let mut outcomes: Vec<TrialOutcome> =
-        outcomes.into_iter().map(|o| o.expect("no trial failed, so each has an outcome")).collect();
-    outcomes.extend(kept);
-    outcomes.sort_by_key(|o| o.trial);
-    let summary = report::summarise(&plan.name, &infos, outcomes);
+    drop(kept);
+    let offsets = crate::journal::finished_offsets(run_dir, all.len())?;
+    let trials = report::Trials::Journal {
+        path: run_dir.join(crate::journal::FILE_NAME),
+        offsets: offsets.into_iter().flatten().collect(),
+    };
+    let summary = report::summarise(&plan.name, &infos, trials).map_err(RunError::Tables)?;
     write_tables(run_dir, &summary)?;
     let plot_err = |e| RunError::Plot(Box::new(e));
     for file in &kept_logs {
@@ -582,7 +585,10 @@ pub fn write_tables(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
 pub fn write_summaries(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
     write_atomic_with(&run_dir.join("summary.json"), |w| summary.write_json(w))?;
     write_atomic_with(&run_dir.join("summary.csv"), |w| summary.write_csv(w))?;
-    write_atomic(&run_dir.join("summary.md"), &summary.to_markdown())
+    let md = summary
+        .to_markdown()
+        .map_err(|source| RunError::Write { path: run_dir.join("summary.md").display().to_string(), source })?;
+    write_atomic(&run_dir.join("summary.md"), &md)
 }
 
 /// A bar over the run's trials with the time left, on stderr when it is a terminal and

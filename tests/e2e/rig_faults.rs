@@ -264,6 +264,6 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     assert_aborted_by(&events(&out.run_dir.join("trials/q1-001.mcap")), "panic", "driver bug");
     // The panic latched like any fault: the second trial started once the arm was back, and
     // completed.
-    let statuses: Vec<&str> = out.outcomes().iter().map(|o| o.status.as_str()).collect();
+    let statuses: Vec<&str> = out.outcomes().unwrap().iter().map(|o| o.status.as_str()).collect();
     assert_eq!(statuses, ["aborted", "completed"]);
 }
