@@ -5,7 +5,8 @@
 //! A trial gets a `started` line before its MCAP is created and a `finished` line, holding
 //! its whole outcome, after its MCAP is closed and synced. So a trial with a `finished` line
 //! has a complete log on disk; one with only `started` was cut off, and its log is partial.
-//! A trial skipped without starting gets no line at all.
+//! A trial skipped without starting gets only a `finished` line, with status `skipped`.
+//! The run's tables are written from the journal, so a run never holds its outcomes.
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
