@@ -100,7 +100,12 @@ pub struct Resumed {
 pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let (meta, mut value) = read_run_json(run_dir)?;
     refuse_if_alive(run_dir)?;
-    let file = meta.experiment_file_absolute.clone().unwrap_or_else(|| PathBuf::from(&meta.experiment_file));
+    // Where it was, else where the run was started from, relative to here (another machine).
+    let file = meta
+        .experiment_file_absolute
+        .clone()
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from(&meta.experiment_file));
     let plan = config::load(&file, &meta.overrides).map_err(BatchError::Reload)?;
     let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
     // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
