@@ -51,12 +51,18 @@ fn start_resume(dir: &Path) -> Child {
         .unwrap()
 }
 
+/// The journal's whole lines: the run may be appending one as the test reads.
+fn journal_lines(dir: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("journal.jsonl")).unwrap_or_default();
+    let whole = text.rfind('\n').map_or("", |end| &text[..end]);
+    whole.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
 /// (trial, state, status) of every journal line.
 fn journal(dir: &Path) -> Vec<(usize, String, Option<String>)> {
-    let text = std::fs::read_to_string(dir.join("journal.jsonl")).unwrap_or_default();
-    text.lines()
-        .map(|l| {
-            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+    journal_lines(dir)
+        .into_iter()
+        .map(|v| {
             let status = v["outcome"]["status"].as_str().map(String::from);
             (v["trial"].as_u64().unwrap() as usize, v["state"].as_str().unwrap().to_string(), status)
         })
@@ -79,8 +85,7 @@ fn cut_off(dir: &Path) -> usize {
 
 /// Logs in trials/ of the trials cut off midway.
 fn cut_off_logs(dir: &Path) -> usize {
-    let text = std::fs::read_to_string(dir.join("journal.jsonl")).unwrap_or_default();
-    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines = journal_lines(dir);
     // A trial cut off twice has two `started` lines: count it once.
     let files: std::collections::BTreeSet<&str> = lines
         .iter()
