@@ -431,10 +431,8 @@ fn gains_cmd(args: GainsArgs) -> Exit {
                 }
             }
         }
-        let (text, beyond) = nominal_inputs(&plan);
-        print!("{text}");
-        // A warning, not a failure: the run would still be safe, only saturated.
-        let _ = beyond;
+        // A warning, not a failure: such a run is still safe, only saturated.
+        print!("{}", nominal_inputs(&plan));
         return Exit::Success;
     }
     let (Some(gamma0), Some(gamma1), Some(gamma2)) = (args.gamma0, args.gamma1, args.gamma2) else {

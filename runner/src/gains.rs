@@ -129,11 +129,9 @@ pub fn describe(model: &JointModel, design: &Design, rate_hz: f64) -> Result<Str
 }
 
 /// For every case and GPI joint of `plan`: the peak nominal input over its trajectory,
-/// sampled at the loop rate, and a warning where it leaves the PWM limits. The second value
-/// is whether any did.
-pub fn nominal_inputs(plan: &Plan) -> (String, bool) {
+/// sampled at the loop rate, and a warning where it leaves the PWM limits.
+pub fn nominal_inputs(plan: &Plan) -> String {
     let mut out = String::new();
-    let mut any = false;
     for case in &plan.cases {
         for j in &case.joints {
             if !matches!(j.law, ControllerLaw::Gpi { .. }) {
@@ -163,7 +161,6 @@ pub fn nominal_inputs(plan: &Plan) -> (String, bool) {
                 hi.1
             );
             if hi.0 > max || lo.0 < min {
-                any = true;
                 let _ = writeln!(
                     out,
                     "  warning: the trajectory asks for more than the actuator has (limits {min}..{max} %): it cannot be followed there, and the loop will saturate"
@@ -171,7 +168,7 @@ pub fn nominal_inputs(plan: &Plan) -> (String, bool) {
             }
         }
     }
-    (out, any)
+    out
 }
 
 #[cfg(test)]

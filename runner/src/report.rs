@@ -101,7 +101,6 @@ pub struct Summary {
 /// What the exit code needs, counted over every trial.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Counts {
-    pub trials: usize,
     /// Aborted or skipped.
     pub not_completed: usize,
     /// Some trial was cut off or skipped by Ctrl-C or SIGTERM.
@@ -224,7 +223,6 @@ pub fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result
     trials.visit(
         |e| e,
         |o| {
-            counts.trials += 1;
             if o.status != Status::Completed {
                 counts.not_completed += 1;
             }
@@ -276,20 +274,6 @@ impl Serialize for Num {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         if self.0.is_finite() { s.serialize_f64(self.0) } else { s.serialize_none() }
     }
-}
-
-/// Serialises an iterator as a JSON array without collecting it: a table of 10 000 trials
-/// is written row by row, never held whole in memory.
-struct Rows<I>(std::cell::RefCell<Option<I>>);
-
-impl<I: Iterator<Item = T>, T: Serialize> Serialize for Rows<I> {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.collect_seq(self.0.borrow_mut().take().into_iter().flatten())
-    }
-}
-
-fn rows<I: Iterator<Item = T>, T: Serialize>(iter: I) -> Rows<I> {
-    Rows(std::cell::RefCell::new(Some(iter)))
 }
 
 /// manifest.json: every trial's outcome, as the journal has it.
@@ -361,8 +345,11 @@ impl Summary {
             cases: C,
             trials: T,
         }
-        let cases = rows(self.cases.iter().map(|c| {
-            CaseJson {
+        // A run has few cases: they are collected; its trials are streamed (TrialRows).
+        let cases: Vec<CaseJson<'_>> = self
+            .cases
+            .iter()
+            .map(|c| CaseJson {
                 case: &c.case,
                 trials: c.trials,
                 completed: c.completed,
@@ -378,8 +365,8 @@ impl Summary {
                         (j.joint.as_str(), JointJson { metrics, paper })
                     })
                     .collect(),
-            }
-        }));
+            })
+            .collect();
         /// The trials' rows, read one at a time.
         struct TrialRows<'a>(&'a Trials);
         impl Serialize for TrialRows<'_> {
