@@ -146,5 +146,29 @@ fn paper_protocol(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, control_steps, plugin_steps, q1_to_q8, paper_protocol);
+/// q1 as a sweep of 3000 short trials of 2 s: what an overnight batch of short trials costs
+/// in syncs (a log, the journal and the folder per trial, or per group).
+fn short_trials(c: &mut Criterion) {
+    let sets = ["repetitions=3000", "trial.duration_s=2", "trial.steady_state_window.start_s=1"].map(String::from);
+    let plan = config::load(&experiments().join("q1.toml"), &sets).unwrap();
+    let out = std::env::temp_dir().join(format!("softtrack-bench-short-{}", std::process::id()));
+    let opts = RunOptions::new(&out);
+    let provenance = Provenance::now();
+    let mut group = c.benchmark_group("end_to_end");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(plan.trials()));
+    group.bench_function("q1_3000_trials_of_2_s", |b| {
+        b.iter_batched(
+            || {
+                let _ = std::fs::remove_dir_all(&out);
+            },
+            |()| run::run(&plan, &opts, &provenance).unwrap(),
+            criterion::BatchSize::PerIteration,
+        )
+    });
+    let _ = std::fs::remove_dir_all(&out);
+    group.finish();
+}
+
+criterion_group!(benches, control_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials);
 criterion_main!(benches);

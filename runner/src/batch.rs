@@ -38,6 +38,8 @@ pub enum BatchError {
     Journal(#[from] journal::JournalError),
     #[error(transparent)]
     Run(#[from] RunError),
+    #[error(transparent)]
+    Write(#[from] crate::storage::WriteError),
     #[error("{path}: {source}")]
     Io { path: String, source: std::io::Error },
 }
@@ -75,7 +77,8 @@ struct RunJson {
 fn read_run_json(dir: &Path) -> Result<(RunJson, serde_json::Value), BatchError> {
     let path = dir.join("run.json");
     let not_a_run = |why: String| BatchError::NotARun { dir: dir.display().to_string(), why };
-    let text = std::fs::read_to_string(&path).map_err(|e| not_a_run(format!("cannot read run.json: {e}")))?;
+    let text =
+        crate::storage::read_text(&path, crate::storage::Limit::RunRecord).map_err(|e| not_a_run(e.to_string()))?;
     let value: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| not_a_run(format!("run.json does not parse: {e}")))?;
     let run = RunJson::deserialize(&value).map_err(|e| not_a_run(format!("run.json: {e}")))?;
@@ -92,6 +95,8 @@ pub struct Resumed {
     pub kept: Vec<TrialOutcome>,
     /// Partial logs moved to trials/partial/.
     pub set_aside: Vec<PathBuf>,
+    /// The torn last line cut off the journal, if there was one.
+    pub torn: Option<journal::TornTail>,
     provenance: Provenance,
 }
 
@@ -129,6 +134,8 @@ pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
             return Err(changed(format!("case {} differs in {field}", old["name"])));
         }
     }
+    // A torn last line is cut off before anything is appended after it.
+    let torn = journal::repair(run_dir)?;
     let replay = journal::read(run_dir)?;
     let kept: Vec<TrialOutcome> = replay.finished.into_values().filter(|o| !o.unfinished()).collect();
     let done: BTreeSet<usize> = kept.iter().map(|o| o.trial).collect();
@@ -141,17 +148,7 @@ pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let all = run::trials(&plan);
     let mut set_aside = Vec::new();
     for &i in &todo {
-        let name = all[i].file_name();
-        let log = run_dir.join("trials").join(&name);
-        if log.exists() {
-            let partial = run_dir.join("trials").join("partial");
-            std::fs::create_dir_all(&partial).map_err(io(&partial))?;
-            let stem = name.trim_end_matches(".mcap");
-            let to =
-                (1..).map(|n| partial.join(format!("{stem}.{n}.mcap"))).find(|p| !p.exists()).expect("a free name");
-            std::fs::rename(&log, &to).map_err(io(&log))?;
-            set_aside.push(to);
-        }
+        set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
     }
     // Say in run.json when and by what the run was resumed.
     let entry = serde_json::json!({
@@ -160,13 +157,44 @@ pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
         "git": { "commit": provenance.git_commit, "dirty": provenance.git_dirty },
         "trials_kept": kept.len(),
         "trials_to_run": todo.len(),
+        "journal_repaired": torn,
     });
     match value.get_mut("resumed").and_then(serde_json::Value::as_array_mut) {
         Some(list) => list.push(entry),
         None => value["resumed"] = serde_json::json!([entry]),
     }
-    run::write_atomic(&run_dir.join("run.json"), &(serde_json::to_string_pretty(&value).expect("json") + "\n"))?;
-    Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, provenance })
+    crate::storage::write_atomic(
+        &run_dir.join("run.json"),
+        &(serde_json::to_string_pretty(&value).expect("json") + "\n"),
+    )?;
+    Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, torn, provenance })
+}
+
+/// `softtrack run --run-id ID` when the run's folder already holds a run: the same plan goes
+/// on where it stopped (a requeued cluster task), another plan is refused.
+pub fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result<Resumed, BatchError> {
+    let (meta, value) = read_run_json(run_dir)?;
+    let now: serde_json::Value =
+        serde_json::from_str(&Provenance::now().run_json(plan, shard)).expect("run.json parses");
+    let other = |what: String| BatchError::Changed {
+        file: plan.source.display().to_string(),
+        dir: run_dir.display().to_string(),
+        what: format!("{what}; give another --run-id for another run"),
+    };
+    if meta.shard != shard {
+        return Err(other("it is another shard".into()));
+    }
+    if value["cases"] != now["cases"] {
+        let (old, new) = (value["cases"].as_array(), now["cases"].as_array());
+        let case = old
+            .into_iter()
+            .flatten()
+            .zip(new.into_iter().flatten())
+            .find(|(a, b)| a != b)
+            .map_or_else(|| "its cases differ".to_string(), |(a, _)| format!("case {} differs", a["name"]));
+        return Err(other(case));
+    }
+    prepare_resume(run_dir)
 }
 
 impl Resumed {
@@ -196,7 +224,7 @@ fn dir_name(dir: &Path) -> String {
 /// process still exists is alive: two processes must not write one run folder. (A run killed
 /// a second ago has a fresh heartbeat but no process, and can be resumed at once.)
 fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
-    let Ok(text) = std::fs::read_to_string(run_dir.join("heartbeat.json")) else {
+    let Ok(text) = crate::storage::read_text(&run_dir.join("heartbeat.json"), crate::storage::Limit::Small) else {
         return Ok(());
     };
     let Ok(beat) = serde_json::from_str::<serde_json::Value>(&text) else {
@@ -245,7 +273,15 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
         match shards.iter().filter(|s| s.3.k == k).count() {
             0 => return Err(shards_err(format!("shard {k}/{n} is missing: merge needs every shard"))),
             1 => {}
-            _ => return Err(shards_err(format!("shard {k}/{n} is given more than once"))),
+            _ => {
+                let given: Vec<String> =
+                    shards.iter().filter(|s| s.3.k == k).map(|s| s.0.display().to_string()).collect();
+                return Err(shards_err(format!(
+                    "shard {k}/{n} is given more than once: {}. Give one folder per shard (a shard run twice \
+                     is finished with `softtrack resume`, or run with a fixed --run-id)",
+                    given.join(" and ")
+                )));
+            }
         }
     }
     // Every trial of every shard must have finished; a shard cut short is resumed first.
@@ -271,7 +307,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     }
     let trials_dir = out.join("trials");
     std::fs::create_dir_all(&trials_dir).map_err(io(&trials_dir))?;
-    let journal = journal::Journal::open(out)?;
+    let (journal, _) = journal::Journal::open(out)?;
     for (dir, o) in &outcomes {
         if !o.file.is_empty() {
             let (from, to) = (dir.join(&o.file), out.join(&o.file));
@@ -280,14 +316,24 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
             }
         }
         journal.started(o.trial, o.file.trim_start_matches("trials/"))?;
-        journal.finished(o.trial, o)?;
+        journal.finished(o.trial, o, None)?;
     }
+    // The links are synced by the folder; the lines by the journal.
+    crate::storage::sync_dir(&trials_dir)?;
+    journal.close()?;
     let mut run_json = first_value.clone();
     run_json["shard"] = serde_json::Value::Null;
     run_json["merged_from"] = dirs.iter().map(|d| d.display().to_string()).collect();
-    run::write_atomic(&out.join("run.json"), &(serde_json::to_string_pretty(&run_json).expect("json") + "\n"))?;
+    crate::storage::write_atomic(
+        &out.join("run.json"),
+        &(serde_json::to_string_pretty(&run_json).expect("json") + "\n"),
+    )?;
+    let completed: Vec<String> =
+        outcomes.iter().filter(|(_, o)| o.status == run::Status::Completed).map(|(_, o)| o.file.clone()).collect();
     let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
     let summary = report::summarise(&first.experiment, &first.cases, held).map_err(BatchError::Shards)?;
     run::write_tables(out, &summary)?;
+    // Plots and the report page, as a run draws them.
+    run::draw_plots(out, &first.cases, crate::plots::Collector::new(&first.cases), &completed, &summary)?;
     Ok(summary)
 }

@@ -204,8 +204,17 @@ pub struct RunArgs {
     /// <results>/<experiment>/<run-id>-shard-K-of-N. `softtrack merge` joins the shards.
     #[arg(long, value_name = "K/N")]
     pub shard: Option<run::Shard>,
+    /// Name the run folder ID instead of the start time. If <results>/<experiment>/ID (with
+    /// its -shard-K-of-N) already holds this run, it is resumed rather than started again,
+    /// so a cluster task that is requeued simply goes on: --run-id "$SLURM_ARRAY_JOB_ID".
+    #[arg(long, value_name = "ID", value_parser = parse_run_id)]
+    pub run_id: Option<String>,
     #[command(flatten)]
     pub batch: BatchArgs,
+}
+
+fn parse_run_id(s: &str) -> Result<String, String> {
+    run::check_run_id(s).map(|()| s.to_string())
 }
 
 #[derive(Debug, Args)]
@@ -306,29 +315,50 @@ fn run_cmd(args: RunArgs) -> Exit {
         Ok(p) => p,
         Err(code) => return code,
     };
-    let provenance = Provenance::now();
-    let opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results) };
+    let mut provenance = Provenance::now();
+    let mut opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results) };
+    if let Some(id) = &args.run_id {
+        provenance.run_id = id.clone();
+        opts.fixed_id = true;
+        let dir = run::run_dir_of(&opts.results_dir, &plan.name, id, args.shard);
+        if dir.join("run.json").exists() {
+            return resume_dir(&args.batch, &opts, &dir, |d| crate::batch::continue_run(d, &plan, args.shard));
+        }
+    }
     run_batch(&args.batch, || run::run(&plan, &opts, &provenance))
 }
 
 fn resume_cmd(args: ResumeArgs) -> Exit {
     let opts = batch_options(&args.batch, Path::new("results"));
+    resume_dir(&args.batch, &opts, &args.run_dir, crate::batch::prepare_resume)
+}
+
+/// Resume the run in `run_dir`, made ready by `prepare`.
+fn resume_dir(
+    batch: &BatchArgs,
+    opts: &RunOptions,
+    run_dir: &Path,
+    prepare: impl FnOnce(&Path) -> Result<crate::batch::Resumed, crate::batch::BatchError>,
+) -> Exit {
     // Before anything moves: a Ctrl-C from here on ends the resume cleanly.
     if let Err(e) = crate::supervisor::catch_interrupts() {
         eprintln!("error: cannot catch Ctrl-C: {e}");
         return Exit::Failure;
     }
-    let resumed = match crate::batch::prepare_resume(&args.run_dir) {
+    let resumed = match prepare(run_dir) {
         Ok(r) => r,
         Err(e) => {
-            eprintln!("error: {e}");
+            print_error_chain(&e);
             return e.exit();
         }
     };
-    if !args.batch.quiet {
+    if let Some(torn) = &resumed.torn {
+        eprintln!("{}: {torn}", run_dir.display());
+    }
+    if !batch.quiet {
         eprintln!(
             "resuming {}: {} trial(s) finished, {} to run{}",
-            args.run_dir.display(),
+            run_dir.display(),
             resumed.kept.len(),
             resumed.todo.len(),
             match resumed.set_aside.len() {
@@ -337,7 +367,7 @@ fn resume_cmd(args: ResumeArgs) -> Exit {
             }
         );
     }
-    run_batch(&args.batch, || resumed.run(&opts))
+    run_batch(batch, || resumed.run(opts))
 }
 
 fn merge_cmd(args: MergeArgs) -> Exit {
@@ -612,7 +642,7 @@ fn teach_cmd(args: TeachArgs) -> Exit {
         env!("CARGO_PKG_VERSION"),
         provenance.git_commit.as_deref().unwrap_or("(no git)"),
     );
-    if let Err(e) = run::write_atomic(&args.out, &demo.to_csv(&about)) {
+    if let Err(e) = crate::storage::write_atomic(&args.out, &demo.to_csv(&about)) {
         eprintln!("error: {e}");
         return Exit::Failure;
     }

@@ -321,8 +321,8 @@ pub struct Record {
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    #[error("cannot read {0}: {1}")]
-    Read(String, std::io::Error),
+    #[error(transparent)]
+    Read(#[from] crate::storage::ReadError),
     #[error("{path}:{line}: {what}")]
     Csv { path: String, line: usize, what: String },
     #[error("{0}")]
@@ -336,7 +336,7 @@ impl Record {
     /// columns ignored); `#` lines are comments.
     pub fn from_csv(path: &std::path::Path) -> Result<Record, RecordError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| RecordError::Read(shown.clone(), e))?;
+        let text = crate::storage::read_text(path, crate::storage::Limit::Csv)?;
         let err = |line: usize, what: String| RecordError::Csv { path: shown.clone(), line, what };
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
         let (hl, header) =

@@ -2,7 +2,7 @@
 //!
 //! One module per idea: `config` (file → plan), `trajectory`, `control` (GPI, PID),
 //! `session` (the loop of one trial), `supervisor` (safety), `record` (MCAP), `metrics`,
-//! `report` (tables), `run` (a whole plan), `provenance`, `emulate` and `teach` (the rig
+//! `report` (tables), `run` (a whole plan), `storage` (bounded reads, durable writes), `provenance`, `emulate` and `teach` (the rig
 //! without and with hands), `cli`.
 
 pub mod batch;
@@ -22,6 +22,7 @@ pub mod record;
 pub mod report;
 pub mod run;
 pub mod session;
+pub mod storage;
 pub mod supervisor;
 pub mod teach;
 pub mod trajectory;

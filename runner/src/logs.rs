@@ -17,8 +17,8 @@ use crate::session::JointCycle;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
-    #[error("cannot read {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Read(#[from] crate::storage::ReadError),
     #[error("{path}: not a readable MCAP: {source}")]
     Mcap { path: String, source: mcap::McapError },
     #[error("{path}: {what}")]
@@ -95,7 +95,7 @@ struct Series {
 
 pub fn read(path: &Path) -> Result<TrialLog, LogError> {
     let shown = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| LogError::Read { path: shown.clone(), source })?;
+    let bytes = crate::storage::read(path, crate::storage::Limit::Log)?;
     let mcap_err = |source| LogError::Mcap { path: shown.clone(), source };
     let content = |what: String| LogError::Content { path: shown.clone(), what };
     let summary = mcap::read::Summary::read(&bytes)
@@ -228,7 +228,7 @@ pub fn run_cases(run_dir: &Path) -> Result<(String, Vec<crate::report::CaseInfo>
     }
     let path = run_dir.join("run.json");
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(&path).map_err(|source| LogError::Read { path: shown.clone(), source })?;
+    let text = crate::storage::read_text(&path, crate::storage::Limit::RunRecord)?;
     let run: RunJson =
         serde_json::from_str(&text).map_err(|e| LogError::Content { path: shown, what: e.to_string() })?;
     Ok((run.experiment, run.cases))

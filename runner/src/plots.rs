@@ -34,6 +34,8 @@ pub enum PlotError {
     Draw { path: String, message: String },
     #[error(transparent)]
     Write(#[from] RunError),
+    #[error(transparent)]
+    Storage(#[from] crate::storage::WriteError),
 }
 
 /// Running sums of one quantity at each plotted instant, over trials, in fixed point: integer
@@ -284,9 +286,9 @@ fn draw_case(run_dir: &Path, case: &CaseInfo, bands: &CaseBands) -> Result<Optio
         }
         root.present().map_err(|e| err(e.to_string()))?;
     }
-    std::fs::create_dir_all(run_dir.join("plots"))
-        .map_err(|source| RunError::Write { path: "plots".into(), source })?;
-    crate::run::write_atomic(&path, &svg)?;
+    let dir = run_dir.join("plots");
+    std::fs::create_dir_all(&dir).map_err(|e| crate::storage::WriteError::new(&dir, e))?;
+    crate::storage::write_atomic(&path, &svg)?;
     Ok(Some(path))
 }
 
@@ -304,7 +306,7 @@ pub fn draw(
         vec![None; cases.len()]
     };
     let page = run_dir.join("report.md");
-    crate::run::write_atomic(&page, &report_page(cases, summary, &plotted))?;
+    crate::storage::write_atomic(&page, &report_page(cases, summary, &plotted))?;
     Ok(plotted.into_iter().flatten().chain(std::iter::once(page)).collect())
 }
 

@@ -241,19 +241,16 @@ impl TrialWriter {
         }
     }
 
-    /// Close the file; reports the first error met while writing.
-    pub fn finish(mut self) -> Result<(), RecordError> {
+    /// Close the log and hand back its file, not yet synced: the journal syncs it with its
+    /// group before it says the trial finished. Reports the first error met while writing.
+    pub fn finish(mut self) -> Result<File, RecordError> {
         let path = self.path.clone();
         let mcap_err = |source| RecordError::Mcap { path: path.clone(), source };
         if let Some(e) = self.error.take() {
             return Err(mcap_err(e));
         }
         self.writer.finish().map_err(mcap_err)?;
-        // Synced before the journal says the trial finished: after a power cut, a trial the
-        // journal calls finished has its whole log on disk.
-        let file = self.writer.into_inner().into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))?;
-        file.sync_data().map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
-        Ok(())
+        self.writer.into_inner().into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))
     }
 }
 
@@ -302,6 +299,10 @@ impl Observer for TrialWriter {
         let overrun = period_s > 1.5 * self.period_s;
         let values = [Field::Num(period_s), Field::Num(compute_s), Field::Num(f64::from(missed)), Field::Bool(overrun)];
         self.put(id, time_s, &LOOP, &values);
+    }
+
+    fn failure(&self) -> Option<String> {
+        self.error.as_ref().map(|e| format!("writing {}: {e}", self.path))
     }
 
     fn event(&mut self, time_s: f64, kind: &str, message: &str) {

@@ -142,7 +142,7 @@ impl Trials {
             Trials::Journal { path, offsets } => {
                 use std::io::{BufRead, Seek};
                 let shown = path.display();
-                let file = std::fs::File::open(path).map_err(|e| err(format!("{shown}: {e}")))?;
+                let (file, _) = crate::storage::open_regular(path).map_err(|e| err(e.to_string()))?;
                 let mut reader = std::io::BufReader::new(file);
                 let mut line = String::new();
                 for &offset in offsets {

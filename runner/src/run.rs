@@ -1,7 +1,7 @@
 //! Running a plan: one run folder, every trial through the Backend contract, one MCAP per
 //! trial, then the manifest and the summary tables.
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -15,6 +15,7 @@ use crate::provenance::Provenance;
 use crate::record::{RecordError, TrialWriter};
 use crate::report::{self, Summary};
 use crate::session::{Ending, JointCycle, Observer, run_trial};
+use crate::storage::{WriteError, write_atomic, write_atomic_with};
 use crate::supervisor::Fault;
 
 /// One trial to run: a case and a repetition, with its seed.
@@ -95,8 +96,8 @@ impl TrialOutcome {
     /// it off midway, or the rig was not ready for it. A trial the supervisor aborted for
     /// its own reasons is a result, and is kept.
     pub fn unfinished(&self) -> bool {
-        self.status == Status::Skipped
-            || matches!(self.fault_kind.as_deref(), Some(k) if k == Fault::Interrupted.kind() || k == "not_ready")
+        let again = [Fault::Interrupted.kind(), "not_ready", "storage"];
+        self.status == Status::Skipped || matches!(self.fault_kind.as_deref(), Some(k) if again.contains(&k))
     }
 }
 
@@ -223,8 +224,8 @@ impl Backend for Unopened {
 pub enum RunError {
     #[error("cannot create the run folder {path}: {source}")]
     RunDir { path: String, source: std::io::Error },
-    #[error("cannot write {path}: {source}")]
-    Write { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Write(#[from] crate::storage::WriteError),
     #[error(transparent)]
     Record(#[from] RecordError),
     #[error("cannot open the rig")]
@@ -235,6 +236,16 @@ pub enum RunError {
     Plot(Box<crate::plots::PlotError>),
     #[error("cannot write the tables: {0}")]
     Tables(String),
+    /// A file of the run could not be written: the run stopped starting trials.
+    #[error(
+        "{dir}: the run stopped because a file of it could not be written; no trial started after that. \
+         Once the cause is fixed (free space, the disk, permissions), `softtrack resume {dir}` runs the rest"
+    )]
+    Stopped {
+        dir: String,
+        #[source]
+        source: Box<RunError>,
+    },
 }
 
 /// Where a run goes and how it reports.
@@ -248,11 +259,14 @@ pub struct RunOptions {
     pub shard: Option<Shard>,
     /// Skip every trial not yet started once one aborts (the default keeps going).
     pub fail_fast: bool,
+    /// The run id was given (`--run-id`): its folder is used even if it exists, as long as it
+    /// holds no run yet (a run killed before it wrote run.json), rather than a new `-2`.
+    pub fixed_id: bool,
 }
 
 impl RunOptions {
     pub fn new(results_dir: impl Into<PathBuf>) -> RunOptions {
-        RunOptions { results_dir: results_dir.into(), progress: false, shard: None, fail_fast: false }
+        RunOptions { results_dir: results_dir.into(), progress: false, shard: None, fail_fast: false, fixed_id: false }
     }
 }
 
@@ -321,17 +335,21 @@ impl Observer for Tee<'_> {
         self.0.timing(time_s, period_s, compute_s, missed);
         self.1.timing(time_s, period_s, compute_s, missed);
     }
+    fn failure(&self) -> Option<String> {
+        self.0.failure().or_else(|| self.1.failure())
+    }
 }
 
-/// Run one trial on `backend`, logging to `path`. A panic inside the trial is caught here: the
-/// backend was already put in the safe state by the session's guard while unwinding.
+/// Run one trial on `backend`, logging to `path`; its outcome, and its log closed but not
+/// yet synced. A panic inside the trial is caught here: the backend was already put in the
+/// safe state by the session's guard while unwinding.
 pub fn run_one(
     spec: &TrialSpec<'_>,
     backend: &mut dyn Backend,
     path: &Path,
     provenance: &Provenance,
     bands: &crate::plots::Collector,
-) -> Result<TrialOutcome, RecordError> {
+) -> Result<(TrialOutcome, std::fs::File), RecordError> {
     let case = spec.case;
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
     let metadata = provenance.trial_metadata(spec);
@@ -348,7 +366,7 @@ pub fn run_one(
             writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
             Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
         });
-    writer.finish()?;
+    let log = writer.finish()?;
     let base = TrialOutcome::started(
         spec.index,
         &case.name,
@@ -357,7 +375,7 @@ pub fn run_one(
         format!("trials/{}", spec.file_name()),
     );
     let keys: Vec<String> = case.joints.iter().map(|j| j.joint.key().to_string()).collect();
-    Ok(match ending {
+    let outcome = match ending {
         Ending::Completed => {
             bands.add(&case.name, &trace);
             base.ended(&trace, &keys, case.window, case.period_s, None)
@@ -369,7 +387,8 @@ pub fn run_one(
             case.period_s,
             Some((fault.kind().to_string(), fault.to_string(), Some(time_s))),
         ),
-    })
+    };
+    Ok((outcome, log))
 }
 
 impl TrialOutcome {
@@ -438,14 +457,17 @@ pub fn run_on(
     opts: &RunOptions,
     provenance: &Provenance,
 ) -> Result<RunOutput, RunError> {
-    let id = match opts.shard {
-        Some(s) => format!("{}-shard-{}-of-{}", provenance.run_id, s.k, s.n),
-        None => provenance.run_id.clone(),
+    let run_dir = if opts.fixed_id {
+        let dir = run_dir_of(&opts.results_dir, &plan.name, &provenance.run_id, opts.shard);
+        std::fs::create_dir_all(&dir).map_err(|source| RunError::RunDir { path: dir.display().to_string(), source })?;
+        dir
+    } else {
+        create_run_dir(&opts.results_dir.join(&plan.name), &folder_name(&provenance.run_id, opts.shard))?
     };
-    let run_dir = create_run_dir(&opts.results_dir.join(&plan.name), &id)?;
     let trials_dir = run_dir.join("trials");
-    std::fs::create_dir(&trials_dir)
-        .map_err(|source| RunError::RunDir { path: trials_dir.display().to_string(), source })?;
+    if !trials_dir.is_dir() {
+        crate::storage::create_dir(&trials_dir)?;
+    }
     write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan, opts.shard))?;
     let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
     execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
@@ -466,7 +488,7 @@ pub fn execute(
     let trials_dir = run_dir.join("trials");
     let all = trials(plan);
     let specs: Vec<&TrialSpec<'_>> = todo.iter().map(|&i| &all[i]).collect();
-    let journal = crate::journal::Journal::open(run_dir)?;
+    let (journal, _) = crate::journal::Journal::open(run_dir)?;
     let heartbeat = crate::heartbeat::Heartbeat::start(run_dir, kept.len() + specs.len(), kept.len());
     let progress = progress_bar(&plan.name, specs.len() as u64, opts.progress);
     let infos = report::CaseInfo::of(plan);
@@ -476,24 +498,36 @@ pub fn execute(
         kept.iter().filter(|o| o.status == Status::Completed).map(|o| o.file.clone()).collect();
     // Set by the first aborted trial under --fail-fast: the trials not yet started are skipped.
     let failed = std::sync::Mutex::new(None::<String>);
+    // The first file that could not be written (a log, the journal). From then on no trial
+    // starts and nothing more is journalled: resume runs whatever has no `finished` line.
+    let first_error = std::sync::Mutex::new(None::<RunError>);
+    let stopped = || first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).is_some();
+    let stop = |e: RunError| {
+        first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
+    };
     // A trial that does not start is journalled as skipped, so the tables list it too.
     let skip = |spec: &TrialSpec<'_>, kind: &'static str, why: String| -> Result<TrialOutcome, RunError> {
         let out = TrialOutcome::skipped(spec, kind, why);
-        journal.finished(spec.index, &out)?;
+        journal.finished(spec.index, &out, None)?;
         Ok(out)
     };
-    let one = |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| -> Result<TrialOutcome, RunError> {
+    let one = |spec: &TrialSpec<'_>,
+               rig: Option<&mut (dyn Backend + Send)>|
+     -> Result<Option<TrialOutcome>, RunError> {
+        if stopped() {
+            return Ok(None);
+        }
         if crate::supervisor::interrupted() {
-            return skip(spec, Fault::Interrupted.kind(), "the run was interrupted".into());
+            return skip(spec, Fault::Interrupted.kind(), "the run was interrupted".into()).map(Some);
         }
         if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
-            return skip(spec, "fail_fast", format!("--fail-fast, and {first} aborted"));
+            return skip(spec, "fail_fast", format!("--fail-fast, and {first} aborted")).map(Some);
         }
         let name = spec.file_name();
         journal.started(spec.index, &name)?;
         let path = trials_dir.join(&name);
         let case = spec.case;
-        let out = match (rig, &case.backend) {
+        let ran = match (rig, &case.backend) {
             (Some(rig), backend) if is_run_wide(backend) => run_one(spec, rig, &path, provenance, &bands),
             (None, backend) if is_run_wide(backend) => {
                 unreachable!("run_on is given the run-wide backend of a plan that has one")
@@ -508,15 +542,24 @@ pub fn execute(
                 }
             }
             (_, BackendPlan::Hardware(_)) => unreachable!("hardware is run-wide"),
-        }?;
-        journal.finished(spec.index, &out)?;
+        };
+        let (out, log) = match ran {
+            Ok(done) => done,
+            Err(e) => {
+                // A log that could not be written whole is no trial: it goes where resume
+                // keeps partial logs. (A rename needs no free space.)
+                let _ = set_aside(&trials_dir, &name);
+                return Err(e.into());
+            }
+        };
+        journal.finished(spec.index, &out, Some((log, path)))?;
         if opts.fail_fast && out.status == Status::Aborted {
             failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
         }
         heartbeat.trial_done();
         progress.set_message(spec.case.name.clone());
         progress.inc(1);
-        Ok(out)
+        Ok(Some(out))
     };
     // A rig is one arm: its trials run one after the other, and a trial it was not ready for
     // stops the run, since the rig needs someone to look at it. Simulated trials are
@@ -525,13 +568,11 @@ pub fn execute(
     let on_rig = rig.is_some();
     let serial =
         plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
-    // A trial whose log or journal line cannot be written fails the run, after the others
-    // have run. Outcomes are not collected: each is in the journal, and the tables are
-    // written from there, so a run of any number of trials holds none of them.
-    let first_error = std::sync::Mutex::new(None::<RunError>);
+    // Outcomes are not collected: each is in the journal, and the tables are written from
+    // there, so a run of any number of trials holds none of them.
     let kept_going = |spec: &TrialSpec<'_>| {
         if let Err(e) = one(spec, None) {
-            first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
+            stop(e);
         }
     };
     match rig.as_deref_mut() {
@@ -540,22 +581,36 @@ pub fn execute(
             let mut not_ready: Option<String> = None;
             for spec in &specs {
                 let outcome = match &not_ready {
-                    Some(why) => skip(spec, "not_ready", why.clone())?,
-                    None => one(spec, Some(&mut *rig))?,
+                    Some(why) => skip(spec, "not_ready", why.clone()).map(Some),
+                    None => one(spec, Some(&mut *rig)),
                 };
-                if not_ready.is_none()
-                    && outcome.status == Status::Aborted
-                    && outcome.fault_kind.as_deref() == Some("not_ready")
-                {
-                    not_ready = Some(format!("the rig was not ready for {}", outcome.file));
+                match outcome {
+                    Err(e) => {
+                        stop(e);
+                        break;
+                    }
+                    Ok(Some(o))
+                        if not_ready.is_none()
+                            && o.status == Status::Aborted
+                            && o.fault_kind.as_deref() == Some("not_ready") =>
+                    {
+                        not_ready = Some(format!("the rig was not ready for {}", o.file));
+                    }
+                    Ok(_) => {}
                 }
             }
         }
         None => specs.par_iter().for_each(|s| kept_going(s)),
     }
     progress.finish_and_clear();
-    if let Some(e) = first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
-        return Err(e);
+    // The last group of finished trials goes to disk before the tables are read from it.
+    let closed = journal.close();
+    let first_error = first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(e) = first_error.or(closed.err().map(RunError::from)) {
+        // Trials whose `finished` line did not reach the journal run again on resume; their
+        // logs must not look like results meanwhile.
+        let _ = set_aside_unjournalled(run_dir);
+        return Err(RunError::Stopped { dir: run_dir.display().to_string(), source: Box::new(e) });
     }
     drop(kept);
     let offsets = crate::journal::finished_offsets(run_dir, all.len())?;
@@ -565,14 +620,61 @@ pub fn execute(
     };
     let summary = report::summarise(&plan.name, &infos, trials).map_err(RunError::Tables)?;
     write_tables(run_dir, &summary)?;
+    draw_plots(run_dir, &infos, bands, &kept_logs, &summary)?;
+    heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
+    Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary, on_rig })
+}
+
+/// Move `trials/<name>` to `trials/partial/<stem>.<n>.mcap`, the first `n` free, if it
+/// exists: where the logs of trials that did not finish are kept, never overwritten.
+pub fn set_aside(trials_dir: &Path, name: &str) -> Result<Option<PathBuf>, crate::storage::WriteError> {
+    let log = trials_dir.join(name);
+    if !log.exists() {
+        return Ok(None);
+    }
+    let partial = trials_dir.join("partial");
+    if !partial.is_dir() {
+        crate::storage::create_dir(&partial)?;
+    }
+    let stem = name.trim_end_matches(".mcap");
+    let to = (1..).map(|n| partial.join(format!("{stem}.{n}.mcap"))).find(|p| !p.exists()).expect("a free name");
+    crate::storage::rename(&log, &to)?;
+    Ok(Some(to))
+}
+
+/// Set aside every log in `trials/` that no `finished` line of the journal vouches for.
+fn set_aside_unjournalled(run_dir: &Path) -> Result<(), RunError> {
+    let replay = crate::journal::read(run_dir)?;
+    let vouched: std::collections::BTreeSet<&str> =
+        replay.finished.values().map(|o| o.file.trim_start_matches("trials/")).collect();
+    let trials_dir = run_dir.join("trials");
+    let names: Vec<String> = std::fs::read_dir(&trials_dir)
+        .map_err(|e| WriteError::new(&trials_dir, e))?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".mcap") && !vouched.contains(n.as_str()))
+        .collect();
+    for name in names {
+        set_aside(&trials_dir, &name)?;
+    }
+    Ok(())
+}
+
+/// The plots and report.md: `bands` holds the trials that ran in this process, `logs` (files
+/// relative to `run_dir`) the completed trials read back from their logs.
+pub fn draw_plots(
+    run_dir: &Path,
+    infos: &[report::CaseInfo],
+    bands: crate::plots::Collector,
+    logs: &[String],
+    summary: &Summary,
+) -> Result<(), RunError> {
     let plot_err = |e| RunError::Plot(Box::new(e));
-    for file in &kept_logs {
+    for file in logs {
         let log = crate::logs::read(&run_dir.join(file)).map_err(|e| plot_err(e.into()))?;
         bands.add(&log.case, &log.trace);
     }
-    crate::plots::draw(run_dir, &infos, &bands.into_bands(), &summary).map_err(plot_err)?;
-    heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
-    Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary, on_rig })
+    crate::plots::draw(run_dir, infos, &bands.into_bands(), summary).map_err(plot_err)?;
+    Ok(())
 }
 
 /// The manifest and the three summary files, each written atomically.
@@ -585,10 +687,8 @@ pub fn write_tables(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
 pub fn write_summaries(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
     write_atomic_with(&run_dir.join("summary.json"), |w| summary.write_json(w))?;
     write_atomic_with(&run_dir.join("summary.csv"), |w| summary.write_csv(w))?;
-    let md = summary
-        .to_markdown()
-        .map_err(|source| RunError::Write { path: run_dir.join("summary.md").display().to_string(), source })?;
-    write_atomic(&run_dir.join("summary.md"), &md)
+    let md = summary.to_markdown().map_err(|e| WriteError::new(&run_dir.join("summary.md"), e))?;
+    Ok(write_atomic(&run_dir.join("summary.md"), &md)?)
 }
 
 /// A bar over the run's trials with the time left, on stderr when it is a terminal and
@@ -607,6 +707,33 @@ fn progress_bar(name: &str, trials: u64, wanted: bool) -> indicatif::ProgressBar
     bar
 }
 
+/// The name of a run's folder: its id, and which shard it is.
+fn folder_name(run_id: &str, shard: Option<Shard>) -> String {
+    match shard {
+        Some(s) => format!("{run_id}-shard-{}-of-{}", s.k, s.n),
+        None => run_id.to_string(),
+    }
+}
+
+/// The folder of run `run_id` (shard `shard`) of experiment `experiment` under `results`.
+pub fn run_dir_of(results: &Path, experiment: &str, run_id: &str, shard: Option<Shard>) -> PathBuf {
+    results.join(experiment).join(folder_name(run_id, shard))
+}
+
+/// Whether `id` can name a run folder: letters, digits, `.`, `_` and `-`, not starting with
+/// `.`, at most 100 characters (a Slurm job id, a date, a name).
+pub fn check_run_id(id: &str) -> Result<(), String> {
+    let ok = !id.is_empty()
+        && id.len() <= 100
+        && !id.starts_with('.')
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("expected letters, digits, `.`, `_` and `-` (not first `.`), e.g. 4242; got {id:?}"))
+    }
+}
+
 /// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites
 /// another.
 pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
@@ -616,31 +743,13 @@ pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
         let name = if n == 1 { id.to_string() } else { format!("{id}-{n}") };
         let dir = parent.join(name);
         match std::fs::create_dir(&dir) {
-            Ok(()) => return Ok(dir),
+            Ok(()) => {
+                crate::storage::sync_dir(parent)?;
+                return Ok(dir);
+            }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
             Err(source) => return Err(RunError::RunDir { path: dir.display().to_string(), source }),
         }
     }
     unreachable!("some suffix is free")
-}
-
-/// Write to a temporary name, sync, rename: no reader ever sees half a file.
-pub fn write_atomic(path: &Path, contents: &str) -> Result<(), RunError> {
-    write_atomic_with(path, |w| w.write_all(contents.as_bytes()))
-}
-
-/// [`write_atomic`] of what `write` writes, streamed through a buffer rather than built in
-/// memory first.
-pub fn write_atomic_with(
-    path: &Path,
-    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<(), RunError> {
-    let err = |source| RunError::Write { path: path.display().to_string(), source };
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
-    let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(err)?);
-    write(&mut w).map_err(err)?;
-    let f = w.into_inner().map_err(|e| err(e.into_error()))?;
-    f.sync_all().map_err(err)?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(err)
 }

@@ -28,6 +28,11 @@ pub trait Observer {
     /// sample arrived, the time from this sample to the command sent, and the sensor samples
     /// skipped because the loop was late.
     fn timing(&mut self, _time_s: f64, _period_s: f64, _compute_s: f64, _missed: u32) {}
+    /// Why this observer can no longer keep up (its log cannot be written), which ends the
+    /// trial in the safe state.
+    fn failure(&self) -> Option<String> {
+        None
+    }
 }
 
 /// How a trial ended.
@@ -136,6 +141,9 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
             last_arrival = Some(arrival);
         }
         observer.cycle(sample.time_s, &cycles);
+        if let Some(why) = observer.failure() {
+            return abort(observer, sample.time_s, Fault::Storage(why));
+        }
     }
     if let Err(e) = backend.safe_stop() {
         return abort(observer, last_time, Fault::Actuator(format!("safe stop failed: {e}")));

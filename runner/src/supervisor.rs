@@ -30,6 +30,9 @@ pub enum Fault {
     Panic(String),
     /// Ctrl-C or SIGTERM.
     Interrupted,
+    /// The trial's log could not be written (a full disk, a failing one): the trial stops,
+    /// since a trial nobody can read back is not a result.
+    Storage(String),
     /// A real-time loop fell behind its sensor by more samples than allowed.
     MissedCycles {
         missed: u64,
@@ -109,6 +112,7 @@ impl Fault {
             Fault::Backend(_) => "backend",
             Fault::Panic(_) => "panic",
             Fault::Interrupted => "interrupted",
+            Fault::Storage(_) => "storage",
             Fault::MissedCycles { .. } => "missed_cycles",
         }
     }
@@ -141,6 +145,7 @@ impl std::fmt::Display for Fault {
             Fault::Backend(m) => write!(f, "backend: {m}"),
             Fault::Panic(m) => write!(f, "panic: {m}"),
             Fault::Interrupted => write!(f, "interrupted (Ctrl-C or SIGTERM)"),
+            Fault::Storage(m) => write!(f, "storage: {m}"),
             Fault::MissedCycles { missed, limit } => {
                 write!(
                     f,

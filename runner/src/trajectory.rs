@@ -74,8 +74,8 @@ pub struct Recorded {
 /// Why a demonstration file could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
-    #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Read(#[from] crate::storage::ReadError),
     #[error("{path}:{line}: {message}")]
     Format { path: String, line: usize, message: String },
 }
@@ -89,8 +89,7 @@ impl Recorded {
     /// steps into spikes the feedforward would send straight to the pumps.
     pub fn from_csv(path: &Path, column: &str, smoothing_s: f64) -> Result<Recorded, RecordingError> {
         let shown = path.display().to_string();
-        let text =
-            std::fs::read_to_string(path).map_err(|source| RecordingError::Io { path: shown.clone(), source })?;
+        let text = crate::storage::read_text(path, crate::storage::Limit::Csv)?;
         let fmt = |line: usize, message: String| RecordingError::Format { path: shown.clone(), line, message };
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
         let (hline, header) = lines.next().ok_or_else(|| fmt(1, "empty file, expected a header".into()))?;

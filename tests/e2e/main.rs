@@ -15,5 +15,6 @@ mod reference;
 mod report;
 mod resume;
 mod rig_faults;
+mod storage;
 mod teach;
 mod tracking;

@@ -219,3 +219,79 @@ fn a_plugin_that_panics_aborts_each_trial_and_the_host_survives() {
         "panicked: injected panic in Read",
     );
 }
+
+/// The bug: a plugin named by a bare file name beside the experiment was checked there, then
+/// handed to the dynamic loader without a `/`, which searched LD_LIBRARY_PATH and loaded
+/// whatever library of that name it found first.
+#[test]
+fn regression_a_bare_plugin_name_loads_the_file_beside_the_experiment_not_one_on_ld_library_path() {
+    let tmp = TempDir::new("plugin-decoy");
+    let (here, decoys) = (tmp.path().join("experiment"), tmp.path().join("decoys"));
+    std::fs::create_dir_all(&here).unwrap();
+    std::fs::create_dir_all(&decoys).unwrap();
+    let name = format!("{}my_plugin{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+    std::fs::copy(example_plugin(), here.join(&name)).unwrap();
+    // A library of the same name and another ABI: loading it is refused with its version.
+    let Some(decoy) = c_plugin(&tmp, "my_plugin", "void softtrack_backend_v2(void) {}\n") else { return };
+    std::fs::rename(&decoy, decoys.join(&name)).unwrap();
+    let q1 = root().join("experiments/q1.toml");
+    std::fs::write(
+        here.join("exp.toml"),
+        format!("extends = {:?}\n[backend]\nkind = \"plugin\"\npath = {name:?}\n", q1.display().to_string()),
+    )
+    .unwrap();
+    let check = |args: &[&str]| {
+        let out = crate::util::softtrack()
+            .current_dir(&here)
+            .env("LD_LIBRARY_PATH", &decoys)
+            .env("DYLD_LIBRARY_PATH", &decoys)
+            .args(args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "softtrack {args:?}: {stderr}");
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let plan = check(&["check", "exp.toml"]);
+    assert!(plan.contains(&format!("backend plugin ({name}")), "{plan}");
+    // The same through --set, relative to the working directory.
+    check(&["check", "exp.toml", "--set", &format!("backend.path={name}")]);
+    // And a trial runs on it.
+    let results = tmp.path().join("results");
+    check(&["run", "exp.toml", "--quiet", "--set", "repetitions=1", "--results", results.to_str().unwrap()]);
+}
+
+/// A plugin that crashes (a segmentation fault, which no host can catch) takes the process
+/// with it, as a kill -9 would; `resume` then finishes the run with the tables of one that
+/// never crashed.
+#[test]
+fn a_plugin_that_crashes_the_host_is_resumed_to_the_uninterrupted_tables() {
+    let tmp = TempDir::new("plugin-crash");
+    let source = std::fs::read_to_string(root().join("backends/example-plugin/c/linear_plant.c")).unwrap();
+    let crashing = source.replace(
+        "    (void)seed; /* no noise, nothing to seed */",
+        "    (void)seed;\n    static int resets = 0;\n    \
+         if (getenv(\"SOFTTRACK_TEST_CRASH\") != NULL && ++resets == 3) { *(volatile int *)0 = 1; }",
+    );
+    assert_ne!(crashing, source, "the reset of linear_plant.c moved");
+    let Some(lib) = c_plugin(&tmp, "crashing_plant", &crashing) else { return };
+    let sets = with(&plugin_sets(&lib, &[]), &["repetitions=5"]);
+    let straight = run_experiment("q1.toml", &sets, &tmp);
+    let results = tmp.path().join("crashed");
+    let mut run = crate::util::softtrack();
+    run.arg("run").arg(root().join("experiments/q1.toml")).args(["--quiet", "--jobs", "1", "--results"]).arg(&results);
+    for s in &sets {
+        run.arg("--set").arg(s);
+    }
+    run.env("SOFTTRACK_TEST_CRASH", "1");
+    let crashed = run.output().unwrap();
+    use std::os::unix::process::ExitStatusExt;
+    assert_eq!(crashed.status.signal(), Some(11), "{}", String::from_utf8_lossy(&crashed.stderr));
+    let dir = std::fs::read_dir(results.join("q1")).unwrap().next().unwrap().unwrap().path();
+    let resumed = crate::util::softtrack().args(["resume", "--quiet"]).arg(&dir).output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert_eq!(
+        std::fs::read_to_string(dir.join("summary.json")).unwrap(),
+        std::fs::read_to_string(straight.dir.join("summary.json")).unwrap()
+    );
+}

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 use crate::util::{TempDir, root, softtrack};
 
-/// Three cases of three trials, each 150 s of trial time (15 000 cycles, some tens of ms),
-/// so a kill lands inside a trial as well as between trials.
+/// Three cases, q1, q2 and q5, of three trials of 150 s ([`SETS`]: 15 000 cycles, some tens
+/// of ms) or eight of 400 s ([`LONG`]), so a kill lands inside a trial as well as between.
 fn protocol(tmp: &TempDir) -> PathBuf {
     let exp = root().join("experiments");
     let text = format!(
@@ -27,12 +27,20 @@ fn protocol(tmp: &TempDir) -> PathBuf {
 
 const SETS: [&str; 4] = ["--set", "repetitions=3", "--set", "trial.duration_s=150"];
 const TRIALS: usize = 9;
+/// 24 trials of 400 s, about 1.3 s in all on 2 cores: long enough to be killed many times
+/// although finished trials reach the journal only in groups a tenth of a second apart.
+const LONG: [&str; 4] = ["--set", "repetitions=8", "--set", "trial.duration_s=400"];
+const LONG_TRIALS: usize = 24;
 
 fn start_run(file: &Path, results: &Path) -> Child {
+    start_run_with(file, results, &SETS)
+}
+
+fn start_run_with(file: &Path, results: &Path, sets: &[&str]) -> Child {
     softtrack()
         .arg("run")
         .arg(file)
-        .args(SETS)
+        .args(sets)
         .args(["--quiet", "--jobs", "2", "--results"])
         .arg(results)
         .stdout(Stdio::piped())
@@ -67,10 +75,6 @@ fn journal(dir: &Path) -> Vec<(usize, String, Option<String>)> {
             (v["trial"].as_u64().unwrap() as usize, v["state"].as_str().unwrap().to_string(), status)
         })
         .collect()
-}
-
-fn finished(dir: &Path) -> usize {
-    journal(dir).iter().filter(|(_, s, _)| s == "finished").count()
 }
 
 /// Trials started but not finished: cut off midway.
@@ -111,13 +115,20 @@ fn run_dir(results: &Path) -> PathBuf {
 /// Wait until `n` more trials than now have finished (by the journal) or the child exits;
 /// true if it is still running.
 fn wait_for(child: &mut Child, dir: &Path, n: usize) -> bool {
-    let n = finished(dir) + n;
+    wait_for_lines(child, dir, "finished", n)
+}
+
+/// Wait until `n` more `state` lines than now are in the journal or the child exits; true if
+/// it is still running.
+fn wait_for_lines(child: &mut Child, dir: &Path, state: &str, n: usize) -> bool {
+    let count = || journal(dir).iter().filter(|(_, s, _)| s == state).count();
+    let n = count() + n;
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
         if child.try_wait().unwrap().is_some() {
             return false;
         }
-        if finished(dir) >= n {
+        if count() >= n {
             return true;
         }
         std::thread::sleep(Duration::from_millis(2));
@@ -130,21 +141,32 @@ fn signal(child: &Child, sig: &str) {
 }
 
 fn uninterrupted(file: &Path, tmp: &TempDir) -> String {
+    uninterrupted_with(file, tmp, &SETS).0
+}
+
+/// The summary of an uninterrupted run, and how long it took.
+fn uninterrupted_with(file: &Path, tmp: &TempDir, sets: &[&str]) -> (String, Duration) {
     let results = tmp.path().join("straight");
-    let out = start_run(file, &results).wait_with_output().unwrap();
+    let t0 = Instant::now();
+    let out = start_run_with(file, &results, sets).wait_with_output().unwrap();
+    let took = t0.elapsed();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    std::fs::read_to_string(run_dir(&results).join("summary.json")).unwrap()
+    (std::fs::read_to_string(run_dir(&results).join("summary.json")).unwrap(), took)
 }
 
 /// Each trial has exactly one `finished` line whose outcome is `completed`.
 fn assert_each_completed_once(dir: &Path) {
+    assert_each_of_completed_once(dir, TRIALS);
+}
+
+fn assert_each_of_completed_once(dir: &Path, trials: usize) {
     let mut completed: BTreeMap<usize, usize> = BTreeMap::new();
     for (trial, state, status) in journal(dir) {
         if state == "finished" && status.as_deref() == Some("completed") {
             *completed.entry(trial).or_default() += 1;
         }
     }
-    assert_eq!(completed.len(), TRIALS, "{completed:?}");
+    assert_eq!(completed.len(), trials, "{completed:?}");
     assert!(completed.values().all(|&n| n == 1), "a trial completed twice: {completed:?}");
 }
 
@@ -152,18 +174,20 @@ fn assert_each_completed_once(dir: &Path) {
 fn sigkill_at_several_points_then_resume_gives_the_uninterrupted_tables() {
     let tmp = TempDir::new("resume-kill");
     let file = protocol(&tmp);
-    let expected = uninterrupted(&file, &tmp);
+    let expected = uninterrupted_with(&file, &tmp, &LONG).0;
 
     let results = tmp.path().join("killed");
-    let mut child = start_run(&file, &results);
+    let mut child = start_run_with(&file, &results, &LONG);
     let dir = run_dir(&results);
     // Kill before the first trial finished, then each time two more have.
     let mut kills = 0;
     let mut cut = 0;
     let mut logged_cut = 0;
+    let mut resumes = 0;
     for target in [0, 2, 2, 2] {
         if target > 0 {
             child = start_resume(&dir);
+            resumes += 1;
         }
         if !wait_for(&mut child, &dir, target) {
             break;
@@ -188,21 +212,22 @@ fn sigkill_at_several_points_then_resume_gives_the_uninterrupted_tables() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), dir.display().to_string());
 
-    assert_each_completed_once(&dir);
+    assert_each_of_completed_once(&dir, LONG_TRIALS);
     // Every cut-off trial's partial log was kept aside, none lost.
     let partial = std::fs::read_dir(dir.join("trials/partial")).map(|d| d.count()).unwrap_or(0);
     assert_eq!(partial, logged_cut, "{partial} partial logs for {logged_cut} cut-off trials with a log");
     assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
     let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
-    assert_eq!(run["resumed"].as_array().unwrap().len(), kills);
+    // Each resume is recorded, the last one (to the end) too.
+    assert_eq!(run["resumed"].as_array().unwrap().len(), resumes + 1);
     let beat: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("heartbeat.json")).unwrap()).unwrap();
-    assert_eq!((beat["state"].as_str(), beat["trials_done"].as_u64()), (Some("finished"), Some(TRIALS as u64)));
+    assert_eq!((beat["state"].as_str(), beat["trials_done"].as_u64()), (Some("finished"), Some(LONG_TRIALS as u64)));
     // Nothing left to do: a second resume runs nothing and gives the same tables.
     let again = start_resume(&dir).wait_with_output().unwrap();
     assert!(again.status.success());
     assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
-    assert_each_completed_once(&dir);
+    assert_each_of_completed_once(&dir, LONG_TRIALS);
 }
 
 #[test]
@@ -215,9 +240,12 @@ fn sigint_at_several_points_then_resume_gives_the_uninterrupted_tables() {
     let mut first = Some(start_run(&file, &results));
     let dir = run_dir(&results);
     let mut interrupts = 0;
-    for target in [1, 2, 2] {
+    // Finished lines reach the journal in groups, a tenth of a second apart, so the
+    // interrupts are timed by trials started: the third trial of a run starts once one of the
+    // first two has finished.
+    for _ in 0..3 {
         let mut child = first.take().unwrap_or_else(|| start_resume(&dir));
-        if !wait_for(&mut child, &dir, target) {
+        if !wait_for_lines(&mut child, &dir, "started", 3) {
             break;
         }
         signal(&child, "INT");
@@ -289,10 +317,23 @@ fn three_shards_merged_equal_the_single_run() {
     let missing = softtrack().arg("merge").args(&dirs[..2]).arg("--out").arg(&merged).output().unwrap();
     assert_eq!(missing.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&missing.stderr).contains("shard 1/3 is missing: merge needs every shard"));
+    // A shard given twice (a task that ran twice) names both folders.
+    let twice = [&dirs[..], &dirs[..1]].concat();
+    let dup = softtrack().arg("merge").args(&twice).arg("--out").arg(&merged).output().unwrap();
+    let stderr = String::from_utf8_lossy(&dup.stderr);
+    assert_eq!(dup.status.code(), Some(2), "{stderr}");
+    let both = format!("shard 3/3 is given more than once: {} and {}", dirs[0].display(), dirs[0].display());
+    assert!(stderr.contains(&both), "{stderr}");
     let out = softtrack().arg("merge").args(&dirs).arg("--out").arg(&merged).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(std::fs::read_to_string(merged.join("summary.json")).unwrap(), expected);
     assert_eq!(std::fs::read_dir(merged.join("trials")).unwrap().count(), TRIALS);
+    // Merge draws the plots and the report page of the single run, byte for byte.
+    let single = run_dir(&tmp.path().join("straight"));
+    for file in ["report.md", "plots/q1.svg", "plots/q2.svg", "plots/q5.svg"] {
+        let (a, b) = (std::fs::read(merged.join(file)), std::fs::read(single.join(file)));
+        assert!(a.is_ok() && a.ok() == b.ok(), "{file} differs from the single run's");
+    }
     // The merged folder is a run folder like any other: its report rebuilds the same tables.
     let report = softtrack().arg("report").arg(&merged).output().unwrap();
     assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
@@ -330,4 +371,158 @@ fn fail_fast_skips_the_trials_after_an_abort_and_resume_leaves_the_abort_alone()
         summary["trials"].as_array().unwrap().iter().map(|t| t["status"].as_str().unwrap()).collect();
     assert_eq!(statuses, ["aborted", "aborted", "aborted"]);
     assert_eq!(journal(&dir).iter().filter(|(t, s, _)| *t == 0 && s == "started").count(), 1);
+}
+
+/// SplitMix64: the test's own reproducible randomness.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn below(&mut self, n: u64) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        (z ^ (z >> 31)) % n.max(1)
+    }
+}
+
+/// Cut the journal's last whole line at a random byte, as a power cut tears the write in
+/// flight. False if there is no whole line to cut.
+fn tear_last_line(dir: &Path, rng: &mut SplitMix) -> bool {
+    let path = dir.join("journal.jsonl");
+    let bytes = std::fs::read(&path).unwrap_or_default();
+    if !bytes.ends_with(b"\n") {
+        return false;
+    }
+    let start = bytes[..bytes.len() - 1].iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let keep = start as u64 + rng.below((bytes.len() - start) as u64);
+    std::fs::OpenOptions::new().write(true).open(&path).unwrap().set_len(keep).unwrap();
+    true
+}
+
+/// Cut short the newest log in trials/ that no `finished` line vouches for, as a power cut
+/// loses the tail of a log still in the page cache. False if there is none.
+fn cut_newest_unvouched_log(dir: &Path, rng: &mut SplitMix) -> bool {
+    let vouched: Vec<String> = journal_lines(dir)
+        .iter()
+        .filter(|l| l["state"] == "finished")
+        .filter_map(|l| l["outcome"]["file"].as_str().map(|f| f.trim_start_matches("trials/").to_string()))
+        .collect();
+    let newest = std::fs::read_dir(dir.join("trials"))
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".mcap"))
+        .filter(|e| !vouched.iter().any(|v| *v == *e.file_name().to_string_lossy()))
+        .max_by_key(|e| e.metadata().unwrap().modified().unwrap());
+    let Some(log) = newest else { return false };
+    let len = log.metadata().unwrap().len();
+    std::fs::OpenOptions::new().write(true).open(log.path()).unwrap().set_len(rng.below(len.max(1))).unwrap();
+    true
+}
+
+/// Power cuts and kills at random: forty times a protocol is started or resumed and killed
+/// at a random moment; after a third of the kills the journal's last line is cut at a random
+/// byte (a write torn by a power cut), after another third the newest log that no `finished`
+/// line vouches for is cut short (its tail was still in the page cache). At the end every
+/// trial completed exactly once and the tables are the uninterrupted run's, byte for byte.
+#[test]
+fn killed_and_torn_at_random_forty_times_then_resumed_gives_the_uninterrupted_tables() {
+    let tmp = TempDir::new("resume-torn");
+    let file = protocol(&tmp);
+    let (expected, took) = uninterrupted_with(&file, &tmp, &LONG);
+    // A kill comes at most a twelfth of the whole run after the start, so that no few kills
+    // finish it, and late enough for a group of finished trials to be committed now and then.
+    let span_ms = (took.as_millis() as u64 / 12).max(250);
+    let mut rng = SplitMix(0x5eed_2026);
+    let results = tmp.path().join("torn");
+    let mut dir = None::<PathBuf>;
+    let (mut kills, mut tears, mut cuts) = (0, 0, 0);
+    for _ in 0..40 {
+        let mut child = match &dir {
+            None => start_run_with(&file, &results, &LONG),
+            Some(d) => start_resume(d),
+        };
+        let d = dir.get_or_insert_with(|| run_dir(&results)).clone();
+        // The first run is killed once it has its journal, so that it is a run to resume.
+        while !d.join("journal.jsonl").exists() && child.try_wait().unwrap().is_none() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(Duration::from_millis(rng.below(span_ms)));
+        let killed = child.try_wait().unwrap().is_none();
+        if killed {
+            signal(&child, "KILL");
+            kills += 1;
+        }
+        let out = child.wait_with_output().unwrap();
+        assert!(killed || out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        match rng.below(3) {
+            0 => tears += usize::from(tear_last_line(&d, &mut rng)),
+            1 => cuts += usize::from(cut_newest_unvouched_log(&d, &mut rng)),
+            _ => {}
+        }
+    }
+    eprintln!("{kills} kills, {tears} journals torn, {cuts} logs cut (a whole run takes {took:?})");
+    assert!(kills >= 10 && tears >= 1 && cuts >= 1, "{kills} kills, {tears} tears, {cuts} cuts");
+    let dir = dir.unwrap();
+    let out = start_resume(&dir).wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_each_of_completed_once(&dir, LONG_TRIALS);
+    assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
+    // What the report rebuilds from the logs alone agrees: no cut log was taken for a trial.
+    let report = softtrack().arg("report").arg(&dir).output().unwrap();
+    assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
+    assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
+}
+
+/// A cluster task that is requeued runs the same command line again. With `--run-id` it finds
+/// its folder and goes on where it stopped, instead of starting a second run beside it.
+#[test]
+fn a_run_with_a_fixed_id_started_again_goes_on_where_it_stopped() {
+    let tmp = TempDir::new("run-id");
+    let file = protocol(&tmp);
+    let expected = uninterrupted_with(&file, &tmp, &LONG).0;
+    let results = tmp.path().join("r");
+    let start = |id: &str| {
+        softtrack()
+            .arg("run")
+            .arg(&file)
+            .args(LONG)
+            .args(["--quiet", "--jobs", "2", "--run-id", id, "--results"])
+            .arg(&results)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let mut child = start("4242");
+    let dir = results.join("resumable/4242");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !dir.join("journal.jsonl").exists() {
+        assert!(Instant::now() < deadline, "no journal in {}", dir.display());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(wait_for(&mut child, &dir, 2), "finished before it could be killed");
+    signal(&child, "KILL");
+    let _ = child.wait();
+    let again = start("4242").wait_with_output().unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(String::from_utf8_lossy(&again.stdout).trim(), dir.display().to_string());
+    assert_eq!(std::fs::read_dir(results.join("resumable")).unwrap().count(), 1, "a second run folder appeared");
+    assert_each_of_completed_once(&dir, LONG_TRIALS);
+    assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
+    // The same id for another plan is refused, naming what differs.
+    let other = softtrack()
+        .arg("run")
+        .arg(&file)
+        .args(["--quiet", "--run-id", "4242", "--set", "repetitions=2", "--results"])
+        .arg(&results)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&other.stderr);
+    assert_eq!(other.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("case \"q1\" differs; give another --run-id for another run"), "{stderr}");
+    // An id names one folder, nothing above it.
+    let bad = softtrack().args(["run", "experiments/q1.toml", "--run-id", "../x"]).output().unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected letters, digits"));
 }

@@ -49,14 +49,22 @@ impl std::fmt::Debug for VTable {
 }
 
 impl Library {
+    /// Load the library at `path`, relative to the working directory if it is relative.
     pub fn load(path: &Path) -> Result<Library, LoadError> {
         let shown = path.display().to_string();
         if !path.exists() {
             return Err(LoadError::Missing { path: shown });
         }
+        // The dynamic loader searches LD_LIBRARY_PATH and the system's folders for a name
+        // without a `/`, so `libmy_plugin.so` could load some other file than the one just
+        // checked. An absolute path is opened as it is.
+        let absolute = std::path::absolute(path).map_err(|e| LoadError::NotALibrary {
+            path: shown.clone(),
+            reason: format!("cannot make the path absolute: {e}"),
+        })?;
         // SAFETY: loading runs the library's initialisers; that is the trust a user gives a
         // plugin by naming it, as with any shared library.
-        let lib = unsafe { libloading::Library::new(path) }
+        let lib = unsafe { libloading::Library::new(&absolute) }
             .map_err(|e| LoadError::NotALibrary { path: shown.clone(), reason: e.to_string() })?;
         let lib: &'static libloading::Library = Box::leak(Box::new(lib));
         // SAFETY: the symbol's type is the ABI's; a library that exports the name with

@@ -85,11 +85,14 @@ impl Sources {
 pub fn load(path: &Path) -> Result<(Table, Sources), ConfigError> {
     let mut sources = Sources { root: path.to_path_buf(), ..Sources::default() };
     let mut chain = Vec::new();
-    let table = load_chain(path, &mut chain, &mut sources)?;
+    let text = crate::storage::read_text(path, crate::storage::Limit::Experiment)
+        .map_err(|e| ConfigError::bare(format!("{}: cannot read experiment file: {}", path.display(), e.reason())))?;
+    let table = load_chain(path, &text, &mut chain, &mut sources)?;
     Ok((table, sources))
 }
 
-fn load_chain(path: &Path, chain: &mut Vec<PathBuf>, sources: &mut Sources) -> Result<Table, ConfigError> {
+/// Parse `text`, the contents of `path`, and merge it over every file it `extends`.
+fn load_chain(path: &Path, text: &str, chain: &mut Vec<PathBuf>, sources: &mut Sources) -> Result<Table, ConfigError> {
     let canonical = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
     if chain.contains(&canonical) {
         let cycle: Vec<String> = chain.iter().map(|p| p.display().to_string()).collect();
@@ -101,37 +104,35 @@ fn load_chain(path: &Path, chain: &mut Vec<PathBuf>, sources: &mut Sources) -> R
         )));
     }
     chain.push(canonical);
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ConfigError::bare(format!("{}: cannot read experiment file: {e}", path.display())))?;
-    let mut table: Table = toml::from_str(&text).map_err(|e| {
+    let mut table: Table = toml::from_str(text).map_err(|e| {
         let origin = match e.span() {
-            Some(span) => file_origin(path, &text, span.start),
+            Some(span) => file_origin(path, text, span.start),
             None => Origin::File { path: path.to_path_buf(), line: 1, col: 1 },
         };
         ConfigError::at(origin, "", None, format!("invalid TOML: {}", e.message().trim()))
     })?;
     let mut own = HashMap::new();
-    if let Ok(doc) = toml::de::DeTable::parse(&text) {
-        record_spans(path, &text, "", doc.get_ref(), &mut own);
+    if let Ok(doc) = toml::de::DeTable::parse(text) {
+        record_spans(path, text, "", doc.get_ref(), &mut own);
     }
 
     let base = match table.remove("extends") {
         None => None,
         Some(Value::String(rel)) => {
             let target = path.parent().unwrap_or(Path::new(".")).join(&rel);
-            Some(load_chain(&target, chain, sources).map_err(|e| {
-                if e.origin.is_none() && !target.exists() {
-                    let at = own.get("extends").map(|l: &Located| l.value.clone());
-                    ConfigError {
-                        origin: at,
-                        key: "extends".into(),
-                        value: Some(format!("{rel:?}")),
-                        message: format!("no such file {}", target.display()),
-                    }
-                } else {
-                    e
-                }
-            })?)
+            // A file that cannot be read is reported at the key that names it.
+            let text =
+                crate::storage::read_text(&target, crate::storage::Limit::Experiment).map_err(|e| ConfigError {
+                    origin: own.get("extends").map(|l: &Located| l.value.clone()),
+                    key: "extends".into(),
+                    value: Some(format!("{rel:?}")),
+                    message: if e.is_not_found() {
+                        format!("no such file {}", target.display())
+                    } else {
+                        e.to_string()
+                    },
+                })?;
+            Some(load_chain(&target, &text, chain, sources)?)
         }
         Some(other) => {
             return Err(ConfigError::at(

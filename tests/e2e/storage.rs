@@ -1,0 +1,145 @@
+//! The disk as it really fails: a full file system under a run, and files that are not what
+//! softtrack expects to read (too large, a FIFO, a device).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::util::{TempDir, root, softtrack};
+
+/// Nine trials, q1 and q5 of 30 s: about 1.1 and 2.2 MB of log each.
+fn protocol(tmp: &TempDir) -> PathBuf {
+    let exp = root().join("experiments");
+    let text = format!(
+        "name = \"full-disk\"\n{}",
+        ["q1", "q5"]
+            .iter()
+            .map(|q| format!(
+                "[[entries]]\nfile = \"{}\"\nset = [\"repetitions=3\"]\n",
+                exp.join(format!("{q}.toml")).display()
+            ))
+            .collect::<String>()
+    );
+    let path = tmp.path().join("full-disk.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn lines(dir: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("journal.jsonl")).unwrap_or_default();
+    let whole = text.rfind('\n').map_or("", |end| &text[..end]);
+    whole.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// A run on a 3 MiB tmpfs (in a mount namespace of its own, so no root is needed where user
+/// namespaces are allowed) fills it in its third trial. The run must stop starting trials,
+/// exit 1 naming the file, the OS error and the resume line, and leave no cut log in trials/;
+/// once the file system is grown, `resume` finishes with the tables of an uninterrupted run.
+#[test]
+fn a_full_disk_stops_the_run_and_resume_after_it_is_grown_gives_the_uninterrupted_tables() {
+    let tmp = TempDir::new("full-disk");
+    let file = protocol(&tmp);
+    let straight = softtrack()
+        .args(["run", "--quiet", "--jobs", "2", "--results"])
+        .arg(tmp.path().join("straight"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(straight.status.success(), "{}", String::from_utf8_lossy(&straight.stderr));
+    let straight_dir = PathBuf::from(String::from_utf8_lossy(&straight.stdout).trim());
+    let expected = std::fs::read_to_string(straight_dir.join("summary.json")).unwrap();
+
+    let (disk, out) = (tmp.path().join("disk"), tmp.path().join("out"));
+    std::fs::create_dir_all(&disk).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    let script = r#"
+        set -u
+        mount -t tmpfs -o size=3m softtrack-full "$DISK" || exit 97
+        "$BIN" run --quiet --jobs 2 --results "$DISK" "$FILE" >"$OUT/run.stdout" 2>"$OUT/run.stderr"
+        echo $? >"$OUT/run.code"
+        mkdir "$OUT/full" && cp -a "$DISK/." "$OUT/full/"
+        mount -o remount,size=256m "$DISK" || exit 98
+        "$BIN" resume --quiet "$DISK"/full-disk/* >"$OUT/resume.stdout" 2>"$OUT/resume.stderr"
+        echo $? >"$OUT/resume.code"
+        mkdir "$OUT/after" && cp -a "$DISK/." "$OUT/after/"
+    "#;
+    let status = Command::new("unshare")
+        .args(["--mount", "--map-root-user", "sh", "-c", script])
+        .env("DISK", &disk)
+        .env("OUT", &out)
+        .env("FILE", &file)
+        .env("BIN", env!("CARGO_BIN_EXE_softtrack"))
+        .current_dir(root())
+        .status()
+        .expect("unshare (util-linux) runs the test in a mount namespace of its own");
+    assert!(status.success(), "the mount namespace with a small tmpfs could not be set up: {status}");
+    let read = |f: &str| std::fs::read_to_string(out.join(f)).unwrap();
+
+    assert_eq!(read("run.code").trim(), "1", "{}", read("run.stderr"));
+    let stderr = read("run.stderr");
+    let run_dir = read("run.stdout");
+    let run_dir = run_dir.trim();
+    assert!(run_dir.is_empty(), "a run that failed prints no folder as if it had results: {run_dir}");
+    let dir_name = std::fs::read_dir(out.join("full/full-disk")).unwrap().next().unwrap().unwrap().file_name();
+    let dir = disk.join("full-disk").join(&dir_name);
+    assert!(stderr.contains("No space left on device"), "{stderr}");
+    assert!(stderr.contains(&format!("`softtrack resume {}`", dir.display())), "{stderr}");
+    assert!(stderr.contains("no trial started after that"), "{stderr}");
+
+    // No trial started after the error: at most two logs of 1.1 MB fit, the third failed, and
+    // one more may have been running beside it on the second worker.
+    let full = out.join("full/full-disk").join(&dir_name);
+    let journal = lines(&full);
+    let started = journal.iter().filter(|l| l["state"] == "started").count();
+    assert!(started <= 4, "{started} trials started on a disk that holds two logs: {journal:?}");
+    // Every log left in trials/ is one the journal vouches for; the rest are set aside.
+    let vouched: Vec<String> = journal
+        .iter()
+        .filter_map(|l| l["outcome"]["file"].as_str().map(|f| f.trim_start_matches("trials/").to_string()))
+        .collect();
+    for entry in std::fs::read_dir(full.join("trials")).unwrap() {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(name == "partial" || vouched.contains(&name), "{name} is in trials/ without a finished line");
+    }
+    assert!(full.join("trials/partial").is_dir(), "the cut log was not set aside");
+
+    assert_eq!(read("resume.code").trim(), "0", "{}", read("resume.stderr"));
+    let after = out.join("after/full-disk").join(&dir_name);
+    assert_eq!(std::fs::read_to_string(after.join("summary.json")).unwrap(), expected);
+}
+
+fn refused(args: &[&str], code: i32, message: &str) {
+    let out = softtrack().args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(code), "{args:?}: {stderr}");
+    assert!(stderr.contains(message), "{args:?}: expected {message:?} in {stderr}");
+}
+
+#[test]
+fn files_too_large_or_not_regular_are_refused_at_once() {
+    let tmp = TempDir::new("bounded");
+    let big = tmp.path().join("big.toml");
+    std::fs::write(&big, format!("name = \"big\"\n{}", "# padding\n".repeat(500_000))).unwrap();
+    refused(
+        &["check", big.to_str().unwrap()],
+        2,
+        "it is 4.8 MiB, more than the 4.0 MiB that an experiment file may be",
+    );
+    let fifo = tmp.path().join("pipe.toml");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    refused(&["check", fifo.to_str().unwrap()], 2, "it is a FIFO (named pipe), not a regular file");
+    refused(&["identify", fifo.to_str().unwrap()], 2, "it is a FIFO (named pipe), not a regular file");
+    let log = tmp.path().join("pipe.mcap");
+    assert!(Command::new("mkfifo").arg(&log).status().unwrap().success());
+    refused(&["identify", log.to_str().unwrap()], 2, "it is a FIFO (named pipe), not a regular file");
+    // A run folder whose journal is a FIFO: resume says so instead of waiting for a writer.
+    let run = softtrack()
+        .args(["run", "experiments/q1.toml", "--quiet", "--set", "repetitions=1", "--results"])
+        .arg(tmp.path().join("r"))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let dir = String::from_utf8_lossy(&run.stdout).trim().to_string();
+    std::fs::remove_file(Path::new(&dir).join("journal.jsonl")).unwrap();
+    assert!(Command::new("mkfifo").arg(Path::new(&dir).join("journal.jsonl")).status().unwrap().success());
+    refused(&["resume", &dir], 1, "journal.jsonl: it is a FIFO (named pipe), not a regular file");
+}
