@@ -123,22 +123,21 @@ fn q1_to_q8(c: &mut Criterion) {
     group.finish();
 }
 
-/// experiments/paper.toml, the paper's 110 trials, end to end: MCAP logs, journal, tables,
-/// plots and the report page, every file synced.
-fn paper_protocol(c: &mut Criterion) {
-    let plan = config::load(&experiments().join("paper.toml"), &[]).unwrap();
-    let out = std::env::temp_dir().join(format!("softtrack-bench-paper-{}", std::process::id()));
+/// One run of `plan` into a fresh folder per iteration, end to end: MCAP logs, journal,
+/// tables, plots and the report page, every file synced.
+fn whole_run(c: &mut Criterion, name: &str, plan: &config::Plan) {
+    let out = std::env::temp_dir().join(format!("softtrack-bench-{name}-{}", std::process::id()));
     let opts = RunOptions::new(&out);
     let provenance = Provenance::now();
     let mut group = c.benchmark_group("end_to_end");
     group.sample_size(10);
     group.throughput(Throughput::Elements(plan.trials()));
-    group.bench_function("paper_protocol_110_trials_with_mcap_tables_and_plots", |b| {
+    group.bench_function(name, |b| {
         b.iter_batched(
             || {
                 let _ = std::fs::remove_dir_all(&out);
             },
-            |()| run::run(&plan, &opts, &provenance).unwrap(),
+            |()| run::run(plan, &opts, &provenance).unwrap(),
             criterion::BatchSize::PerIteration,
         )
     });
@@ -146,28 +145,18 @@ fn paper_protocol(c: &mut Criterion) {
     group.finish();
 }
 
+/// experiments/paper.toml, the paper's 110 trials.
+fn paper_protocol(c: &mut Criterion) {
+    let plan = config::load(&experiments().join("paper.toml"), &[]).unwrap();
+    whole_run(c, "paper_protocol_110_trials_with_mcap_tables_and_plots", &plan);
+}
+
 /// q1 as a sweep of 3000 short trials of 2 s: what an overnight batch of short trials costs
-/// in syncs (a log, the journal and the folder per trial, or per group).
+/// in syncs (once a log, the journal and the folder per trial; now once a group).
 fn short_trials(c: &mut Criterion) {
     let sets = ["repetitions=3000", "trial.duration_s=2", "trial.steady_state_window.start_s=1"].map(String::from);
     let plan = config::load(&experiments().join("q1.toml"), &sets).unwrap();
-    let out = std::env::temp_dir().join(format!("softtrack-bench-short-{}", std::process::id()));
-    let opts = RunOptions::new(&out);
-    let provenance = Provenance::now();
-    let mut group = c.benchmark_group("end_to_end");
-    group.sample_size(10);
-    group.throughput(Throughput::Elements(plan.trials()));
-    group.bench_function("q1_3000_trials_of_2_s", |b| {
-        b.iter_batched(
-            || {
-                let _ = std::fs::remove_dir_all(&out);
-            },
-            |()| run::run(&plan, &opts, &provenance).unwrap(),
-            criterion::BatchSize::PerIteration,
-        )
-    });
-    let _ = std::fs::remove_dir_all(&out);
-    group.finish();
+    whole_run(c, "q1_3000_trials_of_2_s", &plan);
 }
 
 criterion_group!(benches, control_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials);

@@ -339,17 +339,18 @@ pub fn finished_offsets(run_dir: &Path, total: usize) -> Result<Vec<Option<u64>>
     let (file, _) = crate::storage::open_regular(&path)?;
     let mut reader = std::io::BufReader::new(file);
     let mut offsets = vec![None; total];
-    let (mut offset, mut number, mut line) = (0u64, 0usize, String::new());
+    let (mut offset, mut number, mut line) = (0u64, 0usize, Vec::new());
     loop {
         line.clear();
-        let n = reader.read_line(&mut line).map_err(|source| JournalError::Read { path: shown.clone(), source })?;
-        // The end, or a torn last line.
-        if n == 0 || !line.ends_with('\n') {
+        let n =
+            reader.read_until(b'\n', &mut line).map_err(|source| JournalError::Read { path: shown.clone(), source })?;
+        // The end, or a torn last line (which may end inside a character).
+        if n == 0 || !line.ends_with(b"\n") {
             break;
         }
         number += 1;
-        if !line.trim().is_empty() {
-            let head: Head = serde_json::from_str(&line).map_err(|e| JournalError::Corrupt {
+        if !line.trim_ascii().is_empty() {
+            let head: Head = serde_json::from_slice(&line).map_err(|e| JournalError::Corrupt {
                 path: shown.clone(),
                 line: number,
                 message: e.to_string(),
@@ -379,21 +380,31 @@ pub struct Replay {
 /// other line that does not parse is an error, since the journal would then be lying.
 pub fn read(run_dir: &Path) -> Result<Replay, JournalError> {
     let path = run_dir.join(FILE_NAME);
-    let shown = path.display().to_string();
-    let text = match crate::storage::read_text(&path, crate::storage::Limit::RunRecord) {
-        Ok(t) => t,
+    let bytes = match crate::storage::read(&path, crate::storage::Limit::RunRecord) {
+        Ok(b) => b,
         Err(e) if e.is_not_found() => return Ok(Replay::default()),
         Err(e) => return Err(e.into()),
     };
-    let whole = text.rfind('\n').map_or("", |end| &text[..end]);
+    parse(&bytes, &path.display().to_string())
+}
+
+/// [`read`] of a journal's bytes, `shown` naming it in errors. The torn last line may end
+/// anywhere, even inside a character.
+pub fn parse(bytes: &[u8], shown: &str) -> Result<Replay, JournalError> {
+    let corrupt = |line: usize, message: String| JournalError::Corrupt { path: shown.to_string(), line, message };
+    let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(&bytes[..0], |end| &bytes[..end]);
     let mut replay = Replay::default();
-    for (i, line) in whole.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+    for (i, line) in whole.split(|&b| b == b'\n').enumerate() {
+        let line = std::str::from_utf8(line).map_err(|e| corrupt(i + 1, format!("not UTF-8 text: {e}")))?;
+        if line.trim().is_empty() {
+            continue;
+        }
         match serde_json::from_str::<Line>(line) {
             Ok(Line::Started { trial, .. }) => replay.started.push(trial),
             Ok(Line::Finished { trial, outcome }) => {
                 replay.finished.insert(trial, outcome);
             }
-            Err(e) => return Err(JournalError::Corrupt { path: shown, line: i + 1, message: e.to_string() }),
+            Err(e) => return Err(corrupt(i + 1, e.to_string())),
         }
     }
     Ok(replay)
@@ -487,6 +498,23 @@ mod tests {
         assert_eq!(r.finished.len(), 2);
         // Nothing to repair the second time.
         assert_eq!(repair(&dir).unwrap(), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_line_torn_inside_a_character_is_still_only_a_torn_line() {
+        let dir = temp("utf8");
+        let (j, _) = Journal::open(&dir).unwrap();
+        j.started(0, "q1-001.mcap").unwrap();
+        j.close().unwrap();
+        let mut bytes = std::fs::read(dir.join(FILE_NAME)).unwrap();
+        // "θ" is two bytes; the power cut came between them.
+        bytes.extend_from_slice("{\"state\":\"finished\",\"trial\":0,\"outcome\":{\"fault\":\"θ".as_bytes());
+        bytes.pop();
+        std::fs::write(dir.join(FILE_NAME), &bytes).unwrap();
+        assert_eq!(read(&dir).unwrap().started, [0]);
+        assert_eq!(finished_offsets(&dir, 1).unwrap(), [None]);
+        assert!(repair(&dir).unwrap().is_some());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

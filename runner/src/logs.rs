@@ -94,8 +94,13 @@ struct Series {
 }
 
 pub fn read(path: &Path) -> Result<TrialLog, LogError> {
-    let shown = path.display().to_string();
     let bytes = crate::storage::read(path, crate::storage::Limit::Log)?;
+    parse(&bytes, &path.display().to_string())
+}
+
+/// [`read`] of a log's bytes, `shown` naming it in errors.
+pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
+    let shown = shown.to_string();
     let mcap_err = |source| LogError::Mcap { path: shown.clone(), source };
     let content = |what: String| LogError::Content { path: shown.clone(), what };
     let summary = mcap::read::Summary::read(&bytes)

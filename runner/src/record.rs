@@ -108,7 +108,8 @@ fn encode(buf: &mut Vec<u8>, schema: &Schema, values: &[Field<'_>]) {
 pub enum RecordError {
     #[error("cannot create {path}: {source}")]
     Create { path: String, source: std::io::Error },
-    #[error("writing {path}: {source}")]
+    // The cause is the error's source, which every caller prints as a chain.
+    #[error("cannot write {path}")]
     Mcap { path: String, source: mcap::McapError },
 }
 
