@@ -98,12 +98,52 @@ pub fn read(path: &Path) -> Result<TrialLog, LogError> {
     parse(&bytes, &path.display().to_string())
 }
 
+/// Check that a log is whole and that its summary section matches the footer's CRC, before
+/// anything in it is believed: the summary's schemas, channels and indexes are then not
+/// taken at their word from a damaged file. (The data section's own CRC cannot be used:
+/// mcap 0.26 writes one that does not match its uncompressed, chunked files.) A CRC of 0
+/// means the writer did not compute it.
+fn check_whole(bytes: &[u8]) -> Result<(), String> {
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    // Footer: opcode 0x02, length 20, summary_start u64, summary_offset_start u64, crc u32.
+    const FOOTER: usize = 1 + 8 + 20;
+    const DATA_END: usize = 1 + 8 + 4;
+    let cut = || "not a whole MCAP file: it was cut off before it was closed".to_string();
+    if bytes.len() < 2 * MAGIC.len() + FOOTER + DATA_END || !bytes.ends_with(MAGIC) || !bytes.starts_with(MAGIC) {
+        return Err(cut());
+    }
+    let footer = bytes.len() - MAGIC.len() - FOOTER;
+    let u64_at = |at: usize| u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"));
+    let u32_at = |at: usize| u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes"));
+    if bytes[footer] != 0x02 || u64_at(footer + 1) != 20 {
+        return Err(cut());
+    }
+    let summary_start = u64_at(footer + 9);
+    let data_end = match summary_start {
+        0 => footer,
+        s if s >= (MAGIC.len() + DATA_END) as u64 && s <= footer as u64 => s as usize,
+        s => return Err(format!("the footer's summary offset {s} is outside the file: the log is damaged")),
+    } - DATA_END;
+    if bytes[data_end] != 0x0F || u64_at(data_end + 1) != 4 {
+        return Err("no DataEnd record before the summary: the log is damaged".into());
+    }
+    let summary_crc = u32_at(footer + 25);
+    if summary_start != 0
+        && summary_crc != 0
+        && crc32fast::hash(&bytes[data_end + DATA_END..footer + 25]) != summary_crc
+    {
+        return Err("the summary section does not match its CRC: the log is damaged".into());
+    }
+    Ok(())
+}
+
 /// [`read`] of a log's bytes, `shown` naming it in errors.
 pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
     let shown = shown.to_string();
     let mcap_err = |source| LogError::Mcap { path: shown.clone(), source };
     let content = |what: String| LogError::Content { path: shown.clone(), what };
-    let summary = mcap::read::Summary::read(&bytes)
+    check_whole(bytes).map_err(content)?;
+    let summary = mcap::read::Summary::read(bytes)
         .map_err(mcap_err)?
         .ok_or_else(|| content("no summary section: the log was cut off before it was closed".into()))?;
     let index = summary
@@ -111,7 +151,7 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
         .iter()
         .find(|m| m.name == METADATA_NAME)
         .ok_or_else(|| content(format!("no `{METADATA_NAME}` metadata record")))?;
-    let meta = mcap::read::metadata(&bytes, index).map_err(mcap_err)?.metadata;
+    let meta = mcap::read::metadata(bytes, index).map_err(mcap_err)?.metadata;
     let get = |key: &str| meta.get(key).ok_or_else(|| content(format!("metadata has no `{key}`")));
     let num = |key: &str| -> Result<f64, LogError> {
         get(key)?.parse::<f64>().map_err(|e| content(format!("metadata `{key}`: {e}")))

@@ -143,3 +143,25 @@ fn files_too_large_or_not_regular_are_refused_at_once() {
     assert!(Command::new("mkfifo").arg(Path::new(&dir).join("journal.jsonl")).status().unwrap().success());
     refused(&["resume", &dir], 1, "journal.jsonl: it is a FIFO (named pipe), not a regular file");
 }
+
+/// A log damaged on disk is refused as damaged before anything in it is believed.
+#[test]
+fn a_damaged_or_cut_log_is_refused_as_such() {
+    let tmp = TempDir::new("damaged-log");
+    let run = softtrack()
+        .args(["run", "experiments/q1.toml", "--quiet", "--set", "repetitions=1", "--results"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let log = PathBuf::from(String::from_utf8_lossy(&run.stdout).trim()).join("trials/q1-001.mcap");
+    let whole = std::fs::read(&log).unwrap();
+    // A byte of the summary section (schemas, channels, indexes: just before the footer).
+    let mut flipped = whole.clone();
+    let at = whole.len() - 8 - 29 - 40;
+    flipped[at] ^= 0x20;
+    std::fs::write(&log, &flipped).unwrap();
+    refused(&["identify", log.to_str().unwrap()], 2, "the summary section does not match its CRC: the log is damaged");
+    std::fs::write(&log, &whole[..whole.len() / 2]).unwrap();
+    refused(&["identify", log.to_str().unwrap()], 2, "not a whole MCAP file: it was cut off before it was closed");
+}

@@ -70,15 +70,21 @@ if ! munge -n >/dev/null 2>&1; then
     runuser -u munge -- munged
     started_munge=yes
 fi
+# A controller left over from another run would take our jobs into a folder that is gone.
+if pgrep -x slurmctld >/dev/null || pgrep -x slurmd >/dev/null; then
+    fail "a slurmctld or slurmd is already running here: $(pgrep -ax 'slurmctld|slurmd')"
+fi
+daemons=()
 stop() {
-    for pid in "$work/slurmd.pid" "$work/slurmctld.pid"; do
-        [ -f "$pid" ] && kill "$(cat "$pid")" 2>/dev/null || true
-    done
+    for pid in "${daemons[@]}"; do kill "$pid" 2>/dev/null || true; done
     if [ -n "$started_munge" ]; then pkill -x munged || true; fi
+    rm -rf "$work"
 }
 trap stop EXIT
 slurmctld -f "$SLURM_CONF"
 slurmd -f "$SLURM_CONF"
+for _ in $(seq 50); do [ -s "$work/slurmctld.pid" ] && [ -s "$work/slurmd.pid" ] && break; sleep 0.1; done
+daemons=("$(cat "$work/slurmctld.pid")" "$(cat "$work/slurmd.pid")")
 for _ in $(seq 100); do sinfo -h -o %T 2>/dev/null | grep -q idle && break; sleep 0.1; done
 sinfo -h -o %T | grep -q idle || fail "the node did not come up: $(sinfo 2>&1)"
 say "single-node cluster up on $host"
@@ -149,4 +155,3 @@ cmp "$single/summary.json" "$merged/summary.json" || fail "the merged tables dif
 [ -f "$merged/report.md" ] || fail "the merged folder has no report.md"
 say "resubmitted task 3 finished its shard; the merge equals the single run's summary.json byte for byte"
 say "1 passed, 0 failed"
-rm -rf "$work"
