@@ -246,6 +246,16 @@ pub enum RunError {
         #[source]
         source: Box<RunError>,
     },
+    /// Every trial ran and is in the journal, but the tables or plots could not be written.
+    #[error(
+        "{dir}: the trials ran, but the tables or plots could not be written. Once the cause is fixed, \
+         `softtrack resume {dir}` writes them"
+    )]
+    Unreported {
+        dir: String,
+        #[source]
+        source: Box<RunError>,
+    },
 }
 
 /// Where a run goes and how it reports.
@@ -619,8 +629,9 @@ pub fn execute(
         offsets: offsets.into_iter().flatten().collect(),
     };
     let summary = report::summarise(&plan.name, &infos, trials).map_err(RunError::Tables)?;
-    write_tables(run_dir, &summary)?;
-    draw_plots(run_dir, &infos, bands, &kept_logs, &summary)?;
+    let unreported = |e: RunError| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e) };
+    write_tables(run_dir, &summary).map_err(unreported)?;
+    draw_plots(run_dir, &infos, bands, &kept_logs, &summary).map_err(unreported)?;
     heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
     Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary, on_rig })
 }

@@ -165,3 +165,26 @@ fn a_damaged_or_cut_log_is_refused_as_such() {
     std::fs::write(&log, &whole[..whole.len() / 2]).unwrap();
     refused(&["identify", log.to_str().unwrap()], 2, "not a whole MCAP file: it was cut off before it was closed");
 }
+
+/// Every trial ran but the tables cannot be written (here: a folder stands where summary.json
+/// goes): exit 1 with the resume line, and resume then writes them.
+#[test]
+fn tables_that_cannot_be_written_are_written_by_resume() {
+    let tmp = TempDir::new("unreported");
+    let dir = tmp.path().join("q1/fixed");
+    std::fs::create_dir_all(dir.join("summary.json")).unwrap();
+    let run = softtrack()
+        .args(["run", "experiments/q1.toml", "--quiet", "--set", "repetitions=2", "--run-id", "fixed", "--results"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains(&format!("the trials ran, but the tables or plots could not be written. Once the cause is fixed, `softtrack resume {}` writes them", dir.display())), "{stderr}");
+    std::fs::remove_dir(dir.join("summary.json")).unwrap();
+    let resumed = softtrack().args(["resume", "--quiet"]).arg(&dir).output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["trials"].as_array().unwrap().len(), 2);
+}
