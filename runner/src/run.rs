@@ -470,6 +470,7 @@ pub fn run_on(
     let run_dir = if opts.fixed_id {
         let dir = run_dir_of(&opts.results_dir, &plan.name, &provenance.run_id, opts.shard);
         std::fs::create_dir_all(&dir).map_err(|source| RunError::RunDir { path: dir.display().to_string(), source })?;
+        sync_parents(&dir)?;
         dir
     } else {
         create_run_dir(&opts.results_dir.join(&plan.name), &folder_name(&provenance.run_id, opts.shard))?
@@ -718,6 +719,15 @@ fn progress_bar(name: &str, trials: u64, wanted: bool) -> indicatif::ProgressBar
     bar
 }
 
+/// Sync the folders that name a new run folder: `<experiment>/` and `<results>/`, either of
+/// which `create_dir_all` may just have made.
+fn sync_parents(run_dir: &Path) -> Result<(), RunError> {
+    for dir in run_dir.ancestors().skip(1).take(2).filter(|d| !d.as_os_str().is_empty()) {
+        crate::storage::sync_dir(dir)?;
+    }
+    Ok(())
+}
+
 /// The name of a run's folder: its id, and which shard it is.
 fn folder_name(run_id: &str, shard: Option<Shard>) -> String {
     match shard {
@@ -755,7 +765,7 @@ pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
         let dir = parent.join(name);
         match std::fs::create_dir(&dir) {
             Ok(()) => {
-                crate::storage::sync_dir(parent)?;
+                sync_parents(&dir)?;
                 return Ok(dir);
             }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
