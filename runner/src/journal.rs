@@ -54,8 +54,10 @@ pub enum JournalError {
 
 /// How long a finished trial waits for others to share its group's syncs, at most.
 pub const GROUP_TIME: Duration = Duration::from_millis(100);
-/// How many finished trials make a group at most, whatever the time.
-pub const GROUP_TRIALS: usize = 100;
+/// How many finished trials make a group at most, whatever the time. Sweeps of short trials
+/// finish a few thousand a second; each group costs a `syncfs`, so a group of 100 made such a
+/// sweep a quarter slower than one bounded by time alone.
+pub const GROUP_TRIALS: usize = 1000;
 
 /// The journal of a run that is writing it.
 ///
@@ -86,7 +88,7 @@ struct Group {
     /// The `finished` lines waiting, whole, one after the other.
     lines: Vec<u8>,
     /// The logs those lines vouch for, still open, to be synced first.
-    logs: Vec<(File, PathBuf)>,
+    logs: Vec<PathBuf>,
     count: usize,
     since: Option<Instant>,
     closing: bool,
@@ -185,14 +187,9 @@ impl Journal {
     }
 
     /// Queue a trial's `finished` line, to be committed with its group after `log` (the
-    /// trial's closed MCAP, still open for the sync) is synced. An error means an earlier
+    /// trial's closed MCAP, in `trials/`) is synced. An error means an earlier
     /// group could not be committed: the run must start no more trials.
-    pub fn finished(
-        &self,
-        trial: usize,
-        outcome: &TrialOutcome,
-        log: Option<(File, PathBuf)>,
-    ) -> Result<(), JournalError> {
+    pub fn finished(&self, trial: usize, outcome: &TrialOutcome, log: Option<PathBuf>) -> Result<(), JournalError> {
         let text = line_text(&Line::Finished { trial, outcome: outcome.clone() });
         let mut g = lock(&self.shared.group);
         if let Some(e) = &g.failed {
@@ -301,8 +298,8 @@ impl Shared {
     }
 
     /// Logs first, then the folder that names them, then the lines that vouch for them.
-    fn commit(&self, lines: &[u8], logs: Vec<(File, PathBuf)>) -> Result<(), JournalError> {
-        crate::storage::sync_files(&logs)?;
+    fn commit(&self, lines: &[u8], logs: Vec<PathBuf>) -> Result<(), JournalError> {
+        crate::storage::sync_files(&self.trials_dir, &logs)?;
         if !logs.is_empty() {
             crate::storage::sync_dir(&self.trials_dir)?;
         }
@@ -525,8 +522,7 @@ mod tests {
         for t in 0..(GROUP_TRIALS + 5) {
             let log = dir.join("trials").join(format!("q1-{t:03}.mcap"));
             std::fs::write(&log, b"log").unwrap();
-            let file = File::open(&log).unwrap();
-            j.finished(t, &outcome("q1", t as f64), Some((file, log))).unwrap();
+            j.finished(t, &outcome("q1", t as f64), Some(log)).unwrap();
         }
         j.close().unwrap();
         let r = read(&dir).unwrap();
@@ -542,9 +538,8 @@ mod tests {
         // The folder the logs are named in is gone: the group cannot be made durable.
         let log = dir.join("trials").join("q1-001.mcap");
         std::fs::write(&log, b"log").unwrap();
-        let file = File::open(&log).unwrap();
         std::fs::remove_dir_all(dir.join("trials")).unwrap();
-        j.finished(0, &outcome("q1", 1.0), Some((file, log))).unwrap();
+        j.finished(0, &outcome("q1", 1.0), Some(log)).unwrap();
         let e = j.flush().unwrap_err().to_string();
         assert!(e.starts_with(&format!("cannot write {}", dir.join("trials").display())), "{e}");
         assert!(j.finished(1, &outcome("q1", 1.0), None).is_err());

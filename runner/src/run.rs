@@ -563,7 +563,8 @@ pub fn execute(
                 return Err(e.into());
             }
         };
-        journal.finished(spec.index, &out, Some((log, path)))?;
+        drop(log);
+        journal.finished(spec.index, &out, Some(path))?;
         if opts.fail_fast && out.status == Status::Aborted {
             failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
         }

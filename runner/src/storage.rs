@@ -203,22 +203,29 @@ pub fn sync_dir(dir: &Path) -> Result<(), WriteError> {
     File::open(dir).and_then(|d| d.sync_all()).map_err(|e| WriteError::new(dir, e))
 }
 
-/// Sync the data of `files`, all on one file system. On Linux a group of more than a few is
-/// synced with one `syncfs`, which writes back the file system's dirty data in one pass and
-/// commits its journal once (per-file syncs commit it once a file: 0.3 ms each here, which
-/// made a sweep of short trials wait on the disk); elsewhere each file is synced.
-pub fn sync_files(files: &[(File, PathBuf)]) -> Result<(), WriteError> {
+/// Sync the data of the closed files `files`, all in the folder `dir`. On Linux a group of
+/// more than a few is synced with one `syncfs` on the folder, which writes back the file
+/// system's dirty data in one pass and commits its journal once (per-file syncs commit it once
+/// a file: 0.3 ms each here, which made a sweep of short trials wait on the disk); elsewhere,
+/// and for a few, each file is opened and synced. No file is held open meanwhile, so a group
+/// of any size needs no more than one descriptor.
+pub fn sync_files(dir: &Path, files: &[PathBuf]) -> Result<(), WriteError> {
     #[cfg(target_os = "linux")]
     if files.len() > 4 {
         use std::os::fd::AsRawFd;
-        let (first, path) = &files[0];
-        // SAFETY: syncfs only reads the descriptor, which `first` keeps open.
-        return match unsafe { libc::syncfs(first.as_raw_fd()) } {
+        let folder = File::open(dir).map_err(|e| WriteError::new(dir, e))?;
+        // SAFETY: syncfs only reads the descriptor, which `folder` keeps open.
+        return match unsafe { libc::syncfs(folder.as_raw_fd()) } {
             0 => Ok(()),
-            _ => Err(WriteError::new(path, std::io::Error::last_os_error())),
+            _ => Err(WriteError::new(&files[0], std::io::Error::last_os_error())),
         };
     }
-    files.iter().try_for_each(|(f, path)| f.sync_data().map_err(|e| WriteError::new(path, e)))
+    files.iter().try_for_each(|path| {
+        // A file is synced through any descriptor of it; write access is what some systems
+        // ask of fsync.
+        let f = std::fs::OpenOptions::new().write(true).open(path).map_err(|e| WriteError::new(path, e))?;
+        f.sync_data().map_err(|e| WriteError::new(path, e))
+    })
 }
 
 fn parent(path: &Path) -> &Path {
