@@ -13,7 +13,7 @@ use crate::control::{Feedforward, GpiGains, TustinRealisation};
 /// How the closed loop is designed.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Design {
-    /// The double pair of `(s² + 2 ξ ωn s + ωn²)²` (SPEC.md section 4).
+    /// The double pair of `(s² + 2 ξ ωn s + ωn²)²` (docs/paper.md section 4).
     XiWn { xi: f64, wn: f64 },
     /// Four poles, complex ones as conjugate pairs.
     Poles([Complex<f64>; 4]),
@@ -182,7 +182,7 @@ mod tests {
     #[test]
     fn spec_gains_and_poles_for_the_paper_s_design() {
         let text = describe(&g1(), &Design::XiWn { xi: 0.9, wn: 6.1 }, 100.0).unwrap();
-        // SPEC.md section 4: k0 = 1384.58, k1 = 816.168, k2 = 193.682, k3 = 21.90275; poles −5.49 ± 2.659j.
+        // docs/paper.md section 4: k0 = 1384.58, k1 = 816.168, k2 = 193.682, k3 = 21.90275; poles −5.49 ± 2.659j.
         assert!(text.contains("gains: k0 = 1384.584100, k1 = 816.167879, k2 = 193.682468, k3 = 21.902750"), "{text}");
         let k = gains(&g1(), &Design::XiWn { xi: 0.9, wn: 6.1 }).unwrap().k;
         for (got, spec) in k.iter().zip([1384.58, 816.168, 193.682, 21.90275]) {

@@ -510,7 +510,7 @@ mod tests {
     use rand_chacha::rand_core::SeedableRng;
     use rand_distr::{Distribution, Normal};
 
-    /// SPEC.md section 3.
+    /// docs/paper.md section 3.
     const G1: Model = Model::Second { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044 };
     const G2: Model = Model::Second { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079 };
     /// As the paper identified: 700 samples at 0.065 s.

@@ -47,8 +47,8 @@ impl CaseInfo {
     }
 }
 
-/// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: SPEC.md
-/// section 9.4), by case and joint key (SPEC.md section 7).
+/// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: docs/paper.md
+/// section 9.4), by case and joint key (docs/paper.md section 7).
 pub fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
     let v = match (case, joint) {
         ("q1", "abad") => (0.04, 0.20),
@@ -448,7 +448,7 @@ impl Summary {
         let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
         out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
                 over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
-                where it has one (its \"SDE\" is an RMSE: SPEC.md section 9.4) and our ratio to it.\n\n";
+                where it has one (its \"SDE\" is an RMSE: docs/paper.md section 9.4) and our ratio to it.\n\n";
         let single: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 1).collect();
         let both: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 2).collect();
         for (title, group) in

@@ -44,7 +44,7 @@ pub enum OutOfRange {
     Clamp,
 }
 
-/// `θd(t) = A/2 · sin(f t + h) + A/2` (SPEC.md section 5), with f in rad/s.
+/// `θd(t) = A/2 · sin(f t + h) + A/2` (docs/paper.md section 5), with f in rad/s.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Harmonic {
     pub amplitude_rad: f64,

@@ -1,7 +1,7 @@
 //! The discrete-time realisation shared by the GPI and the PID.
 //!
 //! Both controllers have the form `C(s) = (n2 s² + n1 s + n0) / (s (s + p))`: the GPI of
-//! SPEC.md section 4 with r = 0 is exactly that (p = k3, n = k/γ0), and a PID with a
+//! docs/paper.md section 4 with r = 0 is exactly that (p = k3, n = k/γ0), and a PID with a
 //! first-order derivative filter is too (p = the filter corner). So one realisation serves
 //! both: the trapezoidal rule (Tustin, `s = (2/T)(1 − q)/(1 + q)` with `q = z⁻¹`) turns it into
 //! `D(q) w = B(q) ε` with `D(q) = (1 − q)(1 − ρ q)`.

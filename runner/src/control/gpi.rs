@@ -1,4 +1,4 @@
-//! The GPI controller of SPEC.md section 4 (r = 0, constant disturbance).
+//! The GPI controller of docs/paper.md section 4 (r = 0, constant disturbance).
 
 use nalgebra::Complex;
 use softtrack_plant::JointModel;
@@ -13,7 +13,7 @@ pub struct GpiGains {
 
 impl GpiGains {
     /// Gains that place the closed loop's four poles at the double pair of
-    /// `(s² + 2 ξ ωn s + ωn²)²` (SPEC.md section 4, with the corrected polynomial of
+    /// `(s² + 2 ξ ωn s + ωn²)²` (docs/paper.md section 4, with the corrected polynomial of
     /// section 9.1).
     pub fn from_design(model: &JointModel, xi: f64, wn: f64) -> GpiGains {
         let (g1, g2) = (model.gamma1, model.gamma2);
@@ -78,7 +78,7 @@ mod tests {
 
     #[test]
     fn gains_equal_spec_md() {
-        // SPEC.md section 4, "checked independently"; the printed gains have 6 to 7
+        // docs/paper.md section 4, "checked independently"; the printed gains have 6 to 7
         // significant digits, hence the relative tolerance.
         let a = GpiGains::from_design(&G1, 0.9, 6.1).k;
         for (got, want) in a.iter().zip([1384.58, 816.168, 193.682, 21.90275]) {

@@ -1,4 +1,4 @@
-//! Joint controllers: the GPI of SPEC.md section 4 and a plain PID, with the same interface.
+//! Joint controllers: the GPI of docs/paper.md section 4 and a plain PID, with the same interface.
 //!
 //! Each is a plain struct: gains in, `update(reference, measured)` out, `reset` between
 //! trials. The session loop does not know which one it runs.
