@@ -76,9 +76,19 @@ if pgrep -x slurmctld >/dev/null || pgrep -x slurmd >/dev/null; then
 fi
 daemons=()
 stop() {
+    local status=$?
     for pid in "${daemons[@]}"; do kill "$pid" 2>/dev/null || true; done
+    # slurmctld saves its state as it shuts down: wait for both daemons to be gone before
+    # the folder they write in is removed, or the removal races their last files.
+    for _ in $(seq 100); do
+        local alive=""
+        for pid in "${daemons[@]}"; do kill -0 "$pid" 2>/dev/null && alive=yes; done
+        [ -z "$alive" ] && break
+        sleep 0.1
+    done
     if [ -n "$started_munge" ]; then pkill -x munged || true; fi
-    rm -rf "$work"
+    rm -rf "$work" || echo "slurm: could not remove $work" >&2
+    exit "$status"
 }
 trap stop EXIT
 slurmctld -f "$SLURM_CONF"
