@@ -366,7 +366,8 @@ impl Record {
         Ok(Record { u: us, y: ys, ts, joint: None })
     }
 
-    /// A trial's MCAP: `/<joint>/command` `u_percent` and `/<joint>/measured` `angle_rad`.
+    /// A trial's MCAP: each cycle's `command_percent` (`/softtrack/cycle`) and measured angle
+    /// (`/joint_states`).
     /// `joint` may be left out when the log drives one joint.
     pub fn from_mcap(path: &std::path::Path, joint: Option<&str>) -> Result<Record, RecordError> {
         let shown = path.display().to_string();

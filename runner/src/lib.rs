@@ -15,6 +15,7 @@ pub mod heartbeat;
 pub mod identify;
 pub mod journal;
 pub mod logs;
+pub mod messages;
 pub mod metrics;
 pub mod plots;
 pub mod provenance;

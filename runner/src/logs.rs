@@ -1,19 +1,21 @@
 //! Reading a trial's MCAP back: its metadata, every cycle as the loop saw it, and how it
 //! ended. `softtrack report` rebuilds the tables from this alone; the numbers are the same
-//! f64s the run computed its metrics from (serde_json writes the shortest repr that reads
-//! back exactly, and reads with `float_roundtrip`), so the tables are the same bit for bit.
+//! f64s the run computed its metrics from (CDR carries them bit for bit; in a JSON log
+//! serde_json writes the shortest repr that reads back exactly, and reads with
+//! `float_roundtrip`), so the tables are the same bit for bit. A log's channels say its
+//! encoding; both are read.
 
-use std::collections::BTreeMap;
 use std::path::Path;
-
-use serde::Deserialize;
 
 use crate::config::Window;
 use crate::control::{Output, Reference};
+use crate::messages::{self, Cycle, Event, JointState, LogEncoding, LoopTiming};
 use crate::metrics::Trace;
 use crate::record::METADATA_NAME;
 use crate::run::{Status, TrialOutcome};
 use crate::session::JointCycle;
+
+use serde::Deserialize;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
@@ -42,55 +44,6 @@ pub struct TrialLog {
     pub trace: Trace,
     /// `None` when it ran to its end; else the fault's kind, message and time.
     pub fault: Option<(String, String, f64)>,
-}
-
-#[derive(Deserialize)]
-struct ReferenceMsg {
-    angle_rad: Option<f64>,
-    velocity_rad_per_s: Option<f64>,
-    acceleration_rad_per_s2: Option<f64>,
-}
-#[derive(Deserialize)]
-struct MeasuredMsg {
-    time_s: Option<f64>,
-    angle_rad: Option<f64>,
-}
-#[derive(Deserialize)]
-struct TruthMsg {
-    angle_rad: Option<f64>,
-    velocity_rad_per_s: Option<f64>,
-}
-#[derive(Deserialize)]
-struct CommandMsg {
-    u_percent: Option<f64>,
-    u_unsat_percent: Option<f64>,
-    u_d_percent: Option<f64>,
-}
-#[derive(Deserialize)]
-struct LoopMsg {
-    period_s: Option<f64>,
-    compute_s: Option<f64>,
-    missed: Option<f64>,
-}
-#[derive(Deserialize)]
-struct EventMsg {
-    time_s: Option<f64>,
-    kind: String,
-    message: String,
-}
-
-/// JSON has no NaN: a non-finite value was logged as null.
-fn n(x: Option<f64>) -> f64 {
-    x.unwrap_or(f64::NAN)
-}
-
-/// One joint's messages, cycle by cycle.
-#[derive(Default)]
-struct Series {
-    reference: Vec<Reference>,
-    measured: Vec<(f64, f64)>,
-    truth: Vec<(f64, f64)>,
-    command: Vec<Output>,
 }
 
 pub fn read(path: &Path) -> Result<TrialLog, LogError> {
@@ -160,67 +113,71 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
         get(key)?.parse::<u64>().map_err(|e| content(format!("metadata `{key}`: {e}")))
     };
     let joints: Vec<String> = get("joints")?.split(',').filter(|s| !s.is_empty()).map(String::from).collect();
-    let mut series: BTreeMap<String, Series> = joints.iter().map(|j| (j.clone(), Series::default())).collect();
+    let mut measured: Vec<JointState> = Vec::new();
+    let mut cycles: Vec<Cycle> = Vec::new();
     let mut timing = Vec::new();
     let mut events = Vec::new();
     for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
         let m = message.map_err(mcap_err)?;
         let topic = m.channel.topic.as_str();
-        let bad = |e: serde_json::Error| content(format!("a message on {topic}: {e}"));
-        if topic == "/events" {
-            let e: EventMsg = serde_json::from_slice(&m.data).map_err(bad)?;
-            events.push((n(e.time_s), e.kind, e.message));
-            continue;
-        }
-        if topic == "/loop" {
-            let l: LoopMsg = serde_json::from_slice(&m.data).map_err(bad)?;
-            timing.push((n(l.period_s), n(l.compute_s), n(l.missed) as u32));
-            continue;
-        }
-        let Some((joint, kind)) = topic.trim_start_matches('/').split_once('/') else { continue };
-        let Some(s) = series.get_mut(joint) else { continue };
-        match kind {
-            "reference" => {
-                let r: ReferenceMsg = serde_json::from_slice(&m.data).map_err(bad)?;
-                s.reference.push(Reference {
-                    angle: n(r.angle_rad),
-                    velocity: n(r.velocity_rad_per_s),
-                    acceleration: n(r.acceleration_rad_per_s2),
-                });
+        let encoding = LogEncoding::of_message_encoding(&m.channel.message_encoding).ok_or_else(|| {
+            content(format!("{topic}: message encoding `{}` is neither cdr nor json", m.channel.message_encoding))
+        })?;
+        let bad = |e: String| content(format!("a message on {topic}: {e}"));
+        match topic {
+            messages::JOINT_STATES_TOPIC => {
+                let state: JointState = encoding.decode(&m.data).map_err(bad)?;
+                if state.name != joints || state.position.len() != joints.len() {
+                    return Err(bad(format!(
+                        "joints {:?} with {} positions, but the trial drove {joints:?}",
+                        state.name,
+                        state.position.len()
+                    )));
+                }
+                measured.push(state);
             }
-            "measured" => {
-                let r: MeasuredMsg = serde_json::from_slice(&m.data).map_err(bad)?;
-                s.measured.push((n(r.time_s), n(r.angle_rad)));
+            messages::CYCLE_TOPIC => {
+                let cycle: Cycle = encoding.decode(&m.data).map_err(bad)?;
+                if cycle.joints.len() != joints.len() {
+                    return Err(bad(format!("{} joints, but the trial drove {}", cycle.joints.len(), joints.len())));
+                }
+                cycles.push(cycle);
             }
-            "truth" => {
-                let r: TruthMsg = serde_json::from_slice(&m.data).map_err(bad)?;
-                s.truth.push((n(r.angle_rad), n(r.velocity_rad_per_s)));
+            messages::EVENTS_TOPIC => {
+                let e: Event = encoding.decode(&m.data).map_err(bad)?;
+                events.push((e.time_s.0, e.kind, e.message));
             }
-            "command" => {
-                let r: CommandMsg = serde_json::from_slice(&m.data).map_err(bad)?;
-                s.command.push(Output { u: n(r.u_percent), u_unsat: n(r.u_unsat_percent), u_d: n(r.u_d_percent) });
+            messages::LOOP_TOPIC => {
+                let l: LoopTiming = encoding.decode(&m.data).map_err(bad)?;
+                timing.push((l.period_s.0, l.compute_s.0, l.missed));
             }
             _ => {}
         }
     }
-    // Every cycle logs every channel of every joint; a log cut off mid-cycle has a few more
-    // of the first ones, which do not make a cycle.
-    let ordered: Vec<&Series> = joints.iter().map(|j| &series[j]).collect();
-    let cycles =
-        ordered.iter().map(|s| s.reference.len().min(s.measured.len()).min(s.command.len())).min().unwrap_or(0);
-    let mut trace = Trace::with_capacity(cycles as u64, joints.len());
+    // Every cycle logs its joint state, then the rest; a log cut off between the two has one
+    // more joint state, which does not make a cycle.
+    let count = measured.len().min(cycles.len());
+    let mut trace = Trace::with_capacity(count as u64, joints.len());
     trace.joints = joints.len();
     trace.timing = timing;
-    for k in 0..cycles {
-        trace.time_s.push(ordered[0].measured[k].0);
-        for s in &ordered {
-            let truth = s.truth.get(k);
+    for (state, cycle) in measured.iter().zip(&cycles) {
+        trace.time_s.push(cycle.time_s.0);
+        for (angle, c) in state.position.iter().zip(&cycle.joints) {
+            let truth = |x: messages::Real| cycle.truth_known.then_some(x.0);
             trace.cycles.push(JointCycle {
-                reference: s.reference[k],
-                measured: s.measured[k].1,
-                true_angle: truth.map(|t| t.0),
-                true_velocity: truth.map(|t| t.1),
-                output: s.command[k],
+                reference: Reference {
+                    angle: c.reference_rad.0,
+                    velocity: c.reference_velocity_rad_per_s.0,
+                    acceleration: c.reference_acceleration_rad_per_s2.0,
+                },
+                measured: angle.0,
+                true_angle: truth(c.true_rad),
+                true_velocity: truth(c.true_velocity_rad_per_s),
+                output: Output {
+                    u: c.command_percent.0,
+                    u_unsat: c.command_unsaturated_percent.0,
+                    u_d: c.feedforward_percent.0,
+                },
             });
         }
     }

@@ -363,7 +363,7 @@ pub fn run_one(
     let case = spec.case;
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
     let metadata = provenance.trial_metadata(spec);
-    let mut writer = TrialWriter::create(path, &keys, case.period_s, metadata)?;
+    let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
     let ending = crate::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
         .unwrap_or_else(|(msg, backtrace)| {

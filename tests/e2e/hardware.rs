@@ -47,11 +47,11 @@ fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     let count = |topic: &str| {
         mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == topic).count()
     };
-    assert_eq!(count("/abad/measured"), 800);
+    assert_eq!(count("/joint_states"), 800);
     // Each cycle's wall-clock timing is logged on a rig, and only there.
-    assert_eq!(count("/loop"), 800);
+    assert_eq!(count("/softtrack/loop"), 800);
     let plant_mcap = std::fs::read(plant.dir.join("trials/q1-001.mcap")).unwrap();
-    assert!(mcap::MessageStream::new(&plant_mcap).unwrap().all(|m| m.unwrap().channel.topic != "/loop"));
+    assert!(mcap::MessageStream::new(&plant_mcap).unwrap().all(|m| m.unwrap().channel.topic != "/softtrack/loop"));
     // The board was driven during the trial and left in the safe state after it.
     let live = emulator.event("board live", 0.0).expect("the board went live").0;
     emulator.event("board safe", live).expect("the board was left safe");

@@ -1,37 +1,31 @@
-//! The MCAP logs read back with the mcap crate's reader.
+//! The MCAP logs read back with the mcap crate's reader: the ROS 2 profile by default, JSON
+//! on request. (What ROS 2's own tools make of them is tests/ros2/read_logs.py, which
+//! .ci/run runs with Python's rosbags and the official mcap reader.)
 
 use std::collections::HashMap;
 
+use softtrack::messages::{Cycle, Event, JointState, LogEncoding};
+
 use crate::util::{TempDir, run_experiment};
 
-/// Check `msg` against one of our flat JSON Schemas: an object with exactly the required
-/// properties, each of its declared type. (Our schemas use only this subset.)
-fn conforms(schema: &serde_json::Value, msg: &serde_json::Value) -> Result<(), String> {
-    let obj = msg.as_object().ok_or("message is not an object")?;
-    let props = schema["properties"].as_object().ok_or("schema has no properties")?;
-    for req in schema["required"].as_array().ok_or("schema has no required")? {
-        let k = req.as_str().unwrap();
-        if !obj.contains_key(k) {
-            return Err(format!("missing {k}"));
-        }
+/// Every message of a log as (topic, message), with the checks every log passes: each channel
+/// has a schema of the file's encoding, and every message decodes as its topic's type.
+fn messages(path: &std::path::Path, encoding: LogEncoding) -> (Vec<(String, Vec<u8>)>, mcap::read::Summary) {
+    let bytes = std::fs::read(path).unwrap();
+    let mut all = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap_or_else(|| panic!("{} has no schema", m.channel.topic));
+        assert_eq!(schema.encoding, encoding.schema_encoding(), "{}", m.channel.topic);
+        assert_eq!(m.channel.message_encoding, encoding.message_encoding(), "{}", m.channel.topic);
+        all.push((m.channel.topic.clone(), m.data.to_vec()));
     }
-    for (k, v) in obj {
-        let ty = props.get(k).ok_or(format!("field {k} not in schema"))?["type"].as_str().unwrap();
-        let ok = match ty {
-            "number" => v.is_number(),
-            "boolean" => v.is_boolean(),
-            "string" => v.is_string(),
-            other => return Err(format!("unexpected schema type {other}")),
-        };
-        if !ok {
-            return Err(format!("{k} = {v} is not a {ty}"));
-        }
-    }
-    Ok(())
+    let summary = mcap::read::Summary::read(&bytes).unwrap().expect("summary section");
+    (all, summary)
 }
 
 #[test]
-fn every_channel_has_a_schema_every_message_parses_and_counts_match() {
+fn logs_follow_the_ros2_profile_every_message_decodes_and_counts_match() {
     let tmp = TempDir::new("mcap");
     let run = run_experiment("q5.toml", &[] as &[&str], &tmp);
     let heartbeat: serde_json::Value =
@@ -41,38 +35,118 @@ fn every_channel_has_a_schema_every_message_parses_and_counts_match() {
     files.sort();
     assert_eq!(files.len(), 8, "{files:?}");
     let steps = 3000; // 30 s at 100 Hz
-    for f in files {
-        let bytes = std::fs::read(&f).unwrap();
-        let mut counts: HashMap<String, usize> = HashMap::new();
+    for f in &files {
+        let bytes = std::fs::read(f).unwrap();
+        let header = mcap::read::LinearReader::new(&bytes).unwrap().next().unwrap().unwrap();
+        assert!(matches!(header, mcap::records::Record::Header(ref h) if h.profile == "ros2"), "{header:?}");
+        // rosbag2 plays a topic back with the QoS it was offered with.
+        let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+        for channel in summary.channels.values() {
+            assert!(channel.metadata["offered_qos_profiles"].contains("reliability: 1"), "{}", channel.topic);
+        }
+        let (all, summary) = messages(f, LogEncoding::Cdr);
+        let mut counts: HashMap<&str, usize> = HashMap::new();
         let mut events = Vec::new();
-        for m in mcap::MessageStream::new(&bytes).unwrap() {
-            let m = m.unwrap();
-            let schema = m.channel.schema.as_ref().unwrap_or_else(|| panic!("{} has no schema", m.channel.topic));
-            assert_eq!(schema.encoding, "jsonschema");
-            assert_eq!(m.channel.message_encoding, "json");
-            let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
-            let msg: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            conforms(&schema, &msg).unwrap_or_else(|e| panic!("{}: {e}", m.channel.topic));
-            if m.channel.topic == "/events" {
-                events.push(msg["kind"].as_str().unwrap().to_string());
+        for (topic, data) in &all {
+            match topic.as_str() {
+                "/joint_states" => {
+                    let s: JointState = LogEncoding::Cdr.decode(data).unwrap();
+                    assert_eq!(s.name, ["abad", "fe"]);
+                    assert!(s.velocity.is_empty() && s.effort.is_empty());
+                }
+                "/softtrack/cycle" => {
+                    let c: Cycle = LogEncoding::Cdr.decode(data).unwrap();
+                    assert!(c.truth_known, "the plant knows the true state");
+                    assert_eq!(c.joints.len(), 2);
+                }
+                "/softtrack/events" => events.push(LogEncoding::Cdr.decode::<Event>(data).unwrap().kind),
+                other => panic!("unexpected topic {other}"),
             }
-            *counts.entry(m.channel.topic.clone()).or_default() += 1;
+            *counts.entry(topic).or_default() += 1;
         }
-        for j in ["abad", "fe"] {
-            for kind in ["reference", "measured", "truth", "command"] {
-                assert_eq!(counts.get(&format!("/{j}/{kind}")), Some(&steps), "{} /{j}/{kind}", f.display());
-            }
-        }
+        assert_eq!(counts.get("/joint_states"), Some(&steps), "{}", f.display());
+        assert_eq!(counts.get("/softtrack/cycle"), Some(&steps), "{}", f.display());
         assert_eq!(events, ["start", "stop"]);
-        let summary = mcap::read::Summary::read(&bytes).unwrap().expect("summary section");
+        // rosbag2 and Foxglove read the message counts from the summary's statistics.
+        let stats = summary.stats.as_ref().expect("statistics");
+        assert_eq!(stats.message_count, all.len() as u64);
         assert_eq!(summary.metadata_indexes.len(), 1);
         let meta = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
         assert_eq!(meta.name, "softtrack");
         let config: toml::Table = toml::from_str(&meta.metadata["resolved_config"]).unwrap();
         assert_eq!(config["name"].as_str(), Some("q5"));
         assert!(meta.metadata.contains_key("seed") && meta.metadata.contains_key("git_commit"));
-        // One chunk at least per second of trial time.
+        // One chunk at least per second of trial time, LZ4-compressed.
         let chunks = summary.chunk_indexes.len();
         assert!(chunks >= 30, "{chunks} chunks for a 30 s trial");
+        assert!(summary.chunk_indexes.iter().all(|c| c.compression == "lz4"));
     }
+    // The size the logs were made smaller for: a 30 s two-joint trial in at most 0.8 MB.
+    let size = std::fs::metadata(&files[0]).unwrap().len();
+    assert!(size <= 800_000, "a 30 s trial's log is {size} bytes");
+}
+
+/// Check `msg` against the subset of JSON Schema our schemas use: objects with exactly their
+/// required properties, arrays of one item type, and the types number, integer, boolean,
+/// string and null.
+fn conforms(schema: &serde_json::Value, msg: &serde_json::Value, at: &str) -> Result<(), String> {
+    let types: Vec<&str> = match &schema["type"] {
+        serde_json::Value::String(t) => vec![t.as_str()],
+        serde_json::Value::Array(ts) => ts.iter().map(|t| t.as_str().unwrap()).collect(),
+        other => return Err(format!("{at}: schema type {other}")),
+    };
+    let ok = types.iter().any(|t| match *t {
+        "number" => msg.is_number(),
+        "integer" => msg.is_u64() || msg.is_i64(),
+        "boolean" => msg.is_boolean(),
+        "string" => msg.is_string(),
+        "null" => msg.is_null(),
+        "array" | "object" => true,
+        _ => false,
+    });
+    if !ok {
+        return Err(format!("{at} = {msg} is not {types:?}"));
+    }
+    if types == ["array"] {
+        for (i, item) in msg.as_array().ok_or(format!("{at} is not an array"))?.iter().enumerate() {
+            conforms(&schema["items"], item, &format!("{at}[{i}]"))?;
+        }
+    }
+    if types == ["object"] {
+        let obj = msg.as_object().ok_or(format!("{at} is not an object"))?;
+        let props = schema["properties"].as_object().ok_or("schema has no properties")?;
+        let required: Vec<&str> = schema["required"].as_array().unwrap().iter().map(|r| r.as_str().unwrap()).collect();
+        let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+        let mut want = required.clone();
+        keys.sort();
+        want.sort();
+        if keys != want {
+            return Err(format!("{at} has fields {keys:?}, the schema {want:?}"));
+        }
+        for (k, v) in obj {
+            conforms(&props[k], v, &format!("{at}.{k}"))?;
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn json_logs_have_a_json_schema_per_channel_that_every_message_meets() {
+    let tmp = TempDir::new("mcap-json");
+    let run = run_experiment("q5.toml", &["repetitions=1", "trial.log_encoding=json"], &tmp);
+    let path = run.dir.join("trials/q5-001.mcap");
+    let bytes = std::fs::read(&path).unwrap();
+    let mut schemas: HashMap<String, serde_json::Value> = HashMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        let schema = schemas.entry(m.channel.topic.clone()).or_insert_with(|| serde_json::from_slice(&schema.data).unwrap());
+        let msg: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        conforms(schema, &msg, &m.channel.topic).unwrap();
+    }
+    let mut topics: Vec<&String> = schemas.keys().collect();
+    topics.sort();
+    assert_eq!(topics, ["/joint_states", "/softtrack/cycle", "/softtrack/events"]);
+    let (all, _) = messages(&path, LogEncoding::Json);
+    assert_eq!(all.iter().filter(|(t, _)| t == "/joint_states").count(), 3000);
 }

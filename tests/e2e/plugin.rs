@@ -109,7 +109,7 @@ fn a_real_time_plugin_runs_its_trials_in_turn_with_loop_timing() {
     for n in 1..=2 {
         let bytes = std::fs::read(run.dir.join(format!("trials/q1-{n:03}.mcap"))).unwrap();
         let loops =
-            mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/loop").count();
+            mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/softtrack/loop").count();
         assert_eq!(loops, 200, "trial {n}");
     }
 }

@@ -5,9 +5,18 @@ use crate::util::{TempDir, run_experiment};
 
 #[test]
 fn report_rebuilds_the_tables_from_the_logs_alone_bit_for_bit() {
+    rebuilds_the_tables_bit_for_bit("cdr");
+}
+
+#[test]
+fn report_rebuilds_the_tables_from_json_logs_bit_for_bit() {
+    rebuilds_the_tables_bit_for_bit("json");
+}
+
+fn rebuilds_the_tables_bit_for_bit(encoding: &str) {
     let tmp = TempDir::new("report");
     // Both joints, noise, and a case of a different kind: q5 and a harmonic case.
-    let run = run_experiment("paper.toml", &["repetitions=2"], &tmp);
+    let run = run_experiment("paper.toml", &["repetitions=2", &format!("trial.log_encoding={encoding}")], &tmp);
     let dir = &run.dir;
     let files = ["summary.json", "summary.csv", "summary.md", "report.md", "plots/q5.svg", "plots/harmonic-a.svg"];
     let before: Vec<String> = files.iter().map(|f| std::fs::read_to_string(dir.join(f)).unwrap()).collect();

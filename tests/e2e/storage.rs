@@ -6,7 +6,7 @@ use std::process::Command;
 
 use crate::util::{TempDir, root, softtrack};
 
-/// Nine trials, q1 and q5 of 30 s: about 1.1 and 2.2 MB of log each.
+/// Six trials, q1 and q5 of 30 s: about 0.40 and 0.56 MB of log each.
 fn protocol(tmp: &TempDir) -> PathBuf {
     let exp = root().join("experiments");
     let text = format!(
@@ -30,7 +30,7 @@ fn lines(dir: &Path) -> Vec<serde_json::Value> {
     whole.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
-/// A run on a 3 MiB tmpfs (in a mount namespace of its own, so no root is needed where user
+/// A run on a 1 MiB tmpfs (in a mount namespace of its own, so no root is needed where user
 /// namespaces are allowed) fills it in its third trial. The run must stop starting trials,
 /// exit 1 naming the file, the OS error and the resume line, and leave no cut log in trials/;
 /// once the file system is grown, `resume` finishes with the tables of an uninterrupted run.
@@ -53,7 +53,7 @@ fn a_full_disk_stops_the_run_and_resume_after_it_is_grown_gives_the_uninterrupte
     std::fs::create_dir_all(&out).unwrap();
     let script = r#"
         set -u
-        mount -t tmpfs -o size=3m softtrack-full "$DISK" || exit 97
+        mount -t tmpfs -o size=1m softtrack-full "$DISK" || exit 97
         "$BIN" run --quiet --jobs 2 --results "$DISK" "$FILE" >"$OUT/run.stdout" 2>"$OUT/run.stderr"
         echo $? >"$OUT/run.code"
         mkdir "$OUT/full" && cp -a "$DISK/." "$OUT/full/"
@@ -85,7 +85,7 @@ fn a_full_disk_stops_the_run_and_resume_after_it_is_grown_gives_the_uninterrupte
     assert!(stderr.contains(&format!("`softtrack resume {}`", dir.display())), "{stderr}");
     assert!(stderr.contains("no trial started after that"), "{stderr}");
 
-    // No trial started after the error: at most two logs of 1.1 MB fit, the third failed, and
+    // No trial started after the error: at most two logs of 0.4 MB fit, the third failed, and
     // one more may have been running beside it on the second worker.
     let full = out.join("full/full-disk").join(&dir_name);
     let journal = lines(&full);

@@ -109,22 +109,24 @@ pub fn finished(output: Output) -> Run {
     Run { output, dir }
 }
 
-/// The `kind` of every message on `/events` of an MCAP file, in order.
+/// The `kind` of every message on `/softtrack/events` of an MCAP file, in order.
 pub fn event_kinds(mcap_path: &Path) -> Vec<String> {
     events(mcap_path).into_iter().map(|(kind, _)| kind).collect()
 }
 
-/// Every message on `/events` of an MCAP file as (kind, message), in order. Reading the
-/// whole file with the mcap crate is also the check that it is a readable MCAP.
+/// Every message on `/softtrack/events` of an MCAP file as (kind, message), in order, in
+/// whichever encoding the file has. Reading the whole file with the mcap crate is also the
+/// check that it is a readable MCAP.
 pub fn events(mcap_path: &Path) -> Vec<(String, String)> {
     let bytes = std::fs::read(mcap_path).unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display()));
     mcap::MessageStream::new(&bytes)
         .unwrap()
         .map(|m| m.unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display())))
-        .filter(|m| m.channel.topic == "/events")
+        .filter(|m| m.channel.topic == softtrack::messages::EVENTS_TOPIC)
         .map(|m| {
-            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            (v["kind"].as_str().unwrap().to_string(), v["message"].as_str().unwrap().to_string())
+            let encoding = softtrack::messages::LogEncoding::of_message_encoding(&m.channel.message_encoding).unwrap();
+            let e: softtrack::messages::Event = encoding.decode(&m.data).unwrap();
+            (e.kind, e.message)
         })
         .collect()
 }

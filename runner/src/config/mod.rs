@@ -18,6 +18,7 @@ use toml::{Table, Value};
 
 use crate::control::JointController;
 use crate::trajectory::Trajectory;
+pub use raw::LogEncoding;
 pub use source::Origin;
 
 /// A configuration error: where, which key, the value found, and what is allowed.
@@ -87,6 +88,7 @@ pub struct Case {
     pub steps: u64,
     /// Sensor samples a real-time trial may skip before it aborts.
     pub max_missed_cycles: u64,
+    pub log_encoding: LogEncoding,
     pub window: Window,
     pub backend: BackendPlan,
     /// Both joints' models, driven or not: the plant simulates both.

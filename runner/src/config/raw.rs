@@ -29,6 +29,20 @@ pub struct RawTrial {
     /// On a real-time backend: sensor samples the loop may skip (fall behind by) in one
     /// trial before it aborts. Default 5 % of the trial's cycles, at least 10.
     pub max_missed_cycles: Option<u64>,
+    /// How the trial logs encode their messages: `cdr` (the ROS 2 profile) or `json`.
+    #[serde(default)]
+    pub log_encoding: LogEncoding,
+}
+
+/// A trial log's message encoding; one per file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogEncoding {
+    /// The MCAP ROS 2 profile: CDR messages, ros2msg schemas.
+    #[default]
+    Cdr,
+    /// JSON messages with JSON Schemas, for reading a log as text.
+    Json,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
