@@ -93,34 +93,38 @@ fn plugin_steps(c: &mut Criterion) {
     group.finish();
 }
 
+/// q1..q8 with their logs in each encoding: `cdr` (the default, the ROS 2 profile) and `json`.
 fn q1_to_q8(c: &mut Criterion) {
-    let plans: Vec<_> =
-        (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &[]).unwrap()).collect();
-    let out = std::env::temp_dir().join(format!("softtrack-bench-{}", std::process::id()));
-    let opts = RunOptions::new(&out);
-    let provenance = Provenance::now();
-    let mut group = c.benchmark_group("end_to_end");
-    group.sample_size(10);
-    group.throughput(Throughput::Elements(60));
-    group.bench_function("q1_to_q8_60_trials_with_mcap", |b| {
-        b.iter_batched(
-            // Keep the disk from filling over the iterations, outside the timing.
-            || {
-                let _ = std::fs::remove_dir_all(&out);
-            },
-            // The eight files at once, as one protocol run would take them: every trial is
-            // independent, so the two cores stay busy to the end instead of idling on each
-            // file's last odd trial.
-            |()| {
-                plans.par_iter().for_each(|p| {
-                    run::run(p, &opts, &provenance).unwrap();
-                })
-            },
-            criterion::BatchSize::PerIteration,
-        )
-    });
-    let _ = std::fs::remove_dir_all(&out);
-    group.finish();
+    for (encoding, name) in [("cdr", "q1_to_q8_60_trials_with_mcap"), ("json", "q1_to_q8_60_trials_with_json_mcap")] {
+        let sets = [format!("trial.log_encoding={encoding}")];
+        let plans: Vec<_> =
+            (1..=8).map(|i| config::load(&experiments().join(format!("q{i}.toml")), &sets).unwrap()).collect();
+        let out = std::env::temp_dir().join(format!("softtrack-bench-{}", std::process::id()));
+        let opts = RunOptions::new(&out);
+        let provenance = Provenance::now();
+        let mut group = c.benchmark_group("end_to_end");
+        group.sample_size(10);
+        group.throughput(Throughput::Elements(60));
+        group.bench_function(name, |b| {
+            b.iter_batched(
+                // Keep the disk from filling over the iterations, outside the timing.
+                || {
+                    let _ = std::fs::remove_dir_all(&out);
+                },
+                // The eight files at once, as one protocol run would take them: every trial is
+                // independent, so the two cores stay busy to the end instead of idling on each
+                // file's last odd trial.
+                |()| {
+                    plans.par_iter().for_each(|p| {
+                        run::run(p, &opts, &provenance).unwrap();
+                    })
+                },
+                criterion::BatchSize::PerIteration,
+            )
+        });
+        let _ = std::fs::remove_dir_all(&out);
+        group.finish();
+    }
 }
 
 /// One run of `plan` into a fresh folder per iteration, end to end: MCAP logs, journal,

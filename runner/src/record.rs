@@ -9,7 +9,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use mcap::records::{MessageHeader, Metadata};
@@ -32,7 +32,7 @@ pub enum RecordError {
 /// Writes one trial's MCAP as the trial runs.
 pub struct TrialWriter {
     path: String,
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: mcap::Writer<LogFile>,
     encoding: LogEncoding,
     joint_states: u16,
     cycles: u16,
@@ -62,17 +62,27 @@ impl TrialWriter {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
-        // LZ4 chunks: a 30 s two-joint trial is 0.56 MB instead of 0.97, for 4 % more time on
-        // q1..q8 (zstd at level 1 was 14 % slower than LZ4 and only 13 % smaller; zstd also
-        // reads /proc/cpuinfo for its thread count at every writer). No per-chunk CRCs: the
+        // CDR logs in LZ4 chunks: a 30 s two-joint trial is 0.56 MB instead of 0.97, for 4 %
+        // more time on q1..q8 (zstd at level 1 was 14 % slower than LZ4 and only 13 % smaller,
+        // and reads /proc/cpuinfo for its thread count at every writer). JSON logs stay
+        // uncompressed: they exist to be read as text, `grep` included. No per-chunk CRCs: the
         // writer updates a chunk CRC on every small record write, which cost 12 % of the run;
         // the summary's CRC still covers the indexes a reader trusts.
+        let compression = match encoding {
+            LogEncoding::Cdr => Some(mcap::Compression::Lz4),
+            LogEncoding::Json => None,
+        };
         let opts = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Lz4))
+            .compression(compression)
             .calculate_chunk_crcs(false)
+            // Each chunk is built in memory and written once, instead of written in place and
+            // its header patched by seeking back; the buffer is kept small, as chunks close
+            // every second of trial time anyway (about 30 kB at 100 Hz).
+            .disable_seeking(true)
+            .chunk_size(Some(64 << 10))
             .profile(encoding.profile())
             .library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
-        let mut writer = opts.create(BufWriter::with_capacity(1 << 20, file)).map_err(mcap_err)?;
+        let mut writer = opts.create(LogFile::new(file)).map_err(mcap_err)?;
         let joint_states = add_channel(&mut writer, encoding, &messages::JOINT_STATE, messages::JOINT_STATES_TOPIC);
         let cycles = add_channel(&mut writer, encoding, &messages::CYCLE, messages::CYCLE_TOPIC);
         let events = add_channel(&mut writer, encoding, &messages::EVENT, messages::EVENTS_TOPIC);
@@ -120,13 +130,51 @@ impl TrialWriter {
             return Err(mcap_err(e));
         }
         self.writer.finish().map_err(mcap_err)?;
-        self.writer.into_inner().into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))
+        self.writer.into_inner().file.into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))
+    }
+}
+
+/// A buffered log file that knows where it is. The MCAP writer asks for its position at
+/// every chunk and record it indexes; `BufWriter`'s answer to that is a flush and an lseek,
+/// which was half the syscalls of a sweep of short trials. Real seeks (the writer makes none
+/// with seeking disabled) still flush first.
+struct LogFile {
+    file: BufWriter<File>,
+    position: u64,
+}
+
+impl LogFile {
+    fn new(file: File) -> LogFile {
+        LogFile { file: BufWriter::with_capacity(1 << 20, file), position: 0 }
+    }
+}
+
+impl Write for LogFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.position += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Seek for LogFile {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        self.position = self.file.seek(to)?;
+        Ok(self.position)
+    }
+
+    fn stream_position(&mut self) -> std::io::Result<u64> {
+        Ok(self.position)
     }
 }
 
 /// A channel of `ty` on `topic`, with the QoS rosbag2 needs to play it back.
 fn add_channel(
-    writer: &mut mcap::Writer<BufWriter<File>>,
+    writer: &mut mcap::Writer<LogFile>,
     encoding: LogEncoding,
     ty: &MessageType,
     topic: &str,

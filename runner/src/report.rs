@@ -140,17 +140,22 @@ impl Trials {
         match self {
             Trials::Held(v) => v.iter().try_for_each(f),
             Trials::Journal { path, offsets } => {
-                use std::io::{BufRead, Seek};
+                use std::io::BufRead;
                 let shown = path.display();
                 let (file, _) = crate::storage::open_regular(path).map_err(|e| err(e.to_string()))?;
                 let mut reader = std::io::BufReader::new(file);
                 let mut line = String::new();
+                // Where the reader is. Lines come nearly in file order (parallel trials finish
+                // a little out of plan order), so a relative seek mostly stays inside the
+                // buffer; a seek to an absolute offset would drop it and read again each line.
+                let mut at = 0u64;
                 for &offset in offsets {
                     line.clear();
                     reader
-                        .seek(std::io::SeekFrom::Start(offset))
+                        .seek_relative(offset as i64 - at as i64)
                         .and_then(|_| reader.read_line(&mut line))
                         .map_err(|e| err(format!("{shown}: {e}")))?;
+                    at = offset + line.len() as u64;
                     let outcome = crate::journal::outcome_of_line(&line).map_err(|e| err(format!("{shown}: {e}")))?;
                     f(&outcome)?;
                 }

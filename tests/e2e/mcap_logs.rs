@@ -147,6 +147,9 @@ fn json_logs_have_a_json_schema_per_channel_that_every_message_meets() {
     let mut topics: Vec<&String> = schemas.keys().collect();
     topics.sort();
     assert_eq!(topics, ["/joint_states", "/softtrack/cycle", "/softtrack/events"]);
+    // Uncompressed, so the text can be found in the file itself.
+    let needle = br#""kind":"stop","message":"completed""#;
+    assert!(bytes.windows(needle.len()).any(|w| w == needle), "the stop event is not in the file as text");
     let (all, _) = messages(&path, LogEncoding::Json);
     assert_eq!(all.iter().filter(|(t, _)| t == "/joint_states").count(), 3000);
 }
