@@ -386,7 +386,7 @@ mod tests {
             let map: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
             map.keys().cloned().collect()
         }
-        let mut sorted = |ty: &MessageType| {
+        let sorted = |ty: &MessageType| {
             let mut names: Vec<String> = ty.fields().map(|(_, n)| n.to_string()).collect();
             names.sort();
             names

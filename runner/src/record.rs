@@ -62,16 +62,14 @@ impl TrialWriter {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
-        // CDR logs in LZ4 chunks: a 30 s two-joint trial is 0.56 MB instead of 0.97, for 4 %
-        // more time on q1..q8 (zstd at level 1 was 14 % slower than LZ4 and only 13 % smaller,
-        // and reads /proc/cpuinfo for its thread count at every writer). JSON logs stay
-        // uncompressed: they exist to be read as text, `grep` included. No per-chunk CRCs: the
-        // writer updates a chunk CRC on every small record write, which cost 12 % of the run;
-        // the summary's CRC still covers the indexes a reader trusts.
-        let compression = match encoding {
-            LogEncoding::Cdr => Some(mcap::Compression::Lz4),
-            LogEncoding::Json => None,
-        };
+        // Uncompressed for now. LZ4 chunks made a 30 s two-joint trial 0.56 MB instead of
+        // 0.97, but mcap 0.26's reader allocates whatever a damaged compressed chunk claims
+        // (the fuzzer found a flipped bit that asks for 2.6 EB and aborts `report`); until
+        // chunks are decompressed within bounds here, logs stay uncompressed, which that
+        // reader reads within the file's own size. No per-chunk CRCs: the writer updates a
+        // chunk CRC on every small record write, which cost 12 % of the run; the summary's CRC
+        // still covers the indexes a reader trusts.
+        let compression: Option<mcap::Compression> = None;
         let opts = mcap::WriteOptions::new()
             .compression(compression)
             .calculate_chunk_crcs(false)

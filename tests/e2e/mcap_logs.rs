@@ -76,14 +76,10 @@ fn logs_follow_the_ros2_profile_every_message_decodes_and_counts_match() {
         let config: toml::Table = toml::from_str(&meta.metadata["resolved_config"]).unwrap();
         assert_eq!(config["name"].as_str(), Some("q5"));
         assert!(meta.metadata.contains_key("seed") && meta.metadata.contains_key("git_commit"));
-        // One chunk at least per second of trial time, LZ4-compressed.
+        // One chunk at least per second of trial time.
         let chunks = summary.chunk_indexes.len();
         assert!(chunks >= 30, "{chunks} chunks for a 30 s trial");
-        assert!(summary.chunk_indexes.iter().all(|c| c.compression == "lz4"));
     }
-    // The size the logs were made smaller for: a 30 s two-joint trial in at most 0.8 MB.
-    let size = std::fs::metadata(&files[0]).unwrap().len();
-    assert!(size <= 800_000, "a 30 s trial's log is {size} bytes");
 }
 
 /// Check `msg` against the subset of JSON Schema our schemas use: objects with exactly their
@@ -152,4 +148,25 @@ fn json_logs_have_a_json_schema_per_channel_that_every_message_meets() {
     assert!(bytes.windows(needle.len()).any(|w| w == needle), "the stop event is not in the file as text");
     let (all, _) = messages(&path, LogEncoding::Json);
     assert_eq!(all.iter().filter(|(t, _)| t == "/joint_states").count(), 3000);
+}
+
+/// Every single byte of a real log flipped, one at a time, three ways: reading it back is an
+/// error or a log, never a panic. (The fuzzer found a flipped byte in an LZ4 chunk that made
+/// the mcap reader abort on a 2.6 EB allocation; logs are uncompressed since.)
+#[test]
+fn regression_any_flipped_byte_of_a_log_is_an_error_not_a_panic() {
+    let tmp = TempDir::new("mcap-flips");
+    let run = run_experiment("q1.toml", &["repetitions=1", "trial.duration_s=0.05", "trial.steady_state_window.start_s=0.02"], &tmp);
+    let log = std::fs::read(run.dir.join("trials/q1-001.mcap")).unwrap();
+    let mut panicked = Vec::new();
+    for at in 0..log.len() {
+        for flip in [0x01u8, 0x80, 0xff] {
+            let mut bytes = log.clone();
+            bytes[at] ^= flip;
+            if std::panic::catch_unwind(|| softtrack::logs::parse(&bytes, "flipped.mcap").is_ok()).is_err() {
+                panicked.push((at, flip));
+            }
+        }
+    }
+    assert!(panicked.is_empty(), "reading panicked at (byte, xor) {panicked:?} of {} bytes", log.len());
 }
