@@ -69,9 +69,8 @@ impl TrialWriter {
         // reader reads within the file's own size. No per-chunk CRCs: the writer updates a
         // chunk CRC on every small record write, which cost 12 % of the run; the summary's CRC
         // still covers the indexes a reader trusts.
-        let compression: Option<mcap::Compression> = None;
         let opts = mcap::WriteOptions::new()
-            .compression(compression)
+            .compression(None)
             .calculate_chunk_crcs(false)
             // Each chunk is built in memory and written once, instead of written in place and
             // its header patched by seeking back; the buffer is kept small, as chunks close

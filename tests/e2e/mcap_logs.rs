@@ -40,11 +40,10 @@ fn logs_follow_the_ros2_profile_every_message_decodes_and_counts_match() {
         let header = mcap::read::LinearReader::new(&bytes).unwrap().next().unwrap().unwrap();
         assert!(matches!(header, mcap::records::Record::Header(ref h) if h.profile == "ros2"), "{header:?}");
         // rosbag2 plays a topic back with the QoS it was offered with.
-        let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+        let (all, summary) = messages(f, LogEncoding::Cdr);
         for channel in summary.channels.values() {
             assert!(channel.metadata["offered_qos_profiles"].contains("reliability: 1"), "{}", channel.topic);
         }
-        let (all, summary) = messages(f, LogEncoding::Cdr);
         let mut counts: HashMap<&str, usize> = HashMap::new();
         let mut events = Vec::new();
         for (topic, data) in &all {
