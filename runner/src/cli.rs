@@ -181,6 +181,22 @@ pub struct BatchArgs {
     /// Run every trial whatever the others do (the default).
     #[arg(long)]
     pub keep_going: bool,
+    /// Serve the running trial over the Foxglove WebSocket protocol at ADDR (IP:PORT, or a
+    /// port on loopback; 127.0.0.1:8765 when none is given), for Foxglove's "Open
+    /// connection". One trial is shown at a time; a client that falls behind loses messages,
+    /// never the loop's cycles.
+    #[arg(
+        long,
+        value_name = "ADDR",
+        num_args = 0..=1,
+        default_missing_value = crate::live::DEFAULT_ADDR,
+        value_parser = crate::live::parse_addr
+    )]
+    pub live: Option<std::net::SocketAddr>,
+    /// Hold simulated trials to the wall clock, one after the other, so that a person can
+    /// watch them (with --live). The results are the same.
+    #[arg(long)]
+    pub realtime: bool,
 }
 
 #[derive(Debug, Args)]
@@ -316,7 +332,10 @@ fn run_cmd(args: RunArgs) -> Exit {
         Err(code) => return code,
     };
     let mut provenance = Provenance::now();
-    let mut opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results) };
+    let mut opts = match batch_options(&args.batch, &args.results) {
+        Ok(opts) => RunOptions { shard: args.shard, ..opts },
+        Err(code) => return code,
+    };
     if let Some(id) = &args.run_id {
         provenance.run_id = id.clone();
         opts.fixed_id = true;
@@ -329,7 +348,10 @@ fn run_cmd(args: RunArgs) -> Exit {
 }
 
 fn resume_cmd(args: ResumeArgs) -> Exit {
-    let opts = batch_options(&args.batch, Path::new("results"));
+    let opts = match batch_options(&args.batch, Path::new("results")) {
+        Ok(opts) => opts,
+        Err(code) => return code,
+    };
     resume_dir(&args.batch, &opts, &args.run_dir, crate::batch::prepare_resume)
 }
 
@@ -505,8 +527,28 @@ fn print_error_chain(e: &dyn std::error::Error) {
     }
 }
 
-fn batch_options(batch: &BatchArgs, results: &Path) -> RunOptions {
-    RunOptions { progress: !batch.quiet, fail_fast: batch.fail_fast, ..RunOptions::new(results) }
+/// The options of a batch, with its `--live` server started.
+fn batch_options(batch: &BatchArgs, results: &Path) -> Result<RunOptions, Exit> {
+    let live = match batch.live {
+        None => None,
+        Some(addr) => match crate::live::LiveView::serve(addr) {
+            Ok(view) => {
+                eprintln!("live: ws://{} (in Foxglove: Open connection, Foxglove WebSocket)", view.addr());
+                Some(view)
+            }
+            Err(e) => {
+                print_error_chain(&e);
+                return Err(Exit::Failure);
+            }
+        },
+    };
+    Ok(RunOptions {
+        progress: !batch.quiet,
+        fail_fast: batch.fail_fast,
+        live,
+        realtime: batch.realtime,
+        ..RunOptions::new(results)
+    })
 }
 
 /// Run a batch (`run` or `resume`) on `--jobs` threads with Ctrl-C caught, print its table

@@ -2,7 +2,7 @@
 //!
 //! One module per idea: `config` (file → plan), `trajectory`, `control` (GPI, PID),
 //! `session` (the loop of one trial), `supervisor` (safety), `record` (MCAP), `metrics`,
-//! `report` (tables), `run` (a whole plan), `storage` (bounded reads, durable writes), `provenance`, `emulate` and `teach` (the rig
+//! `live` (`--live`), `report` (tables), `run` (a whole plan), `storage` (bounded reads, durable writes), `provenance`, `emulate` and `teach` (the rig
 //! without and with hands), `cli`.
 
 pub mod batch;
@@ -14,6 +14,7 @@ pub mod gains;
 pub mod heartbeat;
 pub mod identify;
 pub mod journal;
+pub mod live;
 pub mod logs;
 pub mod messages;
 pub mod metrics;

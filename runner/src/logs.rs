@@ -5,6 +5,7 @@
 //! `float_roundtrip`), so the tables are the same bit for bit. A log's channels say its
 //! encoding; both are read.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use crate::config::Window;
@@ -15,6 +16,7 @@ use crate::record::METADATA_NAME;
 use crate::run::{Status, TrialOutcome};
 use crate::session::JointCycle;
 
+use mcap::records::Record;
 use serde::Deserialize;
 
 #[derive(Debug, thiserror::Error)]
@@ -90,6 +92,48 @@ fn check_whole(bytes: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
+enum RecordError {
+    Mcap(mcap::McapError),
+    Content(LogError),
+}
+
+impl From<LogError> for RecordError {
+    fn from(e: LogError) -> Self {
+        RecordError::Content(e)
+    }
+}
+
+/// Every record of a log's data section in file order, the records inside its chunks
+/// included, to `f`. No length in the file is taken at its word beyond what the file could
+/// hold: a record (a chunk's decompressed records too) may claim at most 255 times the file's
+/// size, LZ4's largest possible expansion. (mcap's own `MessageStream` sets no such bound
+/// inside compressed chunks, and a flipped bit there made it allocate 2.6 EB.)
+fn for_each_record(
+    bytes: &[u8],
+    mut f: impl FnMut(Record<'_>) -> Result<(), LogError>,
+) -> Result<(), RecordError> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    const LZ4_MAX_EXPANSION: usize = 255;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(bytes.len().saturating_mul(LZ4_MAX_EXPANSION)),
+    );
+    let mut rest = bytes;
+    while let Some(event) = reader.next_event() {
+        match event.map_err(RecordError::Mcap)? {
+            LinearReadEvent::ReadRequest(wanted) => {
+                let n = wanted.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                f(mcap::parse_record(opcode, data).map_err(RecordError::Mcap)?)?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// [`read`] of a log's bytes, `shown` naming it in errors.
 pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
     let shown = shown.to_string();
@@ -117,16 +161,27 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
     let mut cycles: Vec<Cycle> = Vec::new();
     let mut timing = Vec::new();
     let mut events = Vec::new();
-    for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
-        let m = message.map_err(mcap_err)?;
-        let topic = m.channel.topic.as_str();
-        let encoding = LogEncoding::of_message_encoding(&m.channel.message_encoding).ok_or_else(|| {
-            content(format!("{topic}: message encoding `{}` is neither cdr nor json", m.channel.message_encoding))
-        })?;
+    let mut channels: HashMap<u16, (String, LogEncoding)> = HashMap::new();
+    for_each_record(bytes, |record| {
+        let (channel, data) = match record {
+            Record::Channel(c) => {
+                let encoding = LogEncoding::of_message_encoding(&c.message_encoding).ok_or_else(|| {
+                    content(format!("{}: message encoding `{}` is neither cdr nor json", c.topic, c.message_encoding))
+                })?;
+                channels.insert(c.id, (c.topic, encoding));
+                return Ok(());
+            }
+            Record::Message { header, data } => (header.channel_id, data),
+            _ => return Ok(()),
+        };
+        let (topic, encoding) = channels
+            .get(&channel)
+            .ok_or_else(|| content(format!("a message on channel {channel}, which no Channel record defines before it")))?;
+        let (topic, encoding) = (topic.as_str(), *encoding);
         let bad = |e: String| content(format!("a message on {topic}: {e}"));
         match topic {
             messages::JOINT_STATES_TOPIC => {
-                let state: JointState = encoding.decode(&m.data).map_err(bad)?;
+                let state: JointState = encoding.decode(&data).map_err(bad)?;
                 if state.name != joints || state.position.len() != joints.len() {
                     return Err(bad(format!(
                         "joints {:?} with {} positions, but the trial drove {joints:?}",
@@ -137,23 +192,28 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
                 measured.push(state);
             }
             messages::CYCLE_TOPIC => {
-                let cycle: Cycle = encoding.decode(&m.data).map_err(bad)?;
+                let cycle: Cycle = encoding.decode(&data).map_err(bad)?;
                 if cycle.joints.len() != joints.len() {
                     return Err(bad(format!("{} joints, but the trial drove {}", cycle.joints.len(), joints.len())));
                 }
                 cycles.push(cycle);
             }
             messages::EVENTS_TOPIC => {
-                let e: Event = encoding.decode(&m.data).map_err(bad)?;
+                let e: Event = encoding.decode(&data).map_err(bad)?;
                 events.push((e.time_s.0, e.kind, e.message));
             }
             messages::LOOP_TOPIC => {
-                let l: LoopTiming = encoding.decode(&m.data).map_err(bad)?;
+                let l: LoopTiming = encoding.decode(&data).map_err(bad)?;
                 timing.push((l.period_s.0, l.compute_s.0, l.missed));
             }
             _ => {}
         }
-    }
+        Ok(())
+    })
+    .map_err(|e| match e {
+        RecordError::Mcap(source) => mcap_err(source),
+        RecordError::Content(e) => e,
+    })?;
     // Every cycle logs its joint state, then the rest; a log cut off between the two has one
     // more joint state, which does not make a cycle.
     let count = measured.len().min(cycles.len());

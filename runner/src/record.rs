@@ -14,6 +14,7 @@ use std::path::Path;
 
 use mcap::records::{MessageHeader, Metadata};
 
+use crate::live::{Topic, TrialStream};
 use crate::messages::{self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, Time};
 use crate::session::{JointCycle as LoopCycle, Observer};
 
@@ -46,6 +47,9 @@ pub struct TrialWriter {
     sequence: u32,
     next_chunk_s: f64,
     buf: Vec<u8>,
+    /// `--live`: where each message goes too, CDR-encoded (into `live_buf` for a JSON log).
+    live: Option<TrialStream>,
+    live_buf: Vec<u8>,
     /// The first write error; later writes are skipped and `finish` reports it.
     error: Option<mcap::McapError>,
 }
@@ -62,15 +66,17 @@ impl TrialWriter {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
-        // Uncompressed for now. LZ4 chunks made a 30 s two-joint trial 0.56 MB instead of
-        // 0.97, but mcap 0.26's reader allocates whatever a damaged compressed chunk claims
-        // (the fuzzer found a flipped bit that asks for 2.6 EB and aborts `report`); until
-        // chunks are decompressed within bounds here, logs stay uncompressed, which that
-        // reader reads within the file's own size. No per-chunk CRCs: the writer updates a
-        // chunk CRC on every small record write, which cost 12 % of the run; the summary's CRC
-        // still covers the indexes a reader trusts.
+        // CDR logs in LZ4 chunks: a 30 s two-joint trial is 0.56 MB instead of 0.97, and rosbag2
+        // and Foxglove read LZ4. JSON logs stay uncompressed, so they can be grepped. (logs.rs
+        // reads chunks with every length bounded by the file's size.) No per-chunk CRCs: the
+        // writer updates a chunk CRC on every small record write, which cost 12 % of the run;
+        // the summary's CRC still covers the indexes a reader trusts.
+        let compression = match encoding {
+            LogEncoding::Cdr => Some(mcap::Compression::Lz4),
+            LogEncoding::Json => None,
+        };
         let opts = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(compression)
             .calculate_chunk_crcs(false)
             // Each chunk is built in memory and written once, instead of written in place and
             // its header patched by seeking back; the buffer is kept small, as chunks close
@@ -100,16 +106,34 @@ impl TrialWriter {
             sequence: 0,
             next_chunk_s: 1.0,
             buf: Vec::with_capacity(256),
+            live: None,
+            live_buf: Vec::new(),
             error: None,
         })
     }
 
-    fn put<T: serde::Serialize>(&mut self, channel: u16, time_s: f64, message: &T) {
+    /// Also send every message to a live view, from now on.
+    pub fn show(&mut self, live: TrialStream) {
+        self.live = Some(live);
+    }
+
+    fn put<T: serde::Serialize>(&mut self, channel: u16, topic: Topic, time_s: f64, message: &T) {
         if self.error.is_some() {
             return;
         }
         self.buf.clear();
         self.encoding.encode(message, &mut self.buf);
+        if let Some(live) = &self.live {
+            match self.encoding {
+                LogEncoding::Cdr => live.send(topic, &self.buf),
+                LogEncoding::Json if live.wanted(topic) => {
+                    self.live_buf.clear();
+                    LogEncoding::Cdr.encode(message, &mut self.live_buf);
+                    live.send(topic, &self.live_buf);
+                }
+                LogEncoding::Json => {}
+            }
+        }
         let t = messages::ns(time_s);
         let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: t, publish_time: t };
         self.sequence = self.sequence.wrapping_add(1);
@@ -196,7 +220,7 @@ impl Observer for TrialWriter {
         state.header.stamp = Time::of(time_s);
         state.position.clear();
         state.position.extend(joints.iter().map(|c| Real(c.measured)));
-        self.put(self.joint_states, time_s, &state);
+        self.put(self.joint_states, Topic::JointStates, time_s, &state);
         self.joint_state = state;
 
         let mut cycle = std::mem::take(&mut self.cycle);
@@ -214,7 +238,7 @@ impl Observer for TrialWriter {
             true_rad: Real(c.true_angle.filter(|_| cycle.truth_known).unwrap_or(0.0)),
             true_velocity_rad_per_s: Real(c.true_velocity.filter(|_| cycle.truth_known).unwrap_or(0.0)),
         }));
-        self.put(self.cycles, time_s, &cycle);
+        self.put(self.cycles, Topic::Cycle, time_s, &cycle);
         self.cycle = cycle;
     }
 
@@ -230,7 +254,7 @@ impl Observer for TrialWriter {
             },
         };
         let overrun = period_s > 1.5 * self.period_s;
-        self.put(id, time_s, &LoopTiming { period_s: Real(period_s), compute_s: Real(compute_s), missed, overrun });
+        self.put(id, Topic::Loop, time_s, &LoopTiming { period_s: Real(period_s), compute_s: Real(compute_s), missed, overrun });
     }
 
     fn failure(&self) -> Option<String> {
@@ -239,6 +263,6 @@ impl Observer for TrialWriter {
 
     fn event(&mut self, time_s: f64, kind: &str, message: &str) {
         let event = Event { time_s: Real(time_s), kind: kind.to_string(), message: message.to_string() };
-        self.put(self.events, time_s, &event);
+        self.put(self.events, Topic::Events, time_s, &event);
     }
 }

@@ -202,6 +202,44 @@ pub fn open_run_wide(plan: &Plan) -> Option<Result<Box<dyn Backend + Send>, Back
     })
 }
 
+/// `--realtime`: a simulated backend held to the wall clock. Each sample is handed over no
+/// sooner than its trial time after the trial's first sample, so a trial of 30 s takes 30 s.
+/// Only when it is handed over changes, never what it holds: the results are the same.
+struct Paced<'a> {
+    inner: &'a mut dyn Backend,
+    start: Option<std::time::Instant>,
+}
+
+impl Backend for Paced<'_> {
+    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
+        self.start = None;
+        self.inner.reset(initial_angle, seed)
+    }
+    fn read(&mut self) -> Result<softtrack_api::Sample, BackendError> {
+        let sample = self.inner.read()?;
+        let start = *self.start.get_or_insert_with(std::time::Instant::now);
+        if let Ok(at) = std::time::Duration::try_from_secs_f64(sample.time_s) {
+            let due = start + at;
+            let now = std::time::Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
+        Ok(sample)
+    }
+    fn write(&mut self, command: &softtrack_api::Command) -> Result<(), BackendError> {
+        self.inner.write(command)
+    }
+    fn safe_stop(&mut self) -> Result<(), BackendError> {
+        self.inner.safe_stop()
+    }
+    // Not real time in the sense that matters to the log: the loop's timing is the sleep's,
+    // so it is not logged, and the log is the unpaced run's.
+    fn is_real_time(&self) -> bool {
+        self.inner.is_real_time()
+    }
+}
+
 /// A backend that could not be created for a trial: the trial fails at its start with why.
 struct Unopened(String);
 
@@ -272,11 +310,24 @@ pub struct RunOptions {
     /// The run id was given (`--run-id`): its folder is used even if it exists, as long as it
     /// holds no run yet (a run killed before it wrote run.json), rather than a new `-2`.
     pub fixed_id: bool,
+    /// `--live`: every trial's messages are served there too, one trial at a time.
+    pub live: Option<std::sync::Arc<crate::live::LiveView>>,
+    /// `--realtime`: simulated trials run one after the other, each held to the wall clock,
+    /// so that a person can watch them. The results are the same.
+    pub realtime: bool,
 }
 
 impl RunOptions {
     pub fn new(results_dir: impl Into<PathBuf>) -> RunOptions {
-        RunOptions { results_dir: results_dir.into(), progress: false, shard: None, fail_fast: false, fixed_id: false }
+        RunOptions {
+            results_dir: results_dir.into(),
+            progress: false,
+            shard: None,
+            fail_fast: false,
+            fixed_id: false,
+            live: None,
+            realtime: false,
+        }
     }
 }
 
@@ -359,11 +410,15 @@ pub fn run_one(
     path: &Path,
     provenance: &Provenance,
     bands: &crate::plots::Collector,
+    live: Option<&std::sync::Arc<crate::live::LiveView>>,
 ) -> Result<(TrialOutcome, std::fs::File), RecordError> {
     let case = spec.case;
     let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
     let metadata = provenance.trial_metadata(spec);
     let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
+    if let Some(stream) = live.and_then(|l| l.show()) {
+        writer.show(stream);
+    }
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
     let ending = crate::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
         .unwrap_or_else(|(msg, backtrace)| {
@@ -538,18 +593,25 @@ pub fn execute(
         journal.started(spec.index, &name)?;
         let path = trials_dir.join(&name);
         let case = spec.case;
+        let live = opts.live.as_ref();
+        // A simulated backend, paced under --realtime.
+        let simulated = |backend: &mut dyn Backend| {
+            if opts.realtime {
+                run_one(spec, &mut Paced { inner: backend, start: None }, &path, provenance, &bands, live)
+            } else {
+                run_one(spec, backend, &path, provenance, &bands, live)
+            }
+        };
         let ran = match (rig, &case.backend) {
-            (Some(rig), backend) if is_run_wide(backend) => run_one(spec, rig, &path, provenance, &bands),
+            (Some(rig), backend) if is_run_wide(backend) => run_one(spec, rig, &path, provenance, &bands, live),
             (None, backend) if is_run_wide(backend) => {
                 unreachable!("run_on is given the run-wide backend of a plan that has one")
             }
-            (_, BackendPlan::Plant { params, .. }) => {
-                run_one(spec, &mut Plant::new(*params, case.models, case.period_s), &path, provenance, &bands)
-            }
+            (_, BackendPlan::Plant { params, .. }) => simulated(&mut Plant::new(*params, case.models, case.period_s)),
             (_, BackendPlan::Plugin { library, config }) => {
                 match library.create(case.period_s, case.models.map(crate::config::abi_model), config) {
-                    Ok(mut plugin) => run_one(spec, &mut plugin, &path, provenance, &bands),
-                    Err(e) => run_one(spec, &mut Unopened(e.to_string()), &path, provenance, &bands),
+                    Ok(mut plugin) => simulated(&mut plugin),
+                    Err(e) => run_one(spec, &mut Unopened(e.to_string()), &path, provenance, &bands, live),
                 }
             }
             (_, BackendPlan::Hardware(_)) => unreachable!("hardware is run-wide"),
@@ -588,7 +650,8 @@ pub fn execute(
         }
     };
     match rig.as_deref_mut() {
-        None if serial => specs.iter().for_each(|s| kept_going(s)),
+        // Paced trials are watched: one at a time, in order.
+        None if serial || opts.realtime => specs.iter().for_each(|s| kept_going(s)),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
             for spec in &specs {

@@ -8,6 +8,7 @@ mod findings;
 mod hardware;
 mod identify;
 mod interrupt;
+mod live;
 mod mcap_logs;
 mod plugin;
 mod protocol;

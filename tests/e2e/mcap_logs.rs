@@ -78,6 +78,9 @@ fn logs_follow_the_ros2_profile_every_message_decodes_and_counts_match() {
         // One chunk at least per second of trial time.
         let chunks = summary.chunk_indexes.len();
         assert!(chunks >= 30, "{chunks} chunks for a 30 s trial");
+        assert!(summary.chunk_indexes.iter().all(|c| c.compression == "lz4"), "CDR logs are LZ4-compressed");
+        // The size the README promises for a 30 s two-joint trial (0.56 MB when written).
+        assert!(bytes.len() <= 800_000, "{}: {} bytes", f.display(), bytes.len());
     }
 }
 
@@ -149,9 +152,10 @@ fn json_logs_have_a_json_schema_per_channel_that_every_message_meets() {
     assert_eq!(all.iter().filter(|(t, _)| t == "/joint_states").count(), 3000);
 }
 
-/// Every single byte of a real log flipped, one at a time, three ways: reading it back is an
-/// error or a log, never a panic. (The fuzzer found a flipped byte in an LZ4 chunk that made
-/// the mcap reader abort on a 2.6 EB allocation; logs are uncompressed since.)
+/// Every single byte of a real (LZ4-compressed) log flipped, one at a time, three ways:
+/// reading it back is an error or a log, never a panic or an abort. (The fuzzer found a
+/// flipped byte in an LZ4 chunk that made mcap's `MessageStream` abort on a 2.6 EB
+/// allocation; logs.rs now bounds every length it reads.)
 #[test]
 fn regression_any_flipped_byte_of_a_log_is_an_error_not_a_panic() {
     let tmp = TempDir::new("mcap-flips");

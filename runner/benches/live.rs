@@ -1,0 +1,97 @@
+//! What `--live` costs the control loop (`cargo bench --bench live`): one cycle of a two-joint
+//! trial logged (joint state and cycle message, encoded and written to an MCAP), without a
+//! live view, with one nobody watches, with a client that reads everything, and with a
+//! client that subscribed and then stopped reading (its queue stays full, so every message
+//! is a dropped one).
+
+use std::net::TcpStream;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use softtrack::live::{LiveView, Topic};
+use softtrack::messages::LogEncoding;
+use softtrack::record::TrialWriter;
+use softtrack::session::{JointCycle, Observer};
+use tungstenite::client::IntoClientRequest;
+use tungstenite::{Message, WebSocket};
+
+/// A Foxglove WebSocket client subscribed to every channel the server advertises.
+fn subscribed_client(view: &LiveView) -> WebSocket<TcpStream> {
+    let mut request = format!("ws://{}", view.addr()).into_client_request().unwrap();
+    request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let stream = TcpStream::connect(view.addr()).unwrap();
+    let (mut ws, _) = tungstenite::client(request, stream).unwrap();
+    let mut channels = Vec::new();
+    while channels.len() < 4 {
+        if let Message::Text(text) = ws.read().unwrap() {
+            let op: serde_json::Value = serde_json::from_str(&text).unwrap();
+            if op["op"] == "advertise" {
+                channels.extend(op["channels"].as_array().unwrap().iter().map(|c| c["id"].as_u64().unwrap()));
+            }
+        }
+    }
+    let subscriptions: Vec<_> =
+        channels.iter().enumerate().map(|(i, id)| serde_json::json!({"id": i, "channelId": id})).collect();
+    let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": subscriptions});
+    ws.send(Message::text(subscribe.to_string())).unwrap();
+    ws
+}
+
+fn cycles(c: &mut Criterion) {
+    let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
+    let mut group = c.benchmark_group("live_per_cycle");
+    let mut bench = |name: &str, view: Option<&std::sync::Arc<LiveView>>| {
+        group.bench_function(name, |b| {
+            // /dev/null: the cost of encoding and writing, not of the disk.
+            let mut writer =
+                TrialWriter::create("/dev/null".as_ref(), &["abad", "fe"], 0.01, LogEncoding::Cdr, Default::default())
+                    .unwrap();
+            if let Some(stream) = view.and_then(|v| v.show()) {
+                writer.show(stream);
+            }
+            let mut step = 0u64;
+            b.iter(|| {
+                step += 1;
+                writer.cycle(step as f64 * 0.01, &joints);
+            });
+            drop(writer.finish());
+        });
+    };
+    bench("without_live", None);
+    let view = LiveView::serve("127.0.0.1:0".parse().unwrap()).unwrap();
+    bench("live_no_client", Some(&view));
+
+    let reading = subscribed_client(&view);
+    wait_for_subscription(&view);
+    let reader = std::thread::spawn(move || {
+        let mut ws = reading;
+        let mut n = 0u64;
+        while ws.read().is_ok() {
+            n += 1;
+        }
+        n
+    });
+    bench("live_client_reading", Some(&view));
+    drop(view);
+    let received = reader.join().unwrap();
+    eprintln!("live_client_reading: the client received {received} messages");
+
+    let view = LiveView::serve("127.0.0.1:0".parse().unwrap()).unwrap();
+    let stalled = subscribed_client(&view);
+    wait_for_subscription(&view);
+    bench("live_client_stalled", Some(&view));
+    drop(stalled);
+    group.finish();
+}
+
+/// Until the server has the client's subscription (it arrives asynchronously).
+fn wait_for_subscription(view: &std::sync::Arc<LiveView>) {
+    let stream = view.show().unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !stream.wanted(Topic::JointStates) {
+        assert!(std::time::Instant::now() < deadline, "the client's subscription never arrived");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
+criterion_group!(benches, cycles);
+criterion_main!(benches);
