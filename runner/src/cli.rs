@@ -268,6 +268,17 @@ pub struct EmulateArgs {
     /// Close the board's port S seconds into the first trial (the emulated firmware runs on).
     #[arg(long, value_name = "S")]
     pub board_disconnect_after: Option<f64>,
+    /// A line-protocol board stops answering (no ACK, no VENTED) S seconds into the first
+    /// trial, though it still acts on what it hears.
+    #[arg(long, value_name = "S")]
+    pub board_mute_after: Option<f64>,
+    /// The board resets when its port opens and its bootloader holds the line this long, in
+    /// seconds, as an Uno or Mega does (DTR); 0 for a board that does not reset.
+    #[arg(long, value_name = "S", default_value_t = 1.6)]
+    pub board_boot: f64,
+    /// The board answers nothing: no firmware, or another sketch than the config says.
+    #[arg(long)]
+    pub board_silent: bool,
     /// A person moves the arm whenever the board is safe, for `softtrack teach` without a
     /// rig: one out-and-back stroke after another, AB/AD up by ABAD rad and F/E by FE rad
     /// over S seconds, with 1 s at rest on either side. `--hand` alone is 0.3,0.15,5.
@@ -613,8 +624,15 @@ fn emulate_cmd(args: EmulateArgs) -> Exit {
         implausible_after_s: args.implausible_after,
         slip_after_s: args.slip_after,
         board_disconnect_after_s: args.board_disconnect_after,
+        board_mute_after_s: args.board_mute_after,
     };
-    match crate::emulate::run(&plan.cases[0], faults, args.hand, args.heading) {
+    if !(0.0..=30.0).contains(&args.board_boot) {
+        eprintln!("error: --board-boot {}: expected seconds, from 0 to 30", args.board_boot);
+        return Exit::Config;
+    }
+    let boot = std::time::Duration::from_secs_f64(args.board_boot);
+    let board = crate::emulate::BoardBehaviour { boot, silent: args.board_silent };
+    match crate::emulate::run(&plan.cases[0], faults, board, args.hand, args.heading) {
         Ok(()) => Exit::Success,
         Err(e) => {
             eprintln!("error: emulator: {e}");

@@ -17,9 +17,26 @@ use crate::config::{BackendPlan, Case};
 /// when the case runs on hardware), its board protocol and pins (Firmata on the default pins
 /// when it names none), at its loop rate. Prints `imu PATH` and `board PATH`, then serves
 /// until killed, printing a line at each change of the board between the safe state and any
-/// other (`1.234 board safe`, `1.234 board live`) and at the start of each timed fault
-/// (`2.000 fault stall`), each with its emulator time in seconds.
-pub fn run(case: &Case, faults: Faults, hand: Option<Stroke>, heading_rad: f64) -> std::io::Result<()> {
+/// other (`1.234 board safe`, `1.234 board live`), when the host opens a board's port and
+/// when its firmware starts after the reset that causes (`0.512 board port opened`,
+/// `2.115 board firmware started`), and at the start of each timed fault (`2.000 fault
+/// stall`), each with its emulator time in seconds.
+/// How the emulated board behaves as it comes out of the box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoardBehaviour {
+    /// The bootloader's time after the port opens (an Uno's DTR reset); zero: no reset.
+    pub boot: Duration,
+    /// No firmware answers at all.
+    pub silent: bool,
+}
+
+pub fn run(
+    case: &Case,
+    faults: Faults,
+    board: BoardBehaviour,
+    hand: Option<Stroke>,
+    heading_rad: f64,
+) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
         BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),
@@ -31,8 +48,20 @@ pub fn run(case: &Case, faults: Faults, hand: Option<Stroke>, heading_rad: f64) 
     let boards = hw
         .boards()
         .map(|(_, b)| match b.protocol {
-            Protocol::Firmata => BoardSide::Firmata(FirmataBoardState::new(b.pin_map())),
-            Protocol::Line => BoardSide::Line(LineBoardState::new(b.pumps.len(), b.valves.len())),
+            Protocol::Firmata => {
+                let mut state = FirmataBoardState::new(b.pin_map());
+                state.boot = board.boot;
+                state.silent = board.silent;
+                BoardSide::Firmata(state)
+            }
+            Protocol::Line => {
+                let mut state = LineBoardState::new(b.pumps.len(), b.valves.len());
+                state.boot = board.boot;
+                if board.silent {
+                    state.mute_from = Some(Duration::ZERO);
+                }
+                BoardSide::Line(state)
+            }
         })
         .collect();
     let mut plant = Plant::new(params, case.models, case.period_s);
@@ -59,6 +88,7 @@ pub fn run(case: &Case, faults: Faults, hand: Option<Stroke>, heading_rad: f64) 
             say(format_args!("{:.3} board {state}", t.as_secs_f64()));
         }
         Report::Outputs(_) => {}
+        Report::Board(i, what) => say(format_args!("{:.3} {} {what}", t.as_secs_f64(), tables[i])),
     })
 }
 

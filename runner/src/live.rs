@@ -64,11 +64,8 @@ impl LiveView {
         let context = Context::new();
         let mut channels = Vec::with_capacity(TOPICS.len());
         for (topic, ty) in TOPICS {
-            let schema = Schema::new(
-                ty.name,
-                LogEncoding::Cdr.schema_encoding(),
-                LogEncoding::Cdr.schema(ty).into_bytes(),
-            );
+            let schema =
+                Schema::new(ty.name, LogEncoding::Cdr.schema_encoding(), LogEncoding::Cdr.schema(ty).into_bytes());
             let channel = ChannelBuilder::new(topic)
                 .context(&context)
                 .message_encoding(LogEncoding::Cdr.message_encoding())
@@ -84,7 +81,13 @@ impl LiveView {
             .start_blocking()
             .map_err(|source| LiveError::Serve { addr, source })?;
         let addr = SocketAddr::new(addr.ip(), server.port());
-        Ok(Arc::new(LiveView { _context: context, server: Some(server), addr, channels, showing: AtomicBool::new(false) }))
+        Ok(Arc::new(LiveView {
+            _context: context,
+            server: Some(server),
+            addr,
+            channels,
+            showing: AtomicBool::new(false),
+        }))
     }
 
     /// The address it listens on.

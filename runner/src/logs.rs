@@ -108,10 +108,7 @@ impl From<LogError> for RecordError {
 /// hold: a record (a chunk's decompressed records too) may claim at most 255 times the file's
 /// size, LZ4's largest possible expansion. (mcap's own `MessageStream` sets no such bound
 /// inside compressed chunks, and a flipped bit there made it allocate 2.6 EB.)
-fn for_each_record(
-    bytes: &[u8],
-    mut f: impl FnMut(Record<'_>) -> Result<(), LogError>,
-) -> Result<(), RecordError> {
+fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), LogError>) -> Result<(), RecordError> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     const LZ4_MAX_EXPANSION: usize = 255;
     let mut reader = LinearReader::new_with_options(
@@ -174,9 +171,9 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
             Record::Message { header, data } => (header.channel_id, data),
             _ => return Ok(()),
         };
-        let (topic, encoding) = channels
-            .get(&channel)
-            .ok_or_else(|| content(format!("a message on channel {channel}, which no Channel record defines before it")))?;
+        let (topic, encoding) = channels.get(&channel).ok_or_else(|| {
+            content(format!("a message on channel {channel}, which no Channel record defines before it"))
+        })?;
         let (topic, encoding) = (topic.as_str(), *encoding);
         let bad = |e: String| content(format!("a message on {topic}: {e}"));
         match topic {

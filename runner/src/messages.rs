@@ -353,7 +353,11 @@ mod tests {
             truth_known: true,
             joints: vec![
                 JointCycle { reference_rad: Real(0.6981), command_percent: Real(-0.0), ..Default::default() },
-                JointCycle { true_rad: Real(f64::MIN_POSITIVE), true_velocity_rad_per_s: Real(1e-300), ..Default::default() },
+                JointCycle {
+                    true_rad: Real(f64::MIN_POSITIVE),
+                    true_velocity_rad_per_s: Real(1e-300),
+                    ..Default::default()
+                },
             ],
         };
         let event = Event { time_s: Real(30.0), kind: "stop".into(), message: "completed \"ü\"".into() };

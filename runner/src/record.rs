@@ -89,7 +89,8 @@ impl TrialWriter {
         let joint_states = add_channel(&mut writer, encoding, &messages::JOINT_STATE, messages::JOINT_STATES_TOPIC);
         let cycles = add_channel(&mut writer, encoding, &messages::CYCLE, messages::CYCLE_TOPIC);
         let events = add_channel(&mut writer, encoding, &messages::EVENT, messages::EVENTS_TOPIC);
-        let (joint_states, cycles, events) = (joint_states.map_err(mcap_err)?, cycles.map_err(mcap_err)?, events.map_err(mcap_err)?);
+        let (joint_states, cycles, events) =
+            (joint_states.map_err(mcap_err)?, cycles.map_err(mcap_err)?, events.map_err(mcap_err)?);
         writer.write_metadata(&Metadata { name: METADATA_NAME.to_string(), metadata }).map_err(mcap_err)?;
         let joint_state = JointState { name: joints.iter().map(|j| j.to_string()).collect(), ..Default::default() };
         Ok(TrialWriter {
@@ -254,7 +255,12 @@ impl Observer for TrialWriter {
             },
         };
         let overrun = period_s > 1.5 * self.period_s;
-        self.put(id, Topic::Loop, time_s, &LoopTiming { period_s: Real(period_s), compute_s: Real(compute_s), missed, overrun });
+        self.put(
+            id,
+            Topic::Loop,
+            time_s,
+            &LoopTiming { period_s: Real(period_s), compute_s: Real(compute_s), missed, overrun },
+        );
     }
 
     fn failure(&self) -> Option<String> {

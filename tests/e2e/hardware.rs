@@ -57,6 +57,41 @@ fn q1_on_the_emulated_rig_agrees_with_the_plant() {
     emulator.event("board safe", live).expect("the board was left safe");
 }
 
+/// An Uno resets as its port opens and its bootloader swallows 1.6 s of bytes (the
+/// emulator's default, as the board comes out of the box); the host waits for
+/// StandardFirmata's version report before it sets a pin. q1 then tracks as on a board
+/// without reset: mean PWM within 2 points, steady-state mean error within 1 mrad.
+#[test]
+fn q1_on_an_uno_that_resets_as_its_port_opens_tracks_as_on_one_that_does_not() {
+    let tmp = TempDir::new("uno-reset");
+    let run_on = |switches: &[&str]| {
+        let emulator = Emulated::start("q1.toml", &SHORT, switches);
+        let mut sets: Vec<String> = SHORT.iter().map(|s| s.to_string()).collect();
+        sets.extend(emulator.host_sets());
+        sets.push("backend.hardware.imu.silence_ms=1000".into());
+        let rig = run_experiment("q1.toml", &sets, &tmp);
+        assert_eq!(rig.summary()["cases"][0]["completed"], 1, "{}", rig.stderr());
+        (rig, emulator)
+    };
+    let (resetting, emulator) = run_on(&[]);
+    let at = |what: &str| emulator.event(what, 0.0).unwrap_or_else(|| panic!("no `{what}`: {}", emulator.log())).0;
+    let (opened, started, live) = (at("board port opened"), at("board firmware started"), at("board live"));
+    assert!((started - opened - 1.6).abs() < 0.1, "boot from {opened} to {started}");
+    assert!(live >= started, "PWM at {live} before the firmware started at {started}: {}", emulator.log());
+    let (steady, _e) = run_on(&["--board-boot", "0"]);
+    let u = |r: &Run| r.metric("q1", "abad", "u_mean_percent");
+    let e = |r: &Run| r.metric("q1", "abad", "mean_error_rad");
+    eprintln!(
+        "uno reset: mean u {:.3} vs {:.3} %, mean error {:.6} vs {:.6} rad",
+        u(&resetting),
+        u(&steady),
+        e(&resetting),
+        e(&steady)
+    );
+    assert!((u(&resetting) - u(&steady)).abs() < 2.0, "mean u: {} vs {}", u(&resetting), u(&steady));
+    assert!((e(&resetting) - e(&steady)).abs() < 1e-3, "mean error: {} vs {}", e(&resetting), e(&steady));
+}
+
 /// The paper's rig has two IMUs and one microcontroller per actuator. Here AB/AD's pump and
 /// valve are on the second board (line protocol) and F/E's on the first (Firmata), and a
 /// second IMU, turned 0.7 rad about the arm against the first, cross-checks every reading.

@@ -138,7 +138,8 @@ fn json_logs_have_a_json_schema_per_channel_that_every_message_meets() {
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         let schema = m.channel.schema.as_ref().unwrap();
-        let schema = schemas.entry(m.channel.topic.clone()).or_insert_with(|| serde_json::from_slice(&schema.data).unwrap());
+        let schema =
+            schemas.entry(m.channel.topic.clone()).or_insert_with(|| serde_json::from_slice(&schema.data).unwrap());
         let msg: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
         conforms(schema, &msg, &m.channel.topic).unwrap();
     }
@@ -159,7 +160,11 @@ fn json_logs_have_a_json_schema_per_channel_that_every_message_meets() {
 #[test]
 fn regression_any_flipped_byte_of_a_log_is_an_error_not_a_panic() {
     let tmp = TempDir::new("mcap-flips");
-    let run = run_experiment("q1.toml", &["repetitions=1", "trial.duration_s=0.05", "trial.steady_state_window.start_s=0.02"], &tmp);
+    let run = run_experiment(
+        "q1.toml",
+        &["repetitions=1", "trial.duration_s=0.05", "trial.steady_state_window.start_s=0.02"],
+        &tmp,
+    );
     let log = std::fs::read(run.dir.join("trials/q1-001.mcap")).unwrap();
     let mut panicked = Vec::new();
     for at in 0..log.len() {

@@ -108,8 +108,10 @@ fn a_real_time_plugin_runs_its_trials_in_turn_with_loop_timing() {
     assert_eq!(run.summary()["cases"][0]["completed"], 2);
     for n in 1..=2 {
         let bytes = std::fs::read(run.dir.join(format!("trials/q1-{n:03}.mcap"))).unwrap();
-        let loops =
-            mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/softtrack/loop").count();
+        let loops = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .filter(|m| m.as_ref().unwrap().channel.topic == "/softtrack/loop")
+            .count();
         assert_eq!(loops, 200, "trial {n}");
     }
 }

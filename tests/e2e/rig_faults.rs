@@ -34,6 +34,15 @@ fn host_sets(emulator: &Emulated, sets: &[&str]) -> Vec<String> {
     all
 }
 
+/// The emulated rig of q1 with `sets` (the emulator reads the board protocol from the same
+/// file; its ports are its own) and the emulator's `switches`.
+fn emulate(switches: &[&str], sets: &[&str]) -> Emulated {
+    let mut emulator_sets =
+        vec!["backend.kind=hardware", "backend.hardware.imu.port=-", "backend.hardware.board.port=-"];
+    emulator_sets.extend(TRIAL.iter().chain(sets));
+    Emulated::start("q1.toml", &emulator_sets, switches)
+}
+
 /// From a fault's detection to the safe state at the board: one loop period for the host to
 /// act, one emulator period for the board to read it, and scheduling slack on a loaded
 /// 2-core CI machine. On an idle machine it is one to two periods.
@@ -47,14 +56,10 @@ struct FaultRun {
 }
 
 impl FaultRun {
-    /// `switch` is the emulator's fault flag; `sets` are applied to both sides.
+    /// `switch` is the emulator's fault flag, at 1 s; `sets` are applied to both sides.
     fn new(name: &str, switch: &str, sets: &[&str]) -> FaultRun {
         let tmp = TempDir::new(&format!("fault-{name}"));
-        // The emulator reads the board protocol from the same file; its ports are its own.
-        let mut emulator_sets =
-            vec!["backend.kind=hardware", "backend.hardware.imu.port=-", "backend.hardware.board.port=-"];
-        emulator_sets.extend(TRIAL.iter().chain(sets));
-        let emulator = Emulated::start("q1.toml", &emulator_sets, &[switch, "1"]);
+        let emulator = emulate(&[switch, "1"], sets);
         let run = run_experiment_with_exit("q1.toml", &host_sets(&emulator, sets), &tmp);
         FaultRun { emulator, run, _tmp: tmp }
     }
@@ -266,4 +271,47 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     // completed.
     let statuses: Vec<&str> = out.outcomes().unwrap().iter().map(|o| o.status.as_str()).collect();
     assert_eq!(statuses, ["aborted", "completed"]);
+}
+
+/// A line-protocol board whose replies stop (it still obeys): the host counts it gone once a
+/// heartbeat has gone unanswered for `watchdog_ms`, an actuator fault, and vents it.
+#[test]
+fn a_line_board_that_stops_acking_is_an_actuator_fault_within_its_watchdog_time() {
+    let f = FaultRun::new("board-mute", "--board-mute-after", &["backend.hardware.board.protocol=line"]);
+    assert_eq!(f.exit(), Some(Exit::TrialsAborted as i32), "{}", f.run.stderr());
+    let took = f.fault_to_safe_s("board-mute");
+    assert!(took <= 0.2 + DEADLINE_S, "replies stopped to safe: {took} s");
+    assert_aborted_by(&f.events(1), "actuator", "the board stopped answering: heartbeat");
+}
+
+/// The rig could not be brought up: exit 5, the reason on stderr, no run folder, and the
+/// emulated board never driven.
+fn refused_at_connect(name: &str, switches: &[&str], sets: &[&str]) -> String {
+    let tmp = TempDir::new(name);
+    let emulator = emulate(switches, sets);
+    let out = experiment_command("q1.toml", &host_sets(&emulator, sets), &tmp).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(Exit::RigNotReady as i32), "{stderr}");
+    assert!(std::fs::read_dir(tmp.path()).unwrap().next().is_none(), "no run folder");
+    assert!(emulator.event_now("board live", 0.0).is_none(), "{}", emulator.log());
+    stderr
+}
+
+#[test]
+fn a_board_that_answers_nothing_is_refused_naming_its_port_and_what_was_expected() {
+    let stderr = refused_at_connect("board-silent", &["--board-silent"], &["backend.hardware.board.handshake_ms=1000"]);
+    assert!(
+        stderr.contains(": no answer in 1.0 s; expected StandardFirmata (Firmata protocol 2.x) to report its version"),
+        "{stderr}"
+    );
+    assert!(stderr.starts_with("error: cannot open the rig\n  caused by: cannot open backend: board /dev/pts/"), "{stderr}");
+}
+
+#[test]
+fn a_pump_on_a_pin_without_pwm_is_refused_with_the_pins_that_have_it() {
+    let stderr = refused_at_connect("pin-without-pwm", &[], &["backend.hardware.board.pumps=[9, 8]"]);
+    assert!(
+        stderr.contains(": pump pin 8 cannot do PWM: pin 8 supports INPUT, PULLUP, OUTPUT, SERVO; this board does PWM on pins 3, 5, 6, 9, 10, 11"),
+        "{stderr}"
+    );
 }

@@ -142,7 +142,7 @@ impl<R: Read, B: Board> Hardware<R, B> {
         actuators: Actuators,
         start_check: StartCheck,
     ) -> Result<Self, BackendError> {
-        board.connect().map_err(|e| BackendError::Open(format!("board: {e}")))?;
+        board.connect().map_err(|e| BackendError::Open(format!("board {e}")))?;
         Ok(Hardware {
             imu: ImuReader::new(imu, limits),
             board,

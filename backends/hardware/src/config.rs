@@ -178,9 +178,14 @@ pub struct BoardConfig {
     pub pumps: Vec<u8>,
     #[serde(default = "default_valves")]
     pub valves: Vec<ValveConfig>,
-    /// Line protocol: the board vents by itself after this long without a valid line.
+    /// Line protocol: the board vents by itself after this long without a valid line, and
+    /// the host counts it as gone once a heartbeat has gone unanswered this long.
     #[serde(default = "default_watchdog_ms")]
     pub watchdog_ms: u64,
+    /// How long to wait for the board to say who it is after its port opens (an Uno resets
+    /// then, and its bootloader and StandardFirmata's start take about 2 s).
+    #[serde(default = "default_handshake_ms")]
+    pub handshake_ms: u64,
 }
 
 impl ImuConfig {
@@ -263,6 +268,9 @@ fn default_valves() -> Vec<ValveConfig> {
 }
 fn default_watchdog_ms() -> u64 {
     200
+}
+fn default_handshake_ms() -> u64 {
+    crate::board::DEFAULT_HANDSHAKE.as_millis() as u64
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -409,6 +417,12 @@ impl HardwareConfig {
                     "between 20 and 5000",
                 ));
             }
+            if !(100..=60_000).contains(&b.handshake_ms) {
+                return Err((
+                    if table == "board" { "board.handshake_ms" } else { "second_board.handshake_ms" },
+                    "between 100 and 60000",
+                ));
+            }
         }
         let pumps: usize = self.boards().map(|(_, b)| b.pumps.len()).sum();
         if self.pump_of_joint.iter().any(|&p| p >= pumps) {
@@ -450,9 +464,13 @@ impl HardwareConfig {
         let mut boards = Vec::new();
         for (_, b) in self.boards() {
             let link = open_port(&b.port, b.baud)?;
+            let handshake = Duration::from_millis(b.handshake_ms);
             let board: Box<dyn Board + Send> = match b.protocol {
-                Protocol::Firmata => Box::new(FirmataBoard::new(link, b.pin_map())),
-                Protocol::Line => Box::new(LineBoard::new(link, Duration::from_millis(b.watchdog_ms))),
+                Protocol::Firmata => Box::new(FirmataBoard::new(link, b.pin_map()).on_port(&b.port, handshake)),
+                Protocol::Line => Box::new(
+                    LineBoard::new(link, Duration::from_millis(b.watchdog_ms), b.pumps.len(), b.valves.len())
+                        .on_port(&b.port, handshake),
+                ),
             };
             boards.push((board, b.pumps.len(), b.valves.len()));
         }

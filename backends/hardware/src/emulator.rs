@@ -12,7 +12,7 @@ use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
 use softtrack_api::{Backend, Command};
 use softtrack_plant::Plant;
 
-use crate::board::{FirmataBoardState, LineBoardState, Outputs};
+use crate::board::{FirmataBoardState, Firmware, LineBoardState, Outputs};
 use crate::kinematics::direction;
 use crate::witmotion::Frame;
 
@@ -77,6 +77,9 @@ pub struct Faults {
     /// Close the board's port at this time: an unplugged board. The emulated firmware keeps
     /// running, so a line-protocol board's own watchdog is what vents it then.
     pub board_disconnect_after_s: Option<f64>,
+    /// A line-protocol board sends nothing more from this time on, but still acts on what it
+    /// hears: its replies' path broke.
+    pub board_mute_after_s: Option<f64>,
 }
 
 /// How fast a vented actuator lets the arm drop back to rest: the infant-sized arm is light
@@ -127,6 +130,7 @@ impl Faults {
             ("implausible", self.implausible_after_s),
             ("slip", self.slip_after_s),
             ("board-disconnect", self.board_disconnect_after_s),
+            ("board-mute", self.board_mute_after_s),
         ]
         .into_iter()
         .filter_map(|(name, t)| Some((name, t?)))
@@ -142,6 +146,9 @@ impl Faults {
 pub enum Report<'a> {
     Outputs(&'a Outputs),
     Fault(&'static str),
+    /// Board number `.0` (in the order of `boards`): its port was opened by the host
+    /// (`"port opened"`), or its firmware started after a reset (`"firmware started"`).
+    Board(usize, &'static str),
 }
 
 /// The bytes of `frame` with one data bit flipped, so that its sum fails.
@@ -159,6 +166,13 @@ pub enum BoardSide {
 }
 
 impl BoardSide {
+    fn firmware(&mut self) -> &mut dyn Firmware {
+        match self {
+            BoardSide::Firmata(b) => b,
+            BoardSide::Line(b) => b,
+        }
+    }
+
     fn outputs(&self) -> Outputs {
         match self {
             BoardSide::Firmata(b) => b.outputs(),
@@ -251,16 +265,15 @@ impl Emulator {
         imu_tx: &mut [Vec<u8>],
     ) -> Outputs {
         let mut outputs = Outputs { pwm_percent: Vec::new(), vented: Vec::new() };
-        for ((board, rx), tx) in self.boards.iter_mut().zip(board_rx).zip(board_tx) {
-            match board {
-                BoardSide::Firmata(b) => tx.extend(b.receive(rx)),
-                BoardSide::Line(b) => {
-                    tx.extend(b.receive(rx, t).into_bytes());
-                    if let Some(msg) = b.tick(t) {
-                        tx.extend(msg.into_bytes());
-                    }
+        if self.faults.board_mute_after_s.is_some_and(|m| self.fault_clock(t) >= m) {
+            for board in &mut self.boards {
+                if let BoardSide::Line(b) = board {
+                    b.mute_from.get_or_insert(t);
                 }
             }
+        }
+        for ((board, rx), tx) in self.boards.iter_mut().zip(board_rx).zip(board_tx) {
+            tx.extend(board.firmware().hear(rx, t));
             let mine = board.outputs();
             outputs.pwm_percent.extend(mine.pwm_percent);
             outputs.vented.extend(mine.vented);
@@ -347,6 +360,9 @@ impl Emulator {
         let mut board_tx = vec![Vec::new(); boards.len()];
         let mut imu_tx = vec![Vec::new(); imus.len().max(1)];
         let mut buf = [0u8; 1024];
+        // Whether the host has each board's port open, and whether each board's firmware runs.
+        let mut opened = vec![false; boards.len()];
+        let mut running: Vec<bool> = self.boards.iter_mut().map(|b| !b.firmware().booting()).collect();
         for k in 1u32.. {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
@@ -363,19 +379,37 @@ impl Emulator {
             if self.faults.board_disconnect_after_s.is_some_and(|d| ts >= d) {
                 boards.iter_mut().for_each(|b| *b = None);
             }
-            for (board, rx) in boards.iter_mut().zip(&mut rx) {
+            for (i, (board, rx)) in boards.iter_mut().zip(&mut rx).enumerate() {
                 rx.clear();
+                let mut open = board.is_some();
                 while let Some(link) = board.as_mut() {
                     match link.read(&mut buf) {
                         Ok(0) => break,
                         Ok(n) => rx.extend_from_slice(&buf[..n]),
+                        Err(e) if host_absent(&e) => {
+                            open = false;
+                            break;
+                        }
                         Err(e) if quiet(&e) => break,
                         Err(e) => return Err(e),
                     }
                 }
+                // Opening the port is what resets an Uno (DTR).
+                if open && !opened[i] {
+                    self.boards[i].firmware().port_opened(t);
+                    report(t, Report::Board(i, "port opened"));
+                }
+                opened[i] = open;
             }
             board_tx.iter_mut().chain(&mut imu_tx).for_each(Vec::clear);
             let outputs = self.tick(t, &rx, &mut board_tx, &mut imu_tx);
+            for (i, board) in self.boards.iter_mut().enumerate() {
+                let now_running = !board.firmware().booting();
+                if now_running && !running[i] {
+                    report(t, Report::Board(i, "firmware started"));
+                }
+                running[i] = now_running;
+            }
             report(t, Report::Outputs(&outputs));
             for (link, tx) in boards.iter_mut().zip(&board_tx) {
                 if let Some(link) = link.as_mut() {
@@ -397,10 +431,15 @@ impl Emulator {
 }
 
 /// An error that only means "nothing now": a timeout, or a pseudo-terminal whose other side
-/// is not open yet or was closed (EIO).
+/// is not open yet or was closed.
 fn quiet(e: &std::io::Error) -> bool {
-    matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted)
-        || e.raw_os_error() == Some(5)
+    matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) || host_absent(e)
+}
+
+/// A pseudo-terminal whose other side no process holds open: the host has not opened the
+/// port, or closed it (a hang-up, or EIO).
+fn host_absent(e: &std::io::Error) -> bool {
+    e.kind() == ErrorKind::BrokenPipe || e.raw_os_error() == Some(5)
 }
 
 /// Write what a device sends this period. A device does not wait for a host that is not
@@ -409,6 +448,45 @@ fn send(link: &mut impl Write, bytes: &[u8]) -> std::io::Result<()> {
     match link.write_all(bytes).and_then(|()| link.flush()) {
         Err(e) if quiet(&e) => Ok(()),
         other => other,
+    }
+}
+
+/// A board's pseudo-terminal, master end, read and written without blocking. Unlike
+/// serialport's read, which reports a hang-up before the data, it still returns what the
+/// host wrote just before it closed the port (the last safe state, say), then EIO.
+struct PtyMaster(serialport::TTYPort);
+
+impl PtyMaster {
+    fn new(port: serialport::TTYPort) -> std::io::Result<PtyMaster> {
+        use std::os::fd::AsRawFd;
+        let fd = port.as_raw_fd();
+        // SAFETY: fcntl on a descriptor that `port` holds open.
+        let flags = unsafe { libc::fcntl(fd, libc::F_GETFL) };
+        if flags < 0 || unsafe { libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) } < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(PtyMaster(port))
+    }
+}
+
+impl Read for PtyMaster {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        use std::os::fd::AsRawFd;
+        // SAFETY: the descriptor is open while self.0 is, and buf is valid for its length.
+        let n = unsafe { libc::read(self.0.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+        if n < 0 { Err(std::io::Error::last_os_error()) } else { Ok(n as usize) }
+    }
+}
+
+impl Write for PtyMaster {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        use std::os::fd::AsRawFd;
+        // SAFETY: as for read.
+        let n = unsafe { libc::write(self.0.as_raw_fd(), buf.as_ptr().cast(), buf.len()) };
+        if n < 0 { Err(std::io::Error::last_os_error()) } else { Ok(n as usize) }
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
     }
 }
 
@@ -434,13 +512,16 @@ pub fn serve_on_ptys(
     };
     let (imus, imu_slaves) = pairs(1 + usize::from(emulator.second_imu), Duration::from_millis(10))?;
     let (boards, board_slaves) = pairs(emulator.boards.len(), Duration::ZERO)?;
+    let boards = boards.into_iter().map(PtyMaster::new).collect::<std::io::Result<Vec<_>>>()?;
     let names = |ports: &[TTYPort]| -> std::io::Result<Vec<String>> {
         ports.iter().map(|p| p.name().ok_or_else(|| std::io::Error::other("pseudo-terminal without a name"))).collect()
     };
     ready(&names(&imu_slaves)?, &names(&board_slaves)?);
-    // The slaves stay open here: a master whose slave is closed fails every read until
-    // the host opens it.
-    let _keep = (imu_slaves, board_slaves);
+    // The IMUs' slaves stay open here, so that their masters can always be written. The
+    // boards' are closed: each master then hangs up until the host opens the port, which
+    // is how the emulator sees the open that resets an Uno.
+    let _keep = imu_slaves;
+    drop(board_slaves);
     emulator.serve(imus, boards, stop, report)
 }
 

@@ -18,6 +18,11 @@ pub const END_SYSEX: u8 = 0xF7;
 /// Sysex commands.
 pub const EXTENDED_ANALOG: u8 = 0x6F;
 pub const REPORT_FIRMWARE: u8 = 0x79;
+pub const CAPABILITY_QUERY: u8 = 0x6B;
+pub const CAPABILITY_RESPONSE: u8 = 0x6C;
+pub const STRING_DATA: u8 = 0x71;
+/// Ends one pin's list in a CAPABILITY_RESPONSE.
+const END_OF_PIN: u8 = 0x7F;
 
 /// Pin modes of SET_PIN_MODE.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,6 +32,91 @@ pub enum PinMode {
     Output = 1,
     Analog = 2,
     Pwm = 3,
+    Servo = 4,
+    I2c = 6,
+    Pullup = 11,
+}
+
+impl PinMode {
+    /// The protocol's name of a mode number, for messages.
+    pub fn name(mode: u8) -> String {
+        match mode {
+            0 => "INPUT".into(),
+            1 => "OUTPUT".into(),
+            2 => "ANALOG".into(),
+            3 => "PWM".into(),
+            4 => "SERVO".into(),
+            5 => "SHIFT".into(),
+            6 => "I2C".into(),
+            7 => "ONEWIRE".into(),
+            8 => "STEPPER".into(),
+            9 => "ENCODER".into(),
+            10 => "SERIAL".into(),
+            11 => "PULLUP".into(),
+            m => format!("mode {m:#04x}"),
+        }
+    }
+}
+
+/// A CAPABILITY_RESPONSE: for each pin, from 0, the modes it supports with their resolution
+/// in bits.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Capabilities {
+    pub pins: Vec<Vec<(u8, u8)>>,
+}
+
+impl Capabilities {
+    /// From a CAPABILITY_RESPONSE's payload: `mode, resolution` pairs, each pin's list ended
+    /// by 0x7F. `None` if a list is cut in the middle of a pair.
+    pub fn parse(data: &[u8]) -> Option<Capabilities> {
+        let mut pins = Vec::new();
+        let mut pin = Vec::new();
+        let mut i = 0;
+        while i < data.len() {
+            if data[i] == END_OF_PIN {
+                pins.push(std::mem::take(&mut pin));
+                i += 1;
+            } else {
+                pin.push((data[i], *data.get(i + 1)?));
+                i += 2;
+            }
+        }
+        pin.is_empty().then_some(Capabilities { pins })
+    }
+
+    /// The CAPABILITY_RESPONSE sysex that carries these.
+    pub fn message(&self) -> Message {
+        let mut data = Vec::new();
+        for pin in &self.pins {
+            for &(mode, resolution) in pin {
+                data.extend_from_slice(&[mode & 0x7F, resolution & 0x7F]);
+            }
+            data.push(END_OF_PIN);
+        }
+        Message::Sysex { command: CAPABILITY_RESPONSE, data }
+    }
+
+    /// Whether `pin` supports `mode`.
+    pub fn supports(&self, pin: u8, mode: PinMode) -> bool {
+        self.pins.get(usize::from(pin)).is_some_and(|modes| modes.iter().any(|&(m, _)| m == mode as u8))
+    }
+
+    /// The modes of `pin`, by name ("INPUT, OUTPUT, PWM"), or why there are none.
+    pub fn describe(&self, pin: u8) -> String {
+        match self.pins.get(usize::from(pin)) {
+            None => format!("the board has no pin {pin} (it has {} pins)", self.pins.len()),
+            Some(modes) if modes.is_empty() => format!("pin {pin} supports no mode (it is in use, e.g. RX/TX)"),
+            Some(modes) => format!(
+                "pin {pin} supports {}",
+                modes.iter().map(|&(m, _)| PinMode::name(m)).collect::<Vec<_>>().join(", ")
+            ),
+        }
+    }
+
+    /// Every pin that supports `mode`.
+    pub fn pins_with(&self, mode: PinMode) -> Vec<u8> {
+        (0..self.pins.len()).filter(|&p| self.supports(p as u8, mode)).map(|p| p as u8).collect()
+    }
 }
 
 /// One Firmata message, in either direction.

@@ -55,7 +55,7 @@ impl EmulatedRig {
         let mut emu = Emulator::new(
             plant,
             Rig::facing(0.4),
-            vec![BoardSide::Firmata(FirmataBoardState::new(pins()))],
+            vec![BoardSide::Firmata(FirmataBoardState::new(pins()).without_reset())],
             [0, 1],
             PERIOD,
             faults,

@@ -6,7 +6,8 @@ use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
-use softtrack_hardware::board::{Board, FirmataBoard, FirmataBoardState, PinMap, ValvePin};
+use softtrack_hardware::board::{FirmataBoardState, Firmware, PinMap, ValvePin};
+use softtrack_hardware::firmata::{Message, PinMode};
 use softtrack_hardware::witmotion::{Frame, Parser};
 
 fn read_until(port: &mut TTYPort, want: usize, deadline: Duration) -> Vec<u8> {
@@ -44,17 +45,14 @@ fn imu_frames_and_board_bytes_cross_a_pseudo_terminal() {
         frames.iter().map(Frame::encode).collect::<Vec<_>>()
     );
 
+    // Board bytes go the other way, as sent.
     let pins = PinMap { pumps: vec![9], valves: vec![ValvePin { pin: 7, vent_high: false }] };
-    let mut board = FirmataBoard::new(host, pins.clone());
-    board.connect().unwrap();
-    let sent = {
-        let mut v = Vec::new();
-        let mut b = FirmataBoard::new(&mut v, pins.clone());
-        b.connect().unwrap();
-        v.len()
-    };
-    let got = read_until(&mut emulator_side, sent, Duration::from_secs(5));
-    let mut state = FirmataBoardState::new(pins);
-    state.receive(&got);
+    let mut sent = Message::SetPinMode { pin: 9, mode: PinMode::Pwm as u8 }.to_bytes();
+    Message::Analog { pin: 9, value: 0 }.encode(&mut sent);
+    host.write_all(&sent).unwrap();
+    let got = read_until(&mut emulator_side, sent.len(), Duration::from_secs(5));
+    assert_eq!(got, sent);
+    let mut state = FirmataBoardState::new(pins).without_reset();
+    state.hear(&got, Duration::ZERO);
     assert!(state.outputs().is_safe());
 }
