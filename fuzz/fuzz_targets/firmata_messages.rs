@@ -4,7 +4,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use softtrack_hardware::board::{FirmataBoardState, PinMap, ValvePin};
+use softtrack_hardware::board::{FirmataBoardState, Firmware, PinMap, ValvePin};
 use softtrack_hardware::firmata::Parser;
 
 fuzz_target!(|data: &[u8]| {
@@ -21,9 +21,9 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(Parser::new().messages(&m.to_bytes()), [m.clone()], "round trip of {m:?}");
     }
     let pins = PinMap { pumps: vec![9, 10], valves: vec![ValvePin { pin: 7, vent_high: false }, ValvePin { pin: 8, vent_high: true }] };
-    let mut board = FirmataBoardState::new(pins);
+    let mut board = FirmataBoardState::new(pins).without_reset();
     for chunk in bytes.chunks(step) {
-        board.receive(chunk);
+        board.hear(chunk, std::time::Duration::ZERO);
         let out = board.outputs();
         assert!(out.pwm_percent.iter().all(|u| (0.0..=100.0).contains(u)), "{out:?}");
     }

@@ -35,7 +35,7 @@ fuzz_target!(|data: &[u8]| {
             assert_eq!(again.encode(), encoded, "board line {line:?}");
         }
     }
-    let mut board = LineBoardState::new(2, 2);
+    let mut board = LineBoardState::new(2, 2).without_reset();
     for (k, chunk) in bytes.chunks(step).enumerate() {
         let now = Duration::from_millis(7 * k as u64);
         board.receive(chunk, now);
