@@ -279,6 +279,10 @@ pub struct EmulateArgs {
     /// The board answers nothing: no firmware, or another sketch than the config says.
     #[arg(long)]
     pub board_silent: bool,
+    /// The IMU as a WT901 comes out of the box: 9600 baud, 10 Hz, acceleration, angular
+    /// velocity, angle and magnetic field, no quaternion; its registers answer `imu.configure`.
+    #[arg(long)]
+    pub imu_factory: bool,
     /// A person moves the arm whenever the board is safe, for `softtrack teach` without a
     /// rig: one out-and-back stroke after another, AB/AD up by ABAD rad and F/E by FE rad
     /// over S seconds, with 1 s at rest on either side. `--hand` alone is 0.3,0.15,5.
@@ -631,7 +635,7 @@ fn emulate_cmd(args: EmulateArgs) -> Exit {
         return Exit::Config;
     }
     let boot = std::time::Duration::from_secs_f64(args.board_boot);
-    let board = crate::emulate::BoardBehaviour { boot, silent: args.board_silent };
+    let board = crate::emulate::Parts { boot, silent: args.board_silent, imu_factory: args.imu_factory };
     match crate::emulate::run(&plan.cases[0], faults, board, args.hand, args.heading) {
         Ok(()) => Exit::Success,
         Err(e) => {
@@ -667,7 +671,7 @@ fn teach_cmd(args: TeachArgs) -> Exit {
     }
     let case = &plan.cases[0];
     let provenance = Provenance::now();
-    let mut rig = match hw.open() {
+    let mut rig = match hw.open(1.0 / case.period_s) {
         Ok(rig) => rig,
         Err(e) => {
             eprintln!("error: cannot open the rig\n  caused by: {e}");

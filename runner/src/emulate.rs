@@ -8,7 +8,9 @@ use std::time::Duration;
 use softtrack_api::Backend;
 use softtrack_hardware::board::{FirmataBoardState, LineBoardState};
 use softtrack_hardware::config::{HardwareConfig, Protocol};
-use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig, Stroke, serve_on_ptys};
+use softtrack_hardware::emulator::{
+    BoardSide, Emulator, Faults, Report, Rig, Sensor, SensorSettings, Stroke, serve_on_ptys,
+};
 use softtrack_plant::{Plant, PlantParams, Preset};
 
 use crate::config::{BackendPlan, Case};
@@ -21,22 +23,19 @@ use crate::config::{BackendPlan, Case};
 /// when its firmware starts after the reset that causes (`0.512 board port opened`,
 /// `2.115 board firmware started`), and at the start of each timed fault (`2.000 fault
 /// stall`), each with its emulator time in seconds.
-/// How the emulated board behaves as it comes out of the box.
+/// How the emulated parts behave as they come out of the box.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BoardBehaviour {
-    /// The bootloader's time after the port opens (an Uno's DTR reset); zero: no reset.
+pub struct Parts {
+    /// The board's bootloader time after its port opens (an Uno's DTR reset); zero: no reset.
     pub boot: Duration,
     /// No firmware answers at all.
     pub silent: bool,
+    /// The IMU has its factory settings (a WT901: 9600 baud, 10 Hz, no quaternion), rather
+    /// than quaternion and angle at the loop's rate at `imu.baud`.
+    pub imu_factory: bool,
 }
 
-pub fn run(
-    case: &Case,
-    faults: Faults,
-    board: BoardBehaviour,
-    hand: Option<Stroke>,
-    heading_rad: f64,
-) -> std::io::Result<()> {
+pub fn run(case: &Case, faults: Faults, board: Parts, hand: Option<Stroke>, heading_rad: f64) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
         BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),
@@ -70,6 +69,11 @@ pub fn run(
     let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), boards, hw.pump_of_joint, period, faults);
     emulator.hand = hand;
     emulator.second_imu = hw.second_imu.is_some();
+    emulator.sensor = Sensor::new(if board.imu_factory {
+        SensorSettings::factory()
+    } else {
+        SensorSettings::ready(hw.imu.baud, 1.0 / case.period_s)
+    });
     let stop = AtomicBool::new(false);
     let mut safe = None;
     // One line per port, named by its table under [backend.hardware], then `ready`.

@@ -92,6 +92,56 @@ fn q1_on_an_uno_that_resets_as_its_port_opens_tracks_as_on_one_that_does_not() {
     assert!((e(&resetting) - e(&steady)).abs() < 1e-3, "mean error: {} vs {}", e(&resetting), e(&steady));
 }
 
+/// A WT901 as it comes out of the box (9600 baud, 10 Hz, no quaternion): the rig is refused
+/// before any port of the board is opened, with the baud, the outputs, the rate and the keys
+/// that fix them; with those keys, the same run works.
+#[test]
+fn a_factory_wt901_is_refused_with_the_keys_that_set_it_up_and_works_with_them() {
+    let tmp = TempDir::new("factory-imu");
+    let sets = ["repetitions=1", "trial.duration_s=2", "trial.steady_state_window.start_s=1"];
+    let host = |emulator: &Emulated, extra: &[&str]| {
+        let mut all: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        all.extend(emulator.host_sets());
+        all.push("backend.hardware.imu.silence_ms=1000".into());
+        all.extend(extra.iter().map(|s| s.to_string()));
+        all
+    };
+    let emulator = Emulated::start("q1.toml", &sets, &["--imu-factory"]);
+    let out = crate::util::experiment_command("q1.toml", &host(&emulator, &[]), &tmp).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(5), "{stderr}");
+    let fix = [
+        "backend.hardware.imu.baud=9600",
+        r#"backend.hardware.imu.configure={ rate_hz = 100, outputs = ["quaternion", "angle"], baud = 115200, save = true }"#,
+    ];
+    assert!(
+        stderr.contains(
+            "no valid WitMotion frame at 115200 baud (",
+        ) && stderr.contains(
+            "the sensor speaks 9600 baud, and sends acceleration, angular velocity, angle and magnetic field at 10 Hz, \
+             but no quaternion. Set:\n    imu.baud = 9600\n    imu.configure = { rate_hz = 100, outputs = [\"quaternion\", \"angle\"], baud = 115200, save = true }"
+        ),
+        "{stderr}"
+    );
+    assert!(
+        emulator.event_now("board port opened", 0.0).is_none(),
+        "the board was not even opened: {}",
+        emulator.log()
+    );
+    drop(emulator);
+    // The keys it gave, on a fresh factory sensor.
+    let emulator = Emulated::start("q1.toml", &sets, &["--imu-factory"]);
+    let run = run_experiment("q1.toml", &host(&emulator, &fix), &tmp);
+    assert_eq!(run.summary()["cases"][0]["completed"], 1, "{}", run.stderr());
+    // Set up at 50 Hz instead, the sensor would pace the loop at half its rate: refused.
+    let emulator = Emulated::start("q1.toml", &sets, &["--imu-factory"]);
+    let slow = [fix[0], &fix[1].replace("rate_hz = 100", "rate_hz = 50")];
+    let out = crate::util::experiment_command("q1.toml", &host(&emulator, &slow), &tmp).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(5), "{stderr}");
+    assert!(stderr.contains("far from trial.rate_hz = 100, and it paces the loop"), "{stderr}");
+}
+
 /// The paper's rig has two IMUs and one microcontroller per actuator. Here AB/AD's pump and
 /// valve are on the second board (line protocol) and F/E's on the first (Firmata), and a
 /// second IMU, turned 0.7 rad about the arm against the first, cross-checks every reading.

@@ -253,7 +253,7 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     let emulator = Emulated::start("q1.toml", &TRIAL, &[]);
     let sets = host_sets(&emulator, &["repetitions=2"]);
     let plan = softtrack::config::load(&root().join("experiments/q1.toml"), &sets).unwrap();
-    let rig = softtrack::run::rig_config(&plan).unwrap().open().unwrap();
+    let rig = softtrack::run::rig_config(&plan).unwrap().open(1.0 / plan.cases[0].period_s).unwrap();
     let panicked = Arc::new(Mutex::new(None));
     let backend = PanicsAt { inner: rig, writes: 0, at: 100, panicked: panicked.clone() };
     let opts = softtrack::run::RunOptions::new(tmp.path());
@@ -304,7 +304,10 @@ fn a_board_that_answers_nothing_is_refused_naming_its_port_and_what_was_expected
         stderr.contains(": no answer in 1.0 s; expected StandardFirmata (Firmata protocol 2.x) to report its version"),
         "{stderr}"
     );
-    assert!(stderr.starts_with("error: cannot open the rig\n  caused by: cannot open backend: board /dev/pts/"), "{stderr}");
+    assert!(
+        stderr.starts_with("error: cannot open the rig\n  caused by: cannot open backend: board /dev/pts/"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -227,6 +227,9 @@ fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
 impl<R: Read, B: Board> Backend for Hardware<R, B> {
     fn reset(&mut self, initial_angle: [f64; 2], _seed: u64) -> Result<(), BackendError> {
         self.board.safe_state().map_err(actuator)?;
+        // Frames that queued while the host did something else (the first trial's board
+        // handshake takes seconds) are stale.
+        self.imu.skip_backlog(Duration::from_millis(200)).map_err(sensor)?;
         if self.calibrated.is_some() {
             self.wait_for_start(initial_angle)?;
         }

@@ -10,7 +10,7 @@ use crate::backend::{Actuators, Hardware, Mapping, StartCheck};
 use crate::board::{Board, Boards, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
 use crate::kinematics::{AxisMap, AxisMapping, EulerAxis, OrientationMapping};
-use crate::witmotion;
+use crate::{detect, witmotion};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -204,6 +204,15 @@ impl ImuConfig {
             if setup.baud.is_some_and(|b| witmotion::baud_code(b).is_none()) {
                 return Err((keys[3], "one of 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600"));
             }
+            // What does not fit on the line, the sensor does not send: the loop would run slow.
+            let baud = setup.baud.unwrap_or(self.baud);
+            if detect::bits_per_s(setup.outputs.len(), setup.rate_hz) > f64::from(baud) {
+                return Err((
+                    keys[3],
+                    "a baud that carries the outputs at rate_hz (each frame type needs 110 bit/s per Hz: \
+                     quaternion and angle at 100 Hz need 22000, so 38400 or more)",
+                ));
+            }
         }
         Ok(())
     }
@@ -212,8 +221,10 @@ impl ImuConfig {
         ImuLimits { silence: Duration::from_millis(self.silence_ms), max_repeats: self.max_repeats }
     }
 
-    /// Open the port, configure the sensor if asked, and drop what it sent before now.
-    fn open(&self) -> Result<serialport::TTYPort, BackendError> {
+    /// Open the port, configure the sensor if asked, and listen to what it sends: it must
+    /// send quaternions near `rate_hz`, or the rig is refused with the keys that fix it.
+    /// `table` is `imu` or `second_imu`, for messages.
+    fn open(&self, table: &str, rate_hz: f64) -> Result<serialport::TTYPort, BackendError> {
         let mut imu = open_port(&self.port, self.baud)?;
         if let Some(setup) = &self.configure {
             let (commands, save) = setup.commands().expect("checked: rate and baud have codes");
@@ -230,10 +241,101 @@ impl ImuConfig {
                 std::thread::sleep(Duration::from_millis(50));
             }
         }
+        let clear = |imu: &serialport::TTYPort| {
+            serialport::SerialPort::clear(imu, serialport::ClearBuffer::Input)
+                .map_err(|e| BackendError::Open(format!("{}: {e}", self.port)))
+        };
+        clear(&imu)?;
+        let baud = self.configure.as_ref().and_then(|s| s.baud).unwrap_or(self.baud);
+        let heard = detect::listen(&mut imu, baud, detect::LISTEN)
+            .map_err(|e| BackendError::Open(format!("{table} {}: {e}", self.port)))?;
+        self.judge(table, &mut imu, &heard, rate_hz)?;
         // Frames queued before this trial are stale: the loop must see the arm as it is now.
-        serialport::SerialPort::clear(&imu, serialport::ClearBuffer::Input)
-            .map_err(|e| BackendError::Open(format!("{}: {e}", self.port)))?;
+        clear(&imu)?;
         Ok(imu)
+    }
+
+    /// Whether what the sensor sent can pace a loop at `rate_hz`; if not, why, and the keys
+    /// that fix it. With no valid frame at all, the other standard bauds are tried, to say
+    /// which one the sensor speaks.
+    fn judge(
+        &self,
+        table: &str,
+        imu: &mut serialport::TTYPort,
+        heard: &detect::Heard,
+        rate_hz: f64,
+    ) -> Result<(), BackendError> {
+        let port = &self.port;
+        let refuse = |what: String| Err(BackendError::NotReady(format!("{table} {port}: {what}")));
+        let seconds = heard.window.as_secs_f64();
+        if !heard.valid() {
+            let mut found = None;
+            for b in detect::BAUD_ORDER.into_iter().filter(|&b| b != heard.baud) {
+                if serialport::SerialPort::set_baud_rate(imu, b).is_err() {
+                    continue;
+                }
+                let _ = serialport::SerialPort::clear(imu, serialport::ClearBuffer::Input);
+                if let Ok(h) = detect::listen(imu, b, detect::LISTEN_PER_BAUD)
+                    && h.valid()
+                {
+                    found = Some(h);
+                    break;
+                }
+            }
+            let here = if heard.bytes == 0 {
+                format!("nothing at all in {seconds:.1} s at {} baud", heard.baud)
+            } else {
+                format!(
+                    "no valid WitMotion frame at {} baud ({} bytes of noise in {seconds:.1} s)",
+                    heard.baud, heard.bytes
+                )
+            };
+            return match found {
+                Some(h) => {
+                    let mut fix = format!("{table}.baud = {}", h.baud);
+                    let what = if h.sends_quaternions() {
+                        format!("quaternions at {} Hz", h.rate_hz(0x59).round())
+                    } else {
+                        fix += &format!("\n    {}", detect::configure_line(table, h.baud, rate_hz));
+                        format!("{} at {} Hz, but no quaternion", h.outputs(), h.output_rate_hz())
+                    };
+                    refuse(format!("{here}; the sensor speaks {} baud, and sends {what}. Set:\n    {fix}", h.baud))
+                }
+                None if heard.bytes == 0 => refuse(format!(
+                    "{here}, nor at any other standard baud: is the sensor powered, and is this its port?"
+                )),
+                None => refuse(format!(
+                    "{here}, and none at any other standard baud: is it a WitMotion sensor in its standard protocol?"
+                )),
+            };
+        }
+        let line = detect::configure_line(table, heard.baud, rate_hz);
+        if !heard.sends_quaternions() {
+            return refuse(format!(
+                "the sensor sends {} at {} Hz ({} baud), but no quaternion, which softtrack reads. Set:\n    {line}",
+                heard.outputs(),
+                heard.output_rate_hz(),
+                heard.baud
+            ));
+        }
+        let q = heard.rate_hz(0x59);
+        if !(0.8 * rate_hz..=1.25 * rate_hz).contains(&q) {
+            let fits = if f64::from(heard.baud) < detect::bits_per_s(heard.frames.len(), rate_hz) {
+                format!(
+                    " ({} frame types at {rate_hz} Hz need {} bit/s, more than {} baud carries)",
+                    heard.frames.len(),
+                    detect::bits_per_s(heard.frames.len(), rate_hz),
+                    heard.baud
+                )
+            } else {
+                String::new()
+            };
+            return refuse(format!(
+                "the sensor sends quaternions at {q:.0} Hz, far from trial.rate_hz = {rate_hz}, and it paces the \
+                 loop{fits}. Set:\n    {line}"
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -458,9 +560,14 @@ impl HardwareConfig {
         std::iter::once(("board", &self.board)).chain(self.second_board.as_ref().map(|b| ("second_board", b)))
     }
 
-    /// Open every port and connect; each board hears the safe state first.
-    pub fn open(&self) -> Result<Box<dyn Backend + Send>, BackendError> {
-        let imu = self.imu.open()?;
+    /// Open every port: the sensors are listened to first (nothing is driven yet), then each
+    /// board must say what it is before it hears the safe state. `rate_hz` is the loop's.
+    pub fn open(&self, rate_hz: f64) -> Result<Box<dyn Backend + Send>, BackendError> {
+        let imu = self.imu.open("imu", rate_hz)?;
+        let second = match &self.second_imu {
+            Some(second) => Some(second.open("second_imu", rate_hz)?),
+            None => None,
+        };
         let mut boards = Vec::new();
         for (_, b) in self.boards() {
             let link = open_port(&b.port, b.baud)?;
@@ -493,8 +600,8 @@ impl HardwareConfig {
             actuators,
             start_check,
         )?;
-        if let Some(second) = &self.second_imu {
-            rig = rig.with_second_imu(second.open()?, second.limits(), self.imu_agreement_rad);
+        if let (Some(link), Some(second)) = (second, &self.second_imu) {
+            rig = rig.with_second_imu(link, second.limits(), self.imu_agreement_rad);
         }
         Ok(Box::new(rig))
     }
@@ -560,6 +667,11 @@ mod tests {
         assert_eq!(bad_rate.check().unwrap_err().0, "imu.configure.rate_hz");
         let no_quat = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, outputs = [\"angle\"] }}"));
         assert_eq!(no_quat.check().unwrap_err().0, "imu.configure.outputs");
+        // Quaternion and angle at 100 Hz need 22000 bit/s: not on a factory sensor's 9600.
+        let slow_line = parse(&format!("{PORTS}imu.baud = 9600\nimu.configure = {{ rate_hz = 100 }}"));
+        assert_eq!(slow_line.check().unwrap_err().0, "imu.configure.baud");
+        let switched = parse(&format!("{PORTS}imu.baud = 9600\nimu.configure = {{ rate_hz = 100, baud = 115200 }}"));
+        assert_eq!(switched.check(), Ok(()));
     }
 
     #[test]

@@ -53,6 +53,188 @@ impl Rig {
     }
 }
 
+/// A WitMotion sensor's settings, as its registers hold them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensorSettings {
+    pub baud: u32,
+    pub rate_hz: f64,
+    /// The output content register (RSW): bit k sends frame type 0x50 + k.
+    pub content: u16,
+}
+
+impl SensorSettings {
+    /// A WT901 as it comes out of the box: 9600 baud, 10 Hz, acceleration, angular
+    /// velocity, angle and magnetic field (RSW 0x1E), and no quaternion.
+    pub fn factory() -> SensorSettings {
+        SensorSettings { baud: 9600, rate_hz: 10.0, content: 0x1E }
+    }
+
+    /// A sensor already set up for softtrack: quaternion and angle at `rate_hz`.
+    pub fn ready(baud: u32, rate_hz: f64) -> SensorSettings {
+        SensorSettings { baud, rate_hz, content: (1 << 3) | (1 << 9) }
+    }
+
+    fn sends(&self, kind: u8) -> bool {
+        crate::witmotion::content_bit(kind).is_some_and(|bit| self.content & bit != 0)
+    }
+}
+
+/// The sensor as the emulator plays it, per the WitMotion manual: register writes
+/// (`FF AA reg lo hi`) take effect only within 10 s of the unlock command; RSW, RRATE and BAUD
+/// change what it sends, how often and how fast; a read (`FF AA 27 reg 00`) is answered with
+/// a 0x5F frame of four registers. A serial line carries a tenth of its baud in bytes per
+/// second: frames that do not fit are not sent. A host listening at another baud than the
+/// sensor's hears noise, and the sensor hears the host's commands as noise too.
+#[derive(Clone, Debug)]
+pub struct Sensor {
+    pub settings: SensorSettings,
+    /// The baud the host's port is set to, when the link can tell.
+    pub host_baud: Option<u32>,
+    unlocked_until: Option<Duration>,
+    commands: Vec<u8>,
+    /// Frame sets owed, in fractions of one.
+    owed: f64,
+    /// Bytes the line can still carry this period.
+    budget: f64,
+    noise: u64,
+}
+
+impl Sensor {
+    pub fn new(settings: SensorSettings) -> Sensor {
+        Sensor {
+            settings,
+            host_baud: None,
+            unlocked_until: None,
+            commands: Vec::new(),
+            owed: 1.0,
+            budget: 0.0,
+            noise: 0x9E37_79B9_7F4A_7C15,
+        }
+    }
+
+    fn in_tune(&self) -> bool {
+        self.host_baud.is_none_or(|b| b == self.settings.baud)
+    }
+
+    /// Register value, as the sensor would report it.
+    fn register(&self, reg: u8) -> u16 {
+        use crate::witmotion::{baud_code, rate_code, register};
+        match reg {
+            register::CONTENT => self.settings.content,
+            register::RATE => rate_code(self.settings.rate_hz).unwrap_or(0),
+            register::BAUD => baud_code(self.settings.baud).unwrap_or(0),
+            _ => 0,
+        }
+    }
+
+    /// Bytes from the host at emulator time `now`; returns the replies to register reads.
+    pub fn hear(&mut self, bytes: &[u8], now: Duration) -> Vec<u8> {
+        use crate::witmotion::{REGISTER_REPLY, baud_of_code, rate_of_code, register};
+        let mut replies = Vec::new();
+        if !self.in_tune() {
+            return replies;
+        }
+        self.commands.extend_from_slice(bytes);
+        while let Some(start) = self.commands.windows(2).position(|w| w == [0xFF, 0xAA]) {
+            if self.commands.len() < start + 5 {
+                self.commands.drain(..start);
+                break;
+            }
+            let c: Vec<u8> = self.commands.drain(..start + 5).skip(start).collect();
+            let (reg, value) = (c[2], u16::from_le_bytes([c[3], c[4]]));
+            let unlocked = self.unlocked_until.is_some_and(|u| now < u);
+            match reg {
+                register::UNLOCK if value == 0xB588 => self.unlocked_until = Some(now + Duration::from_secs(10)),
+                register::READ => {
+                    let mut d = [0u8; 8];
+                    for i in 0..4 {
+                        d[2 * i..2 * i + 2].copy_from_slice(&self.register(value as u8 + i as u8).to_le_bytes());
+                    }
+                    replies.extend(Frame::Other { kind: REGISTER_REPLY, data: d }.encode());
+                }
+                register::CONTENT if unlocked => self.settings.content = value,
+                register::RATE if unlocked => {
+                    if let Some(hz) = rate_of_code(value) {
+                        self.settings.rate_hz = hz;
+                    }
+                }
+                register::BAUD if unlocked => {
+                    if let Some(baud) = baud_of_code(value) {
+                        self.settings.baud = baud;
+                    }
+                }
+                _ => {}
+            }
+        }
+        if self.commands.len() > 64 {
+            self.commands.clear();
+        }
+        replies
+    }
+
+    /// How many frame sets are due in a period of `period`.
+    fn due(&mut self, period: Duration) -> u32 {
+        self.budget = (self.budget + f64::from(self.settings.baud) / 10.0 * period.as_secs_f64()).min(4096.0);
+        let n = self.owed.floor();
+        self.owed += self.settings.rate_hz * period.as_secs_f64() - n;
+        n as u32
+    }
+
+    /// Put one frame's bytes on the line, if it has room for them; as noise if the host
+    /// listens at another baud.
+    fn put(&mut self, frame: &[u8], out: &mut Vec<u8>) {
+        if self.budget < frame.len() as f64 {
+            return;
+        }
+        self.budget -= frame.len() as f64;
+        if self.in_tune() {
+            out.extend_from_slice(frame);
+        } else {
+            for _ in frame {
+                // xorshift: what a UART at the wrong baud makes of the bits.
+                self.noise ^= self.noise << 13;
+                self.noise ^= self.noise >> 7;
+                self.noise ^= self.noise << 17;
+                out.push(self.noise as u8);
+            }
+        }
+    }
+}
+
+impl Rig {
+    /// Every frame type the emulated sensor can send, in type order, for the arm at `theta`
+    /// at emulator time `t`: time, acceleration (gravity, in the sensor's axes), angular
+    /// velocity (zero: the rates are not modelled), angle, magnetic field (a fixed field
+    /// pointing north and down), quaternion.
+    pub fn sensor_frames(&self, theta: [f64; 2], t: Duration) -> [Frame; 6] {
+        let q = self.imu_orientation(theta);
+        let (roll, pitch, yaw) = q.euler_angles();
+        let g = q.inverse() * Vector3::z();
+        let field = q.inverse() * Vector3::new(0.0, 0.2, -0.4);
+        let ms = t.as_millis();
+        let mut mag = [0u8; 8];
+        for (i, c) in field.iter().enumerate() {
+            mag[2 * i..2 * i + 2].copy_from_slice(&((c * 10000.0) as i16).to_le_bytes());
+        }
+        [
+            Frame::Time {
+                year: 26,
+                month: 12,
+                day: 16,
+                hour: (ms / 3_600_000 % 24) as u8,
+                minute: (ms / 60_000 % 60) as u8,
+                second: (ms / 1000 % 60) as u8,
+                millisecond: (ms % 1000) as u16,
+            },
+            Frame::Acceleration { g: [g.x, g.y, g.z], temperature_c: 25.0 },
+            Frame::AngularVelocity { deg_per_s: [0.0; 3], extra: 0 },
+            Frame::Angle { deg: [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()], extra: 0 },
+            Frame::Other { kind: 0x54, data: mag },
+            Frame::Quaternion { wxyz: [q.w, q.i, q.j, q.k] },
+        ]
+    }
+}
+
 /// Faults the emulator injects, each a switch. The timed ones start at a time in seconds
 /// counted from when the board first leaves the safe state (the first trial starting, however
 /// long the host took to open the ports), and last until the emulator stops.
@@ -151,6 +333,11 @@ pub enum Report<'a> {
     Board(usize, &'static str),
 }
 
+/// The type byte of `frame`.
+fn kind_of(frame: &Frame) -> u8 {
+    frame.encode()[1]
+}
+
 /// The bytes of `frame` with one data bit flipped, so that its sum fails.
 pub fn corrupted(frame: &Frame) -> [u8; 11] {
     let mut b = frame.encode();
@@ -197,9 +384,28 @@ pub struct Emulator {
     live_since: Option<Duration>,
     /// A person moves the arm while the board is safe: see [`Stroke`].
     pub hand: Option<Stroke>,
+    /// When the hand's strokes started: see [`Stroke`].
+    hand_since: Option<Duration>,
     /// A second IMU on the arm, turned [`SECOND_IMU_ROLL_RAD`] about it; the fault switches
     /// act on the first IMU only, so the second one sees what really happens.
     pub second_imu: bool,
+    /// The first IMU: its settings, registers and serial line.
+    pub sensor: Sensor,
+}
+
+/// A link to the host as the emulator holds it.
+pub trait HostLink: Read + Write {
+    /// The baud the host set its end of the line to, if the link can tell.
+    fn host_baud(&self) -> Option<u32> {
+        None
+    }
+}
+
+impl HostLink for serialport::TTYPort {
+    fn host_baud(&self) -> Option<u32> {
+        // A pseudo-terminal's settings are the host's, read from either end.
+        serialport::SerialPort::baud_rate(self).ok()
+    }
 }
 
 /// How the second IMU is turned about the arm against the first: the joint angles must not
@@ -209,7 +415,9 @@ pub const SECOND_IMU_ROLL_RAD: f64 = 0.7;
 /// How a person's hand moves the limp arm: one out-and-back stroke after another, each
 /// `period_s` long (the paper's demonstrations last 5 s), taking AB/AD up by `abad_rad` and
 /// F/E by `fe_rad` and back, smooth at both ends (sin²), with 1 s at rest before and after.
-/// A host that connects in the first second calibrates at rest.
+/// The strokes start once the first board's firmware runs with the host's port open (after
+/// an Uno's reset), so a host that calibrates within a second of bringing the board up
+/// calibrates at rest.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Stroke {
     pub abad_rad: f64,
@@ -250,7 +458,9 @@ impl Emulator {
             frozen: None,
             live_since: None,
             hand: None,
+            hand_since: None,
             second_imu: false,
+            sensor: Sensor::new(SensorSettings::ready(115_200, 1.0 / period.as_secs_f64())),
         }
     }
 
@@ -300,7 +510,8 @@ impl Emulator {
         let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
         let measured = if let Some(stroke) = self.hand.filter(|_| outputs.is_safe()) {
             // The hand moves the arm; the IMU adds its own noise as ever.
-            let (hand, truth) = (stroke.angles(t, self.plant.params().rest_angle_rad), self.plant.true_angles());
+            let since = t.saturating_sub(self.hand_since.unwrap_or(t));
+            let (hand, truth) = (stroke.angles(since, self.plant.params().rest_angle_rad), self.plant.true_angles());
             [0, 1].map(|i| hand[i] + measured[i] - truth[i])
         } else {
             measured
@@ -316,18 +527,23 @@ impl Emulator {
         if after(self.faults.slip_after_s) {
             theta[0] += SLIP_RAD;
         }
-        for mut frame in self.rig.frames(theta) {
-            if let Frame::Quaternion { wxyz } = &mut frame
-                && after(self.faults.implausible_after_s)
-            {
-                *wxyz = wxyz.map(|c| 0.5 * c);
+        for _ in 0..self.sensor.due(self.period) {
+            for mut frame in self.rig.sensor_frames(theta, t) {
+                if !self.sensor.settings.sends(kind_of(&frame)) {
+                    continue;
+                }
+                if let Frame::Quaternion { wxyz } = &mut frame
+                    && after(self.faults.implausible_after_s)
+                {
+                    *wxyz = wxyz.map(|c| 0.5 * c);
+                }
+                match self.faults.fate(self.frame_no, ts) {
+                    Fate::Send => self.sensor.put(&frame.encode(), imu_tx),
+                    Fate::Corrupt => self.sensor.put(&corrupted(&frame), imu_tx),
+                    Fate::Drop | Fate::Stall | Fate::Disconnect => {}
+                }
+                self.frame_no += 1;
             }
-            match self.faults.fate(self.frame_no, ts) {
-                Fate::Send => imu_tx.extend_from_slice(&frame.encode()),
-                Fate::Corrupt => imu_tx.extend_from_slice(&corrupted(&frame)),
-                Fate::Drop | Fate::Stall | Fate::Disconnect => {}
-            }
-            self.frame_no += 1;
         }
         outputs
     }
@@ -344,7 +560,7 @@ impl Emulator {
     /// disconnect fault starts (the first IMU's, or every board's); the plant and the board
     /// firmware run on. `report` sees the boards' outputs every period and each timed fault
     /// as it starts.
-    pub fn serve<I: Write, B: Read + Write>(
+    pub fn serve<I: HostLink, B: Read + Write>(
         &mut self,
         imus: Vec<I>,
         boards: Vec<B>,
@@ -402,11 +618,29 @@ impl Emulator {
                 opened[i] = open;
             }
             board_tx.iter_mut().chain(&mut imu_tx).for_each(Vec::clear);
+            // The first IMU hears the host's configuration commands, at the host's baud.
+            if let Some(link) = imus[0].as_mut() {
+                self.sensor.host_baud = link.host_baud();
+                let mut heard = Vec::new();
+                loop {
+                    match link.read(&mut buf) {
+                        Ok(0) => break,
+                        Ok(n) => heard.extend_from_slice(&buf[..n]),
+                        Err(e) if quiet(&e) => break,
+                        Err(e) => return Err(e),
+                    }
+                }
+                let replies = self.sensor.hear(&heard, t);
+                imu_tx[0].extend(replies);
+            }
             let outputs = self.tick(t, &rx, &mut board_tx, &mut imu_tx);
             for (i, board) in self.boards.iter_mut().enumerate() {
                 let now_running = !board.firmware().booting();
                 if now_running && !running[i] {
                     report(t, Report::Board(i, "firmware started"));
+                }
+                if i == 0 && now_running && opened[0] {
+                    self.hand_since.get_or_insert(t);
                 }
                 running[i] = now_running;
             }
@@ -478,6 +712,12 @@ impl Read for PtyMaster {
     }
 }
 
+impl HostLink for PtyMaster {
+    fn host_baud(&self) -> Option<u32> {
+        self.0.host_baud()
+    }
+}
+
 impl Write for PtyMaster {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
         use std::os::fd::AsRawFd;
@@ -510,7 +750,8 @@ pub fn serve_on_ptys(
         }
         Ok((masters, slaves))
     };
-    let (imus, imu_slaves) = pairs(1 + usize::from(emulator.second_imu), Duration::from_millis(10))?;
+    let (imus, imu_slaves) = pairs(1 + usize::from(emulator.second_imu), Duration::ZERO)?;
+    let imus = imus.into_iter().map(PtyMaster::new).collect::<std::io::Result<Vec<_>>>()?;
     let (boards, board_slaves) = pairs(emulator.boards.len(), Duration::ZERO)?;
     let boards = boards.into_iter().map(PtyMaster::new).collect::<std::io::Result<Vec<_>>>()?;
     let names = |ports: &[TTYPort]| -> std::io::Result<Vec<String>> {

@@ -96,6 +96,27 @@ impl<R: Read> ImuReader<R> {
         }
     }
 
+    /// Drop whatever the sensor sent before now: frames that queued up while the host was
+    /// busy (bringing up a board, say) are not the arm as it is. Reads until a read finds
+    /// nothing, for at most `limit`.
+    pub fn skip_backlog(&mut self, limit: Duration) -> Result<(), ImuFault> {
+        let start = Instant::now();
+        self.pending.clear();
+        while start.elapsed() < limit {
+            match self.link.read(&mut self.buf) {
+                Ok(0) => return Err(ImuFault::Closed),
+                Ok(_) => {}
+                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => {
+                    break;
+                }
+                Err(e) => return Err(ImuFault::Link(e.to_string())),
+            }
+        }
+        // A frame cut in two by the last read must not join the next read's bytes.
+        self.parser = Parser::new();
+        Ok(())
+    }
+
     fn accept(&mut self, wxyz: [f64; 4]) -> Result<ImuSample, ImuFault> {
         let raw = Frame::Quaternion { wxyz }.encode();
         if self.last == Some(raw) {

@@ -9,13 +9,15 @@
 //!   state machine (with the line protocol's watchdog);
 //! - `backend`: the Backend contract over an IMU link and a board; `config`: the file's
 //!   `[backend.hardware]` section, and opening the rig from it;
-//! - `emulator`: the plant model behind the same bytes, with fault switches.
-//!
-//! Not yet wired into experiment files or the CLI (issue 3).
+//! - `detect`: listening to a sensor to learn what it sends, at which rate and baud (at
+//!   every connect, and for `softtrack probe`);
+//! - `emulator`: the plant model behind the same bytes, with fault switches, and the parts'
+//!   out-of-the-box behaviour (an Uno's reset, a factory WT901).
 
 pub mod backend;
 pub mod board;
 pub mod config;
+pub mod detect;
 pub mod emulator;
 pub mod firmata;
 pub mod imu;

@@ -178,6 +178,8 @@ pub mod register {
     pub const BAUD: u8 = 0x04;
     /// Writing 0xB588 here unlocks the other registers for about 10 s.
     pub const UNLOCK: u8 = 0x69;
+    /// Writing a register number here asks for that register and the next three.
+    pub const READ: u8 = 0x27;
 }
 
 /// A 5-byte command `FF AA reg lo hi`.
@@ -194,27 +196,60 @@ pub fn save() -> [u8; 5] {
     command(register::SAVE, 0x0000)
 }
 
+/// The output rates the sensors offer, in Hz, with their RATE codes.
+pub const RATES: [(f64, u16); 10] =
+    [(0.2, 1), (0.5, 2), (1.0, 3), (2.0, 4), (5.0, 5), (10.0, 6), (20.0, 7), (50.0, 8), (100.0, 9), (200.0, 11)];
+
+/// The baud rates the sensors offer, with their BAUD codes; 9600 is the factory setting.
+pub const BAUDS: [(u32, u16); 9] =
+    [(4800, 1), (9600, 2), (19200, 3), (38400, 4), (57600, 5), (115_200, 6), (230_400, 7), (460_800, 8), (921_600, 9)];
+
 /// The RATE code for an output rate in Hz, for the rates the sensors offer.
 pub fn rate_code(hz: f64) -> Option<u16> {
-    const RATES: [(f64, u16); 10] =
-        [(0.2, 1), (0.5, 2), (1.0, 3), (2.0, 4), (5.0, 5), (10.0, 6), (20.0, 7), (50.0, 8), (100.0, 9), (200.0, 11)];
     RATES.iter().find(|(r, _)| (r - hz).abs() < 1e-9).map(|(_, c)| *c)
+}
+
+/// The rate in Hz of a RATE code.
+pub fn rate_of_code(code: u16) -> Option<f64> {
+    RATES.iter().find(|(_, c)| *c == code).map(|(r, _)| *r)
 }
 
 /// The BAUD code for a baud rate.
 pub fn baud_code(baud: u32) -> Option<u16> {
-    const BAUDS: [(u32, u16); 9] = [
-        (4800, 1),
-        (9600, 2),
-        (19200, 3),
-        (38400, 4),
-        (57600, 5),
-        (115_200, 6),
-        (230_400, 7),
-        (460_800, 8),
-        (921_600, 9),
-    ];
     BAUDS.iter().find(|(b, _)| *b == baud).map(|(_, c)| *c)
+}
+
+/// The baud rate of a BAUD code.
+pub fn baud_of_code(code: u16) -> Option<u32> {
+    BAUDS.iter().find(|(_, c)| *c == code).map(|(b, _)| *b)
+}
+
+/// The command that asks for four registers from `first`: the sensor answers with a frame
+/// of type [`REGISTER_REPLY`], their four values as int16.
+pub fn read_command(first: u8) -> [u8; 5] {
+    command(register::READ, u16::from(first))
+}
+
+/// The frame type of the answer to [`read_command`].
+pub const REGISTER_REPLY: u8 = 0x5F;
+
+/// What each frame type carries, as the manual names it.
+pub fn frame_name(kind: u8) -> &'static str {
+    match kind {
+        0x50 => "time",
+        0x51 => "acceleration",
+        0x52 => "angular velocity",
+        0x53 => "angle",
+        0x54 => "magnetic field",
+        0x55 => "port status",
+        0x56 => "pressure and altitude",
+        0x57 => "GPS position",
+        0x58 => "GPS ground speed",
+        0x59 => "quaternion",
+        0x5A => "GPS accuracy",
+        0x5F => "register values",
+        _ => "an unknown frame",
+    }
 }
 
 /// The CONTENT bit of a frame type (0x50 → bit 0, …, 0x59 → bit 9).

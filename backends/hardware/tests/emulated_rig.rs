@@ -49,7 +49,7 @@ impl EmulatedRig {
         // Keep the slaves open until the host has opened its own ends, so the masters never
         // see a pseudo-terminal with nobody on the other side.
         board_master.set_timeout(Duration::ZERO).unwrap();
-        imu_master.set_timeout(Duration::from_millis(10)).unwrap();
+        imu_master.set_timeout(Duration::ZERO).unwrap();
         let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), [G1, G2], PERIOD.as_secs_f64());
         plant.reset([0.2, 0.2], 1).unwrap();
         let mut emu = Emulator::new(
