@@ -94,6 +94,10 @@ pub enum Cmd {
     /// The GPI gains and closed-loop poles for a model and a design; with an experiment file,
     /// those of its joints and the nominal input its trajectories ask for.
     Gains(GainsArgs),
+    /// What is on the machine's serial ports (or the PORTs given): a WitMotion sensor (baud,
+    /// rate, outputs, registers), a Firmata board (firmware, version, PWM pins) or a
+    /// line-protocol board, asked without driving anything; then a [backend.hardware] to paste
+    Probe(ProbeArgs),
 }
 
 #[derive(Debug, Args)]
@@ -135,6 +139,17 @@ pub struct GainsArgs {
     #[arg(long, conflicts_with_all = ["xi", "wn"], allow_hyphen_values = true)]
     pub poles: Option<String>,
     /// The loop rate for the discrete poles, Hz.
+    #[arg(long, value_name = "HZ", default_value_t = 100.0)]
+    pub rate_hz: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct ProbeArgs {
+    /// The serial ports to look at (e.g. /dev/ttyUSB0 /dev/ttyACM0); every serial port of
+    /// the machine when none is given.
+    #[arg(value_name = "PORT")]
+    pub ports: Vec<String>,
+    /// The loop rate the `[backend.hardware]` it prints is for (the experiment's trial.rate_hz).
     #[arg(long, value_name = "HZ", default_value_t = 100.0)]
     pub rate_hz: f64,
 }
@@ -329,6 +344,7 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Report(args)) => report_cmd(args),
         Some(Cmd::Identify(args)) => identify_cmd(args),
         Some(Cmd::Gains(args)) => gains_cmd(args),
+        Some(Cmd::Probe(args)) => probe_cmd(args),
         None => run_cmd(cli.run),
     }
 }
@@ -610,6 +626,66 @@ fn run_batch(batch: &BatchArgs, go: impl FnOnce() -> Result<RunOutput, run::RunE
         Err(e) => {
             print_error_chain(&e);
             if matches!(e, run::RunError::Rig(_)) { Exit::RigNotReady } else { Exit::Failure }
+        }
+    }
+}
+
+fn probe_cmd(args: ProbeArgs) -> Exit {
+    use softtrack_hardware::probe;
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 200.0) {
+        eprintln!("error: --rate-hz {}: expected a rate above 0 and at most 200 Hz", args.rate_hz);
+        return Exit::Config;
+    }
+    let ports = if args.ports.is_empty() {
+        match serialport::available_ports() {
+            Ok(ports) => ports.into_iter().map(|p| p.port_name).collect(),
+            Err(e) => {
+                eprintln!("error: cannot list the serial ports: {e}; name them: softtrack probe /dev/ttyUSB0 ...");
+                return Exit::Failure;
+            }
+        }
+    } else {
+        args.ports
+    };
+    if ports.is_empty() {
+        eprintln!("error: this machine has no serial port; is the USB adapter plugged in?");
+        return Exit::RigNotReady;
+    }
+    let mut found = Vec::new();
+    for port in ports {
+        eprintln!("{port}: asking...");
+        match probe::probe(&port) {
+            Ok(f) => {
+                println!("{port}: {}", f.describe());
+                found.push((port, f));
+            }
+            Err(e) => println!("{port}: cannot open it: {e}"),
+        }
+    }
+    match probe::snippet(&found, args.rate_hz) {
+        Some(table) => {
+            println!(
+                "\nFor a loop at {} Hz, paste this into the experiment file, then `softtrack check` it:\n",
+                args.rate_hz
+            );
+            print!("{table}");
+            Exit::Success
+        }
+        None => {
+            let has = |imu: bool| {
+                found.iter().any(|(_, f)| match f {
+                    probe::Found::Imu { .. } => imu,
+                    probe::Found::Firmata { .. } | probe::Found::Line { .. } => !imu,
+                    probe::Found::Nothing { .. } => false,
+                })
+            };
+            let missing = match (has(true), has(false)) {
+                (false, false) => "no WitMotion sensor and no board",
+                (false, true) => "no WitMotion sensor",
+                _ => "no board (StandardFirmata or line protocol)",
+            };
+            eprintln!("error: found {missing}: a rig needs one of each");
+            Exit::RigNotReady
         }
     }
 }

@@ -180,3 +180,48 @@ fn q1_on_two_boards_with_a_second_imu_agrees_with_the_plant() {
     let e = rig.metric("q1", "abad", "mean_error_rad");
     assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
 }
+
+/// `softtrack probe` on the emulated rig with a factory sensor: it names the sensor's baud,
+/// rate and outputs (read back from its registers too) and the board's firmware, version and
+/// PWM pins, and prints a `[backend.hardware]` that `softtrack check` accepts.
+#[test]
+fn probe_names_the_parts_of_the_emulated_rig_and_its_table_passes_check() {
+    let tmp = TempDir::new("probe");
+    let emulator = Emulated::start("q1.toml", &[] as &[&str], &["--imu-factory"]);
+    let port = |table: &str| emulator.ports.iter().find(|(t, _)| t == table).unwrap().1.clone();
+    let (imu, board) = (port("imu"), port("board"));
+    let out = crate::util::softtrack().args(["probe", &imu, &board]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        stdout.contains(&format!(
+            "{imu}: a WitMotion sensor at 9600 baud, sending acceleration, angular velocity, angle and magnetic field \
+             at 10 Hz; its registers: outputs acceleration, angular velocity, angle, magnetic field (RSW 0x001e), \
+             rate 10 Hz, baud 9600"
+        )),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(&format!(
+            "{board}: a Firmata board at 57600 baud: StandardFirmata.ino 2.5, Firmata protocol 2.5; PWM on pins 3, 5, 6, 9, 10, 11"
+        )),
+        "{stdout}"
+    );
+    let table = &stdout[stdout.find("[backend]").expect("a table")..];
+    assert!(table.contains(&format!(
+        "imu = {{ port = \"{imu}\", baud = 9600, configure = {{ rate_hz = 100, outputs = [\"quaternion\", \"angle\"], baud = 115200, save = true }} }}"
+    )), "{table}");
+    assert!(table.contains("pumps = [9, 10], valves = [{ pin = 7 }, { pin = 8 }]"), "{table}");
+    let file = tmp.path().join("rig.toml");
+    let q1 = crate::util::root().join("experiments/q1.toml");
+    std::fs::write(&file, format!("extends = {:?}\n{table}", q1.display().to_string())).unwrap();
+    let check = crate::util::softtrack().arg("check").arg(&file).output().unwrap();
+    assert!(
+        check.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&check.stdout),
+        String::from_utf8_lossy(&check.stderr)
+    );
+    // Nothing was driven.
+    assert!(emulator.event_now("board live", 0.0).is_none(), "{}", emulator.log());
+}

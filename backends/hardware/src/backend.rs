@@ -133,7 +133,7 @@ fn actuator(e: impl std::fmt::Display) -> BackendError {
 }
 
 impl<R: Read, B: Board> Hardware<R, B> {
-    /// Connect: the first thing the board hears is the safe state.
+    /// Connect: the board proves what it is (its own `connect`), then hears the safe state.
     pub fn connect(
         imu: R,
         limits: ImuLimits,

@@ -27,13 +27,21 @@ pub struct Heard {
     pub bytes: usize,
     /// Valid frames per type.
     pub frames: BTreeMap<u8, usize>,
+    /// When the first and the last frame of each type arrived, from the window's start.
+    pub arrivals: BTreeMap<u8, (Duration, Duration)>,
     pub bad_sums: u64,
 }
 
 impl Heard {
-    /// Frames of `kind` per second.
+    /// Frames of `kind` per second: from the time between its first and last frame when
+    /// there are three or more (a short window holds few frames of a slow sensor), else its
+    /// count over the window.
     pub fn rate_hz(&self, kind: u8) -> f64 {
-        self.frames.get(&kind).copied().unwrap_or(0) as f64 / self.window.as_secs_f64()
+        let n = self.frames.get(&kind).copied().unwrap_or(0);
+        match self.arrivals.get(&kind) {
+            Some(&(first, last)) if n >= 3 && last > first => (n - 1) as f64 / (last - first).as_secs_f64(),
+            _ => n as f64 / self.window.as_secs_f64(),
+        }
     }
 
     /// Whether the bytes held WitMotion frames: several, and more good than damaged.
@@ -65,7 +73,7 @@ impl Heard {
     /// The output rate: that of the most frequent frame type, rounded to the sensor's rate
     /// steps where it is near one.
     pub fn output_rate_hz(&self) -> f64 {
-        let top = self.frames.values().copied().max().unwrap_or(0) as f64 / self.window.as_secs_f64();
+        let top = self.frames.keys().map(|&k| self.rate_hz(k)).fold(0.0, f64::max);
         witmotion::RATES.iter().map(|(r, _)| *r).find(|r| (top - r).abs() <= 0.2 * r).unwrap_or(top)
     }
 }
@@ -76,6 +84,7 @@ pub fn listen(link: &mut impl Read, baud: u32, window: Duration) -> std::io::Res
     let begin = Instant::now();
     let mut parser = Parser::new();
     let mut frames = BTreeMap::new();
+    let mut arrivals = BTreeMap::new();
     let mut bytes = 0;
     let mut buf = [0u8; 512];
     while begin.elapsed() < window {
@@ -83,13 +92,18 @@ pub fn listen(link: &mut impl Read, baud: u32, window: Duration) -> std::io::Res
             Ok(0) => return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "the port closed")),
             Ok(n) => {
                 bytes += n;
-                parser.push(&buf[..n], |f| *frames.entry(f.encode()[1]).or_insert(0) += 1);
+                let at = begin.elapsed();
+                parser.push(&buf[..n], |f| {
+                    let kind = f.encode()[1];
+                    *frames.entry(kind).or_insert(0) += 1;
+                    arrivals.entry(kind).or_insert((at, at)).1 = at;
+                });
             }
             Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => {}
             Err(e) => return Err(e),
         }
     }
-    Ok(Heard { baud, window, bytes, frames, bad_sums: parser.bad_sums })
+    Ok(Heard { baud, window, bytes, frames, arrivals, bad_sums: parser.bad_sums })
 }
 
 /// The bits per second `outputs` frame types at `rate_hz` need on the line (11 bytes a
@@ -144,6 +158,9 @@ mod tests {
             window: Duration::from_millis(500),
             bytes: 220,
             frames: [(0x51, 5), (0x52, 5), (0x53, 5), (0x54, 5)].into(),
+            arrivals: [0x51, 0x52, 0x53, 0x54]
+                .map(|k| (k, (Duration::from_millis(20), Duration::from_millis(421))))
+                .into(),
             bad_sums: 0,
         };
         assert!(heard.valid() && !heard.sends_quaternions());

@@ -11,6 +11,7 @@
 //!   `[backend.hardware]` section, and opening the rig from it;
 //! - `detect`: listening to a sensor to learn what it sends, at which rate and baud (at
 //!   every connect, and for `softtrack probe`);
+//! - `probe`: what is on a serial port, found by asking without driving anything;
 //! - `emulator`: the plant model behind the same bytes, with fault switches, and the parts'
 //!   out-of-the-box behaviour (an Uno's reset, a factory WT901).
 
@@ -23,4 +24,5 @@ pub mod firmata;
 pub mod imu;
 pub mod kinematics;
 pub mod line;
+pub mod probe;
 pub mod witmotion;
