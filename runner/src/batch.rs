@@ -12,12 +12,13 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::cli::Exit;
 use crate::config::{self, Plan};
+use crate::exit::Exit;
 use crate::journal;
 use crate::provenance::Provenance;
 use crate::report::{self, CaseInfo, Summary};
-use crate::run::{self, RunError, RunOptions, RunOutput, Shard, TrialOutcome};
+use crate::run::{self, RunError, RunOptions, RunOutput};
+use crate::trial::{self, Shard, TrialOutcome};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BatchError {
@@ -139,13 +140,13 @@ pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let replay = journal::read(run_dir)?;
     let kept: Vec<TrialOutcome> = replay.finished.into_values().filter(|o| !o.unfinished()).collect();
     let done: BTreeSet<usize> = kept.iter().map(|o| o.trial).collect();
-    let todo: Vec<usize> = run::trials(&plan)
+    let todo: Vec<usize> = trial::trials(&plan)
         .iter()
         .map(|t| t.index)
         .filter(|&i| meta.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i))
         .collect();
     // A trial that runs again starts its log afresh; what it logged before is kept aside.
-    let all = run::trials(&plan);
+    let all = trial::trials(&plan);
     let mut set_aside = Vec::new();
     for &i in &todo {
         set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
@@ -329,7 +330,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
         &(serde_json::to_string_pretty(&run_json).expect("json") + "\n"),
     )?;
     let completed: Vec<String> =
-        outcomes.iter().filter(|(_, o)| o.status == run::Status::Completed).map(|(_, o)| o.file.clone()).collect();
+        outcomes.iter().filter(|(_, o)| o.status == trial::Status::Completed).map(|(_, o)| o.file.clone()).collect();
     let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
     let summary = report::summarise(&first.experiment, &first.cases, held).map_err(BatchError::Shards)?;
     run::write_tables(out, &summary)?;

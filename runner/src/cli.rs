@@ -2,56 +2,13 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
 use crate::config::{self, ControllerLaw, Plan};
+use crate::exit::Exit;
 use crate::provenance::Provenance;
 use crate::run::{self, RunOptions, RunOutput};
-
-/// Exit codes, as the README documents them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u8)]
-pub enum Exit {
-    /// Everything ran and every trial completed.
-    Success = 0,
-    /// Results could not be written, or another runtime failure.
-    Failure = 1,
-    /// Bad command line or experiment file; nothing ran.
-    Config = 2,
-    /// The run finished but some trials were aborted by the supervisor or the backend.
-    TrialsAborted = 4,
-    /// The rig could not be opened (nothing ran, no run folder), or it was not ready for a
-    /// trial: the safe state could not be sent, the sensor did not answer, or the arm did not
-    /// come back to the start. The trials after that one were skipped; the results so far
-    /// were written.
-    RigNotReady = 5,
-    /// Ctrl-C or SIGTERM: the running trial ended in the safe state, the rest did not start,
-    /// and the results so far were written.
-    Interrupted = 130,
-}
-
-impl Exit {
-    /// The exit code of a run that wrote its results.
-    pub fn of(out: &RunOutput) -> Exit {
-        if out.interrupted() {
-            Exit::Interrupted
-        } else if out.rig_not_ready() {
-            Exit::RigNotReady
-        } else if out.aborted() > 0 {
-            Exit::TrialsAborted
-        } else {
-            Exit::Success
-        }
-    }
-}
-
-impl From<Exit> for ExitCode {
-    fn from(e: Exit) -> ExitCode {
-        ExitCode::from(e as u8)
-    }
-}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -234,7 +191,7 @@ pub struct RunArgs {
     /// Run only shard K of N: the trials whose index is K − 1 modulo N, into
     /// <results>/<experiment>/<run-id>-shard-K-of-N. `softtrack merge` joins the shards.
     #[arg(long, value_name = "K/N")]
-    pub shard: Option<run::Shard>,
+    pub shard: Option<crate::trial::Shard>,
     /// Name the run folder ID instead of the start time. If <results>/<experiment>/ID (with
     /// its -shard-K-of-N) already holds this run, it is resumed rather than started again,
     /// so a cluster task that is requeued simply goes on: --run-id "$SLURM_ARRAY_JOB_ID".
@@ -438,10 +395,10 @@ fn merge_cmd(args: MergeArgs) -> Exit {
 
 /// Tables from the logs alone (summary.*; the manifest stays the run's own record), then the
 /// plots and the report page.
-fn rebuild_report(run_dir: &Path) -> Result<Vec<PathBuf>, crate::plots::PlotError> {
+fn rebuild_report(run_dir: &Path) -> Result<Vec<PathBuf>, Box<dyn std::error::Error + Send + Sync>> {
     let (experiment, cases) = crate::logs::run_cases(run_dir)?;
     let bands = crate::plots::Collector::new(&cases);
-    let outcomes = crate::logs::outcomes(run_dir, &cases, &bands)?;
+    let outcomes = crate::logs::outcomes(run_dir, &cases, |case, trace| bands.add(case, trace))?;
     let summary = crate::report::summarise(&experiment, &cases, crate::report::Trials::Held(outcomes))
         .map_err(|e| crate::logs::LogError::Content { path: run_dir.display().to_string(), what: e })?;
     run::write_summaries(run_dir, &summary)?;
@@ -460,7 +417,7 @@ fn report_cmd(args: ReportArgs) -> Exit {
             Exit::Success
         }
         Err(e) => {
-            print_error_chain(&e);
+            print_error_chain(&*e);
             Exit::Failure
         }
     }

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use crate::run::TrialOutcome;
+use crate::trial::TrialOutcome;
 
 pub const FILE_NAME: &str = "journal.jsonl";
 
@@ -410,7 +410,7 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<Replay, JournalError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::Status;
+    use crate::trial::Status;
 
     fn outcome(case: &str, metric: f64) -> TrialOutcome {
         let m = crate::metrics::JointMetrics {

@@ -1,15 +1,20 @@
 //! softtrack: declarative trajectory-tracking experiments on soft pneumatic actuators.
 //!
-//! One module per idea: `config` (file → plan), `trajectory`, `control` (GPI, PID),
-//! `session` (the loop of one trial), `supervisor` (safety), `record` (MCAP), `metrics`,
-//! `live` (`--live`), `report` (tables), `run` (a whole plan), `storage` (bounded reads, durable writes), `provenance`, `emulate` and `teach` (the rig
-//! without and with hands), `cli`.
+//! One module per idea, each importing only modules below it (tests/e2e/layers.rs checks):
+//! `config` (file → plan), `trajectory`, `control` (GPI, PID), `session` (the loop of one
+//! trial), `supervisor` (safety), `metrics`, `trial` (a trial's identity, seed and outcome),
+//! `messages` (the log's message types and encodings), `record` and `logs` (writing and
+//! reading the MCAP), `live` (`--live`), `journal`, `heartbeat`, `provenance`, `report`
+//! (tables), `plots`, `storage` (bounded reads, durable writes), `run` (a whole plan),
+//! `batch` (resume, merge), `gains`, `identify`, `emulate` and `teach` (the rig without and
+//! with hands), `exit` (the exit codes), `cli`.
 
 pub mod batch;
 pub mod cli;
 pub mod config;
 pub mod control;
 pub mod emulate;
+pub mod exit;
 pub mod gains;
 pub mod heartbeat;
 pub mod identify;
@@ -28,3 +33,4 @@ pub mod storage;
 pub mod supervisor;
 pub mod teach;
 pub mod trajectory;
+pub mod trial;

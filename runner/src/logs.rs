@@ -13,8 +13,8 @@ use crate::control::{Output, Reference};
 use crate::messages::{self, Cycle, Event, JointState, LogEncoding, LoopTiming};
 use crate::metrics::Trace;
 use crate::record::METADATA_NAME;
-use crate::run::{Status, TrialOutcome};
 use crate::session::JointCycle;
+use crate::trial::{Status, TrialOutcome};
 
 use mcap::records::Record;
 use serde::Deserialize;
@@ -294,12 +294,13 @@ pub fn run_cases(run_dir: &Path) -> Result<(String, Vec<crate::report::CaseInfo>
 }
 
 /// Every trial's outcome in plan order, computed from its log in `trials/`, each completed
-/// trial added to `bands` for the plots. A trial without a log (it never started) is
-/// `skipped`. Logs are read in parallel; the order is the plan's.
+/// trial's case and trace handed to `completed` (for the plots) as it is read. A trial
+/// without a log (it never started) is `skipped`. Logs are read in parallel; the order is
+/// the plan's.
 pub fn outcomes(
     run_dir: &Path,
     cases: &[crate::report::CaseInfo],
-    bands: &crate::plots::Collector,
+    completed: impl Fn(&str, &Trace) + Sync,
 ) -> Result<Vec<TrialOutcome>, LogError> {
     use rayon::prelude::*;
     let trials: Vec<(usize, &crate::report::CaseInfo, u32)> = cases
@@ -311,7 +312,7 @@ pub fn outcomes(
     trials
         .par_iter()
         .map(|&(trial, case, repetition)| {
-            let name = crate::run::trial_file_name(&case.name, repetition);
+            let name = crate::trial::trial_file_name(&case.name, repetition);
             let path = run_dir.join("trials").join(&name);
             if !path.exists() {
                 return Ok(TrialOutcome {
@@ -340,7 +341,7 @@ pub fn outcomes(
             }
             let outcome = log.outcome(format!("trials/{name}"));
             if outcome.status == Status::Completed {
-                bands.add(&log.case, &log.trace);
+                completed(&log.case, &log.trace);
             }
             Ok(outcome)
         })

@@ -1,7 +1,8 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use softtrack::cli::{Cli, Exit, main as run};
+use softtrack::cli::{Cli, main as run};
+use softtrack::exit::Exit;
 
 fn main() -> ExitCode {
     match Cli::try_parse() {

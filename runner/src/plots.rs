@@ -16,7 +16,6 @@ use rayon::prelude::*;
 use crate::logs::LogError;
 use crate::metrics::Trace;
 use crate::report::{CaseInfo, Summary};
-use crate::run::RunError;
 
 /// Points per curve at most: enough for a smooth curve in a figure, few enough to keep an
 /// SVG small.
@@ -32,8 +31,6 @@ pub enum PlotError {
     Log(#[from] LogError),
     #[error("drawing {path}: {message}")]
     Draw { path: String, message: String },
-    #[error(transparent)]
-    Write(#[from] RunError),
     #[error(transparent)]
     Storage(#[from] crate::storage::WriteError),
 }

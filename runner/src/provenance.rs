@@ -9,7 +9,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde_json::json;
 
 use crate::config::{Case, Plan};
-use crate::run::{TrialSpec, trial_seed};
+use crate::trial::{Shard, TrialSpec, trial_seed};
 
 #[derive(Clone, Debug)]
 pub struct Provenance {
@@ -56,7 +56,7 @@ impl Provenance {
     /// run.json: everything about the run but its results. `softtrack resume` reloads the
     /// plan from `experiment_file` with `overrides` and checks it against `cases`;
     /// `softtrack merge` and `report` read the case list from it.
-    pub fn run_json(&self, plan: &Plan, shard: Option<crate::run::Shard>) -> String {
+    pub fn run_json(&self, plan: &Plan, shard: Option<Shard>) -> String {
         let cases: Vec<_> = plan
             .cases
             .iter()

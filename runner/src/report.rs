@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Plan;
 use crate::metrics::Spread;
-use crate::run::{Status, TrialOutcome};
+use crate::trial::{Status, TrialOutcome};
 
 /// What the tables need to know about a case besides its trials' outcomes: run.json and
 /// each trial's MCAP metadata carry it, so merge and report need no experiment file.

@@ -8,6 +8,7 @@ mod findings;
 mod hardware;
 mod identify;
 mod interrupt;
+mod layers;
 mod live;
 mod mcap_logs;
 mod plugin;

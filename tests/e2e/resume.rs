@@ -538,3 +538,34 @@ fn the_readmes_slurm_scripts_are_the_shipped_ones() {
         assert!(readme.contains(&shown), "README.md does not show examples/slurm/{script} as it is");
     }
 }
+
+/// A resume whose experiment file no longer validates says why, to the key: the whole cause
+/// chain, not only "cannot reload the experiment".
+#[test]
+fn regression_a_resume_whose_experiment_no_longer_validates_names_the_key() {
+    let tmp = crate::util::TempDir::new("resume-invalid");
+    let file = tmp.path().join("short.toml");
+    let q1 = crate::util::root().join("experiments/q1.toml");
+    let text = format!(
+        "extends = {:?}\nrepetitions = 2\n[trial]\nduration_s = 0.5\nsteady_state_window = {{ start_s = 0.2 }}\n",
+        q1.display().to_string()
+    );
+    std::fs::write(&file, &text).unwrap();
+    let results = tmp.path().join("results");
+    let run =
+        crate::util::softtrack().arg("run").arg(&file).arg("--quiet").arg("--results").arg(&results).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let dir = String::from_utf8_lossy(&run.stdout).lines().last().unwrap().trim().to_string();
+    std::fs::write(&file, text.replace("repetitions = 2", "repetitions = -1")).unwrap();
+    let resume = crate::util::softtrack().args(["resume", &dir]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&resume.stderr);
+    assert_eq!(resume.status.code(), Some(2), "{stderr}");
+    assert_eq!(
+        stderr,
+        format!(
+            "error: cannot reload the experiment the run started from\n  caused by: {}:2:15: repetitions = -1: \
+             invalid value: integer `-1`, expected u32\n",
+            file.display()
+        )
+    );
+}

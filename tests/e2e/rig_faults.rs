@@ -6,7 +6,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use softtrack::cli::Exit;
+use softtrack::exit::Exit;
 use softtrack_api::{Backend, BackendError, Command, Sample};
 
 use crate::util::{Emulated, Run, TempDir, events, experiment_command, finished, root, run_experiment_with_exit};

@@ -1,0 +1,233 @@
+//! A trial's identity and outcome, below every stage that handles trials: the run makes
+//! them, the journal and the logs store them, the report sums them up, provenance records
+//! their seeds. Nothing here imports from those stages.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Case, Plan};
+use crate::metrics::{LoopTiming, Trace, joint_metrics, loop_timing};
+use crate::supervisor::Fault;
+
+/// One trial to run: a case and a repetition, with its seed.
+#[derive(Clone, Debug)]
+pub struct TrialSpec<'a> {
+    /// Its place among all the plan's trials (every case's repetitions, in order): what the
+    /// journal, shards and merge know it by.
+    pub index: usize,
+    /// The plan's name.
+    pub experiment: &'a str,
+    pub case: &'a Case,
+    pub repetition: u32,
+    pub seed: u64,
+}
+
+impl TrialSpec<'_> {
+    /// The MCAP's file name inside `trials/`.
+    pub fn file_name(&self) -> String {
+        trial_file_name(&self.case.name, self.repetition)
+    }
+}
+
+/// How a trial ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    /// It ran to its end: its metrics count.
+    Completed,
+    /// The supervisor or the backend stopped it; its log is kept.
+    Aborted,
+    /// It never started (Ctrl-C, the rig not ready, `--fail-fast`).
+    Skipped,
+}
+
+impl Status {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Completed => "completed",
+            Status::Aborted => "aborted",
+            Status::Skipped => "skipped",
+        }
+    }
+}
+
+impl std::fmt::Display for Status {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What one trial produced: a line of the manifest and of the journal.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrialOutcome {
+    /// The trial's index in the plan ([`TrialSpec::index`]).
+    pub trial: usize,
+    pub case: String,
+    pub repetition: u32,
+    pub seed: u64,
+    pub file: String,
+    pub status: Status,
+    /// What kind of fault ended or skipped it (`Fault::kind`), when one did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault_kind: Option<String>,
+    /// Why it aborted, when it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault_time_s: Option<f64>,
+    /// Per driven joint key. Empty for an aborted trial: it has no steady state to measure.
+    pub metrics: crate::metrics::ByJoint,
+    /// How the real-time loop kept its period, on a rig (completed or not).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loop_timing: Option<LoopTiming>,
+}
+
+impl TrialOutcome {
+    /// Whether `softtrack resume` must run this trial again: it never started, or Ctrl-C cut
+    /// it off midway, or the rig was not ready for it. A trial the supervisor aborted for
+    /// its own reasons is a result, and is kept.
+    pub fn unfinished(&self) -> bool {
+        let again = [Fault::Interrupted.kind(), "not_ready", "storage"];
+        self.status == Status::Skipped || matches!(self.fault_kind.as_deref(), Some(k) if again.contains(&k))
+    }
+}
+
+/// The MCAP's file name inside `trials/` of repetition `repetition` (0-based) of `case`.
+pub fn trial_file_name(case: &str, repetition: u32) -> String {
+    format!("{case}-{:03}.mcap", repetition + 1)
+}
+
+/// The seed of one trial from the experiment seed, the case name and the repetition: the same
+/// on every machine and independent of the order trials run in.
+pub fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
+    // FNV-1a over the case name, then SplitMix64 to spread the bits.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in case.bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    let mut z = seed ^ h ^ u64::from(repetition).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
+    plan.cases
+        .iter()
+        .flat_map(|case| {
+            (0..case.repetitions).map(move |r| TrialSpec {
+                index: 0,
+                experiment: &plan.name,
+                case,
+                repetition: r,
+                seed: trial_seed(case.seed, &case.name, r),
+            })
+        })
+        .enumerate()
+        .map(|(index, spec)| TrialSpec { index, ..spec })
+        .collect()
+}
+
+/// A deterministic slice of a plan's trials for one job of a cluster array: shard `k` of `n`
+/// runs the trials whose index is `k − 1` modulo `n`. Dealt round-robin rather than in
+/// blocks, so every shard gets a share of every case and the shards take about as long.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub k: u32,
+    pub n: u32,
+}
+
+impl Shard {
+    pub fn holds(self, trial: usize) -> bool {
+        trial % self.n as usize == (self.k - 1) as usize
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Shard, String> {
+        let bad = || format!("expected K/N with 1 <= K <= N, e.g. 2/8; got {s:?}");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let (k, n) = (k.trim().parse::<u32>().map_err(|_| bad())?, n.trim().parse::<u32>().map_err(|_| bad())?);
+        if k == 0 || n == 0 || k > n {
+            return Err(bad());
+        }
+        Ok(Shard { k, n })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.k, self.n)
+    }
+}
+
+impl TrialOutcome {
+    /// A trial not started: the run was interrupted, or the rig was not ready.
+    pub(crate) fn skipped(spec: &TrialSpec<'_>, kind: &'static str, why: String) -> TrialOutcome {
+        TrialOutcome {
+            trial: spec.index,
+            case: spec.case.name.clone(),
+            repetition: spec.repetition,
+            seed: spec.seed,
+            file: String::new(),
+            status: Status::Skipped,
+            fault_kind: Some(kind.to_string()),
+            fault: Some(format!("not started: {why}")),
+            fault_time_s: None,
+            metrics: Default::default(),
+            loop_timing: None,
+        }
+    }
+}
+
+impl TrialOutcome {
+    /// A trial's identity, before it has an ending.
+    pub fn started(trial: usize, case: &str, repetition: u32, seed: u64, file: String) -> TrialOutcome {
+        TrialOutcome {
+            trial,
+            case: case.to_string(),
+            repetition,
+            seed,
+            file,
+            status: Status::Completed,
+            fault_kind: None,
+            fault: None,
+            fault_time_s: None,
+            metrics: Default::default(),
+            loop_timing: None,
+        }
+    }
+
+    /// The outcome of a trial that ran: the metrics of each of `joints` (keys, in the
+    /// trace's order) over `window` if it completed, else the fault (kind, message, time) that
+    /// ended it. The run computes it from its trace, `softtrack report` from the log.
+    pub fn ended(
+        self,
+        trace: &Trace,
+        joints: &[String],
+        window: crate::config::Window,
+        period_s: f64,
+        fault: Option<(String, String, Option<f64>)>,
+    ) -> TrialOutcome {
+        let loop_timing = loop_timing(trace, period_s);
+        match fault {
+            None => TrialOutcome {
+                metrics: joints
+                    .iter()
+                    .enumerate()
+                    .map(|(j, key)| (key.clone(), joint_metrics(trace, j, window, period_s)))
+                    .collect(),
+                loop_timing,
+                ..self
+            },
+            Some((kind, message, time_s)) => TrialOutcome {
+                status: Status::Aborted,
+                fault_kind: Some(kind),
+                fault: Some(message),
+                fault_time_s: time_s,
+                loop_timing,
+                ..self
+            },
+        }
+    }
+}
