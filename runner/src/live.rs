@@ -142,16 +142,14 @@ pub struct TrialStream {
 }
 
 impl TrialStream {
-    /// Send a message of `topic`, CDR-encoded as in the log.
+    /// Send a message of `topic`, CDR-encoded as in the log. (The channel drops it at once
+    /// when no client is subscribed.)
     pub fn send(&self, topic: Topic, cdr: &[u8]) {
-        let channel = &self.view.channels[topic as usize];
-        // Checked here so that a run nobody watches encodes nothing twice.
-        if channel.has_sinks() {
-            channel.log(cdr);
-        }
+        self.view.channels[topic as usize].log(cdr);
     }
 
-    /// Whether any client is subscribed to `topic` (a JSON log encodes CDR only then).
+    /// Whether any client is subscribed to `topic`: a JSON log's trial is encoded in CDR a
+    /// second time only then.
     pub fn wanted(&self, topic: Topic) -> bool {
         self.view.channels[topic as usize].has_sinks()
     }

@@ -92,14 +92,14 @@ fn check_whole(bytes: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
-enum RecordError {
+enum ScanError {
     Mcap(mcap::McapError),
     Content(LogError),
 }
 
-impl From<LogError> for RecordError {
+impl From<LogError> for ScanError {
     fn from(e: LogError) -> Self {
-        RecordError::Content(e)
+        ScanError::Content(e)
     }
 }
 
@@ -108,7 +108,7 @@ impl From<LogError> for RecordError {
 /// hold: a record (a chunk's decompressed records too) may claim at most 255 times the file's
 /// size, LZ4's largest possible expansion. (mcap's own `MessageStream` sets no such bound
 /// inside compressed chunks, and a flipped bit there made it allocate 2.6 EB.)
-fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), LogError>) -> Result<(), RecordError> {
+fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), LogError>) -> Result<(), ScanError> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     const LZ4_MAX_EXPANSION: usize = 255;
     let mut reader = LinearReader::new_with_options(
@@ -116,7 +116,7 @@ fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), Log
     );
     let mut rest = bytes;
     while let Some(event) = reader.next_event() {
-        match event.map_err(RecordError::Mcap)? {
+        match event.map_err(ScanError::Mcap)? {
             LinearReadEvent::ReadRequest(wanted) => {
                 let n = wanted.min(rest.len());
                 reader.insert(n).copy_from_slice(&rest[..n]);
@@ -124,7 +124,7 @@ fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), Log
                 rest = &rest[n..];
             }
             LinearReadEvent::Record { data, opcode } => {
-                f(mcap::parse_record(opcode, data).map_err(RecordError::Mcap)?)?;
+                f(mcap::parse_record(opcode, data).map_err(ScanError::Mcap)?)?;
             }
         }
     }
@@ -208,8 +208,8 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
         Ok(())
     })
     .map_err(|e| match e {
-        RecordError::Mcap(source) => mcap_err(source),
-        RecordError::Content(e) => e,
+        ScanError::Mcap(source) => mcap_err(source),
+        ScanError::Content(e) => e,
     })?;
     // Every cycle logs its joint state, then the rest; a log cut off between the two has one
     // more joint state, which does not make a cycle.

@@ -31,18 +31,13 @@ pub const DEFAULT_HANDSHAKE: Duration = Duration::from_secs(5);
 /// booting board are swallowed by its bootloader.
 const ASK_AGAIN: Duration = Duration::from_millis(250);
 
-/// A read that found nothing: a serial port's timeout.
-fn nothing_yet(e: &std::io::Error) -> bool {
-    matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted)
-}
-
 /// Read what has arrived within the link's own read timeout: an empty Vec if nothing did.
 fn read_some(link: &mut impl Read) -> std::io::Result<Vec<u8>> {
     let mut buf = [0u8; 256];
     match link.read(&mut buf) {
         Ok(0) => Err(std::io::Error::new(ErrorKind::UnexpectedEof, "the port closed")),
         Ok(n) => Ok(buf[..n].to_vec()),
-        Err(e) if nothing_yet(&e) => Ok(Vec::new()),
+        Err(e) if crate::nothing_yet(&e) => Ok(Vec::new()),
         Err(e) => Err(e),
     }
 }

@@ -94,12 +94,12 @@ pub fn listen(link: &mut impl Read, baud: u32, window: Duration) -> std::io::Res
                 bytes += n;
                 let at = begin.elapsed();
                 parser.push(&buf[..n], |f| {
-                    let kind = f.encode()[1];
+                    let kind = f.kind();
                     *frames.entry(kind).or_insert(0) += 1;
                     arrivals.entry(kind).or_insert((at, at)).1 = at;
                 });
             }
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => {}
+            Err(e) if crate::nothing_yet(&e) => {}
             Err(e) => return Err(e),
         }
     }

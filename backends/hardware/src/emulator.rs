@@ -333,11 +333,6 @@ pub enum Report<'a> {
     Board(usize, &'static str),
 }
 
-/// The type byte of `frame`.
-fn kind_of(frame: &Frame) -> u8 {
-    frame.encode()[1]
-}
-
 /// The bytes of `frame` with one data bit flipped, so that its sum fails.
 pub fn corrupted(frame: &Frame) -> [u8; 11] {
     let mut b = frame.encode();
@@ -529,7 +524,7 @@ impl Emulator {
         }
         for _ in 0..self.sensor.due(self.period) {
             for mut frame in self.rig.sensor_frames(theta, t) {
-                if !self.sensor.settings.sends(kind_of(&frame)) {
+                if !self.sensor.settings.sends(frame.kind()) {
                     continue;
                 }
                 if let Frame::Quaternion { wxyz } = &mut frame
@@ -667,7 +662,7 @@ impl Emulator {
 /// An error that only means "nothing now": a timeout, or a pseudo-terminal whose other side
 /// is not open yet or was closed.
 fn quiet(e: &std::io::Error) -> bool {
-    matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) || host_absent(e)
+    crate::nothing_yet(e) || host_absent(e)
 }
 
 /// A pseudo-terminal whose other side no process holds open: the host has not opened the

@@ -2,7 +2,7 @@
 //! says why there is none. These are the sensor-side checks of the safety supervisor: no
 //! valid frame in time, a stream that stops changing, a link that errors or closes.
 
-use std::io::{ErrorKind, Read};
+use std::io::Read;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Quaternion, UnitQuaternion};
@@ -90,7 +90,7 @@ impl<R: Read> ImuReader<R> {
                     let pending = &mut self.pending;
                     self.parser.push(&self.buf[..n], |f| pending.push(f));
                 }
-                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
+                Err(e) if crate::nothing_yet(&e) => {}
                 Err(e) => return Err(ImuFault::Link(e.to_string())),
             }
         }
@@ -106,7 +106,7 @@ impl<R: Read> ImuReader<R> {
             match self.link.read(&mut self.buf) {
                 Ok(0) => return Err(ImuFault::Closed),
                 Ok(_) => {}
-                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => {
+                Err(e) if crate::nothing_yet(&e) => {
                     break;
                 }
                 Err(e) => return Err(ImuFault::Link(e.to_string())),
@@ -144,6 +144,7 @@ mod tests {
     use crate::emulator::{Fate, Faults, Rig, corrupted};
     use crate::witmotion::Parser;
     use std::collections::VecDeque;
+    use std::io::ErrorKind;
 
     /// A link that hands out prepared reads, then times out or closes.
     struct Script {

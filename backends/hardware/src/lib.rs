@@ -15,6 +15,13 @@
 //! - `emulator`: the plant model behind the same bytes, with fault switches, and the parts'
 //!   out-of-the-box behaviour (an Uno's reset, a factory WT901).
 
+/// A read that found nothing in its timeout (a serial port's) or without blocking: not an
+/// error, only "nothing yet".
+pub(crate) fn nothing_yet(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind;
+    matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted)
+}
+
 pub mod backend;
 pub mod board;
 pub mod config;

@@ -108,7 +108,7 @@ fn read_registers(link: &mut serialport::TTYPort) -> std::io::Result<Option<Regi
                     reply = Some(data);
                 }
             }),
-            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            Err(e) if crate::nothing_yet(&e) => {}
             Err(e) => return Err(e),
         }
     }
@@ -137,7 +137,7 @@ fn line_hello(link: &mut serialport::TTYPort) -> std::io::Result<Option<(u32, u8
                     hello = Some((version, pumps, valves));
                 }
             }),
-            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            Err(e) if crate::nothing_yet(&e) => {}
             Err(e) => return Err(e),
         }
         if hello.is_some() {

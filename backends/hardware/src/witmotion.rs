@@ -73,6 +73,18 @@ impl Frame {
         }
     }
 
+    /// The frame's type byte (0x50 time, …, 0x59 quaternion).
+    pub fn kind(&self) -> u8 {
+        match self {
+            Frame::Time { .. } => 0x50,
+            Frame::Acceleration { .. } => 0x51,
+            Frame::AngularVelocity { .. } => 0x52,
+            Frame::Angle { .. } => 0x53,
+            Frame::Quaternion { .. } => 0x59,
+            Frame::Other { kind, .. } => *kind,
+        }
+    }
+
     /// The 11 bytes of this frame, as a sensor sends them (the emulator's side). Values are
     /// rounded to the nearest count and saturate at the int16 range.
     pub fn encode(&self) -> [u8; FRAME_LEN] {
