@@ -10,20 +10,20 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
-
 use crate::config::{self, Plan};
 use crate::exit::Exit;
+use crate::finish::{FinishError, Manifest, finish};
 use crate::journal;
 use crate::provenance::Provenance;
-use crate::report::{self, CaseInfo, Summary};
+use crate::report::{self, Summary};
 use crate::run::{self, RunError, RunOptions, RunOutput};
+use crate::run_json::{RunJsonError, RunRecord};
 use crate::trial::{self, Shard, TrialOutcome};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BatchError {
-    #[error("{dir}: not a run folder ({why})")]
-    NotARun { dir: String, why: String },
+    #[error(transparent)]
+    RunJson(#[from] RunJsonError),
     #[error("{dir} is still running (pid {pid}, heartbeat {age_s} s ago); stop it first, or wait")]
     StillRunning { dir: String, pid: u64, age_s: u64 },
     #[error("cannot reload the experiment the run started from")]
@@ -40,6 +40,8 @@ pub enum BatchError {
     #[error(transparent)]
     Run(#[from] RunError),
     #[error(transparent)]
+    Finish(#[from] FinishError),
+    #[error(transparent)]
     Write(#[from] crate::storage::WriteError),
     #[error("{path}: {source}")]
     Io { path: String, source: std::io::Error },
@@ -49,9 +51,10 @@ impl BatchError {
     /// The exit code `main` gives for it.
     pub fn exit(&self) -> Exit {
         match self {
-            BatchError::Reload(_) | BatchError::Changed { .. } | BatchError::Shards(_) | BatchError::NotARun { .. } => {
-                Exit::Config
-            }
+            BatchError::Reload(_)
+            | BatchError::Changed { .. }
+            | BatchError::Shards(_)
+            | BatchError::RunJson(RunJsonError::NotARun { .. }) => Exit::Config,
             _ => Exit::Failure,
         }
     }
@@ -59,31 +62,6 @@ impl BatchError {
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> BatchError + '_ {
     move |source| BatchError::Io { path: path.display().to_string(), source }
-}
-
-/// The parts of run.json a batch needs.
-#[derive(Debug, Deserialize)]
-struct RunJson {
-    experiment: String,
-    experiment_file: String,
-    #[serde(default)]
-    experiment_file_absolute: Option<PathBuf>,
-    #[serde(default)]
-    overrides: Vec<String>,
-    #[serde(default)]
-    shard: Option<Shard>,
-    cases: Vec<CaseInfo>,
-}
-
-fn read_run_json(dir: &Path) -> Result<(RunJson, serde_json::Value), BatchError> {
-    let path = dir.join("run.json");
-    let not_a_run = |why: String| BatchError::NotARun { dir: dir.display().to_string(), why };
-    let text =
-        crate::storage::read_text(&path, crate::storage::Limit::RunRecord).map_err(|e| not_a_run(e.to_string()))?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| not_a_run(format!("run.json does not parse: {e}")))?;
-    let run = RunJson::deserialize(&value).map_err(|e| not_a_run(format!("run.json: {e}")))?;
-    Ok((run, value))
 }
 
 /// A run folder ready to be resumed: what is kept, what will run.
@@ -104,96 +82,59 @@ pub struct Resumed {
 /// Check that `run_dir` can be resumed, reload its plan, and move the logs of trials that
 /// will run again to `trials/partial/`.
 pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
-    let (meta, mut value) = read_run_json(run_dir)?;
+    let mut record = RunRecord::read(run_dir)?;
     refuse_if_alive(run_dir)?;
     // Where it was, else where the run was started from, relative to here (another machine).
-    let file = meta
+    let file = record
         .experiment_file_absolute
         .clone()
         .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from(&meta.experiment_file));
-    let plan = config::load(&file, &meta.overrides).map_err(BatchError::Reload)?;
+        .unwrap_or_else(|| PathBuf::from(&record.experiment_file));
+    let plan = config::load(&file, &record.overrides).map_err(BatchError::Reload)?;
     let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
     // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
-    let now: serde_json::Value =
-        serde_json::from_str(&provenance.run_json(&plan, meta.shard)).expect("run.json parses");
-    let changed = |what: String| BatchError::Changed {
-        file: meta.experiment_file.clone(),
-        dir: run_dir.display().to_string(),
-        what,
-    };
-    let (old_cases, new_cases) = (&value["cases"], &now["cases"]);
-    if old_cases.as_array().map(Vec::len) != new_cases.as_array().map(Vec::len) {
-        return Err(changed("it has a different number of cases".into()));
-    }
-    for (old, new) in old_cases.as_array().into_iter().flatten().zip(new_cases.as_array().into_iter().flatten()) {
-        if old != new {
-            let field = ["name", "repetitions", "seed", "resolved_config", "joints", "description"]
-                .into_iter()
-                .find(|k| old[k] != new[k])
-                .unwrap_or("cases");
-            return Err(changed(format!("case {} differs in {field}", old["name"])));
-        }
+    if let Some(what) = record.case_difference(&RunRecord::new(&provenance, &plan, record.shard)) {
+        return Err(BatchError::Changed {
+            file: record.experiment_file.clone(),
+            dir: run_dir.display().to_string(),
+            what,
+        });
     }
     // A torn last line is cut off before anything is appended after it.
     let torn = journal::repair(run_dir)?;
     let replay = journal::read(run_dir)?;
     let kept: Vec<TrialOutcome> = replay.finished.into_values().filter(|o| !o.unfinished()).collect();
     let done: BTreeSet<usize> = kept.iter().map(|o| o.trial).collect();
-    let todo: Vec<usize> = trial::trials(&plan)
+    let all = trial::trials(&plan);
+    let todo: Vec<usize> = all
         .iter()
         .map(|t| t.index)
-        .filter(|&i| meta.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i))
+        .filter(|&i| record.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i))
         .collect();
     // A trial that runs again starts its log afresh; what it logged before is kept aside.
-    let all = trial::trials(&plan);
     let mut set_aside = Vec::new();
     for &i in &todo {
         set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
     }
-    // Say in run.json when and by what the run was resumed.
-    let entry = serde_json::json!({
-        "started_utc": provenance.started_utc,
-        "command_line": provenance.command_line,
-        "git": { "commit": provenance.git_commit, "dirty": provenance.git_dirty },
-        "trials_kept": kept.len(),
-        "trials_to_run": todo.len(),
-        "journal_repaired": torn,
-    });
-    match value.get_mut("resumed").and_then(serde_json::Value::as_array_mut) {
-        Some(list) => list.push(entry),
-        None => value["resumed"] = serde_json::json!([entry]),
-    }
-    crate::storage::write_atomic(
-        &run_dir.join("run.json"),
-        &(serde_json::to_string_pretty(&value).expect("json") + "\n"),
-    )?;
+    record.add_resume(&provenance, kept.len(), todo.len(), &torn);
+    record.write(run_dir)?;
     Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, torn, provenance })
 }
 
 /// `softtrack run --run-id ID` when the run's folder already holds a run: the same plan goes
 /// on where it stopped (a requeued cluster task), another plan is refused.
 pub fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result<Resumed, BatchError> {
-    let (meta, value) = read_run_json(run_dir)?;
-    let now: serde_json::Value =
-        serde_json::from_str(&Provenance::now().run_json(plan, shard)).expect("run.json parses");
+    let record = RunRecord::read(run_dir)?;
     let other = |what: String| BatchError::Changed {
         file: plan.source.display().to_string(),
         dir: run_dir.display().to_string(),
         what: format!("{what}; give another --run-id for another run"),
     };
-    if meta.shard != shard {
+    if record.shard != shard {
         return Err(other("it is another shard".into()));
     }
-    if value["cases"] != now["cases"] {
-        let (old, new) = (value["cases"].as_array(), now["cases"].as_array());
-        let case = old
-            .into_iter()
-            .flatten()
-            .zip(new.into_iter().flatten())
-            .find(|(a, b)| a != b)
-            .map_or_else(|| "its cases differ".to_string(), |(a, _)| format!("case {} differs", a["name"]));
-        return Err(other(case));
+    if let Some(what) = record.case_difference(&RunRecord::new(&Provenance::now(), plan, shard)) {
+        return Err(other(what));
     }
     prepare_resume(run_dir)
 }
@@ -210,34 +151,18 @@ impl Resumed {
     }
 }
 
-/// Whether a process `pid` exists. Where /proc does not tell, assume it does: the heartbeat's
-/// age then decides alone.
-fn process_exists(pid: u64) -> bool {
-    let proc = Path::new("/proc");
-    !proc.is_dir() || proc.join(pid.to_string()).exists()
-}
-
 fn dir_name(dir: &Path) -> String {
     dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
 
-/// A run whose heartbeat says `running`, beat within the last three intervals and whose
-/// process still exists is alive: two processes must not write one run folder. (A run killed
-/// a second ago has a fresh heartbeat but no process, and can be resumed at once.)
+/// Two processes must not write one run folder.
 fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
-    let Ok(text) = crate::storage::read_text(&run_dir.join("heartbeat.json"), crate::storage::Limit::Small) else {
-        return Ok(());
-    };
-    let Ok(beat) = serde_json::from_str::<serde_json::Value>(&text) else {
-        return Ok(());
-    };
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let age_s = now.saturating_sub(beat["updated_unix_s"].as_u64().unwrap_or(0));
-    let pid = beat["pid"].as_u64().unwrap_or(0);
-    if beat["state"] == "running" && age_s <= 3 * crate::heartbeat::INTERVAL.as_secs() && process_exists(pid) {
-        return Err(BatchError::StillRunning { dir: run_dir.display().to_string(), pid, age_s });
+    match crate::heartbeat::last_beat(run_dir) {
+        Some(beat) if beat.alive() => {
+            Err(BatchError::StillRunning { dir: run_dir.display().to_string(), pid: beat.pid, age_s: beat.age_s })
+        }
+        _ => Ok(()),
     }
-    Ok(())
 }
 
 /// Join the shard folders `dirs` into a new run folder `out`: their logs (hard-linked where
@@ -246,15 +171,15 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     let shards_err = |m: String| BatchError::Shards(m);
     let mut shards = Vec::new();
     for dir in dirs {
-        let (meta, value) = read_run_json(dir)?;
-        let shard = meta
+        let record = RunRecord::read(dir)?;
+        let shard = record
             .shard
             .ok_or_else(|| shards_err(format!("{} is not a shard: it was not run with --shard K/N", dir.display())))?;
-        shards.push((dir, meta, value, shard));
+        shards.push((dir, record, shard));
     }
-    let (first_dir, first, first_value, first_shard) = &shards[0];
-    for (dir, meta, value, shard) in &shards[1..] {
-        if meta.experiment != first.experiment || value["cases"] != first_value["cases"] {
+    let (first_dir, first, first_shard) = &shards[0];
+    for (dir, record, shard) in &shards[1..] {
+        if !record.same_run(first) {
             return Err(shards_err(format!(
                 "{} and {} are shards of different runs (their experiments or resolved configurations differ)",
                 first_dir.display(),
@@ -271,12 +196,12 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     }
     let n = first_shard.n;
     for k in 1..=n {
-        match shards.iter().filter(|s| s.3.k == k).count() {
+        match shards.iter().filter(|s| s.2.k == k).count() {
             0 => return Err(shards_err(format!("shard {k}/{n} is missing: merge needs every shard"))),
             1 => {}
             _ => {
                 let given: Vec<String> =
-                    shards.iter().filter(|s| s.3.k == k).map(|s| s.0.display().to_string()).collect();
+                    shards.iter().filter(|s| s.2.k == k).map(|s| s.0.display().to_string()).collect();
                 return Err(shards_err(format!(
                     "shard {k}/{n} is given more than once: {}. Give one folder per shard (a shard run twice \
                      is finished with `softtrack resume`, or run with a fixed --run-id)",
@@ -287,7 +212,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     }
     // Every trial of every shard must have finished; a shard cut short is resumed first.
     let mut outcomes = Vec::new();
-    for (dir, _, _, shard) in &shards {
+    for (dir, _, shard) in &shards {
         let replay = journal::read(dir)?;
         let expected = first.cases.iter().map(|c| c.repetitions as usize).sum::<usize>();
         let mine: Vec<usize> = (0..expected).filter(|&i| shard.holds(i)).collect();
@@ -322,19 +247,12 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     // The links are synced by the folder; the lines by the journal.
     crate::storage::sync_dir(&trials_dir)?;
     journal.close()?;
-    let mut run_json = first_value.clone();
-    run_json["shard"] = serde_json::Value::Null;
-    run_json["merged_from"] = dirs.iter().map(|d| d.display().to_string()).collect();
-    crate::storage::write_atomic(
-        &out.join("run.json"),
-        &(serde_json::to_string_pretty(&run_json).expect("json") + "\n"),
-    )?;
+    first.merged(dirs).write(out)?;
     let completed: Vec<String> =
         outcomes.iter().filter(|(_, o)| o.status == trial::Status::Completed).map(|(_, o)| o.file.clone()).collect();
     let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
-    let summary = report::summarise(&first.experiment, &first.cases, held).map_err(BatchError::Shards)?;
-    run::write_tables(out, &summary)?;
-    // Plots and the report page, as a run draws them.
-    run::draw_plots(out, &first.cases, crate::plots::Collector::new(&first.cases), &completed, &summary)?;
-    Ok(summary)
+    // No trial ran here: every trace for the plots is read back from its log.
+    let bands = crate::plots::Collector::new(&first.cases);
+    let finished = finish(out, &first.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
+    Ok(finished.summary)
 }

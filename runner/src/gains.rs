@@ -128,6 +128,24 @@ pub fn describe(model: &JointModel, design: &Design, rate_hz: f64) -> Result<Str
     Ok(out)
 }
 
+/// The gains and poles of every GPI joint of `plan` designed from ξ and ωn, each under its
+/// case and joint, then the nominal input its trajectories ask for.
+pub fn describe_plan(plan: &Plan) -> Result<String, String> {
+    let mut out = String::new();
+    for case in &plan.cases {
+        for j in &case.joints {
+            let ControllerLaw::Gpi { xi_wn: Some((xi, wn)), .. } = j.law else { continue };
+            let text = describe(&j.model, &Design::XiWn { xi, wn }, 1.0 / case.period_s)
+                .map_err(|e| format!("case {} {}: {e}", case.name, j.joint.key()))?;
+            let _ = writeln!(out, "case {} {}:", case.name, j.joint.key());
+            out.extend(text.lines().map(|l| format!("  {l}\n")));
+        }
+    }
+    // A warning, not a failure: such a run is still safe, only saturated.
+    out.push_str(&nominal_inputs(plan));
+    Ok(out)
+}
+
 /// For every case and GPI joint of `plan`: the peak nominal input over its trajectory,
 /// sampled at the loop rate, and a warning where it leaves the PWM limits.
 pub fn nominal_inputs(plan: &Plan) -> String {

@@ -9,12 +9,15 @@
 //! `batch` (resume, merge), `gains`, `identify`, `emulate` and `teach` (the rig without and
 //! with hands), `exit` (the exit codes), `cli`.
 
+pub mod args;
 pub mod batch;
 pub mod cli;
+pub mod commands;
 pub mod config;
 pub mod control;
 pub mod emulate;
 pub mod exit;
+pub mod finish;
 pub mod gains;
 pub mod heartbeat;
 pub mod identify;
@@ -28,6 +31,7 @@ pub mod provenance;
 pub mod record;
 pub mod report;
 pub mod run;
+pub mod run_json;
 pub mod session;
 pub mod storage;
 pub mod supervisor;

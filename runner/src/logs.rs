@@ -14,10 +14,10 @@ use crate::messages::{self, Cycle, Event, JointState, LogEncoding, LoopTiming};
 use crate::metrics::Trace;
 use crate::record::METADATA_NAME;
 use crate::session::JointCycle;
+use crate::supervisor::FaultKind;
 use crate::trial::{Status, TrialOutcome};
 
 use mcap::records::Record;
-use serde::Deserialize;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
@@ -45,7 +45,7 @@ pub struct TrialLog {
     pub window: Window,
     pub trace: Trace,
     /// `None` when it ran to its end; else the fault's kind, message and time.
-    pub fault: Option<(String, String, f64)>,
+    pub fault: Option<(FaultKind, String, f64)>,
 }
 
 pub fn read(path: &Path) -> Result<TrialLog, LogError> {
@@ -241,14 +241,15 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
     let fault = if events.iter().any(|(_, kind, _)| kind == "stop") {
         None
     } else {
-        Some(
-            events
-                .iter()
-                .rev()
-                .find(|(_, kind, _)| kind != "start")
-                .map(|(t, kind, message)| (kind.clone(), message.clone(), *t))
-                .unwrap_or_else(|| ("cut_off".into(), "the log ends without a stop event".into(), f64::NAN)),
-        )
+        match events.iter().rev().find(|(_, kind, _)| kind != "start") {
+            Some((t, kind, message)) => {
+                let kind = FaultKind::parse(kind).ok_or_else(|| {
+                    content(format!("an event of kind `{kind}`, which is neither start, stop nor a fault's kind"))
+                })?;
+                Some((kind, message.clone(), *t))
+            }
+            None => Some((FaultKind::CutOff, "the log ends without a stop event".into(), f64::NAN)),
+        }
     };
     Ok(TrialLog {
         experiment: get("experiment")?.clone(),
@@ -276,21 +277,6 @@ impl TrialLog {
             fault,
         )
     }
-}
-
-/// The experiment name and the cases of a run folder, from its run.json.
-pub fn run_cases(run_dir: &Path) -> Result<(String, Vec<crate::report::CaseInfo>), LogError> {
-    #[derive(Deserialize)]
-    struct RunJson {
-        experiment: String,
-        cases: Vec<crate::report::CaseInfo>,
-    }
-    let path = run_dir.join("run.json");
-    let shown = path.display().to_string();
-    let text = crate::storage::read_text(&path, crate::storage::Limit::RunRecord)?;
-    let run: RunJson =
-        serde_json::from_str(&text).map_err(|e| LogError::Content { path: shown, what: e.to_string() })?;
-    Ok((run.experiment, run.cases))
 }
 
 /// Every trial's outcome in plan order, computed from its log in `trials/`, each completed
@@ -322,7 +308,7 @@ pub fn outcomes(
                     seed: 0,
                     file: String::new(),
                     status: Status::Skipped,
-                    fault_kind: Some("no_log".into()),
+                    fault_kind: Some(FaultKind::NoLog),
                     fault: Some(format!("not started: no trials/{name}")),
                     fault_time_s: None,
                     metrics: Default::default(),

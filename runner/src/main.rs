@@ -1,7 +1,8 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use softtrack::cli::{Cli, main as run};
+use softtrack::args::Cli;
+use softtrack::cli::main as run;
 use softtrack::exit::Exit;
 
 fn main() -> ExitCode {

@@ -8,8 +8,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde_json::json;
 
-use crate::config::{Case, Plan};
-use crate::trial::{Shard, TrialSpec, trial_seed};
+use crate::config::Case;
+use crate::trial::TrialSpec;
 
 #[derive(Clone, Debug)]
 pub struct Provenance {
@@ -46,51 +46,11 @@ impl Provenance {
         }
     }
 
-    fn versions() -> serde_json::Value {
+    pub(crate) fn versions() -> serde_json::Value {
         json!({
             "softtrack": env!("CARGO_PKG_VERSION"),
             "target": std::env::consts::ARCH.to_string() + "-" + std::env::consts::OS,
         })
-    }
-
-    /// run.json: everything about the run but its results. `softtrack resume` reloads the
-    /// plan from `experiment_file` with `overrides` and checks it against `cases`;
-    /// `softtrack merge` and `report` read the case list from it.
-    pub fn run_json(&self, plan: &Plan, shard: Option<Shard>) -> String {
-        let cases: Vec<_> = plan
-            .cases
-            .iter()
-            .map(|c| {
-                json!({
-                    "name": c.name,
-                    "description": c.description,
-                    "joints": c.joints.iter().map(|j| j.joint.key()).collect::<Vec<_>>(),
-                    "repetitions": c.repetitions,
-                    "steps": c.steps,
-                    "period_s": c.period_s,
-                    "sweep": c.sweep,
-                    "seed": c.seed,
-                    "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
-                    "resolved_config": toml_to_json(&c.resolved),
-                })
-            })
-            .collect();
-        let v = json!({
-            "experiment": plan.name,
-            "description": plan.description,
-            "experiment_file": plan.source.display().to_string(),
-            // Where resume finds it again from any working directory.
-            "experiment_file_absolute": std::fs::canonicalize(&plan.source).unwrap_or_else(|_| plan.source.clone()),
-            "overrides": plan.overrides,
-            "shard": shard,
-            "seed": plan.seed,
-            "started_utc": self.started_utc,
-            "command_line": self.command_line,
-            "git": { "commit": self.git_commit, "dirty": self.git_dirty },
-            "versions": Self::versions(),
-            "cases": cases,
-        });
-        serde_json::to_string_pretty(&v).expect("json values serialise") + "\n"
     }
 
     /// The MCAP metadata record of one trial: with it, `softtrack report` rebuilds the

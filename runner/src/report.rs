@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Plan;
 use crate::metrics::Spread;
+use crate::supervisor::FaultKind;
 use crate::trial::{Status, TrialOutcome};
 
 /// What the tables need to know about a case besides its trials' outcomes: run.json and
@@ -231,9 +232,9 @@ pub fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result
             if o.status != Status::Completed {
                 counts.not_completed += 1;
             }
-            match o.fault_kind.as_deref() {
-                Some("interrupted") => counts.interrupted = true,
-                Some("not_ready") => counts.not_ready = true,
+            match o.fault_kind {
+                Some(FaultKind::Interrupted) => counts.interrupted = true,
+                Some(FaultKind::NotReady) => counts.not_ready = true,
                 _ => {}
             }
             let i = infos

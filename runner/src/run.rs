@@ -9,13 +9,14 @@ use softtrack_api::{Backend, BackendError};
 use softtrack_plant::Plant;
 
 use crate::config::{BackendPlan, Plan};
+use crate::finish::Manifest;
 use crate::metrics::Trace;
 use crate::provenance::Provenance;
 use crate::record::{RecordError, TrialWriter};
 use crate::report::{self, Summary};
 use crate::session::{Ending, JointCycle, Observer, run_trial};
-use crate::storage::{WriteError, write_atomic, write_atomic_with};
-use crate::supervisor::Fault;
+use crate::storage::WriteError;
+use crate::supervisor::{Fault, FaultKind};
 use crate::trial::{Shard, Status, TrialOutcome, TrialSpec, trials};
 
 /// The rig a plan drives, if any of its cases runs on hardware. Validation made sure there
@@ -118,9 +119,7 @@ pub enum RunError {
     #[error(transparent)]
     Journal(#[from] crate::journal::JournalError),
     #[error(transparent)]
-    Plot(Box<crate::plots::PlotError>),
-    #[error("cannot write the tables: {0}")]
-    Tables(String),
+    Finish(#[from] crate::finish::FinishError),
     /// A file of the run could not be written: the run stopped starting trials.
     #[error(
         "{dir}: the run stopped because a file of it could not be written; no trial started after that. \
@@ -256,7 +255,7 @@ pub fn run_one(
                 eprintln!("{backtrace}");
             }
             let fault = Fault::Panic(msg);
-            writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind(), &fault.to_string());
+            writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind().as_str(), &fault.to_string());
             Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
         });
     let log = writer.finish()?;
@@ -273,13 +272,9 @@ pub fn run_one(
             bands.add(&case.name, &trace);
             base.ended(&trace, &keys, case.window, case.period_s, None)
         }
-        Ending::Aborted { time_s, fault } => base.ended(
-            &trace,
-            &keys,
-            case.window,
-            case.period_s,
-            Some((fault.kind().to_string(), fault.to_string(), Some(time_s))),
-        ),
+        Ending::Aborted { time_s, fault } => {
+            base.ended(&trace, &keys, case.window, case.period_s, Some((fault.kind(), fault.to_string(), Some(time_s))))
+        }
     };
     Ok((outcome, log))
 }
@@ -310,7 +305,7 @@ pub fn run_on(
     if !trials_dir.is_dir() {
         crate::storage::create_dir(&trials_dir)?;
     }
-    write_atomic(&run_dir.join("run.json"), &provenance.run_json(plan, opts.shard))?;
+    crate::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
     let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
     execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
 }
@@ -348,7 +343,7 @@ pub fn execute(
         first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
     };
     // A trial that does not start is journalled as skipped, so the tables list it too.
-    let skip = |spec: &TrialSpec<'_>, kind: &'static str, why: String| -> Result<TrialOutcome, RunError> {
+    let skip = |spec: &TrialSpec<'_>, kind: FaultKind, why: String| -> Result<TrialOutcome, RunError> {
         let out = TrialOutcome::skipped(spec, kind, why);
         journal.finished(spec.index, &out, None)?;
         Ok(out)
@@ -360,10 +355,10 @@ pub fn execute(
             return Ok(None);
         }
         if crate::supervisor::interrupted() {
-            return skip(spec, Fault::Interrupted.kind(), "the run was interrupted".into()).map(Some);
+            return skip(spec, FaultKind::Interrupted, "the run was interrupted".into()).map(Some);
         }
         if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
-            return skip(spec, "fail_fast", format!("--fail-fast, and {first} aborted")).map(Some);
+            return skip(spec, FaultKind::FailFast, format!("--fail-fast, and {first} aborted")).map(Some);
         }
         let name = spec.file_name();
         journal.started(spec.index, &name)?;
@@ -432,7 +427,7 @@ pub fn execute(
             let mut not_ready: Option<String> = None;
             for spec in &specs {
                 let outcome = match &not_ready {
-                    Some(why) => skip(spec, "not_ready", why.clone()).map(Some),
+                    Some(why) => skip(spec, FaultKind::NotReady, why.clone()).map(Some),
                     None => one(spec, Some(&mut *rig)),
                 };
                 match outcome {
@@ -443,7 +438,7 @@ pub fn execute(
                     Ok(Some(o))
                         if not_ready.is_none()
                             && o.status == Status::Aborted
-                            && o.fault_kind.as_deref() == Some("not_ready") =>
+                            && o.fault_kind == Some(FaultKind::NotReady) =>
                     {
                         not_ready = Some(format!("the rig was not ready for {}", o.file));
                     }
@@ -469,12 +464,10 @@ pub fn execute(
         path: run_dir.join(crate::journal::FILE_NAME),
         offsets: offsets.into_iter().flatten().collect(),
     };
-    let summary = report::summarise(&plan.name, &infos, trials).map_err(RunError::Tables)?;
-    let unreported = |e: RunError| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e) };
-    write_tables(run_dir, &summary).map_err(unreported)?;
-    draw_plots(run_dir, &infos, bands, &kept_logs, &summary).map_err(unreported)?;
+    let finished = crate::finish::finish(run_dir, &plan.name, &infos, trials, bands, &kept_logs, Manifest::Write)
+        .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
     heartbeat.finish(if crate::supervisor::interrupted() { "interrupted" } else { "finished" });
-    Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary, on_rig })
+    Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary: finished.summary, on_rig })
 }
 
 /// Move `trials/<name>` to `trials/partial/<stem>.<n>.mcap`, the first `n` free, if it
@@ -509,51 +502,6 @@ fn set_aside_unjournalled(run_dir: &Path) -> Result<(), RunError> {
         set_aside(&trials_dir, &name)?;
     }
     Ok(())
-}
-
-/// The plots and report.md: `bands` holds the trials that ran in this process, `logs` (files
-/// relative to `run_dir`) the completed trials read back from their logs.
-pub fn draw_plots(
-    run_dir: &Path,
-    infos: &[report::CaseInfo],
-    bands: crate::plots::Collector,
-    logs: &[String],
-    summary: &Summary,
-) -> Result<(), RunError> {
-    let plot_err = |e| RunError::Plot(Box::new(e));
-    for file in logs {
-        let log = crate::logs::read(&run_dir.join(file)).map_err(|e| plot_err(e.into()))?;
-        bands.add(&log.case, &log.trace);
-    }
-    crate::plots::draw(run_dir, infos, &bands.into_bands(), summary).map_err(plot_err)?;
-    Ok(())
-}
-
-/// The manifest and the three summary files, each written atomically.
-pub fn write_tables(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
-    // The files are independent, each reading the trials from the journal on its own: written
-    // side by side, a sweep of thousands of short trials waits half as long for its tables.
-    let (manifest, summaries) = rayon::join(
-        || write_atomic_with(&run_dir.join("manifest.json"), |w| report::write_manifest(w, &summary.trials)),
-        || write_summaries(run_dir, summary),
-    );
-    manifest?;
-    summaries
-}
-
-/// summary.json, summary.csv and summary.md, each written atomically.
-pub fn write_summaries(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
-    let md = || -> Result<(), RunError> {
-        let md = summary.to_markdown().map_err(|e| WriteError::new(&run_dir.join("summary.md"), e))?;
-        Ok(write_atomic(&run_dir.join("summary.md"), &md)?)
-    };
-    let (json, (csv, md)) = rayon::join(
-        || write_atomic_with(&run_dir.join("summary.json"), |w| summary.write_json(w)),
-        || rayon::join(|| write_atomic_with(&run_dir.join("summary.csv"), |w| summary.write_csv(w)), md),
-    );
-    json?;
-    csv?;
-    md
 }
 
 /// A bar over the run's trials with the time left, on stderr when it is a terminal and

@@ -84,7 +84,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     }
     let mut cycles = vec![JointCycle::default(); case.joints.len()];
     let abort = |observer: &mut dyn Observer, time_s: f64, fault: Fault| {
-        observer.event(time_s, fault.kind(), &fault.to_string());
+        observer.event(time_s, fault.kind().as_str(), &fault.to_string());
         Ending::Aborted { time_s, fault }
     };
 

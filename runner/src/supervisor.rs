@@ -100,20 +100,97 @@ pub fn guarded<T>(trial: impl FnOnce() -> T) -> Result<T, (String, std::backtrac
     })
 }
 
-impl Fault {
-    /// A short machine-readable name, for the event log and the manifest.
-    pub fn kind(&self) -> &'static str {
+/// What ended a trial, or kept it from starting: the one spelling of it in the log's events,
+/// the journal, the manifest and the summary.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    NonFinite,
+    OutOfRange,
+    Sensor,
+    Actuator,
+    NotReady,
+    Backend,
+    Panic,
+    Interrupted,
+    Storage,
+    MissedCycles,
+    /// Not started: `--fail-fast`, and an earlier trial aborted.
+    FailFast,
+    /// Not started: `softtrack report` found no log for it.
+    NoLog,
+    /// The log ends without a stop event: the process died mid-trial.
+    CutOff,
+}
+
+impl FaultKind {
+    pub const ALL: [FaultKind; 13] = [
+        FaultKind::NonFinite,
+        FaultKind::OutOfRange,
+        FaultKind::Sensor,
+        FaultKind::Actuator,
+        FaultKind::NotReady,
+        FaultKind::Backend,
+        FaultKind::Panic,
+        FaultKind::Interrupted,
+        FaultKind::Storage,
+        FaultKind::MissedCycles,
+        FaultKind::FailFast,
+        FaultKind::NoLog,
+        FaultKind::CutOff,
+    ];
+
+    pub fn as_str(self) -> &'static str {
         match self {
-            Fault::NonFinite { .. } => "non_finite",
-            Fault::OutOfRange { .. } => "out_of_range",
-            Fault::Sensor(_) => "sensor",
-            Fault::Actuator(_) => "actuator",
-            Fault::NotReady(_) => "not_ready",
-            Fault::Backend(_) => "backend",
-            Fault::Panic(_) => "panic",
-            Fault::Interrupted => "interrupted",
-            Fault::Storage(_) => "storage",
-            Fault::MissedCycles { .. } => "missed_cycles",
+            FaultKind::NonFinite => "non_finite",
+            FaultKind::OutOfRange => "out_of_range",
+            FaultKind::Sensor => "sensor",
+            FaultKind::Actuator => "actuator",
+            FaultKind::NotReady => "not_ready",
+            FaultKind::Backend => "backend",
+            FaultKind::Panic => "panic",
+            FaultKind::Interrupted => "interrupted",
+            FaultKind::Storage => "storage",
+            FaultKind::MissedCycles => "missed_cycles",
+            FaultKind::FailFast => "fail_fast",
+            FaultKind::NoLog => "no_log",
+            FaultKind::CutOff => "cut_off",
+        }
+    }
+
+    /// The kind a log's event names, if it names one.
+    pub fn parse(name: &str) -> Option<FaultKind> {
+        FaultKind::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+
+    /// Whether a trial that ended so is no result and `softtrack resume` runs it again:
+    /// Ctrl-C cut it off, the rig was not ready, or its log could not be written. A trial the
+    /// supervisor aborted for its own reasons is a result, and is kept.
+    pub fn runs_again(self) -> bool {
+        matches!(self, FaultKind::Interrupted | FaultKind::NotReady | FaultKind::Storage)
+    }
+}
+
+impl std::fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Fault {
+    /// Its kind, for the event log and the manifest.
+    pub fn kind(&self) -> FaultKind {
+        match self {
+            Fault::NonFinite { .. } => FaultKind::NonFinite,
+            Fault::OutOfRange { .. } => FaultKind::OutOfRange,
+            Fault::Sensor(_) => FaultKind::Sensor,
+            Fault::Actuator(_) => FaultKind::Actuator,
+            Fault::NotReady(_) => FaultKind::NotReady,
+            Fault::Backend(_) => FaultKind::Backend,
+            Fault::Panic(_) => FaultKind::Panic,
+            Fault::Interrupted => FaultKind::Interrupted,
+            Fault::Storage(_) => FaultKind::Storage,
+            Fault::MissedCycles { .. } => FaultKind::MissedCycles,
         }
     }
 }

@@ -11,7 +11,8 @@ use std::path::Path;
 
 use softtrack_api::{Backend, BackendError};
 
-use crate::config::Case;
+use crate::config::{Case, Plan};
+use crate::provenance::Provenance;
 use crate::supervisor::interrupted;
 
 /// A recorded demonstration: time from the first sample, and both joint angles.
@@ -63,7 +64,7 @@ impl Demonstration {
 }
 
 /// Refuse to overwrite: a demonstration is a measurement that cannot be taken again.
-pub fn check_output(path: &Path) -> Result<(), String> {
+fn check_output(path: &Path) -> Result<(), String> {
     if path.exists() {
         return Err(format!("{} exists; give another --out or move it away first", path.display()));
     }
@@ -73,4 +74,55 @@ pub fn check_output(path: &Path) -> Result<(), String> {
         }
         _ => Ok(()),
     }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TeachError {
+    #[error("{file}: teach records from a rig; expected backend.kind = \"hardware\" with [backend.hardware]")]
+    NotARig { file: String },
+    #[error("{0}")]
+    Output(String),
+    #[error("cannot open the rig")]
+    Rig(#[source] BackendError),
+    #[error("recording stopped, nothing written")]
+    Stopped(#[source] BackendError),
+    #[error("recording panicked, nothing written (the rig was left safe)")]
+    Panicked(#[source] Box<dyn std::error::Error + Send + Sync>),
+    #[error(transparent)]
+    Write(#[from] crate::storage::WriteError),
+}
+
+/// Record `duration_s` from `plan`'s rig, calibrated at its first case's initial angles, into
+/// a new CSV `out` that says where it came from. `ready` is told what to ask of the person
+/// holding the arm once the rig is open, before recording starts. Ctrl-C must be caught
+/// first: it ends the recording early, and what was recorded is written.
+pub fn teach(plan: &Plan, duration_s: f64, out: &Path, ready: impl FnOnce(&str)) -> Result<Demonstration, TeachError> {
+    let hw =
+        crate::run::rig_config(plan).ok_or_else(|| TeachError::NotARig { file: plan.source.display().to_string() })?;
+    check_output(out).map_err(TeachError::Output)?;
+    let case = &plan.cases[0];
+    let provenance = Provenance::now();
+    let mut rig = hw.open(1.0 / case.period_s).map_err(TeachError::Rig)?;
+    ready(&format!(
+        "recording {duration_s} s from {}: hold the arm at [{}, {}] rad to start; the pumps are off and the valves vented",
+        hw.imu.port, case.initial_rad[0], case.initial_rad[1]
+    ));
+    let demo = crate::supervisor::guarded(|| record(case, &mut *rig, duration_s))
+        .map_err(|(msg, _)| TeachError::Panicked(msg.into()))?
+        .map_err(TeachError::Stopped)?;
+    let about = format!(
+        "softtrack teach {} (case {}), {} samples over {:.3} s from {}\ncalibrated at [{}, {}] rad; started {}; softtrack {} {}",
+        plan.source.display(),
+        case.name,
+        demo.time_s.len(),
+        demo.time_s.last().copied().unwrap_or(0.0),
+        hw.imu.port,
+        case.initial_rad[0],
+        case.initial_rad[1],
+        provenance.started_utc,
+        env!("CARGO_PKG_VERSION"),
+        provenance.git_commit.as_deref().unwrap_or("(no git)"),
+    );
+    crate::storage::write_atomic(out, &demo.to_csv(&about))?;
+    Ok(demo)
 }

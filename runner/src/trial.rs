@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Case, Plan};
 use crate::metrics::{LoopTiming, Trace, joint_metrics, loop_timing};
-use crate::supervisor::Fault;
+use crate::supervisor::FaultKind;
 
 /// One trial to run: a case and a repetition, with its seed.
 #[derive(Clone, Debug)]
@@ -66,9 +66,9 @@ pub struct TrialOutcome {
     pub seed: u64,
     pub file: String,
     pub status: Status,
-    /// What kind of fault ended or skipped it (`Fault::kind`), when one did.
+    /// What kind of fault ended or skipped it, when one did.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fault_kind: Option<String>,
+    pub fault_kind: Option<FaultKind>,
     /// Why it aborted, when it did.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fault: Option<String>,
@@ -82,12 +82,10 @@ pub struct TrialOutcome {
 }
 
 impl TrialOutcome {
-    /// Whether `softtrack resume` must run this trial again: it never started, or Ctrl-C cut
-    /// it off midway, or the rig was not ready for it. A trial the supervisor aborted for
-    /// its own reasons is a result, and is kept.
+    /// Whether `softtrack resume` must run this trial again: it never started, or it ended
+    /// so that it is no result ([`FaultKind::runs_again`]).
     pub fn unfinished(&self) -> bool {
-        let again = [Fault::Interrupted.kind(), "not_ready", "storage"];
-        self.status == Status::Skipped || matches!(self.fault_kind.as_deref(), Some(k) if again.contains(&k))
+        self.status == Status::Skipped || self.fault_kind.is_some_and(FaultKind::runs_again)
     }
 }
 
@@ -163,7 +161,7 @@ impl std::fmt::Display for Shard {
 
 impl TrialOutcome {
     /// A trial not started: the run was interrupted, or the rig was not ready.
-    pub(crate) fn skipped(spec: &TrialSpec<'_>, kind: &'static str, why: String) -> TrialOutcome {
+    pub(crate) fn skipped(spec: &TrialSpec<'_>, kind: FaultKind, why: String) -> TrialOutcome {
         TrialOutcome {
             trial: spec.index,
             case: spec.case.name.clone(),
@@ -171,7 +169,7 @@ impl TrialOutcome {
             seed: spec.seed,
             file: String::new(),
             status: Status::Skipped,
-            fault_kind: Some(kind.to_string()),
+            fault_kind: Some(kind),
             fault: Some(format!("not started: {why}")),
             fault_time_s: None,
             metrics: Default::default(),
@@ -207,7 +205,7 @@ impl TrialOutcome {
         joints: &[String],
         window: crate::config::Window,
         period_s: f64,
-        fault: Option<(String, String, Option<f64>)>,
+        fault: Option<(FaultKind, String, Option<f64>)>,
     ) -> TrialOutcome {
         let loop_timing = loop_timing(trace, period_s);
         match fault {

@@ -55,7 +55,9 @@ fn rebuilds_the_tables_bit_for_bit(encoding: &str) {
 fn report_of_a_folder_that_is_not_a_run_is_an_error() {
     let tmp = TempDir::new("report-none");
     let out = crate::util::softtrack().arg("report").arg(tmp.path()).output().unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    // A folder that is not a run is a bad command line, for report as for resume.
+    assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.starts_with("error: cannot read ") && stderr.contains("run.json"), "{stderr}");
+    let expected = format!("error: {}: not a run folder (cannot read ", tmp.path().display());
+    assert!(stderr.starts_with(&expected) && stderr.contains("run.json"), "{stderr}");
 }

@@ -520,7 +520,7 @@ fn a_run_with_a_fixed_id_started_again_goes_on_where_it_stopped() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&other.stderr);
     assert_eq!(other.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("case \"q1\" differs; give another --run-id for another run"), "{stderr}");
+    assert!(stderr.contains("case \"q1\" differs in repetitions; give another --run-id for another run"), "{stderr}");
     // An id names one folder, nothing above it.
     let bad = softtrack().args(["run", "experiments/q1.toml", "--run-id", "../x"]).output().unwrap();
     assert_eq!(bad.status.code(), Some(2));

@@ -194,12 +194,13 @@ fn list(pins: &[u8]) -> String {
 /// The `[backend.hardware]` table for what was found, for a loop at `rate_hz`: the first
 /// sensor as `imu` (set up at connect if it does not already send quaternions at that
 /// rate), the first board as `board` (Firmata: its first two PWM pins as pumps and two
-/// digital pins without PWM as valves; line protocol: its own counts). `None` without both.
-pub fn snippet(found: &[(String, Found)], rate_hz: f64) -> Option<String> {
-    let (imu_port, heard) = found.iter().find_map(|(p, f)| match f {
+/// digital pins without PWM as valves; line protocol: its own counts). Without both, what
+/// is missing.
+pub fn snippet(found: &[(String, Found)], rate_hz: f64) -> Result<String, &'static str> {
+    let imu = found.iter().find_map(|(p, f)| match f {
         Found::Imu { heard, .. } => Some((p, heard)),
         _ => None,
-    })?;
+    });
     let board = found.iter().find_map(|(p, f)| match f {
         Found::Firmata { baud, identity } => {
             let caps = &identity.capabilities;
@@ -227,7 +228,13 @@ pub fn snippet(found: &[(String, Found)], rate_hz: f64) -> Option<String> {
             ))
         }
         _ => None,
-    })?;
+    });
+    let ((imu_port, heard), board) = match (imu, board) {
+        (Some(imu), Some(board)) => (imu, board),
+        (None, None) => return Err("no WitMotion sensor and no board"),
+        (None, Some(_)) => return Err("no WitMotion sensor"),
+        (Some(_), None) => return Err("no board (StandardFirmata or line protocol)"),
+    };
     let ready = heard.sends_quaternions() && (0.8 * rate_hz..=1.25 * rate_hz).contains(&heard.rate_hz(0x59));
     let imu = if ready {
         format!("imu = {{ port = \"{imu_port}\", baud = {} }}", heard.baud)
@@ -236,5 +243,5 @@ pub fn snippet(found: &[(String, Found)], rate_hz: f64) -> Option<String> {
         let configure = line.trim_start_matches("imu.configure = ");
         format!("imu = {{ port = \"{imu_port}\", baud = {}, configure = {configure} }}", heard.baud)
     };
-    Some(format!("[backend]\nkind = \"hardware\"\n\n[backend.hardware]\n{imu}\n{board}\n"))
+    Ok(format!("[backend]\nkind = \"hardware\"\n\n[backend.hardware]\n{imu}\n{board}\n"))
 }

@@ -1,0 +1,72 @@
+//! One module per subcommand, each turning its arguments into ready objects and calling the
+//! library. A command gives its exit code, or the error that ended it with the code that
+//! error gives; `cli` prints every such error the same way, with its whole cause chain.
+
+pub mod check;
+pub mod emulate;
+pub mod gains;
+pub mod identify;
+pub mod merge;
+pub mod probe;
+pub mod report;
+pub mod run;
+pub mod teach;
+
+use std::error::Error;
+
+use crate::args::ExperimentArgs;
+use crate::config::Plan;
+use crate::exit::Exit;
+
+/// What ended a command early: the error to print and the exit code it gives.
+#[derive(Debug)]
+pub struct Failed {
+    pub exit: Exit,
+    pub error: Box<dyn Error + Send + Sync>,
+}
+
+/// How a command ended: its exit code, or why it failed.
+pub type Outcome = Result<Exit, Failed>;
+
+impl Failed {
+    /// A failure that is only a message, with no cause behind it.
+    pub fn new(exit: Exit, message: impl Into<String>) -> Failed {
+        Failed { exit, error: message.into().into() }
+    }
+
+    /// A failure saying `what` happened, because of `cause`.
+    pub fn because(exit: Exit, what: impl Into<String>, cause: impl Into<Box<dyn Error + Send + Sync>>) -> Failed {
+        Failed { exit, error: Box::new(Because { what: what.into(), cause: cause.into() }) }
+    }
+}
+
+/// An error that says what failed, its cause one line down.
+#[derive(Debug, thiserror::Error)]
+#[error("{what}")]
+struct Because {
+    what: String,
+    #[source]
+    cause: Box<dyn Error + Send + Sync>,
+}
+
+/// `result`'s error as a failure with exit code `exit`.
+pub trait OrExit<T> {
+    fn or_exit(self, exit: Exit) -> Result<T, Failed>;
+}
+
+impl<T, E: Into<Box<dyn Error + Send + Sync>>> OrExit<T> for Result<T, E> {
+    fn or_exit(self, exit: Exit) -> Result<T, Failed> {
+        self.map_err(|e| Failed { exit, error: e.into() })
+    }
+}
+
+/// The experiment the arguments name, with its `--set` overrides.
+fn load(args: &ExperimentArgs) -> Result<Plan, Failed> {
+    let path = args.experiment.as_ref().expect("clap requires it");
+    crate::config::load(path, &args.set).or_exit(Exit::Config)
+}
+
+/// Catch Ctrl-C and SIGTERM before anything moves, so that they end the command cleanly.
+fn catch_interrupts() -> Result<(), Failed> {
+    crate::supervisor::catch_interrupts().map_err(|e| Failed::new(Exit::Failure, format!("cannot catch Ctrl-C: {e}")))
+}
