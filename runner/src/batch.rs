@@ -256,3 +256,60 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     let finished = finish(out, &first.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
     Ok(finished.summary)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Folders holding only the run.json of q1 split `n` ways, shards `ks`.
+    fn shard_folders(name: &str, n: u32, ks: &[u32]) -> (PathBuf, Vec<PathBuf>) {
+        let plan = config::load(Path::new("../experiments/q1.toml"), &[]).unwrap();
+        let root = std::env::temp_dir().join(format!("softtrack-batch-{name}-{}", std::process::id()));
+        let dirs: Vec<PathBuf> = ks
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| {
+                let dir = root.join(format!("{i}-shard-{k}-of-{n}"));
+                std::fs::create_dir_all(&dir).unwrap();
+                let shard = (n > 0).then_some(Shard { k, n });
+                RunRecord::new(&Provenance::now(), &plan, shard).write(&dir).unwrap();
+                dir
+            })
+            .collect();
+        (root, dirs)
+    }
+
+    fn merge_error(name: &str, n: u32, ks: &[u32]) -> String {
+        let (root, dirs) = shard_folders(name, n, ks);
+        let err = merge(&dirs, &root.join("merged")).err().expect("merge refuses");
+        assert_eq!(err.exit(), Exit::Config, "{err}");
+        assert!(!root.join("merged").exists(), "a refused merge wrote its folder");
+        std::fs::remove_dir_all(&root).unwrap();
+        err.to_string()
+    }
+
+    #[test]
+    fn merge_needs_every_shard_once() {
+        assert!(merge_error("missing", 3, &[1, 3]).contains("shard 2/3 is missing"));
+        assert!(merge_error("twice", 2, &[1, 2, 2]).contains("shard 2/2 is given more than once"));
+        assert!(merge_error("split", 2, &[1]).contains("shard 2/2 is missing"));
+    }
+
+    #[test]
+    fn merge_refuses_a_folder_that_is_no_shard() {
+        assert!(merge_error("unsharded", 0, &[0]).contains("is not a shard"));
+    }
+
+    #[test]
+    fn merge_of_unfinished_shards_says_to_resume_them() {
+        // The run.json of each shard, and journals with no trial finished.
+        let (root, dirs) = shard_folders("unfinished", 2, &[1, 2]);
+        for d in &dirs {
+            let (journal, _) = journal::Journal::open(d).unwrap();
+            journal.close().unwrap();
+        }
+        let err = merge(&dirs, &root.join("merged")).err().unwrap().to_string();
+        assert!(err.contains("did not finish; run `softtrack resume"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+}

@@ -333,3 +333,86 @@ pub fn outcomes(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{Output, Reference};
+    use crate::record::TrialWriter;
+    use crate::session::Observer;
+
+    /// A log of `cycles` cycles of q5's first trial with `events` after them, parsed back.
+    fn round_trip(
+        encoding: LogEncoding,
+        cycles: usize,
+        events: &[&str],
+    ) -> (Vec<Vec<JointCycle>>, Result<TrialLog, LogError>) {
+        let plan = crate::config::load(Path::new("../experiments/q5.toml"), &[]).unwrap();
+        let spec = &crate::trial::trials(&plan)[1];
+        let metadata = crate::provenance::Provenance::now().trial_metadata(spec);
+        let keys: Vec<&'static str> = spec.case.joints.iter().map(|j| j.joint.key()).collect();
+        let path = std::env::temp_dir().join(format!(
+            "softtrack-logs-{}-{encoding:?}-{}.mcap",
+            std::process::id(),
+            events.join("-")
+        ));
+        let mut writer = TrialWriter::create(&path, &keys, spec.case.period_s, encoding, metadata).unwrap();
+        writer.event(0.0, "start", "case q5");
+        let mut written = Vec::new();
+        for k in 0..cycles {
+            let t = k as f64 * spec.case.period_s;
+            let joints: Vec<JointCycle> = (0..keys.len())
+                .map(|j| JointCycle {
+                    reference: Reference { angle: (t + j as f64).sin(), velocity: t.cos(), acceleration: -t.sin() },
+                    measured: (t * 1.1 + j as f64).sin() / 3.0,
+                    true_angle: Some(t / 7.0),
+                    true_velocity: Some(0.1 + t),
+                    output: Output { u: 30.0 + t, u_unsat: 31.0 + t, u_d: 29.5 },
+                })
+                .collect();
+            writer.cycle(t, &joints);
+            written.push(joints);
+        }
+        for kind in events {
+            writer.event(cycles as f64 * spec.case.period_s, kind, "why");
+        }
+        writer.finish().unwrap();
+        let back = read(&path);
+        std::fs::remove_file(&path).unwrap();
+        (written, back)
+    }
+
+    #[test]
+    fn a_log_reads_back_bit_for_bit_in_both_encodings() {
+        for encoding in [LogEncoding::Cdr, LogEncoding::Json] {
+            let (written, back) = round_trip(encoding, 25, &["stop"]);
+            let log = back.unwrap();
+            assert_eq!((log.trial, log.case.as_str(), log.repetition), (1, "q5", 1));
+            assert_eq!(log.fault, None);
+            assert_eq!(log.trace.time_s.len(), 25);
+            let read: Vec<&JointCycle> = log.trace.cycles.iter().collect();
+            let flat: Vec<&JointCycle> = written.iter().flatten().collect();
+            assert_eq!(read.len(), flat.len());
+            for (a, b) in read.iter().zip(&flat) {
+                let bits = |c: &JointCycle| {
+                    [c.reference.angle, c.reference.velocity, c.reference.acceleration, c.measured, c.output.u]
+                        .map(f64::to_bits)
+                };
+                assert_eq!(bits(a), bits(b), "{encoding:?}");
+                assert_eq!(a.true_angle.map(f64::to_bits), b.true_angle.map(f64::to_bits));
+            }
+        }
+    }
+
+    #[test]
+    fn the_last_event_of_a_log_without_stop_is_its_fault() {
+        let (_, back) = round_trip(LogEncoding::Cdr, 3, &["sensor"]);
+        let (kind, message, _) = back.unwrap().fault.unwrap();
+        assert_eq!((kind, message.as_str()), (FaultKind::Sensor, "why"));
+        let (_, back) = round_trip(LogEncoding::Cdr, 3, &[]);
+        assert_eq!(back.unwrap().fault.unwrap().0, FaultKind::CutOff);
+        let (_, back) = round_trip(LogEncoding::Cdr, 3, &["melted"]);
+        let err = back.unwrap_err().to_string();
+        assert!(err.contains("an event of kind `melted`"), "{err}");
+    }
+}

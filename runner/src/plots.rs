@@ -357,3 +357,58 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_band_is_the_same_whatever_order_its_trials_come_in() {
+        // Values with long fractions, whose float sums would depend on the order.
+        let trials: Vec<Vec<f64>> =
+            (0..40).map(|t| (0..10).map(|k| ((t * 7 + k * 13) as f64 * 0.123_456_789).sin() * 3.3).collect()).collect();
+        let band = |order: &mut dyn Iterator<Item = &Vec<f64>>| {
+            let mut b = Band::sized(10);
+            order.for_each(|v| b.add(v.iter().copied()));
+            b.mean_sd()
+        };
+        let forward = band(&mut trials.iter());
+        let backward = band(&mut trials.iter().rev());
+        let bits = |v: &[(f64, f64)]| v.iter().map(|(m, s)| (m.to_bits(), s.to_bits())).collect::<Vec<_>>();
+        assert_eq!(bits(&forward), bits(&backward));
+        // And it is the mean and sample SD, to the quantum.
+        let at0: Vec<f64> = trials.iter().map(|v| v[0]).collect();
+        let exact = crate::metrics::Spread::of(&at0);
+        assert!((forward[0].0 - exact.mean).abs() < 1e-5 && (forward[0].1 - exact.sd).abs() < 1e-5, "{forward:?}");
+    }
+
+    #[test]
+    fn a_band_ends_where_no_trial_reached_and_skips_non_finite_values() {
+        let mut b = Band::sized(5);
+        b.add([1.0, f64::NAN, 3.0].into_iter());
+        b.add([3.0, 2.0].into_iter());
+        let ms = b.mean_sd();
+        assert_eq!(ms.len(), 3, "{ms:?}");
+        assert_eq!(ms[0], (2.0, 2f64.sqrt()));
+        assert_eq!(ms[1], (2.0, 0.0));
+        assert_eq!(ms[2], (3.0, 0.0));
+    }
+
+    #[test]
+    fn a_long_case_is_plotted_on_at_most_the_points_grid() {
+        let bands = CaseBands::new(1_000_000, 0.01, 2);
+        assert!(bands.points <= POINTS && bands.points * bands.stride >= 1_000_000);
+        let short = CaseBands::new(10, 0.01, 1);
+        assert_eq!((short.points, short.stride), (10, 1));
+        assert_eq!(short.time_s(3), 0.03);
+    }
+
+    #[test]
+    fn the_figures_follow_the_case_names() {
+        assert_eq!(figure("q1"), figure("q4"));
+        assert_eq!(figure("q5"), figure("q8"));
+        assert_ne!(figure("q4"), figure("q5"));
+        assert_eq!(figure("q9"), "Other cases");
+        assert_eq!(figure("harmonic-b"), figure("harmonic-f"));
+    }
+}

@@ -272,3 +272,16 @@ impl Observer for TrialWriter {
         self.put(self.events, Topic::Events, time_s, &event);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Writing and reading a whole log is tested with the reader, in logs.rs.
+    #[test]
+    fn a_log_that_cannot_be_created_is_an_error_naming_it() {
+        let path = Path::new("/nonexistent/softtrack/q1-001.mcap");
+        let err = TrialWriter::create(path, &["abad"], 0.01, LogEncoding::Cdr, BTreeMap::new()).err().unwrap();
+        assert!(err.to_string().contains("/nonexistent/softtrack/q1-001.mcap"), "{err}");
+    }
+}

@@ -687,3 +687,116 @@ fn mse_cell(case: &str, j: &JointSummary) -> String {
     }
     cell
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::{ByJoint, ErrorStats, JointMetrics};
+
+    fn case(name: &str, repetitions: u32) -> CaseInfo {
+        CaseInfo {
+            name: name.into(),
+            description: String::new(),
+            joints: vec!["abad".into()],
+            repetitions,
+            steps: 100,
+            period_s: 0.01,
+            sweep: Vec::new(),
+        }
+    }
+
+    fn completed(trial: usize, case: &str, repetition: u32, mse_rad2: f64) -> TrialOutcome {
+        let m = JointMetrics {
+            samples: 50,
+            measured: ErrorStats { mse_rad2, rmse_rad: mse_rad2.sqrt(), ..Default::default() },
+            ..Default::default()
+        };
+        TrialOutcome {
+            metrics: ByJoint::from_iter([("abad".to_string(), m)]),
+            ..TrialOutcome::started(trial, case, repetition, 7, format!("trials/{case}.mcap"))
+        }
+    }
+
+    fn aborted(trial: usize, case: &str, repetition: u32, kind: FaultKind) -> TrialOutcome {
+        TrialOutcome {
+            status: Status::Aborted,
+            fault_kind: Some(kind),
+            fault: Some("it stopped".into()),
+            ..TrialOutcome::started(trial, case, repetition, 7, String::new())
+        }
+    }
+
+    fn summary(trials: Vec<TrialOutcome>) -> Summary {
+        summarise("e", &[case("q1", 3), case("q2", 1)], Trials::Held(trials)).unwrap()
+    }
+
+    #[test]
+    fn a_case_averages_its_completed_trials_only() {
+        let s = summary(vec![
+            completed(0, "q1", 0, 1e-6),
+            aborted(1, "q1", 1, FaultKind::Sensor),
+            completed(2, "q1", 2, 3e-6),
+            completed(3, "q2", 0, 5e-6),
+        ]);
+        let q1 = &s.cases[0];
+        assert_eq!((q1.trials, q1.completed, q1.aborted), (3, 2, 1));
+        let mse = q1.joints[0].get("mse_rad2").unwrap();
+        assert_eq!(mse, Spread::of(&[1e-6, 3e-6]));
+        assert_eq!(s.cases[1].joints[0].get("mse_rad2").unwrap().mean, 5e-6);
+        assert_eq!(s.counts, Counts { not_completed: 1, interrupted: false, not_ready: false });
+    }
+
+    #[test]
+    fn the_counts_say_what_the_exit_code_needs() {
+        let s = summary(vec![
+            completed(0, "q1", 0, 1e-6),
+            aborted(1, "q1", 1, FaultKind::NotReady),
+            aborted(2, "q1", 2, FaultKind::Interrupted),
+            completed(3, "q2", 0, 1e-6),
+        ]);
+        assert_eq!(s.counts, Counts { not_completed: 2, interrupted: true, not_ready: true });
+    }
+
+    #[test]
+    fn a_trial_of_a_case_the_run_lacks_is_an_error() {
+        let err = summarise("e", &[case("q1", 1)], Trials::Held(vec![completed(0, "q9", 0, 1e-6)])).unwrap_err();
+        assert!(err.contains("q9"), "{err}");
+    }
+
+    #[test]
+    fn the_renderers_number_repetitions_from_one_and_name_every_case() {
+        let s = summary(vec![
+            completed(0, "q1", 0, 1e-6),
+            aborted(1, "q1", 1, FaultKind::Sensor),
+            completed(2, "q1", 2, 3e-6),
+            completed(3, "q2", 0, 5e-6),
+        ]);
+        let mut csv = Vec::new();
+        s.write_csv(&mut csv).unwrap();
+        let csv = String::from_utf8(csv).unwrap();
+        let rows: Vec<&str> = csv.lines().collect();
+        // `row` is the repetition, then `mean` and `sd` over the case.
+        assert!(rows[0].starts_with("case,joint,row,status,seed,"), "{}", rows[0]);
+        assert_eq!(rows.len(), 1 + 4 + 2 * 2, "{csv}");
+        assert!(rows[5].starts_with("q1,abad,mean,,"), "{}", rows[5]);
+        assert!(rows[1].starts_with("q1,abad,1,completed,7,"), "{}", rows[1]);
+        assert!(rows[2].starts_with("q1,,2,aborted,7"), "{}", rows[2]);
+        let mut json = Vec::new();
+        s.write_json(&mut json).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        let reps: Vec<u64> =
+            json["trials"].as_array().unwrap().iter().map(|t| t["repetition"].as_u64().unwrap()).collect();
+        assert_eq!(reps, [1, 2, 3, 1]);
+        let md = s.to_markdown().unwrap();
+        assert!(md.contains("q1 repetition 2: it stopped"), "{md}");
+        let terminal = s.to_terminal();
+        assert!(terminal.contains("q1") && terminal.contains("2/3") && terminal.contains("q2"), "{terminal}");
+    }
+
+    #[test]
+    fn the_paper_values_are_the_papers_tables() {
+        assert_eq!(paper_value("q5", "fe"), Some((1.00, 1.00)));
+        assert_eq!(paper_value("q5", "wrist"), None);
+        assert_eq!(paper_value("nothing", "abad"), None);
+    }
+}

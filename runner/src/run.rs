@@ -575,3 +575,49 @@ pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
     }
     unreachable!("some suffix is free")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_id_names_one_folder_and_nothing_above_it() {
+        for ok in ["4242", "2026-12-16T10-00-00Z", "sweep_a.1"] {
+            assert_eq!(check_run_id(ok), Ok(()), "{ok}");
+        }
+        for bad in ["", "..", "../x", ".hidden", "a/b", "a b", &"x".repeat(101)] {
+            assert!(check_run_id(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn a_shard_has_its_own_folder() {
+        let r = Path::new("results");
+        assert_eq!(run_dir_of(r, "q1", "7", None), Path::new("results/q1/7"));
+        assert_eq!(run_dir_of(r, "q1", "7", Some(Shard { k: 2, n: 8 })), Path::new("results/q1/7-shard-2-of-8"));
+    }
+
+    #[test]
+    fn a_new_run_never_takes_an_existing_folder() {
+        let parent = std::env::temp_dir().join(format!("softtrack-run-dirs-{}", std::process::id()));
+        let made: Vec<PathBuf> = (0..3).map(|_| create_run_dir(&parent, "id").unwrap()).collect();
+        let names: Vec<&str> = made.iter().map(|d| d.file_name().unwrap().to_str().unwrap()).collect();
+        assert_eq!(names, ["id", "id-2", "id-3"]);
+        std::fs::remove_dir_all(&parent).unwrap();
+    }
+
+    #[test]
+    fn set_aside_keeps_every_partial_log() {
+        let trials = std::env::temp_dir().join(format!("softtrack-set-aside-{}", std::process::id()));
+        std::fs::create_dir_all(&trials).unwrap();
+        assert_eq!(set_aside(&trials, "q1-001.mcap").unwrap(), None);
+        for n in 1..=2 {
+            std::fs::write(trials.join("q1-001.mcap"), format!("try {n}")).unwrap();
+            let to = set_aside(&trials, "q1-001.mcap").unwrap().unwrap();
+            assert_eq!(to, trials.join(format!("partial/q1-001.{n}.mcap")));
+            assert_eq!(std::fs::read_to_string(&to).unwrap(), format!("try {n}"));
+        }
+        assert!(!trials.join("q1-001.mcap").exists());
+        std::fs::remove_dir_all(&trials).unwrap();
+    }
+}

@@ -265,3 +265,55 @@ impl Supervisor {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use softtrack_api::JointSample;
+
+    fn plan() -> crate::config::Plan {
+        crate::config::load(std::path::Path::new("../experiments/q5.toml"), &[]).unwrap()
+    }
+
+    fn sample(angles: [f64; 2]) -> Sample {
+        Sample { time_s: 0.0, joints: angles.map(|angle| JointSample { angle, ..Default::default() }), missed: 0 }
+    }
+
+    #[test]
+    fn the_limits_are_the_models_range_widened_by_the_margin() {
+        let plan = plan();
+        let joints = &plan.cases[0].joints;
+        let supervisor = Supervisor::new(joints);
+        let mut angles = [0.0; 2];
+        for j in joints {
+            angles[j.joint.index()] = (j.model.min_rad + j.model.max_rad) / 2.0;
+        }
+        assert_eq!(supervisor.check(&sample(angles)), Ok(()));
+        for j in joints {
+            let (lo, hi) = (j.model.min_rad - j.abort_margin_rad, j.model.max_rad + j.abort_margin_rad);
+            for (angle, ok) in [(lo, true), (hi, true), (lo - 1e-9, false), (hi + 1e-9, false)] {
+                let mut a = angles;
+                a[j.joint.index()] = angle;
+                assert_eq!(supervisor.check(&sample(a)).is_ok(), ok, "{} at {angle}", j.joint.key());
+            }
+            let mut a = angles;
+            a[j.joint.index()] = f64::NAN;
+            assert!(matches!(supervisor.check(&sample(a)), Err(Fault::NonFinite { .. })));
+        }
+    }
+
+    #[test]
+    fn a_backend_error_keeps_its_kind() {
+        assert_eq!(Fault::from(BackendError::Sensor("s".into())).kind(), FaultKind::Sensor);
+        assert_eq!(Fault::from(BackendError::Actuator("a".into())).kind(), FaultKind::Actuator);
+        assert_eq!(Fault::from(BackendError::NotReady("n".into())).kind(), FaultKind::NotReady);
+        assert_eq!(Fault::from(BackendError::Other("o".into())).kind(), FaultKind::Backend);
+    }
+
+    #[test]
+    fn a_panic_inside_guarded_is_caught_with_its_message() {
+        let (msg, _) = guarded(|| panic!("the loop broke")).unwrap_err();
+        assert!(msg.starts_with("the loop broke at ") && msg.contains("supervisor.rs"), "{msg}");
+        assert!(matches!(guarded(|| 5), Ok(5)));
+    }
+}

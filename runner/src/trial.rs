@@ -62,6 +62,9 @@ pub struct TrialOutcome {
     /// The trial's index in the plan ([`TrialSpec::index`]).
     pub trial: usize,
     pub case: String,
+    /// From 0 here; written numbered from 1, as in the log's file name, its metadata and
+    /// the tables, so every file a person reads counts repetitions the same way.
+    #[serde(with = "numbered_from_one")]
     pub repetition: u32,
     pub seed: u64,
     pub file: String,
@@ -86,6 +89,19 @@ impl TrialOutcome {
     /// so that it is no result ([`FaultKind::runs_again`]).
     pub fn unfinished(&self) -> bool {
         self.status == Status::Skipped || self.fault_kind.is_some_and(FaultKind::runs_again)
+    }
+}
+
+/// A repetition as the files number it: the first is 1.
+mod numbered_from_one {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(repetition: &u32, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_u64(u64::from(*repetition) + 1)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+        u32::deserialize(d)?.checked_sub(1).ok_or_else(|| serde::de::Error::custom("repetitions are numbered from 1"))
     }
 }
 
@@ -227,5 +243,68 @@ impl TrialOutcome {
                 ..self
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_trial_is_in_exactly_one_shard() {
+        for n in 1..=7 {
+            let shards: Vec<Shard> = (1..=n).map(|k| Shard { k, n }).collect();
+            for trial in 0..50 {
+                assert_eq!(shards.iter().filter(|s| s.holds(trial)).count(), 1, "trial {trial} of {n} shards");
+            }
+        }
+    }
+
+    #[test]
+    fn a_shard_reads_as_it_prints_and_bad_ones_are_refused() {
+        let s: Shard = " 2/8".parse().unwrap();
+        assert_eq!(s, Shard { k: 2, n: 8 });
+        assert_eq!(s.to_string().parse::<Shard>().unwrap(), s);
+        for bad in ["0/4", "5/4", "1/0", "2", "a/b", "-1/4", ""] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn seeds_depend_on_seed_case_and_repetition_and_nothing_else() {
+        let base = trial_seed(2024, "q1", 0);
+        assert_eq!(base, trial_seed(2024, "q1", 0));
+        let others = [trial_seed(2025, "q1", 0), trial_seed(2024, "q2", 0), trial_seed(2024, "q1", 1)];
+        assert!(others.iter().all(|&s| s != base), "{base} {others:?}");
+        // Fixed across versions and machines: run.json records it and resume checks it.
+        // (The value computed by hand from FNV-1a and SplitMix64.)
+        assert_eq!(base, 7_315_998_004_507_934_497);
+        let mut seen = std::collections::BTreeSet::new();
+        assert!((0..1000).all(|r| seen.insert(trial_seed(7, "case", r))), "a seed repeats within a case");
+    }
+
+    #[test]
+    fn files_and_records_number_repetitions_from_one() {
+        assert_eq!(trial_file_name("q1", 0), "q1-001.mcap");
+        assert_eq!(trial_file_name("q1", 41), "q1-042.mcap");
+        let outcome = TrialOutcome::started(3, "q1", 0, 9, "trials/q1-001.mcap".into());
+        let json = serde_json::to_value(&outcome).unwrap();
+        assert_eq!(json["repetition"], 1);
+        let back: TrialOutcome = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(back.repetition, 0);
+        let mut zero = json;
+        zero["repetition"] = 0.into();
+        assert!(serde_json::from_value::<TrialOutcome>(zero).is_err(), "repetition 0 is no repetition");
+    }
+
+    #[test]
+    fn every_fault_kind_reads_back_by_its_name() {
+        for kind in FaultKind::ALL {
+            assert_eq!(FaultKind::parse(kind.as_str()), Some(kind));
+            assert_eq!(serde_json::to_value(kind).unwrap(), kind.as_str());
+        }
+        assert_eq!(FaultKind::parse("start"), None);
+        let again: Vec<FaultKind> = FaultKind::ALL.into_iter().filter(|k| k.runs_again()).collect();
+        assert_eq!(again, [FaultKind::NotReady, FaultKind::Interrupted, FaultKind::Storage]);
     }
 }

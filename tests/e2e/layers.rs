@@ -72,3 +72,22 @@ fn the_layer_check_finds_a_cycle() {
     graph.get_mut("storage").unwrap().insert("run".into());
     assert!(cycle_from(&graph, "storage").is_some());
 }
+
+/// The command line only dispatches and prints errors: it names the arguments, the commands
+/// and the exit codes, and no library module, so no library work creeps back into it.
+#[test]
+fn the_command_line_names_only_arguments_commands_and_exit_codes() {
+    let graph = imports(&crate::util::root().join("runner/src"));
+    let cli: Vec<&String> =
+        graph["cli"].iter().filter(|m| !["args", "commands", "exit"].contains(&m.as_str())).collect();
+    assert!(cli.is_empty(), "cli.rs imports {cli:?}");
+    // Nothing below the commands imports them or the arguments.
+    let upward: Vec<String> = graph
+        .iter()
+        .filter(|(m, _)| !["cli", "commands", "args"].contains(&m.as_str()))
+        .flat_map(|(m, deps)| {
+            deps.iter().filter(|d| ["cli", "commands"].contains(&d.as_str())).map(move |d| format!("{m} -> {d}"))
+        })
+        .collect();
+    assert!(upward.is_empty(), "library modules import the command line: {upward:?}");
+}

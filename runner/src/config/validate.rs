@@ -626,3 +626,58 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The error `--set`ting `sets` on q1 gives: its key and message.
+    fn error(sets: &[&str]) -> (String, String) {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let e = crate::config::load(std::path::Path::new("../experiments/q1.toml"), &sets).unwrap_err();
+        (e.key, e.message)
+    }
+
+    #[test]
+    fn paths_split_into_keys_and_indices() {
+        let parts: Vec<String> = split_path("cases[2].joints.abad[0][1]")
+            .into_iter()
+            .map(|p| match p {
+                Part::Key(k) => k.to_string(),
+                Part::Index(i) => format!("#{i}"),
+            })
+            .collect();
+        assert_eq!(parts, ["cases", "#2", "joints", "abad", "#0", "#1"]);
+        assert_eq!(join("", "a"), "a");
+        assert_eq!(join("a.b", "c"), "a.b.c");
+        assert_eq!(between("unknown field `xi`, expected one of", "field `", "`"), Some("xi"));
+        assert_eq!(between("nothing here", "field `", "`"), None);
+    }
+
+    #[test]
+    fn an_unstable_discrete_loop_is_refused_at_the_controller() {
+        // 6.1 rad/s is fine at 100 Hz; at 2 Hz the Tustin loop with these gains is not.
+        let (key, message) = error(&["joints.abad.controller.wn_rad_per_s=60", "trial.rate_hz=2"]);
+        assert_eq!(key, "joints.abad.controller");
+        assert!(message.starts_with("these gains do not give a stable discrete closed loop at 2.0000 Hz"), "{message}");
+    }
+
+    #[test]
+    fn an_open_loop_prbs_must_be_inside_the_pwm_limits_and_bits_a_period_long() {
+        let open = ["joints.abad.controller.kind=\"open_loop\"", "joints.abad.controller.low_percent=10"];
+        let (key, message) =
+            error(&[open[0], open[1], "joints.abad.controller.high_percent=120", "joints.abad.controller.bit_s=1"]);
+        assert_eq!(key, "joints.abad.controller.high_percent");
+        assert!(message.contains("within the joint's PWM limits [0, 100]"), "{message}");
+        let (key, message) =
+            error(&[open[0], open[1], "joints.abad.controller.high_percent=5", "joints.abad.controller.bit_s=1"]);
+        assert_eq!(
+            (key.as_str(), message.as_str()),
+            ("joints.abad.controller.high_percent", "must be above low_percent = 10")
+        );
+        let (key, message) =
+            error(&[open[0], open[1], "joints.abad.controller.high_percent=50", "joints.abad.controller.bit_s=0.001"]);
+        assert_eq!(key, "joints.abad.controller.bit_s");
+        assert!(message.starts_with("must be at least one loop period"), "{message}");
+    }
+}
