@@ -21,7 +21,7 @@ use crate::run_json::{RunJsonError, RunRecord};
 use crate::trial::{self, Shard, TrialOutcome};
 
 #[derive(Debug, thiserror::Error)]
-pub enum BatchError {
+pub(crate) enum BatchError {
     #[error(transparent)]
     RunJson(#[from] RunJsonError),
     #[error("{dir} is still running (pid {pid}, heartbeat {age_s} s ago); stop it first, or wait")]
@@ -49,7 +49,7 @@ pub enum BatchError {
 
 impl BatchError {
     /// The exit code `main` gives for it.
-    pub fn exit(&self) -> Exit {
+    pub(crate) fn exit(&self) -> Exit {
         match self {
             BatchError::Reload(_)
             | BatchError::Changed { .. }
@@ -65,7 +65,7 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> BatchError + '_ {
 }
 
 /// A run folder ready to be resumed: what is kept, what will run.
-pub struct Resumed {
+pub(crate) struct Resumed {
     plan: Plan,
     run_dir: PathBuf,
     /// Indices of the trials to run.
@@ -81,7 +81,7 @@ pub struct Resumed {
 
 /// Check that `run_dir` can be resumed, reload its plan, and move the logs of trials that
 /// will run again to `trials/partial/`.
-pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
+pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let mut record = RunRecord::read(run_dir)?;
     refuse_if_alive(run_dir)?;
     // Where it was, else where the run was started from, relative to here (another machine).
@@ -123,7 +123,7 @@ pub fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
 
 /// `softtrack run --run-id ID` when the run's folder already holds a run: the same plan goes
 /// on where it stopped (a requeued cluster task), another plan is refused.
-pub fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result<Resumed, BatchError> {
+pub(crate) fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result<Resumed, BatchError> {
     let record = RunRecord::read(run_dir)?;
     let other = |what: String| BatchError::Changed {
         file: plan.source.display().to_string(),
@@ -141,7 +141,7 @@ pub fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result
 
 impl Resumed {
     /// Run what is left, opening the rig first if the plan has one.
-    pub fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
+    pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
         let rig = if self.todo.is_empty() {
             None
         } else {
@@ -167,7 +167,7 @@ fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
 
 /// Join the shard folders `dirs` into a new run folder `out`: their logs (hard-linked where
 /// the file system allows, else copied), one journal, and the tables over every trial.
-pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
+pub(crate) fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
     let shards_err = |m: String| BatchError::Shards(m);
     let mut shards = Vec::new();
     for dir in dirs {

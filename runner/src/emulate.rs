@@ -25,7 +25,7 @@ use crate::config::{BackendPlan, Case};
 /// stall`), each with its emulator time in seconds.
 /// How the emulated parts behave as they come out of the box.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Parts {
+pub(crate) struct Parts {
     /// The board's bootloader time after its port opens (an Uno's DTR reset); zero: no reset.
     pub boot: Duration,
     /// No firmware answers at all.
@@ -35,7 +35,13 @@ pub struct Parts {
     pub imu_factory: bool,
 }
 
-pub fn run(case: &Case, faults: Faults, board: Parts, hand: Option<Stroke>, heading_rad: f64) -> std::io::Result<()> {
+pub(crate) fn run(
+    case: &Case,
+    faults: Faults,
+    board: Parts,
+    hand: Option<Stroke>,
+    heading_rad: f64,
+) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => *params,
         BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),

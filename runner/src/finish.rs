@@ -11,8 +11,8 @@ use crate::report::{self, CaseInfo, Summary, Trials};
 use crate::run_json::{RunJsonError, RunRecord};
 use crate::storage::{WriteError, write_atomic, write_atomic_with};
 
-pub const MANIFEST: &str = "manifest.json";
-pub const SUMMARIES: [&str; 3] = ["summary.json", "summary.csv", "summary.md"];
+pub(crate) const MANIFEST: &str = "manifest.json";
+pub(crate) const SUMMARIES: [&str; 3] = ["summary.json", "summary.csv", "summary.md"];
 
 #[derive(Debug, thiserror::Error)]
 pub enum FinishError {
@@ -31,13 +31,13 @@ pub enum FinishError {
 /// Whether the manifest is written too. It is the run's own record of its trials, so a run
 /// and a merge write it, and `report`, which recomputes the tables from the logs, leaves it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Manifest {
+pub(crate) enum Manifest {
     Write,
     Keep,
 }
 
 /// What was written: the tables, and the files written, in the order a person reads them.
-pub struct Finished {
+pub(crate) struct Finished {
     pub summary: Summary,
     pub files: Vec<PathBuf>,
 }
@@ -45,7 +45,7 @@ pub struct Finished {
 /// Write the tables of `trials` (every trial of `cases`, in plan order) into `run_dir`, then
 /// the plots: `bands` holds the traces of the trials that ran in this process, `read_back`
 /// the logs (relative to `run_dir`) of the other completed trials, read here.
-pub fn finish(
+pub(crate) fn finish(
     run_dir: &Path,
     experiment: &str,
     cases: &[CaseInfo],
@@ -72,7 +72,7 @@ pub fn finish(
 
 /// `softtrack report`: a folder's tables from its MCAP logs alone (summary.*; the manifest
 /// stays the run's own record), then its plots and report page.
-pub fn rebuild(run_dir: &Path) -> Result<Finished, FinishError> {
+pub(crate) fn rebuild(run_dir: &Path) -> Result<Finished, FinishError> {
     let record = RunRecord::read(run_dir)?;
     let bands = Collector::new(&record.cases);
     let outcomes = crate::logs::outcomes(run_dir, &record.cases, |case, trace| bands.add(case, trace))?;

@@ -12,7 +12,7 @@ use crate::control::{Feedforward, GpiGains, TustinRealisation};
 
 /// How the closed loop is designed.
 #[derive(Clone, Debug, PartialEq)]
-pub enum Design {
+pub(crate) enum Design {
     /// The double pair of `(s² + 2 ξ ωn s + ωn²)²` (docs/paper.md section 4).
     XiWn { xi: f64, wn: f64 },
     /// Four poles, complex ones as conjugate pairs.
@@ -20,7 +20,7 @@ pub enum Design {
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
-pub enum GainsError {
+pub(crate) enum GainsError {
     #[error("{0} = {1}: must be a finite number > 0")]
     NotPositive(&'static str, f64),
     #[error("{0} = {1}: must be a finite number >= 0")]
@@ -37,7 +37,7 @@ pub enum GainsError {
 
 /// `re`, `re+imj` or `re-imj` (a complex pole stands for its conjugate too), comma separated,
 /// four poles in all.
-pub fn parse_poles(s: &str) -> Result<[Complex<f64>; 4], GainsError> {
+pub(crate) fn parse_poles(s: &str) -> Result<[Complex<f64>; 4], GainsError> {
     let bad = |what: String| GainsError::Poles(what);
     let mut poles = Vec::new();
     for item in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
@@ -67,7 +67,7 @@ pub fn parse_poles(s: &str) -> Result<[Complex<f64>; 4], GainsError> {
 }
 
 /// The gains for `model` and `design`, checked: positive γ0, stable continuous poles.
-pub fn gains(model: &JointModel, design: &Design) -> Result<GpiGains, GainsError> {
+pub(crate) fn gains(model: &JointModel, design: &Design) -> Result<GpiGains, GainsError> {
     let positive = |name, x: f64| if x.is_finite() && x > 0.0 { Ok(()) } else { Err(GainsError::NotPositive(name, x)) };
     let nonneg = |name, x: f64| if x.is_finite() && x >= 0.0 { Ok(()) } else { Err(GainsError::Negative(name, x)) };
     positive("gamma0", model.gamma0)?;
@@ -97,7 +97,7 @@ fn fmt_poles(poles: &[Complex<f64>]) -> String {
 }
 
 /// The printout for one model and design at `rate_hz`.
-pub fn describe(model: &JointModel, design: &Design, rate_hz: f64) -> Result<String, GainsError> {
+pub(crate) fn describe(model: &JointModel, design: &Design, rate_hz: f64) -> Result<String, GainsError> {
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         return Err(GainsError::NotPositive("rate_hz", rate_hz));
     }
@@ -130,7 +130,7 @@ pub fn describe(model: &JointModel, design: &Design, rate_hz: f64) -> Result<Str
 
 /// The gains and poles of every GPI joint of `plan` designed from ξ and ωn, each under its
 /// case and joint, then the nominal input its trajectories ask for.
-pub fn describe_plan(plan: &Plan) -> Result<String, String> {
+pub(crate) fn describe_plan(plan: &Plan) -> Result<String, String> {
     let mut out = String::new();
     for case in &plan.cases {
         for j in &case.joints {
@@ -148,7 +148,7 @@ pub fn describe_plan(plan: &Plan) -> Result<String, String> {
 
 /// For every case and GPI joint of `plan`: the peak nominal input over its trajectory,
 /// sampled at the loop rate, and a warning where it leaves the PWM limits.
-pub fn nominal_inputs(plan: &Plan) -> String {
+pub(crate) fn nominal_inputs(plan: &Plan) -> String {
     let mut out = String::new();
     for case in &plan.cases {
         for j in &case.joints {

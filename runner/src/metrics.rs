@@ -68,7 +68,7 @@ pub struct LoopTiming {
 }
 
 /// The loop timing of a trace, if it has any.
-pub fn loop_timing(trace: &Trace, period_s: f64) -> Option<LoopTiming> {
+pub(crate) fn loop_timing(trace: &Trace, period_s: f64) -> Option<LoopTiming> {
     // The first cycle has no previous sample to measure a period from.
     let cycles = trace.timing.get(1..).filter(|t| !t.is_empty())?;
     let mut jitter: Vec<f64> = cycles.iter().map(|(p, _, _)| (p - period_s).abs() * 1e3).collect();
@@ -246,7 +246,7 @@ impl<'de> Deserialize<'de> for ByJoint {
 }
 
 /// The metrics of driven joint `j` (its position in the case's joints) over `window`.
-pub fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
+pub(crate) fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
     // A little slack so that a window edge on a sample instant includes it despite rounding.
     let eps = period_s * 1e-6;
     let inside: Vec<&JointCycle> = trace

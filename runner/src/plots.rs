@@ -23,7 +23,7 @@ const POINTS: usize = 400;
 
 /// A run with more cases than this is a sweep: a plot per point would be thousands of files
 /// nobody opens. Its report page says so; the tables hold every case.
-pub const MAX_PLOTTED_CASES: usize = 200;
+pub(crate) const MAX_PLOTTED_CASES: usize = 200;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
@@ -291,7 +291,7 @@ fn draw_case(run_dir: &Path, case: &CaseInfo, bands: &CaseBands) -> Result<Optio
 
 /// Draw every case's plot from its bands (`bands[i]` is `cases[i]`'s), cases in parallel, and
 /// write report.md. Returns the files written.
-pub fn draw(
+pub(crate) fn draw(
     run_dir: &Path,
     cases: &[CaseInfo],
     bands: &[CaseBands],

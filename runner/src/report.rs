@@ -50,7 +50,7 @@ impl CaseInfo {
 
 /// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: docs/paper.md
 /// section 9.4), by case and joint key (docs/paper.md section 7).
-pub fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
+pub(crate) fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
     let v = match (case, joint) {
         ("q1", "abad") => (0.04, 0.20),
         ("q2", "abad") => (0.08, 0.28),
@@ -222,7 +222,7 @@ impl CaseAccumulator {
 
 /// The tables over `trials`, which are in plan order (by `trial`): one pass, holding one
 /// case's metric values at a time.
-pub fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result<Summary, String> {
+pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result<Summary, String> {
     let mut cases: Vec<Option<CaseSummary>> = (0..infos.len()).map(|_| None).collect();
     let mut current: Option<(usize, CaseAccumulator)> = None;
     let mut counts = Counts::default();
@@ -283,7 +283,7 @@ impl Serialize for Num {
 }
 
 /// manifest.json: every trial's outcome, as the journal has it.
-pub fn write_manifest(w: &mut dyn Write, trials: &Trials) -> std::io::Result<()> {
+pub(crate) fn write_manifest(w: &mut dyn Write, trials: &Trials) -> std::io::Result<()> {
     struct All<'a>(&'a Trials);
     impl Serialize for All<'_> {
         fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {

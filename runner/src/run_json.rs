@@ -15,11 +15,11 @@ use crate::report::CaseInfo;
 use crate::storage::{Limit, WriteError};
 use crate::trial::{Shard, trial_seed};
 
-pub const FILE_NAME: &str = "run.json";
+pub(crate) const FILE_NAME: &str = "run.json";
 
 /// A run folder's run.json: the parts softtrack reads back, and the whole record as written.
 #[derive(Clone, Debug)]
-pub struct RunRecord {
+pub(crate) struct RunRecord {
     pub experiment: String,
     /// The experiment file as the command line named it.
     pub experiment_file: String,
@@ -55,7 +55,7 @@ struct Parts {
 
 impl RunRecord {
     /// The record of a run of `plan` (shard `shard`) started as `provenance` says.
-    pub fn new(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> RunRecord {
+    pub(crate) fn new(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> RunRecord {
         let cases: Vec<Value> = plan
             .cases
             .iter()
@@ -105,11 +105,11 @@ impl RunRecord {
     }
 
     /// Whether `dir` holds a run: it has a run.json.
-    pub fn exists(dir: &Path) -> bool {
+    pub(crate) fn exists(dir: &Path) -> bool {
         dir.join(FILE_NAME).exists()
     }
 
-    pub fn read(dir: &Path) -> Result<RunRecord, RunJsonError> {
+    pub(crate) fn read(dir: &Path) -> Result<RunRecord, RunJsonError> {
         let not_a_run = |why: String| RunJsonError::NotARun { dir: dir.display().to_string(), why };
         let text =
             crate::storage::read_text(&dir.join(FILE_NAME), Limit::RunRecord).map_err(|e| not_a_run(e.to_string()))?;
@@ -119,14 +119,14 @@ impl RunRecord {
     }
 
     /// Write it to `dir`, atomically.
-    pub fn write(&self, dir: &Path) -> Result<(), WriteError> {
+    pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
         let text = serde_json::to_string_pretty(&self.value).expect("json values serialise") + "\n";
         crate::storage::write_atomic(&dir.join(FILE_NAME), &text)
     }
 
     /// How `now`'s cases differ from these (the run's), if they do: a resume must run the
     /// same cases, with the same resolved configurations and seeds.
-    pub fn case_difference(&self, now: &RunRecord) -> Option<String> {
+    pub(crate) fn case_difference(&self, now: &RunRecord) -> Option<String> {
         let (old, new) = (self.value["cases"].as_array(), now.value["cases"].as_array());
         if old.map(Vec::len) != new.map(Vec::len) {
             return Some("it has a different number of cases".into());
@@ -141,7 +141,7 @@ impl RunRecord {
     }
 
     /// Say when and by what the run was resumed (one entry per resume, in order).
-    pub fn add_resume(
+    pub(crate) fn add_resume(
         &mut self,
         provenance: &Provenance,
         trials_kept: usize,
@@ -163,7 +163,7 @@ impl RunRecord {
     }
 
     /// The record of the run joined from the shard folders `from`, of which this is one.
-    pub fn merged(&self, from: &[PathBuf]) -> RunRecord {
+    pub(crate) fn merged(&self, from: &[PathBuf]) -> RunRecord {
         let mut value = self.value.clone();
         value["shard"] = Value::Null;
         value["merged_from"] = from.iter().map(|d| d.display().to_string()).collect();
@@ -171,7 +171,7 @@ impl RunRecord {
     }
 
     /// Whether `other` records the same experiment and resolved cases (the shards of one run).
-    pub fn same_run(&self, other: &RunRecord) -> bool {
+    pub(crate) fn same_run(&self, other: &RunRecord) -> bool {
         self.experiment == other.experiment && self.value["cases"] == other.value["cases"]
     }
 }

@@ -137,7 +137,7 @@ fn kind_of(meta: &std::fs::Metadata) -> Option<&'static str> {
 
 /// Open `path` for reading if it is a regular file. The open itself does not block on a FIFO
 /// (O_NONBLOCK), and the check is on the file opened, so nothing can swap it in between.
-pub fn open_regular(path: &Path) -> Result<(File, u64), ReadError> {
+pub(crate) fn open_regular(path: &Path) -> Result<(File, u64), ReadError> {
     let shown = || path.display().to_string();
     let mut opts = std::fs::OpenOptions::new();
     opts.read(true);
@@ -155,7 +155,7 @@ pub fn open_regular(path: &Path) -> Result<(File, u64), ReadError> {
 }
 
 /// The whole of `path`, if it is a regular file of at most `limit`.
-pub fn read(path: &Path, limit: Limit) -> Result<Vec<u8>, ReadError> {
+pub(crate) fn read(path: &Path, limit: Limit) -> Result<Vec<u8>, ReadError> {
     let shown = || path.display().to_string();
     let (file, size) = open_regular(path)?;
     if size > limit.bytes() {
@@ -171,7 +171,7 @@ pub fn read(path: &Path, limit: Limit) -> Result<Vec<u8>, ReadError> {
 }
 
 /// [`read`] as UTF-8 text.
-pub fn read_text(path: &Path, limit: Limit) -> Result<String, ReadError> {
+pub(crate) fn read_text(path: &Path, limit: Limit) -> Result<String, ReadError> {
     String::from_utf8(read(path, limit)?).map_err(|e| ReadError::Io {
         path: path.display().to_string(),
         source: std::io::Error::new(std::io::ErrorKind::InvalidData, format!("not UTF-8 text: {e}")),
@@ -194,7 +194,7 @@ impl WriteError {
 }
 
 /// Sync the folder `dir`, so that the entries created or renamed in it survive a power cut.
-pub fn sync_dir(dir: &Path) -> Result<(), WriteError> {
+pub(crate) fn sync_dir(dir: &Path) -> Result<(), WriteError> {
     // Opening a folder for reading and syncing it is what POSIX offers; on Windows folders
     // cannot be opened this way, and NTFS journals its metadata anyway.
     if cfg!(windows) {
@@ -209,7 +209,7 @@ pub fn sync_dir(dir: &Path) -> Result<(), WriteError> {
 /// a file: 0.3 ms each here, which made a sweep of short trials wait on the disk); elsewhere,
 /// and for a few, each file is opened and synced. No file is held open meanwhile, so a group
 /// of any size needs no more than one descriptor.
-pub fn sync_files(dir: &Path, files: &[PathBuf]) -> Result<(), WriteError> {
+pub(crate) fn sync_files(dir: &Path, files: &[PathBuf]) -> Result<(), WriteError> {
     #[cfg(target_os = "linux")]
     if files.len() > 4 {
         use std::os::fd::AsRawFd;
@@ -236,27 +236,27 @@ fn parent(path: &Path) -> &Path {
 }
 
 /// Create the folder `dir` (its parent exists) and make its name durable.
-pub fn create_dir(dir: &Path) -> Result<(), WriteError> {
+pub(crate) fn create_dir(dir: &Path) -> Result<(), WriteError> {
     std::fs::create_dir(dir).map_err(|e| WriteError::new(dir, e))?;
     sync_dir(parent(dir))
 }
 
 /// Rename `from` to `to` and make both folders' entries durable.
-pub fn rename(from: &Path, to: &Path) -> Result<(), WriteError> {
+pub(crate) fn rename(from: &Path, to: &Path) -> Result<(), WriteError> {
     std::fs::rename(from, to).map_err(|e| WriteError::new(from, e))?;
     sync_dir(parent(to))?;
     if parent(from) != parent(to) { sync_dir(parent(from)) } else { Ok(()) }
 }
 
 /// Write `contents` to `path` atomically and durably.
-pub fn write_atomic(path: &Path, contents: &str) -> Result<(), WriteError> {
+pub(crate) fn write_atomic(path: &Path, contents: &str) -> Result<(), WriteError> {
     write_atomic_with(path, |w| w.write_all(contents.as_bytes()))
 }
 
 /// Write what `write` writes to a temporary name, sync it, rename it over `path` and sync
 /// the folder: a reader sees the old file or the new one, never half of one, and after a
 /// power cut the new one is there. Streamed through a buffer rather than built in memory.
-pub fn write_atomic_with(
+pub(crate) fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<(), WriteError> {

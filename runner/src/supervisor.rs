@@ -46,7 +46,7 @@ static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBoo
 /// Route Ctrl-C and SIGTERM to [`interrupted`] instead of killing the process, so that the
 /// running trial ends in the safe state and the results so far are written.
 /// Idempotent: the handler is installed once per process.
-pub fn catch_interrupts() -> Result<(), String> {
+pub(crate) fn catch_interrupts() -> Result<(), String> {
     static INSTALLED: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     INSTALLED
         .get_or_init(|| {
@@ -56,7 +56,7 @@ pub fn catch_interrupts() -> Result<(), String> {
         .clone()
 }
 
-pub fn interrupted() -> bool {
+pub(crate) fn interrupted() -> bool {
     INTERRUPTED.load(std::sync::atomic::Ordering::Relaxed)
 }
 
@@ -73,7 +73,7 @@ thread_local! {
 /// under RUST_BACKTRACE, held the pumps on for 400 ms on a loaded machine. Inside a trial
 /// the hook only records the message and captures the backtrace unresolved; the caller
 /// prints them once the safe state is out. Panics elsewhere go to the previous hook.
-pub fn guarded<T>(trial: impl FnOnce() -> T) -> Result<T, (String, std::backtrace::Backtrace)> {
+pub(crate) fn guarded<T>(trial: impl FnOnce() -> T) -> Result<T, (String, std::backtrace::Backtrace)> {
     static HOOK: std::sync::Once = std::sync::Once::new();
     HOOK.call_once(|| {
         let previous = std::panic::take_hook();
@@ -235,12 +235,12 @@ impl std::fmt::Display for Fault {
 
 /// Limits per driven joint, fixed for the trial.
 #[derive(Clone, Debug)]
-pub struct Supervisor {
+pub(crate) struct Supervisor {
     limits: Vec<(usize, &'static str, f64, f64)>,
 }
 
 impl Supervisor {
-    pub fn new(joints: &[JointPlan]) -> Supervisor {
+    pub(crate) fn new(joints: &[JointPlan]) -> Supervisor {
         Supervisor {
             limits: joints
                 .iter()
@@ -252,7 +252,7 @@ impl Supervisor {
         }
     }
 
-    pub fn check(&self, sample: &Sample) -> Result<(), Fault> {
+    pub(crate) fn check(&self, sample: &Sample) -> Result<(), Fault> {
         for &(i, joint, lo, hi) in &self.limits {
             let angle = sample.joints[i].angle;
             if !angle.is_finite() {

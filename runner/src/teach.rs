@@ -17,7 +17,7 @@ use crate::supervisor::interrupted;
 
 /// A recorded demonstration: time from the first sample, and both joint angles.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Demonstration {
+pub(crate) struct Demonstration {
     pub time_s: Vec<f64>,
     pub angles: Vec<[f64; 2]>,
     /// True when Ctrl-C or SIGTERM ended the recording before its time.
@@ -26,7 +26,7 @@ pub struct Demonstration {
 
 /// Record from `rig` for `duration_s`, calibrated at `case`'s initial angles. The rig is left
 /// in the safe state on every way out.
-pub fn record(case: &Case, rig: &mut dyn Backend, duration_s: f64) -> Result<Demonstration, BackendError> {
+pub(crate) fn record(case: &Case, rig: &mut dyn Backend, duration_s: f64) -> Result<Demonstration, BackendError> {
     let mut rig = crate::session::SafeStop::new(rig);
     rig.reset(case.initial_rad, 0)?;
     let mut demo = Demonstration::default();
@@ -50,7 +50,7 @@ pub fn record(case: &Case, rig: &mut dyn Backend, duration_s: f64) -> Result<Dem
 
 impl Demonstration {
     /// The CSV: `#` comment lines saying where it came from, then `time_s,abad_rad,fe_rad`.
-    pub fn to_csv(&self, provenance: &str) -> String {
+    pub(crate) fn to_csv(&self, provenance: &str) -> String {
         let mut out = String::new();
         for line in provenance.lines() {
             let _ = writeln!(out, "# {line}");
@@ -77,7 +77,7 @@ fn check_output(path: &Path) -> Result<(), String> {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum TeachError {
+pub(crate) enum TeachError {
     #[error("{file}: teach records from a rig; expected backend.kind = \"hardware\" with [backend.hardware]")]
     NotARig { file: String },
     #[error("{0}")]
@@ -96,7 +96,12 @@ pub enum TeachError {
 /// a new CSV `out` that says where it came from. `ready` is told what to ask of the person
 /// holding the arm once the rig is open, before recording starts. Ctrl-C must be caught
 /// first: it ends the recording early, and what was recorded is written.
-pub fn teach(plan: &Plan, duration_s: f64, out: &Path, ready: impl FnOnce(&str)) -> Result<Demonstration, TeachError> {
+pub(crate) fn teach(
+    plan: &Plan,
+    duration_s: f64,
+    out: &Path,
+    ready: impl FnOnce(&str),
+) -> Result<Demonstration, TeachError> {
     let hw =
         crate::run::rig_config(plan).ok_or_else(|| TeachError::NotARig { file: plan.source.display().to_string() })?;
     check_output(out).map_err(TeachError::Output)?;

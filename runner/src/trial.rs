@@ -96,23 +96,23 @@ impl TrialOutcome {
 mod numbered_from_one {
     use serde::{Deserialize, Deserializer, Serializer};
 
-    pub fn serialize<S: Serializer>(repetition: &u32, s: S) -> Result<S::Ok, S::Error> {
+    pub(super) fn serialize<S: Serializer>(repetition: &u32, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_u64(u64::from(*repetition) + 1)
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
         u32::deserialize(d)?.checked_sub(1).ok_or_else(|| serde::de::Error::custom("repetitions are numbered from 1"))
     }
 }
 
 /// The MCAP's file name inside `trials/` of repetition `repetition` (0-based) of `case`.
-pub fn trial_file_name(case: &str, repetition: u32) -> String {
+pub(crate) fn trial_file_name(case: &str, repetition: u32) -> String {
     format!("{case}-{:03}.mcap", repetition + 1)
 }
 
 /// The seed of one trial from the experiment seed, the case name and the repetition: the same
 /// on every machine and independent of the order trials run in.
-pub fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
+pub(crate) fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
     // FNV-1a over the case name, then SplitMix64 to spread the bits.
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in case.bytes() {
@@ -124,7 +124,7 @@ pub fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
     z ^ (z >> 31)
 }
 
-pub fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
+pub(crate) fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
     plan.cases
         .iter()
         .flat_map(|case| {

@@ -5,15 +5,15 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// The workspace root, where `experiments/` lives.
-pub fn root() -> PathBuf {
+pub(crate) fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("runner/ has a parent").to_path_buf()
 }
 
 /// A fresh directory, removed when dropped (kept if the test panicked, to look at).
-pub struct TempDir(PathBuf);
+pub(crate) struct TempDir(PathBuf);
 
 impl TempDir {
-    pub fn new(name: &str) -> TempDir {
+    pub(crate) fn new(name: &str) -> TempDir {
         static N: AtomicUsize = AtomicUsize::new(0);
         let n = N.fetch_add(1, Ordering::Relaxed);
         let dir = std::env::temp_dir().join(format!("softtrack-test-{name}-{}-{n}", std::process::id()));
@@ -22,7 +22,7 @@ impl TempDir {
         TempDir(dir)
     }
 
-    pub fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.0
     }
 }
@@ -35,31 +35,31 @@ impl Drop for TempDir {
     }
 }
 
-pub fn softtrack() -> Command {
+pub(crate) fn softtrack() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_softtrack"));
     c.current_dir(root());
     c
 }
 
 /// A finished run of the binary.
-pub struct Run {
+pub(crate) struct Run {
     pub output: Output,
     /// The run folder, printed as the last line of stdout.
     pub dir: PathBuf,
 }
 
 impl Run {
-    pub fn stderr(&self) -> String {
+    pub(crate) fn stderr(&self) -> String {
         String::from_utf8_lossy(&self.output.stderr).into_owned()
     }
 
-    pub fn summary(&self) -> serde_json::Value {
+    pub(crate) fn summary(&self) -> serde_json::Value {
         let text = std::fs::read_to_string(self.dir.join("summary.json")).expect("summary.json");
         serde_json::from_str(&text).expect("summary.json parses")
     }
 
     /// `metric` (mean over trials) of `joint` in `case`.
-    pub fn metric(&self, case: &str, joint: &str, metric: &str) -> f64 {
+    pub(crate) fn metric(&self, case: &str, joint: &str, metric: &str) -> f64 {
         let s = self.summary();
         let c = s["cases"]
             .as_array()
@@ -74,20 +74,20 @@ impl Run {
 }
 
 /// Run `experiments/<file>` with the given `--set`s into `tmp`, expecting success.
-pub fn run_experiment<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Run {
+pub(crate) fn run_experiment<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Run {
     let run = run_experiment_with_exit(file, sets, tmp);
     assert!(run.output.status.success(), "softtrack {file} failed: {}", run.stderr());
     run
 }
 
 /// Run `experiments/<file>` whatever its exit code; it must still print its run folder.
-pub fn run_experiment_with_exit<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Run {
+pub(crate) fn run_experiment_with_exit<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Run {
     let output = experiment_command(file, sets, tmp).output().expect("run softtrack");
     finished(output)
 }
 
 /// The command that runs `experiments/<file>` into `tmp`, to spawn and signal.
-pub fn experiment_command<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Command {
+pub(crate) fn experiment_command<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp: &TempDir) -> Command {
     let mut cmd = softtrack();
     cmd.arg("run").arg(root().join("experiments").join(file)).arg("--quiet").arg("--results").arg(tmp.path());
     for s in sets {
@@ -97,7 +97,7 @@ pub fn experiment_command<S: AsRef<std::ffi::OsStr>>(file: &str, sets: &[S], tmp
 }
 
 /// The run of a finished `softtrack run`.
-pub fn finished(output: Output) -> Run {
+pub(crate) fn finished(output: Output) -> Run {
     let stdout = String::from_utf8_lossy(&output.stdout);
     let dir = PathBuf::from(
         stdout
@@ -110,14 +110,14 @@ pub fn finished(output: Output) -> Run {
 }
 
 /// The `kind` of every message on `/softtrack/events` of an MCAP file, in order.
-pub fn event_kinds(mcap_path: &Path) -> Vec<String> {
+pub(crate) fn event_kinds(mcap_path: &Path) -> Vec<String> {
     events(mcap_path).into_iter().map(|(kind, _)| kind).collect()
 }
 
 /// Every message on `/softtrack/events` of an MCAP file as (kind, message), in order, in
 /// whichever encoding the file has. Reading the whole file with the mcap crate is also the
 /// check that it is a readable MCAP.
-pub fn events(mcap_path: &Path) -> Vec<(String, String)> {
+pub(crate) fn events(mcap_path: &Path) -> Vec<(String, String)> {
     let bytes = std::fs::read(mcap_path).unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display()));
     mcap::MessageStream::new(&bytes)
         .unwrap()
@@ -135,7 +135,7 @@ pub fn events(mcap_path: &Path) -> Vec<(String, String)> {
 /// line per port and `ready` first, then a line at each board change (`1.234 board safe`,
 /// `1.234 board live`) and at each injected fault (`2.000 fault stall`), in emulator seconds.
 /// Killed on drop.
-pub struct Emulated {
+pub(crate) struct Emulated {
     child: std::process::Child,
     /// Each port as (its table under `backend.hardware`, its path).
     pub ports: Vec<(String, String)>,
@@ -146,7 +146,7 @@ pub struct Emulated {
 impl Emulated {
     /// Emulate the rig of `experiments/<file>` with `sets` applied, with the emulator's
     /// fault `switches` (e.g. `["--stall-after", "1"]`).
-    pub fn start(file: &str, sets: &[&str], switches: &[&str]) -> Emulated {
+    pub(crate) fn start(file: &str, sets: &[&str], switches: &[&str]) -> Emulated {
         use std::io::BufRead;
         let mut cmd = softtrack();
         cmd.arg("emulate").arg(root().join("experiments").join(file)).args(switches);
@@ -177,14 +177,14 @@ impl Emulated {
     }
 
     /// The `--set`s that point a run at this emulator.
-    pub fn host_sets(&self) -> Vec<String> {
+    pub(crate) fn host_sets(&self) -> Vec<String> {
         let mut sets = vec!["backend.kind=hardware".to_string()];
         sets.extend(self.ports.iter().map(|(table, path)| format!("backend.hardware.{table}.port={path}")));
         sets
     }
 
     /// The first event line `what` at or after emulator time `since`, waiting up to 5 s for it.
-    pub fn event(&self, what: &str, since: f64) -> Option<(f64, std::time::Instant)> {
+    pub(crate) fn event(&self, what: &str, since: f64) -> Option<(f64, std::time::Instant)> {
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
         loop {
             let found = self.event_now(what, since);
@@ -196,12 +196,12 @@ impl Emulated {
     }
 
     /// The first event line `what` at or after `since` among those read so far.
-    pub fn event_now(&self, what: &str, since: f64) -> Option<(f64, std::time::Instant)> {
+    pub(crate) fn event_now(&self, what: &str, since: f64) -> Option<(f64, std::time::Instant)> {
         self.events.lock().unwrap().iter().find(|e| e.1 == what && e.0 >= since).map(|e| (e.0, e.2))
     }
 
     /// Every event line so far, for failure messages.
-    pub fn log(&self) -> String {
+    pub(crate) fn log(&self) -> String {
         self.events.lock().unwrap().iter().map(|(t, w, _)| format!("{t:.3} {w}\n")).collect()
     }
 }

@@ -20,8 +20,10 @@ pub enum Joint {
 }
 
 impl Joint {
+    /// Both joints, in index order.
     pub const ALL: [Joint; 2] = [Joint::Abad, Joint::Fe];
 
+    /// Its place in every per-joint array: 0 for AB/AD, 1 for F/E.
     pub fn index(self) -> usize {
         self as usize
     }
@@ -34,6 +36,7 @@ impl Joint {
         }
     }
 
+    /// The joint an experiment file's key names.
     pub fn from_key(key: &str) -> Option<Joint> {
         Joint::ALL.into_iter().find(|j| j.key() == key)
     }
@@ -85,6 +88,7 @@ pub struct Sample {
 /// that the experiment does not drive gets 0.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Command {
+    /// PWM duty per actuator, percent, by [`Joint::index`].
     pub pwm_percent: [f64; 2],
 }
 

@@ -10,11 +10,17 @@ pub const ENTRY_SYMBOL: &[u8] = b"softtrack_backend_v1\0";
 
 /// What a call returns.
 pub type Status = i32;
+/// The call succeeded.
 pub const ST_OK: Status = 0;
+/// The sensor stream failed: the trial aborts in the safe state.
 pub const ST_SENSOR: Status = 1;
+/// A command could not be delivered.
 pub const ST_ACTUATOR: Status = 2;
+/// The backend cannot start a trial now (on a rig this stops the run).
 pub const ST_NOT_READY: Status = 3;
+/// Anything else; from `create`, a configuration the plugin refuses.
 pub const ST_ERROR: Status = 4;
+/// The plugin caught a panic or an exception of its own.
 pub const ST_PANIC: Status = 5;
 
 /// Paced by hardware: one instance per run, trials one after the other.
@@ -22,46 +28,70 @@ pub const FLAG_REAL_TIME: u32 = 1;
 /// Instances must not run at the same time.
 pub const FLAG_SERIAL: u32 = 2;
 
+/// What the host knows of a joint: G(s) = gamma0 / (s² + gamma1 s + gamma2), and its range.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct JointModel {
+    /// The gain γ0, rad/(s²·%).
     pub gamma0: f64,
+    /// The damping term γ1, 1/s.
     pub gamma1: f64,
+    /// The stiffness term γ2, 1/s².
     pub gamma2: f64,
+    /// The joint's lower limit, rad.
     pub min_rad: f64,
+    /// The joint's upper limit, rad.
     pub max_rad: f64,
 }
 
+/// What `create` is given.
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
 pub struct CreateArgs {
+    /// `size_of::<CreateArgs>()`, so that a later version can add fields at the end.
     pub struct_size: u32,
+    /// The control loop's period, s.
     pub period_s: f64,
+    /// `[AB/AD, F/E]`.
     pub joints: [JointModel; 2],
-    /// The experiment's `backend.config` table as TOML text.
+    /// The experiment's `backend.config` table as TOML text (UTF-8, not NUL-terminated).
     pub config: *const u8,
+    /// Its length in bytes.
     pub config_len: usize,
 }
 
+/// [`JointSample::velocity`] holds a value.
 pub const HAS_VELOCITY: u32 = 1;
+/// [`JointSample::true_angle`] holds a value.
 pub const HAS_TRUE_ANGLE: u32 = 2;
+/// [`JointSample::true_velocity`] holds a value.
 pub const HAS_TRUE_VELOCITY: u32 = 4;
 
+/// One joint at one instant.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct JointSample {
+    /// The measured angle, rad.
     pub angle: f64,
+    /// The measured angular velocity, rad/s, where `flags` has [`HAS_VELOCITY`].
     pub velocity: f64,
+    /// The true angle, rad, where `flags` has [`HAS_TRUE_ANGLE`].
     pub true_angle: f64,
+    /// The true angular velocity, rad/s, where `flags` has [`HAS_TRUE_VELOCITY`].
     pub true_velocity: f64,
+    /// Which of the optional fields hold values (`HAS_*`).
     pub flags: u32,
 }
 
+/// What `read` fills in.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Sample {
+    /// Time since the trial started on the backend's clock, s.
     pub time_s: f64,
+    /// `[AB/AD, F/E]`.
     pub joints: [JointSample; 2],
+    /// Samples skipped since the last read (a real-time backend whose host fell behind).
     pub missed: u32,
 }
 
@@ -76,21 +106,37 @@ pub struct Instance {
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
 pub struct VTableHeader {
+    /// [`ABI_VERSION`] of the library.
     pub abi_version: u32,
+    /// `size_of::<VTable>()` of the library.
     pub struct_size: u32,
 }
 
+/// What the entry symbol returns: the plugin's functions. Every call but `last_error` and
+/// `destroy` returns a status the host checks.
 #[repr(C)]
 pub struct VTable {
+    /// [`ABI_VERSION`].
     pub abi_version: u32,
+    /// `size_of::<VTable>()`.
     pub struct_size: u32,
+    /// [`FLAG_REAL_TIME`], [`FLAG_SERIAL`], or 0.
     pub flags: u32,
+    /// Make an instance from the arguments into `*out`; on failure, the reason into the
+    /// error buffer (NUL-terminated, at most its length).
     pub create: unsafe extern "C" fn(*const CreateArgs, *mut *mut Instance, *mut c_char, usize) -> Status,
+    /// Start a trial from the initial angles `[AB/AD, F/E]`, rad, with a seed for any noise.
     pub reset: unsafe extern "C" fn(*mut Instance, *const f64, u64) -> Status,
+    /// The next sample, waiting for it on a real-time backend.
     pub read: unsafe extern "C" fn(*mut Instance, *mut Sample) -> Status,
+    /// Send the inputs `[AB/AD, F/E]`, PWM percent.
     pub write: unsafe extern "C" fn(*mut Instance, *const f64) -> Status,
+    /// Pumps at 0 % and valves vented, now.
     pub safe_stop: unsafe extern "C" fn(*mut Instance) -> Status,
+    /// Copy the last failed call's message, NUL-terminated and cut to the buffer's length,
+    /// into the buffer; the message's full length in bytes.
     pub last_error: unsafe extern "C" fn(*const Instance, *mut c_char, usize) -> usize,
+    /// Free the instance; the host never uses it again.
     pub destroy: unsafe extern "C" fn(*mut Instance),
 }
 

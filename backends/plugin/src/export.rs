@@ -13,6 +13,7 @@ use crate::abi::{self, CreateArgs, Instance, JointModel, Status, VTable};
 /// What `create` is given, in Rust types.
 #[derive(Clone, Copy, Debug)]
 pub struct CreateRequest<'a> {
+    /// The control loop's period, s.
     pub period_s: f64,
     /// `[AB/AD, F/E]`.
     pub joints: [JointModel; 2],
@@ -24,6 +25,7 @@ pub struct CreateRequest<'a> {
 pub trait Plugin: Backend + Sized + 'static {
     /// `abi::FLAG_REAL_TIME`, `abi::FLAG_SERIAL`, or 0.
     const FLAGS: u32 = 0;
+    /// The backend for a request, or why the plugin refuses it (shown as a config error).
     fn create(request: &CreateRequest<'_>) -> Result<Self, String>;
 }
 

@@ -11,6 +11,7 @@ use crate::abi::{self, CreateArgs, Instance, JointModel, VTable, VTableHeader};
 
 /// Why a library is not a plugin this host can use. Each names the file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[allow(missing_docs)] // Each variant's message says what it is; `path` is the library's.
 pub enum LoadError {
     #[error("{path}: no such file")]
     Missing { path: String },
@@ -107,18 +108,22 @@ impl Library {
         Ok(Library { vtable, path })
     }
 
+    /// The library's file, as the experiment named it.
     pub fn path(&self) -> &Path {
         self.path
     }
 
+    /// The vtable's flags (`abi::FLAG_*`).
     pub fn flags(&self) -> u32 {
         self.vtable.flags
     }
 
+    /// Paced by hardware: one instance for the whole run, its trials one after the other.
     pub fn is_real_time(&self) -> bool {
         self.flags() & abi::FLAG_REAL_TIME != 0
     }
 
+    /// Its instances must not run at the same time (a real-time plugin's cannot either).
     pub fn is_serial(&self) -> bool {
         self.flags() & (abi::FLAG_SERIAL | abi::FLAG_REAL_TIME) != 0
     }

@@ -8,13 +8,13 @@ use crate::args::CheckArgs;
 use crate::config::{ControllerLaw, Plan};
 use crate::exit::Exit;
 
-pub fn run(args: CheckArgs) -> Outcome {
+pub(crate) fn run(args: CheckArgs) -> Outcome {
     print!("{}", describe(&load(&args.experiment)?));
     Ok(Exit::Success)
 }
 
 /// The plan as `check` prints it.
-pub fn describe(plan: &Plan) -> String {
+pub(crate) fn describe(plan: &Plan) -> String {
     let mut out = String::new();
     let total_s: f64 = plan.cases.iter().map(|c| c.duration_s() * f64::from(c.repetitions)).sum();
     let _ = writeln!(

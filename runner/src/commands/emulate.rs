@@ -6,7 +6,7 @@ use super::{Failed, Outcome, load};
 use crate::args::EmulateArgs;
 use crate::exit::Exit;
 
-pub fn run(args: EmulateArgs) -> Outcome {
+pub(crate) fn run(args: EmulateArgs) -> Outcome {
     let plan = load(&args.experiment)?;
     if !(0.0..=30.0).contains(&args.board_boot) {
         return Err(Failed::new(

@@ -5,7 +5,7 @@ use crate::args::GainsArgs;
 use crate::exit::Exit;
 use crate::gains::{Design, describe, describe_plan, parse_poles};
 
-pub fn run(args: GainsArgs) -> Outcome {
+pub(crate) fn run(args: GainsArgs) -> Outcome {
     if let Some(path) = &args.experiment {
         let plan = crate::config::load(path, &args.set).or_exit(Exit::Config)?;
         print!("{}", describe_plan(&plan).map_err(|e| Failed::new(Exit::Config, e))?);

@@ -5,7 +5,7 @@ use crate::args::IdentifyArgs;
 use crate::exit::Exit;
 use crate::identify::{Record, describe, identify};
 
-pub fn run(args: IdentifyArgs) -> Outcome {
+pub(crate) fn run(args: IdentifyArgs) -> Outcome {
     let is_mcap = args.record.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
     let record =
         if is_mcap { Record::from_mcap(&args.record, args.joint.as_deref()) } else { Record::from_csv(&args.record) };

@@ -4,7 +4,7 @@ use super::{Failed, Outcome};
 use crate::args::MergeArgs;
 use crate::exit::Exit;
 
-pub fn merge(args: MergeArgs) -> Outcome {
+pub(crate) fn merge(args: MergeArgs) -> Outcome {
     let summary =
         crate::batch::merge(&args.shards, &args.out).map_err(|e| Failed { exit: e.exit(), error: e.into() })?;
     println!("{}", args.out.display());

@@ -2,15 +2,15 @@
 //! library. A command gives its exit code, or the error that ended it with the code that
 //! error gives; `cli` prints every such error the same way, with its whole cause chain.
 
-pub mod check;
-pub mod emulate;
-pub mod gains;
-pub mod identify;
-pub mod merge;
-pub mod probe;
-pub mod report;
-pub mod run;
-pub mod teach;
+pub(crate) mod check;
+pub(crate) mod emulate;
+pub(crate) mod gains;
+pub(crate) mod identify;
+pub(crate) mod merge;
+pub(crate) mod probe;
+pub(crate) mod report;
+pub(crate) mod run;
+pub(crate) mod teach;
 
 use std::error::Error;
 
@@ -20,37 +20,23 @@ use crate::exit::Exit;
 
 /// What ended a command early: the error to print and the exit code it gives.
 #[derive(Debug)]
-pub struct Failed {
+pub(crate) struct Failed {
     pub exit: Exit,
     pub error: Box<dyn Error + Send + Sync>,
 }
 
 /// How a command ended: its exit code, or why it failed.
-pub type Outcome = Result<Exit, Failed>;
+pub(crate) type Outcome = Result<Exit, Failed>;
 
 impl Failed {
     /// A failure that is only a message, with no cause behind it.
-    pub fn new(exit: Exit, message: impl Into<String>) -> Failed {
+    pub(crate) fn new(exit: Exit, message: impl Into<String>) -> Failed {
         Failed { exit, error: message.into().into() }
     }
-
-    /// A failure saying `what` happened, because of `cause`.
-    pub fn because(exit: Exit, what: impl Into<String>, cause: impl Into<Box<dyn Error + Send + Sync>>) -> Failed {
-        Failed { exit, error: Box::new(Because { what: what.into(), cause: cause.into() }) }
-    }
-}
-
-/// An error that says what failed, its cause one line down.
-#[derive(Debug, thiserror::Error)]
-#[error("{what}")]
-struct Because {
-    what: String,
-    #[source]
-    cause: Box<dyn Error + Send + Sync>,
 }
 
 /// `result`'s error as a failure with exit code `exit`.
-pub trait OrExit<T> {
+pub(crate) trait OrExit<T> {
     fn or_exit(self, exit: Exit) -> Result<T, Failed>;
 }
 

@@ -6,7 +6,7 @@ use super::{Failed, Outcome};
 use crate::args::ProbeArgs;
 use crate::exit::Exit;
 
-pub fn run(args: ProbeArgs) -> Outcome {
+pub(crate) fn run(args: ProbeArgs) -> Outcome {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 200.0) {
         let what = format!("--rate-hz {}: expected a rate above 0 and at most 200 Hz", args.rate_hz);
         return Err(Failed::new(Exit::Config, what));

@@ -6,7 +6,7 @@ use crate::exit::Exit;
 use crate::finish::FinishError;
 use crate::run_json::RunJsonError;
 
-pub fn report(args: ReportArgs) -> Outcome {
+pub(crate) fn report(args: ReportArgs) -> Outcome {
     let finished = crate::finish::rebuild(&args.run_dir).map_err(|e| {
         // A folder that is not a run is a bad command line, as for resume.
         let exit = match e {

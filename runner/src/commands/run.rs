@@ -11,7 +11,7 @@ use crate::provenance::Provenance;
 use crate::run::{self, RunError, RunOptions, RunOutput};
 use crate::run_json::RunRecord;
 
-pub fn run(args: RunArgs) -> Outcome {
+pub(crate) fn run(args: RunArgs) -> Outcome {
     let plan = load(&args.experiment)?;
     let mut provenance = Provenance::now();
     let mut opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results)? };
@@ -26,7 +26,7 @@ pub fn run(args: RunArgs) -> Outcome {
     run_batch(&args.batch, || run::run(&plan, &opts, &provenance))
 }
 
-pub fn resume(args: ResumeArgs) -> Outcome {
+pub(crate) fn resume(args: ResumeArgs) -> Outcome {
     let opts = batch_options(&args.batch, Path::new("results"))?;
     resume_dir(&args.batch, &opts, &args.run_dir, crate::batch::prepare_resume)
 }

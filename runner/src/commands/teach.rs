@@ -5,7 +5,7 @@ use crate::args::TeachArgs;
 use crate::exit::Exit;
 use crate::teach::TeachError;
 
-pub fn run(args: TeachArgs) -> Outcome {
+pub(crate) fn run(args: TeachArgs) -> Outcome {
     let plan = load(&args.experiment)?;
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 3600.0) {
         let what = format!("--duration {}: expected seconds, more than 0 and at most 3600", args.duration);

@@ -127,7 +127,7 @@ impl TustinRealisation {
 
 /// Roots of `x^n + c[1] x^(n−1) + … + c[n]` (`c[0]` must be 1) as the eigenvalues of the
 /// companion matrix.
-pub fn roots_of_monic(c: &[f64]) -> Vec<Complex<f64>> {
+pub(crate) fn roots_of_monic(c: &[f64]) -> Vec<Complex<f64>> {
     let n = c.len() - 1;
     let lead = c[0];
     let mut m = DMatrix::<f64>::zeros(n, n);

@@ -7,7 +7,7 @@ use super::{IntegratingLaw, roots_of_monic};
 
 /// The gains `k0..k3` of `K_GPI(s) = (k2 s² + k1 s + k0) / (s (s + k3))`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct GpiGains {
+pub(crate) struct GpiGains {
     pub k: [f64; 4],
 }
 
@@ -15,7 +15,7 @@ impl GpiGains {
     /// Gains that place the closed loop's four poles at the double pair of
     /// `(s² + 2 ξ ωn s + ωn²)²` (docs/paper.md section 4, with the corrected polynomial of
     /// section 9.1).
-    pub fn from_design(model: &JointModel, xi: f64, wn: f64) -> GpiGains {
+    pub(crate) fn from_design(model: &JointModel, xi: f64, wn: f64) -> GpiGains {
         let (g1, g2) = (model.gamma1, model.gamma2);
         let k3 = 4.0 * xi * wn - g1;
         GpiGains {
@@ -31,7 +31,7 @@ impl GpiGains {
     /// Gains that place the closed loop's four poles at `poles` (complex ones with their
     /// conjugates): the characteristic polynomial `s⁴ + (k3 + γ1) s³ + (k2 + k3 γ1 + γ2) s²
     /// + (k3 γ2 + k1) s + k0` matched to `∏ (s − p)`.
-    pub fn from_poles(model: &JointModel, poles: &[Complex<f64>; 4]) -> GpiGains {
+    pub(crate) fn from_poles(model: &JointModel, poles: &[Complex<f64>; 4]) -> GpiGains {
         // ∏ (s − p), highest power first; real for a conjugate-closed set.
         let mut c = vec![Complex::new(1.0, 0.0)];
         for p in poles {
@@ -49,7 +49,7 @@ impl GpiGains {
     }
 
     /// `K_GPI(s) / γ0`, the law of eq:imple.
-    pub fn law(&self, model: &JointModel) -> IntegratingLaw {
+    pub(crate) fn law(&self, model: &JointModel) -> IntegratingLaw {
         let [k0, k1, k2, k3] = self.k;
         let g0 = model.gamma0;
         IntegratingLaw { n: [k0 / g0, k1 / g0, k2 / g0], p: k3 }
@@ -71,9 +71,9 @@ mod tests {
     use crate::control::TustinRealisation;
     use approx::assert_relative_eq;
 
-    pub const G1: JointModel =
+    pub(crate) const G1: JointModel =
         JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 };
-    pub const G2: JointModel =
+    pub(crate) const G2: JointModel =
         JointModel { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079, min_rad: 0.1745, max_rad: 0.5585 };
 
     #[test]

@@ -3,13 +3,13 @@
 //! Each is a plain struct: gains in, `update(reference, measured)` out, `reset` between
 //! trials. The session loop does not know which one it runs.
 
-pub mod discrete;
-pub mod gpi;
-pub mod pid;
+pub(crate) mod discrete;
+pub(crate) mod gpi;
+pub(crate) mod pid;
 
-pub use discrete::{IntegratingLaw, TustinRealisation, roots_of_monic};
-pub use gpi::GpiGains;
-pub use pid::PidGains;
+pub(crate) use discrete::{IntegratingLaw, TustinRealisation, roots_of_monic};
+pub(crate) use gpi::GpiGains;
+pub(crate) use pid::PidGains;
 
 /// The desired motion of one joint at one instant.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

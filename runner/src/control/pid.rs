@@ -4,7 +4,7 @@ use super::IntegratingLaw;
 
 /// `C(s) = kp + ki/s + kd N s / (s + N)` in PWM percent per rad.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PidGains {
+pub(crate) struct PidGains {
     pub kp: f64,
     pub ki: f64,
     pub kd: f64,
@@ -15,7 +15,7 @@ pub struct PidGains {
 impl PidGains {
     /// Over the common denominator `s (s + N)` the PID is an [`IntegratingLaw`]:
     /// `((kp + kd N) s² + (kp N + ki) s + ki N) / (s (s + N))`.
-    pub fn law(&self) -> IntegratingLaw {
+    pub(crate) fn law(&self) -> IntegratingLaw {
         let n = self.filter_rad_per_s;
         IntegratingLaw { n: [self.ki * n, self.kp * n + self.ki, self.kp + self.kd * n], p: n }
     }
