@@ -1,13 +1,16 @@
 //! softtrack: declarative trajectory-tracking experiments on soft pneumatic actuators.
 //!
-//! One module per idea, each importing only modules below it (tests/e2e/layers.rs checks):
-//! `config` (file → plan), `trajectory`, `control` (GPI, PID), `session` (the loop of one
-//! trial), `supervisor` (safety), `metrics`, `trial` (a trial's identity, seed and outcome),
+//! One module per idea, each importing only modules below it (tests/e2e/layers.rs checks),
+//! roughly bottom up: `storage` (bounded reads, durable writes), `config` (file → plan),
+//! `trajectory`, `control` (GPI, PID), `supervisor` (safety, fault kinds), `metrics`,
+//! `session` (the loop of one trial), `trial` (a trial's identity, seed and outcome),
 //! `messages` (the log's message types and encodings), `record` and `logs` (writing and
-//! reading the MCAP), `live` (`--live`), `journal`, `heartbeat`, `provenance`, `report`
-//! (tables), `plots`, `storage` (bounded reads, durable writes), `run` (a whole plan),
+//! reading the MCAP), `live` (`--live`), `journal`, `heartbeat`, `provenance`, `run_json`,
+//! `report` (tables), `plots`, `finish` (a folder's tables and plots), `run` (a whole plan),
 //! `batch` (resume, merge), `gains`, `identify`, `emulate` and `teach` (the rig without and
-//! with hands), `exit` (the exit codes), `cli`.
+//! with hands), `exit` (the exit codes), `args`, `commands` (one per subcommand) and `cli`
+//! (dispatch and the error printer). The modules the tests, benches and fuzz targets do not
+//! use are private.
 
 pub mod args;
 mod batch;

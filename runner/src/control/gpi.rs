@@ -77,7 +77,7 @@ mod tests {
         JointModel { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079, min_rad: 0.1745, max_rad: 0.5585 };
 
     #[test]
-    fn gains_equal_spec_md() {
+    fn gains_equal_the_papers() {
         // docs/paper.md section 4, "checked independently"; the printed gains have 6 to 7
         // significant digits, hence the relative tolerance.
         let a = GpiGains::from_design(&G1, 0.9, 6.1).k;
