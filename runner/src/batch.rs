@@ -145,7 +145,7 @@ impl Resumed {
         let rig = if self.todo.is_empty() {
             None
         } else {
-            run::open_run_wide(&self.plan).transpose().map_err(RunError::Rig)?
+            crate::backends::open_run_wide(&self.plan).transpose().map_err(RunError::Rig)?
         };
         run::execute(&self.plan, rig, &self.run_dir, self.todo, self.kept, opts, &self.provenance)
     }

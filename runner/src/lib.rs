@@ -3,7 +3,8 @@
 //! One module per idea, each importing only modules below it (tests/e2e/layers.rs checks),
 //! roughly bottom up: `storage` (bounded reads, durable writes), `config` (file → plan),
 //! `trajectory`, `control` (GPI, PID), `supervisor` (safety, fault kinds), `metrics`,
-//! `session` (the loop of one trial), `trial` (a trial's identity, seed and outcome),
+//! `session` (the loop of one trial), `backends` (which Backend a trial runs on: the sim/real
+//! swap), `trial` (a trial's identity, seed and outcome),
 //! `messages` (the log's message types and encodings), `record` and `logs` (writing and
 //! reading the MCAP), `live` (`--live`), `journal`, `heartbeat`, `provenance`, `run_json`,
 //! `report` (tables), `plots`, `finish` (a folder's tables and plots), `run` (a whole plan),
@@ -13,6 +14,7 @@
 //! use are private.
 
 pub mod args;
+pub mod backends;
 mod batch;
 pub mod cli;
 mod commands;

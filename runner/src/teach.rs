@@ -102,8 +102,8 @@ pub(crate) fn teach(
     out: &Path,
     ready: impl FnOnce(&str),
 ) -> Result<Demonstration, TeachError> {
-    let hw =
-        crate::run::rig_config(plan).ok_or_else(|| TeachError::NotARig { file: plan.source.display().to_string() })?;
+    let hw = crate::backends::rig_config(plan)
+        .ok_or_else(|| TeachError::NotARig { file: plan.source.display().to_string() })?;
     check_output(out).map_err(TeachError::Output)?;
     let case = &plan.cases[0];
     let provenance = Provenance::now();
