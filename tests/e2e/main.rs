@@ -5,6 +5,7 @@ mod util;
 mod cli;
 mod determinism;
 mod findings;
+mod firmware;
 mod hardware;
 mod identify;
 mod interrupt;
