@@ -248,6 +248,12 @@ pub struct EmulateArgs {
     /// The board answers nothing: no firmware, or another sketch than the config says.
     #[arg(long)]
     pub board_silent: bool,
+    /// The board is not emulated but outside (the line-board firmware in simavr, say): the
+    /// host opens its own port, and its outputs come on stdin, one line per change, as
+    /// `... pumps=<tenths of a percent>,... valves=<vent|hold|float>,...` (a floating pin
+    /// is off; an unpowered valve vents). The plant follows them.
+    #[arg(long, conflicts_with_all = ["board_boot", "board_silent", "board_mute_after", "board_disconnect_after"])]
+    pub external_board: bool,
     /// The IMU as a WT901 comes out of the box: 9600 baud, 10 Hz, acceleration, angular
     /// velocity, angle and magnetic field, no quaternion; its registers answer `imu.configure`.
     #[arg(long)]

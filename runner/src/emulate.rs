@@ -6,10 +6,10 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use softtrack_api::Backend;
-use softtrack_hardware::board::{FirmataBoardState, LineBoardState};
+use softtrack_hardware::board::{FirmataBoardState, LineBoardState, Outputs};
 use softtrack_hardware::config::{HardwareConfig, Protocol};
 use softtrack_hardware::emulator::{
-    BoardSide, Emulator, Faults, Report, Rig, Sensor, SensorSettings, Stroke, serve_on_ptys,
+    BoardSide, Emulator, ExternalBoard, Faults, Report, Rig, Sensor, SensorSettings, Stroke, serve_on_ptys,
 };
 use softtrack_plant::{Plant, PlantParams, Preset};
 
@@ -30,6 +30,8 @@ pub(crate) struct Parts {
     pub boot: Duration,
     /// No firmware answers at all.
     pub silent: bool,
+    /// The board is outside the emulator; its outputs come on stdin.
+    pub external: bool,
     /// The IMU has its factory settings (a WT901: 9600 baud, 10 Hz, no quaternion), rather
     /// than quaternion and angle at the loop's rate at `imu.baud`.
     pub imu_factory: bool,
@@ -53,6 +55,11 @@ pub(crate) fn run(
     let boards = hw
         .boards()
         .map(|(_, b)| match b.protocol {
+            _ if board.external => {
+                let external = ExternalBoard::new(b.pumps.len(), b.valves.len());
+                follow_stdin(external.outputs.clone());
+                BoardSide::External(external)
+            }
             Protocol::Firmata => {
                 let mut state = FirmataBoardState::new(b.pin_map());
                 state.boot = board.boot;
@@ -100,6 +107,55 @@ pub(crate) fn run(
         Report::Outputs(_) => {}
         Report::Board(i, what) => say(format_args!("{:.3} {} {what}", t.as_secs_f64(), tables[i])),
     })
+}
+
+/// Set `outputs` from each line on stdin that gives pumps and valves, until stdin closes
+/// (then the board is safe: whatever drove it is gone).
+fn follow_stdin(outputs: std::sync::Arc<std::sync::Mutex<Outputs>>) {
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        let set = |o: Outputs| *outputs.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = o;
+        let (pumps, valves) = {
+            let o = outputs.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            (o.pwm_percent.len(), o.vented.len())
+        };
+        for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+            if let Some(o) = parse_pins(&line).filter(|o| o.pwm_percent.len() == pumps && o.vented.len() == valves) {
+                set(o);
+            }
+        }
+        set(Outputs::safe(pumps, valves));
+    });
+}
+
+/// `... pumps=425,0 valves=hold,vent`: duties in tenths of a percent (negative: a pin that
+/// floats, so off), valves vented, holding, or floating (unpowered, so vented).
+fn parse_pins(line: &str) -> Option<Outputs> {
+    let field = |key: &str| line.split_whitespace().find_map(|w| w.strip_prefix(key));
+    let pwm_percent = field("pumps=")?
+        .split(',')
+        .map(|p| p.parse::<i32>().ok().map(|t| f64::from(t.clamp(0, 1000)) / 10.0))
+        .collect::<Option<Vec<f64>>>()?;
+    let vented = field("valves=")?
+        .split(',')
+        .map(|v| match v {
+            "vent" | "float" => Some(true),
+            "hold" => Some(false),
+            _ => None,
+        })
+        .collect::<Option<Vec<bool>>>()?;
+    Some(Outputs { pwm_percent, vented })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn pins_are_read_as_the_harness_prints_them() {
+        let o = super::parse_pins("out t_us=12 pumps=425,-1 valves=hold,float").unwrap();
+        assert_eq!((o.pwm_percent, o.vented), (vec![42.5, 0.0], vec![false, true]));
+        assert!(super::parse_pins("out t_us=12 pumps=4x valves=hold").is_none());
+        assert!(super::parse_pins("rx t_us=12").is_none());
+    }
 }
 
 /// A line on stdout, flushed: whoever reads it is watching the rig as it runs.

@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 
 use softtrack_hardware::board::{Board, LineBoard, Outputs};
 
-use crate::util::root;
+use crate::hardware::{PU_TOLERANCE, SHORT};
+use crate::util::{Emulated, Run, TempDir, root, run_experiment};
 
 /// The firmware and the harness, built once per test process; `None` without the tools.
 fn build() -> Option<PathBuf> {
@@ -294,4 +295,68 @@ fn softtrack_probe_finds_the_simulated_board_and_prints_its_table() {
     assert_eq!(found.describe(), "a line-protocol board at 115200 baud: version 1, 2 pump(s), 2 valve(s)");
     // What probe sent on the way (bytes at other bauds, Firmata's queries) left it vented.
     assert!(sim.lines().iter().rev().find(|l| l.starts_with("out ")).unwrap().ends_with("pumps=0,0 valves=vent,vent"));
+}
+
+/// q1 on the rig as the Firmata path runs it (tests/e2e/hardware.rs), with the line-board
+/// firmware in simavr as the board: softtrack's driver talks to the simulated chip, and the
+/// plant, in `softtrack emulate --external-board`, follows the pins the harness reads off it
+/// and sends the IMU frames the host tracks with.
+#[test]
+fn q1_through_the_firmware_in_simavr_with_the_plant_as_the_arm() {
+    let Some(sim) = Sim::start("line-board.elf") else { return };
+    let board = [
+        "backend.kind=hardware".to_string(),
+        "backend.hardware.board.protocol=\"line\"".into(),
+        format!("backend.hardware.board.port=\"{}\"", sim.pty),
+        "backend.hardware.board.baud=115200".into(),
+        "backend.hardware.board.pumps=[0, 1]".into(),
+        "backend.hardware.board.valves=[{ pin = 0 }, { pin = 1 }]".into(),
+        // 500 ms, not the 200 of the other tests: a simulation starved by the other tests of
+        // this binary answers late, and this test is about the loop, not the watchdog.
+        "backend.hardware.board.watchdog_ms=500".into(),
+        "backend.hardware.imu.port=\"emulated\"".into(),
+    ];
+    let mut sets: Vec<String> = SHORT.iter().map(|s| s.to_string()).collect();
+    sets.extend(board);
+    let as_str: Vec<&str> = sets.iter().map(String::as_str).collect();
+    let mut emulator = Emulated::start("q1.toml", &as_str, &["--external-board"]);
+    // The pins, as the harness reads them off the chip, to the plant.
+    let mut to_plant = emulator.stdin.take().unwrap();
+    let lines = sim.lines.clone();
+    std::thread::spawn(move || {
+        let mut at = 0;
+        loop {
+            let new: Vec<String> = lines.lock().unwrap()[at..].to_vec();
+            at += new.len();
+            for l in new.iter().filter(|l| l.starts_with("out ")) {
+                if writeln!(to_plant, "{l}").is_err() {
+                    return;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    });
+    let imu = &emulator.ports.iter().find(|(t, _)| t == "imu").unwrap().1;
+    sets.push(format!("backend.hardware.imu.port=\"{imu}\""));
+    sets.push("backend.hardware.imu.silence_ms=1000".into());
+    let tmp = TempDir::new("firmware-q1");
+    let rig = run_experiment("q1.toml", &sets, &tmp);
+    assert_eq!(rig.summary()["cases"][0]["completed"], 1, "{}", rig.stderr());
+    let plant = run_experiment("q1.toml", &SHORT, &tmp);
+    let u = |r: &Run| r.metric("q1", "abad", "u_mean_percent");
+    let e = rig.metric("q1", "abad", "mean_error_rad");
+    eprintln!(
+        "q1 through the firmware: mean u {:.2} % (plant alone {:.2} %), steady-state mean error {:.2} mrad",
+        u(&rig),
+        u(&plant),
+        e * 1e3
+    );
+    assert!((u(&rig) - u(&plant)).abs() < PU_TOLERANCE, "mean u: rig {} vs plant {}", u(&rig), u(&plant));
+    assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
+    // The chip drove pump 0 and held valve 0 during the trial, and was left safe after it.
+    let lines = sim.lines();
+    assert!(lines.iter().any(|l| l.starts_with("out ") && l.contains("valves=hold")), "valve 0 never held");
+    let last = lines.iter().rev().find(|l| l.starts_with("out ")).unwrap();
+    assert!(last.ends_with("pumps=0,0 valves=vent,vent"), "left {last}");
+    assert!(!lines.iter().any(|l| l.contains("VENTED watchdog")), "the board's watchdog tripped mid-trial");
 }

@@ -7,7 +7,7 @@ use crate::util::{Emulated, Run, TempDir, run_experiment};
 /// limit is raised because this shared VM stalls the emulator's thread for 40 to 60 ms a few
 /// times a second (measured with a plain reader on the emulator's port), and each stall makes
 /// the host skip the frames that arrive together after it.
-const SHORT: [&str; 6] = [
+pub(crate) const SHORT: [&str; 6] = [
     "repetitions=1",
     "trial.max_missed_cycles=400",
     "trial.duration_s=8",
@@ -21,7 +21,7 @@ const SHORT: [&str; 6] = [
 /// loaded CI machine makes the rig's loop skip samples, which changes that transient: 2 points
 /// apart on an idle machine, 5 seen under a full test run with a fuzzer beside it. The full
 /// 30 s q1 on the emulated rig agrees within 1 point (issue 3's note).
-const PU_TOLERANCE: f64 = 8.0;
+pub(crate) const PU_TOLERANCE: f64 = 8.0;
 
 #[test]
 fn q1_on_the_emulated_rig_agrees_with_the_plant() {

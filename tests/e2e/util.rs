@@ -141,6 +141,8 @@ pub(crate) struct Emulated {
     pub ports: Vec<(String, String)>,
     /// Each event line as (emulator time, what, when the test read it).
     events: std::sync::Arc<std::sync::Mutex<Vec<(f64, String, std::time::Instant)>>>,
+    /// The emulator's stdin, where `--external-board` reads the board's outputs.
+    pub(crate) stdin: Option<std::process::ChildStdin>,
 }
 
 impl Emulated {
@@ -153,7 +155,12 @@ impl Emulated {
         for s in sets {
             cmd.arg("--set").arg(s);
         }
-        let mut child = cmd.stdout(std::process::Stdio::piped()).spawn().expect("start the emulator");
+        let mut child = cmd
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("start the emulator");
+        let stdin = child.stdin.take();
         let mut lines = std::io::BufReader::new(child.stdout.take().unwrap()).lines();
         let mut ports = Vec::new();
         loop {
@@ -173,7 +180,7 @@ impl Emulated {
                 sink.lock().unwrap().push((t, what.to_string(), std::time::Instant::now()));
             }
         });
-        Emulated { child, ports, events }
+        Emulated { child, ports, events, stdin }
     }
 
     /// The `--set`s that point a run at this emulator.

@@ -345,6 +345,8 @@ pub fn corrupted(frame: &Frame) -> [u8; 11] {
 pub enum BoardSide {
     Firmata(FirmataBoardState),
     Line(LineBoardState),
+    /// A board outside the emulator: see [`ExternalBoard`].
+    External(ExternalBoard),
 }
 
 impl BoardSide {
@@ -352,6 +354,7 @@ impl BoardSide {
         match self {
             BoardSide::Firmata(b) => b,
             BoardSide::Line(b) => b,
+            BoardSide::External(b) => b,
         }
     }
 
@@ -359,7 +362,36 @@ impl BoardSide {
         match self {
             BoardSide::Firmata(b) => b.outputs(),
             BoardSide::Line(b) => b.outputs().clone(),
+            BoardSide::External(b) => b.outputs(),
         }
+    }
+}
+
+/// A board the emulator does not play, such as real firmware running in an AVR simulator:
+/// the host talks to it on its own port, and the plant follows its outputs, which whoever
+/// watches its pins sets here. Its port in the emulator is never opened.
+#[derive(Clone, Debug)]
+pub struct ExternalBoard {
+    pub outputs: std::sync::Arc<std::sync::Mutex<Outputs>>,
+}
+
+impl ExternalBoard {
+    /// Safe until told otherwise: a board that has said nothing drives nothing.
+    pub fn new(pumps: usize, valves: usize) -> ExternalBoard {
+        ExternalBoard { outputs: std::sync::Arc::new(std::sync::Mutex::new(Outputs::safe(pumps, valves))) }
+    }
+}
+
+impl Firmware for ExternalBoard {
+    fn hear(&mut self, _: &[u8], _: Duration) -> Vec<u8> {
+        Vec::new()
+    }
+    fn port_opened(&mut self, _: Duration) {}
+    fn outputs(&self) -> Outputs {
+        self.outputs.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone()
+    }
+    fn booting(&self) -> bool {
+        false
     }
 }
 

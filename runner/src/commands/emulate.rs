@@ -26,7 +26,12 @@ pub(crate) fn run(args: EmulateArgs) -> Outcome {
         board_mute_after_s: args.board_mute_after,
     };
     let boot = std::time::Duration::from_secs_f64(args.board_boot);
-    let parts = crate::emulate::Parts { boot, silent: args.board_silent, imu_factory: args.imu_factory };
+    let parts = crate::emulate::Parts {
+        boot,
+        silent: args.board_silent,
+        external: args.external_board,
+        imu_factory: args.imu_factory,
+    };
     crate::emulate::run(&plan.cases[0], faults, parts, args.hand, args.heading)
         .map_err(|e| Failed::new(Exit::Failure, format!("emulator: {e}")))?;
     Ok(Exit::Success)
