@@ -52,6 +52,31 @@ pub enum Cmd {
     /// rate, outputs, registers), a Firmata board (firmware, version, PWM pins) or a
     /// line-protocol board, asked without driving anything; then a [backend.hardware] to paste
     Probe(ProbeArgs),
+    /// Trial logs as CSV for MATLAB, pandas and spreadsheets: one file per trial, a row per
+    /// cycle and a column per field (time_s, abad_angle_rad, abad_u_percent, ...); for a run
+    /// folder also trials.csv, a row per trial, joint and metric
+    Export(ExportArgs),
+    /// The completion script for SHELL on stdout, e.g.
+    /// `softtrack completions bash > ~/.local/share/bash-completion/completions/softtrack`
+    Completions(CompletionsArgs),
+    /// The manual page (roff) on stdout: `softtrack man > softtrack.1; man ./softtrack.1`
+    Man,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// A trial's MCAP log, or a run folder (results/<experiment>/<run-id>): every log in it.
+    #[arg(value_name = "LOG_OR_RUN_DIR")]
+    pub input: PathBuf,
+    /// Where the CSV files go; beside the log, or the run folder's csv/, by default.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct CompletionsArgs {
+    #[arg(value_name = "SHELL")]
+    pub shell: clap_complete::Shell,
 }
 
 #[derive(Debug, Args)]

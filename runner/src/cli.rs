@@ -18,6 +18,9 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Identify(args)) => commands::identify::run(args),
         Some(Cmd::Gains(args)) => commands::gains::run(args),
         Some(Cmd::Probe(args)) => commands::probe::run(args),
+        Some(Cmd::Export(args)) => commands::export::run(args),
+        Some(Cmd::Completions(args)) => commands::completions::completions(args),
+        Some(Cmd::Man) => commands::completions::man(),
         None => commands::run::run(cli.run),
     };
     outcome.unwrap_or_else(|Failed { exit, error }| {

@@ -22,6 +22,7 @@ pub mod config;
 mod control;
 mod emulate;
 pub mod exit;
+mod export;
 mod finish;
 mod gains;
 pub mod heartbeat;

@@ -4,6 +4,7 @@ mod util;
 
 mod cli;
 mod determinism;
+mod export;
 mod findings;
 mod firmware;
 mod hardware;

@@ -22,7 +22,7 @@
 //! |---|---|
 //! | `HELLO softtrack-line <version> pumps=<n> valves=<n>` | sent at power-up and after `SAFE` |
 //! | `ACK <seq>` | the heartbeat `seq` was heard |
-//! | `VENTED <reason>` | the board put itself in the safe state (`watchdog`, `reset`, …) |
+//! | `VENTED <reason>` | the board put itself in the safe state (`watchdog`, or after a reset `chip-watchdog`, `brown-out`, …) |
 //! | `ERR <text>` | a line was understood but refused |
 //!
 //! Example: `PWM 0 42.5*67\n` sets pump 0 to 42.5 %.

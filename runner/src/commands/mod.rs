@@ -3,7 +3,9 @@
 //! error gives; `cli` prints every such error the same way, with its whole cause chain.
 
 pub(crate) mod check;
+pub(crate) mod completions;
 pub(crate) mod emulate;
+pub(crate) mod export;
 pub(crate) mod gains;
 pub(crate) mod identify;
 pub(crate) mod merge;

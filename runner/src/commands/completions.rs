@@ -1,0 +1,20 @@
+//! `softtrack completions` and `softtrack man`: what shells and `man` read, made from the
+//! arguments' own definitions, so they never fall behind them.
+
+use clap::CommandFactory;
+
+use super::{Failed, Outcome};
+use crate::args::{Cli, CompletionsArgs};
+use crate::exit::Exit;
+
+pub(crate) fn completions(args: CompletionsArgs) -> Outcome {
+    clap_complete::generate(args.shell, &mut Cli::command(), "softtrack", &mut std::io::stdout());
+    Ok(Exit::Success)
+}
+
+pub(crate) fn man() -> Outcome {
+    clap_mangen::Man::new(Cli::command())
+        .render(&mut std::io::stdout())
+        .map_err(|e| Failed::new(Exit::Failure, format!("cannot write the manual page: {e}")))?;
+    Ok(Exit::Success)
+}
