@@ -61,6 +61,10 @@ pub enum Cmd {
     Completions(CompletionsArgs),
     /// The manual page (roff) on stdout: `softtrack man > softtrack.1; man ./softtrack.1`
     Man,
+    /// The JSON Schema of experiment files on stdout, as experiments/softtrack.schema.json
+    /// ships it; name it in a file's first line (`#:schema ./softtrack.schema.json`) and a
+    /// taplo-based editor (Even Better TOML) completes and checks its keys
+    Schema,
 }
 
 #[derive(Debug, Args)]

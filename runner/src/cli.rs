@@ -21,6 +21,7 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Export(args)) => commands::export::run(args),
         Some(Cmd::Completions(args)) => commands::completions::completions(args),
         Some(Cmd::Man) => commands::completions::man(),
+        Some(Cmd::Schema) => commands::completions::schema(),
         None => commands::run::run(cli.run),
     };
     outcome.unwrap_or_else(|Failed { exit, error }| {

@@ -215,8 +215,9 @@ fn the_line_board_firmware_boots_vented_and_answers_softtracks_driver() {
     drive(&sim, &mut board, &outputs([30.0, 30.0], [false, false]), 0.3);
     let mark = sim.lines().len();
     board.safe_state().unwrap();
-    let (_, hello) = sim.wait_from(mark, "tx ", Duration::from_secs(2)).expect("HELLO after SAFE");
-    assert!(hello.contains("HELLO softtrack-line 1"), "{hello}");
+    // (The last heartbeat's ACK may still come first.)
+    sim.wait_until(mark, |l| l.starts_with("tx ") && l.contains("HELLO softtrack-line 1"), Duration::from_secs(2))
+        .expect("HELLO after SAFE");
     assert!(sim.lines()[mark..].iter().any(|l| l.ends_with("pumps=0,0 valves=vent,vent")));
     drop(board);
 

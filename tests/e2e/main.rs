@@ -19,6 +19,7 @@ mod reference;
 mod report;
 mod resume;
 mod rig_faults;
+mod schema;
 mod storage;
 mod teach;
 mod tracking;

@@ -12,7 +12,7 @@ use crate::imu::ImuLimits;
 use crate::kinematics::{AxisMap, AxisMapping, EulerAxis, OrientationMapping};
 use crate::{detect, witmotion};
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HardwareConfig {
     pub imu: ImuConfig,
@@ -36,7 +36,7 @@ pub struct HardwareConfig {
 }
 
 /// When a trial after the first may start: the arm back at the start pose, at rest.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct StartCheckConfig {
     /// Both angles within this of the trial's initial angles, in rad.
@@ -65,7 +65,7 @@ fn default_pump_of_joint() -> [usize; 2] {
     [0, 1]
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ImuConfig {
     /// The upper-arm IMU's serial port, e.g. "/dev/ttyUSB0".
@@ -84,7 +84,7 @@ pub struct ImuConfig {
 }
 
 /// Frame types an IMU can be told to send.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ImuOutput {
     Time,
@@ -106,7 +106,7 @@ impl ImuOutput {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ImuSetup {
     /// Output rate: one of 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200 Hz.
@@ -157,14 +157,14 @@ fn default_max_repeats() -> u32 {
     50
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Protocol {
     Firmata,
     Line,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BoardConfig {
     #[serde(default = "default_protocol")]
@@ -375,7 +375,7 @@ fn default_handshake_ms() -> u64 {
     crate::board::DEFAULT_HANDSHAKE.as_millis() as u64
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ValveConfig {
     pub pin: u8,
@@ -384,7 +384,7 @@ pub struct ValveConfig {
     pub vent_high: bool,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum MappingKind {
     /// The arm's direction from the IMU's orientation, calibrated each trial.
@@ -393,7 +393,7 @@ pub enum MappingKind {
     Axis,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum EulerAxisConfig {
     Roll,
@@ -401,7 +401,7 @@ pub enum EulerAxisConfig {
     Yaw,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AxisMapConfig {
     pub axis: EulerAxisConfig,
@@ -417,7 +417,7 @@ fn default_sign() -> f64 {
 }
 
 /// One table for both mappings; `check` says which keys belong to which kind.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MappingConfig {
     #[serde(default = "default_mapping_kind")]

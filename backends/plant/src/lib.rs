@@ -29,7 +29,7 @@ pub struct JointModel {
 }
 
 /// Which set of defaults [`PlantParams`] starts from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
     /// G1 and G2 only: no stops, no load, no noise.
@@ -40,7 +40,7 @@ pub enum Preset {
 
 /// Every modelling choice of the plant, by name. An experiment file picks a preset and may
 /// override any field under `[backend.plant]`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantParams {
     /// Integration sub-step in s; 0 means one exact step per loop period. The linear model is

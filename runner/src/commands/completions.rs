@@ -1,5 +1,6 @@
-//! `softtrack completions` and `softtrack man`: what shells and `man` read, made from the
-//! arguments' own definitions, so they never fall behind them.
+//! `softtrack completions`, `softtrack man` and `softtrack schema`: what shells, `man` and
+//! editors read, made from the definitions of the arguments and of the experiment format, so
+//! they never fall behind them.
 
 use clap::CommandFactory;
 
@@ -16,5 +17,10 @@ pub(crate) fn man() -> Outcome {
     clap_mangen::Man::new(Cli::command())
         .render(&mut std::io::stdout())
         .map_err(|e| Failed::new(Exit::Failure, format!("cannot write the manual page: {e}")))?;
+    Ok(Exit::Success)
+}
+
+pub(crate) fn schema() -> Outcome {
+    print!("{}", crate::config::schema::text());
     Ok(Exit::Success)
 }

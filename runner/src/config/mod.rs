@@ -4,6 +4,7 @@
 
 mod protocol;
 pub mod raw;
+pub(crate) mod schema;
 pub mod source;
 pub mod sweep;
 mod validate;

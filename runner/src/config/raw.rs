@@ -4,14 +4,17 @@
 use serde::{Deserialize, Serialize};
 use softtrack_plant::Preset;
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawExperiment {
     /// Names the results folder `results/<name>/`.
     pub name: String,
     #[serde(default)]
     pub description: String,
+    /// Every random draw of every trial derives from (seed, case, repetition).
     pub seed: u64,
+    /// Trials of each case.
+    #[schemars(range(min = 1))]
     pub repetitions: u32,
     /// The driven actuators: `["abad"]`, `["fe"]` or `["abad", "fe"]`.
     pub actuators: Vec<String>,
@@ -20,11 +23,16 @@ pub struct RawExperiment {
     pub joints: RawJoints,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrial {
+    /// How long each trial runs, in s: at least two loop periods.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub duration_s: f64,
+    /// The control loop's rate, in Hz.
+    #[schemars(extend("exclusiveMinimum" = 0), range(max = 10000.0))]
     pub rate_hz: f64,
+    /// The part of each trial the metrics are taken over.
     pub steady_state_window: RawWindow,
     /// On a real-time backend: sensor samples the loop may skip (fall behind by) in one
     /// trial before it aborts. Default 5 % of the trial's cycles, at least 10.
@@ -35,7 +43,7 @@ pub struct RawTrial {
 }
 
 /// A trial log's message encoding; one per file.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LogEncoding {
     /// The MCAP ROS 2 profile: CDR messages, ros2msg schemas.
@@ -45,15 +53,17 @@ pub enum LogEncoding {
     Json,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawWindow {
+    /// From this time into the trial, in s, before the trial's end.
+    #[schemars(range(min = 0.0))]
     pub start_s: f64,
     /// Defaults to the end of the trial.
     pub end_s: Option<f64>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
     Plant,
@@ -61,50 +71,63 @@ pub enum BackendKind {
     Plugin,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawBackend {
     pub kind: BackendKind,
     /// For `plant`: which defaults the model starts from.
     pub preset: Option<Preset>,
     /// For `plant`: overrides of any model parameter, checked against the preset's fields.
+    #[schemars(with = "Option<softtrack_plant::PlantParams>")]
     pub plant: Option<toml::Table>,
     /// For `hardware`: ports, board protocol and pins, IMU mapping.
+    #[schemars(with = "Option<softtrack_hardware::config::HardwareConfig>")]
     pub hardware: Option<toml::Table>,
     /// For `plugin`: the shared library, relative to the file that names it.
     pub path: Option<String>,
     /// For `plugin`: handed to the plugin's create as TOML text, unread by softtrack.
+    #[schemars(with = "Option<std::collections::BTreeMap<String, serde_json::Value>>")]
     pub config: Option<toml::Table>,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawJoints {
     pub abad: Option<RawJoint>,
     pub fe: Option<RawJoint>,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawJoint {
-    /// The identified model `γ0 / (s² + γ1 s + γ2)`, PWM percent to rad.
+    /// The identified model `γ0 / (s² + γ1 s + γ2)`, PWM percent to rad: its gain γ0, in
+    /// rad/(s²·%).
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub gamma0: f64,
+    /// The model's γ1, in 1/s.
     pub gamma1: f64,
+    /// The model's γ2, in 1/s².
     pub gamma2: f64,
-    /// The joint range in rad.
+    /// The joint range's lower end, in rad.
     pub min_rad: f64,
+    /// The joint range's upper end, in rad, above `min_rad`.
     pub max_rad: f64,
+    /// The lowest PWM duty the controller may send, in percent.
+    #[schemars(range(min = 0.0, max = 100.0))]
     pub pwm_min: f64,
+    /// The highest PWM duty the controller may send, in percent, above `pwm_min`.
+    #[schemars(range(min = 0.0, max = 100.0))]
     pub pwm_max: f64,
     /// Where the joint is when a trial starts.
     pub initial_rad: f64,
-    /// The supervisor aborts a trial when the measured angle leaves the range by more.
+    /// The supervisor aborts a trial when the measured angle leaves the range by more, in rad.
+    #[schemars(range(min = 0.0))]
     pub abort_margin_rad: f64,
     pub controller: RawController,
     pub trajectory: Option<RawTrajectory>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ControllerKind {
     Gpi,
@@ -114,33 +137,76 @@ pub enum ControllerKind {
     OpenLoop,
 }
 
+impl ControllerKind {
+    pub(crate) const ALL: [ControllerKind; 3] = [ControllerKind::Gpi, ControllerKind::Pid, ControllerKind::OpenLoop];
+
+    /// The keys a controller of this kind takes: `validate` refuses the others, and the
+    /// schema gives each kind its own branch of them.
+    pub(crate) fn keys(self) -> &'static [&'static str] {
+        match self {
+            ControllerKind::Gpi => &["kind", "xi", "wn_rad_per_s", "k", "anti_windup_rad_per_s"],
+            ControllerKind::Pid => {
+                &["kind", "kp", "ki", "kd", "derivative_filter_rad_per_s", "feedforward", "anti_windup_rad_per_s"]
+            }
+            ControllerKind::OpenLoop => &["kind", "low_percent", "high_percent", "bit_s"],
+        }
+    }
+
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Gpi => "gpi",
+            ControllerKind::Pid => "pid",
+            ControllerKind::OpenLoop => "open_loop",
+        }
+    }
+}
+
 /// Every controller's keys in one table; `validate` checks that only those of `kind` are set.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawController {
     pub kind: ControllerKind,
     // gpi
+    /// GPI: the damping ratio ξ of the double closed-loop pole pair.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub xi: Option<f64>,
+    /// GPI: the natural frequency ωn of the double pole pair, in rad/s.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub wn_rad_per_s: Option<f64>,
     /// Explicit `[k0, k1, k2, k3]` instead of (xi, wn_rad_per_s).
     pub k: Option<Vec<f64>>,
     // pid
+    /// PID: the proportional gain, in %/rad.
+    #[schemars(range(min = 0.0))]
     pub kp: Option<f64>,
+    /// PID: the integral gain, in %/(rad·s).
+    #[schemars(range(min = 0.0))]
     pub ki: Option<f64>,
+    /// PID: the derivative gain, in %·s/rad.
+    #[schemars(range(min = 0.0))]
     pub kd: Option<f64>,
+    /// PID: the derivative's low-pass filter pole, in rad/s.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub derivative_filter_rad_per_s: Option<f64>,
     /// Whether the PID adds the model feedforward u_d too (default false: a plain PID).
     pub feedforward: Option<bool>,
     // both
     /// The anti-windup observer pole in rad/s; 0 turns anti-windup off.
+    #[schemars(range(min = 0.0))]
     pub anti_windup_rad_per_s: Option<f64>,
     // open_loop
+    /// Open loop: the PRBS's low PWM level, in percent, within the joint's PWM limits.
+    #[schemars(range(min = 0.0, max = 100.0))]
     pub low_percent: Option<f64>,
+    /// Open loop: the PRBS's high PWM level, in percent, above `low_percent`.
+    #[schemars(range(min = 0.0, max = 100.0))]
     pub high_percent: Option<f64>,
+    /// Open loop: how long each bit is held, in s, at least one loop period.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub bit_s: Option<f64>,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TrajectoryKind {
     Quintic,
@@ -148,32 +214,91 @@ pub enum TrajectoryKind {
     Recorded,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+impl TrajectoryKind {
+    pub(crate) const ALL: [TrajectoryKind; 3] =
+        [TrajectoryKind::Quintic, TrajectoryKind::Harmonic, TrajectoryKind::Recorded];
+
+    /// The keys a trajectory of this kind takes, as for [`ControllerKind::keys`].
+    pub(crate) fn keys(self) -> &'static [&'static str] {
+        match self {
+            TrajectoryKind::Quintic => &["kind", "out_of_range", "start_rad", "target_rad", "delay_s", "move_s"],
+            TrajectoryKind::Harmonic => &["kind", "out_of_range", "amplitude_rad", "frequency_rad_per_s", "phase_rad"],
+            TrajectoryKind::Recorded => &["kind", "out_of_range", "file", "column", "smoothing_s"],
+        }
+    }
+
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            TrajectoryKind::Quintic => "quintic",
+            TrajectoryKind::Harmonic => "harmonic",
+            TrajectoryKind::Recorded => "recorded",
+        }
+    }
+}
+
+impl BackendKind {
+    pub(crate) const ALL: [BackendKind; 3] = [BackendKind::Plant, BackendKind::Hardware, BackendKind::Plugin];
+
+    /// The keys a backend of this kind takes, as for [`ControllerKind::keys`].
+    pub(crate) fn keys(self) -> &'static [&'static str] {
+        match self {
+            BackendKind::Plant => &["kind", "preset", "plant"],
+            BackendKind::Hardware => &["kind", "hardware"],
+            BackendKind::Plugin => &["kind", "path", "config"],
+        }
+    }
+
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            BackendKind::Plant => "plant",
+            BackendKind::Hardware => "hardware",
+            BackendKind::Plugin => "plugin",
+        }
+    }
+}
+
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RawOutOfRange {
     Reject,
     Clamp,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
+    /// `quintic` (an end-point move), `harmonic` (a sine about the start), or `recorded` (a
+    /// demonstration's CSV, replayed).
     pub kind: TrajectoryKind,
+    /// What to do where the trajectory leaves the joint's range: `reject` the file, or
+    /// `clamp` the reference.
     pub out_of_range: Option<RawOutOfRange>,
     // quintic
-    /// Defaults to the joint's `initial_rad`.
+    /// Quintic: where the move starts, in rad; defaults to the joint's `initial_rad`.
     pub start_rad: Option<f64>,
+    /// Quintic: the end point, in rad, inside the joint's range.
     pub target_rad: Option<f64>,
+    /// Quintic: how long the reference holds its start before moving, in s.
+    #[schemars(range(min = 0.0))]
     pub delay_s: Option<f64>,
+    /// Quintic: how long the move takes, in s.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub move_s: Option<f64>,
     // harmonic
+    /// Harmonic: the amplitude A, in rad.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub amplitude_rad: Option<f64>,
+    /// Harmonic: the angular frequency, in rad/s.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub frequency_rad_per_s: Option<f64>,
+    /// Harmonic: the phase, in rad.
     pub phase_rad: Option<f64>,
     // recorded
     /// CSV relative to the experiment file.
     pub file: Option<String>,
     /// The column prefix in the CSV; defaults to the joint's key.
     pub column: Option<String>,
+    /// Recorded: the smoothing of its velocity and acceleration, in s.
+    #[schemars(range(min = 0.0))]
     pub smoothing_s: Option<f64>,
 }

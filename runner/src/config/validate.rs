@@ -345,7 +345,7 @@ fn controller(
 ) -> Result<(JointController, ControllerLaw)> {
     let k = |name: &str| format!("{prefix}.{name}");
     if c.kind == ControllerKind::OpenLoop {
-        ctx.only_keys(prefix, &["kind", "low_percent", "high_percent", "bit_s"], "kind = \"open_loop\"")?;
+        ctx.only_keys(prefix, ControllerKind::OpenLoop.keys(), "kind = \"open_loop\"")?;
         let level = |name: &str, v: Option<f64>| -> Result<f64> {
             let v = ctx.finite(&k(name), ctx.required(prefix, name, v, "a PWM level in percent")?)?;
             if !(pwm_min..=pwm_max).contains(&v) {
@@ -371,7 +371,7 @@ fn controller(
     }
     let (law, controller_law, default_aw, feedforward) = match c.kind {
         ControllerKind::Gpi => {
-            ctx.only_keys(prefix, &["kind", "xi", "wn_rad_per_s", "k", "anti_windup_rad_per_s"], "kind = \"gpi\"")?;
+            ctx.only_keys(prefix, ControllerKind::Gpi.keys(), "kind = \"gpi\"")?;
             let (gains, xi_wn) = match (&c.k, c.xi, c.wn_rad_per_s) {
                 (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
                     return Err(ctx.err(&k("k"), "give either k or (xi, wn_rad_per_s), not both"));
@@ -404,11 +404,7 @@ fn controller(
             (gains.law(model), ControllerLaw::Gpi { k: gains.k, xi_wn }, aw, Some(ff))
         }
         ControllerKind::Pid => {
-            ctx.only_keys(
-                prefix,
-                &["kind", "kp", "ki", "kd", "derivative_filter_rad_per_s", "feedforward", "anti_windup_rad_per_s"],
-                "kind = \"pid\"",
-            )?;
+            ctx.only_keys(prefix, ControllerKind::Pid.keys(), "kind = \"pid\"")?;
             let kp =
                 ctx.non_negative(&k("kp"), ctx.required(prefix, "kp", c.kp, "the proportional gain in percent/rad")?)?;
             let ki =
@@ -478,11 +474,7 @@ fn trajectory(
     };
     let shape = match t.kind {
         TrajectoryKind::Quintic => {
-            ctx.only_keys(
-                prefix,
-                &["kind", "out_of_range", "start_rad", "target_rad", "delay_s", "move_s"],
-                "kind = \"quintic\"",
-            )?;
+            ctx.only_keys(prefix, TrajectoryKind::Quintic.keys(), "kind = \"quintic\"")?;
             let start_rad = in_range(&k("start_rad"), t.start_rad.unwrap_or(initial_rad))?;
             let target_rad = in_range(
                 &k("target_rad"),
@@ -494,11 +486,7 @@ fn trajectory(
             Shape::Quintic(Quintic { start_rad, target_rad, delay_s, move_s })
         }
         TrajectoryKind::Harmonic => {
-            ctx.only_keys(
-                prefix,
-                &["kind", "out_of_range", "amplitude_rad", "frequency_rad_per_s", "phase_rad"],
-                "kind = \"harmonic\"",
-            )?;
+            ctx.only_keys(prefix, TrajectoryKind::Harmonic.keys(), "kind = \"harmonic\"")?;
             let amplitude_rad =
                 ctx.positive(&k("amplitude_rad"), ctx.required(prefix, "amplitude_rad", t.amplitude_rad, "A in rad")?)?;
             let frequency_rad_per_s = ctx.positive(
@@ -509,7 +497,7 @@ fn trajectory(
             Shape::Harmonic(Harmonic { amplitude_rad, frequency_rad_per_s, phase_rad })
         }
         TrajectoryKind::Recorded => {
-            ctx.only_keys(prefix, &["kind", "out_of_range", "file", "column", "smoothing_s"], "kind = \"recorded\"")?;
+            ctx.only_keys(prefix, TrajectoryKind::Recorded.keys(), "kind = \"recorded\"")?;
             let file = t
                 .file
                 .as_ref()
@@ -561,25 +549,20 @@ pub fn abi_model(m: JointModel) -> softtrack_plugin::abi::JointModel {
 
 fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
     let present = [
-        ("preset", b.preset.is_some(), BackendKind::Plant),
-        ("plant", b.plant.is_some(), BackendKind::Plant),
-        ("hardware", b.hardware.is_some(), BackendKind::Hardware),
-        ("path", b.path.is_some(), BackendKind::Plugin),
-        ("config", b.config.is_some(), BackendKind::Plugin),
+        ("preset", b.preset.is_some()),
+        ("plant", b.plant.is_some()),
+        ("hardware", b.hardware.is_some()),
+        ("path", b.path.is_some()),
+        ("config", b.config.is_some()),
     ];
-    let kind = match b.kind {
-        BackendKind::Plant => "plant",
-        BackendKind::Hardware => "hardware",
-        BackendKind::Plugin => "plugin",
-    };
-    for (key, present, owner) in present {
-        if present && owner != b.kind {
+    for (key, present) in present {
+        if present && !b.kind.keys().contains(&key) {
             let key = format!("backend.{key}");
             return Err(ConfigError::at(
                 ctx.sources.key(&key),
                 &key,
                 None,
-                format!("does not apply to kind = \"{kind}\""),
+                format!("does not apply to kind = \"{}\"", b.kind.name()),
             ));
         }
     }
