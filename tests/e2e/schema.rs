@@ -51,6 +51,15 @@ fn every_shipped_experiment_names_the_schema_and_meets_it() {
 fn bad_files_fail_the_schema_at_their_key() {
     let schema = schema();
     let inputs = root().join("tests/cmd/inputs");
+    // A rig's [backend.hardware] meets it (its board's `protocol` is the rig's, not a
+    // protocol file's), and a board protocol that does not exist does not.
+    assert_eq!(errors(&schema, &inputs.join("rig-missing.toml")), []);
+    let tmp = crate::util::TempDir::new("schema");
+    let bad_board = tmp.path().join("bad-board.toml");
+    let text = std::fs::read_to_string(inputs.join("rig-missing.toml")).unwrap();
+    std::fs::write(&bad_board, format!("{text}hardware.board.protocol = \"modbus\"\n")).unwrap();
+    let found = errors(&schema, &bad_board);
+    assert!(found.iter().any(|(p, _)| p == "/backend/hardware/board/protocol"), "{found:?}");
     for (file, path, says) in [
         ("key-for-other-kind.toml", "/joints/abad/controller", "kp"),
         ("negative-wn.toml", "/joints/abad/controller/wn_rad_per_s", "-3.0"),

@@ -15,7 +15,9 @@ use crate::{detect, witmotion};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HardwareConfig {
+    /// The IMU that paces the loop and gives the joint angles.
     pub imu: ImuConfig,
+    /// The pneumatic board: its protocol, port, and the pins of its pumps and valves.
     pub board: BoardConfig,
     /// A second IMU on the arm, upper arm or forearm, that cross-checks the first (`imu`,
     /// which paces the loop and gives the angles).
@@ -26,11 +28,13 @@ pub struct HardwareConfig {
     /// A second board, for rigs with one microcontroller per actuator. Its pumps and valves
     /// are numbered after the first board's.
     pub second_board: Option<BoardConfig>,
+    /// How the IMU's orientation becomes the two joint angles.
     #[serde(default)]
     pub mapping: MappingConfig,
     /// The pump (and valve) of each joint, `[abad, fe]`, numbered across the boards.
     #[serde(default = "default_pump_of_joint")]
     pub pump_of_joint: [usize; 2],
+    /// When a trial after the first may start: the arm back at the start, at rest.
     #[serde(default)]
     pub start_check: StartCheckConfig,
 }
@@ -70,6 +74,8 @@ fn default_pump_of_joint() -> [usize; 2] {
 pub struct ImuConfig {
     /// The upper-arm IMU's serial port, e.g. "/dev/ttyUSB0".
     pub port: String,
+    /// The sensor's serial speed; a sensor found at another is refused, with the
+    /// `imu.configure` that sets this one.
     #[serde(default = "default_imu_baud")]
     pub baud: u32,
     /// The trial aborts when no valid quaternion frame arrives for this long.
@@ -167,15 +173,19 @@ pub enum Protocol {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BoardConfig {
+    /// `firmata` (StandardFirmata) or `line` (softtrack's line protocol, with a heartbeat).
     #[serde(default = "default_protocol")]
     pub protocol: Protocol,
+    /// The board's serial port, e.g. "/dev/ttyACM0".
     pub port: String,
+    /// The firmware's serial speed (StandardFirmata: 57600).
     #[serde(default = "default_board_baud")]
     pub baud: u32,
     /// Firmata: the PWM pin of each pump. Line protocol: one entry per pump (the pins are the
     /// firmware's business).
     #[serde(default = "default_pumps")]
     pub pumps: Vec<u8>,
+    /// One entry per valve, in the order of the pumps they belong to.
     #[serde(default = "default_valves")]
     pub valves: Vec<ValveConfig>,
     /// Line protocol: the board vents by itself after this long without a valid line, and
@@ -378,6 +388,7 @@ fn default_handshake_ms() -> u64 {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ValveConfig {
+    /// Firmata: the valve's digital pin. Line protocol: its number on the board.
     pub pin: u8,
     /// Whether a high level vents. Wire valves to vent when unpowered (false here).
     #[serde(default)]
@@ -404,7 +415,9 @@ pub enum EulerAxisConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AxisMapConfig {
+    /// The Euler angle of the IMU (`roll`, `pitch` or `yaw`) that follows the joint.
     pub axis: EulerAxisConfig,
+    /// 1 or −1: whether the joint angle grows with that Euler angle or against it.
     #[serde(default = "default_sign")]
     pub sign: f64,
     /// Calibrated away at each trial's start; kept for rigs that log raw angles.
@@ -420,6 +433,8 @@ fn default_sign() -> f64 {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MappingConfig {
+    /// `orientation` (the arm's direction, calibrated each trial) or `axis` (one Euler angle
+    /// per joint).
     #[serde(default = "default_mapping_kind")]
     pub kind: MappingKind,
     /// orientation: the sensor axis along the upper arm, towards the elbow.

@@ -9,6 +9,7 @@ use softtrack_plant::Preset;
 pub struct RawExperiment {
     /// Names the results folder `results/<name>/`.
     pub name: String,
+    /// What the experiment is, for the tables and report.
     #[serde(default)]
     pub description: String,
     /// Every random draw of every trial derives from (seed, case, repetition).

@@ -37,7 +37,7 @@ fn schema() -> Value {
     let mut case = experiment.clone();
     case["properties"].as_object_mut().expect("properties").remove("name");
     case["description"] = json!("The keys this case changes; everything else is the file's.");
-    defs["Case"] = case;
+    put(&mut defs, "CaseTable", case);
     let props = experiment["properties"].as_object_mut().expect("properties");
     props.insert(
         "extends".into(),
@@ -52,10 +52,11 @@ fn schema() -> Value {
             "description": "Named cases, each run with its own trials: [cases.<name>] holds the keys that case changes.",
             "type": "object",
             "minProperties": 1,
-            "additionalProperties": { "$ref": "#/$defs/Case" }
+            "additionalProperties": { "$ref": "#/$defs/CaseTable" }
         }),
     );
     let swept = json!({
+        "description": "Dotted keys, each with its values.",
         "type": "object",
         "additionalProperties": { "type": "array", "minItems": 1 }
     });
@@ -74,9 +75,10 @@ fn schema() -> Value {
         "type": "object",
         "properties": {
             "name": { "description": "Names the results folder `results/<name>/`.", "type": "string" },
-            "description": { "type": "string" },
+            "description": { "description": "What the protocol is, for the tables and report.", "type": "string" },
             "seed": { "description": "Set on every entry; otherwise each keeps its own.", "type": "integer", "minimum": 0 },
             "entries": {
+                "description": "The experiment files, each run as if alone, in order.",
                 "type": "array",
                 "minItems": 1,
                 "items": {
@@ -93,8 +95,8 @@ fn schema() -> Value {
         "required": ["entries"],
         "additionalProperties": false
     });
-    defs["Experiment"] = experiment;
-    defs["Protocol"] = protocol;
+    put(&mut defs, "ExperimentFile", experiment);
+    put(&mut defs, "ProtocolFile", protocol);
     // A file is a protocol when it has `entries`, as the loader decides. An if/then/else and
     // not a oneOf, so that a validator reports an error at its key, not at the file.
     json!({
@@ -102,10 +104,18 @@ fn schema() -> Value {
         "title": "softtrack experiment",
         "description": "A softtrack experiment file (TOML), or a protocol of them. `softtrack check FILE` checks what a schema cannot: missing keys after merging, and ranges that depend on other keys.",
         "if": { "type": "object", "required": ["entries"] },
-        "then": { "$ref": "#/$defs/Protocol" },
-        "else": { "$ref": "#/$defs/Experiment" },
+        "then": { "$ref": "#/$defs/ProtocolFile" },
+        "else": { "$ref": "#/$defs/ExperimentFile" },
         "$defs": defs
     })
+}
+
+/// Add a definition of our own beside the derived ones, whose names are the types' (the
+/// rig's board `Protocol` is one): never over one of them.
+fn put(defs: &mut Value, name: &str, def: Value) {
+    let defs = defs.as_object_mut().expect("definitions");
+    assert!(!defs.contains_key(name), "a derived definition is named {name}");
+    defs.insert(name.to_string(), def);
 }
 
 /// Remove every `required`: see the module's comment.
