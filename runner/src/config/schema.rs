@@ -95,15 +95,21 @@ fn schema() -> Value {
         "required": ["entries"],
         "additionalProperties": false
     });
+    // The top level offers every key of both, for an editor to complete from; which of the
+    // two a file is, the loader decides by `entries`, and so does the if/then/else (not a
+    // oneOf, so that a validator reports an error at its key rather than at the file).
+    let mut keys = experiment["properties"].clone();
+    keys["entries"] = protocol["properties"]["entries"].clone();
     put(&mut defs, "ExperimentFile", experiment);
     put(&mut defs, "ProtocolFile", protocol);
-    // A file is a protocol when it has `entries`, as the loader decides. An if/then/else and
-    // not a oneOf, so that a validator reports an error at its key, not at the file.
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "softtrack experiment",
         "description": "A softtrack experiment file (TOML), or a protocol of them. `softtrack check FILE` checks what a schema cannot: missing keys after merging, and ranges that depend on other keys.",
-        "if": { "type": "object", "required": ["entries"] },
+        "type": "object",
+        "properties": keys,
+        "additionalProperties": false,
+        "if": { "required": ["entries"] },
         "then": { "$ref": "#/$defs/ProtocolFile" },
         "else": { "$ref": "#/$defs/ExperimentFile" },
         "$defs": defs
