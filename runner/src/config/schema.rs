@@ -69,7 +69,6 @@ fn schema() -> Value {
             "additionalProperties": false
         }),
     );
-    experiment["description"] = json!("An experiment: its trials, backend and joints.");
     let protocol = json!({
         "description": "A protocol: experiment files run as one, into one run folder with one set of tables.",
         "type": "object",
@@ -95,25 +94,21 @@ fn schema() -> Value {
         "required": ["entries"],
         "additionalProperties": false
     });
-    // The top level offers every key of both, for an editor to complete from; which of the
-    // two a file is, the loader decides by `entries`, and so does the if/then/else (not a
-    // oneOf, so that a validator reports an error at its key rather than at the file).
-    let mut keys = experiment["properties"].clone();
-    keys["entries"] = protocol["properties"]["entries"].clone();
-    put(&mut defs, "ExperimentFile", experiment);
-    put(&mut defs, "ProtocolFile", protocol);
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "softtrack experiment",
-        "description": "A softtrack experiment file (TOML), or a protocol of them. `softtrack check FILE` checks what a schema cannot: missing keys after merging, and ranges that depend on other keys.",
-        "type": "object",
-        "properties": keys,
-        "additionalProperties": false,
-        "if": { "required": ["entries"] },
-        "then": { "$ref": "#/$defs/ProtocolFile" },
-        "else": { "$ref": "#/$defs/ExperimentFile" },
-        "$defs": defs
-    })
+    // One table for both kinds of file, so that a validator reports each error once and an
+    // editor completes every key at the top: a file with `entries` is a protocol, as the
+    // loader decides, and then takes only a protocol's keys.
+    let protocol_keys: Vec<&String> = protocol["properties"].as_object().expect("properties").keys().collect();
+    let mut root = experiment;
+    root["properties"]["entries"] = protocol["properties"]["entries"].clone();
+    root["if"] = json!({ "required": ["entries"] });
+    root["then"] = json!({ "title": "a protocol", "propertyNames": { "enum": protocol_keys } });
+    root["$schema"] = json!("https://json-schema.org/draft/2020-12/schema");
+    root["title"] = json!("softtrack experiment");
+    root["description"] = json!(
+        "A softtrack experiment file (TOML), or a protocol of them (a file with `entries`). `softtrack check FILE` checks what a schema cannot: missing keys after merging, and ranges that depend on other keys."
+    );
+    root["$defs"] = defs;
+    root
 }
 
 /// Add a definition of our own beside the derived ones, whose names are the types' (the
