@@ -66,6 +66,7 @@ fn bad_files_fail_the_schema_at_their_key() {
         ("log-encoding-unknown.toml", "/trial/log_encoding", "yaml"),
         ("unknown-key.toml", "/joints/abad/controller", "'wn' was unexpected"),
         ("pwm-above-100.toml", "/joints/abad/pwm_max", "120.0"),
+        ("case-sets-name.toml", "/cases/a", "'name' was unexpected"),
     ] {
         let found = errors(&schema, &inputs.join(file));
         assert!(found.iter().any(|(p, m)| p == path && m.contains(says)), "{file}: {found:?}");

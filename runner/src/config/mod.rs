@@ -178,6 +178,17 @@ fn experiment(
             let mut out = Vec::new();
             for (name, v) in cases {
                 match v {
+                    // `name` is the experiment's (its results folder): a case's name is its
+                    // table's. Before, a case's `name` silently renamed the whole run.
+                    Value::Table(t) if t.contains_key("name") => {
+                        let key = format!("cases.{name}.name");
+                        return Err(ConfigError::at(
+                            sources.value(&key),
+                            &key,
+                            t.get("name").map(Value::to_string),
+                            format!("names the experiment, not a case: this case is named by its table, `{name}`"),
+                        ));
+                    }
                     Value::Table(t) => out.push((Some(name), t)),
                     other => {
                         let key = format!("cases.{name}");
