@@ -69,23 +69,17 @@ void hw_pump(uint8_t pump, uint16_t tenths)
     /* In fast PWM a compare value of 0 still gives a one-clock spike each period (the
      * datasheet's "narrow spike"), so 0 disconnects the pin from the timer and holds it
      * low; otherwise the pulse is (OCR1x + 1) / (TOP + 1) of the period. */
-    uint16_t ocr = tenths ? tenths - 1 : 0;
-    if (pump == 0) {
-        if (tenths) {
-            OCR1A = ocr;
-            TCCR1A |= _BV(COM1A1);
-        } else {
-            TCCR1A &= (uint8_t)~_BV(COM1A1);
-            PORTB &= (uint8_t)~_BV(PB1);
-        }
-    } else if (pump == 1) {
-        if (tenths) {
-            OCR1B = ocr;
-            TCCR1A |= _BV(COM1B1);
-        } else {
-            TCCR1A &= (uint8_t)~_BV(COM1B1);
-            PORTB &= (uint8_t)~_BV(PB2);
-        }
+    if (pump > 1)
+        return;
+    volatile uint16_t *ocr = pump == 0 ? &OCR1A : &OCR1B;
+    uint8_t com = pump == 0 ? _BV(COM1A1) : _BV(COM1B1);
+    uint8_t pin = pump == 0 ? _BV(PB1) : _BV(PB2);
+    if (tenths) {
+        *ocr = tenths - 1;
+        TCCR1A |= com;
+    } else {
+        TCCR1A &= (uint8_t)~com;
+        PORTB &= (uint8_t)~pin;
     }
 }
 

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use crate::logs::{LogError, TrialLog};
 use crate::storage::WriteError;
+use crate::trial::TrialOutcome;
 
 #[derive(Debug, thiserror::Error)]
 pub(crate) enum ExportError {
@@ -93,12 +94,9 @@ pub(crate) fn trial_csv(log: &TrialLog) -> String {
 
 /// One row per completed trial, joint and metric, and one per trial that did not complete:
 /// `case,repetition,status,joint,metric,value`, the shape pandas and MATLAB pivot from.
-pub(crate) fn trials_csv(run_dir: &Path) -> Result<String, ExportError> {
-    let record = crate::run_json::RunRecord::read(run_dir)
-        .map_err(|e| ExportError::Input { path: run_dir.display().to_string(), what: e.to_string() })?;
-    let outcomes = crate::logs::outcomes(run_dir, &record.cases, |_, _| {})?;
+fn trials_csv(outcomes: &[TrialOutcome]) -> String {
     let mut out = String::from("case,repetition,status,joint,metric,value\n");
-    for o in &outcomes {
+    for o in outcomes {
         if o.metrics.is_empty() {
             let _ = writeln!(out, "{},{},{},,,", o.case, o.repetition + 1, o.status);
         }
@@ -110,43 +108,53 @@ pub(crate) fn trials_csv(run_dir: &Path) -> Result<String, ExportError> {
             }
         }
     }
-    Ok(out)
+    out
 }
 
-/// Export `input` (a trial's MCAP, or a run folder's every log) into `out_dir`, one CSV per
-/// trial named as its log, and for a run folder `trials.csv` too; the files written.
+/// `q5-001.mcap` → `q5-001.csv`.
+fn csv_name(log: &Path) -> String {
+    log.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default() + ".csv"
+}
+
+/// Export `input` (a trial's MCAP, or every log of a run folder, in plan order) into
+/// `out_dir`, one CSV per trial named as its log, and for a run folder `trials.csv` too; the
+/// files written.
 pub(crate) fn export(input: &Path, out_dir: Option<&Path>) -> Result<Vec<PathBuf>, ExportError> {
-    let bad = |what: &str| ExportError::Input { path: input.display().to_string(), what: what.to_string() };
-    let (logs, out_dir, run_dir) = if input.is_dir() {
-        let trials = input.join("trials");
-        let mut logs: Vec<PathBuf> = std::fs::read_dir(&trials)
-            .map_err(|e| bad(&format!("not a run folder: cannot list trials/: {e}")))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-            .collect();
-        logs.sort();
-        (logs, out_dir.map_or_else(|| input.join("csv"), Path::to_path_buf), Some(input))
-    } else if input.extension().is_some_and(|x| x.eq_ignore_ascii_case("mcap")) {
-        let beside = input.parent().unwrap_or(Path::new(".")).to_path_buf();
-        (vec![input.to_path_buf()], out_dir.map_or(beside, Path::to_path_buf), None)
-    } else {
-        return Err(bad("expected a trial's .mcap log or a run folder"));
+    let bad = |what: String| ExportError::Input { path: input.display().to_string(), what };
+    let is_log = input.extension().is_some_and(|x| x.eq_ignore_ascii_case("mcap"));
+    if !input.is_dir() && !is_log {
+        return Err(bad("expected a trial's .mcap log or a run folder".into()));
+    }
+    let out_dir = match out_dir {
+        Some(dir) => dir.to_path_buf(),
+        None if is_log => input.parent().unwrap_or(Path::new(".")).to_path_buf(),
+        None => input.join("csv"),
     };
     if !out_dir.is_dir() {
         crate::storage::create_dir(&out_dir)?;
     }
-    let mut written = Vec::new();
-    for log in &logs {
-        let csv = trial_csv(&crate::logs::read(log)?);
-        let name = log.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default() + ".csv";
-        let path = out_dir.join(name);
-        crate::storage::write_atomic(&path, &csv)?;
-        written.push(path);
+    if is_log {
+        let path = out_dir.join(csv_name(input));
+        crate::storage::write_atomic(&path, &trial_csv(&crate::logs::read(input)?))?;
+        return Ok(vec![path]);
     }
-    if let Some(run) = run_dir {
-        let path = out_dir.join("trials.csv");
-        crate::storage::write_atomic(&path, &trials_csv(run)?)?;
-        written.push(path);
-    }
-    Ok(written)
+    let record = crate::run_json::RunRecord::read(input).map_err(|e| bad(e.to_string()))?;
+    // Each log is read once, in parallel: its CSV is written as its outcome is computed.
+    let written = std::sync::Mutex::new(Vec::new());
+    let outcomes = crate::logs::outcomes(input, &record.cases, |log, outcome| {
+        let path = out_dir.join(csv_name(Path::new(&outcome.file)));
+        let result = crate::storage::write_atomic(&path, &trial_csv(log)).map(|()| (outcome.trial, path));
+        written.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(result);
+    })?;
+    let mut written = written
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .into_iter()
+        .collect::<Result<Vec<_>, _>>()?;
+    written.sort();
+    let mut files: Vec<PathBuf> = written.into_iter().map(|(_, path)| path).collect();
+    let path = out_dir.join("trials.csv");
+    crate::storage::write_atomic(&path, &trials_csv(&outcomes))?;
+    files.push(path);
+    Ok(files)
 }

@@ -75,7 +75,11 @@ pub(crate) fn finish(
 pub(crate) fn rebuild(run_dir: &Path) -> Result<Finished, FinishError> {
     let record = RunRecord::read(run_dir)?;
     let bands = Collector::new(&record.cases);
-    let outcomes = crate::logs::outcomes(run_dir, &record.cases, |case, trace| bands.add(case, trace))?;
+    let outcomes = crate::logs::outcomes(run_dir, &record.cases, |log, outcome| {
+        if outcome.status == crate::trial::Status::Completed {
+            bands.add(&log.case, &log.trace);
+        }
+    })?;
     finish(run_dir, &record.experiment, &record.cases, Trials::Held(outcomes), bands, &[], Manifest::Keep)
 }
 

@@ -279,14 +279,14 @@ impl TrialLog {
     }
 }
 
-/// Every trial's outcome in plan order, computed from its log in `trials/`, each completed
-/// trial's case and trace handed to `completed` (for the plots) as it is read. A trial
-/// without a log (it never started) is `skipped`. Logs are read in parallel; the order is
-/// the plan's.
+/// Every trial's outcome in plan order, computed from its log in `trials/`, each log handed
+/// to `each` with its outcome as it is read (for the plots, for export), so that no log is
+/// read twice. A trial without a log (it never started) is `skipped`. Logs are read in
+/// parallel; the order is the plan's.
 pub fn outcomes(
     run_dir: &Path,
     cases: &[crate::report::CaseInfo],
-    completed: impl Fn(&str, &Trace) + Sync,
+    each: impl Fn(&TrialLog, &TrialOutcome) + Sync,
 ) -> Result<Vec<TrialOutcome>, LogError> {
     use rayon::prelude::*;
     let trials: Vec<(usize, &crate::report::CaseInfo, u32)> = cases
@@ -326,9 +326,7 @@ pub fn outcomes(
                 });
             }
             let outcome = log.outcome(format!("trials/{name}"));
-            if outcome.status == Status::Completed {
-                completed(&log.case, &log.trace);
-            }
+            each(&log, &outcome);
             Ok(outcome)
         })
         .collect()

@@ -730,14 +730,19 @@ mod tests {
         summarise("e", &[case("q1", 3), case("q2", 1)], Trials::Held(trials)).unwrap()
     }
 
-    #[test]
-    fn a_case_averages_its_completed_trials_only() {
-        let s = summary(vec![
+    /// q1: two trials completed around one aborted; q2: one completed.
+    fn mixed() -> Summary {
+        summary(vec![
             completed(0, "q1", 0, 1e-6),
             aborted(1, "q1", 1, FaultKind::Sensor),
             completed(2, "q1", 2, 3e-6),
             completed(3, "q2", 0, 5e-6),
-        ]);
+        ])
+    }
+
+    #[test]
+    fn a_case_averages_its_completed_trials_only() {
+        let s = mixed();
         let q1 = &s.cases[0];
         assert_eq!((q1.trials, q1.completed, q1.aborted), (3, 2, 1));
         let mse = q1.joints[0].get("mse_rad2").unwrap();
@@ -765,12 +770,7 @@ mod tests {
 
     #[test]
     fn the_renderers_number_repetitions_from_one_and_name_every_case() {
-        let s = summary(vec![
-            completed(0, "q1", 0, 1e-6),
-            aborted(1, "q1", 1, FaultKind::Sensor),
-            completed(2, "q1", 2, 3e-6),
-            completed(3, "q2", 0, 5e-6),
-        ]);
+        let s = mixed();
         let mut csv = Vec::new();
         s.write_csv(&mut csv).unwrap();
         let csv = String::from_utf8(csv).unwrap();
