@@ -30,10 +30,10 @@ fuzz_target!(|data: &[u8]| {
     let d = dir();
     std::fs::write(d.join("main.toml"), main).unwrap();
     std::fs::write(d.join("base.toml"), base).unwrap();
-    let first = softtrack::config::load(&d.join("main.toml"), &sets);
+    let first = softtrack::experiment::config::load(&d.join("main.toml"), &sets);
     match first {
         Ok(plan) => {
-            let again = softtrack::config::load(&d.join("main.toml"), &sets).expect("a plan loads twice");
+            let again = softtrack::experiment::config::load(&d.join("main.toml"), &sets).expect("a plan loads twice");
             assert_eq!(format!("{:?}", plan.cases), format!("{:?}", again.cases));
         }
         Err(e) => {

@@ -4,7 +4,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use softtrack::journal;
+use softtrack::records::journal;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(replay) = journal::parse(data, "journal.jsonl") else { return };

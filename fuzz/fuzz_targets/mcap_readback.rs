@@ -14,9 +14,9 @@ fn real_log() -> &'static [u8] {
         let q1 = concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/q1.toml");
         let sets: Vec<String> =
             ["repetitions=1", "trial.duration_s=0.05", "trial.steady_state_window.start_s=0.02"].map(String::from).to_vec();
-        let plan = softtrack::config::load(std::path::Path::new(q1), &sets).unwrap();
+        let plan = softtrack::experiment::config::load(std::path::Path::new(q1), &sets).unwrap();
         let out = std::env::temp_dir().join(format!("softtrack-fuzz-mcap-{}", std::process::id()));
-        let run = softtrack::run::run(&plan, &softtrack::run::RunOptions::new(&out), &softtrack::provenance::Provenance::now())
+        let run = softtrack::running::run::run(&plan, &softtrack::running::run::RunOptions::new(&out), &softtrack::records::provenance::Provenance::now())
             .unwrap();
         let bytes = std::fs::read(run.run_dir.join("trials/q1-001.mcap")).unwrap();
         let _ = std::fs::remove_dir_all(&out);
@@ -25,7 +25,7 @@ fn real_log() -> &'static [u8] {
 }
 
 fuzz_target!(|data: &[u8]| {
-    let _ = softtrack::logs::parse(data, "fuzz.mcap");
+    let _ = softtrack::records::logs::parse(data, "fuzz.mcap");
     // The real log, mutated where the input says: flip the bytes it names, cut where it ends.
     let mut log = real_log().to_vec();
     for pair in data.chunks_exact(4) {
@@ -37,5 +37,5 @@ fuzz_target!(|data: &[u8]| {
             log.truncate(log.len() * usize::from(last) / 256);
         }
     }
-    let _ = softtrack::logs::parse(&log, "fuzz.mcap");
+    let _ = softtrack::records::logs::parse(&log, "fuzz.mcap");
 });

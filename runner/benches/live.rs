@@ -7,10 +7,10 @@
 use std::net::TcpStream;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use softtrack::live::{LiveView, Topic};
-use softtrack::messages::LogEncoding;
-use softtrack::record::TrialWriter;
-use softtrack::session::{JointCycle, Observer};
+use softtrack::records::live::{LiveView, Topic};
+use softtrack::records::messages::LogEncoding;
+use softtrack::records::record::TrialWriter;
+use softtrack::trial::session::{JointCycle, Observer};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::{Message, WebSocket};
 

@@ -21,14 +21,14 @@ fn main() {
     }
     let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
     let out = std::env::temp_dir().join(format!("softtrack-log-size-bench-{}", std::process::id()));
-    let provenance = softtrack::provenance::Provenance::now();
+    let provenance = softtrack::records::provenance::Provenance::now();
     for encoding in ["cdr", "json"] {
         for (file, extra) in [("q5.toml", Some("repetitions=1")), ("paper.toml", None)] {
             let mut sets = vec![format!("trial.log_encoding={encoding}")];
             sets.extend(extra.map(String::from));
-            let plan = softtrack::config::load(&experiments.join(file), &sets).unwrap();
+            let plan = softtrack::experiment::config::load(&experiments.join(file), &sets).unwrap();
             let _ = std::fs::remove_dir_all(&out);
-            let run = softtrack::run::run(&plan, &softtrack::run::RunOptions::new(&out), &provenance).unwrap();
+            let run = softtrack::running::run::run(&plan, &softtrack::running::run::RunOptions::new(&out), &provenance).unwrap();
             let (bytes, logs) = log_bytes(&run.run_dir);
             println!(
                 "{encoding:>4} {file:<10} {logs:>3} log(s): {bytes:>11} bytes, {:>9.0} bytes per trial",

@@ -40,10 +40,10 @@ fn peak_kib() -> Option<u64> {
 fn child(repetitions: &str) {
     let dir = std::env::temp_dir().join(format!("softtrack-memory-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let plan = softtrack::config::load(&sweep_file(&dir), &[format!("repetitions={repetitions}")]).unwrap();
-    let opts = softtrack::run::RunOptions::new(dir.join("results"));
+    let plan = softtrack::experiment::config::load(&sweep_file(&dir), &[format!("repetitions={repetitions}")]).unwrap();
+    let opts = softtrack::running::run::RunOptions::new(dir.join("results"));
     let start = std::time::Instant::now();
-    let out = softtrack::run::run(&plan, &opts, &softtrack::provenance::Provenance::now()).unwrap();
+    let out = softtrack::running::run::run(&plan, &opts, &softtrack::records::provenance::Provenance::now()).unwrap();
     let elapsed = start.elapsed();
     assert_eq!(out.aborted(), 0);
     let peak =

@@ -10,9 +10,9 @@ use std::path::Path;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rayon::prelude::*;
-use softtrack::config;
-use softtrack::provenance::Provenance;
-use softtrack::run::{self, RunOptions};
+use softtrack::experiment::config;
+use softtrack::records::provenance::Provenance;
+use softtrack::running::run::{self, RunOptions};
 use softtrack_api::{Backend, Command};
 use softtrack_plant::Plant;
 

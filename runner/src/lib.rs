@@ -1,46 +1,24 @@
 //! softtrack: declarative trajectory-tracking experiments on soft pneumatic actuators.
 //!
-//! One module per idea, each importing only modules below it (tests/e2e/layers.rs checks),
-//! roughly bottom up: `storage` (bounded reads, durable writes), `config` (file → plan),
-//! `trajectory`, `control` (GPI, PID), `supervisor` (safety, fault kinds), `metrics`,
-//! `session` (the loop of one trial), `backends` (which Backend a trial runs on: the sim/real
-//! swap), `trial` (a trial's identity, seed and outcome),
-//! `messages` (the log's message types and encodings), `record` and `logs` (writing and
-//! reading the MCAP), `live` (`--live`), `journal`, `heartbeat`, `provenance`, `run_json`,
-//! `report` (tables), `plots`, `finish` (a folder's tables and plots), `run` (a whole plan),
-//! `batch` (resume, merge), `gains`, `identify`, `emulate` and `teach` (the rig without and
-//! with hands), `exit` (the exit codes), `args`, `commands` (one per subcommand) and `cli`
-//! (dispatch and the error printer). The modules the tests, benches and fuzz targets do not
-//! use are private.
+//! One folder per layer, each module doc saying what it owns and which layers it may use;
+//! a layer uses only the layers below it (tests/e2e/layers.rs checks every import). Bottom up:
+//!
+//! | layer | owns |
+//! |---|---|
+//! | `storage` | bounded reads and durable writes of every file |
+//! | [`experiment`] | the file into a checked plan, the controllers, the trajectories |
+//! | [`trial`] | one trial's loop, its safety checks, its backend, its statistics and outcome |
+//! | [`records`] | the run folder's formats (logs, journal, run.json, heartbeat) and `--live` |
+//! | [`analysis`] | tables, plots, CSV export, identification, gains |
+//! | [`running`] | whole runs: run, resume and merge, the folder's tables and plots, teach, emulate, exit codes |
+//! | [`cli`] | the arguments, one module per subcommand, the dispatch |
+//!
+//! The modules that the tests, benches and fuzz targets do not use are `pub(crate)`.
 
-pub mod args;
-pub mod backends;
-mod batch;
+pub mod analysis;
 pub mod cli;
-mod commands;
-pub mod config;
-mod control;
-mod emulate;
-pub mod exit;
-mod export;
-mod finish;
-mod gains;
-pub mod heartbeat;
-pub mod identify;
-pub mod journal;
-pub mod live;
-pub mod logs;
-pub mod messages;
-mod metrics;
-mod plots;
-pub mod provenance;
-pub mod record;
-mod report;
-pub mod run;
-mod run_json;
-pub mod session;
-mod storage;
-mod supervisor;
-mod teach;
-pub mod trajectory;
-mod trial;
+pub mod experiment;
+pub mod records;
+pub mod running;
+pub(crate) mod storage;
+pub mod trial;

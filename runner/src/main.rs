@@ -1,9 +1,9 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use softtrack::args::Cli;
+use softtrack::cli::args::Cli;
 use softtrack::cli::main as run;
-use softtrack::exit::Exit;
+use softtrack::running::exit::Exit;
 
 fn main() -> ExitCode {
     match Cli::try_parse() {

@@ -31,7 +31,7 @@ fn export_round_trip_the_csv_columns_equal_what_the_log_holds() {
         for rep in 1..=2 {
             let csv = run.dir.join(format!("csv/q5-00{rep}.csv"));
             assert!(written.contains(&csv.display().to_string()));
-            let log = softtrack::logs::read(&run.dir.join(format!("trials/q5-00{rep}.mcap"))).unwrap();
+            let log = softtrack::records::logs::read(&run.dir.join(format!("trials/q5-00{rep}.mcap"))).unwrap();
             let (header, rows) = read_csv(&csv);
             let mut want = vec!["time_s".to_string()];
             for j in ["abad", "fe"] {

@@ -1,4 +1,4 @@
-//! The `mannequin` preset against docs/paper.md section 8, findings 1 to 3, on q1..q8.
+//! The `mannequin` preset against docs/src/paper.md section 8, findings 1 to 3, on q1..q8.
 
 use crate::util::{Run, TempDir, run_experiment};
 

@@ -14,7 +14,7 @@ fn gammas(stdout: &str) -> [f64; 3] {
 #[test]
 fn round_trip_simulate_with_the_runner_then_identify_from_its_mcap() {
     let tmp = TempDir::new("identify-mcap");
-    // The linear plant (docs/paper.md's G1, no stops, no noise), driven by q1's GPI loop.
+    // The linear plant (docs/src/paper.md's G1, no stops, no noise), driven by q1's GPI loop.
     let run = run_experiment("q1.toml", &["repetitions=1", "backend.preset=linear"], &tmp);
     let out = softtrack().arg("identify").arg(run.dir.join("trials/q1-001.mcap")).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -40,13 +40,13 @@ fn round_trip_simulate_with_the_runner_then_identify_from_its_mcap() {
 
 #[test]
 fn identify_from_a_csv_of_the_paper_s_sampling() {
-    use softtrack::identify::{Model, prbs};
+    use softtrack::analysis::identify::{Model, prbs};
     let tmp = TempDir::new("identify-csv");
     // 700 samples at 0.065 s, as the paper's tfest; a PRBS of 20..60 % and a start at 0.2 rad.
     let g2 = Model::Second { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079 };
     let u = prbs(700, 20, 20.0, 60.0);
     let y = g2.simulate(&u, 0.065, [0.2, 0.0]);
-    let mut csv = String::from("# synthetic: docs/paper.md's G2\ntime_s,u_percent,angle_rad\n");
+    let mut csv = String::from("# synthetic: docs/src/paper.md's G2\ntime_s,u_percent,angle_rad\n");
     for (k, (u, y)) in u.iter().zip(&y).enumerate() {
         csv += &format!("{},{u},{y}\n", k as f64 * 0.065);
     }

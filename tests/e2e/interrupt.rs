@@ -40,7 +40,7 @@ fn interrupted_by(signal: &str) {
     assert_eq!(first["state"], "running");
     assert_eq!(first["pid"], child.id());
     assert_eq!(first["trials_total"], 3);
-    let deadline = Instant::now() + 2 * softtrack::heartbeat::INTERVAL + Duration::from_secs(1);
+    let deadline = Instant::now() + 2 * softtrack::records::heartbeat::INTERVAL + Duration::from_secs(1);
     while beat()["updated_unix_s"] == first["updated_unix_s"] {
         assert!(Instant::now() < deadline, "the heartbeat stopped: {first}");
         std::thread::sleep(Duration::from_millis(100));

@@ -2,6 +2,7 @@
 
 mod util;
 
+mod book;
 mod cli;
 mod determinism;
 mod export;

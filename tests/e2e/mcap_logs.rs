@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use softtrack::messages::{Cycle, Event, JointState, LogEncoding};
+use softtrack::records::messages::{Cycle, Event, JointState, LogEncoding};
 
 use crate::util::{TempDir, run_experiment};
 
@@ -79,7 +79,7 @@ fn logs_follow_the_ros2_profile_every_message_decodes_and_counts_match() {
         let chunks = summary.chunk_indexes.len();
         assert!(chunks >= 30, "{chunks} chunks for a 30 s trial");
         assert!(summary.chunk_indexes.iter().all(|c| c.compression == "lz4"), "CDR logs are LZ4-compressed");
-        // The size the README promises for a 30 s two-joint trial (0.56 MB when written).
+        // The size docs/src/logs.md promises for a 30 s two-joint trial (0.56 MB when written).
         assert!(bytes.len() <= 800_000, "{}: {} bytes", f.display(), bytes.len());
     }
 }
@@ -171,7 +171,7 @@ fn regression_any_flipped_byte_of_a_log_is_an_error_not_a_panic() {
         for flip in [0x01u8, 0x80, 0xff] {
             let mut bytes = log.clone();
             bytes[at] ^= flip;
-            if std::panic::catch_unwind(|| softtrack::logs::parse(&bytes, "flipped.mcap").is_ok()).is_err() {
+            if std::panic::catch_unwind(|| softtrack::records::logs::parse(&bytes, "flipped.mcap").is_ok()).is_err() {
                 panicked.push((at, flip));
             }
         }

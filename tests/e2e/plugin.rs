@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use crate::util::{Run, TempDir, events, root, run_experiment, run_experiment_with_exit};
 
 /// The Rust example plugin, built by cargo as a dev-dependency next to this test binary.
-fn example_plugin() -> PathBuf {
+pub(crate) fn example_plugin() -> PathBuf {
     let deps = std::env::current_exe().unwrap().parent().unwrap().to_path_buf();
     let name = format!("{}softtrack_example_plugin{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
     let path = deps.join(&name);

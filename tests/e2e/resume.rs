@@ -527,18 +527,6 @@ fn a_run_with_a_fixed_id_started_again_goes_on_where_it_stopped() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("expected letters, digits"));
 }
 
-/// The Slurm scripts the README shows are the ones `tests/slurm/array.sh` runs on Slurm.
-#[test]
-fn the_readmes_slurm_scripts_are_the_shipped_ones() {
-    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
-    for script in ["sweep.sh", "merge.sh"] {
-        let text = std::fs::read_to_string(root().join("examples/slurm").join(script)).unwrap();
-        let shown: String =
-            text.lines().map(|l| if l.is_empty() { "\n".to_string() } else { format!("    {l}\n") }).collect();
-        assert!(readme.contains(&shown), "README.md does not show examples/slurm/{script} as it is");
-    }
-}
-
 /// A resume whose experiment file no longer validates says why, to the key: the whole cause
 /// chain, not only "cannot reload the experiment".
 #[test]

@@ -6,7 +6,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use softtrack::exit::Exit;
+use softtrack::running::exit::Exit;
 use softtrack_api::{Backend, BackendError, Command, Sample};
 
 use crate::util::{Emulated, Run, TempDir, events, experiment_command, finished, root, run_experiment_with_exit};
@@ -177,7 +177,7 @@ fn a_lost_board_port_is_vented_by_the_line_protocol_watchdog() {
 }
 
 /// What the supervisor cannot do: StandardFirmata has no watchdog, so a Firmata board that
-/// loses its host keeps its last outputs. This is why the README asks for a relief valve and
+/// loses its host keeps its last outputs. This is why docs/src/safety.md asks for a relief valve and
 /// a board-side watchdog (the line protocol) before the rig is single-fault safe.
 #[test]
 fn a_lost_firmata_board_keeps_its_outputs_which_is_why_the_line_protocol_exists() {
@@ -252,13 +252,13 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     let tmp = TempDir::new("fault-panic");
     let emulator = Emulated::start("q1.toml", &TRIAL, &[]);
     let sets = host_sets(&emulator, &["repetitions=2"]);
-    let plan = softtrack::config::load(&root().join("experiments/q1.toml"), &sets).unwrap();
-    let rig = softtrack::backends::rig_config(&plan).unwrap().open(1.0 / plan.cases[0].period_s).unwrap();
+    let plan = softtrack::experiment::config::load(&root().join("experiments/q1.toml"), &sets).unwrap();
+    let rig = softtrack::trial::backends::rig_config(&plan).unwrap().open(1.0 / plan.cases[0].period_s).unwrap();
     let panicked = Arc::new(Mutex::new(None));
     let backend = PanicsAt { inner: rig, writes: 0, at: 100, panicked: panicked.clone() };
-    let opts = softtrack::run::RunOptions::new(tmp.path());
-    let provenance = softtrack::provenance::Provenance::now();
-    let out = softtrack::run::run_on(&plan, Some(Box::new(backend)), &opts, &provenance).unwrap();
+    let opts = softtrack::running::run::RunOptions::new(tmp.path());
+    let provenance = softtrack::records::provenance::Provenance::now();
+    let out = softtrack::running::run::run_on(&plan, Some(Box::new(backend)), &opts, &provenance).unwrap();
     assert_eq!(Exit::of(&out), Exit::TrialsAborted);
     let at = panicked.lock().unwrap().expect("the backend panicked");
     let (live, _) = emulator.event("board live", 0.0).unwrap();

@@ -1,7 +1,7 @@
 //! `softtrack teach` against `softtrack emulate --hand`: a demonstration recorded with the
 //! actuators limp, in the format the recorded trajectory reads.
 
-use softtrack::trajectory::Recorded;
+use softtrack::experiment::trajectory::Recorded;
 
 use crate::util::{Emulated, TempDir, softtrack};
 

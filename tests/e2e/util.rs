@@ -122,10 +122,10 @@ pub(crate) fn events(mcap_path: &Path) -> Vec<(String, String)> {
     mcap::MessageStream::new(&bytes)
         .unwrap()
         .map(|m| m.unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display())))
-        .filter(|m| m.channel.topic == softtrack::messages::EVENTS_TOPIC)
+        .filter(|m| m.channel.topic == softtrack::records::messages::EVENTS_TOPIC)
         .map(|m| {
-            let encoding = softtrack::messages::LogEncoding::of_message_encoding(&m.channel.message_encoding).unwrap();
-            let e: softtrack::messages::Event = encoding.decode(&m.data).unwrap();
+            let encoding = softtrack::records::messages::LogEncoding::of_message_encoding(&m.channel.message_encoding).unwrap();
+            let e: softtrack::records::messages::Event = encoding.decode(&m.data).unwrap();
             (e.kind, e.message)
         })
         .collect()

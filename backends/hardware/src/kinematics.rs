@@ -1,6 +1,6 @@
 //! Joint angles from the upper-arm IMU.
 //!
-//! docs/paper.md section 2: with the forearm fixed at full extension, the wrist sits at
+//! docs/src/paper.md section 2: with the forearm fixed at full extension, the wrist sits at
 //! `l_a (cθ1 cθ2, sθ1 cθ2, −sθ2)` in the shoulder frame, so θ1 = atan2(y, x) and
 //! θ2 = asin(−z / l_a) from the direction of the upper arm alone; `l_a` cancels.
 //!
@@ -132,7 +132,7 @@ mod tests {
 
     #[test]
     fn inverse_of_the_forward_kinematics() {
-        // docs/paper.md 9.3: q1 at θ2 = 0 has the wrist at (0.107, 0.090, 0) for l_a = 0.14.
+        // docs/src/paper.md 9.3: q1 at θ2 = 0 has the wrist at (0.107, 0.090, 0) for l_a = 0.14.
         let p = direction([0.6981, 0.0]) * 0.14;
         assert_relative_eq!(p.x, 0.107, epsilon = 5e-4);
         assert_relative_eq!(p.y, 0.090, epsilon = 5e-4);

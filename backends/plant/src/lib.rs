@@ -1,7 +1,7 @@
 //! The built-in plant model: the default backend, so every experiment runs on a laptop and in
 //! CI.
 //!
-//! Per joint i the core is the identified second-order model of docs/paper.md section 3,
+//! Per joint i the core is the identified second-order model of docs/src/paper.md section 3,
 //! `θ̈ = γ0 v − γ1 θ̇ − γ2 θ`, from the effective input `v` (PWM percent) to the angle (rad).
 //! It is integrated exactly under a zero-order hold on `v` over each sub-step, so the `linear`
 //! preset (one sub-step per loop period, nothing else) is the discrete plant the controller
@@ -23,7 +23,7 @@ pub struct JointModel {
     pub gamma0: f64,
     pub gamma1: f64,
     pub gamma2: f64,
-    /// The joint range in rad (docs/paper.md section 1).
+    /// The joint range in rad (docs/src/paper.md section 1).
     pub min_rad: f64,
     pub max_rad: f64,
 }
@@ -58,7 +58,7 @@ pub struct PlantParams {
     /// hanging arm lifts its weight through a moment arm `l_a sin θ2`, and abducting it turns
     /// that moment away from the flexion axis by `cos θ1`. Its size is set so that 100 % F/E
     /// drive with the AB/AD pump off ends 1 mrad short of the F/E limit, which is what the
-    /// paper's q4 error implies (docs/paper.md section 8, finding 2).
+    /// paper's q4 error implies (docs/src/paper.md section 8, finding 2).
     pub fe_gravity_load_pwm: f64,
     /// Share of F/E pump drive that also acts on AB/AD: the inflated F/E bellow under the arm
     /// pushes it outward as well as forward ("one actuator aids the other", finding 3).
@@ -330,7 +330,7 @@ mod tests {
 
     #[test]
     fn linear_plant_settles_at_the_dc_gain() {
-        // DC gain γ0/γ2: AB/AD 0.01301 rad per percent (docs/paper.md section 3).
+        // DC gain γ0/γ2: AB/AD 0.01301 rad per percent (docs/src/paper.md section 3).
         let mut plant = Plant::new(PlantParams::preset(Preset::Linear), [G1, G2], 0.01);
         plant.reset([0.0, 0.0], 1).unwrap();
         for _ in 0..400_000 {
@@ -371,7 +371,7 @@ mod tests {
 
     #[test]
     fn fe_at_full_drive_stops_short_of_its_limit_with_the_arm_down() {
-        // Finding 2 of docs/paper.md section 8: q4 saturates and does not reach 0.5585 rad.
+        // Finding 2 of docs/src/paper.md section 8: q4 saturates and does not reach 0.5585 rad.
         let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), [G1, G2], 0.01);
         plant.reset([0.2, 0.2], 1).unwrap();
         for _ in 0..100_000 {

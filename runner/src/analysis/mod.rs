@@ -1,0 +1,11 @@
+//! What is made from the records: the summary tables and their renderers (`report`), the
+//! plots and the report page (`plots`), CSV for MATLAB and pandas (`export`), a joint's model
+//! fitted from a log (`identify`), and gains and poles for a model (`gains`).
+//!
+//! May use: `records`, `trial`, `experiment` and `storage`. Nothing here runs a trial.
+
+pub(crate) mod export;
+pub(crate) mod gains;
+pub mod identify;
+pub(crate) mod plots;
+pub(crate) mod report;

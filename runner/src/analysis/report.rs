@@ -1,0 +1,766 @@
+//! Summary tables: per case and joint, the mean and spread over completed trials of every
+//! metric; summary.md laid out like the paper's Tables mse_1 and mse_2 with the paper's value
+//! beside each cell.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::io::Write;
+
+use serde::Serialize;
+
+use crate::trial::metrics::Spread;
+use crate::trial::supervisor::FaultKind;
+use crate::trial::identity::{CaseInfo, Status, TrialOutcome};
+
+/// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: docs/src/paper.md
+/// section 9.4), by case and joint key (docs/src/paper.md section 7).
+pub(crate) fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
+    let v = match (case, joint) {
+        ("q1", "abad") => (0.04, 0.20),
+        ("q2", "abad") => (0.08, 0.28),
+        ("q3", "fe") => (0.06, 0.24),
+        ("q4", "fe") => (1.00, 1.00),
+        ("q5" | "q6" | "q7" | "q8", "abad") => (1.00, 1.00),
+        ("q5", "fe") => (1.00, 1.00),
+        ("q6", "fe") => (4.00, 2.00),
+        ("q7", "fe") => (0.70, 0.83),
+        ("q8", "fe") => (2.00, 1.41),
+        _ => return None,
+    };
+    Some(v)
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct JointSummary {
+    pub joint: String,
+    /// Metric name to mean and SD over the case's completed trials.
+    pub metrics: Vec<(&'static str, Spread)>,
+}
+
+impl JointSummary {
+    pub fn get(&self, name: &str) -> Option<Spread> {
+        self.metrics.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CaseSummary {
+    pub case: String,
+    pub description: String,
+    pub trials: u32,
+    pub completed: u32,
+    pub aborted: u32,
+    pub joints: Vec<JointSummary>,
+    /// The sweep point, as (dotted key, value); empty outside a sweep.
+    pub sweep: Vec<(String, String)>,
+}
+
+#[derive(Debug)]
+pub struct Summary {
+    pub experiment: String,
+    pub cases: Vec<CaseSummary>,
+    pub trials: Trials,
+    pub counts: Counts,
+}
+
+/// What the exit code needs, counted over every trial.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Aborted or skipped.
+    pub not_completed: usize,
+    /// Some trial was cut off or skipped by Ctrl-C or SIGTERM.
+    pub interrupted: bool,
+    /// Some trial found the rig not ready.
+    pub not_ready: bool,
+}
+
+/// Every trial's outcome, in plan order: held in memory (merge, report), or read back from
+/// the run's journal one at a time, so that a run of any number of trials holds none of
+/// them (`offsets`: the byte offset of each trial's last `finished` line).
+#[derive(Debug)]
+pub enum Trials {
+    Held(Vec<TrialOutcome>),
+    Journal { path: std::path::PathBuf, offsets: Vec<u64> },
+}
+
+impl Trials {
+    pub fn len(&self) -> usize {
+        match self {
+            Trials::Held(v) => v.len(),
+            Trials::Journal { offsets, .. } => offsets.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// `f` on each outcome in order. A journal that cannot be read back is an error that
+    /// `err` makes from its message.
+    pub fn visit<E>(
+        &self,
+        err: impl Fn(String) -> E,
+        mut f: impl FnMut(&TrialOutcome) -> Result<(), E>,
+    ) -> Result<(), E> {
+        match self {
+            Trials::Held(v) => v.iter().try_for_each(f),
+            Trials::Journal { path, offsets } => {
+                use std::io::BufRead;
+                let shown = path.display();
+                let (file, _) = crate::storage::open_regular(path).map_err(|e| err(e.to_string()))?;
+                let mut reader = std::io::BufReader::new(file);
+                let mut line = String::new();
+                // Where the reader is. Lines come nearly in file order (parallel trials finish
+                // a little out of plan order), so a relative seek mostly stays inside the
+                // buffer; a seek to an absolute offset would drop it and read again each line.
+                let mut at = 0u64;
+                for &offset in offsets {
+                    line.clear();
+                    reader
+                        .seek_relative(offset as i64 - at as i64)
+                        .and_then(|_| reader.read_line(&mut line))
+                        .map_err(|e| err(format!("{shown}: {e}")))?;
+                    at = offset + line.len() as u64;
+                    let outcome = crate::records::journal::outcome_of_line(&line).map_err(|e| err(format!("{shown}: {e}")))?;
+                    f(&outcome)?;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Every outcome, in memory.
+    pub fn collect(&self) -> Result<Vec<TrialOutcome>, String> {
+        let mut out = Vec::with_capacity(self.len());
+        self.visit(
+            |e| e,
+            |t| {
+                out.push(t.clone());
+                Ok(())
+            },
+        )?;
+        Ok(out)
+    }
+}
+
+/// One case's completed trials' metric fields per joint, as they are visited.
+struct CaseAccumulator {
+    trials: u32,
+    completed: u32,
+    /// Per joint of the case: each completed trial's fields.
+    per_trial: Vec<Vec<Vec<(&'static str, f64)>>>,
+}
+
+impl CaseAccumulator {
+    fn new(joints: usize) -> CaseAccumulator {
+        CaseAccumulator { trials: 0, completed: 0, per_trial: vec![Vec::new(); joints] }
+    }
+
+    fn finish(self, case: &CaseInfo) -> CaseSummary {
+        let joints = case
+            .joints
+            .iter()
+            .zip(self.per_trial)
+            .map(|(key, per_trial)| {
+                let names: Vec<&'static str> =
+                    per_trial.first().map(|f| f.iter().map(|(n, _)| *n).collect()).unwrap_or_default();
+                let metrics = names
+                    .iter()
+                    .enumerate()
+                    .map(|(i, n)| (*n, Spread::of(&per_trial.iter().map(|f| f[i].1).collect::<Vec<_>>())))
+                    .collect();
+                JointSummary { joint: key.to_string(), metrics }
+            })
+            .collect();
+        CaseSummary {
+            sweep: case.sweep.clone(),
+            case: case.name.clone(),
+            description: case.description.clone(),
+            trials: self.trials,
+            completed: self.completed,
+            aborted: self.trials - self.completed,
+            joints,
+        }
+    }
+}
+
+/// The tables over `trials`, which are in plan order (by `trial`): one pass, holding one
+/// case's metric values at a time.
+pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result<Summary, String> {
+    let mut cases: Vec<Option<CaseSummary>> = (0..infos.len()).map(|_| None).collect();
+    let mut current: Option<(usize, CaseAccumulator)> = None;
+    let mut counts = Counts::default();
+    trials.visit(
+        |e| e,
+        |o| {
+            if o.status != Status::Completed {
+                counts.not_completed += 1;
+            }
+            match o.fault_kind {
+                Some(FaultKind::Interrupted) => counts.interrupted = true,
+                Some(FaultKind::NotReady) => counts.not_ready = true,
+                _ => {}
+            }
+            let i = infos
+                .iter()
+                .position(|c| c.name == o.case)
+                .ok_or_else(|| format!("trial {} is of case {}, which the run does not have", o.trial, o.case))?;
+            if current.as_ref().is_some_and(|(c, _)| *c != i) {
+                let (c, acc) = current.take().expect("checked just now");
+                cases[c] = Some(acc.finish(&infos[c]));
+            }
+            if cases[i].is_some() {
+                return Err(format!("trial {} of case {} is out of plan order", o.trial, o.case));
+            }
+            let (_, acc) = current.get_or_insert_with(|| (i, CaseAccumulator::new(infos[i].joints.len())));
+            acc.trials += 1;
+            if o.status == Status::Completed {
+                acc.completed += 1;
+                for (j, key) in infos[i].joints.iter().enumerate() {
+                    if let Some(m) = o.metrics.get(key) {
+                        acc.per_trial[j].push(m.fields());
+                    }
+                }
+            }
+            Ok(())
+        },
+    )?;
+    if let Some((c, acc)) = current {
+        cases[c] = Some(acc.finish(&infos[c]));
+    }
+    let cases = cases
+        .into_iter()
+        .zip(infos)
+        .map(|(c, info)| c.unwrap_or_else(|| CaseAccumulator::new(info.joints.len()).finish(info)))
+        .collect();
+    Ok(Summary { experiment: experiment.to_string(), cases, trials, counts })
+}
+
+/// A number in JSON: JSON has no NaN, so a metric with no completed trial is null.
+#[derive(Clone, Copy)]
+struct Num(f64);
+
+impl Serialize for Num {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if self.0.is_finite() { s.serialize_f64(self.0) } else { s.serialize_none() }
+    }
+}
+
+/// manifest.json: every trial's outcome, as the journal has it.
+pub(crate) fn write_manifest(w: &mut dyn Write, trials: &Trials) -> std::io::Result<()> {
+    struct All<'a>(&'a Trials);
+    impl Serialize for All<'_> {
+        fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            use serde::ser::{Error, SerializeSeq};
+            let mut seq = s.serialize_seq(Some(self.0.len()))?;
+            self.0.visit(S::Error::custom, |t| seq.serialize_element(t))?;
+            seq.end()
+        }
+    }
+    #[derive(Serialize)]
+    struct Manifest<'a> {
+        trials: All<'a>,
+    }
+    serde_json::to_writer_pretty(&mut *w, &Manifest { trials: All(trials) })?;
+    w.write_all(b"\n")
+}
+
+#[derive(Serialize)]
+struct MeanSd {
+    mean: Num,
+    sd: Num,
+}
+
+#[derive(Serialize)]
+struct PaperCell {
+    mse_mrad2: f64,
+    rmse_mrad: f64,
+}
+
+#[derive(Serialize)]
+struct JointJson {
+    metrics: BTreeMap<&'static str, MeanSd>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    paper: Option<PaperCell>,
+}
+
+#[derive(Serialize)]
+struct CaseJson<'a> {
+    case: &'a str,
+    trials: u32,
+    completed: u32,
+    aborted: u32,
+    joints: BTreeMap<&'a str, JointJson>,
+}
+
+#[derive(Serialize)]
+struct TrialJson<'a> {
+    case: &'a str,
+    repetition: u32,
+    seed: u64,
+    status: Status,
+    fault: Option<&'a str>,
+    metrics: BTreeMap<&'a str, BTreeMap<&'static str, Num>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    loop_timing: Option<&'a crate::trial::metrics::LoopTiming>,
+}
+
+impl Summary {
+    /// summary.json: everything, deterministically (no time, no path, no run id), written
+    /// as it is serialised.
+    pub fn write_json(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        #[derive(Serialize)]
+        struct SummaryJson<'a, C, T> {
+            experiment: &'a str,
+            cases: C,
+            trials: T,
+        }
+        // A run has few cases: they are collected; its trials are streamed (TrialRows).
+        let cases: Vec<CaseJson<'_>> = self
+            .cases
+            .iter()
+            .map(|c| CaseJson {
+                case: &c.case,
+                trials: c.trials,
+                completed: c.completed,
+                aborted: c.aborted,
+                joints: c
+                    .joints
+                    .iter()
+                    .map(|j| {
+                        let metrics =
+                            j.metrics.iter().map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) })).collect();
+                        let paper = paper_value(&c.case, &j.joint)
+                            .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
+                        (j.joint.as_str(), JointJson { metrics, paper })
+                    })
+                    .collect(),
+            })
+            .collect();
+        /// The trials' rows, read one at a time.
+        struct TrialRows<'a>(&'a Trials);
+        impl Serialize for TrialRows<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                use serde::ser::{Error, SerializeSeq};
+                let mut seq = s.serialize_seq(Some(self.0.len()))?;
+                self.0.visit(S::Error::custom, |t| {
+                    seq.serialize_element(&TrialJson {
+                        case: &t.case,
+                        repetition: t.repetition + 1,
+                        seed: t.seed,
+                        status: t.status,
+                        fault: t.fault.as_deref(),
+                        metrics: t
+                            .metrics
+                            .iter()
+                            .map(|(k, m)| (k.as_str(), m.fields().into_iter().map(|(n, v)| (n, Num(v))).collect()))
+                            .collect(),
+                        loop_timing: t.loop_timing.as_ref(),
+                    })
+                })?;
+                seq.end()
+            }
+        }
+        let trials = TrialRows(&self.trials);
+        serde_json::to_writer_pretty(&mut *w, &SummaryJson { experiment: &self.experiment, cases, trials })?;
+        w.write_all(b"\n")
+    }
+
+    /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
+    /// joint.
+    pub fn write_csv(&self, out: &mut dyn Write) -> std::io::Result<()> {
+        let io = std::io::Error::other;
+        // The columns: the longest list of fields any trial has (a truth column or not).
+        let mut names: Vec<&'static str> = Vec::new();
+        self.trials.visit(io, |t| {
+            for m in t.metrics.values() {
+                if m.fields().len() > names.len() {
+                    names = m.fields().into_iter().map(|(n, _)| n).collect();
+                }
+            }
+            Ok(())
+        })?;
+        write!(out, "case,joint,row,status,seed")?;
+        for n in &names {
+            write!(out, ",{n}")?;
+        }
+        writeln!(out)?;
+        let cell = |x: Option<f64>| x.filter(|x| x.is_finite()).map_or(String::new(), |x| x.to_string());
+        self.trials.visit(io, |t| {
+            if t.metrics.is_empty() {
+                writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()))?;
+            }
+            for (joint, m) in &t.metrics {
+                let f = m.fields();
+                write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed)?;
+                for n in &names {
+                    write!(out, ",{}", cell(f.iter().find(|(k, _)| k == n).map(|(_, v)| *v)))?;
+                }
+                writeln!(out)?;
+            }
+            Ok(())
+        })?;
+        for c in &self.cases {
+            for j in &c.joints {
+                for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
+                    write!(out, "{},{},{row},,", c.case, j.joint)?;
+                    for n in &names {
+                        write!(out, ",{}", cell(j.get(n).map(pick)))?;
+                    }
+                    writeln!(out)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn to_markdown(&self) -> std::io::Result<String> {
+        let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
+        out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
+                over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
+                where it has one (its \"SDE\" is an RMSE: docs/src/paper.md section 9.4) and our ratio to it.\n\n";
+        let single: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 1).collect();
+        let both: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 2).collect();
+        for (title, group) in
+            [("Single actuator (layout of Table mse_1)", single), ("Both actuators (layout of Table mse_2)", both)]
+        {
+            if group.is_empty() {
+                continue;
+            }
+            let _ = writeln!(out, "## {title}\n");
+            out += "| |";
+            for c in &group {
+                let _ = write!(out, " {} |", c.case);
+            }
+            out += "\n|---|";
+            out += &"---|".repeat(group.len());
+            out += "\n";
+            for (joint, label) in [("abad", "e_θ1"), ("fe", "e_θ2")] {
+                if !group.iter().any(|c| c.joints.iter().any(|j| j.joint == joint)) {
+                    continue;
+                }
+                let _ = write!(out, "| {label} |");
+                for c in &group {
+                    let cell =
+                        c.joints.iter().find(|j| j.joint == joint).map_or(String::new(), |j| mse_cell(&c.case, j));
+                    let _ = write!(out, " {cell} |");
+                }
+                out += "\n";
+            }
+            out += "\n";
+        }
+        out += &self.sweep_markdown();
+        out += "## Every metric (mean ± SD over trials)\n\n";
+        out += "| case | joint | trials | MSE mrad² | RMSE mrad | SD mrad | max abs e mrad | IAE mrad·s | effort %²·s | saturated | mean u % |\n";
+        out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
+        for c in &self.cases {
+            for j in &c.joints {
+                let f = |name: &str, scale: f64, digits: usize| {
+                    j.get(name).map_or("–".to_string(), |s| {
+                        format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits)
+                    })
+                };
+                let _ = writeln!(
+                    out,
+                    "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    c.case,
+                    j.joint,
+                    c.completed,
+                    c.trials,
+                    f("mse_rad2", 1e6, 3),
+                    f("rmse_rad", 1e3, 3),
+                    f("sd_rad", 1e3, 3),
+                    f("max_abs_error_rad", 1e3, 3),
+                    f("iae_rad_s", 1e3, 3),
+                    f("effort_pwm2_s", 1.0, 0),
+                    f("saturated_fraction", 1.0, 3),
+                    f("u_mean_percent", 1.0, 1),
+                );
+            }
+        }
+        // Only rig trials have loop timing and few trials abort: these lists stay short.
+        let mut timed: Vec<(String, u32, crate::trial::metrics::LoopTiming)> = Vec::new();
+        let mut aborted: Vec<(String, u32, String)> = Vec::new();
+        self.trials.visit(std::io::Error::other, |t| {
+            if let Some(l) = t.loop_timing {
+                timed.push((t.case.clone(), t.repetition, l));
+            }
+            if t.status != Status::Completed {
+                aborted.push((t.case.clone(), t.repetition, t.fault.clone().unwrap_or_else(|| "?".into())));
+            }
+            Ok(())
+        })?;
+        if !timed.is_empty() {
+            out += "\n## Loop timing\n\nPeriod jitter is |period − nominal| between consecutive IMU samples as the \
+                    host saw them; an overrun is a period over 1.5 nominal periods.\n\n";
+            out += "| trial | cycles | jitter p50 ms | jitter p99 ms | jitter max ms | compute p99 ms | compute max ms | overruns | missed |\n";
+            out += "|---|---|---|---|---|---|---|---|---|\n";
+            for (case, repetition, l) in timed {
+                let _ = writeln!(
+                    out,
+                    "| {} {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} |",
+                    case,
+                    repetition + 1,
+                    l.cycles,
+                    l.jitter_p50_ms,
+                    l.jitter_p99_ms,
+                    l.jitter_max_ms,
+                    l.compute_p99_ms,
+                    l.compute_max_ms,
+                    l.overruns,
+                    l.missed
+                );
+            }
+        }
+        if !aborted.is_empty() {
+            out += "\n## Aborted trials\n\n";
+            for (case, repetition, why) in aborted {
+                let _ = writeln!(out, "- {case} repetition {}: {why}", repetition + 1);
+            }
+        }
+        Ok(out)
+    }
+
+    /// For a sweep: per driven joint, MSE and control effort over the grid of the first two
+    /// swept keys (one grid per value of any others), to choose gains by.
+    fn sweep_markdown(&self) -> String {
+        let swept: Vec<&CaseSummary> = self.cases.iter().filter(|c| !c.sweep.is_empty()).collect();
+        let Some(first) = swept.first() else { return String::new() };
+        let keys: Vec<&str> = first.sweep.iter().map(|(k, _)| k.as_str()).collect();
+        let mut out = String::from("## Sweep\n\n");
+        out += "Each cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
+                the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
+                high share at the limit means the gains ask for more than the actuator has.\n\n";
+        let value = |c: &CaseSummary, key: &str| c.sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone());
+        let distinct = |key: &str| {
+            let mut seen: Vec<String> = Vec::new();
+            for c in &swept {
+                if let Some(v) = value(c, key)
+                    && !seen.contains(&v)
+                {
+                    seen.push(v);
+                }
+            }
+            seen
+        };
+        let leaf = |key: &str| key.rsplit('.').next().unwrap_or(key).to_string();
+        let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
+        let rows = distinct(rows_key);
+        let cols = cols_key.map(distinct).unwrap_or_else(|| vec![String::new()]);
+        // One grid per combination of the remaining keys, in the order they first appear.
+        let mut groups: Vec<Vec<(String, String)>> = Vec::new();
+        for c in &swept {
+            let rest: Vec<(String, String)> = c.sweep.iter().skip(2).cloned().collect();
+            if !groups.contains(&rest) {
+                groups.push(rest);
+            }
+        }
+        let joints: Vec<String> = {
+            let mut j: Vec<String> = Vec::new();
+            for c in &swept {
+                for js in &c.joints {
+                    if !j.contains(&js.joint) {
+                        j.push(js.joint.clone());
+                    }
+                }
+            }
+            j
+        };
+        for joint in &joints {
+            for group in &groups {
+                let at = if group.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        ", {}",
+                        group.iter().map(|(k, v)| format!("{} = {v}", leaf(k))).collect::<Vec<_>>().join(", ")
+                    )
+                };
+                let _ = writeln!(out, "### {joint}{at}\n");
+                let _ = write!(out, "| {} \\ {} |", leaf(rows_key), cols_key.map(leaf).unwrap_or_default());
+                for col in &cols {
+                    let _ = write!(out, " {col} |");
+                }
+                out += "\n|---|";
+                out += &"---|".repeat(cols.len());
+                out += "\n";
+                for row in &rows {
+                    let _ = write!(out, "| {row} |");
+                    for col in &cols {
+                        let case = swept.iter().find(|c| {
+                            value(c, rows_key).as_ref() == Some(row)
+                                && cols_key.is_none_or(|k| value(c, k).as_ref() == Some(col))
+                                && c.sweep.iter().skip(2).cloned().collect::<Vec<_>>() == *group
+                        });
+                        let cell = case.and_then(|c| c.joints.iter().find(|j| &j.joint == joint)).map_or(
+                            "–".to_string(),
+                            |j| match (j.get("mse_rad2"), j.get("effort_pwm2_s"), j.get("saturated_fraction")) {
+                                (Some(m), Some(e), Some(s)) if m.mean.is_finite() => {
+                                    format!("{:.3} · {:.0} · {:.2}", m.mean * 1e6, e.mean, s.mean)
+                                }
+                                _ => "no completed trial".into(),
+                            },
+                        );
+                        let _ = write!(out, " {cell} |");
+                    }
+                    out += "\n";
+                }
+                out += "\n";
+            }
+        }
+        out
+    }
+
+    /// The short table printed at the end of a run.
+    pub fn to_terminal(&self) -> String {
+        let mut out = format!(
+            "{:<12} {:<5} {:>7} {:>12} {:>10} {:>10} {:>8}\n",
+            "case", "joint", "trials", "MSE mrad²", "RMSE mrad", "paper MSE", "mean u%"
+        );
+        for c in &self.cases {
+            for j in &c.joints {
+                let mse = j.get("mse_rad2").map_or(f64::NAN, |s| s.mean * 1e6);
+                let rmse = j.get("rmse_rad").map_or(f64::NAN, |s| s.mean * 1e3);
+                let u = j.get("u_mean_percent").map_or(f64::NAN, |s| s.mean);
+                let paper = paper_value(&c.case, &j.joint).map_or("–".to_string(), |(m, _)| format!("{m:.2}"));
+                let _ = writeln!(
+                    out,
+                    "{:<12} {:<5} {:>7} {:>12.4} {:>10.4} {:>10} {:>8.1}",
+                    c.case,
+                    j.joint,
+                    format!("{}/{}", c.completed, c.trials),
+                    mse,
+                    rmse,
+                    paper,
+                    u
+                );
+            }
+        }
+        out
+    }
+}
+
+fn mse_cell(case: &str, j: &JointSummary) -> String {
+    let (Some(mse), Some(rmse)) = (j.get("mse_rad2"), j.get("rmse_rad")) else {
+        return "no completed trial".into();
+    };
+    let (m, r) = (mse.mean * 1e6, rmse.mean * 1e3);
+    let mut cell = format!("{m:.3} ({r:.3})");
+    if let Some((pm, pr)) = paper_value(case, &j.joint) {
+        let _ = write!(cell, " · paper {pm:.2} ({pr:.2}) · ×{:.2}", m / pm);
+    }
+    cell
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trial::metrics::{ByJoint, ErrorStats, JointMetrics};
+
+    fn case(name: &str, repetitions: u32) -> CaseInfo {
+        CaseInfo {
+            name: name.into(),
+            description: String::new(),
+            joints: vec!["abad".into()],
+            repetitions,
+            steps: 100,
+            period_s: 0.01,
+            sweep: Vec::new(),
+        }
+    }
+
+    fn completed(trial: usize, case: &str, repetition: u32, mse_rad2: f64) -> TrialOutcome {
+        let m = JointMetrics {
+            samples: 50,
+            measured: ErrorStats { mse_rad2, rmse_rad: mse_rad2.sqrt(), ..Default::default() },
+            ..Default::default()
+        };
+        TrialOutcome {
+            metrics: ByJoint::from_iter([("abad".to_string(), m)]),
+            ..TrialOutcome::started(trial, case, repetition, 7, format!("trials/{case}.mcap"))
+        }
+    }
+
+    fn aborted(trial: usize, case: &str, repetition: u32, kind: FaultKind) -> TrialOutcome {
+        TrialOutcome {
+            status: Status::Aborted,
+            fault_kind: Some(kind),
+            fault: Some("it stopped".into()),
+            ..TrialOutcome::started(trial, case, repetition, 7, String::new())
+        }
+    }
+
+    fn summary(trials: Vec<TrialOutcome>) -> Summary {
+        summarise("e", &[case("q1", 3), case("q2", 1)], Trials::Held(trials)).unwrap()
+    }
+
+    /// q1: two trials completed around one aborted; q2: one completed.
+    fn mixed() -> Summary {
+        summary(vec![
+            completed(0, "q1", 0, 1e-6),
+            aborted(1, "q1", 1, FaultKind::Sensor),
+            completed(2, "q1", 2, 3e-6),
+            completed(3, "q2", 0, 5e-6),
+        ])
+    }
+
+    #[test]
+    fn a_case_averages_its_completed_trials_only() {
+        let s = mixed();
+        let q1 = &s.cases[0];
+        assert_eq!((q1.trials, q1.completed, q1.aborted), (3, 2, 1));
+        let mse = q1.joints[0].get("mse_rad2").unwrap();
+        assert_eq!(mse, Spread::of(&[1e-6, 3e-6]));
+        assert_eq!(s.cases[1].joints[0].get("mse_rad2").unwrap().mean, 5e-6);
+        assert_eq!(s.counts, Counts { not_completed: 1, interrupted: false, not_ready: false });
+    }
+
+    #[test]
+    fn the_counts_say_what_the_exit_code_needs() {
+        let s = summary(vec![
+            completed(0, "q1", 0, 1e-6),
+            aborted(1, "q1", 1, FaultKind::NotReady),
+            aborted(2, "q1", 2, FaultKind::Interrupted),
+            completed(3, "q2", 0, 1e-6),
+        ]);
+        assert_eq!(s.counts, Counts { not_completed: 2, interrupted: true, not_ready: true });
+    }
+
+    #[test]
+    fn a_trial_of_a_case_the_run_lacks_is_an_error() {
+        let err = summarise("e", &[case("q1", 1)], Trials::Held(vec![completed(0, "q9", 0, 1e-6)])).unwrap_err();
+        assert!(err.contains("q9"), "{err}");
+    }
+
+    #[test]
+    fn the_renderers_number_repetitions_from_one_and_name_every_case() {
+        let s = mixed();
+        let mut csv = Vec::new();
+        s.write_csv(&mut csv).unwrap();
+        let csv = String::from_utf8(csv).unwrap();
+        let rows: Vec<&str> = csv.lines().collect();
+        // `row` is the repetition, then `mean` and `sd` over the case.
+        assert!(rows[0].starts_with("case,joint,row,status,seed,"), "{}", rows[0]);
+        assert_eq!(rows.len(), 1 + 4 + 2 * 2, "{csv}");
+        assert!(rows[5].starts_with("q1,abad,mean,,"), "{}", rows[5]);
+        assert!(rows[1].starts_with("q1,abad,1,completed,7,"), "{}", rows[1]);
+        assert!(rows[2].starts_with("q1,,2,aborted,7"), "{}", rows[2]);
+        let mut json = Vec::new();
+        s.write_json(&mut json).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        let reps: Vec<u64> =
+            json["trials"].as_array().unwrap().iter().map(|t| t["repetition"].as_u64().unwrap()).collect();
+        assert_eq!(reps, [1, 2, 3, 1]);
+        let md = s.to_markdown().unwrap();
+        assert!(md.contains("q1 repetition 2: it stopped"), "{md}");
+        let terminal = s.to_terminal();
+        assert!(terminal.contains("q1") && terminal.contains("2/3") && terminal.contains("q2"), "{terminal}");
+    }
+
+    #[test]
+    fn the_paper_values_are_the_papers_tables() {
+        assert_eq!(paper_value("q5", "fe"), Some((1.00, 1.00)));
+        assert_eq!(paper_value("q5", "wrist"), None);
+        assert_eq!(paper_value("nothing", "abad"), None);
+    }
+}

@@ -1,0 +1,38 @@
+//! `softtrack emulate`: the experiment's rig over pseudo-terminals.
+
+use softtrack_hardware::emulator::Faults;
+
+use super::{Failed, Outcome, load};
+use crate::cli::args::EmulateArgs;
+use crate::running::exit::Exit;
+
+pub(crate) fn run(args: EmulateArgs) -> Outcome {
+    let plan = load(&args.experiment)?;
+    if !(0.0..=30.0).contains(&args.board_boot) {
+        return Err(Failed::new(
+            Exit::Config,
+            format!("--board-boot {}: expected seconds, from 0 to 30", args.board_boot),
+        ));
+    }
+    let faults = Faults {
+        drop_every: args.drop_every,
+        corrupt_every: args.corrupt_every,
+        stall_after_s: args.stall_after,
+        freeze_after_s: args.freeze_after,
+        disconnect_after_s: args.disconnect_after,
+        implausible_after_s: args.implausible_after,
+        slip_after_s: args.slip_after,
+        board_disconnect_after_s: args.board_disconnect_after,
+        board_mute_after_s: args.board_mute_after,
+    };
+    let boot = std::time::Duration::from_secs_f64(args.board_boot);
+    let parts = crate::running::emulate::Parts {
+        boot,
+        silent: args.board_silent,
+        external: args.external_board,
+        imu_factory: args.imu_factory,
+    };
+    crate::running::emulate::run(&plan.cases[0], faults, parts, args.hand, args.heading)
+        .map_err(|e| Failed::new(Exit::Failure, format!("emulator: {e}")))?;
+    Ok(Exit::Success)
+}

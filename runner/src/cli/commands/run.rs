@@ -1,0 +1,119 @@
+//! `softtrack run` and `softtrack resume`: a batch of trials on `--jobs` threads, Ctrl-C
+//! caught, its table and folder printed.
+
+use std::path::Path;
+
+use super::{Failed, OrExit, Outcome, catch_interrupts, load};
+use crate::cli::args::{BatchArgs, ResumeArgs, RunArgs};
+use crate::running::batch::{BatchError, Resumed};
+use crate::running::exit::Exit;
+use crate::records::provenance::Provenance;
+use crate::running::run::{self, RunError, RunOptions, RunOutput};
+use crate::records::run_json::RunRecord;
+
+pub(crate) fn run(args: RunArgs) -> Outcome {
+    let plan = load(&args.experiment)?;
+    let mut provenance = Provenance::now();
+    let mut opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results)? };
+    if let Some(id) = &args.run_id {
+        provenance.run_id = id.clone();
+        opts.fixed_id = true;
+        let dir = run::run_dir_of(&opts.results_dir, &plan.name, id, args.shard);
+        if RunRecord::exists(&dir) {
+            return resume_dir(&args.batch, &opts, &dir, |d| crate::running::batch::continue_run(d, &plan, args.shard));
+        }
+    }
+    run_batch(&args.batch, || run::run(&plan, &opts, &provenance))
+}
+
+pub(crate) fn resume(args: ResumeArgs) -> Outcome {
+    let opts = batch_options(&args.batch, Path::new("results"))?;
+    resume_dir(&args.batch, &opts, &args.run_dir, crate::running::batch::prepare_resume)
+}
+
+/// Resume the run in `run_dir`, made ready by `prepare`.
+fn resume_dir(
+    batch: &BatchArgs,
+    opts: &RunOptions,
+    run_dir: &Path,
+    prepare: impl FnOnce(&Path) -> Result<Resumed, BatchError>,
+) -> Outcome {
+    // Before anything moves: a Ctrl-C from here on ends the resume cleanly.
+    catch_interrupts()?;
+    let resumed = prepare(run_dir).map_err(|e| Failed { exit: e.exit(), error: e.into() })?;
+    if let Some(torn) = &resumed.torn {
+        eprintln!("{}: {torn}", run_dir.display());
+    }
+    if !batch.quiet {
+        eprintln!(
+            "resuming {}: {} trial(s) finished, {} to run{}",
+            run_dir.display(),
+            resumed.kept.len(),
+            resumed.todo.len(),
+            match resumed.set_aside.len() {
+                0 => String::new(),
+                n => format!(", {n} partial log(s) moved to trials/partial/"),
+            }
+        );
+    }
+    run_batch(batch, || resumed.run(opts))
+}
+
+/// The options of a batch, with its `--live` server started.
+fn batch_options(batch: &BatchArgs, results: &Path) -> Result<RunOptions, Failed> {
+    let live = match batch.live {
+        None => None,
+        Some(addr) => {
+            let view = crate::records::live::LiveView::serve(addr).or_exit(Exit::Failure)?;
+            eprintln!("live: ws://{} (in Foxglove: Open connection, Foxglove WebSocket)", view.addr());
+            Some(view)
+        }
+    };
+    Ok(RunOptions {
+        progress: !batch.quiet,
+        fail_fast: batch.fail_fast,
+        live,
+        realtime: batch.realtime,
+        ..RunOptions::new(results)
+    })
+}
+
+/// Run a batch (`run` or `resume`) on `--jobs` threads with Ctrl-C caught, print its table
+/// and folder, and give its exit code.
+fn run_batch(batch: &BatchArgs, go: impl FnOnce() -> Result<RunOutput, RunError> + Send) -> Outcome {
+    catch_interrupts()?;
+    let result = match batch.jobs {
+        None => go(),
+        Some(n) => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(usize::from(n))
+                .build()
+                .map_err(|e| Failed::new(Exit::Failure, format!("cannot start {n} worker threads: {e}")))?;
+            pool.install(go)
+        }
+    };
+    let out = result.map_err(|e| {
+        let exit = if matches!(e, RunError::Rig(_)) { Exit::RigNotReady } else { Exit::Failure };
+        Failed { exit, error: e.into() }
+    })?;
+    if !batch.quiet {
+        print!("{}", out.summary.to_terminal());
+    }
+    println!("{}", out.run_dir.display());
+    let exit = Exit::of(&out);
+    let dir = out.run_dir.display();
+    // The results are written: these say what to do next, whatever the code.
+    match exit {
+        Exit::Interrupted => {
+            eprintln!("interrupted: results so far are in {dir}; `softtrack resume {dir}` runs the rest")
+        }
+        Exit::RigNotReady => {
+            eprintln!("error: the rig was not ready for a trial, so the run stopped; see {dir}/summary.md")
+        }
+        Exit::TrialsAborted => {
+            eprintln!("error: {} of {} trials aborted; see {dir}/summary.md", out.aborted(), out.summary.trials.len())
+        }
+        _ => {}
+    }
+    Ok(exit)
+}

@@ -1,0 +1,326 @@
+//! Experiment files in two stages, as ripgrep does with its flags: `raw` is the file's shape,
+//! `validate` turns it into a [`Plan`] that holds built objects (controllers, trajectories,
+//! backend parameters). Nothing reaches a backend until the whole plan is valid.
+
+mod protocol;
+pub mod raw;
+pub(crate) mod schema;
+pub mod source;
+pub mod sweep;
+mod validate;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use softtrack_api::Joint;
+use softtrack_hardware::config::HardwareConfig;
+use softtrack_plant::{JointModel, PlantParams, Preset};
+use toml::{Table, Value};
+
+use crate::experiment::control::JointController;
+use crate::experiment::trajectory::Trajectory;
+pub use raw::LogEncoding;
+pub use source::Origin;
+
+/// A configuration error: where, which key, the value found, and what is allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    pub origin: Option<Origin>,
+    pub key: String,
+    pub value: Option<String>,
+    pub message: String,
+}
+
+impl ConfigError {
+    pub fn at(origin: Origin, key: &str, value: Option<String>, message: impl Into<String>) -> Self {
+        ConfigError { origin: Some(origin), key: key.to_string(), value, message: message.into() }
+    }
+
+    /// An error whose message already says where (a file that cannot be read).
+    pub fn bare(message: String) -> Self {
+        ConfigError { origin: None, key: String::new(), value: None, message }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(o) = &self.origin {
+            write!(f, "{o}: ")?;
+        }
+        match (&self.key.is_empty(), &self.value) {
+            (false, Some(v)) => write!(f, "{} = {v}: ", self.key)?,
+            (false, None) => write!(f, "{}: ", self.key)?,
+            _ => {}
+        }
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// The validated experiment: everything needed to run it, nothing left to check.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub name: String,
+    pub description: String,
+    pub source: PathBuf,
+    pub overrides: Vec<String>,
+    pub seed: u64,
+    pub cases: Vec<Case>,
+}
+
+impl Plan {
+    pub fn trials(&self) -> u64 {
+        self.cases.iter().map(|c| u64::from(c.repetitions)).sum()
+    }
+}
+
+/// One case: a set of trials with the same configuration.
+#[derive(Clone, Debug)]
+pub struct Case {
+    pub name: String,
+    pub description: String,
+    /// The seed of the file the case comes from: with the case name and the repetition it
+    /// seeds each trial, so a case gives the same trials alone or inside a protocol.
+    pub seed: u64,
+    pub repetitions: u32,
+    pub period_s: f64,
+    /// Control cycles per trial.
+    pub steps: u64,
+    /// Sensor samples a real-time trial may skip before it aborts.
+    pub max_missed_cycles: u64,
+    pub log_encoding: LogEncoding,
+    pub window: Window,
+    pub backend: BackendPlan,
+    /// Both joints' models, driven or not: the plant simulates both.
+    pub models: [JointModel; 2],
+    pub initial_rad: [f64; 2],
+    /// The driven joints, in `Joint` order.
+    pub joints: Vec<JointPlan>,
+    /// The fully merged configuration of this case, as run (for the logs and run.json).
+    pub resolved: Table,
+    /// The sweep point this case is, as (dotted key, value); empty outside a sweep.
+    pub sweep: Vec<(String, String)>,
+}
+
+impl Case {
+    pub fn duration_s(&self) -> f64 {
+        self.steps as f64 * self.period_s
+    }
+}
+
+/// The steady-state window over which the metrics are taken, in s from the trial start.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Window {
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+pub use validate::abi_model;
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum BackendPlan {
+    Plant {
+        preset: Preset,
+        params: PlantParams,
+    },
+    Hardware(HardwareConfig),
+    /// A loaded, checked plugin library and its `backend.config` as TOML text.
+    Plugin {
+        library: softtrack_plugin::Library,
+        config: String,
+    },
+}
+
+#[derive(Clone, Debug)]
+pub struct JointPlan {
+    pub joint: Joint,
+    pub model: JointModel,
+    pub controller: JointController,
+    pub law: ControllerLaw,
+    pub trajectory: Trajectory,
+    pub abort_margin_rad: f64,
+}
+
+/// What the controller is, for the plan printout and the logs.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ControllerLaw {
+    Gpi { k: [f64; 4], xi_wn: Option<(f64, f64)> },
+    Pid { kp: f64, ki: f64, kd: f64, filter_rad_per_s: f64 },
+    OpenLoop(crate::experiment::control::Prbs),
+}
+
+/// Load, merge and validate an experiment file with `--set` overrides applied last. A file
+/// with `entries` is a protocol: see the `protocol` module.
+pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
+    let (table, sources) = source::load(path)?;
+    if table.contains_key("entries") {
+        return protocol::load(path, table, &sources, overrides);
+    }
+    experiment(path, table, &sources, overrides)
+}
+
+/// An experiment file's plan, from its table as read and merged with what it extends.
+fn experiment(
+    path: &Path,
+    mut table: Table,
+    sources: &source::Sources,
+    overrides: &[String],
+) -> Result<Plan, ConfigError> {
+    let mut override_sources = source::Sources::default();
+    let mut override_tables = Vec::new();
+    for arg in overrides {
+        override_tables.push(source::parse_override(arg, &mut override_sources)?);
+    }
+    let cases = match table.remove("cases") {
+        None => vec![(None, Table::new())],
+        Some(Value::Table(cases)) if !cases.is_empty() => {
+            let mut out = Vec::new();
+            for (name, v) in cases {
+                match v {
+                    // `name` is the experiment's (its results folder): a case's name is its
+                    // table's. Before, a case's `name` silently renamed the whole run.
+                    Value::Table(t) if t.contains_key("name") => {
+                        let key = format!("cases.{name}.name");
+                        return Err(ConfigError::at(
+                            sources.value(&key),
+                            &key,
+                            t.get("name").map(Value::to_string),
+                            format!("names the experiment, not a case: this case is named by its table, `{name}`"),
+                        ));
+                    }
+                    Value::Table(t) => out.push((Some(name), t)),
+                    other => {
+                        let key = format!("cases.{name}");
+                        return Err(ConfigError::at(
+                            sources.value(&key),
+                            &key,
+                            Some(other.to_string()),
+                            "must be a table of keys that this case changes",
+                        ));
+                    }
+                }
+            }
+            out
+        }
+        Some(other) => {
+            return Err(ConfigError::at(
+                sources.value("cases"),
+                "cases",
+                Some(other.to_string()),
+                "must be a non-empty table of named cases, e.g. [cases.gpi]",
+            ));
+        }
+    };
+    let points = sweep::points(table.remove("sweep"), &sources)?;
+    let mut plan_cases = Vec::new();
+    let mut header = None;
+    for ((case_name, case_table), point) in cases.iter().flat_map(|c| points.iter().map(move |p| (c, p))) {
+        let mut merged = table.clone();
+        source::merge(&mut merged, case_table.clone());
+        for o in point.tables.iter().chain(&override_tables) {
+            source::merge(&mut merged, o.clone());
+        }
+        // Keys inside a case were written under `cases.<name>.`; errors in the merged table
+        // name them by their plain path, so the case's origins are laid over the file's, then
+        // the sweep point's, then the command line's.
+        let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
+        let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
+        let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
+        case.name += &point.suffix;
+        case.sweep = point.values.clone();
+        header.get_or_insert(raw_header);
+        // A run opens the rig once and runs its trials one after the other on it.
+        let rig = |c: &Case| match &c.backend {
+            BackendPlan::Hardware(_) => Some(c.backend.clone()),
+            BackendPlan::Plugin { library, .. } if library.is_real_time() => Some(c.backend.clone()),
+            _ => None,
+        };
+        if let (Some(mine), Some((first, theirs))) =
+            (rig(&case), plan_cases.iter().find_map(|c: &Case| Some((&c.name, rig(c)?))))
+            && mine != theirs
+        {
+            return Err(ConfigError::at(
+                case_sources.key("backend"),
+                "backend",
+                None,
+                format!("must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"),
+            ));
+        }
+        plan_cases.push(case);
+    }
+    let (name, description, seed) = header.expect("at least one case");
+    Ok(Plan { name, description, source: path.to_path_buf(), overrides: overrides.to_vec(), seed, cases: plan_cases })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("softtrack-config-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn experiments() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments")
+    }
+
+    #[test]
+    fn every_shipped_experiment_validates() {
+        for entry in std::fs::read_dir(experiments()).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") && path.file_name() != Some("defaults.toml".as_ref()) {
+                load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            }
+        }
+    }
+
+    #[test]
+    fn paper_trial_counts() {
+        let count = |f: &str| load(&experiments().join(f), &[]).unwrap().trials();
+        let q: u64 = (1..=8).map(|i| count(&format!("q{i}.toml"))).sum();
+        assert_eq!(q, 60);
+        let h: u64 = "abcdef".chars().map(|c| count(&format!("harmonic-{c}.toml"))).sum();
+        assert_eq!(h, 25);
+    }
+
+    #[test]
+    fn a_case_that_switches_controller_kind_does_not_inherit_the_old_keys() {
+        let plan = load(&experiments().join("gpi-vs-pid.toml"), &[]).unwrap();
+        assert_eq!(plan.cases.len(), 2);
+        assert!(matches!(plan.cases[0].joints[0].law, ControllerLaw::Gpi { .. }));
+        assert!(matches!(plan.cases[1].joints[0].law, ControllerLaw::Pid { .. }));
+        assert_eq!(plan.cases[1].name, "pid");
+    }
+
+    #[test]
+    fn extends_cycle_is_an_error_not_a_stack_overflow() {
+        let d = dir("cycle");
+        std::fs::write(d.join("a.toml"), "extends = \"b.toml\"\n").unwrap();
+        std::fs::write(d.join("b.toml"), "extends = \"a.toml\"\n").unwrap();
+        let e = load(&d.join("a.toml"), &[]).unwrap_err().to_string();
+        assert!(e.contains("`extends` forms a cycle"), "{e}");
+    }
+
+    #[test]
+    fn error_in_a_case_points_into_the_case_table() {
+        let d = dir("case-error");
+        let defaults = experiments().join("defaults.toml");
+        let text = format!(
+            "extends = {:?}\nname = \"x\"\nactuators = [\"abad\"]\njoints.abad.trajectory = {{ kind = \"quintic\", target_rad = 0.5, move_s = 20.0 }}\n\n[cases.slow.joints.abad.controller]\nwn_rad_per_s = -1.0\n",
+            defaults.display().to_string()
+        );
+        std::fs::write(d.join("x.toml"), text).unwrap();
+        let e = load(&d.join("x.toml"), &[]).unwrap_err();
+        assert_eq!(e.key, "joints.abad.controller.wn_rad_per_s");
+        assert!(matches!(e.origin, Some(Origin::File { line: 7, col: 16, .. })), "{e}");
+    }
+
+    #[test]
+    fn override_wins_over_file_and_case() {
+        let plan = load(&experiments().join("gpi-vs-pid.toml"), &["repetitions=2".into()]).unwrap();
+        assert!(plan.cases.iter().all(|c| c.repetitions == 2));
+    }
+}

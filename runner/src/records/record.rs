@@ -1,0 +1,287 @@
+//! One MCAP file per trial, in the MCAP ROS 2 profile by default (`messages` has the types,
+//! both encodings and the reasons): the measured angles on `/joint_states`, the rest of each
+//! control cycle on `/softtrack/cycle`, events on `/softtrack/events`, loop timing on
+//! `/softtrack/loop` (real-time backends only), and the resolved configuration and provenance
+//! as a metadata record.
+//!
+//! Log times are trial time in ns. A chunk is closed at least every second of trial time, so
+//! a killed run keeps what it logged up to the last second.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::Path;
+
+use mcap::records::{MessageHeader, Metadata};
+
+use crate::records::live::{Topic, TrialStream};
+use crate::records::messages::{self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, Time};
+use crate::trial::session::{JointCycle as LoopCycle, Observer};
+
+/// The metadata record's name.
+pub const METADATA_NAME: &str = "softtrack";
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("cannot create {path}: {source}")]
+    Create { path: String, source: std::io::Error },
+    // The cause is the error's source, which every caller prints as a chain.
+    #[error("cannot write {path}")]
+    Mcap { path: String, source: mcap::McapError },
+}
+
+/// Writes one trial's MCAP as the trial runs.
+pub struct TrialWriter {
+    path: String,
+    writer: mcap::Writer<LogFile>,
+    encoding: LogEncoding,
+    joint_states: u16,
+    cycles: u16,
+    events: u16,
+    /// The `/softtrack/loop` channel, added at the first timing record.
+    loop_channel: Option<u16>,
+    /// The messages of the cycle being written, kept to reuse their buffers.
+    joint_state: JointState,
+    cycle: Cycle,
+    period_s: f64,
+    sequence: u32,
+    next_chunk_s: f64,
+    buf: Vec<u8>,
+    /// `--live`: where each message goes too, CDR-encoded (into `live_buf` for a JSON log).
+    live: Option<TrialStream>,
+    live_buf: Vec<u8>,
+    /// The first write error; later writes are skipped and `finish` reports it.
+    error: Option<mcap::McapError>,
+}
+
+impl TrialWriter {
+    /// `period_s` is the nominal loop period, against which `/softtrack/loop` flags overruns.
+    pub fn create(
+        path: &Path,
+        joints: &[&'static str],
+        period_s: f64,
+        encoding: LogEncoding,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<Self, RecordError> {
+        let shown = path.display().to_string();
+        let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
+        let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
+        // CDR logs in LZ4 chunks: a 30 s two-joint trial is 0.56 MB instead of 0.97, and rosbag2
+        // and Foxglove read LZ4. JSON logs stay uncompressed, so they can be grepped. (logs.rs
+        // reads chunks with every length bounded by the file's size.) No per-chunk CRCs: the
+        // writer updates a chunk CRC on every small record write, which cost 12 % of the run;
+        // the summary's CRC still covers the indexes a reader trusts.
+        let compression = match encoding {
+            LogEncoding::Cdr => Some(mcap::Compression::Lz4),
+            LogEncoding::Json => None,
+        };
+        let opts = mcap::WriteOptions::new()
+            .compression(compression)
+            .calculate_chunk_crcs(false)
+            // Each chunk is built in memory and written once, instead of written in place and
+            // its header patched by seeking back; the buffer is kept small, as chunks close
+            // every second of trial time anyway (about 30 kB at 100 Hz).
+            .disable_seeking(true)
+            .chunk_size(Some(64 << 10))
+            .profile(encoding.profile())
+            .library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
+        let mut writer = opts.create(LogFile::new(file)).map_err(mcap_err)?;
+        let joint_states = add_channel(&mut writer, encoding, &messages::JOINT_STATE, messages::JOINT_STATES_TOPIC);
+        let cycles = add_channel(&mut writer, encoding, &messages::CYCLE, messages::CYCLE_TOPIC);
+        let events = add_channel(&mut writer, encoding, &messages::EVENT, messages::EVENTS_TOPIC);
+        let (joint_states, cycles, events) =
+            (joint_states.map_err(mcap_err)?, cycles.map_err(mcap_err)?, events.map_err(mcap_err)?);
+        writer.write_metadata(&Metadata { name: METADATA_NAME.to_string(), metadata }).map_err(mcap_err)?;
+        let joint_state = JointState { name: joints.iter().map(|j| j.to_string()).collect(), ..Default::default() };
+        Ok(TrialWriter {
+            path: shown,
+            writer,
+            encoding,
+            joint_states,
+            cycles,
+            events,
+            loop_channel: None,
+            joint_state,
+            cycle: Cycle::default(),
+            period_s,
+            sequence: 0,
+            next_chunk_s: 1.0,
+            buf: Vec::with_capacity(256),
+            live: None,
+            live_buf: Vec::new(),
+            error: None,
+        })
+    }
+
+    /// Also send every message to a live view, from now on.
+    pub fn show(&mut self, live: TrialStream) {
+        self.live = Some(live);
+    }
+
+    fn put<T: serde::Serialize>(&mut self, channel: u16, topic: Topic, time_s: f64, message: &T) {
+        if self.error.is_some() {
+            return;
+        }
+        self.buf.clear();
+        self.encoding.encode(message, &mut self.buf);
+        if let Some(live) = &self.live {
+            match self.encoding {
+                LogEncoding::Cdr => live.send(topic, &self.buf),
+                LogEncoding::Json if live.wanted(topic) => {
+                    self.live_buf.clear();
+                    LogEncoding::Cdr.encode(message, &mut self.live_buf);
+                    live.send(topic, &self.live_buf);
+                }
+                LogEncoding::Json => {}
+            }
+        }
+        let t = messages::ns(time_s);
+        let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: t, publish_time: t };
+        self.sequence = self.sequence.wrapping_add(1);
+        if let Err(e) = self.writer.write_to_known_channel(&header, &self.buf) {
+            self.error = Some(e);
+        }
+    }
+
+    /// Close the log and hand back its file, not yet synced: the journal syncs it with its
+    /// group before it says the trial finished. Reports the first error met while writing.
+    pub fn finish(mut self) -> Result<File, RecordError> {
+        let path = self.path.clone();
+        let mcap_err = |source| RecordError::Mcap { path: path.clone(), source };
+        if let Some(e) = self.error.take() {
+            return Err(mcap_err(e));
+        }
+        self.writer.finish().map_err(mcap_err)?;
+        self.writer.into_inner().file.into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))
+    }
+}
+
+/// A buffered log file that knows where it is. The MCAP writer asks for its position at
+/// every chunk and record it indexes; `BufWriter`'s answer to that is a flush and an lseek,
+/// which was half the syscalls of a sweep of short trials. Real seeks (the writer makes none
+/// with seeking disabled) still flush first.
+struct LogFile {
+    file: BufWriter<File>,
+    position: u64,
+}
+
+impl LogFile {
+    fn new(file: File) -> LogFile {
+        LogFile { file: BufWriter::with_capacity(1 << 20, file), position: 0 }
+    }
+}
+
+impl Write for LogFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.position += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Seek for LogFile {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        self.position = self.file.seek(to)?;
+        Ok(self.position)
+    }
+
+    fn stream_position(&mut self) -> std::io::Result<u64> {
+        Ok(self.position)
+    }
+}
+
+/// A channel of `ty` on `topic`, with the QoS rosbag2 needs to play it back.
+fn add_channel(
+    writer: &mut mcap::Writer<LogFile>,
+    encoding: LogEncoding,
+    ty: &MessageType,
+    topic: &str,
+) -> Result<u16, mcap::McapError> {
+    let schema = writer.add_schema(ty.name, encoding.schema_encoding(), encoding.schema(ty).as_bytes())?;
+    let mut metadata = BTreeMap::new();
+    if encoding == LogEncoding::Cdr {
+        metadata.insert("offered_qos_profiles".to_string(), messages::OFFERED_QOS_PROFILES.to_string());
+    }
+    writer.add_channel(schema, topic, encoding.message_encoding(), &metadata)
+}
+
+impl Observer for TrialWriter {
+    fn cycle(&mut self, time_s: f64, joints: &[LoopCycle]) {
+        if time_s >= self.next_chunk_s {
+            if let Err(e) = self.writer.flush() {
+                self.error.get_or_insert(e);
+            }
+            self.next_chunk_s = time_s.floor() + 1.0;
+        }
+        let mut state = std::mem::take(&mut self.joint_state);
+        state.header.stamp = Time::of(time_s);
+        state.position.clear();
+        state.position.extend(joints.iter().map(|c| Real(c.measured)));
+        self.put(self.joint_states, Topic::JointStates, time_s, &state);
+        self.joint_state = state;
+
+        let mut cycle = std::mem::take(&mut self.cycle);
+        cycle.time_s = Real(time_s);
+        // The true state goes in when the backend knows all of it; a real rig knows none.
+        cycle.truth_known = joints.iter().all(|c| c.true_angle.is_some() && c.true_velocity.is_some());
+        cycle.joints.clear();
+        cycle.joints.extend(joints.iter().map(|c| JointCycle {
+            reference_rad: Real(c.reference.angle),
+            reference_velocity_rad_per_s: Real(c.reference.velocity),
+            reference_acceleration_rad_per_s2: Real(c.reference.acceleration),
+            command_percent: Real(c.output.u),
+            command_unsaturated_percent: Real(c.output.u_unsat),
+            feedforward_percent: Real(c.output.u_d),
+            true_rad: Real(c.true_angle.filter(|_| cycle.truth_known).unwrap_or(0.0)),
+            true_velocity_rad_per_s: Real(c.true_velocity.filter(|_| cycle.truth_known).unwrap_or(0.0)),
+        }));
+        self.put(self.cycles, Topic::Cycle, time_s, &cycle);
+        self.cycle = cycle;
+    }
+
+    fn timing(&mut self, time_s: f64, period_s: f64, compute_s: f64, missed: u32) {
+        let id = match self.loop_channel {
+            Some(id) => id,
+            None => match add_channel(&mut self.writer, self.encoding, &messages::LOOP_TIMING, messages::LOOP_TOPIC) {
+                Ok(id) => *self.loop_channel.insert(id),
+                Err(e) => {
+                    self.error.get_or_insert(e);
+                    return;
+                }
+            },
+        };
+        let overrun = period_s > 1.5 * self.period_s;
+        self.put(
+            id,
+            Topic::Loop,
+            time_s,
+            &LoopTiming { period_s: Real(period_s), compute_s: Real(compute_s), missed, overrun },
+        );
+    }
+
+    fn failure(&self) -> Option<String> {
+        self.error.as_ref().map(|e| format!("writing {}: {e}", self.path))
+    }
+
+    fn event(&mut self, time_s: f64, kind: &str, message: &str) {
+        let event = Event { time_s: Real(time_s), kind: kind.to_string(), message: message.to_string() };
+        self.put(self.events, Topic::Events, time_s, &event);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Writing and reading a whole log is tested with the reader, in logs.rs.
+    #[test]
+    fn a_log_that_cannot_be_created_is_an_error_naming_it() {
+        let path = Path::new("/nonexistent/softtrack/q1-001.mcap");
+        let err = TrialWriter::create(path, &["abad"], 0.01, LogEncoding::Cdr, BTreeMap::new()).err().unwrap();
+        assert!(err.to_string().contains("/nonexistent/softtrack/q1-001.mcap"), "{err}");
+    }
+}

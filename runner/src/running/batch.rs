@@ -1,0 +1,315 @@
+//! Batches that outlive one process: `softtrack resume` finishes a run folder from its
+//! journal, `softtrack merge` joins the folders of a `--shard K/N` run into one.
+//!
+//! Both rest on the same facts: run.json says what the run is (the experiment file, its
+//! overrides, every case's resolved configuration and seeds, the shard), and journal.jsonl
+//! says which trials finished and with what outcome. The tables are then a function of the
+//! outcomes in plan order, so a resumed or merged run gives the tables of one that ran
+//! straight through.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use crate::experiment::config::{self, Plan};
+use crate::running::exit::Exit;
+use crate::running::finish::{FinishError, Manifest, finish};
+use crate::records::journal;
+use crate::records::provenance::Provenance;
+use crate::analysis::report::{self, Summary};
+use crate::running::run::{self, RunError, RunOptions, RunOutput};
+use crate::records::run_json::{RunJsonError, RunRecord};
+use crate::trial::identity::{self as trial, Shard, TrialOutcome};
+
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum BatchError {
+    #[error(transparent)]
+    RunJson(#[from] RunJsonError),
+    #[error("{dir} is still running (pid {pid}, heartbeat {age_s} s ago); stop it first, or wait")]
+    StillRunning { dir: String, pid: u64, age_s: u64 },
+    #[error("cannot reload the experiment the run started from")]
+    Reload(#[source] config::ConfigError),
+    #[error(
+        "{file} is not the experiment {dir} started with: {what}. A resume runs the same plan; \
+         put the file back as it was, or start a new run"
+    )]
+    Changed { file: String, dir: String, what: String },
+    #[error("{0}")]
+    Shards(String),
+    #[error(transparent)]
+    Journal(#[from] journal::JournalError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error(transparent)]
+    Finish(#[from] FinishError),
+    #[error(transparent)]
+    Write(#[from] crate::storage::WriteError),
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+impl BatchError {
+    /// The exit code `main` gives for it.
+    pub(crate) fn exit(&self) -> Exit {
+        match self {
+            BatchError::Reload(_)
+            | BatchError::Changed { .. }
+            | BatchError::Shards(_)
+            | BatchError::RunJson(RunJsonError::NotARun { .. }) => Exit::Config,
+            _ => Exit::Failure,
+        }
+    }
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> BatchError + '_ {
+    move |source| BatchError::Io { path: path.display().to_string(), source }
+}
+
+/// A run folder ready to be resumed: what is kept, what will run.
+pub(crate) struct Resumed {
+    plan: Plan,
+    run_dir: PathBuf,
+    /// Indices of the trials to run.
+    pub todo: Vec<usize>,
+    /// Outcomes of the trials that finished.
+    pub kept: Vec<TrialOutcome>,
+    /// Partial logs moved to trials/partial/.
+    pub set_aside: Vec<PathBuf>,
+    /// The torn last line cut off the journal, if there was one.
+    pub torn: Option<journal::TornTail>,
+    provenance: Provenance,
+}
+
+/// Check that `run_dir` can be resumed, reload its plan, and move the logs of trials that
+/// will run again to `trials/partial/`.
+pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
+    let mut record = RunRecord::read(run_dir)?;
+    refuse_if_alive(run_dir)?;
+    // Where it was, else where the run was started from, relative to here (another machine).
+    let file = record
+        .experiment_file_absolute
+        .clone()
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from(&record.experiment_file));
+    let plan = config::load(&file, &record.overrides).map_err(BatchError::Reload)?;
+    let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
+    // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
+    if let Some(what) = record.case_difference(&RunRecord::new(&provenance, &plan, record.shard)) {
+        return Err(BatchError::Changed {
+            file: record.experiment_file.clone(),
+            dir: run_dir.display().to_string(),
+            what,
+        });
+    }
+    // A torn last line is cut off before anything is appended after it.
+    let torn = journal::repair(run_dir)?;
+    let replay = journal::read(run_dir)?;
+    let kept: Vec<TrialOutcome> = replay.finished.into_values().filter(|o| !o.unfinished()).collect();
+    let done: BTreeSet<usize> = kept.iter().map(|o| o.trial).collect();
+    let all = trial::trials(&plan);
+    let todo: Vec<usize> = all
+        .iter()
+        .map(|t| t.index)
+        .filter(|&i| record.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i))
+        .collect();
+    // A trial that runs again starts its log afresh; what it logged before is kept aside.
+    let mut set_aside = Vec::new();
+    for &i in &todo {
+        set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
+    }
+    record.add_resume(&provenance, kept.len(), todo.len(), &torn);
+    record.write(run_dir)?;
+    Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, torn, provenance })
+}
+
+/// `softtrack run --run-id ID` when the run's folder already holds a run: the same plan goes
+/// on where it stopped (a requeued cluster task), another plan is refused.
+pub(crate) fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result<Resumed, BatchError> {
+    let record = RunRecord::read(run_dir)?;
+    let other = |what: String| BatchError::Changed {
+        file: plan.source.display().to_string(),
+        dir: run_dir.display().to_string(),
+        what: format!("{what}; give another --run-id for another run"),
+    };
+    if record.shard != shard {
+        return Err(other("it is another shard".into()));
+    }
+    if let Some(what) = record.case_difference(&RunRecord::new(&Provenance::now(), plan, shard)) {
+        return Err(other(what));
+    }
+    prepare_resume(run_dir)
+}
+
+impl Resumed {
+    /// Run what is left, opening the rig first if the plan has one.
+    pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
+        let rig = if self.todo.is_empty() {
+            None
+        } else {
+            crate::trial::backends::open_run_wide(&self.plan).transpose().map_err(RunError::Rig)?
+        };
+        run::execute(&self.plan, rig, &self.run_dir, self.todo, self.kept, opts, &self.provenance)
+    }
+}
+
+fn dir_name(dir: &Path) -> String {
+    dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// Two processes must not write one run folder.
+fn refuse_if_alive(run_dir: &Path) -> Result<(), BatchError> {
+    match crate::records::heartbeat::last_beat(run_dir) {
+        Some(beat) if beat.alive() => {
+            Err(BatchError::StillRunning { dir: run_dir.display().to_string(), pid: beat.pid, age_s: beat.age_s })
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Join the shard folders `dirs` into a new run folder `out`: their logs (hard-linked where
+/// the file system allows, else copied), one journal, and the tables over every trial.
+pub(crate) fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError> {
+    let shards_err = |m: String| BatchError::Shards(m);
+    let mut shards = Vec::new();
+    for dir in dirs {
+        let record = RunRecord::read(dir)?;
+        let shard = record
+            .shard
+            .ok_or_else(|| shards_err(format!("{} is not a shard: it was not run with --shard K/N", dir.display())))?;
+        shards.push((dir, record, shard));
+    }
+    let (first_dir, first, first_shard) = &shards[0];
+    for (dir, record, shard) in &shards[1..] {
+        if !record.same_run(first) {
+            return Err(shards_err(format!(
+                "{} and {} are shards of different runs (their experiments or resolved configurations differ)",
+                first_dir.display(),
+                dir.display()
+            )));
+        }
+        if shard.n != first_shard.n {
+            return Err(shards_err(format!(
+                "{} is shard {shard} but {} is shard {first_shard}: all must split the run the same way",
+                dir.display(),
+                first_dir.display()
+            )));
+        }
+    }
+    let n = first_shard.n;
+    for k in 1..=n {
+        match shards.iter().filter(|s| s.2.k == k).count() {
+            0 => return Err(shards_err(format!("shard {k}/{n} is missing: merge needs every shard"))),
+            1 => {}
+            _ => {
+                let given: Vec<String> =
+                    shards.iter().filter(|s| s.2.k == k).map(|s| s.0.display().to_string()).collect();
+                return Err(shards_err(format!(
+                    "shard {k}/{n} is given more than once: {}. Give one folder per shard (a shard run twice \
+                     is finished with `softtrack resume`, or run with a fixed --run-id)",
+                    given.join(" and ")
+                )));
+            }
+        }
+    }
+    // Every trial of every shard must have finished; a shard cut short is resumed first.
+    let mut outcomes = Vec::new();
+    for (dir, _, shard) in &shards {
+        let replay = journal::read(dir)?;
+        let expected = first.cases.iter().map(|c| c.repetitions as usize).sum::<usize>();
+        let mine: Vec<usize> = (0..expected).filter(|&i| shard.holds(i)).collect();
+        let missing = mine.iter().filter(|i| replay.finished.get(i).is_none_or(TrialOutcome::unfinished)).count();
+        if missing > 0 {
+            return Err(shards_err(format!(
+                "shard {shard} ({}) has {missing} trial(s) that did not finish; run `softtrack resume {}` first",
+                dir.display(),
+                dir.display()
+            )));
+        }
+        outcomes.extend(mine.iter().map(|i| (dir.to_path_buf(), replay.finished[i].clone())));
+    }
+    outcomes.sort_by_key(|(_, o)| o.trial);
+
+    if out.exists() {
+        return Err(shards_err(format!("{} exists; merge writes a new run folder", out.display())));
+    }
+    let trials_dir = out.join("trials");
+    std::fs::create_dir_all(&trials_dir).map_err(io(&trials_dir))?;
+    let (journal, _) = journal::Journal::open(out)?;
+    for (dir, o) in &outcomes {
+        if !o.file.is_empty() {
+            let (from, to) = (dir.join(&o.file), out.join(&o.file));
+            if std::fs::hard_link(&from, &to).is_err() {
+                std::fs::copy(&from, &to).map_err(io(&from))?;
+            }
+        }
+        journal.started(o.trial, o.file.trim_start_matches("trials/"))?;
+        journal.finished(o.trial, o, None)?;
+    }
+    // The links are synced by the folder; the lines by the journal.
+    crate::storage::sync_dir(&trials_dir)?;
+    journal.close()?;
+    first.merged(dirs).write(out)?;
+    let completed: Vec<String> =
+        outcomes.iter().filter(|(_, o)| o.status == trial::Status::Completed).map(|(_, o)| o.file.clone()).collect();
+    let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
+    // No trial ran here: every trace for the plots is read back from its log.
+    let bands = crate::analysis::plots::Collector::new(&first.cases);
+    let finished = finish(out, &first.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
+    Ok(finished.summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Folders holding only the run.json of q1 split `n` ways, shards `ks`.
+    fn shard_folders(name: &str, n: u32, ks: &[u32]) -> (PathBuf, Vec<PathBuf>) {
+        let plan = config::load(Path::new("../experiments/q1.toml"), &[]).unwrap();
+        let root = std::env::temp_dir().join(format!("softtrack-batch-{name}-{}", std::process::id()));
+        let dirs: Vec<PathBuf> = ks
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| {
+                let dir = root.join(format!("{i}-shard-{k}-of-{n}"));
+                std::fs::create_dir_all(&dir).unwrap();
+                let shard = (n > 0).then_some(Shard { k, n });
+                RunRecord::new(&Provenance::now(), &plan, shard).write(&dir).unwrap();
+                dir
+            })
+            .collect();
+        (root, dirs)
+    }
+
+    fn merge_error(name: &str, n: u32, ks: &[u32]) -> String {
+        let (root, dirs) = shard_folders(name, n, ks);
+        let err = merge(&dirs, &root.join("merged")).err().expect("merge refuses");
+        assert_eq!(err.exit(), Exit::Config, "{err}");
+        assert!(!root.join("merged").exists(), "a refused merge wrote its folder");
+        std::fs::remove_dir_all(&root).unwrap();
+        err.to_string()
+    }
+
+    #[test]
+    fn merge_needs_every_shard_once() {
+        assert!(merge_error("missing", 3, &[1, 3]).contains("shard 2/3 is missing"));
+        assert!(merge_error("twice", 2, &[1, 2, 2]).contains("shard 2/2 is given more than once"));
+        assert!(merge_error("split", 2, &[1]).contains("shard 2/2 is missing"));
+    }
+
+    #[test]
+    fn merge_refuses_a_folder_that_is_no_shard() {
+        assert!(merge_error("unsharded", 0, &[0]).contains("is not a shard"));
+    }
+
+    #[test]
+    fn merge_of_unfinished_shards_says_to_resume_them() {
+        // The run.json of each shard, and journals with no trial finished.
+        let (root, dirs) = shard_folders("unfinished", 2, &[1, 2]);
+        for d in &dirs {
+            let (journal, _) = journal::Journal::open(d).unwrap();
+            journal.close().unwrap();
+        }
+        let err = merge(&dirs, &root.join("merged")).err().unwrap().to_string();
+        assert!(err.contains("did not finish; run `softtrack resume"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+}

@@ -1,0 +1,171 @@
+//! `softtrack emulate`: the rig's bytes from the plant model, over pseudo-terminals, so an
+//! experiment can run with `backend.kind = "hardware"` on a machine with no rig.
+
+use std::io::Write;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use softtrack_api::Backend;
+use softtrack_hardware::board::{FirmataBoardState, LineBoardState, Outputs};
+use softtrack_hardware::config::{HardwareConfig, Protocol};
+use softtrack_hardware::emulator::{
+    BoardSide, Emulator, ExternalBoard, Faults, Report, Rig, Sensor, SensorSettings, Stroke, serve_on_ptys,
+};
+use softtrack_plant::{Plant, PlantParams, Preset};
+
+use crate::experiment::config::{BackendPlan, Case};
+
+/// Emulate the rig of `case`: its joint models, its plant parameters (the mannequin preset
+/// when the case runs on hardware), its board protocol and pins (Firmata on the default pins
+/// when it names none), at its loop rate. Prints `imu PATH` and `board PATH`, then serves
+/// until killed, printing a line at each change of the board between the safe state and any
+/// other (`1.234 board safe`, `1.234 board live`), when the host opens a board's port and
+/// when its firmware starts after the reset that causes (`0.512 board port opened`,
+/// `2.115 board firmware started`), and at the start of each timed fault (`2.000 fault
+/// stall`), each with its emulator time in seconds.
+/// How the emulated parts behave as they come out of the box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Parts {
+    /// The board's bootloader time after its port opens (an Uno's DTR reset); zero: no reset.
+    pub boot: Duration,
+    /// No firmware answers at all.
+    pub silent: bool,
+    /// The board is outside the emulator; its outputs come on stdin.
+    pub external: bool,
+    /// The IMU has its factory settings (a WT901: 9600 baud, 10 Hz, no quaternion), rather
+    /// than quaternion and angle at the loop's rate at `imu.baud`.
+    pub imu_factory: bool,
+}
+
+pub(crate) fn run(
+    case: &Case,
+    faults: Faults,
+    board: Parts,
+    hand: Option<Stroke>,
+    heading_rad: f64,
+) -> std::io::Result<()> {
+    let params = match &case.backend {
+        BackendPlan::Plant { params, .. } => *params,
+        BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),
+    };
+    let hw = match &case.backend {
+        BackendPlan::Hardware(hw) => hw.clone(),
+        BackendPlan::Plant { .. } | BackendPlan::Plugin { .. } => default_hardware(),
+    };
+    let boards = hw
+        .boards()
+        .map(|(_, b)| match b.protocol {
+            _ if board.external => {
+                let external = ExternalBoard::new(b.pumps.len(), b.valves.len());
+                follow_stdin(external.outputs.clone());
+                BoardSide::External(external)
+            }
+            Protocol::Firmata => {
+                let mut state = FirmataBoardState::new(b.pin_map());
+                state.boot = board.boot;
+                state.silent = board.silent;
+                BoardSide::Firmata(state)
+            }
+            Protocol::Line => {
+                let mut state = LineBoardState::new(b.pumps.len(), b.valves.len());
+                state.boot = board.boot;
+                if board.silent {
+                    state.mute_from = Some(Duration::ZERO);
+                }
+                BoardSide::Line(state)
+            }
+        })
+        .collect();
+    let mut plant = Plant::new(params, case.models, case.period_s);
+    plant.reset(case.initial_rad, 0).map_err(std::io::Error::other)?;
+    let period = Duration::from_secs_f64(case.period_s);
+    let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), boards, hw.pump_of_joint, period, faults);
+    emulator.hand = hand;
+    emulator.second_imu = hw.second_imu.is_some();
+    emulator.sensor = Sensor::new(if board.imu_factory {
+        SensorSettings::factory()
+    } else {
+        SensorSettings::ready(hw.imu.baud, 1.0 / case.period_s)
+    });
+    let stop = AtomicBool::new(false);
+    let mut safe = None;
+    // One line per port, named by its table under [backend.hardware], then `ready`.
+    let tables: Vec<&str> = hw.boards().map(|(table, _)| table).collect();
+    let ready = |imus: &[String], boards: &[String]| {
+        for (table, path) in ["imu", "second_imu"].iter().zip(imus).chain(tables.iter().zip(boards)) {
+            say(format_args!("{table} {path}"));
+        }
+        say(format_args!("ready"));
+    };
+    serve_on_ptys(&mut emulator, &stop, ready, |t, report| match report {
+        Report::Fault(name) => say(format_args!("{:.3} fault {name}", t.as_secs_f64())),
+        Report::Outputs(o) if safe != Some(o.is_safe()) => {
+            safe = Some(o.is_safe());
+            let state = if o.is_safe() { "safe" } else { "live" };
+            say(format_args!("{:.3} board {state}", t.as_secs_f64()));
+        }
+        Report::Outputs(_) => {}
+        Report::Board(i, what) => say(format_args!("{:.3} {} {what}", t.as_secs_f64(), tables[i])),
+    })
+}
+
+/// Set `outputs` from each line on stdin that gives pumps and valves, until stdin closes
+/// (then the board is safe: whatever drove it is gone).
+fn follow_stdin(outputs: std::sync::Arc<std::sync::Mutex<Outputs>>) {
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        let set = |o: Outputs| *outputs.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = o;
+        let (pumps, valves) = {
+            let o = outputs.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            (o.pwm_percent.len(), o.vented.len())
+        };
+        for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+            if let Some(o) = parse_pins(&line).filter(|o| o.pwm_percent.len() == pumps && o.vented.len() == valves) {
+                set(o);
+            }
+        }
+        set(Outputs::safe(pumps, valves));
+    });
+}
+
+/// `... pumps=425,0 valves=hold,vent`: duties in tenths of a percent (negative: a pin that
+/// floats, so off), valves vented, holding, or floating (unpowered, so vented).
+fn parse_pins(line: &str) -> Option<Outputs> {
+    let field = |key: &str| line.split_whitespace().find_map(|w| w.strip_prefix(key));
+    let pwm_percent = field("pumps=")?
+        .split(',')
+        .map(|p| p.parse::<i32>().ok().map(|t| f64::from(t.clamp(0, 1000)) / 10.0))
+        .collect::<Option<Vec<f64>>>()?;
+    let vented = field("valves=")?
+        .split(',')
+        .map(|v| match v {
+            "vent" | "float" => Some(true),
+            "hold" => Some(false),
+            _ => None,
+        })
+        .collect::<Option<Vec<bool>>>()?;
+    Some(Outputs { pwm_percent, vented })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn pins_are_read_as_the_harness_prints_them() {
+        let o = super::parse_pins("out t_us=12 pumps=425,-1 valves=hold,float").unwrap();
+        assert_eq!((o.pwm_percent, o.vented), (vec![42.5, 0.0], vec![false, true]));
+        assert!(super::parse_pins("out t_us=12 pumps=4x valves=hold").is_none());
+        assert!(super::parse_pins("rx t_us=12").is_none());
+    }
+}
+
+/// A line on stdout, flushed: whoever reads it is watching the rig as it runs.
+fn say(line: std::fmt::Arguments<'_>) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}");
+    let _ = out.flush();
+}
+
+fn default_hardware() -> HardwareConfig {
+    let t: toml::Table = toml::from_str("imu.port = \"\"\nboard.port = \"\"").expect("literal TOML");
+    t.try_into().expect("the defaults deserialise")
+}

@@ -1,0 +1,112 @@
+//! The end of every run folder, whoever made it: its tables from the trials' outcomes, then
+//! its plots and report page. A run finishes its folder from the journal once its trials have
+//! run, `merge` from the shards' journals, `report` from the logs alone; all three come here,
+//! so the same outcomes give the same files.
+
+use std::path::{Path, PathBuf};
+
+use crate::records::logs::LogError;
+use crate::analysis::plots::{Collector, PlotError};
+use crate::analysis::report::{self, Summary, Trials};
+use crate::trial::identity::CaseInfo;
+use crate::records::run_json::{RunJsonError, RunRecord};
+use crate::storage::{WriteError, write_atomic, write_atomic_with};
+
+pub(crate) const MANIFEST: &str = "manifest.json";
+pub(crate) const SUMMARIES: [&str; 3] = ["summary.json", "summary.csv", "summary.md"];
+
+#[derive(Debug, thiserror::Error)]
+pub enum FinishError {
+    #[error("{dir}: cannot make the tables: {what}")]
+    Tables { dir: String, what: String },
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    #[error(transparent)]
+    Plot(#[from] Box<PlotError>),
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error(transparent)]
+    RunJson(#[from] RunJsonError),
+}
+
+/// Whether the manifest is written too. It is the run's own record of its trials, so a run
+/// and a merge write it, and `report`, which recomputes the tables from the logs, leaves it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Manifest {
+    Write,
+    Keep,
+}
+
+/// What was written: the tables, and the files written, in the order a person reads them.
+pub(crate) struct Finished {
+    pub summary: Summary,
+    pub files: Vec<PathBuf>,
+}
+
+/// Write the tables of `trials` (every trial of `cases`, in plan order) into `run_dir`, then
+/// the plots: `bands` holds the traces of the trials that ran in this process, `read_back`
+/// the logs (relative to `run_dir`) of the other completed trials, read here.
+pub(crate) fn finish(
+    run_dir: &Path,
+    experiment: &str,
+    cases: &[CaseInfo],
+    trials: Trials,
+    bands: Collector,
+    read_back: &[String],
+    manifest: Manifest,
+) -> Result<Finished, FinishError> {
+    let summary = report::summarise(experiment, cases, trials)
+        .map_err(|what| FinishError::Tables { dir: run_dir.display().to_string(), what })?;
+    write_tables(run_dir, &summary, manifest)?;
+    let plot_err = |e: PlotError| FinishError::Plot(Box::new(e));
+    for file in read_back {
+        let log = crate::records::logs::read(&run_dir.join(file)).map_err(|e| plot_err(e.into()))?;
+        bands.add(&log.case, &log.trace);
+    }
+    let mut files: Vec<PathBuf> = match manifest {
+        Manifest::Write => std::iter::once(MANIFEST).chain(SUMMARIES).map(|f| run_dir.join(f)).collect(),
+        Manifest::Keep => SUMMARIES.iter().map(|f| run_dir.join(f)).collect(),
+    };
+    files.extend(crate::analysis::plots::draw(run_dir, cases, &bands.into_bands(), &summary).map_err(plot_err)?);
+    Ok(Finished { summary, files })
+}
+
+/// `softtrack report`: a folder's tables from its MCAP logs alone (summary.*; the manifest
+/// stays the run's own record), then its plots and report page.
+pub(crate) fn rebuild(run_dir: &Path) -> Result<Finished, FinishError> {
+    let record = RunRecord::read(run_dir)?;
+    let bands = Collector::new(&record.cases);
+    let outcomes = crate::records::logs::outcomes(run_dir, &record.cases, |log, outcome| {
+        if outcome.status == crate::trial::identity::Status::Completed {
+            bands.add(&log.case, &log.trace);
+        }
+    })?;
+    finish(run_dir, &record.experiment, &record.cases, Trials::Held(outcomes), bands, &[], Manifest::Keep)
+}
+
+/// The summary files, and the manifest if asked, each written atomically. The files are
+/// independent, each reading the trials on its own: written side by side, a sweep of
+/// thousands of short trials waits half as long for its tables.
+fn write_tables(run_dir: &Path, summary: &Summary, manifest: Manifest) -> Result<(), WriteError> {
+    let [json, csv, md] = SUMMARIES.map(|f| run_dir.join(f));
+    let markdown = || -> Result<(), WriteError> {
+        let text = summary.to_markdown().map_err(|e| WriteError::new(&md, e))?;
+        write_atomic(&md, &text)
+    };
+    let summaries = || {
+        let (json, (csv, md)) = rayon::join(
+            || write_atomic_with(&json, |w| summary.write_json(w)),
+            || rayon::join(|| write_atomic_with(&csv, |w| summary.write_csv(w)), markdown),
+        );
+        json.and(csv).and(md)
+    };
+    match manifest {
+        Manifest::Keep => summaries(),
+        Manifest::Write => {
+            let path = run_dir.join(MANIFEST);
+            let (manifest, summaries) =
+                rayon::join(|| write_atomic_with(&path, |w| report::write_manifest(w, &summary.trials)), summaries);
+            manifest.and(summaries)
+        }
+    }
+}

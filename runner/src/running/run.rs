@@ -1,0 +1,518 @@
+//! Running a plan: one run folder, every trial through the Backend contract, one MCAP per
+//! trial, then the manifest and the summary tables.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use softtrack_api::{Backend, BackendError};
+
+use crate::trial::backends::{for_trial, is_run_wide, open_run_wide};
+use crate::experiment::config::{BackendPlan, Plan};
+use crate::running::finish::Manifest;
+use crate::trial::metrics::Trace;
+use crate::records::provenance::Provenance;
+use crate::records::record::{RecordError, TrialWriter};
+use crate::analysis::report::{self, Summary};
+use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
+use crate::storage::WriteError;
+use crate::trial::supervisor::{Fault, FaultKind};
+use crate::trial::identity::{Shard, Status, TrialOutcome, TrialSpec, trials};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("cannot create the run folder {path}: {source}")]
+    RunDir { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Write(#[from] crate::storage::WriteError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error("cannot open the rig")]
+    Rig(#[source] BackendError),
+    #[error(transparent)]
+    Journal(#[from] crate::records::journal::JournalError),
+    #[error(transparent)]
+    Finish(#[from] crate::running::finish::FinishError),
+    /// A file of the run could not be written: the run stopped starting trials.
+    #[error(
+        "{dir}: the run stopped because a file of it could not be written; no trial started after that. \
+         Once the cause is fixed (free space, the disk, permissions), `softtrack resume {dir}` runs the rest"
+    )]
+    Stopped {
+        dir: String,
+        #[source]
+        source: Box<RunError>,
+    },
+    /// Every trial ran and is in the journal, but the tables or plots could not be written.
+    #[error(
+        "{dir}: the trials ran, but the tables or plots could not be written. Once the cause is fixed, \
+         `softtrack resume {dir}` writes them"
+    )]
+    Unreported {
+        dir: String,
+        #[source]
+        source: Box<RunError>,
+    },
+}
+
+/// Where a run goes and how it reports.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// `results/` by default; the run goes to `<results>/<experiment>/<run-id>/`.
+    pub results_dir: PathBuf,
+    /// Show a progress line on stderr (only when it is a terminal).
+    pub progress: bool,
+    /// Run only this slice of the trials.
+    pub shard: Option<Shard>,
+    /// Skip every trial not yet started once one aborts (the default keeps going).
+    pub fail_fast: bool,
+    /// The run id was given (`--run-id`): its folder is used even if it exists, as long as it
+    /// holds no run yet (a run killed before it wrote run.json), rather than a new `-2`.
+    pub fixed_id: bool,
+    /// `--live`: every trial's messages are served there too, one trial at a time.
+    pub live: Option<std::sync::Arc<crate::records::live::LiveView>>,
+    /// `--realtime`: simulated trials run one after the other, each held to the wall clock,
+    /// so that a person can watch them. The results are the same.
+    pub realtime: bool,
+}
+
+impl RunOptions {
+    pub fn new(results_dir: impl Into<PathBuf>) -> RunOptions {
+        RunOptions {
+            results_dir: results_dir.into(),
+            progress: false,
+            shard: None,
+            fail_fast: false,
+            fixed_id: false,
+            live: None,
+            realtime: false,
+        }
+    }
+}
+
+pub struct RunOutput {
+    pub run_dir: PathBuf,
+    /// The tables, and every trial's outcome (`summary.trials`) in plan order.
+    pub summary: Summary,
+    /// Whether the run drove one backend for all its trials (a rig).
+    pub on_rig: bool,
+}
+
+impl RunOutput {
+    /// Every trial's outcome, read back (tests look at them; the run itself never holds them).
+    pub fn outcomes(&self) -> Result<Vec<TrialOutcome>, String> {
+        self.summary.trials.collect()
+    }
+
+    /// Trials that did not complete.
+    pub fn aborted(&self) -> usize {
+        self.summary.counts.not_completed
+    }
+
+    /// Whether Ctrl-C or SIGTERM ended the run early.
+    pub fn interrupted(&self) -> bool {
+        self.summary.counts.interrupted
+    }
+
+    /// Whether the rig was not ready for a trial, which stops a run on a rig.
+    pub fn rig_not_ready(&self) -> bool {
+        self.on_rig && self.summary.counts.not_ready
+    }
+}
+
+/// Sends every cycle and event to two observers.
+struct Tee<'a>(&'a mut dyn Observer, &'a mut dyn Observer);
+
+impl Observer for Tee<'_> {
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        self.0.cycle(time_s, joints);
+        self.1.cycle(time_s, joints);
+    }
+    fn event(&mut self, time_s: f64, kind: &str, message: &str) {
+        self.0.event(time_s, kind, message);
+        self.1.event(time_s, kind, message);
+    }
+    fn timing(&mut self, time_s: f64, period_s: f64, compute_s: f64, missed: u32) {
+        self.0.timing(time_s, period_s, compute_s, missed);
+        self.1.timing(time_s, period_s, compute_s, missed);
+    }
+    fn failure(&self) -> Option<String> {
+        self.0.failure().or_else(|| self.1.failure())
+    }
+}
+
+/// Run one trial on `backend`, logging to `path`; its outcome, and its log closed but not
+/// yet synced. A panic inside the trial is caught here: the backend was already put in the
+/// safe state by the session's guard while unwinding.
+pub fn run_one(
+    spec: &TrialSpec<'_>,
+    backend: &mut dyn Backend,
+    path: &Path,
+    provenance: &Provenance,
+    bands: &crate::analysis::plots::Collector,
+    live: Option<&std::sync::Arc<crate::records::live::LiveView>>,
+) -> Result<(TrialOutcome, std::fs::File), RecordError> {
+    let case = spec.case;
+    let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
+    let metadata = provenance.trial_metadata(spec);
+    let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
+    if let Some(stream) = live.and_then(|l| l.show()) {
+        writer.show(stream);
+    }
+    let mut trace = Trace::with_capacity(case.steps, case.joints.len());
+    let ending = crate::trial::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
+        .unwrap_or_else(|(msg, backtrace)| {
+            // The safe state is already out: the guard sent it while unwinding.
+            eprintln!("trial {} panicked: {msg}", spec.file_name());
+            if backtrace.status() == std::backtrace::BacktraceStatus::Captured {
+                eprintln!("{backtrace}");
+            }
+            let fault = Fault::Panic(msg);
+            writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind().as_str(), &fault.to_string());
+            Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
+        });
+    let log = writer.finish()?;
+    let base = TrialOutcome::started(
+        spec.index,
+        &case.name,
+        spec.repetition,
+        spec.seed,
+        format!("trials/{}", spec.file_name()),
+    );
+    let keys: Vec<String> = case.joints.iter().map(|j| j.joint.key().to_string()).collect();
+    let outcome = match ending {
+        Ending::Completed => {
+            bands.add(&case.name, &trace);
+            base.ended(&trace, &keys, case.window, case.period_s, None)
+        }
+        Ending::Aborted { time_s, fault } => {
+            base.ended(&trace, &keys, case.window, case.period_s, Some((fault.kind(), fault.to_string(), Some(time_s))))
+        }
+    };
+    Ok((outcome, log))
+}
+
+/// Run every trial of the plan and write the run folder. A plan with hardware cases opens
+/// the rig once, before anything is written, and its trials run one after the other on it.
+pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
+    let rig = open_run_wide(plan).transpose().map_err(RunError::Rig)?;
+    run_on(plan, rig, opts, provenance)
+}
+
+/// [`run`] with the rig already open (tests wrap the hardware backend this way).
+pub fn run_on(
+    plan: &Plan,
+    rig: Option<Box<dyn Backend + Send>>,
+    opts: &RunOptions,
+    provenance: &Provenance,
+) -> Result<RunOutput, RunError> {
+    let run_dir = if opts.fixed_id {
+        let dir = run_dir_of(&opts.results_dir, &plan.name, &provenance.run_id, opts.shard);
+        std::fs::create_dir_all(&dir).map_err(|source| RunError::RunDir { path: dir.display().to_string(), source })?;
+        sync_parents(&dir)?;
+        dir
+    } else {
+        create_run_dir(&opts.results_dir.join(&plan.name), &folder_name(&provenance.run_id, opts.shard))?
+    };
+    let trials_dir = run_dir.join("trials");
+    if !trials_dir.is_dir() {
+        crate::storage::create_dir(&trials_dir)?;
+    }
+    crate::records::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
+    let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
+    execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
+}
+
+/// Run the trials `todo` (indices into `trial::identity::trials`) of `plan` into the existing `run_dir`,
+/// journalling each, then write the manifest and the tables over those and `kept`, the
+/// outcomes of trials that finished before (a resumed run).
+pub fn execute(
+    plan: &Plan,
+    mut rig: Option<Box<dyn Backend + Send>>,
+    run_dir: &Path,
+    todo: Vec<usize>,
+    kept: Vec<TrialOutcome>,
+    opts: &RunOptions,
+    provenance: &Provenance,
+) -> Result<RunOutput, RunError> {
+    let trials_dir = run_dir.join("trials");
+    let all = trials(plan);
+    let specs: Vec<&TrialSpec<'_>> = todo.iter().map(|&i| &all[i]).collect();
+    let (journal, _) = crate::records::journal::Journal::open(run_dir)?;
+    let heartbeat = crate::records::heartbeat::Heartbeat::start(run_dir, kept.len() + specs.len(), kept.len());
+    let progress = progress_bar(&plan.name, specs.len() as u64, opts.progress);
+    let infos = crate::trial::identity::CaseInfo::of(plan);
+    // Trials that finished before a resume are in their logs, not in memory.
+    let bands = crate::analysis::plots::Collector::new(&infos);
+    let kept_logs: Vec<String> =
+        kept.iter().filter(|o| o.status == Status::Completed).map(|o| o.file.clone()).collect();
+    // Set by the first aborted trial under --fail-fast: the trials not yet started are skipped.
+    let failed = std::sync::Mutex::new(None::<String>);
+    // The first file that could not be written (a log, the journal). From then on no trial
+    // starts and nothing more is journalled: resume runs whatever has no `finished` line.
+    let first_error = std::sync::Mutex::new(None::<RunError>);
+    let stopped = || first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).is_some();
+    let stop = |e: RunError| {
+        first_error.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert(e);
+    };
+    // A trial that does not start is journalled as skipped, so the tables list it too.
+    let skip = |spec: &TrialSpec<'_>, kind: FaultKind, why: String| -> Result<TrialOutcome, RunError> {
+        let out = TrialOutcome::skipped(spec, kind, why);
+        journal.finished(spec.index, &out, None)?;
+        Ok(out)
+    };
+    let one = |spec: &TrialSpec<'_>,
+               rig: Option<&mut (dyn Backend + Send)>|
+     -> Result<Option<TrialOutcome>, RunError> {
+        if stopped() {
+            return Ok(None);
+        }
+        if crate::trial::supervisor::interrupted() {
+            return skip(spec, FaultKind::Interrupted, "the run was interrupted".into()).map(Some);
+        }
+        if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
+            return skip(spec, FaultKind::FailFast, format!("--fail-fast, and {first} aborted")).map(Some);
+        }
+        let name = spec.file_name();
+        journal.started(spec.index, &name)?;
+        let path = trials_dir.join(&name);
+        let case = spec.case;
+        let live = opts.live.as_ref();
+        let ran = match rig {
+            Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, live),
+            _ => run_one(spec, &mut *for_trial(case, opts.realtime), &path, provenance, &bands, live),
+        };
+        let (out, log) = match ran {
+            Ok(done) => done,
+            Err(e) => {
+                // A log that could not be written whole is no trial: it goes where resume
+                // keeps partial logs. (A rename needs no free space.)
+                let _ = set_aside(&trials_dir, &name);
+                return Err(e.into());
+            }
+        };
+        drop(log);
+        journal.finished(spec.index, &out, Some(path))?;
+        if opts.fail_fast && out.status == Status::Aborted {
+            failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
+        }
+        heartbeat.trial_done();
+        progress.set_message(spec.case.name.clone());
+        progress.inc(1);
+        Ok(Some(out))
+    };
+    // A rig is one arm: its trials run one after the other, and a trial it was not ready for
+    // stops the run, since the rig needs someone to look at it. Simulated trials are
+    // independent and seeded by (seed, case, repetition), so running them in parallel gives
+    // the same results as running them one after the other.
+    let on_rig = rig.is_some();
+    let serial =
+        plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
+    // Outcomes are not collected: each is in the journal, and the tables are written from
+    // there, so a run of any number of trials holds none of them.
+    let kept_going = |spec: &TrialSpec<'_>| {
+        if let Err(e) = one(spec, None) {
+            stop(e);
+        }
+    };
+    match rig.as_deref_mut() {
+        // Paced trials are watched: one at a time, in order.
+        None if serial || opts.realtime => specs.iter().for_each(|s| kept_going(s)),
+        Some(rig) => {
+            let mut not_ready: Option<String> = None;
+            for spec in &specs {
+                let outcome = match &not_ready {
+                    Some(why) => skip(spec, FaultKind::NotReady, why.clone()).map(Some),
+                    None => one(spec, Some(&mut *rig)),
+                };
+                match outcome {
+                    Err(e) => {
+                        stop(e);
+                        break;
+                    }
+                    Ok(Some(o))
+                        if not_ready.is_none()
+                            && o.status == Status::Aborted
+                            && o.fault_kind == Some(FaultKind::NotReady) =>
+                    {
+                        not_ready = Some(format!("the rig was not ready for {}", o.file));
+                    }
+                    Ok(_) => {}
+                }
+            }
+        }
+        None => specs.par_iter().for_each(|s| kept_going(s)),
+    }
+    progress.finish_and_clear();
+    // The last group of finished trials goes to disk before the tables are read from it.
+    let closed = journal.close();
+    let first_error = first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(e) = first_error.or(closed.err().map(RunError::from)) {
+        // Trials whose `finished` line did not reach the journal run again on resume; their
+        // logs must not look like results meanwhile.
+        let _ = set_aside_unjournalled(run_dir);
+        return Err(RunError::Stopped { dir: run_dir.display().to_string(), source: Box::new(e) });
+    }
+    drop(kept);
+    let offsets = crate::records::journal::finished_offsets(run_dir, all.len())?;
+    let trials = report::Trials::Journal {
+        path: run_dir.join(crate::records::journal::FILE_NAME),
+        offsets: offsets.into_iter().flatten().collect(),
+    };
+    let finished = crate::running::finish::finish(run_dir, &plan.name, &infos, trials, bands, &kept_logs, Manifest::Write)
+        .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
+    heartbeat.finish(if crate::trial::supervisor::interrupted() { "interrupted" } else { "finished" });
+    Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary: finished.summary, on_rig })
+}
+
+/// Move `trials/<name>` to `trials/partial/<stem>.<n>.mcap`, the first `n` free, if it
+/// exists: where the logs of trials that did not finish are kept, never overwritten.
+pub fn set_aside(trials_dir: &Path, name: &str) -> Result<Option<PathBuf>, crate::storage::WriteError> {
+    let log = trials_dir.join(name);
+    if !log.exists() {
+        return Ok(None);
+    }
+    let partial = trials_dir.join("partial");
+    if !partial.is_dir() {
+        crate::storage::create_dir(&partial)?;
+    }
+    let stem = name.trim_end_matches(".mcap");
+    let to = (1..).map(|n| partial.join(format!("{stem}.{n}.mcap"))).find(|p| !p.exists()).expect("a free name");
+    crate::storage::rename(&log, &to)?;
+    Ok(Some(to))
+}
+
+/// Set aside every log in `trials/` that no `finished` line of the journal vouches for.
+fn set_aside_unjournalled(run_dir: &Path) -> Result<(), RunError> {
+    let replay = crate::records::journal::read(run_dir)?;
+    let vouched: std::collections::BTreeSet<&str> =
+        replay.finished.values().map(|o| o.file.trim_start_matches("trials/")).collect();
+    let trials_dir = run_dir.join("trials");
+    let names: Vec<String> = std::fs::read_dir(&trials_dir)
+        .map_err(|e| WriteError::new(&trials_dir, e))?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".mcap") && !vouched.contains(n.as_str()))
+        .collect();
+    for name in names {
+        set_aside(&trials_dir, &name)?;
+    }
+    Ok(())
+}
+
+/// A bar over the run's trials with the time left, on stderr when it is a terminal and
+/// `wanted`; hidden otherwise, so logs and CI output stay clean.
+fn progress_bar(name: &str, trials: u64, wanted: bool) -> indicatif::ProgressBar {
+    if !(wanted && std::io::stderr().is_terminal()) {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(trials).with_prefix(name.to_string());
+    let style = indicatif::ProgressStyle::with_template(
+        "{prefix} [{bar:30}] {pos}/{len} trials, {elapsed} elapsed, about {eta} left ({msg})",
+    )
+    .expect("a valid template")
+    .progress_chars("=> ");
+    bar.set_style(style);
+    bar
+}
+
+/// Sync the folders that name a new run folder: `<experiment>/` and `<results>/`, either of
+/// which `create_dir_all` may just have made.
+fn sync_parents(run_dir: &Path) -> Result<(), RunError> {
+    for dir in run_dir.ancestors().skip(1).take(2).filter(|d| !d.as_os_str().is_empty()) {
+        crate::storage::sync_dir(dir)?;
+    }
+    Ok(())
+}
+
+/// The name of a run's folder: its id, and which shard it is.
+fn folder_name(run_id: &str, shard: Option<Shard>) -> String {
+    match shard {
+        Some(s) => format!("{run_id}-shard-{}-of-{}", s.k, s.n),
+        None => run_id.to_string(),
+    }
+}
+
+/// The folder of run `run_id` (shard `shard`) of experiment `experiment` under `results`.
+pub fn run_dir_of(results: &Path, experiment: &str, run_id: &str, shard: Option<Shard>) -> PathBuf {
+    results.join(experiment).join(folder_name(run_id, shard))
+}
+
+/// Whether `id` can name a run folder: letters, digits, `.`, `_` and `-`, not starting with
+/// `.`, at most 100 characters (a Slurm job id, a date, a name).
+pub fn check_run_id(id: &str) -> Result<(), String> {
+    let ok = !id.is_empty()
+        && id.len() <= 100
+        && !id.starts_with('.')
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("expected letters, digits, `.`, `_` and `-` (not first `.`), e.g. 4242; got {id:?}"))
+    }
+}
+
+/// A new folder under `parent` named `id`, or `id-2`, `id-3`, …: a run never overwrites
+/// another.
+pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
+    std::fs::create_dir_all(parent)
+        .map_err(|source| RunError::RunDir { path: parent.display().to_string(), source })?;
+    for n in 1.. {
+        let name = if n == 1 { id.to_string() } else { format!("{id}-{n}") };
+        let dir = parent.join(name);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => {
+                sync_parents(&dir)?;
+                return Ok(dir);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(source) => return Err(RunError::RunDir { path: dir.display().to_string(), source }),
+        }
+    }
+    unreachable!("some suffix is free")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_id_names_one_folder_and_nothing_above_it() {
+        for ok in ["4242", "2026-12-16T10-00-00Z", "sweep_a.1"] {
+            assert_eq!(check_run_id(ok), Ok(()), "{ok}");
+        }
+        for bad in ["", "..", "../x", ".hidden", "a/b", "a b", &"x".repeat(101)] {
+            assert!(check_run_id(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn a_shard_has_its_own_folder() {
+        let r = Path::new("results");
+        assert_eq!(run_dir_of(r, "q1", "7", None), Path::new("results/q1/7"));
+        assert_eq!(run_dir_of(r, "q1", "7", Some(Shard { k: 2, n: 8 })), Path::new("results/q1/7-shard-2-of-8"));
+    }
+
+    #[test]
+    fn a_new_run_never_takes_an_existing_folder() {
+        let parent = std::env::temp_dir().join(format!("softtrack-run-dirs-{}", std::process::id()));
+        let made: Vec<PathBuf> = (0..3).map(|_| create_run_dir(&parent, "id").unwrap()).collect();
+        let names: Vec<&str> = made.iter().map(|d| d.file_name().unwrap().to_str().unwrap()).collect();
+        assert_eq!(names, ["id", "id-2", "id-3"]);
+        std::fs::remove_dir_all(&parent).unwrap();
+    }
+
+    #[test]
+    fn set_aside_keeps_every_partial_log() {
+        let trials = std::env::temp_dir().join(format!("softtrack-set-aside-{}", std::process::id()));
+        std::fs::create_dir_all(&trials).unwrap();
+        assert_eq!(set_aside(&trials, "q1-001.mcap").unwrap(), None);
+        for n in 1..=2 {
+            std::fs::write(trials.join("q1-001.mcap"), format!("try {n}")).unwrap();
+            let to = set_aside(&trials, "q1-001.mcap").unwrap().unwrap();
+            assert_eq!(to, trials.join(format!("partial/q1-001.{n}.mcap")));
+            assert_eq!(std::fs::read_to_string(&to).unwrap(), format!("try {n}"));
+        }
+        assert!(!trials.join("q1-001.mcap").exists());
+        std::fs::remove_dir_all(&trials).unwrap();
+    }
+}

@@ -1,0 +1,363 @@
+//! Tracking metrics per trial and joint over the steady-state window, and their mean and
+//! spread over the trials of a case.
+//!
+//! The error is `e = θ − θd` with θ the measured angle (what the controller and the paper's
+//! tables use); the same statistics of the true angle are kept where the backend knows it.
+//! Everything is in SI units here (rad, rad², %²·s); the tables convert to mrad.
+
+use serde::{Deserialize, Serialize};
+
+use crate::experiment::config::Window;
+use crate::trial::session::{JointCycle, Observer};
+
+/// Every cycle of one trial, kept for the metrics.
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    pub time_s: Vec<f64>,
+    /// Driven joints per cycle.
+    pub joints: usize,
+    /// Cycle-major: cycle k, driven joint j is at `k * joints + j`. One flat allocation per
+    /// trial rather than one per cycle.
+    pub cycles: Vec<JointCycle>,
+    /// On a real-time backend: each cycle's period and compute time in s, and the samples
+    /// it skipped. Empty in simulation.
+    pub timing: Vec<(f64, f64, u32)>,
+}
+
+impl Trace {
+    /// Room for `steps` cycles, up to a million: a very long trial grows as it goes rather
+    /// than reserving gigabytes it may never fill.
+    pub fn with_capacity(steps: u64, joints: usize) -> Trace {
+        let n = steps.min(1 << 20) as usize;
+        Trace { time_s: Vec::with_capacity(n), joints, cycles: Vec::with_capacity(n * joints), timing: Vec::new() }
+    }
+
+    /// Driven joint `j` over all cycles.
+    fn joint(&self, j: usize) -> impl Iterator<Item = &JointCycle> + Clone {
+        self.cycles.iter().skip(j).step_by(self.joints.max(1))
+    }
+}
+
+impl Observer for Trace {
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        self.joints = joints.len();
+        self.time_s.push(time_s);
+        self.cycles.extend_from_slice(joints);
+    }
+    fn event(&mut self, _: f64, _: &str, _: &str) {}
+    fn timing(&mut self, _: f64, period_s: f64, compute_s: f64, missed: u32) {
+        self.timing.push((period_s, compute_s, missed));
+    }
+}
+
+/// How well a real-time loop kept its period, in milliseconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LoopTiming {
+    pub cycles: usize,
+    /// |period − nominal period| over every cycle after the first.
+    pub jitter_p50_ms: f64,
+    pub jitter_p99_ms: f64,
+    pub jitter_max_ms: f64,
+    /// From a sample's arrival to its command on the wire.
+    pub compute_p99_ms: f64,
+    pub compute_max_ms: f64,
+    /// Cycles whose period exceeded 1.5 nominal periods (as `/loop` flags them).
+    pub overruns: usize,
+    /// Sensor samples skipped because the loop was late.
+    pub missed: u64,
+}
+
+/// The loop timing of a trace, if it has any.
+pub(crate) fn loop_timing(trace: &Trace, period_s: f64) -> Option<LoopTiming> {
+    // The first cycle has no previous sample to measure a period from.
+    let cycles = trace.timing.get(1..).filter(|t| !t.is_empty())?;
+    let mut jitter: Vec<f64> = cycles.iter().map(|(p, _, _)| (p - period_s).abs() * 1e3).collect();
+    let mut compute: Vec<f64> = trace.timing.iter().map(|(_, c, _)| c * 1e3).collect();
+    jitter.sort_by(f64::total_cmp);
+    compute.sort_by(f64::total_cmp);
+    // Nearest rank: the smallest value with at least q of the samples at or below it.
+    let pct = |v: &[f64], q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    Some(LoopTiming {
+        cycles: trace.timing.len(),
+        jitter_p50_ms: pct(&jitter, 0.5),
+        jitter_p99_ms: pct(&jitter, 0.99),
+        jitter_max_ms: jitter[jitter.len() - 1],
+        compute_p99_ms: pct(&compute, 0.99),
+        compute_max_ms: compute[compute.len() - 1],
+        overruns: cycles.iter().filter(|(p, _, _)| *p > 1.5 * period_s).count(),
+        missed: trace.timing.iter().map(|(_, _, m)| u64::from(*m)).sum(),
+    })
+}
+
+/// Statistics of an error signal over the window.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ErrorStats {
+    pub mse_rad2: f64,
+    pub rmse_rad: f64,
+    pub mean_rad: f64,
+    /// Standard deviation about the mean (population).
+    pub sd_rad: f64,
+    pub max_abs_rad: f64,
+    /// ∫|e| dt.
+    pub iae_rad_s: f64,
+}
+
+impl ErrorStats {
+    fn of(errors: impl Iterator<Item = f64> + Clone, dt: f64) -> ErrorStats {
+        let n = errors.clone().count() as f64;
+        if n == 0.0 {
+            return ErrorStats::default();
+        }
+        let (mut sum, mut sq, mut max, mut abs) = (0.0, 0.0, 0.0_f64, 0.0);
+        for e in errors {
+            sum += e;
+            sq += e * e;
+            max = max.max(e.abs());
+            abs += e.abs();
+        }
+        let mean = sum / n;
+        let mse = sq / n;
+        ErrorStats {
+            mse_rad2: mse,
+            rmse_rad: mse.sqrt(),
+            mean_rad: mean,
+            sd_rad: (mse - mean * mean).max(0.0).sqrt(),
+            max_abs_rad: max,
+            iae_rad_s: abs * dt,
+        }
+    }
+}
+
+/// One joint's metrics in one trial.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointMetrics {
+    /// Cycles inside the window.
+    pub samples: u64,
+    pub measured: ErrorStats,
+    pub truth: Option<ErrorStats>,
+    /// ∫u² dt over the window, in %²·s.
+    pub effort_pwm2_s: f64,
+    /// ∫u² dt over the whole trial, in %²·s.
+    pub effort_trial_pwm2_s: f64,
+    /// Share of the window's cycles where the input was at a PWM limit.
+    pub saturated_fraction: f64,
+    /// Mean input over the window, in %: near 100 means the actuator is pinned at full drive.
+    pub u_mean_percent: f64,
+}
+
+impl JointMetrics {
+    /// The scalar metrics by name, in a fixed order: the columns of summary.csv and the keys
+    /// that are averaged over trials.
+    pub fn fields(&self) -> Vec<(&'static str, f64)> {
+        let m = &self.measured;
+        let mut out = vec![
+            ("mse_rad2", m.mse_rad2),
+            ("rmse_rad", m.rmse_rad),
+            ("mean_error_rad", m.mean_rad),
+            ("sd_rad", m.sd_rad),
+            ("max_abs_error_rad", m.max_abs_rad),
+            ("iae_rad_s", m.iae_rad_s),
+            ("effort_pwm2_s", self.effort_pwm2_s),
+            ("effort_trial_pwm2_s", self.effort_trial_pwm2_s),
+            ("saturated_fraction", self.saturated_fraction),
+            ("u_mean_percent", self.u_mean_percent),
+        ];
+        if let Some(t) = &self.truth {
+            out.extend([
+                ("truth_mse_rad2", t.mse_rad2),
+                ("truth_rmse_rad", t.rmse_rad),
+                ("truth_mean_error_rad", t.mean_rad),
+                ("truth_sd_rad", t.sd_rad),
+                ("truth_max_abs_error_rad", t.max_abs_rad),
+            ]);
+        }
+        out
+    }
+}
+
+/// One trial's metrics by driven joint key, in the case's order; a JSON object in the
+/// manifest and the journal. A short list rather than a map: a run holds one per trial, and
+/// a map's smallest node is several times the size of the one or two entries it holds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ByJoint(Vec<(String, JointMetrics)>);
+
+impl ByJoint {
+    pub fn get(&self, key: &str) -> Option<&JointMetrics> {
+        self.0.iter().find(|(k, _)| k == key).map(|(_, m)| m)
+    }
+    pub fn iter(&self) -> impl Iterator<Item = (&String, &JointMetrics)> {
+        self.0.iter().map(|(k, m)| (k, m))
+    }
+    pub fn values(&self) -> impl Iterator<Item = &JointMetrics> {
+        self.0.iter().map(|(_, m)| m)
+    }
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl FromIterator<(String, JointMetrics)> for ByJoint {
+    fn from_iter<I: IntoIterator<Item = (String, JointMetrics)>>(iter: I) -> ByJoint {
+        ByJoint(iter.into_iter().collect())
+    }
+}
+
+impl<'a> IntoIterator for &'a ByJoint {
+    type Item = (&'a String, &'a JointMetrics);
+    type IntoIter =
+        std::iter::Map<std::slice::Iter<'a, (String, JointMetrics)>, fn(&'a (String, JointMetrics)) -> Self::Item>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter().map(|(k, m)| (k, m))
+    }
+}
+
+impl std::ops::Index<&str> for ByJoint {
+    type Output = JointMetrics;
+    fn index(&self, key: &str) -> &JointMetrics {
+        self.get(key).unwrap_or_else(|| panic!("no metrics for joint {key}"))
+    }
+}
+
+impl Serialize for ByJoint {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(self.0.iter().map(|(k, m)| (k, m)))
+    }
+}
+
+impl<'de> Deserialize<'de> for ByJoint {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<ByJoint, D::Error> {
+        // In the order written: the case's order of joints.
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = ByJoint;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("an object of joint metrics by joint key")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<ByJoint, A::Error> {
+                let mut out = Vec::new();
+                while let Some(entry) = map.next_entry::<String, JointMetrics>()? {
+                    out.push(entry);
+                }
+                Ok(ByJoint(out))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
+/// The metrics of driven joint `j` (its position in the case's joints) over `window`.
+pub(crate) fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
+    // A little slack so that a window edge on a sample instant includes it despite rounding.
+    let eps = period_s * 1e-6;
+    let inside: Vec<&JointCycle> = trace
+        .time_s
+        .iter()
+        .zip(trace.joint(j))
+        .filter(|(t, _)| **t >= window.start_s - eps && **t < window.end_s - eps)
+        .map(|(_, c)| c)
+        .collect();
+    let n = inside.len();
+    let measured = ErrorStats::of(inside.iter().map(|c| c.measured - c.reference.angle), period_s);
+    let truth = inside
+        .iter()
+        .all(|c| c.true_angle.is_some())
+        .then(|| ErrorStats::of(inside.iter().map(|c| c.true_angle.unwrap_or(0.0) - c.reference.angle), period_s))
+        .filter(|_| n > 0);
+    let effort = inside.iter().map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
+    let effort_trial = trace.joint(j).map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
+    let saturated = inside.iter().filter(|c| c.output.saturated()).count();
+    let u_sum: f64 = inside.iter().map(|c| c.output.u).sum();
+    let per = |x: f64| if n == 0 { 0.0 } else { x / n as f64 };
+    JointMetrics {
+        samples: n as u64,
+        measured,
+        truth,
+        effort_pwm2_s: effort,
+        effort_trial_pwm2_s: effort_trial,
+        saturated_fraction: per(saturated as f64),
+        u_mean_percent: per(u_sum),
+    }
+}
+
+/// Mean and standard deviation over trials (sample SD, n − 1; 0 for one trial).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Spread {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl Spread {
+    pub fn of(xs: &[f64]) -> Spread {
+        let n = xs.len() as f64;
+        if xs.is_empty() {
+            return Spread { mean: f64::NAN, sd: f64::NAN };
+        }
+        let mean = xs.iter().sum::<f64>() / n;
+        let sd =
+            if xs.len() > 1 { (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
+        Spread { mean, sd }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::control::{Output, Reference};
+    use approx::assert_relative_eq;
+
+    fn trace(errors: &[f64]) -> Trace {
+        let mut t = Trace::default();
+        for (k, e) in errors.iter().enumerate() {
+            t.cycle(
+                k as f64 * 0.1,
+                &[JointCycle {
+                    reference: Reference { angle: 1.0, ..Default::default() },
+                    measured: 1.0 + e,
+                    true_angle: Some(1.0),
+                    true_velocity: Some(0.0),
+                    output: Output { u: 10.0, u_unsat: if k % 2 == 0 { 10.0 } else { 20.0 }, u_d: 0.0 },
+                }],
+            );
+        }
+        t
+    }
+
+    #[test]
+    fn loop_timing_counts_jitter_from_the_second_cycle_and_flags_overruns() {
+        let mut t = Trace::default();
+        assert_eq!(loop_timing(&t, 0.01), None);
+        // The first period is a placeholder; then 100 cycles, one of them 20 ms late.
+        t.timing(0.0, 0.5, 1e-4, 0);
+        for k in 0..100 {
+            let period = if k == 50 { 0.03 } else { 0.0101 };
+            t.timing(0.0, period, 2e-4, u32::from(k == 50) * 2);
+        }
+        let l = loop_timing(&t, 0.01).unwrap();
+        assert_eq!((l.cycles, l.overruns, l.missed), (101, 1, 2));
+        assert_relative_eq!(l.jitter_p50_ms, 0.1, max_relative = 1e-9);
+        // 99 of the 100 are 0.1 ms off: the 99th percentile is one of them, the max is not.
+        assert_relative_eq!(l.jitter_p99_ms, 0.1, max_relative = 1e-9);
+        assert_relative_eq!(l.jitter_max_ms, 20.0, max_relative = 1e-9);
+        assert_relative_eq!(l.compute_max_ms, 0.2, max_relative = 1e-9);
+    }
+
+    #[test]
+    fn mse_is_sd_squared_plus_mean_squared() {
+        let t = trace(&[0.1, -0.3, 0.2, 0.5, 0.0, 0.4]);
+        let m = joint_metrics(&t, 0, Window { start_s: 0.0, end_s: 0.6 }, 0.1).measured;
+        assert_relative_eq!(m.mse_rad2, m.sd_rad.powi(2) + m.mean_rad.powi(2), max_relative = 1e-12);
+        assert_relative_eq!(m.rmse_rad, m.mse_rad2.sqrt(), max_relative = 1e-15);
+        assert_relative_eq!(m.max_abs_rad, 0.5);
+    }
+
+    #[test]
+    fn window_selects_its_samples_only() {
+        let t = trace(&[9.0, 9.0, 1.0, 1.0, 9.0]);
+        let m = joint_metrics(&t, 0, Window { start_s: 0.2, end_s: 0.4 }, 0.1);
+        assert_eq!(m.samples, 2);
+        assert_relative_eq!(m.measured.mse_rad2, 1.0, max_relative = 1e-12);
+        assert_relative_eq!(m.saturated_fraction, 0.5);
+        assert_relative_eq!(m.effort_pwm2_s, 2.0 * 100.0 * 0.1, max_relative = 1e-12);
+        assert_relative_eq!(m.truth.unwrap().mse_rad2, 0.0);
+    }
+}
