@@ -11,6 +11,9 @@
 //! - `sh`: commands, one a line (`\` continues one, `&&` chains them, `#` starts a comment).
 //!   `softtrack …` and `cargo run --release -- …` are softtrack; `cargo test …` must be the
 //!   README's test command; `cc` is run; any other command must name only paths that exist.
+//!   A softtrack command on a rig file (one whose backend is the rig), and `probe` of the
+//!   ports the book names (`/dev/ttyUSB0` for the IMU, `/dev/ttyACM0` for the board), run
+//!   against a fresh `softtrack emulate` of a rig as it ships, with the emulator's ports.
 //!   A path `results/<experiment>/<run-id>` (or `RUN`, or a start time) names the newest run
 //!   of that experiment the sandbox has made so far.
 //! - `text,output`: the stdout of the one softtrack command that ran in the `sh` block just
@@ -115,6 +118,8 @@ struct Sandbox {
     /// Files written from snippets whose backend is the rig: commands on them need a rig.
     rig_files: BTreeSet<String>,
     snippets: usize,
+    /// softtrack commands run in the sandbox, run on an emulated rig, and parsed only.
+    ran: std::cell::Cell<[usize; 3]>,
 }
 
 impl Sandbox {
@@ -132,7 +137,7 @@ impl Sandbox {
         }
         std::fs::create_dir(dir.path().join("plugins")).unwrap();
         std::os::unix::fs::symlink(crate::plugin::example_plugin(), dir.path().join("plugins/libmy_rig.so")).unwrap();
-        Sandbox { dir, rig_files: BTreeSet::new(), snippets: 0 }
+        Sandbox { dir, rig_files: BTreeSet::new(), snippets: 0, ran: std::cell::Cell::new([0; 3]) }
     }
 
     fn path(&self) -> &Path {
@@ -233,33 +238,86 @@ impl Sandbox {
         if let Err(e) = softtrack::cli::args::Cli::try_parse_from(&parsed) {
             panic!("{at}: `{command}` is not a softtrack command line: {e}");
         }
-        if self.needs_more_than_a_sandbox(&args) {
-            return None;
-        }
-        let out = self.softtrack(&args);
+        let needs = self.needs(&args);
+        let mut ran = self.ran.get();
+        ran[needs as usize] += 1;
+        self.ran.set(ran);
+        let (out, ports) = match needs {
+            Needs::Sandbox => (self.softtrack(&args), Vec::new()),
+            Needs::Rig => self.on_an_emulated_rig(&args),
+            Needs::More => return None,
+        };
         assert!(out.status.success(), "{at}: `{command}` failed ({:?}):\n{}", out.status.code(), stderr(&out));
-        let stdout = String::from_utf8(out.stdout).unwrap();
+        let mut stdout = String::from_utf8(out.stdout).unwrap();
+        // What the book calls the ports, where the emulator's stood.
+        for (book, emulated) in ports {
+            stdout = stdout.replace(&emulated, book);
+        }
         if let Some(file) = redirect {
             std::fs::write(self.path().join(file), &stdout).unwrap();
         }
         Some(stdout)
     }
 
-    /// A command that drives a rig (a serial port, a rig file, probe, teach, emulate), serves
-    /// a port (`--live`) or keeps to the wall clock (`--realtime`) is parsed, not run here: the
-    /// rig's tests run its like against `softtrack emulate` (tests/e2e/hardware.rs, teach.rs,
-    /// live.rs).
-    fn needs_more_than_a_sandbox(&self, args: &[String]) -> bool {
-        let checking = args.first().is_some_and(|a| a == "check");
-        args.iter().any(|a| {
-            a.starts_with("/dev/")
-                || a.contains("backend.kind=hardware")
-                || a == "--live"
-                || a == "--realtime"
-                || (!checking && self.rig_files.contains(a))
-        }) || args.first().is_some_and(|a| ["probe", "teach", "emulate"].contains(&a.as_str()))
+    /// Where a command can run. A command on a rig file (a run, `teach`) and `probe` of the
+    /// ports the book names run against `softtrack emulate`, a rig as it comes out of the box
+    /// (a factory WitMotion, an Uno that resets as its port opens). A command that serves a
+    /// port (`--live`), keeps to the wall clock (`--realtime`), scans the machine's ports
+    /// (`probe` alone), is the emulator, or names ports of its own is parsed, not run: the
+    /// rig's tests run its like (tests/e2e/hardware.rs, live.rs).
+    fn needs(&self, args: &[String]) -> Needs {
+        let first = args.first().map(String::as_str).unwrap_or_default();
+        let more = args.iter().any(|a| a == "--live" || a == "--realtime" || a.contains("backend.kind=hardware"))
+            || first == "emulate"
+            || (first == "probe" && args.len() == 1);
+        let rig = (first == "probe" && args.iter().all(|a| a == "probe" || BOOK_PORTS.iter().any(|(p, _)| p == a)))
+            || (first != "check" && args.iter().any(|a| self.rig_files.contains(a)));
+        if more {
+            Needs::More
+        } else if rig {
+            Needs::Rig
+        } else if args.iter().any(|a| a.starts_with("/dev/")) {
+            Needs::More
+        } else {
+            Needs::Sandbox
+        }
+    }
+
+    /// Run `args` against a fresh emulated rig: the book's ports are the emulator's, and a
+    /// run or `teach` on a rig file gets the emulator's ports with `--set`. Also gives the
+    /// (book's, emulator's) port names, to read the output as the book shows it.
+    fn on_an_emulated_rig(&self, args: &[String]) -> (std::process::Output, Vec<(&'static str, String)>) {
+        let file = args.iter().find(|a| self.rig_files.contains(*a)).cloned().unwrap_or("experiments/q1.toml".into());
+        let file = self.path().join(file);
+        // A person's hand moves the limp arm while `teach` records.
+        let switches: &[&str] = if args[0] == "teach" { &["--imu-factory", "--hand"] } else { &["--imu-factory"] };
+        let emulator = crate::util::Emulated::start(file.to_str().unwrap(), &[] as &[&str], switches);
+        let port = |table: &str| emulator.ports.iter().find(|(t, _)| t == table).unwrap().1.clone();
+        let ports: Vec<(&'static str, String)> = BOOK_PORTS.iter().map(|(book, table)| (*book, port(table))).collect();
+        let mut run: Vec<String> =
+            args.iter().map(|a| ports.iter().find(|(b, _)| b == a).map_or(a.clone(), |(_, p)| p.clone())).collect();
+        if args[0] != "probe" {
+            for (table, path) in &emulator.ports {
+                run.extend(["--set".into(), format!("backend.hardware.{table}.port={path}")]);
+            }
+            // A loaded machine may starve the emulator for longer than the default 100 ms.
+            run.extend(["--set".into(), "backend.hardware.imu.silence_ms=1000".into()]);
+        }
+        let out = self.softtrack(&run);
+        assert!(out.status.success(), "on the emulated rig: {}\n{}", stderr(&out), emulator.log());
+        (out, ports)
     }
 }
+
+#[derive(Clone, Copy)]
+enum Needs {
+    Sandbox = 0,
+    Rig = 1,
+    More = 2,
+}
+
+/// The serial ports the book names, and which of the emulator's tables each is.
+const BOOK_PORTS: [(&str, &str); 2] = [("/dev/ttyUSB0", "imu"), ("/dev/ttyACM0", "board")];
 
 const TEST_COMMAND: &str = "cargo test --workspace --release --locked --all-targets";
 
@@ -329,7 +387,12 @@ fn every_command_and_snippet_of_the_book_does_what_it_says() {
         }
     }
     let (snippets, commands, outputs) = counts;
-    eprintln!("book: {snippets} TOML snippets checked, {commands} commands, {outputs} outputs compared");
+    let [sandbox, rig, parsed] = sandbox.ran.get();
+    eprintln!(
+        "book: {snippets} TOML snippets checked, {commands} commands ({sandbox} softtrack commands run, {rig} on an \
+         emulated rig, {parsed} parsed only), {outputs} outputs compared"
+    );
+    assert!(rig >= 3, "the rig chapter's commands no longer run on the emulated rig");
     assert!(snippets >= 8 && commands >= 40 && outputs >= 1, "{counts:?}: the book lost its examples?");
 }
 
