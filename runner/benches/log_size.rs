@@ -28,7 +28,8 @@ fn main() {
             sets.extend(extra.map(String::from));
             let plan = softtrack::experiment::config::load(&experiments.join(file), &sets).unwrap();
             let _ = std::fs::remove_dir_all(&out);
-            let run = softtrack::running::run::run(&plan, &softtrack::running::run::RunOptions::new(&out), &provenance).unwrap();
+            let run = softtrack::running::run::run(&plan, &softtrack::running::run::RunOptions::new(&out), &provenance)
+                .unwrap();
             let (bytes, logs) = log_bytes(&run.run_dir);
             println!(
                 "{encoding:>4} {file:<10} {logs:>3} log(s): {bytes:>11} bytes, {:>9.0} bytes per trial",

@@ -32,10 +32,8 @@ use crate::util::{TempDir, root};
 fn pages() -> Vec<(String, String)> {
     let src = root().join("docs/src");
     let summary = std::fs::read_to_string(src.join("SUMMARY.md")).unwrap();
-    let mut names: Vec<String> = summary
-        .match_indices("](")
-        .map(|(at, _)| summary[at + 2..].split(')').next().unwrap().to_string())
-        .collect();
+    let mut names: Vec<String> =
+        summary.match_indices("](").map(|(at, _)| summary[at + 2..].split(')').next().unwrap().to_string()).collect();
     let listed: BTreeSet<&String> = names.iter().collect();
     assert_eq!(listed.len(), names.len(), "SUMMARY.md lists a chapter twice");
     for entry in std::fs::read_dir(&src).unwrap() {
@@ -125,7 +123,7 @@ struct Sandbox {
 impl Sandbox {
     fn new() -> Sandbox {
         let dir = TempDir::new("book");
-        for entry in ["examples", "backends", "firmware", "ros2", "fuzz", "runner", "tests", "docs"] {
+        for entry in REPO_FOLDERS.iter().filter(|f| **f != "experiments") {
             std::os::unix::fs::symlink(root().join(entry), dir.path().join(entry)).unwrap();
         }
         // experiments/ of links, so that a whole-file snippet is written beside the files it
@@ -193,7 +191,8 @@ impl Sandbox {
                 format!("{folder}book-snippet-{}.toml", self.snippets)
             }
         };
-        let text = if whole { block.text.clone() } else { format!("extends = \"experiments/q1.toml\"\n{}\n", block.text) };
+        let text =
+            if whole { block.text.clone() } else { format!("extends = \"experiments/q1.toml\"\n{}\n", block.text) };
         std::fs::write(self.path().join(&file), &text).unwrap();
         if table.get("backend").and_then(|b| b.get("kind")).and_then(|k| k.as_str()) == Some("hardware") {
             self.rig_files.insert(file.clone());
@@ -242,12 +241,12 @@ impl Sandbox {
         let mut ran = self.ran.get();
         ran[needs as usize] += 1;
         self.ran.set(ran);
-        let (out, ports) = match needs {
-            Needs::Sandbox => (self.softtrack(&args), Vec::new()),
+        let (out, ports, log) = match needs {
+            Needs::Sandbox => (self.softtrack(&args), Vec::new(), String::new()),
             Needs::Rig => self.on_an_emulated_rig(&args),
             Needs::More => return None,
         };
-        assert!(out.status.success(), "{at}: `{command}` failed ({:?}):\n{}", out.status.code(), stderr(&out));
+        assert!(out.status.success(), "{at}: `{command}` failed ({:?}):\n{}{log}", out.status.code(), stderr(&out));
         let mut stdout = String::from_utf8(out.stdout).unwrap();
         // What the book calls the ports, where the emulator's stood.
         for (book, emulated) in ports {
@@ -285,8 +284,9 @@ impl Sandbox {
 
     /// Run `args` against a fresh emulated rig: the book's ports are the emulator's, and a
     /// run or `teach` on a rig file gets the emulator's ports with `--set`. Also gives the
-    /// (book's, emulator's) port names, to read the output as the book shows it.
-    fn on_an_emulated_rig(&self, args: &[String]) -> (std::process::Output, Vec<(&'static str, String)>) {
+    /// (book's, emulator's) port names, to read the output as the book shows it, and the
+    /// emulator's log, for a failure.
+    fn on_an_emulated_rig(&self, args: &[String]) -> (std::process::Output, Vec<(&'static str, String)>, String) {
         let file = args.iter().find(|a| self.rig_files.contains(*a)).cloned().unwrap_or("experiments/q1.toml".into());
         let file = self.path().join(file);
         // A person's hand moves the limp arm while `teach` records.
@@ -304,8 +304,7 @@ impl Sandbox {
             run.extend(["--set".into(), "backend.hardware.imu.silence_ms=1000".into()]);
         }
         let out = self.softtrack(&run);
-        assert!(out.status.success(), "on the emulated rig: {}\n{}", stderr(&out), emulator.log());
-        (out, ports)
+        (out, ports, format!("the emulated rig:\n{}", emulator.log()))
     }
 }
 
@@ -315,6 +314,10 @@ enum Needs {
     Rig = 1,
     More = 2,
 }
+
+/// The repository's top-level folders, as a reader at its root sees them.
+const REPO_FOLDERS: [&str; 9] =
+    ["experiments", "examples", "backends", "firmware", "ros2", "fuzz", "runner", "tests", "docs"];
 
 /// The serial ports the book names, and which of the emulator's tables each is.
 const BOOK_PORTS: [(&str, &str); 2] = [("/dev/ttyUSB0", "imu"), ("/dev/ttyACM0", "board")];
@@ -328,10 +331,9 @@ fn stderr(out: &std::process::Output) -> String {
 /// A command of another tool: every repository path it names exists, and a fuzz target it
 /// runs is one of fuzz/Cargo.toml's.
 fn other_command(words: &[String], at: &str) {
-    let top = ["experiments", "examples", "backends", "firmware", "ros2", "fuzz", "runner", "tests", "docs"];
     for word in words {
         let path = word.trim_end_matches(['/', ')', ';', '"', '\'']);
-        if top.iter().any(|t| path == *t || path.starts_with(&format!("{t}/"))) {
+        if REPO_FOLDERS.iter().any(|t| path == *t || path.starts_with(&format!("{t}/"))) {
             assert!(root().join(path).exists(), "{at}: `{}` names {path}, which does not exist", words.join(" "));
         }
     }
@@ -373,13 +375,18 @@ fn every_command_and_snippet_of_the_book_does_what_it_says() {
                 }
                 (_, "text,output") => {
                     let shown = output.unwrap_or_else(|| panic!("{at}: output shown for no command run just before"));
-                    assert_eq!(without_run_ids(&block.text), without_run_ids(&shown), "{at}: the output shown is not the command's");
+                    assert_eq!(
+                        without_run_ids(&block.text),
+                        without_run_ids(&shown),
+                        "{at}: the output shown is not the command's"
+                    );
                     counts.2 += 1;
                 }
                 ("bash", _) => {
-                    let shipped = ["sweep.sh", "merge.sh"]
-                        .iter()
-                        .any(|s| std::fs::read_to_string(root().join("examples/slurm").join(s)).unwrap().trim_end() == block.text.trim_end());
+                    let shipped = ["sweep.sh", "merge.sh"].iter().any(|s| {
+                        std::fs::read_to_string(root().join("examples/slurm").join(s)).unwrap().trim_end()
+                            == block.text.trim_end()
+                    });
                     assert!(shipped, "{at}: a script that is not examples/slurm's as it is");
                 }
                 _ => {}
@@ -479,7 +486,9 @@ fn format_reference(schema: &serde_json::Value) -> String {
         if let Some(d) = node.get("description").and_then(|d| d.as_str()).filter(|_| !path.is_empty()) {
             page.push_str(&format!("{}\n\n", one_line(d)));
         }
-        page.push_str(if kinds.is_empty() { "| key | type | default | description |\n|---|---|---|---|\n" } else {
+        page.push_str(if kinds.is_empty() {
+            "| key | type | default | description |\n|---|---|---|---|\n"
+        } else {
             "| key | type | default | description | kinds |\n|---|---|---|---|---|\n"
         });
         let mut nested = Vec::new();
@@ -487,8 +496,10 @@ fn format_reference(schema: &serde_json::Value) -> String {
             let full = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
             let target = resolve(schema, value);
             let reference = value.get("$ref").and_then(|r| r.as_str()).map(str::to_string);
-            let description = value.get("description").or(target.get("description")).and_then(|d| d.as_str()).unwrap_or("");
-            let mut row = format!("| `{key}` | {} | {} | {}", type_of(schema, value), default_of(value), one_line(description));
+            let description =
+                value.get("description").or(target.get("description")).and_then(|d| d.as_str()).unwrap_or("");
+            let mut row =
+                format!("| `{key}` | {} | {} | {}", type_of(schema, value), default_of(value), one_line(description));
             if !kinds.is_empty() {
                 let allowed: Vec<String> =
                     kinds.iter().filter(|(_, keys)| keys.contains(key)).map(|(k, _)| format!("`{k}`")).collect();
@@ -585,7 +596,13 @@ fn one_line(text: &str) -> String {
     let line = text.split_whitespace().collect::<Vec<_>>().join(" ").replace('|', "\\|");
     line.split('`')
         .enumerate()
-        .map(|(i, part)| if i % 2 == 1 { part.to_string() } else { part.replace('[', "\\[").replace(']', "\\]").replace('<', "&lt;") })
+        .map(|(i, part)| {
+            if i % 2 == 1 {
+                part.to_string()
+            } else {
+                part.replace('[', "\\[").replace(']', "\\]").replace('<', "&lt;")
+            }
+        })
         .collect::<Vec<_>>()
         .join("`")
 }
@@ -652,6 +669,12 @@ fn every_link_goes_to_a_page_and_a_heading_that_exist() {
         }
     }
     assert!(checked > 40, "{checked} links");
-    assert_eq!(anchor_of("The line-board firmware (`firmware/line-board/`)"), "the-line-board-firmware-firmwareline-board");
-    assert_eq!(anchor_of("9. Where the paper contradicts itself, and what softtrack does"), "9-where-the-paper-contradicts-itself-and-what-softtrack-does");
+    assert_eq!(
+        anchor_of("The line-board firmware (`firmware/line-board/`)"),
+        "the-line-board-firmware-firmwareline-board"
+    );
+    assert_eq!(
+        anchor_of("9. Where the paper contradicts itself, and what softtrack does"),
+        "9-where-the-paper-contradicts-itself-and-what-softtrack-does"
+    );
 }

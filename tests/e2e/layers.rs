@@ -170,7 +170,10 @@ fn the_layer_check_finds_an_upward_import_a_stray_folder_and_a_cycle() {
     assert_eq!(graph[&m("trial", "session")], BTreeSet::from([m("records", "logs"), m("experiment", "config")]));
     // What the tests of a file use is not an import of the file.
     assert_eq!(graph[&m("records", "logs")], BTreeSet::from([m("trial", "session")]));
-    assert_eq!(upward(&graph), ["helpers::misc is in no layer (runner/src/helpers/)", "trial::session -> records::logs"]);
+    assert_eq!(
+        upward(&graph),
+        ["helpers::misc is in no layer (runner/src/helpers/)", "trial::session -> records::logs"]
+    );
     assert!(cycle_from(&graph, &m("trial", "session")).is_some());
 
     let mut runner = runner_graph();

@@ -124,7 +124,8 @@ pub(crate) fn events(mcap_path: &Path) -> Vec<(String, String)> {
         .map(|m| m.unwrap_or_else(|e| panic!("{}: {e}", mcap_path.display())))
         .filter(|m| m.channel.topic == softtrack::records::messages::EVENTS_TOPIC)
         .map(|m| {
-            let encoding = softtrack::records::messages::LogEncoding::of_message_encoding(&m.channel.message_encoding).unwrap();
+            let encoding =
+                softtrack::records::messages::LogEncoding::of_message_encoding(&m.channel.message_encoding).unwrap();
             let e: softtrack::records::messages::Event = encoding.decode(&m.data).unwrap();
             (e.kind, e.message)
         })

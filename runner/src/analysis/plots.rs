@@ -13,10 +13,10 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use rayon::prelude::*;
 
-use crate::records::logs::LogError;
-use crate::trial::metrics::Trace;
 use crate::analysis::report::Summary;
+use crate::records::logs::LogError;
 use crate::trial::identity::CaseInfo;
+use crate::trial::metrics::Trace;
 
 /// Points per curve at most: enough for a smooth curve in a figure, few enough to keep an
 /// SVG small.

@@ -8,9 +8,9 @@ use std::io::Write;
 
 use serde::Serialize;
 
+use crate::trial::identity::{CaseInfo, Status, TrialOutcome};
 use crate::trial::metrics::Spread;
 use crate::trial::supervisor::FaultKind;
-use crate::trial::identity::{CaseInfo, Status, TrialOutcome};
 
 /// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: docs/src/paper.md
 /// section 9.4), by case and joint key (docs/src/paper.md section 7).
@@ -121,7 +121,8 @@ impl Trials {
                         .and_then(|_| reader.read_line(&mut line))
                         .map_err(|e| err(format!("{shown}: {e}")))?;
                     at = offset + line.len() as u64;
-                    let outcome = crate::records::journal::outcome_of_line(&line).map_err(|e| err(format!("{shown}: {e}")))?;
+                    let outcome =
+                        crate::records::journal::outcome_of_line(&line).map_err(|e| err(format!("{shown}: {e}")))?;
                     f(&outcome)?;
                 }
                 Ok(())

@@ -11,11 +11,11 @@ use std::path::Path;
 use crate::experiment::config::Window;
 use crate::experiment::control::{Output, Reference};
 use crate::records::messages::{self, Cycle, Event, JointState, LogEncoding, LoopTiming};
-use crate::trial::metrics::Trace;
 use crate::records::record::METADATA_NAME;
+use crate::trial::identity::{Status, TrialOutcome};
+use crate::trial::metrics::Trace;
 use crate::trial::session::JointCycle;
 use crate::trial::supervisor::FaultKind;
-use crate::trial::identity::{Status, TrialOutcome};
 
 use mcap::records::Record;
 

@@ -15,7 +15,9 @@ use std::path::Path;
 use mcap::records::{MessageHeader, Metadata};
 
 use crate::records::live::{Topic, TrialStream};
-use crate::records::messages::{self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, Time};
+use crate::records::messages::{
+    self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, Time,
+};
 use crate::trial::session::{JointCycle as LoopCycle, Observer};
 
 /// The metadata record's name.

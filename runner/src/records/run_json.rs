@@ -11,8 +11,8 @@ use serde_json::{Value, json};
 
 use crate::experiment::config::Plan;
 use crate::records::provenance::{Provenance, toml_to_json};
-use crate::trial::identity::CaseInfo;
 use crate::storage::{Limit, WriteError};
+use crate::trial::identity::CaseInfo;
 use crate::trial::identity::{Shard, trial_seed};
 
 pub(crate) const FILE_NAME: &str = "run.json";

@@ -10,14 +10,14 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use crate::analysis::report::{self, Summary};
 use crate::experiment::config::{self, Plan};
-use crate::running::exit::Exit;
-use crate::running::finish::{FinishError, Manifest, finish};
 use crate::records::journal;
 use crate::records::provenance::Provenance;
-use crate::analysis::report::{self, Summary};
-use crate::running::run::{self, RunError, RunOptions, RunOutput};
 use crate::records::run_json::{RunJsonError, RunRecord};
+use crate::running::exit::Exit;
+use crate::running::finish::{FinishError, Manifest, finish};
+use crate::running::run::{self, RunError, RunOptions, RunOutput};
 use crate::trial::identity::{self as trial, Shard, TrialOutcome};
 
 #[derive(Debug, thiserror::Error)]

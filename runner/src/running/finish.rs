@@ -5,12 +5,12 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::records::logs::LogError;
 use crate::analysis::plots::{Collector, PlotError};
 use crate::analysis::report::{self, Summary, Trials};
-use crate::trial::identity::CaseInfo;
+use crate::records::logs::LogError;
 use crate::records::run_json::{RunJsonError, RunRecord};
 use crate::storage::{WriteError, write_atomic, write_atomic_with};
+use crate::trial::identity::CaseInfo;
 
 pub(crate) const MANIFEST: &str = "manifest.json";
 pub(crate) const SUMMARIES: [&str; 3] = ["summary.json", "summary.csv", "summary.md"];

@@ -7,17 +7,17 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use softtrack_api::{Backend, BackendError};
 
-use crate::trial::backends::{for_trial, is_run_wide, open_run_wide};
+use crate::analysis::report::{self, Summary};
 use crate::experiment::config::{BackendPlan, Plan};
-use crate::running::finish::Manifest;
-use crate::trial::metrics::Trace;
 use crate::records::provenance::Provenance;
 use crate::records::record::{RecordError, TrialWriter};
-use crate::analysis::report::{self, Summary};
-use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
+use crate::running::finish::Manifest;
 use crate::storage::WriteError;
-use crate::trial::supervisor::{Fault, FaultKind};
+use crate::trial::backends::{for_trial, is_run_wide, open_run_wide};
 use crate::trial::identity::{Shard, Status, TrialOutcome, TrialSpec, trials};
+use crate::trial::metrics::Trace;
+use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
+use crate::trial::supervisor::{Fault, FaultKind};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -160,17 +160,18 @@ pub fn run_one(
         writer.show(stream);
     }
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let ending = crate::trial::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
-        .unwrap_or_else(|(msg, backtrace)| {
-            // The safe state is already out: the guard sent it while unwinding.
-            eprintln!("trial {} panicked: {msg}", spec.file_name());
-            if backtrace.status() == std::backtrace::BacktraceStatus::Captured {
-                eprintln!("{backtrace}");
-            }
-            let fault = Fault::Panic(msg);
-            writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind().as_str(), &fault.to_string());
-            Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
-        });
+    let ending =
+        crate::trial::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
+            .unwrap_or_else(|(msg, backtrace)| {
+                // The safe state is already out: the guard sent it while unwinding.
+                eprintln!("trial {} panicked: {msg}", spec.file_name());
+                if backtrace.status() == std::backtrace::BacktraceStatus::Captured {
+                    eprintln!("{backtrace}");
+                }
+                let fault = Fault::Panic(msg);
+                writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind().as_str(), &fault.to_string());
+                Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
+            });
     let log = writer.finish()?;
     let base = TrialOutcome::started(
         spec.index,
@@ -359,8 +360,9 @@ pub fn execute(
         path: run_dir.join(crate::records::journal::FILE_NAME),
         offsets: offsets.into_iter().flatten().collect(),
     };
-    let finished = crate::running::finish::finish(run_dir, &plan.name, &infos, trials, bands, &kept_logs, Manifest::Write)
-        .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
+    let finished =
+        crate::running::finish::finish(run_dir, &plan.name, &infos, trials, bands, &kept_logs, Manifest::Write)
+            .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
     heartbeat.finish(if crate::trial::supervisor::interrupted() { "interrupted" } else { "finished" });
     Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary: finished.summary, on_rig })
 }

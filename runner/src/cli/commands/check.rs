@@ -83,9 +83,13 @@ pub(crate) fn describe(plan: &Plan) -> String {
             };
             let continuous = match &j.law {
                 ControllerLaw::Gpi { k, .. } => crate::experiment::control::GpiGains { k: *k }.law(&j.model),
-                ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s } => {
-                    crate::experiment::control::PidGains { kp: *kp, ki: *ki, kd: *kd, filter_rad_per_s: *filter_rad_per_s }.law()
+                ControllerLaw::Pid { kp, ki, kd, filter_rad_per_s } => crate::experiment::control::PidGains {
+                    kp: *kp,
+                    ki: *ki,
+                    kd: *kd,
+                    filter_rad_per_s: *filter_rad_per_s,
                 }
+                .law(),
                 ControllerLaw::OpenLoop(_) => unreachable!("handled above"),
             };
             let _ = writeln!(out, "  {} ({}): {gains}", j.joint.key(), j.joint.symbol());

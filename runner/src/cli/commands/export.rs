@@ -1,9 +1,9 @@
 //! `softtrack export`: trial logs as CSV.
 
 use super::{Failed, Outcome};
+use crate::analysis::export::ExportError;
 use crate::cli::args::ExportArgs;
 use crate::running::exit::Exit;
-use crate::analysis::export::ExportError;
 
 pub(crate) fn run(args: ExportArgs) -> Outcome {
     let written = crate::analysis::export::export(&args.input, args.out.as_deref()).map_err(|e| {

@@ -1,9 +1,9 @@
 //! `softtrack gains`: the gains and poles of a design, or of an experiment's joints.
 
 use super::{Failed, OrExit, Outcome};
+use crate::analysis::gains::{Design, describe, describe_plan, parse_poles};
 use crate::cli::args::GainsArgs;
 use crate::running::exit::Exit;
-use crate::analysis::gains::{Design, describe, describe_plan, parse_poles};
 
 pub(crate) fn run(args: GainsArgs) -> Outcome {
     if let Some(path) = &args.experiment {

@@ -1,9 +1,9 @@
 //! `softtrack identify`: a model fitted to a record, printed as the TOML to paste.
 
 use super::{Failed, OrExit, Outcome};
+use crate::analysis::identify::{Record, describe, identify};
 use crate::cli::args::IdentifyArgs;
 use crate::running::exit::Exit;
-use crate::analysis::identify::{Record, describe, identify};
 
 pub(crate) fn run(args: IdentifyArgs) -> Outcome {
     let is_mcap = args.record.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"));

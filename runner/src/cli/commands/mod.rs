@@ -56,5 +56,6 @@ fn load(args: &ExperimentArgs) -> Result<Plan, Failed> {
 
 /// Catch Ctrl-C and SIGTERM before anything moves, so that they end the command cleanly.
 fn catch_interrupts() -> Result<(), Failed> {
-    crate::trial::supervisor::catch_interrupts().map_err(|e| Failed::new(Exit::Failure, format!("cannot catch Ctrl-C: {e}")))
+    crate::trial::supervisor::catch_interrupts()
+        .map_err(|e| Failed::new(Exit::Failure, format!("cannot catch Ctrl-C: {e}")))
 }

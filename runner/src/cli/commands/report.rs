@@ -2,9 +2,9 @@
 
 use super::{Failed, Outcome};
 use crate::cli::args::ReportArgs;
+use crate::records::run_json::RunJsonError;
 use crate::running::exit::Exit;
 use crate::running::finish::FinishError;
-use crate::records::run_json::RunJsonError;
 
 pub(crate) fn report(args: ReportArgs) -> Outcome {
     let finished = crate::running::finish::rebuild(&args.run_dir).map_err(|e| {

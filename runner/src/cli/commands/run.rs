@@ -5,11 +5,11 @@ use std::path::Path;
 
 use super::{Failed, OrExit, Outcome, catch_interrupts, load};
 use crate::cli::args::{BatchArgs, ResumeArgs, RunArgs};
+use crate::records::provenance::Provenance;
+use crate::records::run_json::RunRecord;
 use crate::running::batch::{BatchError, Resumed};
 use crate::running::exit::Exit;
-use crate::records::provenance::Provenance;
 use crate::running::run::{self, RunError, RunOptions, RunOutput};
-use crate::records::run_json::RunRecord;
 
 pub(crate) fn run(args: RunArgs) -> Outcome {
     let plan = load(&args.experiment)?;

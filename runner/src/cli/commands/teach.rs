@@ -12,14 +12,15 @@ pub(crate) fn run(args: TeachArgs) -> Outcome {
         return Err(Failed::new(Exit::Config, what));
     }
     catch_interrupts()?;
-    let demo = crate::running::teach::teach(&plan, args.duration, &args.out, |ask| eprintln!("{ask}")).map_err(|e| {
-        let exit = match e {
-            TeachError::NotARig { .. } => Exit::Config,
-            TeachError::Rig(_) | TeachError::Stopped(_) => Exit::RigNotReady,
-            TeachError::Output(_) | TeachError::Panicked(_) | TeachError::Write(_) => Exit::Failure,
-        };
-        Failed { exit, error: e.into() }
-    })?;
+    let demo =
+        crate::running::teach::teach(&plan, args.duration, &args.out, |ask| eprintln!("{ask}")).map_err(|e| {
+            let exit = match e {
+                TeachError::NotARig { .. } => Exit::Config,
+                TeachError::Rig(_) | TeachError::Stopped(_) => Exit::RigNotReady,
+                TeachError::Output(_) | TeachError::Panicked(_) | TeachError::Write(_) => Exit::Failure,
+            };
+            Failed { exit, error: e.into() }
+        })?;
     println!("{}", args.out.display());
     if demo.interrupted {
         eprintln!("interrupted: the demonstration so far is in {}", args.out.display());
