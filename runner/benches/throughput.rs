@@ -1,5 +1,6 @@
 //! Speed, measured (never asserted in a test):
-//! - `control_steps`: GPI + plant, two joints, no logging, in joint-steps per second;
+//! - `joint_steps`: the session loop (read, supervise, GPI, write) on the plant, no logging,
+//!   in joint-steps per second, for the shoulder and for robots of 1, 2 and 16 joints;
 //! - `plugin_steps`: the same steps on the built-in plant and on the example plugin, both
 //!   behind `dyn Backend`, to price the C ABI;
 //! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included;
@@ -13,38 +14,70 @@ use rayon::prelude::*;
 use softtrack::experiment::config;
 use softtrack::records::provenance::Provenance;
 use softtrack::running::run::{self, RunOptions};
-use softtrack_api::{Backend, Command};
+use softtrack::trial::session::{JointCycle, Observer, run_trial};
+use softtrack_api::{Backend, Command, Sample};
 use softtrack_plant::Plant;
 
 fn experiments() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments")
 }
 
-fn control_steps(c: &mut Criterion) {
-    const STEPS: u64 = 100_000;
-    let mut group = c.benchmark_group("control_steps");
-    group.throughput(Throughput::Elements(2 * STEPS));
-    for preset in ["linear", "mannequin"] {
-        let plan = config::load(&experiments().join("q5.toml"), &[format!("backend.preset={preset}")]).unwrap();
+/// Struck out of the session: trials that do nothing but the loop.
+struct Null;
+
+impl Observer for Null {
+    fn cycle(&mut self, _: f64, _: &[JointCycle]) {}
+    fn event(&mut self, _: f64, _: &str, _: &str) {}
+}
+
+/// An experiment of `n` made-up joints (`j01`, `j02`, ...) on the linear plant, each with
+/// AB/AD's model and gains and a quintic move, for a loop of any width.
+fn joints_file(n: usize) -> std::path::PathBuf {
+    let mut text = String::from(
+        "name = \"wide\"\nseed = 1\nrepetitions = 1\n[trial]\nrate_hz = 100.0\nduration_s = 1000.0\n\
+         steady_state_window = { start_s = 999.0 }\n[backend]\nkind = \"plant\"\npreset = \"linear\"\n",
+    );
+    for j in 1..=n {
+        text += &format!(
+            "[joints.j{j:02}]\ngamma0 = 0.0005725\ngamma1 = 0.05725\ngamma2 = 0.044\nmin_rad = 0.1745\nmax_rad = 1.3963\n\
+             pwm_min = 0.0\npwm_max = 100.0\ninitial_rad = 0.2\nabort_margin_rad = 0.05\n\
+             controller = {{ kind = \"gpi\", xi = 0.9, wn_rad_per_s = 6.1 }}\n\
+             trajectory = {{ kind = \"quintic\", target_rad = {:.3}, move_s = 20.0 }}\n",
+            0.3 + 0.05 * (j % 10) as f64
+        );
+    }
+    let path = std::env::temp_dir().join(format!("softtrack-bench-{n}-joints-{}.toml", std::process::id()));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The session loop itself (`run_trial`: read, supervise, control, write) on the plant, for
+/// 100 000 cycles, in driven joint-steps per second: the paper's q1 (one joint driven of the
+/// shoulder's two) and q5 (both) on each preset, and robots of 1, 2 and 16 joints.
+fn joint_steps(c: &mut Criterion) {
+    let long = ["trial.duration_s=1000", "trial.steady_state_window.start_s=999"].map(String::from);
+    let mut cases = Vec::new();
+    for (file, label) in [("q1.toml", "shoulder_1_driven"), ("q5.toml", "shoulder_2_driven")] {
+        for preset in ["linear", "mannequin"] {
+            let mut sets = long.to_vec();
+            sets.push(format!("backend.preset={preset}"));
+            cases.push((format!("{label}_{preset}"), config::load(&experiments().join(file), &sets).unwrap()));
+        }
+    }
+    for n in [1, 2, 16] {
+        let path = joints_file(n);
+        cases.push((format!("linear_{n}_joints"), config::load(&path, &[]).unwrap()));
+        let _ = std::fs::remove_file(path);
+    }
+    let mut group = c.benchmark_group("joint_steps");
+    for (name, plan) in &cases {
         let case = &plan.cases[0];
-        let config::BackendPlan::Plant { params, .. } = &case.backend else {
-            panic!("q5 runs on the built-in plant");
-        };
-        group.bench_function(preset, |b| {
+        let config::BackendPlan::Plant { params, .. } = &case.backend else { panic!("{name} runs on the plant") };
+        group.throughput(Throughput::Elements(case.steps * case.joints.len() as u64));
+        group.bench_function(name.as_str(), |b| {
             b.iter(|| {
-                let mut plant = Plant::new(*params, case.models, case.period_s);
-                plant.reset(case.initial_rad, 1).unwrap();
-                let mut ctrl: Vec<_> = case.joints.iter().map(|j| j.controller).collect();
-                let mut cmd = Command::SAFE;
-                for _ in 0..STEPS {
-                    let s = plant.read().unwrap();
-                    for (j, c) in case.joints.iter().zip(&mut ctrl) {
-                        let i = j.joint.index();
-                        cmd.pwm_percent[i] = c.update(s.time_s, j.trajectory.at(s.time_s), s.joints[i].angle).u;
-                    }
-                    plant.write(&cmd).unwrap();
-                }
-                plant.true_angles()
+                let mut plant = Plant::new(*params, &case.robot, case.period_s);
+                run_trial(case, &mut plant, 1, &mut Null)
             })
         });
     }
@@ -53,20 +86,18 @@ fn control_steps(c: &mut Criterion) {
 
 /// `STEPS` control steps of `case` on any backend, through the Backend trait.
 fn steps(backend: &mut dyn Backend, case: &config::Case, n: u64) -> f64 {
-    backend.reset(case.initial_rad, 1).unwrap();
+    backend.reset(&case.initial_rad, 1).unwrap();
     let mut ctrl: Vec<_> = case.joints.iter().map(|j| j.controller).collect();
-    let mut cmd = Command::SAFE;
-    let mut last = 0.0;
+    let mut cmd = Command::safe(case.robot.len());
+    let mut s = Sample::new(case.robot.len());
     for _ in 0..n {
-        let s = backend.read().unwrap();
+        backend.read(&mut s).unwrap();
         for (j, c) in case.joints.iter().zip(&mut ctrl) {
-            let i = j.joint.index();
-            cmd.pwm_percent[i] = c.update(s.time_s, j.trajectory.at(s.time_s), s.joints[i].angle).u;
+            cmd.pwm_percent[j.index] = c.update(s.time_s, j.trajectory.at(s.time_s), s.joints[j.index].angle).u;
         }
         backend.write(&cmd).unwrap();
-        last = s.joints[0].angle;
     }
-    last
+    s.joints[0].angle
 }
 
 /// The built-in plant against the same plant in the example plugin, both behind
@@ -83,11 +114,11 @@ fn plugin_steps(c: &mut Criterion) {
     let mut group = c.benchmark_group("plugin_steps");
     group.throughput(Throughput::Elements(2 * STEPS));
     group.bench_function("builtin_plant_dyn", |b| {
-        let mut plant = Plant::new(*params, case.models, case.period_s);
+        let mut plant = Plant::new(*params, &case.robot, case.period_s);
         b.iter(|| steps(&mut plant, case, STEPS))
     });
     group.bench_function("example_plugin", |b| {
-        let mut plugin = library.create(case.period_s, case.models.map(config::abi_model), "").unwrap();
+        let mut plugin = library.create(case.period_s, &case.robot, "").unwrap();
         b.iter(|| steps(&mut plugin, case, STEPS))
     });
     group.finish();
@@ -163,5 +194,5 @@ fn short_trials(c: &mut Criterion) {
     whole_run(c, "q1_3000_trials_of_2_s", &plan);
 }
 
-criterion_group!(benches, control_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials);
+criterion_group!(benches, joint_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials);
 criterion_main!(benches);

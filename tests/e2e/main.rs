@@ -20,6 +20,7 @@ mod reference;
 mod report;
 mod resume;
 mod rig_faults;
+mod robots;
 mod schema;
 mod storage;
 mod teach;

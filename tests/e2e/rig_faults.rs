@@ -225,11 +225,11 @@ struct PanicsAt {
 }
 
 impl Backend for PanicsAt {
-    fn reset(&mut self, initial: [f64; 2], seed: u64) -> Result<(), BackendError> {
+    fn reset(&mut self, initial: &[f64], seed: u64) -> Result<(), BackendError> {
         self.inner.reset(initial, seed)
     }
-    fn read(&mut self) -> Result<Sample, BackendError> {
-        self.inner.read()
+    fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
+        self.inner.read(sample)
     }
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
         self.writes += 1;

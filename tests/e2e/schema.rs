@@ -34,17 +34,24 @@ fn the_shipped_schema_is_softtracks() {
 fn every_shipped_experiment_names_the_schema_and_meets_it() {
     let schema = schema();
     let mut checked = 0;
-    for entry in std::fs::read_dir(root().join("experiments")).unwrap() {
+    let top = std::fs::read_dir(root().join("experiments")).unwrap();
+    let examples = std::fs::read_dir(root().join("experiments/examples")).unwrap();
+    for entry in top.chain(examples) {
         let path = entry.unwrap().path();
         if path.extension().is_none_or(|e| e != "toml") {
             continue;
         }
         let text = std::fs::read_to_string(&path).unwrap();
-        assert_eq!(text.lines().next(), Some("#:schema ./softtrack.schema.json"), "{}", path.display());
+        let schema_line = if path.parent().unwrap().ends_with("examples") {
+            "#:schema ../softtrack.schema.json"
+        } else {
+            "#:schema ./softtrack.schema.json"
+        };
+        assert_eq!(text.lines().next(), Some(schema_line), "{}", path.display());
         assert_eq!(errors(&schema, &path), [], "{}", path.display());
         checked += 1;
     }
-    assert!(checked >= 28, "checked {checked} files");
+    assert!(checked >= 30, "checked {checked} files");
 }
 
 #[test]

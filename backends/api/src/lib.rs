@@ -4,56 +4,73 @@
 //! the real rig (serial pneumatic board plus IMUs) or a plugin. The runner drives every backend
 //! through [`Backend`] only, so the controller and the session loop never know which one it is.
 //!
+//! A robot is data: a backend is opened with the experiment's joints ([`JointSpec`]: a name,
+//! a model, a range), however many there are, and every per-joint array of this contract
+//! ([`Sample::joints`], [`Command::pwm_percent`], the initial angles of [`Backend::reset`]) has
+//! one entry per joint, in the order the experiment declares them. Nothing here knows a joint
+//! by name; only the backends that model one particular robot do (the shoulder's mannequin
+//! preset and its kinematics, which know [`SHOULDER`]).
+//!
 //! This crate holds the trait and plain data; it has no heavy dependencies so that backend
 //! crates (and plugin authors) can depend on it cheaply.
 
-use std::fmt;
+/// The paper's shoulder: abduction/adduction (θ1) and flexion/extension (θ2), in that order.
+/// The one robot that some backends model by name (the plant's `mannequin` preset, the
+/// shoulder kinematics of one IMU, plugins built for ABI 1).
+pub const SHOULDER: [&str; 2] = ["abad", "fe"];
 
-/// The two actuated shoulder joints of the rig. The index is the position in every per-joint
-/// array of this contract.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Joint {
-    /// Shoulder abduction/adduction, θ1.
-    Abad = 0,
-    /// Shoulder flexion/extension, θ2.
-    Fe = 1,
+/// The longest joint name: ROS 2 names, TOML bare keys and file names all take it.
+pub const MAX_NAME_LEN: usize = 63;
+
+/// Whether `name` can name a joint, and if not, why: a letter, then letters, digits or `_`,
+/// at most [`MAX_NAME_LEN`] characters (ASCII). Such a name is a valid ROS 2 name token, a
+/// TOML bare key, a CSV column prefix and a file name on every system.
+pub fn check_joint_name(name: &str) -> Result<(), String> {
+    let mut chars = name.chars();
+    match chars.next() {
+        None => return Err("must not be empty".into()),
+        Some(c) if !c.is_ascii_alphabetic() => return Err(format!("must start with a letter, not `{c}`")),
+        Some(_) => {}
+    }
+    if let Some(c) = chars.find(|c| !(c.is_ascii_alphanumeric() || *c == '_')) {
+        return Err(format!("may hold only letters, digits and `_`, not `{c}`"));
+    }
+    if name.len() > MAX_NAME_LEN {
+        return Err(format!("must be at most {MAX_NAME_LEN} characters, not {}", name.len()));
+    }
+    Ok(())
 }
 
-impl Joint {
-    /// Both joints, in index order.
-    pub const ALL: [Joint; 2] = [Joint::Abad, Joint::Fe];
-
-    /// Its place in every per-joint array: 0 for AB/AD, 1 for F/E.
-    pub fn index(self) -> usize {
-        self as usize
-    }
-
-    /// The name used in experiment files, MCAP topics and tables.
-    pub fn key(self) -> &'static str {
-        match self {
-            Joint::Abad => "abad",
-            Joint::Fe => "fe",
-        }
-    }
-
-    /// The joint an experiment file's key names.
-    pub fn from_key(key: &str) -> Option<Joint> {
-        Joint::ALL.into_iter().find(|j| j.key() == key)
-    }
-
-    /// The symbol of the joint angle in the paper.
-    pub fn symbol(self) -> &'static str {
-        match self {
-            Joint::Abad => "θ1",
-            Joint::Fe => "θ2",
-        }
-    }
+/// One joint's identified model and range, as the experiment file gives them: the transfer
+/// function `G(s) = γ0 / (s² + γ1 s + γ2)` from PWM percent to rad. `#[repr(C)]`: the plugin
+/// ABI passes it as is (`st_joint_model` of the C header).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointModel {
+    /// The gain γ0, rad/(s²·%).
+    pub gamma0: f64,
+    /// The damping term γ1, 1/s.
+    pub gamma1: f64,
+    /// The stiffness term γ2, 1/s².
+    pub gamma2: f64,
+    /// The joint range's lower end, rad.
+    pub min_rad: f64,
+    /// The joint range's upper end, rad.
+    pub max_rad: f64,
 }
 
-impl fmt::Display for Joint {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.key())
-    }
+/// One joint of the robot a backend is opened for.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JointSpec {
+    /// Its name in the experiment file (checked by [`check_joint_name`]).
+    pub name: String,
+    /// Its identified model and range.
+    pub model: JointModel,
+}
+
+/// Whether `joints` are the paper's shoulder, [`SHOULDER`], in its order.
+pub fn is_shoulder(joints: &[JointSpec]) -> bool {
+    joints.len() == SHOULDER.len() && joints.iter().zip(SHOULDER).all(|(j, s)| j.name == s)
 }
 
 /// What a backend knows about one joint at one instant.
@@ -72,29 +89,40 @@ pub struct JointSample {
 }
 
 /// One sample from a backend.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Sample {
     /// Time in s on the backend's clock since the trial started (virtual time for the plant).
     pub time_s: f64,
-    /// Per joint, indexed by [`Joint::index`].
-    pub joints: [JointSample; 2],
+    /// One per joint, in the order the backend was opened with.
+    pub joints: Vec<JointSample>,
     /// Sensor samples that arrived since the last read and were skipped for this newer one
     /// (a real-time backend whose host fell behind). Always 0 in virtual time.
     pub missed: u32,
 }
 
-/// The command the runner sends each cycle: PWM in percent per actuator, indexed by
-/// [`Joint::index`], already limited by the runner to the configured PWM range. An actuator
-/// that the experiment does not drive gets 0.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+impl Sample {
+    /// A sample for `joints` joints, to be filled by [`Backend::read`]. The runner makes one
+    /// per trial and hands it to every read, so that the loop does not allocate.
+    pub fn new(joints: usize) -> Sample {
+        Sample { time_s: 0.0, joints: vec![JointSample::default(); joints], missed: 0 }
+    }
+}
+
+/// The command the runner sends each cycle: PWM in percent per actuator, one per joint in the
+/// order the backend was opened with, already limited by the runner to the configured PWM
+/// range. An actuator that the experiment does not drive gets 0.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Command {
-    /// PWM duty per actuator, percent, by [`Joint::index`].
-    pub pwm_percent: [f64; 2],
+    /// PWM duty per actuator, percent, one per joint.
+    pub pwm_percent: Vec<f64>,
 }
 
 impl Command {
-    /// Every pump off. Backends also vent every valve in [`Backend::safe_stop`].
-    pub const SAFE: Command = Command { pwm_percent: [0.0, 0.0] };
+    /// Every pump of `joints` joints off. Backends also vent every valve in
+    /// [`Backend::safe_stop`].
+    pub fn safe(joints: usize) -> Command {
+        Command { pwm_percent: vec![0.0; joints] }
+    }
 }
 
 /// Why a backend call failed.
@@ -123,17 +151,19 @@ pub enum BackendError {
 
 /// The contract every backend fulfils.
 ///
+/// A backend is made for a list of joints ([`JointSpec`]) and keeps that count for its life.
 /// A trial is: `reset` once, then `read`/`write` alternately, then `safe_stop`. The runner calls
 /// `safe_stop` on every way out of a trial (normal end, error, panic) through a guard, so a
 /// backend must make it idempotent and must not assume it comes after a `write`.
 pub trait Backend {
-    /// Prepare a new trial starting from the given joint angles (rad, per joint). The plant
-    /// model places its state there; a rig checks that the arm is near them.
-    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError>;
+    /// Prepare a new trial starting from the given joint angles (rad, one per joint). The
+    /// plant model places its state there; a rig checks that the arm is near them.
+    fn reset(&mut self, initial_angle: &[f64], seed: u64) -> Result<(), BackendError>;
 
-    /// The next sample. Blocks on real hardware until the next sensor frame; the plant model
-    /// returns at once, having advanced virtual time by one loop period since the last write.
-    fn read(&mut self) -> Result<Sample, BackendError>;
+    /// Fill `sample` (made by [`Sample::new`] for this backend's joint count) with the next
+    /// sample. Blocks on real hardware until the next sensor frame; the plant model returns
+    /// at once, having advanced virtual time by one loop period since the last write.
+    fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError>;
 
     /// Apply PWM percent per actuator until the next write.
     fn write(&mut self, command: &Command) -> Result<(), BackendError>;
@@ -149,11 +179,11 @@ pub trait Backend {
 }
 
 impl<B: Backend + ?Sized> Backend for Box<B> {
-    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
+    fn reset(&mut self, initial_angle: &[f64], seed: u64) -> Result<(), BackendError> {
         (**self).reset(initial_angle, seed)
     }
-    fn read(&mut self) -> Result<Sample, BackendError> {
-        (**self).read()
+    fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
+        (**self).read(sample)
     }
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
         (**self).write(command)
@@ -171,16 +201,29 @@ mod tests {
     use super::*;
 
     #[test]
-    fn joint_keys_round_trip_and_index_the_arrays() {
-        for (i, j) in Joint::ALL.into_iter().enumerate() {
-            assert_eq!(Joint::from_key(j.key()), Some(j));
-            assert_eq!(j.index(), i);
+    fn joint_names_are_ros_names_toml_keys_and_file_names() {
+        for ok in ["abad", "fe", "thumb", "index_2", "J", &"a".repeat(MAX_NAME_LEN)] {
+            assert_eq!(check_joint_name(ok), Ok(()), "{ok}");
         }
-        assert_eq!(Joint::from_key("elbow"), None);
+        for bad in ["", "2nd", "_x", "left-knee", "knee.l", "ø", "a b", &"a".repeat(MAX_NAME_LEN + 1)] {
+            assert!(check_joint_name(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_shoulder_is_its_two_names_in_order() {
+        let m = JointModel { gamma0: 1.0, gamma1: 1.0, gamma2: 1.0, min_rad: 0.0, max_rad: 1.0 };
+        let spec =
+            |names: &[&str]| names.iter().map(|n| JointSpec { name: n.to_string(), model: m }).collect::<Vec<_>>();
+        assert!(is_shoulder(&spec(&["abad", "fe"])));
+        assert!(!is_shoulder(&spec(&["fe", "abad"])));
+        assert!(!is_shoulder(&spec(&["abad"])));
+        assert!(!is_shoulder(&spec(&["abad", "fe", "elbow"])));
     }
 
     #[test]
     fn safe_command_is_every_pump_off() {
-        assert!(Command::SAFE.pwm_percent.iter().all(|&u| u == 0.0));
+        assert!(Command::safe(3).pwm_percent.iter().all(|&u| u == 0.0));
+        assert_eq!(Command::safe(3).pwm_percent.len(), 3);
     }
 }

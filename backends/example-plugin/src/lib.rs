@@ -13,8 +13,8 @@
 //!   fault, each ending with the trial's seed, so a test can see what the host asked of it.
 
 use serde::Deserialize;
-use softtrack_api::{Backend, BackendError, Command, Sample};
-use softtrack_plant::{JointModel, Plant, PlantParams, Preset};
+use softtrack_api::{Backend, BackendError, Command, JointSpec, Sample};
+use softtrack_plant::{Plant, PlantParams, Preset};
 use softtrack_plugin::{CreateRequest, Plugin, export_backend};
 
 #[derive(Debug, Default, Deserialize)]
@@ -51,7 +51,7 @@ pub struct LaggedPlant {
     plant: Plant,
     /// Per period, the share of the gap between PWM and pressure that closes: 1 − e^(−T/τ).
     alpha: f64,
-    pressure: [f64; 2],
+    pressure: Command,
     fail: Option<Fail>,
     calls: u64,
     trace: Option<std::path::PathBuf>,
@@ -106,19 +106,13 @@ impl Plugin for LaggedPlant {
             }
             return Err("injected failure in create".into());
         }
-        let models = request.joints.map(|j| JointModel {
-            gamma0: j.gamma0,
-            gamma1: j.gamma1,
-            gamma2: j.gamma2,
-            min_rad: j.min_rad,
-            max_rad: j.max_rad,
-        });
+        let joints = shoulder(&request.joints);
         let alpha =
             if config.actuator_lag_s == 0.0 { 1.0 } else { 1.0 - (-request.period_s / config.actuator_lag_s).exp() };
         Ok(LaggedPlant {
-            plant: Plant::new(PlantParams::preset(preset), models, request.period_s),
+            plant: Plant::new(PlantParams::preset(preset), &joints, request.period_s),
             alpha,
-            pressure: [0.0; 2],
+            pressure: Command::safe(joints.len()),
             fail: config.fail,
             calls: 0,
             trace: config.trace,
@@ -127,32 +121,37 @@ impl Plugin for LaggedPlant {
     }
 }
 
+/// The joints ABI 1 carries: the shoulder's two, in its order.
+fn shoulder(models: &[softtrack_plugin::abi::JointModel; 2]) -> Vec<JointSpec> {
+    models.iter().zip(softtrack_api::SHOULDER).map(|(m, name)| JointSpec { name: name.into(), model: *m }).collect()
+}
+
 impl Backend for LaggedPlant {
-    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
+    fn reset(&mut self, initial_angle: &[f64], seed: u64) -> Result<(), BackendError> {
         self.seed = seed;
         self.trace("reset");
         self.maybe_fail(Call::Reset)?;
-        self.pressure = [0.0; 2];
+        self.pressure.pwm_percent.fill(0.0);
         self.plant.reset(initial_angle, seed)
     }
 
-    fn read(&mut self) -> Result<Sample, BackendError> {
+    fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
         self.maybe_fail(Call::Read)?;
-        self.plant.read()
+        self.plant.read(sample)
     }
 
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
         self.maybe_fail(Call::Write)?;
-        for (p, &u) in self.pressure.iter_mut().zip(&command.pwm_percent) {
+        for (p, &u) in self.pressure.pwm_percent.iter_mut().zip(&command.pwm_percent) {
             // With alpha = 1 this is `*p = u` exactly, so no lag is the built-in plant.
             *p = if self.alpha == 1.0 { u } else { *p + self.alpha * (u - *p) };
         }
-        self.plant.write(&Command { pwm_percent: self.pressure })
+        self.plant.write(&self.pressure)
     }
 
     fn safe_stop(&mut self) -> Result<(), BackendError> {
         self.trace("safe_stop");
-        self.pressure = [0.0; 2];
+        self.pressure.pwm_percent.fill(0.0);
         self.plant.safe_stop()
     }
 }
@@ -175,26 +174,21 @@ mod tests {
 
     /// Drive both with the same commands; the angles they report after each step.
     fn angles(b: &mut dyn Backend) -> Vec<[f64; 2]> {
-        b.reset([0.2, 0.2], 7).unwrap();
+        b.reset(&[0.2, 0.2], 7).unwrap();
+        let mut s = Sample::new(2);
         (0..500)
             .map(|k| {
-                let s = b.read().unwrap();
-                b.write(&Command { pwm_percent: [60.0 * f64::from(k % 3 != 0), 40.0] }).unwrap();
-                s.joints.map(|j| j.angle)
+                b.read(&mut s).unwrap();
+                b.write(&Command { pwm_percent: vec![60.0 * f64::from(k % 3 != 0), 40.0] }).unwrap();
+                [s.joints[0].angle, s.joints[1].angle]
             })
             .collect()
     }
 
     #[test]
     fn without_lag_it_is_the_builtin_plant_bit_for_bit_and_with_lag_it_is_slower() {
-        let models = G.map(|j| JointModel {
-            gamma0: j.gamma0,
-            gamma1: j.gamma1,
-            gamma2: j.gamma2,
-            min_rad: j.min_rad,
-            max_rad: j.max_rad,
-        });
-        let mut builtin = Plant::new(PlantParams::preset(Preset::Mannequin), models, 0.01);
+        let joints = shoulder(&G);
+        let mut builtin = Plant::new(PlantParams::preset(Preset::Mannequin), &joints, 0.01);
         let mut plugin = LaggedPlant::create(&request("")).unwrap();
         assert_eq!(angles(&mut plugin), angles(&mut builtin));
         let mut lagged = LaggedPlant::create(&request("actuator_lag_s = 0.5")).unwrap();

@@ -225,8 +225,16 @@ fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
 }
 
 impl<R: Read, B: Board> Backend for Hardware<R, B> {
-    fn reset(&mut self, initial_angle: [f64; 2], _seed: u64) -> Result<(), BackendError> {
+    fn reset(&mut self, initial_angle: &[f64], _seed: u64) -> Result<(), BackendError> {
         self.board.safe_state().map_err(actuator)?;
+        // The shoulder's two joints: the config refuses any other set before the rig opens.
+        let &[abad, fe] = initial_angle else {
+            return Err(BackendError::Other(format!(
+                "{} initial angles for the shoulder's 2 joints",
+                initial_angle.len()
+            )));
+        };
+        let initial_angle = [abad, fe];
         // Frames that queued while the host did something else (the first trial's board
         // handshake takes seconds) are stale.
         self.imu.skip_backlog(Duration::from_millis(200)).map_err(sensor)?;
@@ -244,7 +252,7 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
         Ok(())
     }
 
-    fn read(&mut self) -> Result<Sample, BackendError> {
+    fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
         let s = self.imu.next_sample().map_err(sensor)?;
         let [a1, a2] = self.angles(&s.orientation);
         if let Some(second) = &self.second {
@@ -259,20 +267,20 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
                 )));
             }
         }
-        let joint = |angle| JointSample { angle, ..JointSample::default() };
-        Ok(Sample {
-            time_s: s.at.saturating_duration_since(self.trial_start).as_secs_f64(),
-            joints: [joint(a1), joint(a2)],
-            missed: s.missed,
-        })
+        for (to, angle) in sample.joints.iter_mut().zip([a1, a2]) {
+            *to = JointSample { angle, ..JointSample::default() };
+        }
+        sample.time_s = s.at.saturating_duration_since(self.trial_start).as_secs_f64();
+        sample.missed = s.missed;
+        Ok(())
     }
 
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
         let a = self.actuators;
         let mut outputs = Outputs { pwm_percent: vec![0.0; a.pumps], vented: vec![false; a.valves] };
         for (joint, &pump) in a.pump_of_joint.iter().enumerate() {
-            if let Some(u) = outputs.pwm_percent.get_mut(pump) {
-                *u = command.pwm_percent[joint];
+            if let (Some(u), Some(&c)) = (outputs.pwm_percent.get_mut(pump), command.pwm_percent.get(joint)) {
+                *u = c;
             }
         }
         self.board.apply(&outputs).map_err(actuator)

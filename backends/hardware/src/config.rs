@@ -570,6 +570,21 @@ impl HardwareConfig {
         Ok(())
     }
 
+    /// Why this rig cannot drive these joints, if it cannot. Its angles come from the
+    /// shoulder kinematics of one IMU (or an axis mapping of its two joints) and its pumps
+    /// by `pump_of_joint`, so today it drives the shoulder's joints only.
+    pub fn check_joints(&self, joints: &[softtrack_api::JointSpec]) -> Result<(), String> {
+        if softtrack_api::is_shoulder(joints) {
+            return Ok(());
+        }
+        let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
+        Err(format!(
+            "the rig backend measures and drives the shoulder's joints [\"{}\"] only, in that order, not [\"{}\"]",
+            softtrack_api::SHOULDER.join("\", \""),
+            names.join("\", \"")
+        ))
+    }
+
     /// The boards, first then second, each with its table's name.
     pub fn boards(&self) -> impl Iterator<Item = (&'static str, &BoardConfig)> {
         std::iter::once(("board", &self.board)).chain(self.second_board.as_ref().map(|b| ("second_board", b)))

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
-use softtrack_api::{Backend, Command};
+use softtrack_api::{Backend, Command, Sample};
 use softtrack_plant::Plant;
 
 use crate::board::{FirmataBoardState, Firmware, LineBoardState, Outputs};
@@ -523,7 +523,7 @@ impl Emulator {
             (Some(&u), Some(false)) | (Some(&u), None) => u,
             _ => 0.0,
         };
-        let command = Command { pwm_percent: self.pump_of_joint.map(drive) };
+        let command = Command { pwm_percent: self.pump_of_joint.iter().map(|&p| drive(p)).collect() };
         // The plant cannot fail on a finite command.
         let _ = self.plant.write(&command);
         for (joint, &valve) in self.pump_of_joint.iter().enumerate() {
@@ -534,11 +534,17 @@ impl Emulator {
         let ts = self.fault_clock(t);
         // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
         // rest flickers in the last bits as a real one does.
-        let measured = self.plant.read().map_or(self.plant.true_angles(), |s| s.joints.map(|j| j.angle));
+        let truth = self.plant.true_angles();
+        let truth = [truth[0], truth[1]];
+        let mut sample = Sample::new(2);
+        let measured = match self.plant.read(&mut sample) {
+            Ok(()) => [sample.joints[0].angle, sample.joints[1].angle],
+            Err(_) => truth,
+        };
         let measured = if let Some(stroke) = self.hand.filter(|_| outputs.is_safe()) {
             // The hand moves the arm; the IMU adds its own noise as ever.
             let since = t.saturating_sub(self.hand_since.unwrap_or(t));
-            let (hand, truth) = (stroke.angles(since, self.plant.params().rest_angle_rad), self.plant.true_angles());
+            let hand = stroke.angles(since, self.plant.params().rest_angle_rad);
             [0, 1].map(|i| hand[i] + measured[i] - truth[i])
         } else {
             measured

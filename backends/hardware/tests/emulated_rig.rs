@@ -7,7 +7,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
-use softtrack_api::{Backend, Command};
+use softtrack_api::{Backend, BackendError, Command, JointSpec, Sample};
 use softtrack_hardware::backend::{Actuators, Hardware, Mapping, StartCheck};
 use softtrack_hardware::board::{FirmataBoard, FirmataBoardState, Outputs, PinMap, ValvePin};
 use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig};
@@ -50,8 +50,11 @@ impl EmulatedRig {
         // see a pseudo-terminal with nobody on the other side.
         board_master.set_timeout(Duration::ZERO).unwrap();
         imu_master.set_timeout(Duration::ZERO).unwrap();
-        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), [G1, G2], PERIOD.as_secs_f64());
-        plant.reset([0.2, 0.2], 1).unwrap();
+        let shoulder =
+            [G1, G2].iter().zip(softtrack_api::SHOULDER).map(|(m, n)| JointSpec { name: n.into(), model: *m });
+        let mut plant =
+            Plant::new(PlantParams::preset(Preset::Mannequin), &shoulder.collect::<Vec<_>>(), PERIOD.as_secs_f64());
+        plant.reset(&[0.2, 0.2], 1).unwrap();
         let mut emu = Emulator::new(
             plant,
             Rig::facing(0.4),
@@ -114,17 +117,24 @@ impl Drop for EmulatedRig {
     }
 }
 
+/// The rig's next sample.
+fn read(hw: &mut impl Backend) -> Result<Sample, BackendError> {
+    let mut s = Sample::new(2);
+    hw.read(&mut s)?;
+    Ok(s)
+}
+
 #[test]
 fn drives_the_emulated_arm_and_safe_stop_reaches_the_board_in_time() {
     let rig = EmulatedRig::start(Faults::default());
     let mut hw = rig.backend();
-    hw.reset([0.2, 0.2], 0).unwrap();
-    let first = hw.read().unwrap();
+    hw.reset(&[0.2, 0.2], 0).unwrap();
+    let first = read(&mut hw).unwrap();
     assert!((first.joints[0].angle - 0.2).abs() < 2e-3, "{first:?}");
     let mut last = first;
     for _ in 0..150 {
-        last = hw.read().unwrap();
-        hw.write(&Command { pwm_percent: [80.0, 0.0] }).unwrap();
+        last = read(&mut hw).unwrap();
+        hw.write(&Command { pwm_percent: vec![80.0, 0.0] }).unwrap();
     }
     assert!(last.joints[0].angle > 0.2 + 1e-3, "AB/AD should rise under 80 %: {last:?}");
     assert!(last.time_s > 1.0 && last.time_s < 3.0, "paced by the 100 Hz stream: {}", last.time_s);
@@ -142,10 +152,10 @@ fn drives_the_emulated_arm_and_safe_stop_reaches_the_board_in_time() {
 fn a_stalled_imu_is_a_sensor_fault_and_the_safe_state_still_gets_through() {
     let rig = EmulatedRig::start(Faults { stall_after_s: Some(0.5), ..Faults::default() });
     let mut hw = rig.backend();
-    hw.reset([0.2, 0.2], 0).unwrap();
+    hw.reset(&[0.2, 0.2], 0).unwrap();
     let err = loop {
-        match hw.read() {
-            Ok(_) => hw.write(&Command { pwm_percent: [50.0, 50.0] }).unwrap(),
+        match read(&mut hw) {
+            Ok(_) => hw.write(&Command { pwm_percent: vec![50.0, 50.0] }).unwrap(),
             Err(e) => break e,
         }
     };
@@ -160,22 +170,22 @@ fn a_stalled_imu_is_a_sensor_fault_and_the_safe_state_still_gets_through() {
 fn the_next_trial_starts_only_once_the_arm_is_back_at_the_start() {
     let rig = EmulatedRig::start(Faults::default());
     let mut hw = rig.backend();
-    hw.reset([0.2, 0.2], 0).unwrap();
+    hw.reset(&[0.2, 0.2], 0).unwrap();
     // Up past the tolerance: the slow AB/AD actuator takes a second or two at full drive.
     let up = loop {
-        let a = hw.read().unwrap().joints[0].angle;
+        let a = read(&mut hw).unwrap().joints[0].angle;
         if a > 0.2 + 1.5 * START_CHECK.tolerance_rad {
             break a;
         }
-        hw.write(&Command { pwm_percent: [100.0, 0.0] }).unwrap();
+        hw.write(&Command { pwm_percent: vec![100.0, 0.0] }).unwrap();
     };
     hw.safe_stop().unwrap();
     let asked = Instant::now();
-    hw.reset([0.2, 0.2], 1).unwrap();
+    hw.reset(&[0.2, 0.2], 1).unwrap();
     // The vented arm has to fall back 0.1 rad or more, then hold still.
     assert!(asked.elapsed() >= START_CHECK.hold, "reset returned after {:?} from {up}", asked.elapsed());
     eprintln!("back from {up} rad in {:?}", asked.elapsed());
-    let back = hw.read().unwrap().joints[0].angle;
+    let back = read(&mut hw).unwrap().joints[0].angle;
     assert!((back - 0.2).abs() < START_CHECK.tolerance_rad, "{back}");
 }
 
@@ -183,17 +193,17 @@ fn the_next_trial_starts_only_once_the_arm_is_back_at_the_start() {
 fn a_sensor_that_slipped_keeps_the_next_trial_from_starting() {
     let rig = EmulatedRig::start(Faults { slip_after_s: Some(0.3), ..Faults::default() });
     let mut hw = rig.backend();
-    hw.reset([0.2, 0.2], 0).unwrap();
+    hw.reset(&[0.2, 0.2], 0).unwrap();
     // Valves closed, pumps off: the board is live, which starts the emulator's fault clock.
     let slipped = loop {
-        let a = hw.read().unwrap().joints[0].angle;
+        let a = read(&mut hw).unwrap().joints[0].angle;
         if a > 0.6 {
             break a;
         }
-        hw.write(&Command { pwm_percent: [0.0, 0.0] }).unwrap();
+        hw.write(&Command { pwm_percent: vec![0.0, 0.0] }).unwrap();
     };
     hw.safe_stop().unwrap();
-    let err = hw.reset([0.2, 0.2], 1).unwrap_err();
+    let err = hw.reset(&[0.2, 0.2], 1).unwrap_err();
     assert!(matches!(err, softtrack_api::BackendError::NotReady(_)), "{err} after a slip to {slipped}");
     assert!(err.to_string().contains("did not come back"), "{err}");
 }

@@ -28,21 +28,9 @@ pub const FLAG_REAL_TIME: u32 = 1;
 /// Instances must not run at the same time.
 pub const FLAG_SERIAL: u32 = 2;
 
-/// What the host knows of a joint: G(s) = gamma0 / (s² + gamma1 s + gamma2), and its range.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct JointModel {
-    /// The gain γ0, rad/(s²·%).
-    pub gamma0: f64,
-    /// The damping term γ1, 1/s.
-    pub gamma1: f64,
-    /// The stiffness term γ2, 1/s².
-    pub gamma2: f64,
-    /// The joint's lower limit, rad.
-    pub min_rad: f64,
-    /// The joint's upper limit, rad.
-    pub max_rad: f64,
-}
+/// What the host knows of a joint: G(s) = gamma0 / (s² + gamma1 s + gamma2), and its range;
+/// the contract's own type, `#[repr(C)]`, five doubles in the header's order.
+pub use softtrack_api::JointModel;
 
 /// What `create` is given.
 #[repr(C)]

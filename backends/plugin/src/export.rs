@@ -6,7 +6,7 @@
 use std::ffi::c_char;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
-use softtrack_api::{Backend, BackendError, Command};
+use softtrack_api::{Backend, BackendError, Command, Sample};
 
 use crate::abi::{self, CreateArgs, Instance, JointModel, Status, VTable};
 
@@ -41,10 +41,13 @@ macro_rules! export_backend {
     };
 }
 
-/// An instance: the backend and the message of its last failed call.
+/// An instance: the backend, the message of its last failed call, and the sample and command
+/// it hands the backend (made once, so that a call does not allocate).
 struct Guest<P> {
     backend: P,
     last_error: String,
+    sample: Sample,
+    command: Command,
 }
 
 /// The vtable of `P`.
@@ -100,10 +103,13 @@ unsafe fn copy_out(message: &str, buf: *mut c_char, len: usize) -> usize {
 ///
 /// # Safety
 /// `this` is an instance this plugin created and has not destroyed.
-unsafe fn call<P: Plugin>(this: *mut Instance, f: impl FnOnce(&mut P) -> Result<(), BackendError>) -> Status {
+unsafe fn call<P: Plugin>(
+    this: *mut Instance,
+    f: impl FnOnce(&mut P, &mut Sample, &mut Command) -> Result<(), BackendError>,
+) -> Status {
     // SAFETY: by the caller's contract, and the host calls one instance at a time.
     let guest = unsafe { &mut *this.cast::<Guest<P>>() };
-    match catch_unwind(AssertUnwindSafe(|| f(&mut guest.backend))) {
+    match catch_unwind(AssertUnwindSafe(|| f(&mut guest.backend, &mut guest.sample, &mut guest.command))) {
         Ok(Ok(())) => abi::ST_OK,
         Ok(Err(e)) => {
             let status = status_of(&e);
@@ -138,7 +144,12 @@ unsafe extern "C" fn create<P: Plugin>(
     let result = made.unwrap_or_else(|payload| Err((abi::ST_PANIC, panic_message(payload))));
     match result {
         Ok(backend) => {
-            let guest = Box::new(Guest { backend, last_error: String::new() });
+            let guest = Box::new(Guest {
+                backend,
+                last_error: String::new(),
+                sample: Sample::new(2),
+                command: Command::safe(2),
+            });
             // SAFETY: `out` is valid for one write, by the ABI.
             unsafe { *out = Box::into_raw(guest).cast::<Instance>() };
             abi::ST_OK
@@ -154,14 +165,14 @@ unsafe extern "C" fn create<P: Plugin>(
 unsafe extern "C" fn reset<P: Plugin>(this: *mut Instance, initial: *const f64, seed: u64) -> Status {
     // SAFETY: initial points at two doubles, by the ABI.
     let initial = unsafe { [*initial, *initial.add(1)] };
-    unsafe { call::<P>(this, |b| b.reset(initial, seed)) }
+    unsafe { call::<P>(this, |b, _, _| b.reset(&initial, seed)) }
 }
 
 unsafe extern "C" fn read<P: Plugin>(this: *mut Instance, out: *mut abi::Sample) -> Status {
     // SAFETY: a live instance, and `out` is valid for one write, by the ABI.
     unsafe {
-        call::<P>(this, |b| {
-            let s = b.read()?;
+        call::<P>(this, |b, s, _| {
+            b.read(s)?;
             let joint = |j: softtrack_api::JointSample| abi::JointSample {
                 angle: j.angle,
                 velocity: j.velocity.unwrap_or(0.0),
@@ -176,7 +187,7 @@ unsafe extern "C" fn read<P: Plugin>(this: *mut Instance, out: *mut abi::Sample)
                 .filter(|(has, _)| *has)
                 .fold(0, |flags, (_, bit)| flags | bit),
             };
-            *out = abi::Sample { time_s: s.time_s, joints: s.joints.map(joint), missed: s.missed };
+            *out = abi::Sample { time_s: s.time_s, joints: [joint(s.joints[0]), joint(s.joints[1])], missed: s.missed };
             Ok(())
         })
     }
@@ -184,13 +195,18 @@ unsafe extern "C" fn read<P: Plugin>(this: *mut Instance, out: *mut abi::Sample)
 
 unsafe extern "C" fn write<P: Plugin>(this: *mut Instance, pwm: *const f64) -> Status {
     // SAFETY: pwm points at two doubles, by the ABI.
-    let command = Command { pwm_percent: unsafe { [*pwm, *pwm.add(1)] } };
-    unsafe { call::<P>(this, |b| b.write(&command)) }
+    let pwm = unsafe { [*pwm, *pwm.add(1)] };
+    unsafe {
+        call::<P>(this, |b, _, command| {
+            command.pwm_percent.copy_from_slice(&pwm);
+            b.write(command)
+        })
+    }
 }
 
 unsafe extern "C" fn safe_stop<P: Plugin>(this: *mut Instance) -> Status {
     // SAFETY: a live instance, by the ABI.
-    unsafe { call::<P>(this, |b| b.safe_stop()) }
+    unsafe { call::<P>(this, |b, _, _| b.safe_stop()) }
 }
 
 unsafe extern "C" fn last_error<P: Plugin>(this: *const Instance, buf: *mut c_char, len: usize) -> usize {

@@ -5,9 +5,9 @@ use std::ffi::c_char;
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
 
-use softtrack_api::{Backend, BackendError, Command, JointSample, Sample};
+use softtrack_api::{Backend, BackendError, Command, JointSample, JointSpec, Sample};
 
-use crate::abi::{self, CreateArgs, Instance, JointModel, VTable, VTableHeader};
+use crate::abi::{self, CreateArgs, Instance, VTable, VTableHeader};
 
 /// Why a library is not a plugin this host can use. Each names the file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -128,13 +128,32 @@ impl Library {
         self.flags() & (abi::FLAG_SERIAL | abi::FLAG_REAL_TIME) != 0
     }
 
-    /// A new instance for a loop of `period_s`, with the joints' models and the
-    /// experiment's `backend.config` as TOML text.
-    pub fn create(&self, period_s: f64, joints: [JointModel; 2], config: &str) -> Result<PluginBackend, BackendError> {
+    /// Whether this library's ABI carries these joints: ABI 1 carries the shoulder's two
+    /// ([`softtrack_api::SHOULDER`], in that order) and no names.
+    pub fn check_joints(&self, joints: &[JointSpec]) -> Result<(), BackendError> {
+        if softtrack_api::is_shoulder(joints) {
+            return Ok(());
+        }
+        let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
+        Err(BackendError::Open(format!(
+            "{} is built for plugin ABI {}, which carries only the shoulder's joints [\"{}\"] in that order, \
+             not [\"{}\"]",
+            self.path.display(),
+            abi::ABI_VERSION,
+            softtrack_api::SHOULDER.join("\", \""),
+            names.join("\", \"")
+        )))
+    }
+
+    /// A new instance for a loop of `period_s`, with the experiment's joints and its
+    /// `backend.config` as TOML text. ABI 1 carries the shoulder's two joints
+    /// ([`softtrack_api::SHOULDER`]) and no names: any other joint set is refused here.
+    pub fn create(&self, period_s: f64, joints: &[JointSpec], config: &str) -> Result<PluginBackend, BackendError> {
+        self.check_joints(joints)?;
         let args = CreateArgs {
             struct_size: std::mem::size_of::<CreateArgs>() as u32,
             period_s,
-            joints,
+            joints: [joints[0].model, joints[1].model],
             config: config.as_ptr(),
             config_len: config.len(),
         };
@@ -210,13 +229,20 @@ impl PluginBackend {
 }
 
 impl Backend for PluginBackend {
-    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
-        // SAFETY: a live instance; the array outlives the call.
+    fn reset(&mut self, initial_angle: &[f64], seed: u64) -> Result<(), BackendError> {
+        // The C side reads exactly two.
+        if initial_angle.len() != 2 {
+            return Err(BackendError::Other(format!(
+                "{} initial angles for a plugin of 2 joints",
+                initial_angle.len()
+            )));
+        }
+        // SAFETY: a live instance; the array outlives the call and holds the two it reads.
         let status = unsafe { (self.lib.vtable.reset)(self.instance.as_ptr(), initial_angle.as_ptr(), seed) };
         self.check(status)
     }
 
-    fn read(&mut self) -> Result<Sample, BackendError> {
+    fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
         let mut out = abi::Sample::default();
         // SAFETY: a live instance; `out` outlives the call.
         let status = unsafe { (self.lib.vtable.read)(self.instance.as_ptr(), &mut out) };
@@ -230,11 +256,22 @@ impl Backend for PluginBackend {
                 true_velocity: has(abi::HAS_TRUE_VELOCITY).then_some(j.true_velocity),
             }
         };
-        Ok(Sample { time_s: out.time_s, joints: out.joints.map(joint), missed: out.missed })
+        for (to, from) in sample.joints.iter_mut().zip(out.joints) {
+            *to = joint(from);
+        }
+        sample.time_s = out.time_s;
+        sample.missed = out.missed;
+        Ok(())
     }
 
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
-        // SAFETY: a live instance; the array outlives the call.
+        if command.pwm_percent.len() != 2 {
+            return Err(BackendError::Actuator(format!(
+                "{} PWM values for a plugin of 2 joints",
+                command.pwm_percent.len()
+            )));
+        }
+        // SAFETY: a live instance; the array outlives the call and holds the two it reads.
         let status = unsafe { (self.lib.vtable.write)(self.instance.as_ptr(), command.pwm_percent.as_ptr()) };
         self.check(status)
     }

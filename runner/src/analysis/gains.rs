@@ -136,8 +136,8 @@ pub(crate) fn describe_plan(plan: &Plan) -> Result<String, String> {
         for j in &case.joints {
             let ControllerLaw::Gpi { xi_wn: Some((xi, wn)), .. } = j.law else { continue };
             let text = describe(&j.model, &Design::XiWn { xi, wn }, 1.0 / case.period_s)
-                .map_err(|e| format!("case {} {}: {e}", case.name, j.joint.key()))?;
-            let _ = writeln!(out, "case {} {}:", case.name, j.joint.key());
+                .map_err(|e| format!("case {} {}: {e}", case.name, j.name.as_str()))?;
+            let _ = writeln!(out, "case {} {}:", case.name, j.name.as_str());
             out.extend(text.lines().map(|l| format!("  {l}\n")));
         }
     }
@@ -172,7 +172,7 @@ pub(crate) fn nominal_inputs(plan: &Plan) -> String {
                 out,
                 "case {} {}: nominal input u_d from {:.2} % (t = {:.2} s) to {:.2} % (t = {:.2} s)",
                 case.name,
-                j.joint.key(),
+                j.name.as_str(),
                 lo.0,
                 lo.1,
                 hi.0,

@@ -348,7 +348,7 @@ mod tests {
         let plan = crate::experiment::config::load(Path::new("../experiments/q5.toml"), &[]).unwrap();
         let spec = &crate::trial::identity::trials(&plan)[1];
         let metadata = crate::records::provenance::Provenance::now().trial_metadata(spec);
-        let keys: Vec<&'static str> = spec.case.joints.iter().map(|j| j.joint.key()).collect();
+        let keys: Vec<&str> = spec.case.joints.iter().map(|j| j.name.as_str()).collect();
         let path = std::env::temp_dir().join(format!(
             "softtrack-logs-{}-{encoding:?}-{}.mcap",
             std::process::id(),

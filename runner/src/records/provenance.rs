@@ -63,7 +63,7 @@ impl Provenance {
         m.insert("trial".into(), spec.index.to_string());
         m.insert("case".into(), case.name.clone());
         m.insert("description".into(), case.description.clone());
-        m.insert("joints".into(), case.joints.iter().map(|j| j.joint.key()).collect::<Vec<_>>().join(","));
+        m.insert("joints".into(), case.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>().join(","));
         m.insert("repetition".into(), (spec.repetition + 1).to_string());
         m.insert("repetitions".into(), case.repetitions.to_string());
         m.insert("seed".into(), spec.seed.to_string());

@@ -60,7 +60,7 @@ impl TrialWriter {
     /// `period_s` is the nominal loop period, against which `/softtrack/loop` flags overruns.
     pub fn create(
         path: &Path,
-        joints: &[&'static str],
+        joints: &[&str],
         period_s: f64,
         encoding: LogEncoding,
         metadata: BTreeMap<String, String>,

@@ -63,7 +63,7 @@ impl RunRecord {
                 json!({
                     "name": c.name,
                     "description": c.description,
-                    "joints": c.joints.iter().map(|j| j.joint.key()).collect::<Vec<_>>(),
+                    "joints": c.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
                     "repetitions": c.repetitions,
                     "steps": c.steps,
                     "period_s": c.period_s,

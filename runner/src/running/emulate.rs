@@ -76,8 +76,8 @@ pub(crate) fn run(
             }
         })
         .collect();
-    let mut plant = Plant::new(params, case.models, case.period_s);
-    plant.reset(case.initial_rad, 0).map_err(std::io::Error::other)?;
+    let mut plant = Plant::new(params, &case.robot, case.period_s);
+    plant.reset(&case.initial_rad, 0).map_err(std::io::Error::other)?;
     let period = Duration::from_secs_f64(case.period_s);
     let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), boards, hw.pump_of_joint, period, faults);
     emulator.hand = hand;

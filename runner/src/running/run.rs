@@ -153,7 +153,7 @@ pub fn run_one(
     live: Option<&std::sync::Arc<crate::records::live::LiveView>>,
 ) -> Result<(TrialOutcome, std::fs::File), RecordError> {
     let case = spec.case;
-    let keys: Vec<&'static str> = case.joints.iter().map(|j| j.joint.key()).collect();
+    let keys: Vec<&str> = case.joints.iter().map(|j| j.name.as_str()).collect();
     let metadata = provenance.trial_metadata(spec);
     let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
     if let Some(stream) = live.and_then(|l| l.show()) {
@@ -180,7 +180,7 @@ pub fn run_one(
         spec.seed,
         format!("trials/{}", spec.file_name()),
     );
-    let keys: Vec<String> = case.joints.iter().map(|j| j.joint.key().to_string()).collect();
+    let keys: Vec<String> = case.joints.iter().map(|j| j.name.clone()).collect();
     let outcome = match ending {
         Ending::Completed => {
             bands.add(&case.name, &trace);

@@ -15,11 +15,14 @@ use crate::experiment::config::{Case, Plan};
 use crate::records::provenance::Provenance;
 use crate::trial::supervisor::interrupted;
 
-/// A recorded demonstration: time from the first sample, and both joint angles.
+/// A recorded demonstration: time from the first sample, and every joint's angle.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub(crate) struct Demonstration {
+    /// The joints, in the experiment's order.
+    pub joints: Vec<String>,
     pub time_s: Vec<f64>,
-    pub angles: Vec<[f64; 2]>,
+    /// One row per sample, one angle per joint.
+    pub angles: Vec<Vec<f64>>,
     /// True when Ctrl-C or SIGTERM ended the recording before its time.
     pub interrupted: bool,
 }
@@ -28,39 +31,55 @@ pub(crate) struct Demonstration {
 /// in the safe state on every way out.
 pub(crate) fn record(case: &Case, rig: &mut dyn Backend, duration_s: f64) -> Result<Demonstration, BackendError> {
     let mut rig = crate::trial::session::SafeStop::new(rig);
-    rig.reset(case.initial_rad, 0)?;
-    let mut demo = Demonstration::default();
+    rig.reset(&case.initial_rad, 0)?;
+    let mut demo =
+        Demonstration { joints: case.robot.iter().map(|j| j.name.clone()).collect(), ..Demonstration::default() };
     let mut t0 = None;
+    let mut sample = softtrack_api::Sample::new(case.robot.len());
     loop {
         if interrupted() {
             demo.interrupted = true;
             break;
         }
-        let sample = rig.read()?;
+        rig.read(&mut sample)?;
         let t = sample.time_s - *t0.get_or_insert(sample.time_s);
         if t > duration_s {
             break;
         }
         demo.time_s.push(t);
-        demo.angles.push(sample.joints.map(|j| j.angle));
+        demo.angles.push(sample.joints.iter().map(|j| j.angle).collect());
     }
     rig.safe_stop()?;
     Ok(demo)
 }
 
 impl Demonstration {
-    /// The CSV: `#` comment lines saying where it came from, then `time_s,abad_rad,fe_rad`.
+    /// The CSV: `#` comment lines saying where it came from, then `time_s` and a column
+    /// `<joint>_rad` per joint (`time_s,abad_rad,fe_rad` for the shoulder).
     pub(crate) fn to_csv(&self, provenance: &str) -> String {
         let mut out = String::new();
         for line in provenance.lines() {
             let _ = writeln!(out, "# {line}");
         }
-        out += "time_s,abad_rad,fe_rad\n";
-        for (t, [a, f]) in self.time_s.iter().zip(&self.angles) {
-            let _ = writeln!(out, "{t:.6},{a:.6},{f:.6}");
+        out += "time_s";
+        for j in &self.joints {
+            let _ = write!(out, ",{j}_rad");
+        }
+        out += "\n";
+        for (t, row) in self.time_s.iter().zip(&self.angles) {
+            let _ = write!(out, "{t:.6}");
+            for a in row {
+                let _ = write!(out, ",{a:.6}");
+            }
+            out += "\n";
         }
         out
     }
+}
+
+/// Angles as a person reads them: `[0.2, 0.2]`.
+fn angles(a: &[f64]) -> String {
+    format!("[{}]", a.iter().map(f64::to_string).collect::<Vec<_>>().join(", "))
 }
 
 /// Refuse to overwrite: a demonstration is a measurement that cannot be taken again.
@@ -109,21 +128,21 @@ pub(crate) fn teach(
     let provenance = Provenance::now();
     let mut rig = hw.open(1.0 / case.period_s).map_err(TeachError::Rig)?;
     ready(&format!(
-        "recording {duration_s} s from {}: hold the arm at [{}, {}] rad to start; the pumps are off and the valves vented",
-        hw.imu.port, case.initial_rad[0], case.initial_rad[1]
+        "recording {duration_s} s from {}: hold the arm at {} rad to start; the pumps are off and the valves vented",
+        hw.imu.port,
+        angles(&case.initial_rad)
     ));
     let demo = crate::trial::supervisor::guarded(|| record(case, &mut *rig, duration_s))
         .map_err(|(msg, _)| TeachError::Panicked(msg.into()))?
         .map_err(TeachError::Stopped)?;
     let about = format!(
-        "softtrack teach {} (case {}), {} samples over {:.3} s from {}\ncalibrated at [{}, {}] rad; started {}; softtrack {} {}",
+        "softtrack teach {} (case {}), {} samples over {:.3} s from {}\ncalibrated at {} rad; started {}; softtrack {} {}",
         plan.source.display(),
         case.name,
         demo.time_s.len(),
         demo.time_s.last().copied().unwrap_or(0.0),
         hw.imu.port,
-        case.initial_rad[0],
-        case.initial_rad[1],
+        angles(&case.initial_rad),
         provenance.started_utc,
         env!("CARGO_PKG_VERSION"),
         provenance.git_commit.as_deref().unwrap_or("(no git)"),

@@ -33,9 +33,9 @@ pub fn open_run_wide(plan: &Plan) -> Option<Result<Box<dyn Backend + Send>, Back
     let case = plan.cases.iter().find(|c| is_run_wide(&c.backend))?;
     Some(match &case.backend {
         BackendPlan::Hardware(hw) => hw.open(1.0 / case.period_s),
-        BackendPlan::Plugin { library, config } => library
-            .create(case.period_s, case.models.map(crate::experiment::config::abi_model), config)
-            .map(|b| Box::new(b) as Box<dyn Backend + Send>),
+        BackendPlan::Plugin { library, config } => {
+            library.create(case.period_s, &case.robot, config).map(|b| Box::new(b) as Box<dyn Backend + Send>)
+        }
         BackendPlan::Plant { .. } => unreachable!("not run-wide"),
     })
 }
@@ -49,12 +49,12 @@ struct Paced<'a> {
 }
 
 impl Backend for Paced<'_> {
-    fn reset(&mut self, initial_angle: [f64; 2], seed: u64) -> Result<(), BackendError> {
+    fn reset(&mut self, initial_angle: &[f64], seed: u64) -> Result<(), BackendError> {
         self.start = None;
         self.inner.reset(initial_angle, seed)
     }
-    fn read(&mut self) -> Result<softtrack_api::Sample, BackendError> {
-        let sample = self.inner.read()?;
+    fn read(&mut self, sample: &mut softtrack_api::Sample) -> Result<(), BackendError> {
+        self.inner.read(sample)?;
         let start = *self.start.get_or_insert_with(std::time::Instant::now);
         if let Ok(at) = std::time::Duration::try_from_secs_f64(sample.time_s) {
             let due = start + at;
@@ -63,7 +63,7 @@ impl Backend for Paced<'_> {
                 std::thread::sleep(due - now);
             }
         }
-        Ok(sample)
+        Ok(())
     }
     fn write(&mut self, command: &softtrack_api::Command) -> Result<(), BackendError> {
         self.inner.write(command)
@@ -82,10 +82,10 @@ impl Backend for Paced<'_> {
 struct Unopened(String);
 
 impl Backend for Unopened {
-    fn reset(&mut self, _: [f64; 2], _: u64) -> Result<(), BackendError> {
+    fn reset(&mut self, _: &[f64], _: u64) -> Result<(), BackendError> {
         Err(BackendError::Other(self.0.clone()))
     }
-    fn read(&mut self) -> Result<softtrack_api::Sample, BackendError> {
+    fn read(&mut self, _: &mut softtrack_api::Sample) -> Result<(), BackendError> {
         Err(BackendError::Other(self.0.clone()))
     }
     fn write(&mut self, _: &softtrack_api::Command) -> Result<(), BackendError> {
@@ -101,13 +101,11 @@ impl Backend for Unopened {
 /// why). Paced to the wall clock under `realtime`.
 pub(crate) fn for_trial(case: &Case, realtime: bool) -> Box<dyn Backend + '_> {
     let backend: Box<dyn Backend> = match &case.backend {
-        BackendPlan::Plant { params, .. } => Box::new(Plant::new(*params, case.models, case.period_s)),
-        BackendPlan::Plugin { library, config } => {
-            match library.create(case.period_s, case.models.map(crate::experiment::config::abi_model), config) {
-                Ok(plugin) => Box::new(plugin),
-                Err(e) => Box::new(Unopened(e.to_string())),
-            }
-        }
+        BackendPlan::Plant { params, .. } => Box::new(Plant::new(*params, &case.robot, case.period_s)),
+        BackendPlan::Plugin { library, config } => match library.create(case.period_s, &case.robot, config) {
+            Ok(plugin) => Box::new(plugin),
+            Err(e) => Box::new(Unopened(e.to_string())),
+        },
         BackendPlan::Hardware(_) => unreachable!("the rig is run-wide: the run opened it"),
     };
     if realtime { Box::new(Paced { inner: backend, start: None }) } else { backend }

@@ -271,7 +271,7 @@ impl CaseInfo {
             .map(|c| CaseInfo {
                 name: c.name.clone(),
                 description: c.description.clone(),
-                joints: c.joints.iter().map(|j| j.joint.key().to_string()).collect(),
+                joints: c.joints.iter().map(|j| j.name.clone()).collect(),
                 repetitions: c.repetitions,
                 steps: c.steps,
                 period_s: c.period_s,

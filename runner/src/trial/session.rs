@@ -3,7 +3,7 @@
 
 use std::ops::{Deref, DerefMut};
 
-use softtrack_api::{Backend, Command};
+use softtrack_api::{Backend, Command, Sample};
 
 use crate::experiment::config::Case;
 use crate::experiment::control::{Output, Reference};
@@ -89,7 +89,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     };
 
     observer.event(0.0, "start", &format!("case {} seed {seed}", case.name));
-    if let Err(e) = backend.reset(case.initial_rad, seed) {
+    if let Err(e) = backend.reset(&case.initial_rad, seed) {
         // Whatever failed, the trial never started: the rig is not ready.
         let fault = match Fault::from(e) {
             Fault::NotReady(m) => Fault::NotReady(m),
@@ -100,11 +100,13 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     let mut last_time = 0.0;
     let real_time = backend.is_real_time();
     let (mut missed, mut last_arrival) = (0u64, None::<std::time::Instant>);
+    // Made once: a cycle does not allocate. Joints that are not driven keep their 0 %.
+    let mut sample = Sample::new(case.robot.len());
+    let mut command = Command::safe(case.robot.len());
     for _ in 0..case.steps {
-        let sample = match backend.read() {
-            Ok(s) => s,
-            Err(e) => return abort(observer, last_time, e.into()),
-        };
+        if let Err(e) = backend.read(&mut sample) {
+            return abort(observer, last_time, e.into());
+        }
         let arrival = real_time.then(std::time::Instant::now);
         last_time = sample.time_s;
         missed += u64::from(sample.missed);
@@ -117,9 +119,8 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         if let Err(fault) = supervisor.check(&sample) {
             return abort(observer, sample.time_s, fault);
         }
-        let mut command = Command::SAFE;
         for ((plan, ctrl), cycle) in case.joints.iter().zip(&mut controllers).zip(&mut cycles) {
-            let i = plan.joint.index();
+            let i = plan.index;
             let js = sample.joints[i];
             let reference = plan.trajectory.at(sample.time_s);
             let output = ctrl.update(sample.time_s, reference, js.angle);
@@ -155,7 +156,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
 #[cfg(test)]
 mod tests {
     use super::*;
-    use softtrack_api::{BackendError, JointSample, Sample};
+    use softtrack_api::{BackendError, JointSample};
 
     /// A backend that records every call and can be told to fail.
     #[derive(Default)]
@@ -165,17 +166,17 @@ mod tests {
         fail_read_at: Option<usize>,
         panic_write_at: Option<usize>,
         angle_at: Option<(usize, f64)>,
-        last_pwm: [f64; 2],
+        last_pwm: Vec<f64>,
         /// Samples skipped before each read, as a late real-time backend reports.
         missed_each: u32,
     }
 
     impl Backend for Mock {
-        fn reset(&mut self, _: [f64; 2], _: u64) -> Result<(), BackendError> {
+        fn reset(&mut self, _: &[f64], _: u64) -> Result<(), BackendError> {
             self.calls.push("reset".into());
             Ok(())
         }
-        fn read(&mut self) -> Result<Sample, BackendError> {
+        fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
             self.reads += 1;
             if self.fail_read_at == Some(self.reads) {
                 return Err(BackendError::Sensor("no frame".into()));
@@ -184,19 +185,21 @@ mod tests {
                 Some((at, a)) if self.reads >= at => a,
                 _ => 0.2,
             };
-            let j = JointSample { angle, ..Default::default() };
-            Ok(Sample { time_s: (self.reads - 1) as f64 * 0.01, joints: [j, j], missed: self.missed_each })
+            sample.joints.fill(JointSample { angle, ..Default::default() });
+            sample.time_s = (self.reads - 1) as f64 * 0.01;
+            sample.missed = self.missed_each;
+            Ok(())
         }
         fn write(&mut self, c: &Command) -> Result<(), BackendError> {
             if self.panic_write_at == Some(self.reads) {
                 panic!("driver bug");
             }
-            self.last_pwm = c.pwm_percent;
+            self.last_pwm = c.pwm_percent.clone();
             self.calls.push("write".into());
             Ok(())
         }
         fn safe_stop(&mut self) -> Result<(), BackendError> {
-            self.last_pwm = [0.0; 2];
+            self.last_pwm = vec![0.0; 2];
             self.calls.push("safe_stop".into());
             Ok(())
         }

@@ -9,11 +9,11 @@ use crate::experiment::config::JointPlan;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Fault {
     NonFinite {
-        joint: &'static str,
+        joint: String,
         value: f64,
     },
     OutOfRange {
-        joint: &'static str,
+        joint: String,
         angle: f64,
         lo: f64,
         hi: f64,
@@ -236,7 +236,8 @@ impl std::fmt::Display for Fault {
 /// Limits per driven joint, fixed for the trial.
 #[derive(Clone, Debug)]
 pub(crate) struct Supervisor {
-    limits: Vec<(usize, &'static str, f64, f64)>,
+    /// (index in the sample, name, lowest, highest angle) per driven joint.
+    limits: Vec<(usize, String, f64, f64)>,
 }
 
 impl Supervisor {
@@ -246,20 +247,21 @@ impl Supervisor {
                 .iter()
                 .map(|j| {
                     let m = j.abort_margin_rad;
-                    (j.joint.index(), j.joint.key(), j.model.min_rad - m, j.model.max_rad + m)
+                    (j.index, j.name.clone(), j.model.min_rad - m, j.model.max_rad + m)
                 })
                 .collect(),
         }
     }
 
     pub(crate) fn check(&self, sample: &Sample) -> Result<(), Fault> {
-        for &(i, joint, lo, hi) in &self.limits {
-            let angle = sample.joints[i].angle;
+        for (i, joint, lo, hi) in &self.limits {
+            let (lo, hi) = (*lo, *hi);
+            let angle = sample.joints[*i].angle;
             if !angle.is_finite() {
-                return Err(Fault::NonFinite { joint, value: angle });
+                return Err(Fault::NonFinite { joint: joint.clone(), value: angle });
             }
             if angle < lo || angle > hi {
-                return Err(Fault::OutOfRange { joint, angle, lo, hi });
+                return Err(Fault::OutOfRange { joint: joint.clone(), angle, lo, hi });
             }
         }
         Ok(())
@@ -276,7 +278,11 @@ mod tests {
     }
 
     fn sample(angles: [f64; 2]) -> Sample {
-        Sample { time_s: 0.0, joints: angles.map(|angle| JointSample { angle, ..Default::default() }), missed: 0 }
+        Sample {
+            time_s: 0.0,
+            joints: angles.map(|angle| JointSample { angle, ..Default::default() }).to_vec(),
+            missed: 0,
+        }
     }
 
     #[test]
@@ -286,18 +292,18 @@ mod tests {
         let supervisor = Supervisor::new(joints);
         let mut angles = [0.0; 2];
         for j in joints {
-            angles[j.joint.index()] = (j.model.min_rad + j.model.max_rad) / 2.0;
+            angles[j.index] = (j.model.min_rad + j.model.max_rad) / 2.0;
         }
         assert_eq!(supervisor.check(&sample(angles)), Ok(()));
         for j in joints {
             let (lo, hi) = (j.model.min_rad - j.abort_margin_rad, j.model.max_rad + j.abort_margin_rad);
             for (angle, ok) in [(lo, true), (hi, true), (lo - 1e-9, false), (hi + 1e-9, false)] {
                 let mut a = angles;
-                a[j.joint.index()] = angle;
-                assert_eq!(supervisor.check(&sample(a)).is_ok(), ok, "{} at {angle}", j.joint.key());
+                a[j.index] = angle;
+                assert_eq!(supervisor.check(&sample(a)).is_ok(), ok, "{} at {angle}", j.name);
             }
             let mut a = angles;
-            a[j.joint.index()] = f64::NAN;
+            a[j.index] = f64::NAN;
             assert!(matches!(supervisor.check(&sample(a)), Err(Fault::NonFinite { .. })));
         }
     }

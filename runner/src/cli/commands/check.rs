@@ -68,8 +68,8 @@ pub(crate) fn describe(plan: &Plan) -> String {
                     let _ = writeln!(
                         out,
                         "  {} ({}): open loop, PRBS of {} % and {} %, bits of {} s (no feedback)",
-                        j.joint.key(),
-                        j.joint.symbol(),
+                        j.name.as_str(),
+                        format!("θ{}", j.index + 1),
                         p.low,
                         p.high,
                         p.bit_s
@@ -92,7 +92,7 @@ pub(crate) fn describe(plan: &Plan) -> String {
                 .law(),
                 ControllerLaw::OpenLoop(_) => unreachable!("handled above"),
             };
-            let _ = writeln!(out, "  {} ({}): {gains}", j.joint.key(), j.joint.symbol());
+            let _ = writeln!(out, "  {} (θ{}): {gains}", j.name, j.index + 1);
             let _ = writeln!(
                 out,
                 "    closed-loop poles, s: {}",

@@ -12,9 +12,9 @@ mod validate;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use softtrack_api::Joint;
+use softtrack_api::{JointModel, JointSpec};
 use softtrack_hardware::config::HardwareConfig;
-use softtrack_plant::{JointModel, PlantParams, Preset};
+use softtrack_plant::{PlantParams, Preset};
 use toml::{Table, Value};
 
 use crate::experiment::control::JointController;
@@ -92,10 +92,12 @@ pub struct Case {
     pub log_encoding: LogEncoding,
     pub window: Window,
     pub backend: BackendPlan,
-    /// Both joints' models, driven or not: the plant simulates both.
-    pub models: [JointModel; 2],
-    pub initial_rad: [f64; 2],
-    /// The driven joints, in `Joint` order.
+    /// The robot: every declared joint, driven or not, in the file's order. The backend is
+    /// opened with these (the plant simulates every one of them).
+    pub robot: Vec<JointSpec>,
+    /// Where each joint of `robot` is when a trial starts, rad.
+    pub initial_rad: Vec<f64>,
+    /// The driven joints, in the file's order.
     pub joints: Vec<JointPlan>,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
     pub resolved: Table,
@@ -116,8 +118,6 @@ pub struct Window {
     pub end_s: f64,
 }
 
-pub use validate::abi_model;
-
 #[derive(Clone, Debug, PartialEq)]
 pub enum BackendPlan {
     Plant {
@@ -134,7 +134,10 @@ pub enum BackendPlan {
 
 #[derive(Clone, Debug)]
 pub struct JointPlan {
-    pub joint: Joint,
+    /// Its name in the file.
+    pub name: String,
+    /// Its place in [`Case::robot`], and so in every per-joint array of the Backend contract.
+    pub index: usize,
     pub model: JointModel,
     pub controller: JointController,
     pub law: ControllerLaw,
@@ -269,7 +272,9 @@ mod tests {
 
     #[test]
     fn every_shipped_experiment_validates() {
-        for entry in std::fs::read_dir(experiments()).unwrap() {
+        let top = std::fs::read_dir(experiments()).unwrap();
+        let examples = std::fs::read_dir(experiments().join("examples")).unwrap();
+        for entry in top.chain(examples) {
             let path = entry.unwrap().path();
             if path.extension().is_some_and(|e| e == "toml") && path.file_name() != Some("defaults.toml".as_ref()) {
                 load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));

@@ -17,12 +17,24 @@ pub struct RawExperiment {
     /// Trials of each case.
     #[schemars(range(min = 1))]
     pub repetitions: u32,
-    /// The driven actuators: `["abad"]`, `["fe"]` or `["abad", "fe"]`.
-    pub actuators: Vec<String>,
+    /// The driven joints, by name; the others are simulated (or held vented) but not
+    /// controlled. Default: every declared joint.
+    pub actuators: Option<Vec<String>>,
     pub trial: RawTrial,
     pub backend: RawBackend,
-    pub joints: RawJoints,
+    /// The robot: one table per joint, `[joints.<name>]`, in the order the log, the tables
+    /// and the plots show them. A name is a letter, then letters, digits or `_`, at most 63
+    /// characters.
+    #[schemars(with = "Option<JointTables>")]
+    pub joints: Option<toml::Table>,
 }
+
+/// Joint tables by name (the loader reads them as a table, to keep the file's order, then
+/// each as a [`RawJoint`]; this is the shape the schema shows).
+#[derive(schemars::JsonSchema)]
+#[schemars(extend("minProperties" = 1, "propertyNames" = { "pattern": "^[A-Za-z][A-Za-z0-9_]{0,62}$" }))]
+#[allow(dead_code)]
+struct JointTables(std::collections::BTreeMap<String, RawJoint>);
 
 #[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -89,13 +101,6 @@ pub struct RawBackend {
     /// For `plugin`: handed to the plugin's create as TOML text, unread by softtrack.
     #[schemars(with = "Option<std::collections::BTreeMap<String, serde_json::Value>>")]
     pub config: Option<toml::Table>,
-}
-
-#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct RawJoints {
-    pub abad: Option<RawJoint>,
-    pub fe: Option<RawJoint>,
 }
 
 #[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
@@ -297,7 +302,7 @@ pub struct RawTrajectory {
     // recorded
     /// CSV relative to the experiment file.
     pub file: Option<String>,
-    /// The column prefix in the CSV; defaults to the joint's key.
+    /// The column prefix in the CSV; defaults to the joint's name.
     pub column: Option<String>,
     /// Recorded: the smoothing of its velocity and acceleration, in s.
     #[schemars(range(min = 0.0))]

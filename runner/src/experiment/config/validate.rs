@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use softtrack_api::Joint;
-use softtrack_plant::{JointModel, PlantParams, Preset};
+use softtrack_api::{JointModel, JointSpec};
+use softtrack_plant::{PlantParams, Preset};
 use toml::{Table, Value};
 
 use super::raw::*;
@@ -209,59 +209,63 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         ));
     }
 
-    // Active joints.
-    if raw.actuators.is_empty() {
-        return Err(ctx.err("actuators", "must name at least one actuator: \"abad\", \"fe\" or both"));
-    }
-    let mut active = Vec::new();
-    for (i, a) in raw.actuators.iter().enumerate() {
-        let key = format!("actuators[{i}]");
-        let joint = Joint::from_key(a).ok_or_else(|| ctx.err(&key, "must be \"abad\" or \"fe\""))?;
-        if active.contains(&joint) {
-            return Err(ctx.err(&key, "is listed twice"));
-        }
-        active.push(joint);
-    }
-    active.sort();
+    // The robot: every declared joint, in the file's order.
+    let (robot, initial_rad, raw_joints) = robot(&ctx, raw.joints.as_ref())?;
 
-    // Both joints' models: the plant simulates both, driven or not.
-    let raw_joints = [("abad", raw.joints.abad.as_ref()), ("fe", raw.joints.fe.as_ref())];
-    let mut models = [None, None];
-    let mut initial_rad = [0.0; 2];
-    for (i, (key, j)) in raw_joints.iter().enumerate() {
-        let j =
-            j.ok_or_else(|| ctx.missing("joints", key, "missing table: every joint needs its model, driven or not"))?;
-        let (m, init) = joint_model(&ctx, &format!("joints.{key}"), j)?;
-        models[i] = Some(m);
-        initial_rad[i] = init;
-    }
-    let models = models.map(|m| m.expect("filled above"));
+    // The driven joints: those `actuators` names (default all), in the file's order.
+    let driven: Vec<usize> = match &raw.actuators {
+        None => (0..robot.len()).collect(),
+        Some(names) => {
+            if names.is_empty() {
+                return Err(
+                    ctx.err("actuators", "must name at least one declared joint (or leave it out to drive them all)")
+                );
+            }
+            let mut driven = Vec::new();
+            for (i, a) in names.iter().enumerate() {
+                let key = format!("actuators[{i}]");
+                let index = robot.iter().position(|j| &j.name == a).ok_or_else(|| {
+                    let declared: Vec<&str> = robot.iter().map(|j| j.name.as_str()).collect();
+                    ctx.err(&key, format!("is not a declared joint; the joints are {}", declared.join(", ")))
+                })?;
+                if driven.contains(&index) {
+                    return Err(ctx.err(&key, "is listed twice"));
+                }
+                driven.push(index);
+            }
+            driven.sort_unstable();
+            driven
+        }
+    };
 
     let mut joints = Vec::new();
-    for joint in active {
-        let key = joint.key();
-        let prefix = format!("joints.{key}");
-        let j = raw_joints[joint.index()].1.expect("checked above");
+    for index in driven {
+        let name = &robot[index].name;
+        let prefix = format!("joints.{name}");
         joints.push(joint_plan(
             &ctx,
             &prefix,
-            joint,
-            j,
-            models[joint.index()],
-            initial_rad[joint.index()],
+            (name, index),
+            &raw_joints[index],
+            robot[index].model,
+            initial_rad[index],
             period_s,
             steps,
         )?);
     }
 
-    let backend = backend(&ctx, &raw.backend)?;
+    let backend = backend(&ctx, &raw.backend, &robot)?;
     if let BackendPlan::Plugin { library, config } = &backend {
         // A plugin checks its own config in create: make one instance now, so that a bad
         // config is an error with its place in the file before anything runs. A real-time
         // plugin may own hardware, so it is only created when the run opens it.
         if !library.is_real_time() {
             let key = if raw.backend.config.is_some() { "backend.config" } else { "backend.path" };
-            library.create(period_s, models.map(abi_model), config).map_err(|e| ctx.err(key, e.to_string()))?;
+            library.create(period_s, &robot, config).map_err(|e| ctx.err(key, e.to_string()))?;
+        } else {
+            // A real-time plugin is not created until the run opens it, but the ABI's joint
+            // set is known now.
+            library.check_joints(&robot).map_err(|e| ctx.err("backend.path", e.to_string()))?;
         }
     }
 
@@ -277,13 +281,70 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         log_encoding: raw.trial.log_encoding,
         window: Window { start_s, end_s },
         backend,
-        models,
+        robot,
         initial_rad,
         joints,
         resolved: merged.clone(),
         sweep: Vec::new(),
     };
     Ok(((raw.name, raw.description, raw.seed), case))
+}
+
+/// The most joints an experiment may declare: far more than any soft robot has pumps for,
+/// and few enough that a typo in a generated file is not a million-joint plan.
+const MAX_JOINTS: usize = 256;
+
+/// Every declared joint in the file's order: its spec, initial angle and table as written.
+fn robot(ctx: &Ctx<'_>, tables: Option<&Table>) -> Result<(Vec<JointSpec>, Vec<f64>, Vec<RawJoint>)> {
+    let empty = Table::new();
+    let tables = tables.unwrap_or(&empty);
+    if tables.is_empty() {
+        return Err(ctx.missing(
+            "",
+            "joints",
+            "no joints: declare at least one, e.g. [joints.knee] with its model, range, controller and trajectory",
+        ));
+    }
+    if tables.len() > MAX_JOINTS {
+        return Err(ctx.err("joints", format!("declares {} joints; at most {MAX_JOINTS}", tables.len())));
+    }
+    let (mut robot, mut initial_rad, mut raw) = (Vec::new(), Vec::new(), Vec::new());
+    for (name, value) in tables {
+        let prefix = format!("joints.{name}");
+        softtrack_api::check_joint_name(name).map_err(|why| {
+            ConfigError::at(
+                ctx.sources.key(&prefix),
+                &prefix,
+                None,
+                format!("`{name}` cannot name a joint: it {why} (a name is a ROS 2 JointState entry, a CSV column and a file name)"),
+            )
+        })?;
+        // Two names that differ only in case are one file name on macOS and Windows (each
+        // joint names its columns and plots), and most often one joint spelt twice, e.g.
+        // a file that extends another and means to change its joint.
+        if let Some(other) = robot.iter().find(|j: &&JointSpec| j.name.eq_ignore_ascii_case(name)) {
+            let first = format!("joints.{}", other.name);
+            return Err(ConfigError::at(
+                ctx.sources.key(&prefix),
+                &prefix,
+                None,
+                format!(
+                    "declares joint `{}` a second time (first at {}): joint names must differ in more than case",
+                    other.name,
+                    ctx.sources.key(&first)
+                ),
+            ));
+        }
+        let Value::Table(_) = value else {
+            return Err(ctx.err(&prefix, "must be a table: the joint's model, range, controller and trajectory"));
+        };
+        let j: RawJoint = shape(ctx, &prefix, value.clone())?;
+        let (model, init) = joint_model(ctx, &prefix, &j)?;
+        robot.push(JointSpec { name: name.clone(), model });
+        initial_rad.push(init);
+        raw.push(j);
+    }
+    Ok((robot, initial_rad, raw))
 }
 
 fn joint_model(ctx: &Ctx<'_>, prefix: &str, j: &RawJoint) -> Result<(JointModel, f64)> {
@@ -307,7 +368,7 @@ fn joint_model(ctx: &Ctx<'_>, prefix: &str, j: &RawJoint) -> Result<(JointModel,
 fn joint_plan(
     ctx: &Ctx<'_>,
     prefix: &str,
-    joint: Joint,
+    (name, index): (&str, usize),
     j: &RawJoint,
     model: JointModel,
     initial_rad: f64,
@@ -328,10 +389,14 @@ fn joint_plan(
     let (controller, law) = controller(ctx, &k("controller"), &j.controller, &model, pwm_min, pwm_max, period_s)?;
     let traj_key = k("trajectory");
     let raw_traj = j.trajectory.as_ref().ok_or_else(|| {
-        ctx.missing(prefix, "trajectory", format!("missing table: {joint} is in `actuators`, so it needs a trajectory"))
+        ctx.missing(
+            prefix,
+            "trajectory",
+            format!("missing table: {name} is driven (see `actuators`), so it needs a trajectory"),
+        )
     })?;
-    let trajectory = trajectory(ctx, &traj_key, raw_traj, joint, &model, initial_rad, period_s, steps)?;
-    Ok(JointPlan { joint, model, controller, law, trajectory, abort_margin_rad })
+    let trajectory = trajectory(ctx, &traj_key, raw_traj, name, &model, initial_rad, period_s, steps)?;
+    Ok(JointPlan { name: name.to_string(), index, model, controller, law, trajectory, abort_margin_rad })
 }
 
 fn controller(
@@ -456,7 +521,7 @@ fn trajectory(
     ctx: &Ctx<'_>,
     prefix: &str,
     t: &RawTrajectory,
-    joint: Joint,
+    joint: &str,
     model: &JointModel,
     initial_rad: f64,
     period_s: f64,
@@ -508,7 +573,7 @@ fn trajectory(
                 super::Origin::File { path, .. } => path.parent().map(Path::to_path_buf).unwrap_or_default(),
                 super::Origin::Override(_) => Default::default(),
             };
-            let column = t.column.clone().unwrap_or_else(|| joint.key().to_string());
+            let column = t.column.clone().unwrap_or_else(|| joint.to_string());
             let rec = Recorded::from_csv(&base.join(file), &column, smoothing)
                 .map_err(|e| ctx.err(&k("file"), e.to_string()))?;
             Shape::Recorded(rec)
@@ -536,18 +601,7 @@ fn trajectory(
     Ok(traj)
 }
 
-/// A joint's model as the plugin ABI carries it.
-pub fn abi_model(m: JointModel) -> softtrack_plugin::abi::JointModel {
-    softtrack_plugin::abi::JointModel {
-        gamma0: m.gamma0,
-        gamma1: m.gamma1,
-        gamma2: m.gamma2,
-        min_rad: m.min_rad,
-        max_rad: m.max_rad,
-    }
-}
-
-fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
+fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<BackendPlan> {
     let present = [
         ("preset", b.preset.is_some()),
         ("plant", b.plant.is_some()),
@@ -577,6 +631,12 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
             params
                 .check()
                 .map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
+            softtrack_plant::check_joints(preset, &params, robot).map_err(|(field, why)| match field {
+                Some(field) => ctx.err(&format!("backend.plant.{field}"), why),
+                // The preset may be the default, written nowhere: then the backend table.
+                None if b.preset.is_some() => ctx.err("backend.preset", why),
+                None => ctx.missing("backend", "preset", format!("{why} (the default preset is \"mannequin\")")),
+            })?;
             Ok(BackendPlan::Plant { preset, params })
         }
         BackendKind::Hardware => {
@@ -591,6 +651,7 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend) -> Result<BackendPlan> {
             hw.check().map_err(|(field, allowed)| {
                 ctx.err(&format!("backend.hardware.{field}"), format!("must be {allowed}"))
             })?;
+            hw.check_joints(robot).map_err(|why| ctx.err("backend.hardware", why))?;
             Ok(BackendPlan::Hardware(hw))
         }
         BackendKind::Plugin => {

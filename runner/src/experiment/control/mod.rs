@@ -102,6 +102,9 @@ impl JointController {
 
     /// One control cycle at `time_s`: `u = sat(u_d − C(z) e)` with `e = θ − θd`, or the
     /// open-loop input.
+    // Inlined into the session loop, once per joint and cycle: a call here costs more than
+    // the update's own arithmetic.
+    #[inline]
     pub fn update(&mut self, time_s: f64, reference: Reference, measured: f64) -> Output {
         if let Some(p) = self.open_loop {
             let v = p.at(time_s);
@@ -121,7 +124,7 @@ impl JointController {
 mod tests {
     use super::*;
     use crate::experiment::trajectory::Quintic;
-    use softtrack_api::{Backend, Command};
+    use softtrack_api::{Backend, Command, JointSpec, Sample};
     use softtrack_plant::{JointModel, Plant, PlantParams, Preset};
 
     const G1: JointModel =
@@ -139,16 +142,18 @@ mod tests {
             pwm_max: 100.0,
             open_loop: None,
         };
-        let mut plant = Plant::new(PlantParams::preset(Preset::Linear), [G1, G1], period_s);
-        plant.reset([0.2, 0.2], 0).unwrap();
+        let knee = [JointSpec { name: "knee".into(), model: G1 }];
+        let mut plant = Plant::new(PlantParams::preset(Preset::Linear), &knee, period_s);
+        plant.reset(&[0.2], 0).unwrap();
+        let mut s = Sample::new(1);
         let q = Quintic { start_rad: 0.2, target_rad: 0.6981, delay_s: 0.0, move_s };
         let mut worst = f64::NEG_INFINITY;
         let mut saturated = 0;
         for _ in 0..6000 {
-            let s = plant.read().unwrap();
+            plant.read(&mut s).unwrap();
             let out = c.update(s.time_s, q.at(s.time_s), s.joints[0].angle);
             saturated += usize::from(out.saturated());
-            plant.write(&Command { pwm_percent: [out.u, 0.0] }).unwrap();
+            plant.write(&Command { pwm_percent: vec![out.u] }).unwrap();
             worst = worst.max(s.joints[0].angle - q.target_rad);
         }
         assert!(saturated > 100, "the test must saturate the input ({saturated} cycles)");

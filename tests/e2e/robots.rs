@@ -1,0 +1,127 @@
+//! Robots other than the shoulder: joints are data. A robot of made-up joints runs on the
+//! linear plant, each joint exactly as it runs alone; a robot of 16 joints runs and its log,
+//! CSV, tables and plots hold all 16; a plugin built for ABI 1 is refused for any joints but
+//! the shoulder's.
+
+use crate::util::{TempDir, root, run_experiment, softtrack};
+
+/// gripper.toml as its header (everything before the first joint) and its joint tables.
+fn gripper() -> (String, Vec<(String, String)>) {
+    let text = std::fs::read_to_string(root().join("experiments/examples/gripper.toml")).unwrap();
+    let mut parts = text.split("\n[joints.");
+    let header = parts.next().unwrap().to_string();
+    let joints = parts
+        .map(|p| {
+            let name = p.split(']').next().unwrap().to_string();
+            (name, format!("\n[joints.{p}"))
+        })
+        .collect();
+    (header, joints)
+}
+
+/// The trial log of repetition 1 of `run`'s only case.
+fn first_log(run: &crate::util::Run) -> softtrack::records::logs::TrialLog {
+    let trials = std::fs::read_dir(run.dir.join("trials")).unwrap();
+    let mut logs: Vec<_> = trials.map(|e| e.unwrap().path()).collect();
+    logs.sort();
+    softtrack::records::logs::read(&logs[0]).unwrap()
+}
+
+#[test]
+fn three_made_up_joints_each_run_bit_for_bit_as_that_joint_alone() {
+    let tmp = TempDir::new("robots-alone");
+    let (header, joints) = gripper();
+    assert_eq!(joints.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), ["thumb", "index", "middle"]);
+    let all_file = tmp.path().join("all.toml");
+    std::fs::write(&all_file, format!("{header}{}", joints.iter().map(|(_, t)| t.as_str()).collect::<String>()))
+        .unwrap();
+    let all = first_log(&run_experiment(all_file.to_str().unwrap(), &["repetitions=1"], &tmp));
+    assert_eq!(all.joints, ["thumb", "index", "middle"], "the file's order");
+    for (j, (name, table)) in joints.iter().enumerate() {
+        let file = tmp.path().join(format!("{name}.toml"));
+        std::fs::write(&file, format!("{header}{table}")).unwrap();
+        let alone = first_log(&run_experiment(file.to_str().unwrap(), &["repetitions=1"], &tmp));
+        assert_eq!(alone.joints, [name.as_str()]);
+        assert_eq!(alone.trace.time_s.len(), all.trace.time_s.len());
+        for (k, cycle) in alone.trace.cycles.iter().enumerate() {
+            let theirs = &all.trace.cycles[k * 3 + j];
+            let bits = |c: &softtrack::trial::session::JointCycle| {
+                [c.measured, c.output.u, c.reference.angle, c.true_angle.unwrap_or(f64::NAN)].map(f64::to_bits)
+            };
+            assert_eq!(bits(cycle), bits(theirs), "{name} at cycle {k}");
+        }
+    }
+}
+
+#[test]
+fn sixteen_joints_run_and_their_log_csv_tables_and_plots_hold_all_sixteen() {
+    let tmp = TempDir::new("robots-16");
+    let mut text = String::from(
+        "name = \"arm16\"\nseed = 5\nrepetitions = 1\n[trial]\nrate_hz = 100.0\nduration_s = 3.0\n\
+         steady_state_window = { start_s = 2.0 }\n[backend]\nkind = \"plant\"\npreset = \"linear\"\n",
+    );
+    let names: Vec<String> = (1..=16).map(|j| format!("chamber_{j:02}")).collect();
+    for (j, name) in names.iter().enumerate() {
+        text += &format!(
+            "[joints.{name}]\ngamma0 = 0.0005725\ngamma1 = 0.05725\ngamma2 = 0.044\nmin_rad = 0.1745\nmax_rad = 1.3963\n\
+             pwm_min = 0.0\npwm_max = 100.0\ninitial_rad = 0.2\nabort_margin_rad = 0.05\n\
+             controller = {{ kind = \"gpi\", xi = 0.9, wn_rad_per_s = 6.1 }}\n\
+             trajectory = {{ kind = \"quintic\", target_rad = {:.2}, move_s = 2.0 }}\n",
+            0.22 + 0.01 * j as f64
+        );
+    }
+    let file = tmp.path().join("arm16.toml");
+    std::fs::write(&file, text).unwrap();
+    let run = run_experiment(file.to_str().unwrap(), &[] as &[&str], &tmp);
+    let log = first_log(&run);
+    assert_eq!(log.joints, names);
+    assert_eq!(log.trace.cycles.len(), 300 * 16);
+    // The tables: a row per joint, in the file's order.
+    let summary = run.summary();
+    let tabled: Vec<&String> = summary["cases"][0]["joints"].as_object().unwrap().keys().collect();
+    assert_eq!(tabled.len(), 16);
+    let md = std::fs::read_to_string(run.dir.join("summary.md")).unwrap();
+    let at: Vec<usize> =
+        names.iter().map(|n| md.find(&format!(" {n} ")).unwrap_or_else(|| panic!("{n}: {md}"))).collect();
+    assert!(at.windows(2).all(|w| w[0] < w[1]), "rows in the file's order: {md}");
+    // The CSV: time and nine columns per joint.
+    let out = softtrack().arg("export").arg(&run.dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let csv = std::fs::read_to_string(run.dir.join("csv/arm16-001.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    assert_eq!(header.len(), 1 + 16 * 9);
+    for name in &names {
+        assert!(header.contains(&format!("{name}_angle_rad").as_str()), "{name}: {header:?}");
+    }
+    // The plot: a panel per joint, each titled by its name.
+    let svg = std::fs::read_to_string(run.dir.join("plots/arm16.svg")).unwrap();
+    for name in &names {
+        assert!(svg.contains(name.as_str()), "{name} has no panel");
+    }
+}
+
+#[test]
+fn a_plugin_built_for_abi_1_is_refused_for_a_robot_that_is_not_the_shoulder() {
+    let tmp = TempDir::new("robots-abi1");
+    let (header, joints) = gripper();
+    let lib = crate::plugin::example_plugin();
+    let header = header.replace(
+        "[backend]\nkind = \"plant\"\npreset = \"linear\"\n",
+        &format!("[backend]\nkind = \"plugin\"\npath = {:?}\n", lib.display().to_string()),
+    );
+    let file = tmp.path().join("gripper-plugin.toml");
+    std::fs::write(&file, format!("{header}{}", joints.iter().map(|(_, t)| t.as_str()).collect::<String>())).unwrap();
+    let out = softtrack().arg("check").arg(&file).output().unwrap();
+    let line = header.lines().position(|l| l.starts_with("path = ")).unwrap() + 1;
+    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(
+        String::from_utf8_lossy(&out.stderr),
+        format!(
+            "error: {}:{line}:8: backend.path = {:?}: cannot open backend: {} is built for plugin ABI 1, which carries \
+             only the shoulder's joints [\"abad\", \"fe\"] in that order, not [\"thumb\", \"index\", \"middle\"]\n",
+            file.display(),
+            lib.display().to_string(),
+            lib.display()
+        )
+    );
+}
