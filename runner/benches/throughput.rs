@@ -76,7 +76,7 @@ fn joint_steps(c: &mut Criterion) {
         group.throughput(Throughput::Elements(case.steps * case.joints.len() as u64));
         group.bench_function(name.as_str(), |b| {
             b.iter(|| {
-                let mut plant = Plant::new(*params, &case.robot, case.period_s);
+                let mut plant = Plant::new(params.clone(), &case.robot, case.period_s);
                 run_trial(case, &mut plant, 1, &mut Null)
             })
         });
@@ -114,7 +114,7 @@ fn plugin_steps(c: &mut Criterion) {
     let mut group = c.benchmark_group("plugin_steps");
     group.throughput(Throughput::Elements(2 * STEPS));
     group.bench_function("builtin_plant_dyn", |b| {
-        let mut plant = Plant::new(*params, &case.robot, case.period_s);
+        let mut plant = Plant::new(params.clone(), &case.robot, case.period_s);
         b.iter(|| steps(&mut plant, case, STEPS))
     });
     group.bench_function("example_plugin", |b| {

@@ -5,11 +5,14 @@
 
 use crate::util::{TempDir, root, run_experiment, softtrack};
 
-/// gripper.toml as its header (everything before the first joint) and its joint tables.
+/// gripper.toml as its header (everything before the first joint, without its coupling) and
+/// its joint tables.
 fn gripper() -> (String, Vec<(String, String)>) {
     let text = std::fs::read_to_string(root().join("experiments/examples/gripper.toml")).unwrap();
     let mut parts = text.split("\n[joints.");
-    let header = parts.next().unwrap().to_string();
+    let header = parts.next().unwrap();
+    let (before, after) = header.split_once("\n[backend.plant]\n").expect("the gripper's coupling");
+    let header = format!("{before}\n{}", after.split_once("\n\n").map_or("", |(_, rest)| rest));
     let joints = parts
         .map(|p| {
             let name = p.split(']').next().unwrap().to_string();

@@ -1,6 +1,6 @@
 """Every trial log of a run folder, read by the tools a ROS 2 lab reads it with.
 
-    python tests/ros2/read_logs.py RUN_DIR
+    python tests/ros2/read_logs.py RUN_DIR [JOINT,JOINT,...]
 
 Each log is opened with rosbags' AnyReader (what ROS users reach for in pandas work) and
 with the official mcap reader and its ROS 2 decoder (mcap-ros2-support), and every message
@@ -9,7 +9,9 @@ for field; the log's own structure must hold (one /joint_states and one /softtra
 control cycle, header stamps and exact times that match the log times, a start event and an
 end); and the tables of the run (summary.json) must follow from the decoded messages: every
 completed trial's tracking error over the steady-state window, recomputed here, gives the
-case's mean error, MSE and largest error of summary.json.
+case's mean error, MSE and largest error of summary.json. With JOINT names, every log's
+JointState names and metadata must be those names, in that order (a robot as its file
+declares it).
 
 Exits 1 naming the log and what was wrong; prints one line per case otherwise.
 """
@@ -139,6 +141,7 @@ def stats(errors):
 
 def main():
     run = Path(sys.argv[1])
+    declared = sys.argv[2].split(",") if len(sys.argv) > 2 else None
     summary = json.loads((run / "summary.json").read_text())
     logs = sorted((run / "trials").glob("*.mcap"))
     check(logs, f"{run}/trials has no logs")
@@ -148,6 +151,8 @@ def main():
             case, joints, completed, errors = trial(path)
         except Bad as e:
             raise SystemExit(f"{path}: {e}")
+        if declared is not None and joints != declared:
+            raise SystemExit(f"{path}: joints {joints}, the experiment declares {declared}")
         if completed:
             per_case.setdefault(case, []).append((joints, errors))
 
@@ -170,7 +175,8 @@ def main():
                     if not math.isclose(ours, theirs, rel_tol=1e-9, abs_tol=1e-15):
                         raise SystemExit(f"{case} {j} {prefix}{name}: {float(ours)!r} from the logs, {theirs!r} in summary.json")
         print(f"ros2: {case}: {len(trials)} trial log(s) read by rosbags and mcap; the tables follow from them")
-    print(f"ros2: {len(logs)} logs, every message decoded by both readers")
+    names = f" of joints {', '.join(declared)}" if declared else ""
+    print(f"ros2: {len(logs)} logs{names}, every message decoded by both readers")
 
 
 if __name__ == "__main__":

@@ -110,7 +110,7 @@ impl Plugin for LaggedPlant {
         let alpha =
             if config.actuator_lag_s == 0.0 { 1.0 } else { 1.0 - (-request.period_s / config.actuator_lag_s).exp() };
         Ok(LaggedPlant {
-            plant: Plant::new(PlantParams::preset(preset), &joints, request.period_s),
+            plant: Plant::new(PlantParams::preset(preset, &joints), &joints, request.period_s),
             alpha,
             pressure: Command::safe(joints.len()),
             fail: config.fail,
@@ -188,7 +188,7 @@ mod tests {
     #[test]
     fn without_lag_it_is_the_builtin_plant_bit_for_bit_and_with_lag_it_is_slower() {
         let joints = shoulder(&G);
-        let mut builtin = Plant::new(PlantParams::preset(Preset::Mannequin), &joints, 0.01);
+        let mut builtin = Plant::new(PlantParams::preset(Preset::Mannequin, &joints), &joints, 0.01);
         let mut plugin = LaggedPlant::create(&request("")).unwrap();
         assert_eq!(angles(&mut plugin), angles(&mut builtin));
         let mut lagged = LaggedPlant::create(&request("actuator_lag_s = 0.5")).unwrap();

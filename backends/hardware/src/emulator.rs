@@ -454,14 +454,14 @@ pub struct Stroke {
 
 impl Stroke {
     /// Where the hand has the arm at emulator time `t`, from the rest pose `rest`.
-    pub fn angles(&self, t: Duration, rest: f64) -> [f64; 2] {
+    pub fn angles(&self, t: Duration, rest: [f64; 2]) -> [f64; 2] {
         let phase = t.as_secs_f64() % (self.period_s + 2.0) - 1.0;
         let s = if (0.0..self.period_s).contains(&phase) {
             (std::f64::consts::PI * phase / self.period_s).sin().powi(2)
         } else {
             0.0
         };
-        [rest + self.abad_rad * s, rest + self.fe_rad * s]
+        [rest[0] + self.abad_rad * s, rest[1] + self.fe_rad * s]
     }
 }
 
@@ -544,7 +544,7 @@ impl Emulator {
         let measured = if let Some(stroke) = self.hand.filter(|_| outputs.is_safe()) {
             // The hand moves the arm; the IMU adds its own noise as ever.
             let since = t.saturating_sub(self.hand_since.unwrap_or(t));
-            let hand = stroke.angles(since, self.plant.params().rest_angle_rad);
+            let hand = stroke.angles(since, [self.plant.rest_angle(0), self.plant.rest_angle(1)]);
             [0, 1].map(|i| hand[i] + measured[i] - truth[i])
         } else {
             measured

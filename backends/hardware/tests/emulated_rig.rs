@@ -50,10 +50,12 @@ impl EmulatedRig {
         // see a pseudo-terminal with nobody on the other side.
         board_master.set_timeout(Duration::ZERO).unwrap();
         imu_master.set_timeout(Duration::ZERO).unwrap();
-        let shoulder =
-            [G1, G2].iter().zip(softtrack_api::SHOULDER).map(|(m, n)| JointSpec { name: n.into(), model: *m });
-        let mut plant =
-            Plant::new(PlantParams::preset(Preset::Mannequin), &shoulder.collect::<Vec<_>>(), PERIOD.as_secs_f64());
+        let shoulder: Vec<JointSpec> = [G1, G2]
+            .iter()
+            .zip(softtrack_api::SHOULDER)
+            .map(|(m, n)| JointSpec { name: n.into(), model: *m })
+            .collect();
+        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin, &shoulder), &shoulder, PERIOD.as_secs_f64());
         plant.reset(&[0.2, 0.2], 1).unwrap();
         let mut emu = Emulator::new(
             plant,

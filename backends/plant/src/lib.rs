@@ -10,12 +10,15 @@
 //! The `linear` preset simulates any joints the experiment declares, each on its own. The
 //! `mannequin` preset adds what the paper's rig has; it models the shoulder, so it takes only
 //! the shoulder's joints ([`softtrack_api::SHOULDER`]). Each addition is one named parameter
-//! of [`PlantParams`]; none depends on the case being run.
+//! of [`PlantParams`], most of them per joint (coupling, loads, stops, noise), so that any
+//! robot can have them; none depends on the case being run.
 
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 pub use softtrack_api::JointModel;
 use softtrack_api::{Backend, BackendError, Command, JointSample, JointSpec, Sample};
@@ -26,127 +29,148 @@ use softtrack_api::{Backend, BackendError, Command, JointSample, JointSpec, Samp
 pub enum Preset {
     /// G1 and G2 only: no stops, no load, no noise.
     Linear,
-    /// G1 and G2 plus the mannequin's stops, load, synergy, IMU and disturbance.
+    /// G1 and G2 plus the mannequin's stops, loads, coupling and IMU: the paper's shoulder.
     Mannequin,
 }
 
 /// Every modelling choice of the plant, by name. An experiment file picks a preset and may
-/// override any field under `[backend.plant]`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+/// override any field under `[backend.plant]`. The per-joint ones are tables by joint name,
+/// e.g. `load_pwm = { thumb = 1.5 }`; a joint a table does not name has none of that effect.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantParams {
     /// Integration sub-step in s; 0 means one exact step per loop period. The linear model is
-    /// exact at any step; the state-dependent load and the stops need a step short against the
+    /// exact at any step; a state-dependent load and the stops need a step short against the
     /// loop period to act when they happen rather than at the next sample.
     pub substep_s: f64,
-    /// Whether the joint stops at `rest_angle_rad` below and at the top of its range above:
-    /// a fabric actuator cannot push past full extension and a deflated one cannot pull the
-    /// arm below where it hangs.
-    pub hard_stops: bool,
-    /// The lowest angle the arm reaches with an actuator deflated (rad, both joints): the arm
-    /// hangs there under its own weight, and every trial of the paper starts there (0.2 rad).
-    pub rest_angle_rad: f64,
-    /// The shoulder only: gravity load on F/E in PWM percent, applied as `load · cos θ1 · sin θ2`: flexing the
-    /// hanging arm lifts its weight through a moment arm `l_a sin θ2`, and abducting it turns
-    /// that moment away from the flexion axis by `cos θ1`. Its size is set so that 100 % F/E
-    /// drive with the AB/AD pump off ends 1 mrad short of the F/E limit, which is what the
-    /// paper's q4 error implies (docs/src/paper.md section 8, finding 2).
-    pub fe_gravity_load_pwm: f64,
-    /// The shoulder only: share of F/E pump drive that also acts on AB/AD: the inflated F/E bellow under the arm
-    /// pushes it outward as well as forward ("one actuator aids the other", finding 3).
-    pub abad_from_fe_synergy: f64,
-    /// The shoulder only: share of AB/AD pump drive that also acts on F/E: the AB/AD actuator pushes the arm
-    /// mostly sideways, so this is the smaller of the two.
-    pub fe_from_abad_synergy: f64,
-    /// Constant disturbance on every actuator in PWM percent (negative: air lost through the
-    /// fabric seams and fittings), the `r = 0` disturbance the GPI design assumes.
-    pub disturbance_pwm: f64,
-    /// IMU angle resolution in rad: WitMotion angles are int16 over ±180°, so 180/32768 degrees.
+    /// Input coupling between joints: `coupling.<to>.<from>` is the share of joint `from`'s
+    /// pump drive that also acts on joint `to` (a bellow that pushes its neighbour too). The
+    /// mannequin's F/E bellow under the arm pushes it outward as well as forward
+    /// (`coupling.abad.fe = 0.4`, "one actuator aids the other", finding 3), and its AB/AD
+    /// actuator pushes the arm mostly sideways (`coupling.fe.abad = 0.05`).
+    #[serde(default)]
+    pub coupling: BTreeMap<String, BTreeMap<String, f64>>,
+    /// A constant load per joint in PWM percent, against its drive: the mannequin's 2 % is air
+    /// lost through the fabric seams and fittings, the `r = 0` disturbance the GPI design
+    /// assumes.
+    #[serde(default)]
+    pub load_pwm: BTreeMap<String, f64>,
+    /// Hard stops per joint, `[low, high]` in rad: the joint cannot move past them. The
+    /// mannequin's arm hangs at 0.2 rad with an actuator deflated (every trial of the paper
+    /// starts there) and a fabric actuator cannot push past full extension, the top of the
+    /// joint's range.
+    #[serde(default)]
+    pub stops_rad: BTreeMap<String, [f64; 2]>,
+    /// Standard deviation of each joint's angle noise at rest, in rad: a WitMotion's fused
+    /// angle at rest flickers by about one count, so about half of `imu_quantum_rad`.
+    #[serde(default)]
+    pub imu_noise_rad: BTreeMap<String, f64>,
+    /// Angle resolution in rad (0: none): WitMotion angles are int16 over ±180°, so
+    /// 180/32768 degrees.
     pub imu_quantum_rad: f64,
-    /// Standard deviation of the IMU angle noise at rest, in rad: a WitMotion's fused angle at
-    /// rest flickers by about one count, so about half of `imu_quantum_rad`.
-    pub imu_noise_rad: f64,
-    /// Extra IMU noise standard deviation in rad per 100 % of total pump drive: the pumps shake
-    /// the rig and the IMUs on the arm pick it up (the paper blames IMU vibration for its
-    /// teach-and-repeat deviations). Chosen, with `imu_noise_rad`, so that q1..q8 land near
-    /// the paper's errors as a whole; see the issue note for the fit.
+    /// Extra angle noise standard deviation in rad per 100 % of total pump drive, on every
+    /// joint: the pumps shake the rig and the IMUs on the arm pick it up (the paper
+    /// blames IMU vibration for its teach-and-repeat deviations). Chosen, with
+    /// `imu_noise_rad`, so that q1..q8 land near the paper's errors as a whole.
     pub imu_vibration_noise_rad: f64,
+    /// The shoulder only: gravity load on F/E in PWM percent, applied as
+    /// `load · cos θ1 · sin θ2`: flexing the hanging arm lifts its weight through a moment arm
+    /// `l_a sin θ2`, and abducting it turns that moment away from the flexion axis by
+    /// `cos θ1`. Its size is set so that 100 % F/E drive with the AB/AD pump off ends 1 mrad
+    /// short of the F/E limit, which is what the paper's q4 error implies (docs/src/paper.md
+    /// section 8, finding 2).
+    pub fe_gravity_load_pwm: f64,
 }
 
 impl PlantParams {
-    pub fn preset(preset: Preset) -> PlantParams {
+    /// The preset's parameters for these joints. The mannequin's are the shoulder's: its
+    /// per-joint tables name `abad` and `fe`, and its upper stops are their ranges' tops.
+    pub fn preset(preset: Preset, joints: &[JointSpec]) -> PlantParams {
         match preset {
-            Preset::Linear => PlantParams {
-                substep_s: 0.0,
-                hard_stops: false,
-                rest_angle_rad: 0.2,
-                fe_gravity_load_pwm: 0.0,
-                abad_from_fe_synergy: 0.0,
-                fe_from_abad_synergy: 0.0,
-                disturbance_pwm: 0.0,
-                imu_quantum_rad: 0.0,
-                imu_noise_rad: 0.0,
-                imu_vibration_noise_rad: 0.0,
-            },
-            Preset::Mannequin => PlantParams {
-                substep_s: 0.005,
-                hard_stops: true,
-                rest_angle_rad: 0.2,
-                fe_gravity_load_pwm: 77.2,
-                abad_from_fe_synergy: 0.4,
-                fe_from_abad_synergy: 0.05,
-                disturbance_pwm: -2.0,
-                imu_quantum_rad: (180.0 / 32768.0_f64).to_radians(),
-                imu_noise_rad: 4.0e-5,
-                imu_vibration_noise_rad: 6.0e-5,
-            },
+            Preset::Linear => PlantParams::default(),
+            Preset::Mannequin => {
+                let [abad, fe] = softtrack_api::SHOULDER;
+                let both = |x: f64| BTreeMap::from([(abad.to_string(), x), (fe.to_string(), x)]);
+                let from = |j: &str, share: f64| BTreeMap::from([(j.to_string(), share)]);
+                PlantParams {
+                    substep_s: 0.005,
+                    coupling: BTreeMap::from([(abad.to_string(), from(fe, 0.4)), (fe.to_string(), from(abad, 0.05))]),
+                    load_pwm: both(2.0),
+                    stops_rad: joints
+                        .iter()
+                        .filter(|j| softtrack_api::SHOULDER.contains(&j.name.as_str()))
+                        .map(|j| (j.name.clone(), [0.2, j.model.max_rad]))
+                        .collect(),
+                    imu_noise_rad: both(4.0e-5),
+                    imu_quantum_rad: (180.0 / 32768.0_f64).to_radians(),
+                    imu_vibration_noise_rad: 6.0e-5,
+                    fe_gravity_load_pwm: 77.2,
+                }
+            }
         }
     }
 
-    /// The first parameter that is out of its range, as (field, what is allowed).
-    pub fn check(&self) -> Result<(), (&'static str, &'static str)> {
+    /// The first parameter that is wrong for these joints, as (its key under
+    /// `backend.plant`, what is allowed).
+    pub fn check(&self, joints: &[JointSpec]) -> Result<(), (String, String)> {
         let finite_nonneg = |x: f64| x.is_finite() && x >= 0.0;
+        let bad = |key: &str, allowed: &str| Err((key.to_string(), allowed.to_string()));
         if !finite_nonneg(self.substep_s) {
-            return Err(("substep_s", "a finite number >= 0"));
-        }
-        if !self.rest_angle_rad.is_finite() {
-            return Err(("rest_angle_rad", "a finite number"));
+            return bad("substep_s", "a finite number >= 0");
         }
         for (name, x) in [
             ("fe_gravity_load_pwm", self.fe_gravity_load_pwm),
-            ("abad_from_fe_synergy", self.abad_from_fe_synergy),
-            ("fe_from_abad_synergy", self.fe_from_abad_synergy),
             ("imu_quantum_rad", self.imu_quantum_rad),
-            ("imu_noise_rad", self.imu_noise_rad),
             ("imu_vibration_noise_rad", self.imu_vibration_noise_rad),
         ] {
             if !finite_nonneg(x) {
-                return Err((name, "a finite number >= 0"));
+                return bad(name, "a finite number >= 0");
             }
         }
-        if !self.disturbance_pwm.is_finite() {
-            return Err(("disturbance_pwm", "a finite number"));
+        let declared = |table: &str, name: &str| -> Result<(), (String, String)> {
+            if joints.iter().any(|j| j.name == name) {
+                return Ok(());
+            }
+            let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
+            bad(&format!("{table}.{name}"), &format!("a declared joint; the joints are {}", names.join(", ")))
+        };
+        for (to, from) in &self.coupling {
+            declared("coupling", to)?;
+            for (j, share) in from {
+                declared(&format!("coupling.{to}"), j)?;
+                if j == to {
+                    return bad(&format!("coupling.{to}.{j}"), "another joint: a joint's own drive reaches it whole");
+                }
+                if !share.is_finite() {
+                    return bad(&format!("coupling.{to}.{j}"), "a finite share of the drive");
+                }
+            }
+        }
+        for (name, load) in &self.load_pwm {
+            declared("load_pwm", name)?;
+            if !load.is_finite() {
+                return bad(&format!("load_pwm.{name}"), "a finite number of PWM percent");
+            }
+        }
+        for (name, [lo, hi]) in &self.stops_rad {
+            declared("stops_rad", name)?;
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return bad(&format!("stops_rad.{name}"), "[low, high] in rad, finite, low below high");
+            }
+        }
+        for (name, sd) in &self.imu_noise_rad {
+            declared("imu_noise_rad", name)?;
+            if !finite_nonneg(*sd) {
+                return bad(&format!("imu_noise_rad.{name}"), "a finite number >= 0");
+            }
         }
         Ok(())
-    }
-
-    /// The shoulder's own terms that are set (non-zero): they name its joints, so they apply
-    /// only to an experiment whose joints are [`softtrack_api::SHOULDER`].
-    fn shoulder_terms(&self) -> impl Iterator<Item = &'static str> {
-        [
-            ("fe_gravity_load_pwm", self.fe_gravity_load_pwm),
-            ("abad_from_fe_synergy", self.abad_from_fe_synergy),
-            ("fe_from_abad_synergy", self.fe_from_abad_synergy),
-        ]
-        .into_iter()
-        .filter(|(_, x)| *x != 0.0)
-        .map(|(name, _)| name)
     }
 }
 
 /// Why a preset and its parameters cannot simulate these joints, if they cannot: the
-/// mannequin is the paper's shoulder, and its gravity load and synergies name the shoulder's
-/// joints. The message names the key to change (`None` for the preset itself).
+/// mannequin is the paper's shoulder, and its gravity load names the shoulder's joints. The
+/// message names the key to change (`None` for the preset itself).
 pub fn check_joints(
     preset: Preset,
     params: &PlantParams,
@@ -167,9 +191,9 @@ pub fn check_joints(
             ),
         ));
     }
-    if let Some(term) = params.shoulder_terms().next() {
+    if params.fe_gravity_load_pwm != 0.0 {
         return Err((
-            Some(term),
+            Some("fe_gravity_load_pwm"),
             format!(
                 "is a term of the shoulder's model and needs its joints [\"{shoulder}\"]; set it to 0 for these joints"
             ),
@@ -210,8 +234,14 @@ pub struct Plant {
     discrete: Vec<Discrete>,
     state: Vec<Vector2<f64>>,
     pwm: Vec<f64>,
-    /// Whether the shoulder's coupled terms apply: the joints are the shoulder's, in its
-    /// order ([`check_joints`] refuses the terms for any other joints).
+    /// [`PlantParams`]' per-joint tables by joint index: for each joint, the (joint, share)
+    /// of every drive that reaches it, its load, its stops and its noise.
+    coupling: Vec<Vec<(usize, f64)>>,
+    load: Vec<f64>,
+    stops: Vec<Option<(f64, f64)>>,
+    noise: Vec<f64>,
+    /// Whether the joints are the shoulder's, in its order: then the step is written for its
+    /// two joints, with the gravity load ([`check_joints`] refuses that for any other joints).
     shoulder: bool,
     step: u64,
     rng: ChaCha8Rng,
@@ -220,16 +250,35 @@ pub struct Plant {
 }
 
 impl Plant {
-    /// A plant for the given joints, sampled every `period_s`. [`check_joints`] says whether
-    /// the parameters apply to these joints; the shoulder's terms are used only for them.
+    /// A plant for the given joints, sampled every `period_s`. [`PlantParams::check`] and
+    /// [`check_joints`] say whether the parameters apply to these joints; a table entry that
+    /// names no joint of them is ignored here.
     pub fn new(params: PlantParams, joints: &[JointSpec], period_s: f64) -> Plant {
         let substeps = if params.substep_s > 0.0 { (period_s / params.substep_s).ceil().max(1.0) as u32 } else { 1 };
         let h = period_s / f64::from(substeps);
         let models: Vec<JointModel> = joints.iter().map(|j| j.model).collect();
         let n = models.len();
+        let index = |name: &str| joints.iter().position(|j| j.name == name);
+        // In joint order, so that the sum of a joint's inputs is always taken the same way.
+        let coupling = joints
+            .iter()
+            .map(|to| {
+                let from = params.coupling.get(&to.name);
+                let mut shares: Vec<(usize, f64)> =
+                    from.into_iter().flatten().filter_map(|(j, &share)| Some((index(j)?, share))).collect();
+                shares.sort_by_key(|&(j, _)| j);
+                shares
+            })
+            .collect();
+        let per_joint = |table: &BTreeMap<String, f64>| -> Vec<f64> {
+            joints.iter().map(|j| table.get(&j.name).copied().unwrap_or(0.0)).collect()
+        };
         Plant {
-            params,
             discrete: models.iter().map(|m| Discrete::new(m, h)).collect(),
+            coupling,
+            load: per_joint(&params.load_pwm),
+            stops: joints.iter().map(|j| params.stops_rad.get(&j.name).map(|&[lo, hi]| (lo, hi))).collect(),
+            noise: per_joint(&params.imu_noise_rad),
             models,
             period_s,
             substeps,
@@ -239,6 +288,7 @@ impl Plant {
             step: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
             inv_quantum: if params.imu_quantum_rad > 0.0 { 1.0 / params.imu_quantum_rad } else { 0.0 },
+            params,
         }
     }
 
@@ -256,63 +306,71 @@ impl Plant {
         self.state.len()
     }
 
-    /// Let joint `i` fall back towards `rest_angle_rad` for `dt_s` with time constant
-    /// `tau_s`, at rest. The linear model describes an inflated actuator; a vented one holds
-    /// no pressure, and the arm drops back under its own weight. The emulator calls this for
-    /// each joint whose valve is open, so that a rig's arm returns to rest between trials.
+    /// Where joint `i` comes to rest with its actuator vented: its lower stop, else the
+    /// bottom of its range.
+    pub fn rest_angle(&self, i: usize) -> f64 {
+        self.stops[i].map_or(self.models[i].min_rad, |(lo, _)| lo)
+    }
+
+    /// Let joint `i` fall back towards its [`rest_angle`](Plant::rest_angle) for `dt_s` with
+    /// time constant `tau_s`, at rest. The linear model describes an inflated actuator; a
+    /// vented one holds no pressure, and the arm drops back under its own weight. The emulator
+    /// calls this for each joint whose valve is open, so that a rig's arm returns to rest
+    /// between trials.
     pub fn deflate(&mut self, i: usize, dt_s: f64, tau_s: f64) {
-        let rest = self.params.rest_angle_rad;
+        let rest = self.rest_angle(i);
         let x = &mut self.state[i];
         x[0] = rest + (x[0] - rest) * (-dt_s / tau_s).exp();
         x[1] = 0.0;
     }
 
     /// One sub-step of every joint: `x ← Φ x + Γ v` with the effective input `v` in PWM
-    /// percent, the pump drive plus the constant disturbance; on the shoulder, plus the other
-    /// pump's synergy and less the gravity load. Then the stops, if there are any.
+    /// percent: the joint's own pump drive, plus the shares of the others' that reach it,
+    /// less its load (and on the shoulder, less the gravity load). Then the stops.
     #[inline]
     fn substep(&mut self) {
-        let p = &self.params;
         if self.shoulder {
             // The shoulder's two joints as arrays, so that the coupled step is as unrolled as
-            // it was when the plant knew only them. `new` made all three the same length.
-            let (Ok(x), Ok(d), Ok(&[u1, u2])) = (
+            // it was when the plant knew only them. `new` made them all the same length.
+            let (Ok(x), Ok(d), Ok(&[u1, u2]), Ok([l1, l2])) = (
                 <&mut [Vector2<f64>; 2]>::try_from(&mut self.state[..]),
                 <&[Discrete; 2]>::try_from(&self.discrete[..]),
                 <&[f64; 2]>::try_from(&self.pwm[..]),
+                <&[f64; 2]>::try_from(&self.load[..]),
             ) else {
                 unreachable!("the shoulder has two joints")
             };
+            let share = |to: usize| self.coupling[to].first().map_or(0.0, |&(_, c)| c);
+            let gravity = self.params.fe_gravity_load_pwm;
             // Skipped when there is no load, which keeps the linear preset free of trigonometry.
-            let load =
-                if p.fe_gravity_load_pwm == 0.0 { 0.0 } else { p.fe_gravity_load_pwm * x[0][0].cos() * x[1][0].sin() };
-            let v = [
-                u1 + p.abad_from_fe_synergy * u2 + p.disturbance_pwm,
-                u2 + p.fe_from_abad_synergy * u1 + p.disturbance_pwm - load,
-            ];
+            let g = if gravity == 0.0 { 0.0 } else { gravity * x[0][0].cos() * x[1][0].sin() };
+            let v = [u1 + share(0) * u2 - l1, u2 + share(1) * u1 - l2 - g];
             for i in 0..2 {
                 x[i] = d[i].phi * x[i] + d[i].gamma * v[i];
             }
-            if p.hard_stops {
-                let rest = p.rest_angle_rad;
-                for (x, m) in x.iter_mut().zip(&self.models) {
-                    stop(x, rest, m.max_rad);
+            for (x, stop) in x.iter_mut().zip(&self.stops) {
+                if let &Some((lo, hi)) = stop {
+                    hold(x, lo, hi);
                 }
             }
         } else {
-            for ((x, d), u) in self.state.iter_mut().zip(&self.discrete).zip(&self.pwm) {
-                *x = d.phi * *x + d.gamma * (u + p.disturbance_pwm);
+            for i in 0..self.state.len() {
+                let mut v = self.pwm[i];
+                for &(j, share) in &self.coupling[i] {
+                    v += share * self.pwm[j];
+                }
+                let d = &self.discrete[i];
+                self.state[i] = d.phi * self.state[i] + d.gamma * (v - self.load[i]);
             }
-            if p.hard_stops {
-                self.apply_stops();
-            }
+            self.apply_stops();
         }
     }
 
     fn apply_stops(&mut self) {
-        let rest = self.params.rest_angle_rad;
-        for (x, m) in self.state.iter_mut().zip(&self.models) {
-            stop(x, rest, m.max_rad);
+        for (x, stop) in self.state.iter_mut().zip(&self.stops) {
+            if let &Some((lo, hi)) = stop {
+                hold(x, lo, hi);
+            }
         }
     }
 
@@ -331,7 +389,7 @@ impl Plant {
 /// Hold a joint's state `x = (θ, θ̇)` at its stops: below at `lo`, above at `hi`, where it
 /// can only move back into its range.
 #[inline]
-fn stop(x: &mut Vector2<f64>, lo: f64, hi: f64) {
+fn hold(x: &mut Vector2<f64>, lo: f64, hi: f64) {
     if x[0] < lo {
         x[0] = lo;
         x[1] = x[1].max(0.0);
@@ -363,9 +421,7 @@ impl Backend for Plant {
         for (x, &a) in self.state.iter_mut().zip(initial_angle) {
             *x = Vector2::new(a, 0.0);
         }
-        if self.params.hard_stops {
-            self.apply_stops();
-        }
+        self.apply_stops();
         self.pwm.fill(0.0);
         self.step = 0;
         self.rng = ChaCha8Rng::seed_from_u64(seed);
@@ -376,14 +432,14 @@ impl Backend for Plant {
     // left to itself the compiler calls it (and write) since they take any joint count.
     #[inline(always)]
     fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
-        let p = &self.params;
         // Joint by joint in order, as the shoulder's two were: the sum is the same number.
         let drive = self.pwm.iter().fold(0.0, |sum, u| sum + u) * 0.01;
-        let noise_sd = p.imu_noise_rad + p.imu_vibration_noise_rad * drive;
+        let vibration = self.params.imu_vibration_noise_rad * drive;
         // The noise draws come from one generator in joint order, so a sample is the same
         // whatever the caller does with the last one.
         for (js, i) in sample.joints.iter_mut().zip(0..self.state.len()) {
             let x = self.state[i];
+            let noise_sd = self.noise[i] + vibration;
             *js = JointSample {
                 angle: self.measure(x[0], noise_sd),
                 velocity: None,
@@ -444,7 +500,7 @@ mod tests {
     #[test]
     fn linear_plant_settles_at_the_dc_gain() {
         // DC gain γ0/γ2: AB/AD 0.01301 rad per percent (docs/src/paper.md section 3).
-        let mut plant = Plant::new(PlantParams::preset(Preset::Linear), &shoulder(), 0.01);
+        let mut plant = Plant::new(PlantParams::preset(Preset::Linear, &shoulder()), &shoulder(), 0.01);
         plant.reset(&[0.0, 0.0], 1).unwrap();
         for _ in 0..400_000 {
             plant.write(&cmd(&[10.0, 10.0])).unwrap();
@@ -456,8 +512,8 @@ mod tests {
 
     #[test]
     fn sub_steps_do_not_change_the_exact_linear_solution() {
-        let mut one = Plant::new(PlantParams::preset(Preset::Linear), &shoulder(), 0.065);
-        let mut params = PlantParams::preset(Preset::Linear);
+        let mut one = Plant::new(PlantParams::preset(Preset::Linear, &shoulder()), &shoulder(), 0.065);
+        let mut params = PlantParams::preset(Preset::Linear, &shoulder());
         params.substep_s = 0.001;
         let mut many = Plant::new(params, &shoulder(), 0.065);
         one.reset(&[0.2, 0.2], 1).unwrap();
@@ -474,7 +530,7 @@ mod tests {
 
     #[test]
     fn deflated_mannequin_rests_on_its_stop() {
-        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), &shoulder(), 0.01);
+        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin, &shoulder()), &shoulder(), 0.01);
         plant.reset(&[0.2, 0.2], 1).unwrap();
         for _ in 0..1000 {
             plant.write(&Command::safe(2)).unwrap();
@@ -485,7 +541,7 @@ mod tests {
     #[test]
     fn fe_at_full_drive_stops_short_of_its_limit_with_the_arm_down() {
         // Finding 2 of docs/src/paper.md section 8: q4 saturates and does not reach 0.5585 rad.
-        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), &shoulder(), 0.01);
+        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin, &shoulder()), &shoulder(), 0.01);
         plant.reset(&[0.2, 0.2], 1).unwrap();
         for _ in 0..100_000 {
             plant.write(&cmd(&[0.0, 100.0])).unwrap();
@@ -496,7 +552,7 @@ mod tests {
 
     #[test]
     fn measurements_are_quantised_to_the_imu_resolution() {
-        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), &shoulder(), 0.01);
+        let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin, &shoulder()), &shoulder(), 0.01);
         plant.reset(&[0.5, 0.3], 7).unwrap();
         let q = plant.params().imu_quantum_rad;
         for _ in 0..100 {
@@ -513,7 +569,7 @@ mod tests {
     #[test]
     fn same_seed_same_measurements() {
         let run = |seed| {
-            let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin), &shoulder(), 0.01);
+            let mut plant = Plant::new(PlantParams::preset(Preset::Mannequin, &shoulder()), &shoulder(), 0.01);
             plant.reset(&[0.5, 0.3], seed).unwrap();
             (0..50)
                 .map(|_| {
@@ -534,11 +590,11 @@ mod tests {
         let names = ["thumb", "index", "middle"];
         let models = [G1, G2, JointModel { gamma0: 0.001, gamma1: 0.5, gamma2: 0.1, min_rad: 0.0, max_rad: 1.0 }];
         let u = |k: usize, i: usize| ((k * (i + 3)) % 53) as f64;
-        let params = PlantParams::preset(Preset::Linear);
-        let mut all = Plant::new(params, &joints(&names, &models), 0.01);
+        let params = PlantParams::preset(Preset::Linear, &[]);
+        let mut all = Plant::new(params.clone(), &joints(&names, &models), 0.01);
         all.reset(&[0.2, 0.3, 0.4], 9).unwrap();
         let mut alone: Vec<Plant> =
-            (0..3).map(|i| Plant::new(params, &joints(&names[i..=i], &models[i..=i]), 0.01)).collect();
+            (0..3).map(|i| Plant::new(params.clone(), &joints(&names[i..=i], &models[i..=i]), 0.01)).collect();
         for (i, p) in alone.iter_mut().enumerate() {
             p.reset(&[[0.2, 0.3, 0.4][i]], 9).unwrap();
         }
@@ -556,25 +612,58 @@ mod tests {
 
     #[test]
     fn the_mannequin_takes_only_the_shoulder() {
-        let m = PlantParams::preset(Preset::Mannequin);
+        let m = PlantParams::preset(Preset::Mannequin, &shoulder());
         assert_eq!(check_joints(Preset::Mannequin, &m, &shoulder()), Ok(()));
         let (key, why) = check_joints(Preset::Mannequin, &m, &joints(&["knee"], &[G1])).unwrap_err();
         assert_eq!(key, None);
         assert!(why.contains("[\"knee\"]"), "{why}");
         let (key, _) = check_joints(Preset::Mannequin, &m, &joints(&["fe", "abad"], &[G2, G1])).unwrap_err();
         assert_eq!(key, None);
-        let mut linear = PlantParams::preset(Preset::Linear);
+        let mut linear = PlantParams::preset(Preset::Linear, &[]);
         assert_eq!(check_joints(Preset::Linear, &linear, &joints(&["knee"], &[G1])), Ok(()));
-        linear.abad_from_fe_synergy = 0.1;
+        linear.fe_gravity_load_pwm = 1.0;
         let (key, _) = check_joints(Preset::Linear, &linear, &joints(&["knee"], &[G1])).unwrap_err();
-        assert_eq!(key, Some("abad_from_fe_synergy"));
+        assert_eq!(key, Some("fe_gravity_load_pwm"));
     }
 
     #[test]
     fn a_command_of_the_wrong_size_is_an_error_not_a_panic() {
-        let mut plant = Plant::new(PlantParams::preset(Preset::Linear), &shoulder(), 0.01);
+        let mut plant = Plant::new(PlantParams::preset(Preset::Linear, &shoulder()), &shoulder(), 0.01);
         plant.reset(&[0.2, 0.2], 1).unwrap();
         assert!(plant.write(&cmd(&[1.0])).is_err());
         assert!(plant.reset(&[0.2], 1).is_err());
+    }
+
+    #[test]
+    fn coupling_loads_and_stops_act_on_any_joints_by_name() {
+        // Three fingers: the thumb's drive reaches the index, the middle carries a load and
+        // stops at 0.3 rad. With the thumb alone driven, the index rises and the middle, at
+        // full drive against its load, stops.
+        let names = ["thumb", "index", "middle"];
+        let robot = joints(&names, &[G1, G1, G1]);
+        let mut p = PlantParams::preset(Preset::Linear, &robot);
+        p.coupling.insert("index".into(), BTreeMap::from([("thumb".into(), 0.5)]));
+        p.load_pwm.insert("middle".into(), 10.0);
+        p.stops_rad.insert("middle".into(), [0.2, 0.3]);
+        assert_eq!(p.check(&robot), Ok(()));
+        let mut plant = Plant::new(p.clone(), &robot, 0.01);
+        plant.reset(&[0.2, 0.2, 0.2], 1).unwrap();
+        for _ in 0..200_000 {
+            plant.write(&cmd(&[10.0, 0.0, 100.0])).unwrap();
+        }
+        let th = plant.true_angles();
+        let dc = G1.gamma0 / G1.gamma2;
+        assert_relative_eq!(th[0], 10.0 * dc, max_relative = 1e-6);
+        assert_relative_eq!(th[1], 5.0 * dc, max_relative = 1e-6);
+        assert_eq!(th[2], 0.3, "held at its upper stop");
+        assert_eq!(plant.rest_angle(2), 0.2);
+        assert_eq!(plant.rest_angle(0), G1.min_rad);
+        // Each table names declared joints only, and a joint's drive reaches it whole.
+        let mut bad = p.clone();
+        bad.load_pwm.insert("pinky".into(), 1.0);
+        assert_eq!(bad.check(&robot).unwrap_err().0, "load_pwm.pinky");
+        let mut own = p;
+        own.coupling.insert("thumb".into(), BTreeMap::from([("thumb".into(), 0.5)]));
+        assert_eq!(own.check(&robot).unwrap_err().0, "coupling.thumb.thumb");
     }
 }

@@ -45,8 +45,8 @@ pub(crate) fn run(
     heading_rad: f64,
 ) -> std::io::Result<()> {
     let params = match &case.backend {
-        BackendPlan::Plant { params, .. } => *params,
-        BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin),
+        BackendPlan::Plant { params, .. } => params.clone(),
+        BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin, &case.robot),
     };
     let hw = match &case.backend {
         BackendPlan::Hardware(hw) => hw.clone(),

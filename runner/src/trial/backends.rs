@@ -101,7 +101,7 @@ impl Backend for Unopened {
 /// why). Paced to the wall clock under `realtime`.
 pub(crate) fn for_trial(case: &Case, realtime: bool) -> Box<dyn Backend + '_> {
     let backend: Box<dyn Backend> = match &case.backend {
-        BackendPlan::Plant { params, .. } => Box::new(Plant::new(*params, &case.robot, case.period_s)),
+        BackendPlan::Plant { params, .. } => Box::new(Plant::new(params.clone(), &case.robot, case.period_s)),
         BackendPlan::Plugin { library, config } => match library.create(case.period_s, &case.robot, config) {
             Ok(plugin) => Box::new(plugin),
             Err(e) => Box::new(Unopened(e.to_string())),

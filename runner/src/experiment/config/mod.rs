@@ -324,6 +324,36 @@ mod tests {
     }
 
     #[test]
+    fn set_cases_and_sweeps_reach_a_joint_of_any_name() {
+        let d = dir("any-name");
+        let gripper = experiments().join("examples/gripper.toml");
+        let text = format!(
+            "extends = {:?}\n[cases.soft]\njoints.index.controller.wn_rad_per_s = 5.0\n[cases.firm]\n\
+             [sweep.grid]\n\"joints.thumb.controller.xi\" = [0.8, 1.0]\n",
+            gripper.display().to_string()
+        );
+        std::fs::write(d.join("g.toml"), text).unwrap();
+        let plan = load(
+            &d.join("g.toml"),
+            &["joints.middle.controller.kp=120".into(), "actuators=[\"thumb\", \"middle\"]".into()],
+        )
+        .unwrap();
+        assert_eq!(plan.cases.len(), 4, "2 cases x 2 sweep points");
+        for case in &plan.cases {
+            let names: Vec<&str> = case.robot.iter().map(|j| j.name.as_str()).collect();
+            assert_eq!(names, ["thumb", "index", "middle"], "the file's order");
+            let driven: Vec<(&str, usize)> = case.joints.iter().map(|j| (j.name.as_str(), j.index)).collect();
+            assert_eq!(driven, [("thumb", 0), ("middle", 2)]);
+            assert!(matches!(case.joints[1].law, ControllerLaw::Pid { kp, .. } if kp == 120.0));
+            let ControllerLaw::Gpi { xi_wn: Some((xi, _)), .. } = case.joints[0].law else {
+                panic!("{:?}", case.joints[0].law)
+            };
+            assert!(xi == 0.8 || xi == 1.0);
+        }
+        assert_eq!(plan.cases.iter().map(|c| c.sweep.len()).collect::<Vec<_>>(), [1, 1, 1, 1]);
+    }
+
+    #[test]
     fn override_wins_over_file_and_case() {
         let plan = load(&experiments().join("gpi-vs-pid.toml"), &["repetitions=2".into()]).unwrap();
         assert!(plan.cases.iter().all(|c| c.repetitions == 2));

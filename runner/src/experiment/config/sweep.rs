@@ -5,7 +5,7 @@
 //! "joints.abad.controller.wn_rad_per_s" = [4.0, 6.1, 8.0]
 //! "joints.abad.controller.xi" = [0.7, 0.9]
 //! [sweep.list]                 # side by side: equal lengths, the n-th values together
-//! "backend.plant.imu_noise_rad" = [0.0, 4e-5]
+//! "backend.plant.imu_noise_rad.abad" = [0.0, 4e-5]
 //! "backend.plant.imu_vibration_noise_rad" = [0.0, 6e-5]
 //! ```
 //!

@@ -623,20 +623,22 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
     match b.kind {
         BackendKind::Plant => {
             let preset = b.preset.unwrap_or(Preset::Mannequin);
-            let mut params = toml::Table::try_from(PlantParams::preset(preset)).expect("plant parameters serialise");
+            let mut params =
+                toml::Table::try_from(PlantParams::preset(preset, robot)).expect("plant parameters serialise");
             if let Some(user) = &b.plant {
                 super::source::merge(&mut params, user.clone());
             }
             let params: PlantParams = shape(ctx, "backend.plant", Value::Table(params))?;
-            params
-                .check()
-                .map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
+            // The preset first: the mannequin's own tables name the shoulder's joints.
             softtrack_plant::check_joints(preset, &params, robot).map_err(|(field, why)| match field {
                 Some(field) => ctx.err(&format!("backend.plant.{field}"), why),
                 // The preset may be the default, written nowhere: then the backend table.
                 None if b.preset.is_some() => ctx.err("backend.preset", why),
                 None => ctx.missing("backend", "preset", format!("{why} (the default preset is \"mannequin\")")),
             })?;
+            params
+                .check(robot)
+                .map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
             Ok(BackendPlan::Plant { preset, params })
         }
         BackendKind::Hardware => {

@@ -143,7 +143,7 @@ mod tests {
             open_loop: None,
         };
         let knee = [JointSpec { name: "knee".into(), model: G1 }];
-        let mut plant = Plant::new(PlantParams::preset(Preset::Linear), &knee, period_s);
+        let mut plant = Plant::new(PlantParams::preset(Preset::Linear, &knee), &knee, period_s);
         plant.reset(&[0.2], 0).unwrap();
         let mut s = Sample::new(1);
         let q = Quintic { start_rad: 0.2, target_rad: 0.6981, delay_s: 0.0, move_s };
