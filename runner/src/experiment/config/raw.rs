@@ -273,7 +273,7 @@ pub enum RawOutOfRange {
 #[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
-    /// `quintic` (an end-point move), `harmonic` (a sine about the start), or `recorded` (a
+    /// `quintic` (an end-point move), `harmonic` (θd = A sin(ωt + φ) + A, between 0 and 2A), or `recorded` (a
     /// demonstration's CSV, replayed).
     pub kind: TrajectoryKind,
     /// What to do where the trajectory leaves the joint's range: `reject` the file, or
