@@ -579,9 +579,8 @@ impl HardwareConfig {
         }
         let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
         Err(format!(
-            "the rig backend measures and drives the shoulder's joints [\"{}\"] only, in that order, not [\"{}\"]",
-            softtrack_api::SHOULDER.join("\", \""),
-            names.join("\", \"")
+            "the rig backend measures and drives the shoulder's joints {:?} only, in that order, not {names:?}",
+            softtrack_api::SHOULDER
         ))
     }
 

@@ -179,15 +179,14 @@ pub fn check_joints(
     if softtrack_api::is_shoulder(joints) {
         return Ok(());
     }
-    let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
-    let shoulder = softtrack_api::SHOULDER.join("\", \"");
+    // Debug of a list of names is how a TOML array writes it: ["abad", "fe"].
+    let (names, shoulder): (Vec<&str>, _) = (joints.iter().map(|j| j.name.as_str()).collect(), softtrack_api::SHOULDER);
     if preset == Preset::Mannequin {
         return Err((
             None,
             format!(
-                "the mannequin is the paper's shoulder and simulates only its joints [\"{shoulder}\"], in that order, \
-                 not [\"{}\"]; use preset = \"linear\" for any other robot",
-                names.join("\", \"")
+                "the mannequin is the paper's shoulder and simulates only its joints {shoulder:?}, in that order, \
+                 not {names:?}; use preset = \"linear\" for any other robot"
             ),
         ));
     }
@@ -195,7 +194,7 @@ pub fn check_joints(
         return Err((
             Some("fe_gravity_load_pwm"),
             format!(
-                "is a term of the shoulder's model and needs its joints [\"{shoulder}\"]; set it to 0 for these joints"
+                "is a term of the shoulder's model and needs its joints {shoulder:?}; set it to 0 for these joints"
             ),
         ));
     }
@@ -301,11 +300,6 @@ impl Plant {
         self.state.iter().map(|x| x[0]).collect()
     }
 
-    /// How many joints it simulates.
-    pub fn joints(&self) -> usize {
-        self.state.len()
-    }
-
     /// Where joint `i` comes to rest with its actuator vented: its lower stop, else the
     /// bottom of its range.
     pub fn rest_angle(&self, i: usize) -> f64 {
@@ -348,11 +342,6 @@ impl Plant {
             for i in 0..2 {
                 x[i] = d[i].phi * x[i] + d[i].gamma * v[i];
             }
-            for (x, stop) in x.iter_mut().zip(&self.stops) {
-                if let &Some((lo, hi)) = stop {
-                    hold(x, lo, hi);
-                }
-            }
         } else {
             for i in 0..self.state.len() {
                 let mut v = self.pwm[i];
@@ -362,8 +351,8 @@ impl Plant {
                 let d = &self.discrete[i];
                 self.state[i] = d.phi * self.state[i] + d.gamma * (v - self.load[i]);
             }
-            self.apply_stops();
         }
+        self.apply_stops();
     }
 
     fn apply_stops(&mut self) {

@@ -136,12 +136,11 @@ impl Library {
         }
         let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
         Err(BackendError::Open(format!(
-            "{} is built for plugin ABI {}, which carries only the shoulder's joints [\"{}\"] in that order, \
-             not [\"{}\"]",
+            "{} is built for plugin ABI {}, which carries only the shoulder's joints {:?} in that order, \
+             not {names:?}",
             self.path.display(),
             abi::ABI_VERSION,
-            softtrack_api::SHOULDER.join("\", \""),
-            names.join("\", \"")
+            softtrack_api::SHOULDER
         )))
     }
 
