@@ -1,5 +1,6 @@
-//! Plugin backends through the binary: the example plugins run q1, and every way a plugin
-//! can fail gets its message and exit code, with the results so far written.
+//! Plugin backends through the binary: the example plugins (ABI 2) run q1 and a robot of
+//! three joints, a plugin built for ABI 1 still runs q1 and q5 unchanged, and every way a
+//! plugin can fail gets its message and exit code, with the results so far written.
 
 use std::path::{Path, PathBuf};
 
@@ -21,9 +22,15 @@ fn c_plugin(tmp: &TempDir, name: &str, source: &str) -> Option<PathBuf> {
 }
 
 fn c_plugin_with(tmp: &TempDir, name: &str, source: &str, defines: &[&str]) -> Option<PathBuf> {
-    let src = tmp.path().join(format!("{name}.c"));
+    compile_c_plugin(tmp.path(), name, source, defines)
+}
+
+/// Compile C `source` into the plugin `dir`/lib`name`.so; `None`, with a note, without a C
+/// compiler.
+pub(crate) fn compile_c_plugin(dir: &Path, name: &str, source: &str, defines: &[&str]) -> Option<PathBuf> {
+    let src = dir.join(format!("{name}.c"));
     std::fs::write(&src, source).unwrap();
-    let out = tmp.path().join(format!("{}{name}{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
+    let out = dir.join(format!("{}{name}{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX));
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
     let include = root().join("backends/plugin/include");
     let status = std::process::Command::new(&cc)
@@ -42,6 +49,12 @@ fn c_plugin_with(tmp: &TempDir, name: &str, source: &str, defines: &[&str]) -> O
             None
         }
     }
+}
+
+/// The frozen ABI 1 build of the C example, against the frozen ABI 1 header.
+pub(crate) fn abi1_plugin(dir: &Path) -> Option<PathBuf> {
+    let source = std::fs::read_to_string(root().join("tests/e2e/fixtures/abi1_linear_plant.c")).unwrap();
+    compile_c_plugin(dir, "abi1_linear_plant", &source, &[])
 }
 
 fn plugin_sets(path: &Path, config: &[&str]) -> Vec<String> {
@@ -90,6 +103,51 @@ fn the_c_example_plugin_agrees_with_the_linear_plant() {
     }
 }
 
+/// A plugin built against the ABI 1 header runs the shoulder's experiments exactly as the
+/// same plugin built for ABI 2 does: the host's ABI 1 path is unchanged.
+#[test]
+fn a_plugin_built_for_abi_1_still_runs_q1_and_q5_unchanged() {
+    let tmp = TempDir::new("plugin-abi1");
+    let Some(v1) = abi1_plugin(tmp.path()) else { return };
+    let source = std::fs::read_to_string(root().join("backends/example-plugin/c/linear_plant.c")).unwrap();
+    let Some(v2) = c_plugin(&tmp, "linear_plant", &source) else { return };
+    for experiment in ["q1.toml", "q5.toml"] {
+        let run = |lib: &Path| run_experiment(experiment, &with(&plugin_sets(lib, &[]), &["repetitions=1"]), &tmp);
+        let (old, new) = (run(&v1), run(&v2));
+        let csv = |r: &Run| std::fs::read(r.dir.join("summary.csv")).unwrap();
+        assert_eq!(csv(&old), csv(&new), "{experiment}");
+        assert_eq!(old.summary()["cases"][0]["completed"], 1, "{experiment}");
+    }
+}
+
+/// ABI 2 carries any joints: the Rust example on the linear preset is the built-in plant bit
+/// for bit on three made-up joints, and the C example agrees with it.
+#[test]
+fn abi_2_plugins_run_a_robot_of_three_made_up_joints() {
+    let tmp = TempDir::new("plugin-gripper");
+    // The gripper without its palm coupling, which is the built-in plant's, not the plugins'.
+    let (header, joints) = crate::robots::gripper();
+    let file = tmp.path().join("gripper.toml");
+    std::fs::write(&file, format!("{header}{}", joints.iter().map(|(_, t)| t.as_str()).collect::<String>())).unwrap();
+    let gripper = file.to_str().unwrap();
+    let plant = run_experiment(gripper, &["repetitions=1"], &tmp);
+    let rust = run_experiment(
+        gripper,
+        &with(&plugin_sets(&example_plugin(), &["preset=\"linear\""]), &["repetitions=1"]),
+        &tmp,
+    );
+    let csv = |r: &Run| std::fs::read(r.dir.join("summary.csv")).unwrap();
+    assert_eq!(csv(&rust), csv(&plant));
+    let source = std::fs::read_to_string(root().join("backends/example-plugin/c/linear_plant.c")).unwrap();
+    let Some(lib) = c_plugin(&tmp, "linear_plant", &source) else { return };
+    let c = run_experiment(gripper, &with(&plugin_sets(&lib, &[]), &["repetitions=1"]), &tmp);
+    let case = plant.summary()["cases"][0]["case"].as_str().unwrap().to_string();
+    for joint in ["thumb", "index", "middle"] {
+        let (a, b) = (c.metric(&case, joint, "rmse_rad"), plant.metric(&case, joint, "rmse_rad"));
+        assert!((a - b).abs() <= 1e-9, "{joint}: C {a} vs plant {b}");
+    }
+}
+
 /// A real-time plugin gets one instance for the whole run, its trials one after the other,
 /// and its loop timing logged as on a rig; it is created when the run starts, not while the
 /// file is checked.
@@ -133,23 +191,34 @@ fn a_plugin_that_cannot_be_used_is_refused_before_anything_runs() {
     std::fs::write(&text, "not a library\n").unwrap();
     refused(&tmp, &plugin_sets(&text, &[]), "notes.so: not a loadable library");
     if let Some(lib) = c_plugin(&tmp, "no_symbol", "int softtrack_nothing(void) { return 0; }\n") {
-        refused(&tmp, &plugin_sets(&lib, &[]), "no symbol softtrack_backend_v1: not a softtrack plugin");
+        refused(&tmp, &plugin_sets(&lib, &[]), "no symbol softtrack_backend_v2 (or _v1): not a softtrack plugin");
     }
-    if let Some(lib) = c_plugin(&tmp, "v2", "void softtrack_backend_v2(void) {}\n") {
-        refused(&tmp, &plugin_sets(&lib, &[]), "built for plugin ABI version 2, this softtrack speaks version 1");
+    if let Some(lib) = c_plugin(&tmp, "v3", "void softtrack_backend_v3(void) {}\n") {
+        refused(
+            &tmp,
+            &plugin_sets(&lib, &[]),
+            "built for plugin ABI version 3, this softtrack speaks versions 1 and 2",
+        );
     }
     // The right symbol with a vtable of another version, then one of another size.
-    let header = |version: &str, size: &str| {
+    let header = |symbol: &str, version: &str, size: &str| {
         format!(
             "#include <stdint.h>\nstatic const uint32_t v[3] = {{ {version}, {size}, 0 }};\n\
-             const void *softtrack_backend_v1(void) {{ return v; }}\n"
+             const void *softtrack_backend_{symbol}(void) {{ return v; }}\n"
         )
     };
-    if let Some(lib) = c_plugin(&tmp, "v7", &header("7", "72")) {
-        refused(&tmp, &plugin_sets(&lib, &[]), "built for plugin ABI version 7, this softtrack speaks version 1");
+    if let Some(lib) = c_plugin(&tmp, "v7", &header("v1", "7", "72")) {
+        refused(
+            &tmp,
+            &plugin_sets(&lib, &[]),
+            "built for plugin ABI version 7, this softtrack speaks versions 1 and 2",
+        );
     }
-    if let Some(lib) = c_plugin(&tmp, "short", &header("1", "40")) {
+    if let Some(lib) = c_plugin(&tmp, "short", &header("v1", "1", "40")) {
         refused(&tmp, &plugin_sets(&lib, &[]), "its vtable is 40 bytes, ABI version 1 has 72");
+    }
+    if let Some(lib) = c_plugin(&tmp, "short2", &header("v2", "2", "48")) {
+        refused(&tmp, &plugin_sets(&lib, &[]), "its vtable is 48 bytes, ABI version 2 has 72");
     }
 }
 
@@ -234,7 +303,7 @@ fn regression_a_bare_plugin_name_loads_the_file_beside_the_experiment_not_one_on
     let name = format!("{}my_plugin{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
     std::fs::copy(example_plugin(), here.join(&name)).unwrap();
     // A library of the same name and another ABI: loading it is refused with its version.
-    let Some(decoy) = c_plugin(&tmp, "my_plugin", "void softtrack_backend_v2(void) {}\n") else { return };
+    let Some(decoy) = c_plugin(&tmp, "my_plugin", "void softtrack_backend_v3(void) {}\n") else { return };
     std::fs::rename(&decoy, decoys.join(&name)).unwrap();
     let q1 = root().join("experiments/q1.toml");
     std::fs::write(

@@ -1,13 +1,13 @@
 //! Robots other than the shoulder: joints are data. A robot of made-up joints runs on the
 //! linear plant, each joint exactly as it runs alone; a robot of 16 joints runs and its log,
 //! CSV, tables and plots hold all 16; a plugin built for ABI 1 is refused for any joints but
-//! the shoulder's.
+//! the shoulder's (plugins of ABI 2 on other robots: plugin.rs).
 
 use crate::util::{TempDir, root, run_experiment, softtrack};
 
 /// gripper.toml as its header (everything before the first joint, without its coupling) and
 /// its joint tables.
-fn gripper() -> (String, Vec<(String, String)>) {
+pub(crate) fn gripper() -> (String, Vec<(String, String)>) {
     let text = std::fs::read_to_string(root().join("experiments/examples/gripper.toml")).unwrap();
     let mut parts = text.split("\n[joints.");
     let header = parts.next().unwrap();
@@ -107,7 +107,7 @@ fn sixteen_joints_run_and_their_log_csv_tables_and_plots_hold_all_sixteen() {
 fn a_plugin_built_for_abi_1_is_refused_for_a_robot_that_is_not_the_shoulder() {
     let tmp = TempDir::new("robots-abi1");
     let (header, joints) = gripper();
-    let lib = crate::plugin::example_plugin();
+    let Some(lib) = crate::plugin::abi1_plugin(tmp.path()) else { return };
     let header = header.replace(
         "[backend]\nkind = \"plant\"\npreset = \"linear\"\n",
         &format!("[backend]\nkind = \"plugin\"\npath = {:?}\n", lib.display().to_string()),
@@ -121,7 +121,8 @@ fn a_plugin_built_for_abi_1_is_refused_for_a_robot_that_is_not_the_shoulder() {
         String::from_utf8_lossy(&out.stderr),
         format!(
             "error: {}:{line}:8: backend.path = {:?}: cannot open backend: {} is built for plugin ABI 1, which carries \
-             only the shoulder's joints [\"abad\", \"fe\"] in that order, not [\"thumb\", \"index\", \"middle\"]\n",
+             only the shoulder's joints [\"abad\", \"fe\"] in that order, not [\"thumb\", \"index\", \"middle\"]: \
+             rebuild it against softtrack_plugin.h (ABI 2) for other joints\n",
             file.display(),
             lib.display().to_string(),
             lib.display()

@@ -1,5 +1,6 @@
 /*
- * A softtrack backend plugin in C: each joint is the linear model the host hands over,
+ * A softtrack backend plugin in C (ABI 2): each joint, however many the experiment declares,
+ * is the linear model the host hands over,
  * G(s) = gamma0 / (s^2 + gamma1 s + gamma2) from PWM percent to angle, integrated with
  * classical Runge-Kutta over 20 sub-steps per loop period, and measured without noise.
  * It is the built-in plant's "linear" preset computed another way.
@@ -21,11 +22,12 @@
 #endif
 
 struct st_instance {
-    st_joint_model joints[2];
+    uint32_t n;      /* the joint count create was given */
+    st_joint_model *joints;
+    double (*x)[2];  /* per joint: angle, velocity */
+    double *pwm;
     double period_s;
     int substeps;
-    double x[2][2];  /* per joint: angle, velocity */
-    double pwm[2];
     long step;
     char error[256];
 };
@@ -33,6 +35,15 @@ struct st_instance {
 static void fail(char *buf, size_t len, const char *message) {
     if (buf != NULL && len > 0) {
         snprintf(buf, len, "%s", message);
+    }
+}
+
+static void destroy(st_instance *self) {
+    if (self != NULL) {
+        free(self->joints);
+        free(self->x);
+        free(self->pwm);
+        free(self);
     }
 }
 
@@ -44,8 +55,8 @@ static st_status create(const st_create_args *args, st_instance **out, char *err
     int substeps = 20;
     /* The config is TOML text; this plugin reads one integer key and ignores the rest. */
     char config[256] = {0};
-    size_t n = args->config_len < sizeof config - 1 ? args->config_len : sizeof config - 1;
-    memcpy(config, args->config, n);
+    size_t len = args->config_len < sizeof config - 1 ? args->config_len : sizeof config - 1;
+    memcpy(config, args->config, len);
     const char *key = strstr(config, "substeps");
     if (key != NULL && sscanf(key, "substeps = %d", &substeps) != 1) {
         fail(error, error_len, "backend.config.substeps: expected an integer");
@@ -55,21 +66,32 @@ static st_status create(const st_create_args *args, st_instance **out, char *err
         fail(error, error_len, "backend.config.substeps: expected 1 to 10000");
         return ST_ERROR;
     }
+    /* The host's arrays live only during this call: keep copies of what is used later. */
+    uint32_t n = args->joint_count;
     st_instance *self = calloc(1, sizeof *self);
-    if (self == NULL) {
+    if (self != NULL) {
+        self->joints = calloc(n, sizeof *self->joints);
+        self->x = calloc(n, sizeof *self->x);
+        self->pwm = calloc(n, sizeof *self->pwm);
+    }
+    if (self == NULL || self->joints == NULL || self->x == NULL || self->pwm == NULL) {
+        destroy(self);
         fail(error, error_len, "out of memory");
         return ST_ERROR;
     }
-    memcpy(self->joints, args->joints, sizeof self->joints);
+    self->n = n;
+    for (uint32_t j = 0; j < n; j++) {
+        self->joints[j] = args->joints[j].model;
+    }
     self->period_s = args->period_s;
     self->substeps = substeps;
     *out = self;
     return ST_OK;
 }
 
-static st_status reset(st_instance *self, const double initial_rad[2], uint64_t seed) {
+static st_status reset(st_instance *self, const double *initial_rad, uint64_t seed) {
     (void)seed; /* no noise, nothing to seed */
-    for (int j = 0; j < 2; j++) {
+    for (uint32_t j = 0; j < self->n; j++) {
         self->x[j][0] = initial_rad[j];
         self->x[j][1] = 0.0;
         self->pwm[j] = 0.0;
@@ -79,9 +101,10 @@ static st_status reset(st_instance *self, const double initial_rad[2], uint64_t 
 }
 
 static st_status read(st_instance *self, st_sample *out) {
-    memset(out, 0, sizeof *out);
     out->time_s = (double)self->step * self->period_s;
-    for (int j = 0; j < 2; j++) {
+    out->missed = 0;
+    for (uint32_t j = 0; j < self->n; j++) {
+        memset(&out->joints[j], 0, sizeof out->joints[j]);
         out->joints[j].angle = self->x[j][0];
         out->joints[j].true_angle = self->x[j][0];
         out->joints[j].true_velocity = self->x[j][1];
@@ -96,11 +119,11 @@ static void derivative(const st_joint_model *m, double u, const double x[2], dou
     dx[1] = m->gamma0 * u - m->gamma1 * x[1] - m->gamma2 * x[0];
 }
 
-static st_status write(st_instance *self, const double pwm_percent[2]) {
+static st_status write(st_instance *self, const double *pwm_percent) {
     double h = self->period_s / self->substeps;
-    for (int j = 0; j < 2; j++) {
+    for (uint32_t j = 0; j < self->n; j++) {
         if (!(pwm_percent[j] == pwm_percent[j]) || pwm_percent[j] > 1e6 || pwm_percent[j] < -1e6) {
-            snprintf(self->error, sizeof self->error, "PWM %g on joint %d is not a number it can use", pwm_percent[j], j);
+            snprintf(self->error, sizeof self->error, "PWM %g on joint %u is not a number it can use", pwm_percent[j], j);
             return ST_ACTUATOR;
         }
         self->pwm[j] = pwm_percent[j];
@@ -124,7 +147,9 @@ static st_status write(st_instance *self, const double pwm_percent[2]) {
 }
 
 static st_status safe_stop(st_instance *self) {
-    self->pwm[0] = self->pwm[1] = 0.0;
+    for (uint32_t j = 0; j < self->n; j++) {
+        self->pwm[j] = 0.0;
+    }
     return ST_OK;
 }
 
@@ -133,9 +158,6 @@ static size_t last_error(const st_instance *self, char *buf, size_t len) {
     return strlen(self->error);
 }
 
-static void destroy(st_instance *self) {
-    free(self);
-}
 
 static const st_vtable VTABLE = {
     .abi_version = SOFTTRACK_ABI_VERSION,
@@ -150,6 +172,6 @@ static const st_vtable VTABLE = {
     .destroy = destroy,
 };
 
-const st_vtable *softtrack_backend_v1(void) {
+const st_vtable *softtrack_backend_v2(void) {
     return &VTABLE;
 }

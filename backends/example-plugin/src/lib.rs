@@ -13,7 +13,7 @@
 //!   fault, each ending with the trial's seed, so a test can see what the host asked of it.
 
 use serde::Deserialize;
-use softtrack_api::{Backend, BackendError, Command, JointSpec, Sample};
+use softtrack_api::{Backend, BackendError, Command, Sample};
 use softtrack_plant::{Plant, PlantParams, Preset};
 use softtrack_plugin::{CreateRequest, Plugin, export_backend};
 
@@ -106,11 +106,13 @@ impl Plugin for LaggedPlant {
             }
             return Err("injected failure in create".into());
         }
-        let joints = shoulder(&request.joints);
+        let joints = &request.joints;
+        softtrack_plant::check_joints(preset, &PlantParams::preset(preset, joints), joints)
+            .map_err(|(_, why)| format!("backend.config.preset: {why}"))?;
         let alpha =
             if config.actuator_lag_s == 0.0 { 1.0 } else { 1.0 - (-request.period_s / config.actuator_lag_s).exp() };
         Ok(LaggedPlant {
-            plant: Plant::new(PlantParams::preset(preset, &joints), &joints, request.period_s),
+            plant: Plant::new(PlantParams::preset(preset, joints), joints, request.period_s),
             alpha,
             pressure: Command::safe(joints.len()),
             fail: config.fail,
@@ -119,11 +121,6 @@ impl Plugin for LaggedPlant {
             seed: 0,
         })
     }
-}
-
-/// The joints ABI 1 carries: the shoulder's two, in its order.
-fn shoulder(models: &[softtrack_plugin::abi::JointModel; 2]) -> Vec<JointSpec> {
-    models.iter().zip(softtrack_api::SHOULDER).map(|(m, name)| JointSpec { name: name.into(), model: *m }).collect()
 }
 
 impl Backend for LaggedPlant {
@@ -161,6 +158,7 @@ export_backend!(LaggedPlant);
 #[cfg(test)]
 mod tests {
     use super::*;
+    use softtrack_api::JointSpec;
     use softtrack_plugin::abi;
 
     const G: [abi::JointModel; 2] = [
@@ -168,8 +166,12 @@ mod tests {
         abi::JointModel { gamma0: 0.0003665, gamma1: 0.213, gamma2: 0.04079, min_rad: 0.1745, max_rad: 0.5585 },
     ];
 
+    fn shoulder() -> Vec<JointSpec> {
+        G.iter().zip(softtrack_api::SHOULDER).map(|(m, name)| JointSpec { name: name.into(), model: *m }).collect()
+    }
+
     fn request(config: &str) -> CreateRequest<'_> {
-        CreateRequest { period_s: 0.01, joints: G, config }
+        CreateRequest { period_s: 0.01, joints: shoulder(), config }
     }
 
     /// Drive both with the same commands; the angles they report after each step.
@@ -187,7 +189,7 @@ mod tests {
 
     #[test]
     fn without_lag_it_is_the_builtin_plant_bit_for_bit_and_with_lag_it_is_slower() {
-        let joints = shoulder(&G);
+        let joints = shoulder();
         let mut builtin = Plant::new(PlantParams::preset(Preset::Mannequin, &joints), &joints, 0.01);
         let mut plugin = LaggedPlant::create(&request("")).unwrap();
         assert_eq!(angles(&mut plugin), angles(&mut builtin));
@@ -203,5 +205,10 @@ mod tests {
         assert!(err.contains("backend.config.actuator_lag_s"), "{err}");
         let err = LaggedPlant::create(&request("stiffness = 2")).err().unwrap();
         assert!(err.contains("unknown field `stiffness`"), "{err}");
+        // The mannequin is the shoulder; the linear plant takes any joints.
+        let knee = vec![JointSpec { name: "knee".into(), model: G[0] }];
+        let err = LaggedPlant::create(&CreateRequest { joints: knee.clone(), ..request("") }).err().unwrap();
+        assert!(err.starts_with("backend.config.preset: "), "{err}");
+        LaggedPlant::create(&CreateRequest { joints: knee, ..request("preset = \"linear\"") }).unwrap();
     }
 }

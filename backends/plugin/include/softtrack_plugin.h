@@ -1,13 +1,21 @@
 /*
- * softtrack plugin ABI, version 1: a backend in a shared library.
+ * softtrack plugin ABI, version 2: a backend in a shared library, for a robot of any joints.
  *
- * A plugin exports one function, softtrack_backend_v1, that returns a pointer to a static
+ * A plugin exports one function, softtrack_backend_v2, that returns a pointer to a static
  * st_vtable. The host checks abi_version and struct_size before it calls anything.
  *
+ * Joints: create is given the experiment's joints, 1 to 256, each a name and a model, in the
+ * file's order. Every array below (initial angles, samples, PWM) has that many entries, in
+ * that order, for the instance's whole life. A plugin that models only some robots refuses
+ * others in create, naming what it expected.
+ *
  * Rules:
- * - Memory: the host owns every buffer it passes in (config bytes, error buffers, samples);
- *   the plugin owns its instances and frees them in destroy. Nothing allocated on one side is
- *   freed on the other.
+ * - Memory: the host owns every buffer it passes in, and each is valid only during the call:
+ *   st_create_args with its joints, their names and the config bytes (copy what you keep);
+ *   the initial angles of reset; the joint array of the st_sample that read fills, which the
+ *   host allocates once per instance; the PWM array of write; the error buffers. The plugin
+ *   owns its instances and frees them in destroy. Nothing allocated on one side is freed on
+ *   the other.
  * - Errors: every call but last_error and destroy returns an st_status. On failure the
  *   instance keeps a message that last_error copies out; create writes its message straight
  *   into the buffer it is given. A plugin must never let an exception, a Rust panic or a
@@ -26,6 +34,9 @@
  *   way out of a trial, including after an error or a panic in the plugin; it must work in
  *   any state, and may be called more than once.
  * - Lifetime: the host never unloads the library.
+ *
+ * softtrack also loads plugins built against ABI 1 (softtrack_plugin_v1.h, two joints and no
+ * names), for an experiment whose joints are abad then fe only.
  */
 #ifndef SOFTTRACK_PLUGIN_H
 #define SOFTTRACK_PLUGIN_H
@@ -33,7 +44,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define SOFTTRACK_ABI_VERSION 1
+#define SOFTTRACK_ABI_VERSION 2
 
 typedef int32_t st_status;
 #define ST_OK 0
@@ -52,10 +63,17 @@ typedef struct {
     double min_rad, max_rad;
 } st_joint_model;
 
+/* A joint of the experiment. */
+typedef struct {
+    const char *name; /* NUL-terminated: a letter, then ASCII letters, digits or '_', at most 63 */
+    st_joint_model model;
+} st_joint;
+
 typedef struct {
     uint32_t struct_size; /* sizeof(st_create_args) */
+    uint32_t joint_count; /* 1 to 256: the length of joints and of every array after create */
     double period_s;      /* the control loop's period */
-    st_joint_model joints[2]; /* [0] AB/AD, [1] F/E */
+    const st_joint *joints; /* joint_count joints, in the experiment file's order */
     const uint8_t *config; /* the experiment's backend.config table as TOML text, UTF-8 */
     size_t config_len;
 } st_create_args;
@@ -71,9 +89,10 @@ typedef struct {
 } st_joint_sample;
 
 typedef struct {
-    double time_s; /* since the trial started, on the backend's clock */
-    st_joint_sample joints[2];
+    double time_s;   /* since the trial started, on the backend's clock */
     uint32_t missed; /* samples skipped since the last read */
+    uint32_t joint_count; /* set by the host: the count create was given */
+    st_joint_sample *joints; /* the host's array of joint_count, for the plugin to fill */
 } st_sample;
 
 typedef struct st_instance st_instance;
@@ -83,9 +102,10 @@ typedef struct {
     uint32_t struct_size; /* sizeof(st_vtable) */
     uint32_t flags;       /* ST_FLAG_* */
     st_status (*create)(const st_create_args *args, st_instance **out, char *error, size_t error_len);
-    st_status (*reset)(st_instance *self, const double initial_rad[2], uint64_t seed);
+    /* initial_rad and pwm_percent hold one double per joint. */
+    st_status (*reset)(st_instance *self, const double *initial_rad, uint64_t seed);
     st_status (*read)(st_instance *self, st_sample *out);
-    st_status (*write)(st_instance *self, const double pwm_percent[2]);
+    st_status (*write)(st_instance *self, const double *pwm_percent);
     st_status (*safe_stop)(st_instance *self);
     /* Copies the last failed call's message, NUL-terminated and cut to len, into buf;
        returns the message's full length in bytes. */
@@ -93,6 +113,6 @@ typedef struct {
     void (*destroy)(st_instance *self);
 } st_vtable;
 
-const st_vtable *softtrack_backend_v1(void);
+const st_vtable *softtrack_backend_v2(void);
 
 #endif

@@ -1,12 +1,15 @@
-//! The C types of `include/softtrack_plugin.h`, field for field.
+//! The C types of `include/softtrack_plugin.h` (ABI 2), field for field, and in [`v1`] those
+//! of the frozen `include/softtrack_plugin_v1.h`, which the host still loads.
 
 use std::ffi::c_char;
 
 /// The ABI's major version. It is in the entry symbol's name too, so a library built for
 /// another major version has no symbol this host would call.
-pub const ABI_VERSION: u32 = 1;
-/// `softtrack_backend_v1`, NUL-terminated.
-pub const ENTRY_SYMBOL: &[u8] = b"softtrack_backend_v1\0";
+pub const ABI_VERSION: u32 = 2;
+/// `softtrack_backend_v2`, NUL-terminated.
+pub const ENTRY_SYMBOL: &[u8] = b"softtrack_backend_v2\0";
+/// The most joints `create` is given (the experiment format's own limit).
+pub const MAX_JOINTS: u32 = 256;
 
 /// What a call returns.
 pub type Status = i32;
@@ -32,16 +35,28 @@ pub const FLAG_SERIAL: u32 = 2;
 /// the contract's own type, `#[repr(C)]`, five doubles in the header's order.
 pub use softtrack_api::JointModel;
 
-/// What `create` is given.
+/// A joint of the experiment, as `create` is given it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct Joint {
+    /// NUL-terminated: a letter, then ASCII letters, digits or `_`, at most 63.
+    pub name: *const c_char,
+    /// Its model and range.
+    pub model: JointModel,
+}
+
+/// What `create` is given. Every pointer in it is the host's and valid only during the call.
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
 pub struct CreateArgs {
     /// `size_of::<CreateArgs>()`, so that a later version can add fields at the end.
     pub struct_size: u32,
+    /// 1 to [`MAX_JOINTS`]: the length of `joints` and of every array after `create`.
+    pub joint_count: u32,
     /// The control loop's period, s.
     pub period_s: f64,
-    /// `[AB/AD, F/E]`.
-    pub joints: [JointModel; 2],
+    /// `joint_count` joints, in the experiment file's order.
+    pub joints: *const Joint,
     /// The experiment's `backend.config` table as TOML text (UTF-8, not NUL-terminated).
     pub config: *const u8,
     /// Its length in bytes.
@@ -71,16 +86,18 @@ pub struct JointSample {
     pub flags: u32,
 }
 
-/// What `read` fills in.
+/// What `read` fills in: the time, the count skipped, and the host's joint array.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Debug)]
 pub struct Sample {
     /// Time since the trial started on the backend's clock, s.
     pub time_s: f64,
-    /// `[AB/AD, F/E]`.
-    pub joints: [JointSample; 2],
     /// Samples skipped since the last read (a real-time backend whose host fell behind).
     pub missed: u32,
+    /// Set by the host: the count `create` was given.
+    pub joint_count: u32,
+    /// The host's array of `joint_count`, for the plugin to fill.
+    pub joints: *mut JointSample,
 }
 
 /// An instance, opaque to the host.
@@ -113,11 +130,11 @@ pub struct VTable {
     /// Make an instance from the arguments into `*out`; on failure, the reason into the
     /// error buffer (NUL-terminated, at most its length).
     pub create: unsafe extern "C" fn(*const CreateArgs, *mut *mut Instance, *mut c_char, usize) -> Status,
-    /// Start a trial from the initial angles `[AB/AD, F/E]`, rad, with a seed for any noise.
+    /// Start a trial from the initial angles, rad, one per joint, with a seed for any noise.
     pub reset: unsafe extern "C" fn(*mut Instance, *const f64, u64) -> Status,
     /// The next sample, waiting for it on a real-time backend.
     pub read: unsafe extern "C" fn(*mut Instance, *mut Sample) -> Status,
-    /// Send the inputs `[AB/AD, F/E]`, PWM percent.
+    /// Send the inputs, PWM percent, one per joint.
     pub write: unsafe extern "C" fn(*mut Instance, *const f64) -> Status,
     /// Pumps at 0 % and valves vented, now.
     pub safe_stop: unsafe extern "C" fn(*mut Instance) -> Status,
@@ -126,6 +143,70 @@ pub struct VTable {
     pub last_error: unsafe extern "C" fn(*const Instance, *mut c_char, usize) -> usize,
     /// Free the instance; the host never uses it again.
     pub destroy: unsafe extern "C" fn(*mut Instance),
+}
+
+/// ABI 1, frozen: two joints, `[AB/AD, F/E]`, and no names. Only what differs from ABI 2.
+pub mod v1 {
+    use super::{Instance, JointModel, JointSample, Status};
+    use std::ffi::c_char;
+
+    /// The major version.
+    pub const ABI_VERSION: u32 = 1;
+    /// `softtrack_backend_v1`, NUL-terminated.
+    pub const ENTRY_SYMBOL: &[u8] = b"softtrack_backend_v1\0";
+
+    /// What `create` is given.
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug)]
+    pub struct CreateArgs {
+        /// `size_of::<CreateArgs>()`.
+        pub struct_size: u32,
+        /// The control loop's period, s.
+        pub period_s: f64,
+        /// `[AB/AD, F/E]`.
+        pub joints: [JointModel; 2],
+        /// The experiment's `backend.config` table as TOML text (UTF-8, not NUL-terminated).
+        pub config: *const u8,
+        /// Its length in bytes.
+        pub config_len: usize,
+    }
+
+    /// What `read` fills in.
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, PartialEq)]
+    pub struct Sample {
+        /// Time since the trial started on the backend's clock, s.
+        pub time_s: f64,
+        /// `[AB/AD, F/E]`.
+        pub joints: [JointSample; 2],
+        /// Samples skipped since the last read.
+        pub missed: u32,
+    }
+
+    /// The vtable: ABI 2's, with these argument types.
+    #[repr(C)]
+    pub struct VTable {
+        /// 1.
+        pub abi_version: u32,
+        /// `size_of::<VTable>()`.
+        pub struct_size: u32,
+        /// `FLAG_*`.
+        pub flags: u32,
+        /// As in ABI 2.
+        pub create: unsafe extern "C" fn(*const CreateArgs, *mut *mut Instance, *mut c_char, usize) -> Status,
+        /// Two initial angles.
+        pub reset: unsafe extern "C" fn(*mut Instance, *const f64, u64) -> Status,
+        /// As in ABI 2, into a two-joint sample.
+        pub read: unsafe extern "C" fn(*mut Instance, *mut Sample) -> Status,
+        /// Two PWM values.
+        pub write: unsafe extern "C" fn(*mut Instance, *const f64) -> Status,
+        /// As in ABI 2.
+        pub safe_stop: unsafe extern "C" fn(*mut Instance) -> Status,
+        /// As in ABI 2.
+        pub last_error: unsafe extern "C" fn(*const Instance, *mut c_char, usize) -> usize,
+        /// As in ABI 2.
+        pub destroy: unsafe extern "C" fn(*mut Instance),
+    }
 }
 
 #[cfg(test)]
@@ -138,7 +219,11 @@ mod tests {
     fn layouts_match_the_c_header() {
         assert_eq!(std::mem::size_of::<VTable>(), 16 + 7 * 8);
         assert_eq!(std::mem::size_of::<JointSample>(), 40);
-        assert_eq!(std::mem::size_of::<Sample>(), 8 + 2 * 40 + 8);
-        assert_eq!(std::mem::size_of::<CreateArgs>(), 8 + 8 + 2 * 40 + 8 + 8);
+        assert_eq!(std::mem::size_of::<Joint>(), 8 + 40);
+        assert_eq!(std::mem::size_of::<Sample>(), 8 + 4 + 4 + 8);
+        assert_eq!(std::mem::size_of::<CreateArgs>(), 4 + 4 + 8 + 8 + 8 + 8);
+        assert_eq!(std::mem::size_of::<v1::VTable>(), 16 + 7 * 8);
+        assert_eq!(std::mem::size_of::<v1::Sample>(), 8 + 2 * 40 + 8);
+        assert_eq!(std::mem::size_of::<v1::CreateArgs>(), 8 + 8 + 2 * 40 + 8 + 8);
     }
 }

@@ -6,17 +6,18 @@
 use std::ffi::c_char;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
-use softtrack_api::{Backend, BackendError, Command, Sample};
+use softtrack_api::{Backend, BackendError, Command, JointSpec, Sample};
 
-use crate::abi::{self, CreateArgs, Instance, JointModel, Status, VTable};
+use crate::abi::{self, CreateArgs, Instance, Status, VTable};
 
 /// What `create` is given, in Rust types.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct CreateRequest<'a> {
     /// The control loop's period, s.
     pub period_s: f64,
-    /// `[AB/AD, F/E]`.
-    pub joints: [JointModel; 2],
+    /// The experiment's joints, 1 to 256, in the file's order: every sample and command of
+    /// the instance has one entry per joint, in this order.
+    pub joints: Vec<JointSpec>,
     /// The experiment's `backend.config` table as TOML text.
     pub config: &'a str,
 }
@@ -34,7 +35,7 @@ pub trait Plugin: Backend + Sized + 'static {
 macro_rules! export_backend {
     ($ty:ty) => {
         #[unsafe(no_mangle)]
-        pub extern "C" fn softtrack_backend_v1() -> *const $crate::abi::VTable {
+        pub extern "C" fn softtrack_backend_v2() -> *const $crate::abi::VTable {
             static VTABLE: $crate::abi::VTable = $crate::export::vtable::<$ty>();
             &VTABLE
         }
@@ -138,17 +139,31 @@ unsafe extern "C" fn create<P: Plugin>(
         // SAFETY: config points at config_len bytes, by the ABI.
         let bytes = unsafe { std::slice::from_raw_parts(args.config, args.config_len) };
         let config = std::str::from_utf8(bytes).map_err(|e| (abi::ST_ERROR, format!("config is not UTF-8: {e}")))?;
-        let request = CreateRequest { period_s: args.period_s, joints: args.joints, config };
-        P::create(&request).map_err(|e| (abi::ST_ERROR, e))
+        if args.joint_count == 0 || args.joint_count > abi::MAX_JOINTS || args.joints.is_null() {
+            return Err((abi::ST_ERROR, format!("{} joints: expected 1 to {}", args.joint_count, abi::MAX_JOINTS)));
+        }
+        // SAFETY: joints points at joint_count joints, each name NUL-terminated, by the ABI.
+        let joints = unsafe { std::slice::from_raw_parts(args.joints, args.joint_count as usize) }
+            .iter()
+            .map(|j| {
+                // SAFETY: as above.
+                let name = unsafe { std::ffi::CStr::from_ptr(j.name) }.to_str();
+                let name = name.map_err(|e| (abi::ST_ERROR, format!("a joint's name is not UTF-8: {e}")))?;
+                Ok(JointSpec { name: name.into(), model: j.model })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let request = CreateRequest { period_s: args.period_s, joints, config };
+        let n = request.joints.len();
+        P::create(&request).map(|backend| (backend, n)).map_err(|e| (abi::ST_ERROR, e))
     });
     let result = made.unwrap_or_else(|payload| Err((abi::ST_PANIC, panic_message(payload))));
     match result {
-        Ok(backend) => {
+        Ok((backend, n)) => {
             let guest = Box::new(Guest {
                 backend,
                 last_error: String::new(),
-                sample: Sample::new(2),
-                command: Command::safe(2),
+                sample: Sample::new(n),
+                command: Command::safe(n),
             });
             // SAFETY: `out` is valid for one write, by the ABI.
             unsafe { *out = Box::into_raw(guest).cast::<Instance>() };
@@ -163,9 +178,14 @@ unsafe extern "C" fn create<P: Plugin>(
 }
 
 unsafe extern "C" fn reset<P: Plugin>(this: *mut Instance, initial: *const f64, seed: u64) -> Status {
-    // SAFETY: initial points at two doubles, by the ABI.
-    let initial = unsafe { [*initial, *initial.add(1)] };
-    unsafe { call::<P>(this, |b, _, _| b.reset(&initial, seed)) }
+    // SAFETY: a live instance; initial points at one double per joint, by the ABI, which is
+    // the length of the instance's command.
+    unsafe {
+        call::<P>(this, |b, _, command| {
+            let initial = std::slice::from_raw_parts(initial, command.pwm_percent.len());
+            b.reset(initial, seed)
+        })
+    }
 }
 
 unsafe extern "C" fn read<P: Plugin>(this: *mut Instance, out: *mut abi::Sample) -> Status {
@@ -187,18 +207,32 @@ unsafe extern "C" fn read<P: Plugin>(this: *mut Instance, out: *mut abi::Sample)
                 .filter(|(has, _)| *has)
                 .fold(0, |flags, (_, bit)| flags | bit),
             };
-            *out = abi::Sample { time_s: s.time_s, joints: [joint(s.joints[0]), joint(s.joints[1])], missed: s.missed };
+            let out = &mut *out;
+            if out.joint_count as usize != s.joints.len() || out.joints.is_null() {
+                return Err(BackendError::Sensor(format!(
+                    "read was given {} joints, create {}",
+                    out.joint_count,
+                    s.joints.len()
+                )));
+            }
+            // SAFETY: the host's array holds joint_count samples, by the ABI.
+            let joints = std::slice::from_raw_parts_mut(out.joints, s.joints.len());
+            for (to, from) in joints.iter_mut().zip(&s.joints) {
+                *to = joint(*from);
+            }
+            out.time_s = s.time_s;
+            out.missed = s.missed;
             Ok(())
         })
     }
 }
 
 unsafe extern "C" fn write<P: Plugin>(this: *mut Instance, pwm: *const f64) -> Status {
-    // SAFETY: pwm points at two doubles, by the ABI.
-    let pwm = unsafe { [*pwm, *pwm.add(1)] };
+    // SAFETY: a live instance; pwm points at one double per joint, by the ABI.
     unsafe {
         call::<P>(this, |b, _, command| {
-            command.pwm_percent.copy_from_slice(&pwm);
+            let pwm = std::slice::from_raw_parts(pwm, command.pwm_percent.len());
+            command.pwm_percent.copy_from_slice(pwm);
             b.write(command)
         })
     }

@@ -1,7 +1,7 @@
 //! The host side: load a plugin library, check it before calling anything, and drive its
 //! instances through the Backend trait with every status checked.
 
-use std::ffi::c_char;
+use std::ffi::{CString, c_char};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
 
@@ -17,29 +17,40 @@ pub enum LoadError {
     Missing { path: String },
     #[error("{path}: not a loadable library: {reason}")]
     NotALibrary { path: String, reason: String },
-    #[error("{path}: no symbol softtrack_backend_v1: not a softtrack plugin")]
+    #[error("{path}: no symbol softtrack_backend_v2 (or _v1): not a softtrack plugin")]
     MissingSymbol { path: String },
-    #[error("{path}: built for plugin ABI version {found}, this softtrack speaks version {expected}")]
-    Version { path: String, found: u32, expected: u32 },
+    #[error("{path}: built for plugin ABI version {found}, this softtrack speaks versions 1 and 2")]
+    Version { path: String, found: u32 },
     #[error(
         "{path}: its vtable is {found} bytes, ABI version {version} has {expected}: built against another softtrack_plugin.h"
     )]
     StructSize { path: String, found: u32, expected: u32, version: u32 },
-    #[error("{path}: softtrack_backend_v1 returned a null vtable")]
-    NullVTable { path: String },
+    #[error("{path}: softtrack_backend_v{version} returned a null vtable")]
+    NullVTable { path: String, version: u32 },
+}
+
+/// The vtable of a checked library, of the version it was built for.
+#[derive(Clone, Copy, Debug)]
+enum Abi {
+    V1(&'static abi::v1::VTable),
+    V2(&'static VTable),
 }
 
 /// A loaded, checked plugin library. Libraries are never unloaded: an instance, a thread
 /// or a pointer the plugin handed out may outlive any point the host could pick.
 #[derive(Clone, Copy, Debug)]
 pub struct Library {
-    vtable: &'static VTable,
+    abi: Abi,
     path: &'static Path,
 }
 
 impl PartialEq for Library {
     fn eq(&self, other: &Self) -> bool {
-        std::ptr::eq(self.vtable, other.vtable)
+        match (self.abi, other.abi) {
+            (Abi::V1(a), Abi::V1(b)) => std::ptr::eq(a, b),
+            (Abi::V2(a), Abi::V2(b)) => std::ptr::eq(a, b),
+            _ => false,
+        }
     }
 }
 
@@ -47,6 +58,42 @@ impl std::fmt::Debug for VTable {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("VTable").field("abi_version", &self.abi_version).field("flags", &self.flags).finish()
     }
+}
+
+impl std::fmt::Debug for abi::v1::VTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("v1::VTable").field("abi_version", &self.abi_version).field("flags", &self.flags).finish()
+    }
+}
+
+/// The vtable a library's entry `symbol` returns, checked to be of `version` and of `T`'s
+/// size; `None` if the library has no such symbol.
+fn checked_vtable<T>(
+    lib: &'static libloading::Library,
+    symbol: &[u8],
+    version: u32,
+    shown: &str,
+) -> Result<Option<&'static T>, LoadError> {
+    // SAFETY: the symbol's type is the ABI's; a library that exports the name with another
+    // type breaks the ABI, which no check can see.
+    let Ok(entry) = (unsafe { lib.get::<unsafe extern "C" fn() -> *const T>(symbol) }) else { return Ok(None) };
+    // SAFETY: the entry point takes nothing and returns a pointer to a static.
+    let raw = unsafe { entry() };
+    if raw.is_null() {
+        return Err(LoadError::NullVTable { path: shown.into(), version });
+    }
+    // Only the header is read until it has been checked.
+    // SAFETY: every version's vtable starts with this header.
+    let header = unsafe { *(raw as *const VTableHeader) };
+    if header.abi_version != version {
+        return Err(LoadError::Version { path: shown.into(), found: header.abi_version });
+    }
+    let expected = std::mem::size_of::<T>() as u32;
+    if header.struct_size != expected {
+        return Err(LoadError::StructSize { path: shown.into(), found: header.struct_size, expected, version });
+    }
+    // SAFETY: checked to be a vtable of this version and size; it is static.
+    Ok(Some(unsafe { &*raw }))
 }
 
 impl Library {
@@ -68,44 +115,23 @@ impl Library {
         let lib = unsafe { libloading::Library::new(&absolute) }
             .map_err(|e| LoadError::NotALibrary { path: shown.clone(), reason: e.to_string() })?;
         let lib: &'static libloading::Library = Box::leak(Box::new(lib));
-        // SAFETY: the symbol's type is the ABI's; a library that exports the name with
-        // another type breaks the ABI, which no check can see.
-        let entry = unsafe { lib.get::<unsafe extern "C" fn() -> *const VTable>(abi::ENTRY_SYMBOL) };
-        let Ok(entry) = entry else {
+        let abi = if let Some(v2) = checked_vtable(lib, abi::ENTRY_SYMBOL, abi::ABI_VERSION, &shown)? {
+            Abi::V2(v2)
+        } else if let Some(v1) = checked_vtable(lib, abi::v1::ENTRY_SYMBOL, abi::v1::ABI_VERSION, &shown)? {
+            Abi::V1(v1)
+        } else {
             // Say which version it was built for, if it is a softtrack plugin at all.
-            for found in (0..16).filter(|&v| v != abi::ABI_VERSION) {
+            for found in (0..16).filter(|&v| v != abi::ABI_VERSION && v != abi::v1::ABI_VERSION) {
                 let name = format!("softtrack_backend_v{found}\0");
                 // SAFETY: only looked up, never called.
                 if unsafe { lib.get::<unsafe extern "C" fn()>(name.as_bytes()) }.is_ok() {
-                    return Err(LoadError::Version { path: shown, found, expected: abi::ABI_VERSION });
+                    return Err(LoadError::Version { path: shown, found });
                 }
             }
             return Err(LoadError::MissingSymbol { path: shown });
         };
-        // SAFETY: the entry point takes nothing and returns a pointer to a static.
-        let raw = unsafe { entry() };
-        if raw.is_null() {
-            return Err(LoadError::NullVTable { path: shown });
-        }
-        // Only the header is read until it has been checked.
-        // SAFETY: every version's vtable starts with this header.
-        let header = unsafe { *(raw as *const VTableHeader) };
-        if header.abi_version != abi::ABI_VERSION {
-            return Err(LoadError::Version { path: shown, found: header.abi_version, expected: abi::ABI_VERSION });
-        }
-        let expected = std::mem::size_of::<VTable>() as u32;
-        if header.struct_size != expected {
-            return Err(LoadError::StructSize {
-                path: shown,
-                found: header.struct_size,
-                expected,
-                version: abi::ABI_VERSION,
-            });
-        }
-        // SAFETY: checked to be a version-1 vtable of the right size; it is static.
-        let vtable: &'static VTable = unsafe { &*raw };
         let path: &'static Path = Box::leak(PathBuf::from(path).into_boxed_path());
-        Ok(Library { vtable, path })
+        Ok(Library { abi, path })
     }
 
     /// The library's file, as the experiment named it.
@@ -113,9 +139,20 @@ impl Library {
         self.path
     }
 
+    /// The ABI version the library was built for.
+    pub fn abi_version(&self) -> u32 {
+        match self.abi {
+            Abi::V1(_) => abi::v1::ABI_VERSION,
+            Abi::V2(_) => abi::ABI_VERSION,
+        }
+    }
+
     /// The vtable's flags (`abi::FLAG_*`).
     pub fn flags(&self) -> u32 {
-        self.vtable.flags
+        match self.abi {
+            Abi::V1(v) => v.flags,
+            Abi::V2(v) => v.flags,
+        }
     }
 
     /// Paced by hardware: one instance for the whole run, its trials one after the other.
@@ -128,44 +165,80 @@ impl Library {
         self.flags() & (abi::FLAG_SERIAL | abi::FLAG_REAL_TIME) != 0
     }
 
-    /// Whether this library's ABI carries these joints: ABI 1 carries the shoulder's two
-    /// ([`softtrack_api::SHOULDER`], in that order) and no names.
+    /// Whether this library's ABI carries these joints: ABI 2 carries any 1 to 256; ABI 1
+    /// the shoulder's two ([`softtrack_api::SHOULDER`], in that order) and no names.
     pub fn check_joints(&self, joints: &[JointSpec]) -> Result<(), BackendError> {
-        if softtrack_api::is_shoulder(joints) {
+        let carried = match self.abi {
+            Abi::V1(_) => softtrack_api::is_shoulder(joints),
+            Abi::V2(_) => !joints.is_empty() && joints.len() <= abi::MAX_JOINTS as usize,
+        };
+        if carried {
             return Ok(());
         }
         let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
-        Err(BackendError::Open(format!(
-            "{} is built for plugin ABI {}, which carries only the shoulder's joints {:?} in that order, \
-             not {names:?}",
-            self.path.display(),
-            abi::ABI_VERSION,
-            softtrack_api::SHOULDER
-        )))
+        Err(BackendError::Open(match self.abi {
+            Abi::V1(_) => format!(
+                "{} is built for plugin ABI 1, which carries only the shoulder's joints {:?} in that order, \
+                 not {names:?}: rebuild it against softtrack_plugin.h (ABI 2) for other joints",
+                self.path.display(),
+                softtrack_api::SHOULDER
+            ),
+            Abi::V2(_) => format!("{} joints: plugin ABI 2 carries 1 to {}", joints.len(), abi::MAX_JOINTS),
+        }))
     }
 
     /// A new instance for a loop of `period_s`, with the experiment's joints and its
-    /// `backend.config` as TOML text. ABI 1 carries the shoulder's two joints
-    /// ([`softtrack_api::SHOULDER`]) and no names: any other joint set is refused here.
+    /// `backend.config` as TOML text. A joint set the library's ABI does not carry is
+    /// refused here ([`Library::check_joints`]).
     pub fn create(&self, period_s: f64, joints: &[JointSpec], config: &str) -> Result<PluginBackend, BackendError> {
         self.check_joints(joints)?;
-        let args = CreateArgs {
-            struct_size: std::mem::size_of::<CreateArgs>() as u32,
-            period_s,
-            joints: [joints[0].model, joints[1].model],
-            config: config.as_ptr(),
-            config_len: config.len(),
-        };
         let mut out: *mut Instance = std::ptr::null_mut();
         let mut buf = [0u8; 1024];
-        // SAFETY: args and buf outlive the call; the plugin writes at most buf.len() bytes.
-        let status = unsafe { (self.vtable.create)(&args, &mut out, buf.as_mut_ptr().cast::<c_char>(), buf.len()) };
+        let error = buf.as_mut_ptr().cast::<c_char>();
+        let status = match self.abi {
+            Abi::V1(v) => {
+                let args = abi::v1::CreateArgs {
+                    struct_size: std::mem::size_of::<abi::v1::CreateArgs>() as u32,
+                    period_s,
+                    joints: [joints[0].model, joints[1].model],
+                    config: config.as_ptr(),
+                    config_len: config.len(),
+                };
+                // SAFETY: args and buf outlive the call; the plugin writes at most buf.len() bytes.
+                unsafe { (v.create)(&args, &mut out, error, buf.len()) }
+            }
+            Abi::V2(v) => {
+                // Names are checked to be ASCII letters, digits and `_`, so none holds a NUL.
+                let names: Vec<CString> = joints
+                    .iter()
+                    .map(|j| CString::new(j.name.as_str()).map_err(|e| BackendError::Open(e.to_string())))
+                    .collect::<Result<_, _>>()?;
+                let specs: Vec<abi::Joint> = joints
+                    .iter()
+                    .zip(&names)
+                    .map(|(j, name)| abi::Joint { name: name.as_ptr(), model: j.model })
+                    .collect();
+                let args = CreateArgs {
+                    struct_size: std::mem::size_of::<CreateArgs>() as u32,
+                    joint_count: specs.len() as u32,
+                    period_s,
+                    joints: specs.as_ptr(),
+                    config: config.as_ptr(),
+                    config_len: config.len(),
+                };
+                // SAFETY: args, the joints, their names and buf outlive the call; the plugin
+                // writes at most buf.len() bytes.
+                unsafe { (v.create)(&args, &mut out, error, buf.len()) }
+            }
+        };
         let message = || {
             let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
             String::from_utf8_lossy(&buf[..end]).into_owned()
         };
         match (status, NonNull::new(out)) {
-            (abi::ST_OK, Some(instance)) => Ok(PluginBackend { lib: *self, instance }),
+            (abi::ST_OK, Some(instance)) => {
+                Ok(PluginBackend { lib: *self, instance, joints: vec![abi::JointSample::default(); joints.len()] })
+            }
             (abi::ST_OK, None) => {
                 Err(BackendError::Open(format!("{}: create returned no instance", self.path.display())))
             }
@@ -194,6 +267,8 @@ fn status_name(status: abi::Status) -> &'static str {
 pub struct PluginBackend {
     lib: Library,
     instance: NonNull<Instance>,
+    /// The array an ABI 2 `read` fills, one per joint, made once.
+    joints: Vec<abi::JointSample>,
 }
 
 // SAFETY: the ABI lets the host call an instance from any thread, one at a time, which
@@ -207,9 +282,13 @@ impl PluginBackend {
             return Ok(());
         }
         let mut buf = [0u8; 1024];
+        let (instance, out) = (self.instance.as_ptr(), buf.as_mut_ptr().cast::<c_char>());
         // SAFETY: buf outlives the call; the plugin writes at most buf.len() bytes.
         let len = unsafe {
-            (self.lib.vtable.last_error)(self.instance.as_ptr(), buf.as_mut_ptr().cast::<c_char>(), buf.len())
+            match self.lib.abi {
+                Abi::V1(v) => (v.last_error)(instance, out, buf.len()),
+                Abi::V2(v) => (v.last_error)(instance, out, buf.len()),
+            }
         };
         let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len()).min(len);
         let mut message = String::from_utf8_lossy(&buf[..end]).into_owned();
@@ -225,59 +304,94 @@ impl PluginBackend {
             _ => BackendError::Other(format!("plugin {path} ({}): {message}", status_name(status))),
         })
     }
+
+    /// `values` has one entry per joint: the C side reads exactly that many.
+    fn one_per_joint(&self, values: &[f64], what: &str) -> Result<(), String> {
+        if values.len() == self.joints.len() {
+            return Ok(());
+        }
+        Err(format!("{} {what} for a plugin of {} joints", values.len(), self.joints.len()))
+    }
+}
+
+/// A sample of the ABI as the contract's, by its flags.
+fn joint_sample(j: &abi::JointSample) -> JointSample {
+    let has = |flag| j.flags & flag != 0;
+    JointSample {
+        angle: j.angle,
+        velocity: has(abi::HAS_VELOCITY).then_some(j.velocity),
+        true_angle: has(abi::HAS_TRUE_ANGLE).then_some(j.true_angle),
+        true_velocity: has(abi::HAS_TRUE_VELOCITY).then_some(j.true_velocity),
+    }
 }
 
 impl Backend for PluginBackend {
     fn reset(&mut self, initial_angle: &[f64], seed: u64) -> Result<(), BackendError> {
-        // The C side reads exactly two.
-        if initial_angle.len() != 2 {
-            return Err(BackendError::Other(format!(
-                "{} initial angles for a plugin of 2 joints",
-                initial_angle.len()
-            )));
-        }
-        // SAFETY: a live instance; the array outlives the call and holds the two it reads.
-        let status = unsafe { (self.lib.vtable.reset)(self.instance.as_ptr(), initial_angle.as_ptr(), seed) };
+        self.one_per_joint(initial_angle, "initial angles").map_err(BackendError::Other)?;
+        let (instance, initial) = (self.instance.as_ptr(), initial_angle.as_ptr());
+        // SAFETY: a live instance; the array outlives the call and holds one per joint.
+        let status = unsafe {
+            match self.lib.abi {
+                Abi::V1(v) => (v.reset)(instance, initial, seed),
+                Abi::V2(v) => (v.reset)(instance, initial, seed),
+            }
+        };
         self.check(status)
     }
 
     fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
-        let mut out = abi::Sample::default();
-        // SAFETY: a live instance; `out` outlives the call.
-        let status = unsafe { (self.lib.vtable.read)(self.instance.as_ptr(), &mut out) };
-        self.check(status)?;
-        let joint = |j: abi::JointSample| {
-            let has = |flag| j.flags & flag != 0;
-            JointSample {
-                angle: j.angle,
-                velocity: has(abi::HAS_VELOCITY).then_some(j.velocity),
-                true_angle: has(abi::HAS_TRUE_ANGLE).then_some(j.true_angle),
-                true_velocity: has(abi::HAS_TRUE_VELOCITY).then_some(j.true_velocity),
+        let instance = self.instance.as_ptr();
+        let (time_s, missed) = match self.lib.abi {
+            Abi::V1(v) => {
+                let mut out = abi::v1::Sample::default();
+                // SAFETY: a live instance; `out` outlives the call.
+                self.check(unsafe { (v.read)(instance, &mut out) })?;
+                self.joints.copy_from_slice(&out.joints);
+                (out.time_s, out.missed)
+            }
+            Abi::V2(v) => {
+                self.joints.fill(abi::JointSample::default());
+                let mut out = abi::Sample {
+                    time_s: 0.0,
+                    missed: 0,
+                    joint_count: self.joints.len() as u32,
+                    joints: self.joints.as_mut_ptr(),
+                };
+                // SAFETY: a live instance; `out` and the array it points at outlive the call.
+                self.check(unsafe { (v.read)(instance, &mut out) })?;
+                (out.time_s, out.missed)
             }
         };
-        for (to, from) in sample.joints.iter_mut().zip(out.joints) {
-            *to = joint(from);
+        for (to, from) in sample.joints.iter_mut().zip(&self.joints) {
+            *to = joint_sample(from);
         }
-        sample.time_s = out.time_s;
-        sample.missed = out.missed;
+        sample.time_s = time_s;
+        sample.missed = missed;
         Ok(())
     }
 
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
-        if command.pwm_percent.len() != 2 {
-            return Err(BackendError::Actuator(format!(
-                "{} PWM values for a plugin of 2 joints",
-                command.pwm_percent.len()
-            )));
-        }
-        // SAFETY: a live instance; the array outlives the call and holds the two it reads.
-        let status = unsafe { (self.lib.vtable.write)(self.instance.as_ptr(), command.pwm_percent.as_ptr()) };
+        self.one_per_joint(&command.pwm_percent, "PWM values").map_err(BackendError::Actuator)?;
+        let (instance, pwm) = (self.instance.as_ptr(), command.pwm_percent.as_ptr());
+        // SAFETY: a live instance; the array outlives the call and holds one per joint.
+        let status = unsafe {
+            match self.lib.abi {
+                Abi::V1(v) => (v.write)(instance, pwm),
+                Abi::V2(v) => (v.write)(instance, pwm),
+            }
+        };
         self.check(status)
     }
 
     fn safe_stop(&mut self) -> Result<(), BackendError> {
+        let instance = self.instance.as_ptr();
         // SAFETY: a live instance.
-        let status = unsafe { (self.lib.vtable.safe_stop)(self.instance.as_ptr()) };
+        let status = unsafe {
+            match self.lib.abi {
+                Abi::V1(v) => (v.safe_stop)(instance),
+                Abi::V2(v) => (v.safe_stop)(instance),
+            }
+        };
         self.check(status)
     }
 
@@ -289,6 +403,11 @@ impl Backend for PluginBackend {
 impl Drop for PluginBackend {
     fn drop(&mut self) {
         // SAFETY: the instance is live and never used again.
-        unsafe { (self.lib.vtable.destroy)(self.instance.as_ptr()) }
+        unsafe {
+            match self.lib.abi {
+                Abi::V1(v) => (v.destroy)(self.instance.as_ptr()),
+                Abi::V2(v) => (v.destroy)(self.instance.as_ptr()),
+            }
+        }
     }
 }
