@@ -60,6 +60,23 @@ fn identify_from_a_csv_of_the_paper_s_sampling() {
     for (got, truth) in g.iter().zip([0.0003665, 0.213, 0.04079]) {
         assert!((got - truth).abs() <= 1e-5 * truth, "{g:?}");
     }
+    // A CSV names its joint by its file name when that is a joint name, else --joint must.
+    let thumb = tmp.path().join("thumb.csv");
+    std::fs::copy(&path, &thumb).unwrap();
+    let out = softtrack().arg("identify").arg(&thumb).output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("[joints.thumb]\n"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let unnamed = tmp.path().join("2026-12-18 record.csv");
+    std::fs::copy(&path, &unnamed).unwrap();
+    let out = softtrack().arg("identify").arg(&unnamed).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Name it with --joint NAME"));
+    let out = softtrack().arg("identify").arg(&unnamed).args(["--joint", "2nd"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--joint \"2nd\": a joint name must start with a letter"));
     // Samples that are not evenly spaced are refused with where.
     std::fs::write(&path, "time_s,u_percent,angle_rad\n0,10,0.2\n0.065,10,0.2\n0.2,10,0.2\n0.265,20,0.2\n").unwrap();
     let out = softtrack().arg("identify").arg(&path).output().unwrap();

@@ -129,3 +129,48 @@ fn a_plugin_built_for_abi_1_is_refused_for_a_robot_that_is_not_the_shoulder() {
         )
     );
 }
+
+/// A run written by softtrack before joints were data (commit b9e027a: a q5 of two short
+/// trials, `tests/e2e/fixtures/run-before-joints-by-name`): its logs and journal still read.
+/// `report` rebuilds its tables byte for byte, `export` writes each joint's columns by name,
+/// and `resume`, after its second trial is taken back as a kill would leave it, runs that
+/// trial again to the tables the old binary wrote.
+#[test]
+fn a_run_written_before_joints_by_name_still_reports_exports_and_resumes() {
+    fn copy(from: &std::path::Path, to: &std::path::Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap() {
+            let path = entry.unwrap().path();
+            let into = to.join(path.file_name().unwrap());
+            if path.is_dir() { copy(&path, &into) } else { std::fs::copy(&path, &into).map(drop).unwrap() }
+        }
+    }
+    let fixture = root().join("tests/e2e/fixtures/run-before-joints-by-name");
+    let tmp = TempDir::new("robots-old-run");
+    copy(&fixture, tmp.path());
+    let run = tmp.path().join("run");
+    let ok = |args: &[&str]| {
+        let out = softtrack().current_dir(tmp.path()).args(args).arg(&run).output().unwrap();
+        assert!(out.status.success(), "softtrack {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    let read = |name: &str| std::fs::read_to_string(run.join(name)).unwrap();
+    let old = std::fs::read_to_string(fixture.join("run/summary.csv")).unwrap();
+    ok(&["report"]);
+    assert_eq!(read("summary.csv"), old);
+    ok(&["export"]);
+    let csv = read("csv/q5-001.csv");
+    let header = csv.lines().next().unwrap();
+    assert!(header.starts_with("time_s,abad_reference_rad,") && header.contains(",fe_angle_rad,"), "{header}");
+    assert_eq!(csv.lines().count(), 1 + 60);
+    // Trial 2 taken back: its log gone, its journal ending at its start.
+    std::fs::remove_file(run.join("trials/q5-002.mcap")).unwrap();
+    let journal: String = read("journal.jsonl")
+        .lines()
+        .filter(|l| !l.contains("\"finished\",\"trial\":1,"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(run.join("journal.jsonl"), journal).unwrap();
+    ok(&["resume", "--quiet"]);
+    assert!(run.join("trials/q5-002.mcap").exists(), "trial 2 ran again");
+    assert_eq!(read("summary.csv"), old);
+}

@@ -92,7 +92,8 @@ pub struct IdentifyArgs {
     /// A trial's MCAP log, or a CSV with the columns time_s, u_percent and angle_rad.
     #[arg(value_name = "LOG_OR_CSV")]
     pub record: PathBuf,
-    /// Which joint of an MCAP that drives two (abad or fe); the name to print for a CSV.
+    /// Which joint of an MCAP that drives several; for a CSV, the joint's name for the table
+    /// to paste (default: the CSV's file name, thumb.csv giving thumb, when that is a name).
     #[arg(long, value_name = "JOINT")]
     pub joint: Option<String>,
     /// 2 for γ0 / (s² + γ1 s + γ2), 1 for b0 / (s + a1).
