@@ -51,6 +51,21 @@ static void send_hello(const struct line_board *b)
     put_uint(out, &n, b->pumps);
     put(out, &n, " valves=");
     put_uint(out, &n, b->valves);
+    put(out, &n, " adc=");
+    put_uint(out, &n, b->adcs);
+    send(out, n);
+}
+
+/* `ADC <v0> <v1> ...`: every channel's newest reading. */
+static void send_adc(const struct line_board *b)
+{
+    line_out out;
+    uint8_t n = 0;
+    put(out, &n, "ADC");
+    for (uint8_t i = 0; i < b->adcs; i++) {
+        put(out, &n, " ");
+        put_uint(out, &n, hw_adc(i));
+    }
     send(out, n);
 }
 
@@ -90,10 +105,12 @@ int line_is_safe(const struct line_board *b)
     return 1;
 }
 
-void line_start(struct line_board *b, uint8_t pumps, uint8_t valves, uint32_t now_ms, const char *why)
+void line_start(struct line_board *b, uint8_t pumps, uint8_t valves, uint8_t adcs, uint32_t now_ms,
+                const char *why)
 {
     b->pumps = pumps > LINE_MAX_PUMPS ? LINE_MAX_PUMPS : pumps;
     b->valves = valves > LINE_MAX_VALVES ? LINE_MAX_VALVES : valves;
+    b->adcs = adcs > LINE_MAX_ADC ? LINE_MAX_ADC : adcs;
     go_safe(b);
     b->watchdog_ms = LINE_WDT_DEFAULT_MS;
     b->last_heard_ms = now_ms;
@@ -249,6 +266,8 @@ static int handle(struct line_board *b, char *line, uint8_t len)
         if (!parse_uint(w[1], 0xFFFFFFFFu, &v))
             return 0;
         send_word("ACK ", "", v, 1);
+        if (b->adcs)
+            send_adc(b);
     } else if (n == 2 && streq(w[0], "WDT")) {
         if (!parse_uint(w[1], LINE_WDT_MAX_MS, &v) || v < LINE_WDT_MIN_MS)
             return 0;

@@ -9,18 +9,21 @@
  * one of the messages below is ignored: it does not even count as heard.
  *
  *   host to board                 board to host
- *   PWM <pump> <percent>          HELLO softtrack-line 1 pumps=<n> valves=<n>
+ *   PWM <pump> <percent>          HELLO softtrack-line 2 pumps=<n> valves=<n> adc=<n>
  *   VALVE <valve> HOLD|VENT       ACK <seq>
- *   SAFE                          VENTED <reason>
- *   HB <seq>                      ERR <text>
- *   WDT <ms>
+ *   SAFE                          ADC <v0> <v1> ...   (after each ACK, with adc > 0)
+ *   HB <seq>                      VENTED <reason>
+ *   WDT <ms>                      ERR <text>
+ *
+ * ADC carries the newest raw reading of each analog channel, 0 to 1023, channel 0 first: the
+ * angle sensors (potentiometers, bend sensors) the host turns into joint angles.
  */
 #ifndef LINE_CORE_H
 #define LINE_CORE_H
 
 #include <stdint.h>
 
-#define LINE_VERSION 1
+#define LINE_VERSION 2
 /* The longest line accepted, checksum included (the host's codec has the same limit). */
 #define LINE_MAX 96
 #define LINE_WDT_DEFAULT_MS 200
@@ -28,9 +31,10 @@
 #define LINE_WDT_MAX_MS 5000
 #define LINE_MAX_PUMPS 8
 #define LINE_MAX_VALVES 8
+#define LINE_MAX_ADC 8
 
 struct line_board {
-    uint8_t pumps, valves;
+    uint8_t pumps, valves, adcs;
     /* Pump duty in tenths of a percent, 0..1000; valve state, 1 = vented. */
     uint16_t duty[LINE_MAX_PUMPS];
     uint8_t vented[LINE_MAX_VALVES];
@@ -46,8 +50,9 @@ struct line_board {
 };
 
 /* Power-up: every output safe, the watchdog at its default, then `VENTED <why>` if `why`
- * is not NULL (the chip reset itself), and HELLO. */
-void line_start(struct line_board *b, uint8_t pumps, uint8_t valves, uint32_t now_ms, const char *why);
+ * is not NULL (the chip reset itself), and HELLO. `adcs` analog channels are reported. */
+void line_start(struct line_board *b, uint8_t pumps, uint8_t valves, uint8_t adcs, uint32_t now_ms,
+                const char *why);
 
 /* One byte from the host, at `now_ms`. */
 void line_byte(struct line_board *b, uint8_t byte, uint32_t now_ms);

@@ -67,6 +67,7 @@ impl Sim {
         let mut child = Command::new(dir.join("simavr-harness"))
             .arg(dir.join(elf))
             .arg("120")
+            .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -118,7 +119,18 @@ impl Sim {
 
     /// softtrack's driver for a board of two pumps and two valves, watchdog 200 ms.
     fn driver(&self) -> LineBoard<serialport::TTYPort> {
-        LineBoard::new(self.port(), Duration::from_millis(200), 2, 2).on_port(&self.pty, Duration::from_secs(5))
+        self.driver_of(2, 2)
+    }
+
+    fn driver_of(&self, pumps: usize, valves: usize) -> LineBoard<serialport::TTYPort> {
+        LineBoard::new(self.port(), Duration::from_millis(200), pumps, valves)
+            .on_port(&self.pty, Duration::from_secs(5))
+    }
+
+    /// Put `mv` millivolts on analog pin `channel`.
+    fn set_adc(&mut self, channel: usize, mv: u32) {
+        let stdin = self.child.stdin.as_mut().expect("the harness's stdin");
+        writeln!(stdin, "adc {channel} {mv}").and_then(|()| stdin.flush()).expect("the harness reads its stdin");
     }
 }
 
@@ -156,6 +168,42 @@ fn drive(sim: &Sim, board: &mut impl Board, out: &Outputs, seconds: f64) {
     }
 }
 
+/// All four pumps (Timer1's and Timer2's outputs) and all four valves, driven through
+/// softtrack's driver and read off the chip's registers; and the voltages the harness puts on
+/// A0 to A3 come back in the ADC line after each ACK, as the datasheet converts them,
+/// 1024 · V / AVcc. The voltages are ones where simavr's conversion, 1023 · V / AVcc, gives
+/// the same count, so the test does not depend on that quirk of the simulator.
+#[test]
+fn the_firmware_drives_four_pumps_and_four_valves_and_reports_the_adc_values_the_harness_set() {
+    let Some(mut sim) = Sim::start("line-board.elf") else { return };
+    let millivolts = [1000u32, 1234, 3300, 4321];
+    for (channel, &mv) in millivolts.iter().enumerate() {
+        sim.set_adc(channel, mv);
+    }
+    let datasheet: Vec<u16> = millivolts.iter().map(|&mv| (mv * 1024 / 5000) as u16).collect();
+    assert_eq!(datasheet, [204, 252, 675, 884]);
+    let mut board = sim.driver_of(4, 4);
+    board.connect().expect("the firmware answers SAFE with HELLO");
+    assert_eq!(board.hello(), Some((2, 4, 4, 4)));
+    let from = sim.lines().len();
+    let out = Outputs { pwm_percent: vec![42.5, 100.0, 42.5, 7.3], vented: vec![false, true, false, true] };
+    drive(&sim, &mut board, &out, 0.5);
+    // Timer2 has 255 steps: 42.5 % is 108 of them (42.4 %), 7.3 % is 19 (7.5 %).
+    sim.wait_until(from, |l| l.ends_with("pumps=425,1000,424,75 valves=hold,vent,hold,vent"), Duration::from_secs(1))
+        .unwrap_or_else(|| panic!("every pump and valve as asked: {:?}", &sim.lines()[from..]));
+    assert_eq!(board.adc(), datasheet);
+    // A voltage that changes is in the next readings: each channel is at most 4 ms old.
+    sim.set_adc(2, 0);
+    drive(&sim, &mut board, &out, 0.2);
+    assert_eq!(board.adc(), [204, 252, 0, 884]);
+    let from = sim.lines().len();
+    let off = Outputs { pwm_percent: vec![0.0; 4], vented: vec![true, false, true, false] };
+    drive(&sim, &mut board, &off, 0.3);
+    sim.wait_until(from, |l| l.ends_with("pumps=0,0,0,0 valves=vent,hold,vent,hold"), Duration::from_secs(1))
+        .expect("every pump off, valves 1 and 3 holding");
+    board.safe_state().unwrap();
+}
+
 #[test]
 fn the_line_board_firmware_boots_vented_and_answers_softtracks_driver() {
     let Some(sim) = Sim::start("line-board.elf") else { return };
@@ -165,7 +213,10 @@ fn the_line_board_firmware_boots_vented_and_answers_softtracks_driver() {
     let cycles: u64 = boot.rsplit('=').next().unwrap().parse().unwrap();
     assert!(cycles < 200, "vented {cycles} cycles after reset: {boot}");
     let hello = sim.wait_for("tx ", Duration::from_secs(5)).expect("the board speaks");
-    assert!(hello.ends_with(&framed("HELLO softtrack-line 1 pumps=2 valves=2").trim_end().to_string()), "{hello}");
+    assert!(
+        hello.ends_with(&framed("HELLO softtrack-line 2 pumps=4 valves=4 adc=4").trim_end().to_string()),
+        "{hello}"
+    );
     assert!(t_us(&hello) > t_us(&boot));
     let before: Vec<String> = sim.lines().into_iter().take_while(|l| !l.starts_with("tx ")).collect();
     for l in before.iter().filter(|l| l.starts_with("out ")) {
@@ -176,16 +227,16 @@ fn the_line_board_firmware_boots_vented_and_answers_softtracks_driver() {
     // The driver's handshake: SAFE until HELLO, then WDT.
     let mut board = sim.driver();
     board.connect().expect("the firmware answers SAFE with HELLO");
-    assert_eq!(board.hello(), Some((1, 2, 2)));
+    assert_eq!(board.hello(), Some((2, 4, 4, 4)));
 
     // Outputs, read off Timer1's compare registers and the port registers.
     let from = sim.lines().len();
     drive(&sim, &mut board, &outputs([42.5, 100.0], [false, true]), 1.0);
-    sim.wait_until(from, |l| l.ends_with("pumps=425,1000 valves=hold,vent"), Duration::from_secs(1))
+    sim.wait_until(from, |l| l.ends_with("pumps=425,1000,0,0 valves=hold,vent,vent,vent"), Duration::from_secs(1))
         .expect("pump 0 at 42.5 %, pump 1 at 100 %, valve 0 holding, valve 1 vented");
     let from = sim.lines().len();
     drive(&sim, &mut board, &outputs([7.3, 0.0], [true, false]), 0.3);
-    sim.wait_until(from, |l| l.ends_with("pumps=73,0 valves=vent,hold"), Duration::from_secs(1))
+    sim.wait_until(from, |l| l.ends_with("pumps=73,0,0,0 valves=vent,hold,vent,vent"), Duration::from_secs(1))
         .expect("pump 0 at 7.3 %, pump 1 off, valve 0 vented, valve 1 holding");
     drive(&sim, &mut board, &outputs([60.0, 20.0], [false, false]), 0.5);
 
@@ -195,7 +246,10 @@ fn the_line_board_firmware_boots_vented_and_answers_softtracks_driver() {
         .wait_until(quiet, |l| l.starts_with("tx ") && l.contains("VENTED watchdog"), Duration::from_secs(3))
         .expect("the board says VENTED watchdog");
     let lines = sim.lines();
-    let safe = lines[quiet..].iter().find(|l| l.ends_with("pumps=0,0 valves=vent,vent")).expect("every output safe");
+    let safe = lines[quiet..]
+        .iter()
+        .find(|l| l.ends_with("pumps=0,0,0,0 valves=vent,vent,vent,vent"))
+        .expect("every output safe");
     let last_heard = lines[..v].iter().rev().find(|l| l.starts_with("rx ")).expect("the last line heard");
     let after_ms = (t_us(safe) - t_us(last_heard)) as f64 / 1e3;
     eprintln!("firmware watchdog: vented {after_ms:.2} ms after the last line reached the board (watchdog 200 ms)");
@@ -216,9 +270,9 @@ fn the_line_board_firmware_boots_vented_and_answers_softtracks_driver() {
     let mark = sim.lines().len();
     board.safe_state().unwrap();
     // (The last heartbeat's ACK may still come first.)
-    sim.wait_until(mark, |l| l.starts_with("tx ") && l.contains("HELLO softtrack-line 1"), Duration::from_secs(2))
+    sim.wait_until(mark, |l| l.starts_with("tx ") && l.contains("HELLO softtrack-line 2"), Duration::from_secs(2))
         .expect("HELLO after SAFE");
-    assert!(sim.lines()[mark..].iter().any(|l| l.ends_with("pumps=0,0 valves=vent,vent")));
+    assert!(sim.lines()[mark..].iter().any(|l| l.ends_with("pumps=0,0,0,0 valves=vent,vent,vent,vent")));
     drop(board);
 
     // Bad lines are ignored: a wrong checksum, lower-case hex, an over-range duty; a pump the
@@ -280,7 +334,7 @@ fn a_hung_main_loop_is_reset_by_the_chip_watchdog_and_boots_vented() {
     let (t, vented) = sim.wait_from(b, "tx ", Duration::from_secs(2)).expect("it says why");
     assert!(vented.ends_with(framed("VENTED chip-watchdog").trim_end()), "{vented}");
     let (_, hello) = sim.wait_from(t + 1, "tx ", Duration::from_secs(2)).expect("and HELLO");
-    assert!(hello.contains("HELLO softtrack-line 1"), "{hello}");
+    assert!(hello.contains("HELLO softtrack-line 2"), "{hello}");
     // And it is a board again.
     drop(port);
     let mut board = sim.driver();
@@ -293,9 +347,19 @@ fn softtrack_probe_finds_the_simulated_board_and_prints_its_table() {
     let Some(sim) = Sim::start("line-board.elf") else { return };
     sim.wait_for("tx ", Duration::from_secs(5)).expect("the board speaks");
     let found = softtrack_hardware::probe::probe(&sim.pty).expect("the pty opens");
-    assert_eq!(found.describe(), "a line-protocol board at 115200 baud: version 1, 2 pump(s), 2 valve(s)");
+    assert_eq!(
+        found.describe(),
+        "a line-protocol board at 115200 baud: version 2, 4 pump(s), 4 valve(s), 4 analog channel(s)"
+    );
     // What probe sent on the way (bytes at other bauds, Firmata's queries) left it vented.
-    assert!(sim.lines().iter().rev().find(|l| l.starts_with("out ")).unwrap().ends_with("pumps=0,0 valves=vent,vent"));
+    assert!(
+        sim.lines()
+            .iter()
+            .rev()
+            .find(|l| l.starts_with("out "))
+            .unwrap()
+            .ends_with("pumps=0,0,0,0 valves=vent,vent,vent,vent")
+    );
 }
 
 /// q1 on the rig as the Firmata path runs it (tests/e2e/hardware.rs), with the line-board
@@ -358,6 +422,6 @@ fn q1_through_the_firmware_in_simavr_with_the_plant_as_the_arm() {
     let lines = sim.lines();
     assert!(lines.iter().any(|l| l.starts_with("out ") && l.contains("valves=hold")), "valve 0 never held");
     let last = lines.iter().rev().find(|l| l.starts_with("out ")).unwrap();
-    assert!(last.ends_with("pumps=0,0 valves=vent,vent"), "left {last}");
+    assert!(last.ends_with("pumps=0,0,0,0 valves=vent,vent,vent,vent"), "left {last}");
     assert!(!lines.iter().any(|l| l.contains("VENTED watchdog")), "the board's watchdog tripped mid-trial");
 }

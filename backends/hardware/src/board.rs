@@ -368,8 +368,11 @@ pub struct LineBoard<L: BoardLink> {
     /// The pumps and valves the config drives; the board's HELLO must have at least these.
     drives: (usize, usize),
     splitter: line::LineSplitter,
-    /// What the board said in its HELLO.
-    hello: Option<(u32, u8, u8)>,
+    /// What the board said in its HELLO: version, pumps, valves, analog channels.
+    hello: Option<(u32, u8, u8, u8)>,
+    /// The board's newest analog readings, one per channel of its HELLO, from the `ADC`
+    /// line that follows each ACK; empty until the first.
+    adc: Vec<u16>,
     /// Heartbeats sent and not yet acknowledged, oldest first, with when they were sent.
     unacked: std::collections::VecDeque<(u32, Instant)>,
     /// When the last SAFE went out: the board answers it with HELLO.
@@ -394,6 +397,7 @@ impl<L: BoardLink> LineBoard<L> {
             drives: (pumps, valves),
             splitter: line::LineSplitter::default(),
             hello: None,
+            adc: Vec::new(),
             unacked: std::collections::VecDeque::new(),
             last_safe: None,
         }
@@ -410,9 +414,20 @@ impl<L: BoardLink> LineBoard<L> {
         &self.link
     }
 
-    /// The board's HELLO: protocol version, pumps, valves.
-    pub fn hello(&self) -> Option<(u32, u8, u8)> {
+    #[cfg(test)]
+    fn link_mut(&mut self) -> &mut L {
+        &mut self.link
+    }
+
+    /// The board's HELLO: protocol version, pumps, valves, analog channels.
+    pub fn hello(&self) -> Option<(u32, u8, u8, u8)> {
         self.hello
+    }
+
+    /// The newest raw reading of each analog channel (0 to 1023), as of the last reply read;
+    /// empty before the first `ADC` line.
+    pub fn adc(&self) -> &[u16] {
+        &self.adc
     }
 
     /// How long the board may leave a heartbeat unanswered before it counts as gone: its
@@ -447,6 +462,16 @@ impl<L: BoardLink> LineBoard<L> {
                     while self.unacked.front().is_some_and(|&(s, _)| s.wrapping_sub(seq) as i32 <= 0) {
                         self.unacked.pop_front();
                     }
+                }
+                Ok(BoardLine::Adc { values }) => {
+                    let channels = self.hello.map_or(0, |h| usize::from(h.3));
+                    if values.len() != channels {
+                        return Err(self.err(format!(
+                            "the board sent {} analog readings, but its HELLO says it has {channels} channels",
+                            values.len()
+                        )));
+                    }
+                    self.adc = values;
                 }
                 Ok(BoardLine::Hello { .. }) if self.last_safe.is_some_and(|at| at.elapsed() < HELLO_AFTER_SAFE) => {}
                 Ok(BoardLine::Hello { .. }) => {
@@ -490,13 +515,13 @@ impl<L: BoardLink> Board for LineBoard<L> {
             heard |= !bytes.is_empty();
             let mut hello = None;
             self.splitter.push(&bytes, |l| {
-                if let Ok(BoardLine::Hello { version, pumps, valves }) = BoardLine::parse(l) {
-                    hello = Some((version, pumps, valves));
+                if let Ok(BoardLine::Hello { version, pumps, valves, adc }) = BoardLine::parse(l) {
+                    hello = Some((version, pumps, valves, adc));
                 }
             });
             self.hello = hello.or(self.hello);
         }
-        let Some((version, pumps, valves)) = self.hello else {
+        let Some((version, pumps, valves, _)) = self.hello else {
             let waited = self.handshake.as_secs_f64();
             return Err(self.err(if heard {
                 format!(
@@ -513,10 +538,12 @@ impl<L: BoardLink> Board for LineBoard<L> {
                 )
             }));
         };
-        if version != line::VERSION {
-            return Err(
-                self.err(format!("the board speaks line protocol version {version}; expected {}", line::VERSION))
-            );
+        if !(line::OLDEST_VERSION..=line::VERSION).contains(&version) {
+            return Err(self.err(format!(
+                "the board speaks line protocol version {version}; expected {} to {}",
+                line::OLDEST_VERSION,
+                line::VERSION
+            )));
         }
         let (want_pumps, want_valves) = self.drives;
         if usize::from(pumps) < want_pumps || usize::from(valves) < want_valves {
@@ -847,6 +874,9 @@ pub struct LineBoardState {
     pub watchdog_trips: u64,
     /// Lines refused for their checksum or form.
     pub rejected: u64,
+    /// What its analog channels read (0 to 1023), one per channel, sent after each ACK;
+    /// set by whoever plays the sensors.
+    pub adc: Vec<u16>,
 }
 
 impl LineBoardState {
@@ -861,7 +891,14 @@ impl LineBoardState {
             mute_from: None,
             watchdog_trips: 0,
             rejected: 0,
+            adc: Vec::new(),
         }
+    }
+
+    /// A board with `channels` analog inputs, each reading 0 until set.
+    pub fn with_adc(mut self, channels: usize) -> Self {
+        self.adc = vec![0; channels];
+        self
     }
 
     /// A board that does not reset when its port opens.
@@ -875,6 +912,7 @@ impl LineBoardState {
             version: line::VERSION,
             pumps: self.outputs.pwm_percent.len() as u8,
             valves: self.outputs.vented.len() as u8,
+            adc: self.adc.len() as u8,
         }
         .encode()
     }
@@ -915,7 +953,12 @@ impl LineBoardState {
                     self.go_safe();
                     replies += &self.greeting();
                 }
-                HostLine::Heartbeat { seq } => replies += &BoardLine::Ack { seq }.encode(),
+                HostLine::Heartbeat { seq } => {
+                    replies += &BoardLine::Ack { seq }.encode();
+                    if !self.adc.is_empty() {
+                        replies += &BoardLine::Adc { values: self.adc.clone() }.encode();
+                    }
+                }
                 HostLine::Watchdog { ms } => self.watchdog = Duration::from_millis(u64::from(ms)),
             }
         }
@@ -1211,12 +1254,36 @@ mod tests {
     fn line_board_follows_the_host_and_acks_heartbeats() {
         let mut host = line_board(2, 2);
         host.connect().unwrap();
-        assert_eq!(host.hello(), Some((line::VERSION, 2, 2)));
+        assert_eq!(host.hello(), Some((line::VERSION, 2, 2, 0)));
         host.apply(&running()).unwrap();
         assert_eq!(host.link().firmware.outputs(), &running());
         host.apply(&running()).unwrap();
         assert!(host.unacked.len() <= 1, "the first heartbeat was acknowledged: {:?}", host.unacked);
         assert_eq!(host.link().firmware.rejected, 0);
+        assert!(host.adc().is_empty(), "a board without channels sends no ADC line");
+    }
+
+    /// Each ACK is followed by the readings of every channel, which the host keeps newest.
+    #[test]
+    fn a_line_board_with_analog_channels_reports_them_after_each_ack() {
+        let board = LineBoardState::new(2, 2).without_reset().with_adc(3);
+        let mut host = LineBoard::new(Attached::open(board), Duration::from_millis(100), 2, 2)
+            .on_port("/dev/ttyUSB1", Duration::from_millis(500));
+        host.connect().unwrap();
+        assert_eq!(host.hello(), Some((line::VERSION, 2, 2, 3)));
+        host.link_mut().firmware.adc = vec![17, 512, 1023];
+        host.apply(&running()).unwrap();
+        host.apply(&running()).unwrap();
+        assert_eq!(host.adc(), [17, 512, 1023]);
+        host.link_mut().firmware.adc = vec![18, 511, 0];
+        host.apply(&running()).unwrap();
+        host.apply(&running()).unwrap();
+        assert_eq!(host.adc(), [18, 511, 0]);
+        // A reading for a channel the HELLO did not announce is a board out of step.
+        host.link_mut().firmware.adc = vec![1, 2, 3, 4];
+        host.apply(&running()).unwrap();
+        let e = host.apply(&running()).unwrap_err().to_string();
+        assert_eq!(e, "/dev/ttyUSB1: the board sent 4 analog readings, but its HELLO says it has 3 channels");
     }
 
     #[test]

@@ -20,17 +20,28 @@
 //!
 //! | line | meaning |
 //! |---|---|
-//! | `HELLO softtrack-line <version> pumps=<n> valves=<n>` | sent at power-up and after `SAFE` |
+//! | `HELLO softtrack-line <version> pumps=<n> valves=<n> adc=<n>` | sent at power-up and after `SAFE` (version 1 boards have no `adc=`) |
 //! | `ACK <seq>` | the heartbeat `seq` was heard |
+//! | `ADC <v0> <v1> …` | right after each `ACK`, one raw reading (0 to 1023) per analog channel of the HELLO, at most [`MAX_ADC`]; none for `adc=0` |
 //! | `VENTED <reason>` | the board put itself in the safe state (`watchdog`, or after a reset `chip-watchdog`, `brown-out`, …) |
 //! | `ERR <text>` | a line was understood but refused |
 //!
 //! Example: `PWM 0 42.5*67\n` sets pump 0 to 42.5 %.
+//!
+//! Version 2 added the analog channels (`adc=` and `ADC`), which carry the angle sensors a
+//! board reads (a potentiometer, a bend sensor); a host takes a version 1 board as one with
+//! no channels.
 
 use std::fmt::Write as _;
 
 /// The protocol version in HELLO.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
+/// The oldest version a host still drives (no analog channels).
+pub const OLDEST_VERSION: u32 = 1;
+/// The most analog channels an `ADC` line carries.
+pub const MAX_ADC: usize = 8;
+/// The largest raw reading: a 10-bit converter.
+pub const ADC_MAX: u16 = 1023;
 /// Longest line accepted, checksum included; longer input is dropped up to the next newline.
 pub const MAX_LINE: usize = 96;
 
@@ -45,8 +56,9 @@ pub enum HostLine {
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum BoardLine {
-    Hello { version: u32, pumps: u8, valves: u8 },
+    Hello { version: u32, pumps: u8, valves: u8, adc: u8 },
     Ack { seq: u32 },
+    Adc { values: Vec<u16> },
     Vented { reason: String },
     Error { text: String },
 }
@@ -140,10 +152,17 @@ impl HostLine {
 impl BoardLine {
     pub fn encode(&self) -> String {
         framed(&match self {
-            BoardLine::Hello { version, pumps, valves } => {
+            BoardLine::Hello { version, pumps, valves, adc } if *version == OLDEST_VERSION && *adc == 0 => {
                 format!("HELLO softtrack-line {version} pumps={pumps} valves={valves}")
             }
+            BoardLine::Hello { version, pumps, valves, adc } => {
+                format!("HELLO softtrack-line {version} pumps={pumps} valves={valves} adc={adc}")
+            }
             BoardLine::Ack { seq } => format!("ACK {seq}"),
+            BoardLine::Adc { values } => values.iter().fold("ADC".to_string(), |mut s, v| {
+                let _ = write!(s, " {v}");
+                s
+            }),
             BoardLine::Vented { reason } => format!("VENTED {reason}"),
             BoardLine::Error { text } => format!("ERR {text}"),
         })
@@ -156,19 +175,39 @@ impl BoardLine {
         Ok(match word {
             "HELLO" => {
                 let mut w = rest.split(' ');
-                let (Some("softtrack-line"), Some(v), Some(p), Some(va), None) =
-                    (w.next(), w.next(), w.next(), w.next(), w.next())
+                let (Some("softtrack-line"), Some(v), Some(p), Some(va), a, None) =
+                    (w.next(), w.next(), w.next(), w.next(), w.next(), w.next())
                 else {
                     return Err(m());
                 };
                 let field = |s: &str, key: &str| s.strip_prefix(key).and_then(|n| n.parse().ok());
+                let version: u32 = v.parse().map_err(|_| m())?;
+                // Version 1 has no channels; from version 2 on, adc= is there.
+                let adc = match a {
+                    None if version == OLDEST_VERSION => 0,
+                    Some(a) if version > OLDEST_VERSION => {
+                        field(a, "adc=").filter(|&n| usize::from(n) <= MAX_ADC).ok_or_else(m)?
+                    }
+                    _ => return Err(m()),
+                };
                 BoardLine::Hello {
-                    version: v.parse().map_err(|_| m())?,
+                    version,
                     pumps: field(p, "pumps=").ok_or_else(m)?,
                     valves: field(va, "valves=").ok_or_else(m)?,
+                    adc,
                 }
             }
             "ACK" => BoardLine::Ack { seq: rest.parse().map_err(|_| m())? },
+            "ADC" if !rest.is_empty() => {
+                let values: Vec<u16> = rest
+                    .split(' ')
+                    .map(|v| v.parse().ok().filter(|&v| v <= ADC_MAX).ok_or_else(m))
+                    .collect::<Result<_, _>>()?;
+                if values.len() > MAX_ADC {
+                    return Err(m());
+                }
+                BoardLine::Adc { values }
+            }
             "VENTED" if !rest.is_empty() => BoardLine::Vented { reason: rest.to_string() },
             "ERR" => BoardLine::Error { text: rest.to_string() },
             _ => return Err(m()),
@@ -238,12 +277,37 @@ mod tests {
     #[test]
     fn board_lines_round_trip() {
         for l in [
-            BoardLine::Hello { version: VERSION, pumps: 2, valves: 2 },
+            BoardLine::Hello { version: VERSION, pumps: 4, valves: 4, adc: 4 },
+            BoardLine::Hello { version: OLDEST_VERSION, pumps: 2, valves: 2, adc: 0 },
             BoardLine::Ack { seq: 4_000_000_000 },
+            BoardLine::Adc { values: vec![0, 512, 1023] },
             BoardLine::Vented { reason: "watchdog".into() },
             BoardLine::Error { text: "pump 7 does not exist".into() },
         ] {
             assert_eq!(BoardLine::parse(&l.encode()), Ok(l));
+        }
+    }
+
+    /// What the firmware sends, byte for byte (firmware/line-board/test checks its side).
+    #[test]
+    fn a_version_2_hello_names_its_channels_and_adc_lines_are_checked() {
+        assert_eq!(
+            BoardLine::parse(&framed("HELLO softtrack-line 2 pumps=4 valves=4 adc=4")),
+            Ok(BoardLine::Hello { version: 2, pumps: 4, valves: 4, adc: 4 })
+        );
+        assert_eq!(
+            BoardLine::parse(&framed("HELLO softtrack-line 1 pumps=2 valves=2")),
+            Ok(BoardLine::Hello { version: 1, pumps: 2, valves: 2, adc: 0 })
+        );
+        for body in ["HELLO softtrack-line 2 pumps=4 valves=4", "HELLO softtrack-line 1 pumps=2 valves=2 adc=1"] {
+            assert!(BoardLine::parse(&framed(body)).is_err(), "{body}");
+        }
+        assert_eq!(
+            BoardLine::parse(&framed("ADC 204 252 675 884")),
+            Ok(BoardLine::Adc { values: vec![204, 252, 675, 884] })
+        );
+        for body in ["ADC", "ADC 1024", "ADC 1  2", "ADC -1", "ADC 0 0 0 0 0 0 0 0 0"] {
+            assert!(BoardLine::parse(&framed(body)).is_err(), "{body}");
         }
     }
 

@@ -50,6 +50,8 @@ pub enum Found {
         version: u32,
         pumps: u8,
         valves: u8,
+        /// Analog channels (0 for a version 1 board).
+        adc: u8,
     },
     /// Nothing known answered; how many bytes came at all.
     Nothing {
@@ -86,8 +88,8 @@ pub fn probe(port: &str) -> std::io::Result<Found> {
         if let Ok(identity) = board.identify() {
             return Ok(Found::Firmata { baud, identity });
         }
-        if let Some((version, pumps, valves)) = line_hello(&mut link)? {
-            return Ok(Found::Line { baud, version, pumps, valves });
+        if let Some((version, pumps, valves, adc)) = line_hello(&mut link)? {
+            return Ok(Found::Line { baud, version, pumps, valves, adc });
         }
     }
     Ok(Found::Nothing { bytes })
@@ -120,7 +122,7 @@ fn read_registers(link: &mut serialport::TTYPort) -> std::io::Result<Option<Regi
 
 /// Send SAFE (the line protocol's safe state) until a HELLO comes, for a board's boot time
 /// (a board the Firmata queries reset is up by now).
-fn line_hello(link: &mut serialport::TTYPort) -> std::io::Result<Option<(u32, u8, u8)>> {
+fn line_hello(link: &mut serialport::TTYPort) -> std::io::Result<Option<(u32, u8, u8, u8)>> {
     let begin = Instant::now();
     let mut splitter = LineSplitter::default();
     let mut asked: Option<Instant> = None;
@@ -133,8 +135,8 @@ fn line_hello(link: &mut serialport::TTYPort) -> std::io::Result<Option<(u32, u8
         let mut hello = None;
         match std::io::Read::read(link, &mut buf) {
             Ok(n) => splitter.push(&buf[..n], |l| {
-                if let Ok(BoardLine::Hello { version, pumps, valves }) = BoardLine::parse(l) {
-                    hello = Some((version, pumps, valves));
+                if let Ok(BoardLine::Hello { version, pumps, valves, adc }) = BoardLine::parse(l) {
+                    hello = Some((version, pumps, valves, adc));
                 }
             }),
             Err(e) if crate::nothing_yet(&e) => {}
@@ -176,9 +178,10 @@ impl Found {
                 "a Firmata board at {baud} baud: {identity}; PWM on pins {}",
                 list(&identity.capabilities.pins_with(PinMode::Pwm))
             ),
-            Found::Line { baud, version, pumps, valves } => {
-                format!("a line-protocol board at {baud} baud: version {version}, {pumps} pump(s), {valves} valve(s)")
-            }
+            Found::Line { baud, version, pumps, valves, adc } => format!(
+                "a line-protocol board at {baud} baud: version {version}, {pumps} pump(s), {valves} valve(s), \
+                 {adc} analog channel(s)"
+            ),
             Found::Nothing { bytes: 0 } => "nothing answered (no bytes at all)".into(),
             Found::Nothing { bytes } => {
                 format!("nothing known ({bytes} bytes that were neither WitMotion frames nor a board's answer)")

@@ -6,6 +6,7 @@
  *   pty <path>                                the port to open
  *   boot t_us=<t> vented_after_cycles=<n>     every output at its safe level, n cycles after reset
  *   out t_us=<t> pumps=<tenths>,.. valves=<vent|hold|float>,..   whenever an output changes
+ *   adc t_us=<t> channel=<i> mv=<mV>          a voltage was put on an analog pin
  *   rx t_us=<t>                               a '\n' reached the UART: a line ended
  *   tx t_us=<t> <line>                        the board sent a line
  *   reset t_us=<t> mcusr=<hex>                the chip reset (the watchdog, if mcusr has 0x08)
@@ -18,6 +19,10 @@
  * Times are simulated microseconds since the start. Outputs are read from the chip's
  * registers as the datasheet defines them (Timer1's compare outputs and registers, the port
  * and direction registers), not from anything the firmware reports.
+ *
+ * It reads lines from stdin while it runs: `adc <channel> <millivolts>` puts that voltage on
+ * analog pin ADC<channel> (AVcc is 5000 mV). simavr converts it as (mV * 1023) / AVcc, where
+ * the datasheet has (V * 1024) / Vref: at most one count apart.
  *
  * usage: simavr-harness FIRMWARE.elf [SECONDS]   (stops after SECONDS of simulated time, 600)
  */
@@ -32,6 +37,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <avr_adc.h>
 #include <avr_uart.h>
 #include <sim_avr.h>
 #include <sim_elf.h>
@@ -42,6 +48,7 @@
 enum {
     PORTB_ = 0x25, DDRB_ = 0x24, PORTC_ = 0x28, PORTD_ = 0x2B, MCUSR_ = 0x54,
     TCCR1A_ = 0x80, ICR1L_ = 0x86, OCR1AL_ = 0x88, OCR1BL_ = 0x8A,
+    TCCR2A_ = 0xB0, OCR2A_ = 0xB3, OCR2B_ = 0xB4,
     UCSR0A_ = 0xC0, UBRR0L_ = 0xC4,
 };
 #define STR_(x) #x
@@ -53,11 +60,23 @@ static const char valve_port[VALVES] = {
 #if VALVES > 1
     STR(VALVE1_PORT)[0],
 #endif
+#if VALVES > 2
+    STR(VALVE2_PORT)[0],
+#endif
+#if VALVES > 3
+    STR(VALVE3_PORT)[0],
+#endif
 };
 static const uint8_t valve_bit[VALVES] = {
     VALVE0_BIT,
 #if VALVES > 1
     VALVE1_BIT,
+#endif
+#if VALVES > 2
+    VALVE2_BIT,
+#endif
+#if VALVES > 3
+    VALVE3_BIT,
 #endif
 };
 
@@ -76,18 +95,25 @@ static uint16_t port_addr(char port)
     return port == 'B' ? PORTB_ : port == 'C' ? PORTC_ : PORTD_;
 }
 
-/* A pump's duty in tenths of a percent, as its pin carries it. */
+/* A pump's duty in tenths of a percent, as its pin carries it: pumps 0 and 1 on Timer1's
+ * fast PWM (OC1A on PB1, OC1B on PB2, TOP in ICR1), pumps 2 and 3 on Timer2's
+ * phase-correct PWM (OC2A on PB3, OC2B on PD3, TOP 0xFF, high for OCR2x / 255). */
 static int pump_tenths(int pump)
 {
-    uint8_t com = pump == 0 ? 0x80 : 0x20; /* COM1A1, COM1B1: non-inverting PWM */
-    uint8_t bit = pump == 0 ? 1 : 2;       /* PB1, PB2 */
-    if (!(avr->data[DDRB_] & (1 << bit)))
+    static const uint8_t com[] = {0x80, 0x20, 0x80, 0x20}; /* COMnA1, COMnB1: non-inverting */
+    static const uint8_t bit[] = {1, 2, 3, 3};             /* PB1, PB2, PB3, PD3 */
+    uint16_t port = pump == 3 ? PORTD_ : PORTB_;
+    if (!(avr->data[port - 1] & (1 << bit[pump])))
         return -1; /* not an output: floating */
-    if (avr->data[TCCR1A_] & com) {
+    if (pump < 2 && (avr->data[TCCR1A_] & com[pump])) {
         uint32_t ocr = reg16(pump == 0 ? OCR1AL_ : OCR1BL_), top = reg16(ICR1L_);
         return ocr >= top ? 1000 : (int)((ocr + 1) * 1000 / (top + 1));
     }
-    return (avr->data[PORTB_] & (1 << bit)) ? 1000 : 0;
+    if (pump >= 2 && (avr->data[TCCR2A_] & com[pump])) {
+        uint32_t ocr = avr->data[pump == 2 ? OCR2A_ : OCR2B_];
+        return (int)((ocr * 1000 + 127) / 255);
+    }
+    return (avr->data[port] & (1 << bit[pump])) ? 1000 : 0;
 }
 
 /* 'v' vented, 'h' holding, 'f' floating (not an output). */
@@ -220,6 +246,32 @@ static void on_tx(struct avr_irq_t *irq, uint32_t value, void *param)
     }
 }
 
+/* `adc <channel> <mV>` lines from stdin, without blocking. */
+static avr_irq_t *adc_input;
+static char cmd[128];
+static size_t cmd_len;
+
+static void read_commands(void)
+{
+    char c;
+    while (read(0, &c, 1) == 1) {
+        if (c != '\n') {
+            if (cmd_len < sizeof cmd - 1)
+                cmd[cmd_len++] = c;
+            continue;
+        }
+        cmd[cmd_len] = 0;
+        cmd_len = 0;
+        unsigned channel, mv;
+        if (sscanf(cmd, "adc %u %u", &channel, &mv) == 2 && channel < 8 && mv <= 5000) {
+            avr_raise_irq(adc_input + channel, mv);
+            printf("adc t_us=%llu channel=%u mv=%u\n", (unsigned long long)t_us(), channel, mv);
+        } else {
+            printf("bad command: %s\n", cmd);
+        }
+    }
+}
+
 static double wall_s(void)
 {
     struct timespec ts;
@@ -249,6 +301,9 @@ int main(int argc, char **argv)
     avr->frequency = 16000000;
     avr_load_firmware(avr, &f);
     avr->frequency = 16000000;
+    avr->avcc = avr->vcc = 5000;
+    adc_input = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
+    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
 
     int slave;
     char name[128];
@@ -276,7 +331,7 @@ int main(int argc, char **argv)
     fflush(stdout);
 
     char last[128] = "", now[128];
-    uint8_t last_regs[13];
+    uint8_t last_regs[16];
     memset(last_regs, 0xFF, sizeof last_regs);
     uint64_t reset_cycle = 0;
     int booted = 0;
@@ -313,7 +368,7 @@ int main(int argc, char **argv)
             avr->data[DDRB_],   avr->data[PORTB_],     avr->data[PORTC_ - 1], avr->data[PORTC_],
             avr->data[PORTD_ - 1], avr->data[PORTD_],  avr->data[TCCR1A_],    avr->data[OCR1AL_],
             avr->data[OCR1AL_ + 1], avr->data[OCR1BL_], avr->data[OCR1BL_ + 1], avr->data[ICR1L_],
-            avr->data[ICR1L_ + 1],
+            avr->data[ICR1L_ + 1], avr->data[TCCR2A_], avr->data[OCR2A_], avr->data[OCR2B_],
         };
         if (memcmp(regs, last_regs, sizeof regs) != 0) {
             memcpy(last_regs, regs, sizeof regs);
@@ -325,6 +380,7 @@ int main(int argc, char **argv)
         }
         if (step % 256 == 0) {
             pump_input();
+            read_commands();
             fflush(stdout);
             double sim = (double)avr->cycle / avr->frequency, wall = wall_s() - start;
             if (sim > limit_s)

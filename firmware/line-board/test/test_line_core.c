@@ -27,6 +27,13 @@ void hw_valve(uint8_t v, uint8_t vent)
     valve[v] = vent;
 }
 
+static uint16_t adc[LINE_MAX_ADC];
+
+uint16_t hw_adc(uint8_t channel)
+{
+    return adc[channel];
+}
+
 void hw_send(const char *bytes, uint8_t len)
 {
     if (sent_len + len < sizeof sent) {
@@ -110,7 +117,7 @@ static struct line_board started(void)
     memset(pump, 0xFF, sizeof pump);
     memset(valve, 0, sizeof valve);
     clear_sent();
-    line_start(&b, 2, 2, 1000, NULL);
+    line_start(&b, 2, 2, 0, 1000, NULL);
     return b;
 }
 
@@ -120,13 +127,13 @@ static void power_up_is_vented_then_hello(void)
 {
     pump_calls = valve_calls = 0;
     struct line_board b = started();
-    CHECK(sent_is("HELLO softtrack-line 1 pumps=2 valves=2"));
+    CHECK(sent_is("HELLO softtrack-line 2 pumps=2 valves=2 adc=0"));
     CHECK(pump[0] == 0 && pump[1] == 0 && valve[0] == 1 && valve[1] == 1);
     CHECK(pump_calls == 2 && valve_calls == 2);
     CHECK(line_is_safe(&b) && b.watchdog_ms == LINE_WDT_DEFAULT_MS);
     clear_sent();
-    line_start(&b, 2, 2, 0, "chip-watchdog");
-    CHECK(sent_is("VENTED chip-watchdog|HELLO softtrack-line 1 pumps=2 valves=2"));
+    line_start(&b, 2, 2, 0, 0, "chip-watchdog");
+    CHECK(sent_is("VENTED chip-watchdog|HELLO softtrack-line 2 pumps=2 valves=2 adc=0"));
 }
 
 static void pwm_sets_a_duty_in_tenths(void)
@@ -203,7 +210,7 @@ static void safe_vents_everything_and_says_hello(void)
     clear_sent();
     feed(&b, "SAFE", 1002);
     CHECK(line_is_safe(&b) && pump[0] == 0 && pump[1] == 0 && valve[0] == 1 && valve[1] == 1);
-    CHECK(sent_is("HELLO softtrack-line 1 pumps=2 valves=2"));
+    CHECK(sent_is("HELLO softtrack-line 2 pumps=2 valves=2 adc=0"));
     clear_sent();
     feed(&b, "SAFE 1", 1003);
     CHECK(sent_is("") && b.ignored == 1);
@@ -223,6 +230,31 @@ static void heartbeats_are_acknowledged(void)
     feed(&b, "HB -1", 1004);
     feed(&b, "HB 12345678901", 1004);
     CHECK(sent_is("") && b.ignored == 4 && b.last_heard_ms == 1003);
+}
+
+static void each_ack_is_followed_by_every_channels_reading(void)
+{
+    struct line_board b;
+    clear_sent();
+    line_start(&b, 4, 4, 4, 1000, NULL);
+    CHECK(sent_is("HELLO softtrack-line 2 pumps=4 valves=4 adc=4"));
+    adc[0] = 0, adc[1] = 7, adc[2] = 512, adc[3] = 1023;
+    clear_sent();
+    feed(&b, "HB 5", 1001);
+    CHECK(sent_is("ACK 5|ADC 0 7 512 1023"));
+    adc[1] = 8;
+    clear_sent();
+    feed(&b, "HB 6", 1002);
+    feed(&b, "PWM 3 10", 1002);
+    CHECK(sent_is("ACK 6|ADC 0 8 512 1023") && pump[3] == 100);
+    /* The longest ADC line of the most channels fits a line. */
+    clear_sent();
+    line_start(&b, 4, 4, 200, 1000, NULL);
+    for (int i = 0; i < LINE_MAX_ADC; i++)
+        adc[i] = 1023;
+    clear_sent();
+    feed(&b, "HB 4294967295", 1001);
+    CHECK(sent_is("ACK 4294967295|ADC 1023 1023 1023 1023 1023 1023 1023 1023"));
 }
 
 static void wdt_sets_the_watchdog_within_its_range(void)
@@ -354,6 +386,7 @@ int main(void)
     valves_hold_and_vent();
     safe_vents_everything_and_says_hello();
     heartbeats_are_acknowledged();
+    each_ack_is_followed_by_every_channels_reading();
     wdt_sets_the_watchdog_within_its_range();
     a_line_whose_checksum_fails_is_ignored();
     long_and_non_ascii_lines_are_dropped_whole();
@@ -364,6 +397,6 @@ int main(void)
         fprintf(stderr, "%d check(s) failed\n", failures);
         return 1;
     }
-    printf("line core: 13 tests passed\n");
+    printf("line core: 14 tests passed\n");
     return 0;
 }

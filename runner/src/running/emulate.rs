@@ -109,7 +109,7 @@ pub(crate) fn run(
     })
 }
 
-/// Set `outputs` from each line on stdin that gives pumps and valves, until stdin closes
+/// Set `outputs` from each line on stdin that gives (at least) its pumps and valves, until stdin closes
 /// (then the board is safe: whatever drove it is gone).
 fn follow_stdin(outputs: std::sync::Arc<std::sync::Mutex<Outputs>>) {
     std::thread::spawn(move || {
@@ -120,7 +120,12 @@ fn follow_stdin(outputs: std::sync::Arc<std::sync::Mutex<Outputs>>) {
             (o.pwm_percent.len(), o.vented.len())
         };
         for line in std::io::stdin().lock().lines().map_while(Result::ok) {
-            if let Some(o) = parse_pins(&line).filter(|o| o.pwm_percent.len() == pumps && o.vented.len() == valves) {
+            // A board may have more outputs than the config drives (the line-board firmware
+            // has four of each); only the first ones reach the arm.
+            if let Some(mut o) = parse_pins(&line).filter(|o| o.pwm_percent.len() >= pumps && o.vented.len() >= valves)
+            {
+                o.pwm_percent.truncate(pumps);
+                o.vented.truncate(valves);
                 set(o);
             }
         }
