@@ -154,7 +154,8 @@ fn q1_on_two_boards_with_a_second_imu_agrees_with_the_plant() {
         "backend.hardware.second_board.protocol=line",
         "backend.hardware.second_board.pumps=[0]",
         "backend.hardware.second_board.valves=[{ pin = 0 }]",
-        "backend.hardware.pump_of_joint=[1, 0]",
+        "backend.hardware.joints.abad.pump=1",
+        "backend.hardware.joints.fe.pump=0",
     ];
     let plant = run_experiment("q1.toml", &SHORT, &tmp);
     let mut emulator_sets = vec![

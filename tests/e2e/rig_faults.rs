@@ -253,7 +253,10 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     let emulator = Emulated::start("q1.toml", &TRIAL, &[]);
     let sets = host_sets(&emulator, &["repetitions=2"]);
     let plan = softtrack::experiment::config::load(&root().join("experiments/q1.toml"), &sets).unwrap();
-    let rig = softtrack::trial::backends::rig_config(&plan).unwrap().open(1.0 / plan.cases[0].period_s).unwrap();
+    let rig = softtrack::trial::backends::rig_config(&plan)
+        .unwrap()
+        .open(&plan.cases[0].robot, 1.0 / plan.cases[0].period_s)
+        .unwrap();
     let panicked = Arc::new(Mutex::new(None));
     let backend = PanicsAt { inner: rig, writes: 0, at: 100, panicked: panicked.clone() };
     let opts = softtrack::running::run::RunOptions::new(tmp.path());

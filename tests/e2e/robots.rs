@@ -174,3 +174,128 @@ fn a_run_written_before_joints_by_name_still_reports_exports_and_resumes() {
     assert!(run.join("trials/q5-002.mcap").exists(), "trial 2 ran again");
     assert_eq!(read("summary.csv"), old);
 }
+
+/// gripper-rig.toml with the middle finger on a second line board: thumb and index on the
+/// first board's pumps, valves and analog channels 0 and 1, middle on the second's first.
+const FINGERS_ON_TWO_BOARDS: [&str; 9] = [
+    "repetitions=1",
+    "backend.hardware.board.pumps=[0, 1]",
+    "backend.hardware.board.valves=[{ pin = 0 }, { pin = 1 }]",
+    "backend.hardware.second_board={ protocol = \"line\", port = \"-\", baud = 115200, pumps = [0], valves = [{ pin = 0 }] }",
+    "backend.hardware.joints.middle.angle.board=\"second_board\"",
+    "backend.hardware.joints.middle.angle.channel=0",
+    "trial.max_missed_cycles=400",
+    "trial.duration_s=5",
+    "trial.steady_state_window.start_s=4",
+];
+
+/// The emulated three-finger rig, with the emulator's fault `switches`, and a run on it.
+fn fingers_on_the_rig(
+    name: &str,
+    switches: &[&str],
+    sets: &[&str],
+) -> (crate::util::Emulated, crate::util::Run, TempDir) {
+    let tmp = TempDir::new(name);
+    let file = "examples/gripper-rig.toml";
+    let mut all: Vec<&str> = FINGERS_ON_TWO_BOARDS.to_vec();
+    all.extend(sets);
+    let emulator = crate::util::Emulated::start(file, &all, switches);
+    let mut host: Vec<String> = all.iter().map(|s| s.to_string()).collect();
+    host.extend(emulator.host_sets());
+    let run = crate::util::run_experiment_with_exit(file, &host, &tmp);
+    (emulator, run, tmp)
+}
+
+/// Three fingers, each on its pump, valve and bend sensor, across two line boards with no
+/// IMU (the host's clock paces the loop): each tracks as the same fingers do on the plant,
+/// within the sensor's resolution (about 2 mrad a count) and one cycle's more delay.
+#[test]
+fn a_three_finger_rig_of_analog_sensors_on_two_boards_tracks_as_the_plant_does() {
+    let (emulator, rig, tmp) = fingers_on_the_rig("robots-rig", &[], &[]);
+    assert_eq!(rig.output.status.code(), Some(0), "{}\nemulator:\n{}", rig.stderr(), emulator.log());
+    // The same fingers on the plant, starting open as on the rig, without the palm's coupling,
+    // which the emulator does not play.
+    let mut plant_sets: Vec<&str> =
+        FINGERS_ON_TWO_BOARDS.iter().copied().filter(|s| s.starts_with("trial.") || s.starts_with("rep")).collect();
+    plant_sets.extend([
+        "joints.thumb.initial_rad=0.0",
+        "joints.index.initial_rad=0.0",
+        "joints.middle.initial_rad=0.0",
+    ]);
+    plant_sets.extend(["backend.plant.coupling.index.thumb=0", "backend.plant.coupling.index.middle=0"]);
+    plant_sets.push("backend.plant.coupling.middle.index=0");
+    let plant = run_experiment("examples/gripper.toml", &plant_sets, &tmp);
+    for joint in ["thumb", "index", "middle"] {
+        let (u_rig, u_plant) =
+            (rig.metric("gripper-rig", joint, "u_mean_percent"), plant.metric("gripper", joint, "u_mean_percent"));
+        let rmse = rig.metric("gripper-rig", joint, "rmse_rad");
+        eprintln!(
+            "{joint} on the rig: mean u {u_rig:.2} % (plant {u_plant:.2} %), steady-state RMSE {:.2} mrad",
+            rmse * 1e3
+        );
+        assert!((u_rig - u_plant).abs() < crate::hardware::PU_TOLERANCE, "{joint}: mean u {u_rig} vs {u_plant}");
+        assert!(rmse < 0.01, "{joint}: RMSE {rmse} rad");
+    }
+}
+
+/// The emulator seconds from a fault's start to the safe state of every pump and valve of
+/// both boards, which must stay safe after it.
+fn fault_to_safe_s(emulator: &crate::util::Emulated, fault: &str, run: &crate::util::Run) -> f64 {
+    let log = || format!("emulator:\n{}host:\n{}", emulator.log(), run.stderr());
+    let (at, _) = emulator.event(&format!("fault {fault}"), 0.0).unwrap_or_else(|| panic!("{}", log()));
+    let (safe, _) = emulator.event("board safe", at).unwrap_or_else(|| panic!("never safe: {}", log()));
+    assert!(emulator.event_now("board live", safe).is_none(), "{}", log());
+    eprintln!("{fault} on the finger rig: {:.3} s from the fault to every valve of both boards vented", safe - at);
+    safe - at
+}
+
+/// The trial's fault event: (kind, message).
+fn fault_of(run: &crate::util::Run) -> (String, String) {
+    let events = crate::util::events(&run.dir.join("trials/gripper-rig-001.mcap"));
+    assert_eq!(events.len(), 2, "{events:?}");
+    events[1].clone()
+}
+
+#[test]
+fn a_lost_finger_sensor_vents_every_valve_of_both_boards() {
+    let (emulator, run, _tmp) = fingers_on_the_rig("robots-rig-lost", &["--sensor-lost-after", "1"], &[]);
+    assert_eq!(
+        run.output.status.code(),
+        Some(softtrack::running::exit::Exit::TrialsAborted as i32),
+        "{}",
+        run.stderr()
+    );
+    assert!(fault_to_safe_s(&emulator, "sensor-lost", &run) <= 0.25);
+    let (kind, message) = fault_of(&run);
+    assert_eq!(kind, "sensor");
+    assert!(message.contains("analog channel 0 of board 0 reads 0, a rail"), "{message}");
+}
+
+#[test]
+fn a_finger_past_its_range_vents_every_valve_of_both_boards() {
+    let (emulator, run, _tmp) = fingers_on_the_rig("robots-rig-slip", &["--slip-after", "1"], &[]);
+    assert_eq!(
+        run.output.status.code(),
+        Some(softtrack::running::exit::Exit::TrialsAborted as i32),
+        "{}",
+        run.stderr()
+    );
+    assert!(fault_to_safe_s(&emulator, "slip", &run) <= 0.25);
+    let (kind, message) = fault_of(&run);
+    assert_eq!(kind, "out_of_range", "{message}");
+    assert!(message.contains("thumb"), "{message}");
+}
+
+/// Both boards unplugged: neither hears the safe state, and each vents by its own watchdog.
+#[test]
+fn lost_boards_vent_by_their_own_watchdogs() {
+    let (emulator, run, _tmp) = fingers_on_the_rig("robots-rig-boards", &["--board-disconnect-after", "1"], &[]);
+    assert_eq!(
+        run.output.status.code(),
+        Some(softtrack::running::exit::Exit::TrialsAborted as i32),
+        "{}",
+        run.stderr()
+    );
+    assert!(fault_to_safe_s(&emulator, "board-disconnect", &run) <= 0.2 + 0.25);
+    assert_eq!(fault_of(&run).0, "actuator");
+}

@@ -1,6 +1,8 @@
-//! The hardware backend: the Backend contract over one upper-arm IMU and one board.
+//! The hardware backend: the Backend contract over an IMU, analog angle sensors and boards,
+//! for any joints, each with its pump, its valve and its angle source ([`Wiring`]).
 //!
-//! The loop is paced by the IMU stream: `read` blocks until the next quaternion frame. One
+//! The loop is paced by the IMU stream: `read` blocks until the next quaternion frame; a rig
+//! without an IMU (every angle from an analog sensor) is paced by the host's clock. One
 //! backend serves every trial of a run. Each trial starts by sending the safe state; from the
 //! second trial on it then waits until the arm, measured with the previous trial's
 //! calibration, has come back to the start pose and stayed there (so a fault in one trial
@@ -18,27 +20,57 @@ use softtrack_api::{Backend, BackendError, Command, JointSample, Sample};
 
 use crate::board::{Board, Outputs};
 use crate::imu::{ImuFault, ImuLimits, ImuReader, ImuSample};
-use crate::kinematics::{AxisMapping, Calibration, OrientationMapping};
+use crate::kinematics::{AxisMap, Calibration, OrientationMapping};
 
-/// How joint angles come from the IMU.
+/// Where a joint's angle comes from on the rig.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Mapping {
-    Orientation(OrientationMapping),
-    Axis(AxisMapping),
+pub enum JointAngle {
+    /// The shoulder's kinematics of the IMU: joint 0 (abad) or 1 (fe) of the arm's direction.
+    Shoulder(usize),
+    /// One Euler angle of the IMU; the offset is calibrated at each trial's start.
+    Axis(AxisMap),
+    /// An analog sensor on a board's channel.
+    Analog(AnalogSensor),
 }
 
-#[derive(Clone, Copy, Debug)]
-enum Calibrated {
-    Orientation(Calibration),
-    Axis(AxisMapping),
+/// An analog angle sensor with its two-point calibration: `raw[k]` read at `rad[k]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AnalogSensor {
+    /// The board, numbered as the boards are (the first board 0).
+    pub board: usize,
+    /// Its analog channel on that board.
+    pub channel: usize,
+    pub raw: [f64; 2],
+    pub rad: [f64; 2],
 }
 
-/// Which pump drives each joint, and how many pumps and valves the board has.
+impl AnalogSensor {
+    /// The angle of a raw reading, on the line through the two calibration points; a
+    /// reading at a rail (0 or 1023) is a broken wire or a short, not an angle.
+    pub fn angle(&self, reading: u16) -> Result<f64, String> {
+        if reading == 0 || reading >= crate::line::ADC_MAX {
+            return Err(format!(
+                "analog channel {} of board {} reads {reading}, a rail: the sensor's wire is broken or shorted",
+                self.channel, self.board
+            ));
+        }
+        let slope = (self.rad[1] - self.rad[0]) / (self.raw[1] - self.raw[0]);
+        Ok(self.rad[0] + (f64::from(reading) - self.raw[0]) * slope)
+    }
+
+    /// The raw reading of an angle, as the sensor gives it (rounded, at the rails at most).
+    pub fn reading(&self, angle: f64) -> u16 {
+        let raw = self.raw[0] + (angle - self.rad[0]) * (self.raw[1] - self.raw[0]) / (self.rad[1] - self.rad[0]);
+        raw.round().clamp(0.0, f64::from(crate::line::ADC_MAX)) as u16
+    }
+}
+
+/// A joint on the rig: its pump and valve, numbered across the boards, and its angle.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Actuators {
-    pub pump_of_joint: [usize; 2],
-    pub pumps: usize,
-    pub valves: usize,
+pub struct Wiring {
+    pub pump: usize,
+    pub valve: usize,
+    pub angle: JointAngle,
 }
 
 /// When `reset` counts the arm as back at the start.
@@ -53,14 +85,25 @@ pub struct StartCheck {
 }
 
 pub struct Hardware<R: Read, B: Board> {
-    imu: ImuReader<R>,
+    /// The IMU, which paces the loop; none on a rig of analog sensors only.
+    imu: Option<ImuReader<R>>,
     board: B,
-    mapping: Mapping,
-    calibrated: Option<Calibrated>,
-    actuators: Actuators,
+    mapping: OrientationMapping,
+    wiring: Vec<Wiring>,
+    /// The shoulder's kinematics as calibrated at the last trial's start.
+    calibration: Option<Calibration>,
+    /// Each joint's Euler-angle map with the offset calibrated at the last trial's start.
+    axes: Vec<Option<AxisMap>>,
+    pumps: usize,
+    valves: usize,
     start_check: StartCheck,
     trial_start: Instant,
     second: Option<SecondImu>,
+    /// Without an IMU: the loop's period and when the next cycle is due.
+    period: Duration,
+    next_tick: Option<Instant>,
+    /// The outputs of the last write, kept so that a cycle does not allocate.
+    outputs: Outputs,
 }
 
 /// A second IMU on the arm that cross-checks the first. It is read on its own thread, which
@@ -70,7 +113,7 @@ pub struct Hardware<R: Read, B: Board> {
 struct SecondImu {
     latest: Arc<Mutex<Option<Result<ImuSample, ImuFault>>>>,
     stop: Arc<AtomicBool>,
-    calibrated: Option<Calibrated>,
+    calibrated: Option<Calibration>,
     limits: ImuLimits,
     agreement_rad: f64,
 }
@@ -134,24 +177,32 @@ fn actuator(e: impl std::fmt::Display) -> BackendError {
 
 impl<R: Read, B: Board> Hardware<R, B> {
     /// Connect: the board proves what it is (its own `connect`), then hears the safe state.
+    /// `outputs` are the boards' pumps and valves; each joint's are in `wiring`.
     pub fn connect(
-        imu: R,
-        limits: ImuLimits,
+        imu: Option<(R, ImuLimits)>,
         mut board: B,
-        mapping: Mapping,
-        actuators: Actuators,
+        mapping: OrientationMapping,
+        wiring: Vec<Wiring>,
+        (pumps, valves): (usize, usize),
+        period: Duration,
         start_check: StartCheck,
     ) -> Result<Self, BackendError> {
         board.connect().map_err(|e| BackendError::Open(format!("board {e}")))?;
         Ok(Hardware {
-            imu: ImuReader::new(imu, limits),
+            imu: imu.map(|(link, limits)| ImuReader::new(link, limits)),
             board,
             mapping,
-            calibrated: None,
-            actuators,
+            axes: vec![None; wiring.len()],
+            wiring,
+            calibration: None,
+            pumps,
+            valves,
             start_check,
             trial_start: Instant::now(),
             second: None,
+            period,
+            next_tick: None,
+            outputs: Outputs::safe(pumps, valves),
         })
     }
 
@@ -171,52 +222,134 @@ impl<R: Read, B: Board> Hardware<R, B> {
         &self.board
     }
 
-    fn angles(&self, q: &nalgebra::UnitQuaternion<f64>) -> [f64; 2] {
-        angles(self.calibrated, q)
+    fn calibrated(&self) -> bool {
+        self.calibration.is_some() || self.axes.iter().any(Option::is_some)
     }
 
-    fn calibrate(&self, q: &nalgebra::UnitQuaternion<f64>, at: [f64; 2]) -> Result<Calibrated, BackendError> {
-        Ok(match self.mapping {
-            Mapping::Orientation(m) => Calibrated::Orientation(m.calibrate(q, at).map_err(sensor)?),
-            Mapping::Axis(m) => Calibrated::Axis(m.calibrated(euler_deg(q), at)),
+    /// The next reading: the IMU's next frame, or without one the host's next tick, with
+    /// the boards' newest analog readings either way. `safe`: between trials, when the
+    /// boards hear only the safe state, and each beat asks for their readings.
+    fn next_reading(&mut self, safe: bool) -> Result<Reading, BackendError> {
+        let reading = match self.imu.as_mut() {
+            Some(imu) => {
+                let s = imu.next_sample().map_err(sensor)?;
+                Reading { at: s.at, orientation: Some(s.orientation), missed: s.missed }
+            }
+            None => {
+                let due = *self.next_tick.get_or_insert_with(Instant::now);
+                if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+                // A host that fell behind counts the cycles it lost and takes up the beat
+                // from now, as a sensor that sends at its own rate would have it.
+                let now = Instant::now();
+                let late = now.saturating_duration_since(due);
+                let missed = (late.as_secs_f64() / self.period.as_secs_f64()) as u32;
+                self.next_tick = Some(due + self.period * (missed + 1));
+                Reading { at: now, orientation: None, missed }
+            }
+        };
+        if safe && self.wiring.iter().any(|w| matches!(w.angle, JointAngle::Analog(_))) {
+            let safe = Outputs::safe(self.pumps, self.valves);
+            self.board.apply(&safe).map_err(actuator)?;
+        }
+        self.board.poll().map_err(actuator)?;
+        // The first readings come with the answer to the first beat: wait for them, as long
+        // as a board may take to answer at all.
+        let begin = Instant::now();
+        while !self.has_readings() && begin.elapsed() < FIRST_READINGS {
+            std::thread::sleep(Duration::from_millis(1));
+            self.board.poll().map_err(actuator)?;
+        }
+        Ok(reading)
+    }
+
+    /// Whether every analog sensor's board has sent its channel.
+    fn has_readings(&self) -> bool {
+        self.wiring.iter().all(|w| match w.angle {
+            JointAngle::Analog(a) => self.board.adc(a.board).len() > a.channel,
+            _ => true,
         })
     }
-}
 
-impl<R: Read, B: Board> Hardware<R, B> {
+    /// Joint `j`'s angle at this reading.
+    fn angle(&self, j: usize, reading: &Reading) -> Result<f64, BackendError> {
+        let euler = || reading.orientation.as_ref().map(euler_deg);
+        match self.wiring[j].angle {
+            JointAngle::Shoulder(i) => Ok(match (self.calibration, reading.orientation.as_ref()) {
+                (Some(c), Some(q)) => c.angles(q)[i],
+                _ => f64::NAN,
+            }),
+            JointAngle::Axis(_) => Ok(match (self.axes[j], euler()) {
+                (Some(m), Some(e)) => m.angle(e),
+                _ => f64::NAN,
+            }),
+            JointAngle::Analog(a) => match self.board.adc(a.board).get(a.channel) {
+                Some(&raw) => a.angle(raw).map_err(sensor),
+                None => Err(sensor(format!(
+                    "no reading of analog channel {} of board {} yet: is it a line-protocol board of version 2?",
+                    a.channel, a.board
+                ))),
+            },
+        }
+    }
+
+    /// Calibrate the IMU's angle sources so that this reading is the angles `at`.
+    fn calibrate(&mut self, reading: &Reading, at: &[f64]) -> Result<(), BackendError> {
+        let Some(q) = reading.orientation else { return Ok(()) };
+        if self.wiring.iter().any(|w| matches!(w.angle, JointAngle::Shoulder(_))) {
+            let shoulder = [0, 1].map(|i| {
+                self.wiring.iter().zip(at).find(|(w, _)| w.angle == JointAngle::Shoulder(i)).map_or(0.0, |(_, &a)| a)
+            });
+            self.calibration = Some(self.mapping.calibrate(&q, shoulder).map_err(sensor)?);
+        }
+        for (j, w) in self.wiring.iter().enumerate() {
+            if let JointAngle::Axis(m) = w.angle {
+                self.axes[j] = Some(m.calibrated(euler_deg(&q), at[j]));
+            }
+        }
+        Ok(())
+    }
+
     /// Read the arm until it has been within the tolerance of `start` for the hold time.
-    fn wait_for_start(&mut self, start: [f64; 2]) -> Result<(), BackendError> {
+    fn wait_for_start(&mut self, start: &[f64]) -> Result<(), BackendError> {
         let StartCheck { tolerance_rad, hold, timeout } = self.start_check;
         let begin = Instant::now();
         let mut held_since = None;
         loop {
-            let s = self.imu.next_sample().map_err(sensor)?;
-            let angles = self.angles(&s.orientation);
+            let r = self.next_reading(true)?;
+            let angles = (0..self.wiring.len()).map(|j| self.angle(j, &r)).collect::<Result<Vec<f64>, _>>()?;
             // NaN compares false: an unreadable angle is not near the start.
             if angles.iter().zip(start).all(|(a, s)| (a - s).abs() <= tolerance_rad) {
-                if s.at - *held_since.get_or_insert(s.at) >= hold {
+                if r.at - *held_since.get_or_insert(r.at) >= hold {
                     return Ok(());
                 }
             } else {
                 held_since = None;
             }
             if begin.elapsed() > timeout {
+                let list = |v: &[f64]| v.iter().map(|a| format!("{a:.4}")).collect::<Vec<_>>().join(", ");
                 return Err(BackendError::NotReady(format!(
-                    "the arm did not come back to within {tolerance_rad} rad of the start [{:.4}, {:.4}] for {:?} \
-                     in {timeout:?} (it is at [{:.4}, {:.4}]); check the rig before the next trial",
-                    start[0], start[1], hold, angles[0], angles[1]
+                    "the arm did not come back to within {tolerance_rad} rad of the start [{}] for {:?} \
+                     in {timeout:?} (it is at [{}]); check the rig before the next trial",
+                    list(start),
+                    hold,
+                    list(&angles)
                 )));
             }
         }
     }
 }
 
-fn angles(calibrated: Option<Calibrated>, q: &nalgebra::UnitQuaternion<f64>) -> [f64; 2] {
-    match calibrated {
-        Some(Calibrated::Orientation(c)) => c.angles(q),
-        Some(Calibrated::Axis(m)) => m.angles(euler_deg(q)),
-        None => [f64::NAN; 2],
-    }
+/// How long a line board may take to send its first analog readings after a beat.
+const FIRST_READINGS: Duration = Duration::from_secs(1);
+
+/// What one cycle read: when, the IMU's orientation if there is an IMU, and how many
+/// readings were skipped since the last.
+struct Reading {
+    at: Instant,
+    orientation: Option<nalgebra::UnitQuaternion<f64>>,
+    missed: u32,
 }
 
 fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
@@ -227,25 +360,28 @@ fn euler_deg(q: &nalgebra::UnitQuaternion<f64>) -> [f64; 3] {
 impl<R: Read, B: Board> Backend for Hardware<R, B> {
     fn reset(&mut self, initial_angle: &[f64], _seed: u64) -> Result<(), BackendError> {
         self.board.safe_state().map_err(actuator)?;
-        // The shoulder's two joints: the config refuses any other set before the rig opens.
-        let &[abad, fe] = initial_angle else {
+        if initial_angle.len() != self.wiring.len() {
             return Err(BackendError::Other(format!(
-                "{} initial angles for the shoulder's 2 joints",
-                initial_angle.len()
+                "{} initial angles for a rig of {} joints",
+                initial_angle.len(),
+                self.wiring.len()
             )));
-        };
-        let initial_angle = [abad, fe];
+        }
         // Frames that queued while the host did something else (the first trial's board
         // handshake takes seconds) are stale.
-        self.imu.skip_backlog(Duration::from_millis(200)).map_err(sensor)?;
-        if self.calibrated.is_some() {
+        if let Some(imu) = self.imu.as_mut() {
+            imu.skip_backlog(Duration::from_millis(200)).map_err(sensor)?;
+        }
+        self.next_tick = None;
+        if self.calibrated() || self.imu.is_none() {
             self.wait_for_start(initial_angle)?;
         }
-        let q = self.imu.next_sample().map_err(sensor)?.orientation;
-        self.calibrated = Some(self.calibrate(&q, initial_angle)?);
+        let r = self.next_reading(true)?;
+        self.calibrate(&r, initial_angle)?;
         if let Some(second) = &self.second {
             let q2 = second.first()?;
-            let c = self.calibrate(&q2, initial_angle)?;
+            let at = [initial_angle[0], initial_angle[1]];
+            let c = self.mapping.calibrate(&q2, at).map_err(sensor)?;
             self.second.as_mut().expect("just seen").calibrated = Some(c);
         }
         self.trial_start = Instant::now();
@@ -253,10 +389,18 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
     }
 
     fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
-        let s = self.imu.next_sample().map_err(sensor)?;
-        let [a1, a2] = self.angles(&s.orientation);
+        let r = self.next_reading(false)?;
+        for j in 0..self.wiring.len() {
+            sample.joints[j] = JointSample { angle: self.angle(j, &r)?, ..JointSample::default() };
+        }
         if let Some(second) = &self.second {
-            let b = angles(second.calibrated, &second.newest()?);
+            // The second IMU cross-checks the shoulder's kinematics, which every joint then
+            // uses (the config makes sure).
+            let b = match second.calibrated {
+                Some(c) => c.angles(&second.newest()?),
+                None => [f64::NAN; 2],
+            };
+            let (a1, a2) = (sample.joints[0].angle, sample.joints[1].angle);
             let off = (a1 - b[0]).abs().max((a2 - b[1]).abs());
             // NaN compares false: treat it as a disagreement too.
             if !(off <= second.agreement_rad) {
@@ -267,23 +411,19 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
                 )));
             }
         }
-        for (to, angle) in sample.joints.iter_mut().zip([a1, a2]) {
-            *to = JointSample { angle, ..JointSample::default() };
-        }
-        sample.time_s = s.at.saturating_duration_since(self.trial_start).as_secs_f64();
-        sample.missed = s.missed;
+        sample.time_s = r.at.saturating_duration_since(self.trial_start).as_secs_f64();
+        sample.missed = r.missed;
         Ok(())
     }
 
     fn write(&mut self, command: &Command) -> Result<(), BackendError> {
-        let a = self.actuators;
-        let mut outputs = Outputs { pwm_percent: vec![0.0; a.pumps], vented: vec![false; a.valves] };
-        for (joint, &pump) in a.pump_of_joint.iter().enumerate() {
-            if let (Some(u), Some(&c)) = (outputs.pwm_percent.get_mut(pump), command.pwm_percent.get(joint)) {
-                *u = c;
-            }
+        // Every valve holds and every pump not driving a joint rests at 0.
+        self.outputs.pwm_percent.fill(0.0);
+        self.outputs.vented.fill(false);
+        for (w, &u) in self.wiring.iter().zip(&command.pwm_percent) {
+            self.outputs.pwm_percent[w.pump] = u;
         }
-        self.board.apply(&outputs).map_err(actuator)
+        self.board.apply(&self.outputs).map_err(actuator)
     }
 
     fn safe_stop(&mut self) -> Result<(), BackendError> {

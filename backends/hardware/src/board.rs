@@ -70,6 +70,17 @@ pub trait Board {
     fn apply(&mut self, outputs: &Outputs) -> std::io::Result<()>;
     /// Every pump off, every valve vented.
     fn safe_state(&mut self) -> std::io::Result<()>;
+    /// Take what the board has said since, without waiting: its newest analog readings, and
+    /// any sign that it has stopped, vented or restarted (an error, as from `apply`).
+    fn poll(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+    /// The newest raw reading of each analog channel of board `board` (0 for a single
+    /// board), as of the last `poll` or `apply`; empty if it has sent none.
+    fn adc(&self, board: usize) -> &[u16] {
+        let _ = board;
+        &[]
+    }
 }
 
 impl<T: Board + ?Sized> Board for Box<T> {
@@ -81,6 +92,12 @@ impl<T: Board + ?Sized> Board for Box<T> {
     }
     fn safe_state(&mut self) -> std::io::Result<()> {
         (**self).safe_state()
+    }
+    fn poll(&mut self) -> std::io::Result<()> {
+        (**self).poll()
+    }
+    fn adc(&self, board: usize) -> &[u16] {
+        (**self).adc(board)
     }
 }
 
@@ -134,6 +151,14 @@ impl Board for Boards {
     fn safe_state(&mut self) -> std::io::Result<()> {
         // Every board hears it, even when an earlier one has gone away.
         self.each(|b, _, _| b.safe_state())
+    }
+
+    fn poll(&mut self) -> std::io::Result<()> {
+        self.each(|b, _, _| b.poll())
+    }
+
+    fn adc(&self, board: usize) -> &[u16] {
+        self.boards.get(board).map_or(&[], |(b, _, _)| b.adc(0))
     }
 }
 
@@ -365,8 +390,9 @@ pub struct LineBoard<L: BoardLink> {
     buf: String,
     port: String,
     handshake: Duration,
-    /// The pumps and valves the config drives; the board's HELLO must have at least these.
-    drives: (usize, usize),
+    /// The pumps, valves and analog channels the config uses; the board's HELLO must have at
+    /// least these.
+    drives: (usize, usize, usize),
     splitter: line::LineSplitter,
     /// What the board said in its HELLO: version, pumps, valves, analog channels.
     hello: Option<(u32, u8, u8, u8)>,
@@ -394,13 +420,19 @@ impl<L: BoardLink> LineBoard<L> {
             buf: String::new(),
             port: "board".into(),
             handshake: DEFAULT_HANDSHAKE,
-            drives: (pumps, valves),
+            drives: (pumps, valves, 0),
             splitter: line::LineSplitter::default(),
             hello: None,
             adc: Vec::new(),
             unacked: std::collections::VecDeque::new(),
             last_safe: None,
         }
+    }
+
+    /// Read the first `channels` analog channels: the board must have them.
+    pub fn reading(mut self, channels: usize) -> Self {
+        self.drives.2 = channels;
+        self
     }
 
     /// Name the port in messages, and wait up to `handshake` for the board's HELLO.
@@ -521,7 +553,7 @@ impl<L: BoardLink> Board for LineBoard<L> {
             });
             self.hello = hello.or(self.hello);
         }
-        let Some((version, pumps, valves, _)) = self.hello else {
+        let Some((version, pumps, valves, adc)) = self.hello else {
             let waited = self.handshake.as_secs_f64();
             return Err(self.err(if heard {
                 format!(
@@ -545,11 +577,18 @@ impl<L: BoardLink> Board for LineBoard<L> {
                 line::VERSION
             )));
         }
-        let (want_pumps, want_valves) = self.drives;
+        let (want_pumps, want_valves, want_adc) = self.drives;
         if usize::from(pumps) < want_pumps || usize::from(valves) < want_valves {
             return Err(self.err(format!(
                 "the board has {pumps} pump(s) and {valves} valve(s) (its HELLO), but board.pumps and \
                  board.valves give it {want_pumps} and {want_valves}"
+            )));
+        }
+        if usize::from(adc) < want_adc {
+            return Err(self.err(format!(
+                "the board has {adc} analog channel(s) (its HELLO, protocol version {version}), but a joint's \
+                 angle reads channel {}",
+                want_adc - 1
             )));
         }
         let ms = u32::try_from(self.watchdog.as_millis()).unwrap_or(u32::MAX).clamp(20, 5000);
@@ -576,6 +615,14 @@ impl<L: BoardLink> Board for LineBoard<L> {
         }
         self.unacked.push_back((self.seq, Instant::now()));
         Ok(())
+    }
+
+    fn poll(&mut self) -> std::io::Result<()> {
+        self.check_replies()
+    }
+
+    fn adc(&self, _board: usize) -> &[u16] {
+        &self.adc
     }
 
     fn safe_state(&mut self) -> std::io::Result<()> {

@@ -6,17 +6,19 @@ use nalgebra::{Unit, Vector3};
 use serde::{Deserialize, Serialize};
 use softtrack_api::{Backend, BackendError};
 
-use crate::backend::{Actuators, Hardware, Mapping, StartCheck};
+use crate::backend::{AnalogSensor, Hardware, JointAngle, StartCheck, Wiring};
 use crate::board::{Board, Boards, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
-use crate::kinematics::{AxisMap, AxisMapping, EulerAxis, OrientationMapping};
+use crate::kinematics::{AxisMap, EulerAxis, OrientationMapping};
 use crate::{detect, witmotion};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HardwareConfig {
-    /// The IMU that paces the loop and gives the joint angles.
-    pub imu: ImuConfig,
+    /// The IMU that paces the loop and gives the angles of the joints whose `angle` is the
+    /// shoulder's kinematics or an Euler axis. Without one (every joint on an analog sensor),
+    /// the host's clock paces the loop.
+    pub imu: Option<ImuConfig>,
     /// The pneumatic board: its protocol, port, and the pins of its pumps and valves.
     pub board: BoardConfig,
     /// A second IMU on the arm, upper arm or forearm, that cross-checks the first (`imu`,
@@ -28,12 +30,14 @@ pub struct HardwareConfig {
     /// A second board, for rigs with one microcontroller per actuator. Its pumps and valves
     /// are numbered after the first board's.
     pub second_board: Option<BoardConfig>,
-    /// How the IMU's orientation becomes the two joint angles.
+    /// How the IMU sits on the arm, for the shoulder's kinematics.
     #[serde(default)]
     pub mapping: MappingConfig,
-    /// The pump (and valve) of each joint, `[abad, fe]`, numbered across the boards.
-    #[serde(default = "default_pump_of_joint")]
-    pub pump_of_joint: [usize; 2],
+    /// Per joint, by name: its pump, its valve and where its angle comes from. A joint not
+    /// named here has the pump and valve of its place in the file (the first joint pump 0)
+    /// and, for the shoulder's abad and fe, the shoulder's kinematics of the IMU.
+    #[serde(default)]
+    pub joints: std::collections::BTreeMap<String, JointHardware>,
     /// When a trial after the first may start: the arm back at the start, at rest.
     #[serde(default)]
     pub start_check: StartCheckConfig,
@@ -65,8 +69,57 @@ fn default_imu_agreement_rad() -> f64 {
     0.05
 }
 
-fn default_pump_of_joint() -> [usize; 2] {
-    [0, 1]
+/// A joint's actuator and sensor on the rig.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JointHardware {
+    /// Its pump, numbered across the boards in order (the first board's pumps first).
+    /// Default: the joint's place in the file, from 0.
+    pub pump: Option<usize>,
+    /// Its vent valve, numbered across the boards as the pumps are. Default: its pump's number.
+    pub valve: Option<usize>,
+    /// Where its angle comes from. Default, for the shoulder's abad and fe: `{ kind = "shoulder" }`.
+    pub angle: Option<AngleConfig>,
+}
+
+/// Where a joint's angle comes from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum AngleConfig {
+    /// The shoulder's kinematics: abad and fe from the arm's direction as the IMU sees it
+    /// (`mapping`), calibrated at each trial's start. Both shoulder joints, and only they.
+    Shoulder,
+    /// One Euler angle of the IMU, calibrated at each trial's start: one IMU gives up to
+    /// three joints this way, each on its own axis.
+    Axis {
+        /// `roll`, `pitch` or `yaw`.
+        axis: EulerAxisConfig,
+        /// 1 or −1: whether the joint angle grows with that Euler angle or against it.
+        #[serde(default = "default_sign")]
+        sign: f64,
+        /// Calibrated away at each trial's start; kept for rigs that log raw angles.
+        #[serde(default)]
+        offset_rad: f64,
+    },
+    /// An analog angle sensor (a potentiometer, a flex or bend sensor) on an analog channel
+    /// of a line-protocol board, with a two-point calibration: the raw reading at two known
+    /// angles. Absolute: not calibrated again at a trial's start. A reading of 0 or 1023,
+    /// the rails, is a broken wire or a short: the trial stops.
+    Analog {
+        /// The board's table: `board` (the default) or `second_board`.
+        #[serde(default = "default_analog_board")]
+        board: String,
+        /// The channel on that board, from 0 (A0 on the line-board firmware).
+        channel: u8,
+        /// Two raw readings, 1 to 1022 and different, ...
+        raw: [u16; 2],
+        /// ... and the angles in rad at which the sensor gives them.
+        rad: [f64; 2],
+    },
+}
+
+fn default_analog_board() -> String {
+    "board".into()
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -397,61 +450,28 @@ pub struct ValveConfig {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
-pub enum MappingKind {
-    /// The arm's direction from the IMU's orientation, calibrated each trial.
-    Orientation,
-    /// Each joint from one Euler angle of the IMU, with a sign and an offset.
-    Axis,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(rename_all = "lowercase")]
 pub enum EulerAxisConfig {
     Roll,
     Pitch,
     Yaw,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct AxisMapConfig {
-    /// The Euler angle of the IMU (`roll`, `pitch` or `yaw`) that follows the joint.
-    pub axis: EulerAxisConfig,
-    /// 1 or −1: whether the joint angle grows with that Euler angle or against it.
-    #[serde(default = "default_sign")]
-    pub sign: f64,
-    /// Calibrated away at each trial's start; kept for rigs that log raw angles.
-    #[serde(default)]
-    pub offset_rad: f64,
-}
-
 fn default_sign() -> f64 {
     1.0
 }
 
-/// One table for both mappings; `check` says which keys belong to which kind.
+/// How the IMU sits on the arm, for the shoulder's kinematics; calibrated each trial.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MappingConfig {
-    /// `orientation` (the arm's direction, calibrated each trial) or `axis` (one Euler angle
-    /// per joint).
-    #[serde(default = "default_mapping_kind")]
-    pub kind: MappingKind,
-    /// orientation: the sensor axis along the upper arm, towards the elbow.
+    /// The sensor axis along the upper arm, towards the elbow.
     #[serde(default = "default_arm_axis")]
     pub arm_axis: [f64; 3],
-    /// orientation: "up" in the shoulder frame (−x: the arm hangs along +x at θ = 0).
+    /// "Up" in the shoulder frame (−x: the arm hangs along +x at θ = 0).
     #[serde(default = "default_up")]
     pub up: [f64; 3],
-    /// axis: the Euler angle that follows AB/AD.
-    pub abad: Option<AxisMapConfig>,
-    /// axis: the Euler angle that follows F/E.
-    pub fe: Option<AxisMapConfig>,
 }
 
-fn default_mapping_kind() -> MappingKind {
-    MappingKind::Orientation
-}
 fn default_arm_axis() -> [f64; 3] {
     [1.0, 0.0, 0.0]
 }
@@ -461,35 +481,15 @@ fn default_up() -> [f64; 3] {
 
 impl Default for MappingConfig {
     fn default() -> Self {
-        MappingConfig {
-            kind: MappingKind::Orientation,
-            arm_axis: default_arm_axis(),
-            up: default_up(),
-            abad: None,
-            fe: None,
-        }
+        MappingConfig { arm_axis: default_arm_axis(), up: default_up() }
     }
 }
 
 impl MappingConfig {
-    fn mapping(&self) -> Mapping {
-        match self.kind {
-            MappingKind::Orientation => Mapping::Orientation(OrientationMapping {
-                arm_axis: Unit::new_normalize(Vector3::from(self.arm_axis)),
-                up: Unit::new_normalize(Vector3::from(self.up)),
-            }),
-            MappingKind::Axis => {
-                let map = |c: Option<AxisMapConfig>| {
-                    let c = c.expect("checked: both joints are mapped");
-                    let axis = match c.axis {
-                        EulerAxisConfig::Roll => EulerAxis::Roll,
-                        EulerAxisConfig::Pitch => EulerAxis::Pitch,
-                        EulerAxisConfig::Yaw => EulerAxis::Yaw,
-                    };
-                    AxisMap { axis, sign: c.sign, offset_rad: c.offset_rad }
-                };
-                Mapping::Axis(AxisMapping([map(self.abad), map(self.fe)]))
-            }
+    fn mapping(&self) -> OrientationMapping {
+        OrientationMapping {
+            arm_axis: Unit::new_normalize(Vector3::from(self.arm_axis)),
+            up: Unit::new_normalize(Vector3::from(self.up)),
         }
     }
 }
@@ -498,31 +498,11 @@ impl HardwareConfig {
     /// The first field out of range, as (key under `backend.hardware`, what is allowed).
     pub fn check(&self) -> Result<(), (&'static str, &'static str)> {
         let unit = |v: [f64; 3]| v.iter().all(|x| x.is_finite()) && Vector3::from(v).norm() > 1e-6;
-        let m = &self.mapping;
-        match m.kind {
-            MappingKind::Orientation => {
-                if !unit(m.arm_axis) {
-                    return Err(("mapping.arm_axis", "a finite, non-zero vector"));
-                }
-                if !unit(m.up) {
-                    return Err(("mapping.up", "a finite, non-zero vector"));
-                }
-                if m.abad.is_some() || m.fe.is_some() {
-                    return Err(("mapping.kind", "\"axis\" when mapping.abad or mapping.fe is given"));
-                }
-            }
-            MappingKind::Axis => {
-                for (key, c) in [("mapping.abad", m.abad), ("mapping.fe", m.fe)] {
-                    match c {
-                        None => return Err((key, "given: kind = \"axis\" maps each joint to an Euler angle")),
-                        Some(c) if !(c.sign == 1.0 || c.sign == -1.0) => {
-                            return Err((key, "a table with sign = 1 or -1"));
-                        }
-                        Some(c) if !c.offset_rad.is_finite() => return Err((key, "a table with a finite offset_rad")),
-                        Some(_) => {}
-                    }
-                }
-            }
+        if !unit(self.mapping.arm_axis) {
+            return Err(("mapping.arm_axis", "a finite, non-zero vector"));
+        }
+        if !unit(self.mapping.up) {
+            return Err(("mapping.up", "a finite, non-zero vector"));
         }
         for (table, b) in self.boards() {
             if b.pumps.is_empty() {
@@ -541,12 +521,13 @@ impl HardwareConfig {
                 ));
             }
         }
-        let pumps: usize = self.boards().map(|(_, b)| b.pumps.len()).sum();
-        if self.pump_of_joint.iter().any(|&p| p >= pumps) {
-            return Err(("pump_of_joint", "pump indices below the number of pumps on the boards"));
+        if let Some(imu) = &self.imu {
+            imu.check(["imu.silence_ms", "imu.configure.rate_hz", "imu.configure.outputs", "imu.configure.baud"])?;
         }
-        self.imu.check(["imu.silence_ms", "imu.configure.rate_hz", "imu.configure.outputs", "imu.configure.baud"])?;
         if let Some(second) = &self.second_imu {
+            if self.imu.is_none() {
+                return Err(("second_imu", "given with an imu: it cross-checks the first one"));
+            }
             second.check([
                 "second_imu.silence_ms",
                 "second_imu.configure.rate_hz",
@@ -570,18 +551,201 @@ impl HardwareConfig {
         Ok(())
     }
 
-    /// Why this rig cannot drive these joints, if it cannot. Its angles come from the
-    /// shoulder kinematics of one IMU (or an axis mapping of its two joints) and its pumps
-    /// by `pump_of_joint`, so today it drives the shoulder's joints only.
-    pub fn check_joints(&self, joints: &[softtrack_api::JointSpec]) -> Result<(), String> {
-        if softtrack_api::is_shoulder(joints) {
-            return Ok(());
-        }
+    /// Why this rig cannot drive these joints, if it cannot, as (key under
+    /// `backend.hardware`, why).
+    pub fn check_joints(&self, joints: &[softtrack_api::JointSpec]) -> Result<(), (String, String)> {
+        self.wiring(joints).map(drop)
+    }
+
+    /// Each joint's pump, valve and angle source, in the experiment's order, checked: every
+    /// pump, valve and sensor exists and serves one joint, and every angle has what it needs.
+    pub fn wiring(&self, joints: &[softtrack_api::JointSpec]) -> Result<Vec<Wiring>, (String, String)> {
         let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
-        Err(format!(
-            "the rig backend measures and drives the shoulder's joints {:?} only, in that order, not {names:?}",
-            softtrack_api::SHOULDER
-        ))
+        if let Some(other) = self.joints.keys().find(|k| !names.contains(&k.as_str())) {
+            return Err((
+                format!("joints.{other}"),
+                format!("is not a joint of the experiment, whose joints are {names:?}"),
+            ));
+        }
+        let boards: Vec<(&str, &BoardConfig)> = self.boards().collect();
+        let pumps: usize = boards.iter().map(|(_, b)| b.pumps.len()).sum();
+        let valves: usize = boards.iter().map(|(_, b)| b.valves.len()).sum();
+        // Which board and pin a pump or valve number is, for messages.
+        let place = |n: usize, of: fn(&BoardConfig) -> Vec<u8>| {
+            let mut first = 0;
+            for (table, b) in &boards {
+                let pins = of(b);
+                if n < first + pins.len() {
+                    return match b.protocol {
+                        Protocol::Firmata => format!("{table} pin {}", pins[n - first]),
+                        Protocol::Line => format!("{table} number {}", n - first),
+                    };
+                }
+                first += pins.len();
+            }
+            String::new()
+        };
+        let pump_pins = |b: &BoardConfig| b.pumps.clone();
+        let valve_pins = |b: &BoardConfig| b.valves.iter().map(|v| v.pin).collect();
+        let shoulder = softtrack_api::is_shoulder(joints);
+        let mut wiring: Vec<Wiring> = Vec::with_capacity(joints.len());
+        let mut axes_used: Vec<(EulerAxis, &str)> = Vec::new();
+        for (i, name) in names.iter().enumerate() {
+            let given = self.joints.get(*name).cloned().unwrap_or_default();
+            let key = |k: &str| format!("joints.{name}.{k}");
+            let pump = given.pump.unwrap_or(i);
+            if pump >= pumps {
+                let k = if given.pump.is_some() { key("pump") } else { "board.pumps".into() };
+                return Err((
+                    k,
+                    format!(
+                        "gives {pumps} pump(s) across the boards, but joint {name} needs pump {pump} (pumps are numbered from 0 across the boards; set joints.{name}.pump)"
+                    ),
+                ));
+            }
+            let valve = given.valve.unwrap_or(pump);
+            if valve >= valves {
+                let k = if given.valve.is_some() { key("valve") } else { "board.valves".into() };
+                return Err((
+                    k,
+                    format!(
+                        "gives {valves} valve(s) across the boards, but joint {name} needs valve {valve} (set joints.{name}.valve)"
+                    ),
+                ));
+            }
+            if let Some(other) = wiring.iter().zip(&names).find(|(w, _)| w.pump == pump).map(|(_, n)| n) {
+                return Err((
+                    key("pump"),
+                    format!(
+                        "is pump {pump} ({}), which already drives joint {other}: each joint needs a pump of its own",
+                        place(pump, pump_pins)
+                    ),
+                ));
+            }
+            if let Some(other) = wiring.iter().zip(&names).find(|(w, _)| w.valve == valve).map(|(_, n)| n) {
+                return Err((
+                    key("valve"),
+                    format!(
+                        "is valve {valve} ({}), which already vents joint {other}: each joint needs a valve of its own",
+                        place(valve, valve_pins)
+                    ),
+                ));
+            }
+            let needs_imu = |what: &str| -> Result<(), (String, String)> {
+                if self.imu.is_none() {
+                    return Err((key("angle"), format!("is {what}, which needs backend.hardware.imu")));
+                }
+                Ok(())
+            };
+            let angle = match given.angle {
+                None if shoulder => {
+                    needs_imu("the shoulder's kinematics (the default for abad and fe)")?;
+                    JointAngle::Shoulder(i)
+                }
+                None => {
+                    return Err((
+                        format!("joints.{name}"),
+                        format!(
+                            "needs an angle source: joints.{name}.angle = {{ kind = \"analog\", channel = 0, raw = [100, 900], rad = [0.0, 1.5] }}, or {{ kind = \"axis\", axis = \"roll\" }} for one Euler angle of the IMU"
+                        ),
+                    ));
+                }
+                Some(AngleConfig::Shoulder) => {
+                    if !shoulder {
+                        return Err((
+                            key("angle"),
+                            format!(
+                                "is the shoulder's kinematics, which gives the joints {:?} together, in that order; these joints are {names:?}",
+                                softtrack_api::SHOULDER
+                            ),
+                        ));
+                    }
+                    needs_imu("the shoulder's kinematics")?;
+                    JointAngle::Shoulder(i)
+                }
+                Some(AngleConfig::Axis { axis, sign, offset_rad }) => {
+                    needs_imu("an Euler angle of the IMU")?;
+                    if !(sign == 1.0 || sign == -1.0) {
+                        return Err((key("angle.sign"), "must be 1 or -1".into()));
+                    }
+                    if !offset_rad.is_finite() {
+                        return Err((key("angle.offset_rad"), "must be finite".into()));
+                    }
+                    let axis = match axis {
+                        EulerAxisConfig::Roll => EulerAxis::Roll,
+                        EulerAxisConfig::Pitch => EulerAxis::Pitch,
+                        EulerAxisConfig::Yaw => EulerAxis::Yaw,
+                    };
+                    if let Some((_, other)) = axes_used.iter().find(|(a, _)| *a == axis) {
+                        return Err((
+                            key("angle.axis"),
+                            format!(
+                                "is {axis:?}, which already gives joint {other}: one IMU gives each Euler angle to one joint"
+                            ),
+                        ));
+                    }
+                    axes_used.push((axis, name));
+                    JointAngle::Axis(AxisMap { axis, sign, offset_rad })
+                }
+                Some(AngleConfig::Analog { board, channel, raw, rad }) => {
+                    let Some(at) = boards.iter().position(|(t, _)| *t == board) else {
+                        let tables: Vec<&str> = boards.iter().map(|(t, _)| *t).collect();
+                        return Err((
+                            key("angle.board"),
+                            format!("is {board:?}, which is not one of the rig's boards {tables:?}"),
+                        ));
+                    };
+                    if boards[at].1.protocol != Protocol::Line {
+                        return Err((
+                            key("angle.board"),
+                            format!(
+                                "is {board:?}, which speaks Firmata: analog sensors are read by a line-protocol board"
+                            ),
+                        ));
+                    }
+                    if usize::from(channel) >= crate::line::MAX_ADC {
+                        return Err((key("angle.channel"), format!("must be below {}", crate::line::MAX_ADC)));
+                    }
+                    if let Some(other) = wiring.iter().zip(&names).find(|(w, _)| matches!(&w.angle, JointAngle::Analog(a) if a.board == at && a.channel == usize::from(channel))).map(|(_, n)| n) {
+                        return Err((key("angle.channel"), format!("is channel {channel} of {board}, which already gives joint {other}")));
+                    }
+                    if raw.iter().any(|&r| !(1..crate::line::ADC_MAX).contains(&r)) || raw[0] == raw[1] {
+                        return Err((
+                            key("angle.raw"),
+                            format!(
+                                "must be two different readings from 1 to {} (0 and {} are the rails: a broken wire or a short)",
+                                crate::line::ADC_MAX - 1,
+                                crate::line::ADC_MAX
+                            ),
+                        ));
+                    }
+                    if !(rad.iter().all(|r| r.is_finite()) && rad[0] != rad[1]) {
+                        return Err((key("angle.rad"), "must be two different finite angles".into()));
+                    }
+                    JointAngle::Analog(AnalogSensor {
+                        board: at,
+                        channel: usize::from(channel),
+                        raw: raw.map(f64::from),
+                        rad,
+                    })
+                }
+            };
+            wiring.push(Wiring { pump, valve, angle });
+        }
+        // The shoulder's kinematics gives both of its joints or neither.
+        let kinematic = wiring.iter().filter(|w| matches!(w.angle, JointAngle::Shoulder(_))).count();
+        if kinematic == 1 {
+            let (name, _) =
+                names.iter().zip(&wiring).find(|(_, w)| matches!(w.angle, JointAngle::Shoulder(_))).expect("one");
+            return Err((format!("joints.{name}.angle"), "is the shoulder's kinematics, which gives abad and fe together: give the other one its kinematics too, or both another source".into()));
+        }
+        if self.second_imu.is_some() && wiring.iter().any(|w| !matches!(w.angle, JointAngle::Shoulder(_))) {
+            return Err((
+                "second_imu".into(),
+                "cross-checks the shoulder's kinematics, which every joint must then use".into(),
+            ));
+        }
+        Ok(wiring)
     }
 
     /// The boards, first then second, each with its table's name.
@@ -591,42 +755,59 @@ impl HardwareConfig {
 
     /// Open every port: the sensors are listened to first (nothing is driven yet), then each
     /// board must say what it is before it hears the safe state. `rate_hz` is the loop's.
-    pub fn open(&self, rate_hz: f64) -> Result<Box<dyn Backend + Send>, BackendError> {
-        let imu = self.imu.open("imu", rate_hz)?;
+    pub fn open(
+        &self,
+        joints: &[softtrack_api::JointSpec],
+        rate_hz: f64,
+    ) -> Result<Box<dyn Backend + Send>, BackendError> {
+        let wiring =
+            self.wiring(joints).map_err(|(key, why)| BackendError::Open(format!("backend.hardware.{key} {why}")))?;
+        let imu = match &self.imu {
+            Some(imu) => Some((imu.open("imu", rate_hz)?, imu.limits())),
+            None => None,
+        };
         let second = match &self.second_imu {
             Some(second) => Some(second.open("second_imu", rate_hz)?),
             None => None,
         };
         let mut boards = Vec::new();
-        for (_, b) in self.boards() {
+        for (at, (_, b)) in self.boards().enumerate() {
             let link = open_port(&b.port, b.baud)?;
             let handshake = Duration::from_millis(b.handshake_ms);
+            // The channels its joints read: its HELLO must have at least that many.
+            let channels = wiring
+                .iter()
+                .filter_map(|w| match &w.angle {
+                    JointAngle::Analog(a) if a.board == at => Some(a.channel + 1),
+                    _ => None,
+                })
+                .max()
+                .unwrap_or(0);
             let board: Box<dyn Board + Send> = match b.protocol {
                 Protocol::Firmata => Box::new(FirmataBoard::new(link, b.pin_map()).on_port(&b.port, handshake)),
                 Protocol::Line => Box::new(
                     LineBoard::new(link, Duration::from_millis(b.watchdog_ms), b.pumps.len(), b.valves.len())
+                        .reading(channels)
                         .on_port(&b.port, handshake),
                 ),
             };
             boards.push((board, b.pumps.len(), b.valves.len()));
         }
-        let actuators = Actuators {
-            pump_of_joint: self.pump_of_joint,
-            pumps: self.boards().map(|(_, b)| b.pumps.len()).sum(),
-            valves: self.boards().map(|(_, b)| b.valves.len()).sum(),
-        };
         let sc = self.start_check;
         let start_check = StartCheck {
             tolerance_rad: sc.tolerance_rad,
             hold: Duration::from_secs_f64(sc.hold_s),
             timeout: Duration::from_secs_f64(sc.timeout_s),
         };
+        let pumps = self.boards().map(|(_, b)| b.pumps.len()).sum();
+        let valves = self.boards().map(|(_, b)| b.valves.len()).sum();
         let mut rig = Hardware::connect(
             imu,
-            self.imu.limits(),
             Boards::new(boards),
             self.mapping.mapping(),
-            actuators,
+            wiring,
+            (pumps, valves),
+            Duration::from_secs_f64(1.0 / rate_hz),
             start_check,
         )?;
         if let (Some(link), Some(second)) = (second, &self.second_imu) {
@@ -651,29 +832,29 @@ mod tests {
         let c = parse(PORTS);
         assert_eq!(c.board.protocol, Protocol::Firmata);
         assert_eq!(c.board.pin_map().pumps, [9, 10]);
-        assert!(matches!(c.mapping.mapping(), Mapping::Orientation(_)));
+        assert_eq!(c.mapping.mapping(), OrientationMapping::default());
         assert_eq!(c.check(), Ok(()));
     }
 
     #[test]
     fn a_second_board_numbers_its_pumps_after_the_first() {
         let c = parse(&format!(
-            "{PORTS}board.pumps = [9]\nboard.valves = [{{ pin = 7 }}]\nsecond_board = {{ port = \"/dev/c\", pumps = [5], valves = [{{ pin = 4 }}] }}\npump_of_joint = [0, 1]"
+            "{PORTS}board.pumps = [9]\nboard.valves = [{{ pin = 7 }}]\nsecond_board = {{ port = \"/dev/c\", pumps = [5], valves = [{{ pin = 4 }}] }}"
         ));
         assert_eq!(c.check(), Ok(()));
         assert_eq!(
             c.boards().map(|(t, b)| (t, b.pumps.clone())).collect::<Vec<_>>(),
             [("board", vec![9]), ("second_board", vec![5])]
         );
-        let one = parse(&format!("{PORTS}board.pumps = [9]\npump_of_joint = [0, 1]"));
-        assert_eq!(one.check().unwrap_err().0, "pump_of_joint");
+        let one = parse(&format!("{PORTS}board.pumps = [9]\nboard.valves = [{{ pin = 7 }}]"));
+        assert_eq!(one.wiring(&robot(&["abad", "fe"])).unwrap_err().0, "board.pumps");
     }
 
     #[test]
     fn imu_setup_sends_unlock_content_rate_and_save() {
         let c = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, save = true }}"));
         assert_eq!(c.check(), Ok(()));
-        let (setup, save) = c.imu.configure.unwrap().commands().unwrap();
+        let (setup, save) = c.imu.unwrap().configure.unwrap().commands().unwrap();
         // Quaternion (bit 9) and angle (bit 3): 0x0208.
         assert_eq!(
             setup,
@@ -687,7 +868,7 @@ mod tests {
         // A baud change comes last at the old rate; the save then goes at the new one.
         let fast = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 200, baud = 230400 }}"));
         assert_eq!(fast.check(), Ok(()));
-        let (setup, save) = fast.imu.configure.unwrap().commands().unwrap();
+        let (setup, save) = fast.imu.unwrap().configure.unwrap().commands().unwrap();
         assert_eq!(setup[setup.len() - 5..], [0xFF, 0xAA, 0x04, 0x07, 0x00]);
         assert!(save.is_empty());
         let bad_baud = parse(&format!("{PORTS}imu.configure = {{ rate_hz = 100, baud = 250000 }}"));
@@ -703,21 +884,100 @@ mod tests {
         assert_eq!(switched.check(), Ok(()));
     }
 
+    fn robot(names: &[&str]) -> Vec<softtrack_api::JointSpec> {
+        let model = softtrack_api::JointModel { gamma0: 1e-3, gamma1: 0.5, gamma2: 0.1, min_rad: 0.0, max_rad: 1.5 };
+        names.iter().map(|n| softtrack_api::JointSpec { name: n.to_string(), model }).collect()
+    }
+
+    fn wiring_error(text: &str, names: &[&str]) -> (String, String) {
+        parse(text).wiring(&robot(names)).unwrap_err()
+    }
+
     #[test]
-    fn axis_mapping_needs_both_joints_and_a_unit_sign() {
-        let c = parse(&format!(
-            "{PORTS}mapping = {{ kind = \"axis\", abad = {{ axis = \"roll\", sign = -1 }}, fe = {{ axis = \"pitch\" }} }}"
-        ));
-        assert_eq!(c.check(), Ok(()));
-        let Mapping::Axis(AxisMapping([a, f])) = c.mapping.mapping() else { panic!() };
-        assert_eq!((a.axis, a.sign, f.axis, f.sign), (EulerAxis::Roll, -1.0, EulerAxis::Pitch, 1.0));
-        let one = parse(&format!("{PORTS}mapping = {{ kind = \"axis\", abad = {{ axis = \"roll\" }} }}"));
-        assert_eq!(one.check().unwrap_err().0, "mapping.fe");
-        let sign = parse(&format!(
-            "{PORTS}mapping = {{ kind = \"axis\", abad = {{ axis = \"roll\", sign = 2 }}, fe = {{ axis = \"yaw\" }} }}"
-        ));
-        assert_eq!(sign.check().unwrap_err().0, "mapping.abad");
-        let mixed = parse(&format!("{PORTS}mapping = {{ abad = {{ axis = \"roll\" }} }}"));
-        assert_eq!(mixed.check().unwrap_err().0, "mapping.kind");
+    fn the_shoulder_by_default_is_pumps_0_and_1_and_its_kinematics() {
+        let w = parse(PORTS).wiring(&robot(&["abad", "fe"])).unwrap();
+        assert_eq!(
+            w.iter().map(|w| (w.pump, w.valve, w.angle)).collect::<Vec<_>>(),
+            [(0, 0, JointAngle::Shoulder(0)), (1, 1, JointAngle::Shoulder(1))]
+        );
+        // Any other robot names its angle sources.
+        let (key, why) = wiring_error(PORTS, &["knee"]);
+        assert_eq!(key, "joints.knee");
+        assert!(why.starts_with("needs an angle source"), "{why}");
+    }
+
+    #[test]
+    fn one_imu_gives_up_to_three_joints_one_euler_angle_each() {
+        let text = format!(
+            "{PORTS}board.pumps = [3, 5, 6]\nboard.valves = [{{ pin = 2 }}, {{ pin = 4 }}, {{ pin = 7 }}]\n\
+             joints.a.angle = {{ kind = \"axis\", axis = \"roll\", sign = -1 }}\n\
+             joints.b.angle = {{ kind = \"axis\", axis = \"pitch\" }}\n\
+             joints.c.angle = {{ kind = \"axis\", axis = \"yaw\" }}\n"
+        );
+        let w = parse(&text).wiring(&robot(&["a", "b", "c"])).unwrap();
+        assert!(matches!(w[0].angle, JointAngle::Axis(m) if m.axis == EulerAxis::Roll && m.sign == -1.0));
+        assert_eq!(w.iter().map(|w| w.pump).collect::<Vec<_>>(), [0, 1, 2]);
+        let twice = text.replace("axis = \"yaw\"", "axis = \"roll\"");
+        assert_eq!(wiring_error(&twice, &["a", "b", "c"]).0, "joints.c.angle.axis");
+        let sign = text.replace("sign = -1", "sign = 2");
+        assert_eq!(wiring_error(&sign, &["a", "b", "c"]).0, "joints.a.angle.sign");
+        let no_imu = text.replace("imu.port = \"/dev/a\"\n", "");
+        assert_eq!(
+            wiring_error(&no_imu, &["a", "b", "c"]),
+            ("joints.a.angle".into(), "is an Euler angle of the IMU, which needs backend.hardware.imu".into())
+        );
+    }
+
+    #[test]
+    fn analog_sensors_need_a_line_board_a_channel_of_their_own_and_two_points() {
+        let text = "board = { protocol = \"line\", port = \"/dev/b\", pumps = [0, 1], valves = [{ pin = 0 }, { pin = 1 }] }\n\
+             joints.a.angle = { kind = \"analog\", channel = 0, raw = [100, 900], rad = [0.0, 1.6] }\n\
+             joints.b.angle = { kind = \"analog\", channel = 1, raw = [900, 100], rad = [0.0, 1.6] }\n";
+        let w = parse(text).wiring(&robot(&["a", "b"])).unwrap();
+        let JointAngle::Analog(b) = w[1].angle else { panic!("{w:?}") };
+        assert_eq!((b.board, b.channel), (0, 1));
+        // The two points, and the line through them both ways.
+        assert_eq!(b.angle(900), Ok(0.0));
+        assert_eq!(b.angle(100), Ok(1.6));
+        assert_eq!(b.angle(500), Ok(0.8));
+        assert_eq!(b.reading(0.8), 500);
+        assert!(b.angle(0).unwrap_err().contains("reads 0, a rail"));
+        assert!(b.angle(1023).is_err());
+        let same = text.replace("channel = 1", "channel = 0");
+        assert_eq!(wiring_error(&same, &["a", "b"]).0, "joints.b.angle.channel");
+        let flat = text.replace("raw = [900, 100]", "raw = [900, 900]");
+        assert_eq!(wiring_error(&flat, &["a", "b"]).0, "joints.b.angle.raw");
+        let rail = text.replace("raw = [900, 100]", "raw = [1023, 100]");
+        assert_eq!(wiring_error(&rail, &["a", "b"]).0, "joints.b.angle.raw");
+        let firmata = text.replace("protocol = \"line\", ", "");
+        assert_eq!(wiring_error(&firmata, &["a", "b"]).0, "joints.a.angle.board");
+        let elsewhere = text.replace("channel = 1,", "board = \"second_board\", channel = 1,");
+        assert_eq!(wiring_error(&elsewhere, &["a", "b"]).0, "joints.b.angle.board");
+    }
+
+    #[test]
+    fn each_joint_has_a_pump_and_a_valve_of_its_own_on_any_board() {
+        let text = format!(
+            "{PORTS}board.pumps = [9]\nboard.valves = [{{ pin = 7 }}]\n\
+             second_board = {{ port = \"/dev/c\", pumps = [5], valves = [{{ pin = 4 }}] }}\n\
+             joints.abad.pump = 1\njoints.fe.pump = 0\n"
+        );
+        let w = parse(&text).wiring(&robot(&["abad", "fe"])).unwrap();
+        assert_eq!(w.iter().map(|w| (w.pump, w.valve)).collect::<Vec<_>>(), [(1, 1), (0, 0)]);
+        let twice = text.replace("joints.fe.pump = 0", "joints.fe.pump = 1");
+        assert_eq!(
+            wiring_error(&twice, &["abad", "fe"]),
+            (
+                "joints.fe.pump".into(),
+                "is pump 1 (second_board pin 5), which already drives joint abad: each joint needs a pump of its own"
+                    .into()
+            )
+        );
+        let beyond = text.replace("joints.fe.pump = 0", "joints.fe.pump = 2");
+        assert_eq!(wiring_error(&beyond, &["abad", "fe"]).0, "joints.fe.pump");
+        let valve = format!("{text}joints.fe.valve = 1\n");
+        assert_eq!(wiring_error(&valve, &["abad", "fe"]).0, "joints.fe.valve");
+        let stranger = format!("{text}joints.elbow.pump = 0\n");
+        assert_eq!(wiring_error(&stranger, &["abad", "fe"]).0, "joints.elbow");
     }
 }

@@ -12,6 +12,7 @@ use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
 use softtrack_api::{Backend, Command, Sample};
 use softtrack_plant::Plant;
 
+use crate::backend::{JointAngle, Wiring};
 use crate::board::{FirmataBoardState, Firmware, LineBoardState, Outputs};
 use crate::kinematics::direction;
 use crate::witmotion::Frame;
@@ -254,7 +255,8 @@ pub struct Faults {
     /// valid sums.
     pub implausible_after_s: Option<f64>,
     /// Add [`SLIP_RAD`] to the AB/AD angle the IMU sees from this time on: the sensor's strap
-    /// slipping round the arm.
+    /// slipping round the arm; on a rig of analog sensors, to the first one's angle: a bend
+    /// sensor shifting in its sleeve.
     pub slip_after_s: Option<f64>,
     /// Close the board's port at this time: an unplugged board. The emulated firmware keeps
     /// running, so a line-protocol board's own watchdog is what vents it then.
@@ -262,6 +264,9 @@ pub struct Faults {
     /// A line-protocol board sends nothing more from this time on, but still acts on what it
     /// hears: its replies' path broke.
     pub board_mute_after_s: Option<f64>,
+    /// The first joint's analog sensor reads 0 from this time on: its wiper wire broke (the
+    /// input is pulled to ground).
+    pub sensor_lost_after_s: Option<f64>,
 }
 
 /// How fast a vented actuator lets the arm drop back to rest: the infant-sized arm is light
@@ -313,6 +318,7 @@ impl Faults {
             ("slip", self.slip_after_s),
             ("board-disconnect", self.board_disconnect_after_s),
             ("board-mute", self.board_mute_after_s),
+            ("sensor-lost", self.sensor_lost_after_s),
         ]
         .into_iter()
         .filter_map(|(name, t)| Some((name, t?)))
@@ -401,8 +407,10 @@ pub struct Emulator {
     pub rig: Rig,
     /// One or two boards; their pumps and valves are numbered across them in order.
     pub boards: Vec<BoardSide>,
-    /// Which pump (and the valve of the same index) drives each joint.
-    pub pump_of_joint: [usize; 2],
+    /// Each joint's pump, valve and angle sensor, as the host's config has them: the arm is
+    /// plumbed and wired as the host expects. An IMU is played when the angles are the
+    /// shoulder's kinematics; each analog sensor is played on its line board's channel.
+    pub wiring: Vec<Wiring>,
     pub period: Duration,
     pub faults: Faults,
     frame_no: u64,
@@ -470,7 +478,7 @@ impl Emulator {
         plant: Plant,
         rig: Rig,
         boards: Vec<BoardSide>,
-        pump_of_joint: [usize; 2],
+        wiring: Vec<Wiring>,
         period: Duration,
         faults: Faults,
     ) -> Self {
@@ -478,7 +486,7 @@ impl Emulator {
             plant,
             rig,
             boards,
-            pump_of_joint,
+            wiring,
             period,
             faults,
             frame_no: 0,
@@ -523,24 +531,47 @@ impl Emulator {
             (Some(&u), Some(false)) | (Some(&u), None) => u,
             _ => 0.0,
         };
-        let command = Command { pwm_percent: self.pump_of_joint.iter().map(|&p| drive(p)).collect() };
+        let command = Command { pwm_percent: self.wiring.iter().map(|w| drive(w.pump)).collect() };
         // The plant cannot fail on a finite command.
         let _ = self.plant.write(&command);
-        for (joint, &valve) in self.pump_of_joint.iter().enumerate() {
-            if outputs.vented.get(valve) == Some(&true) {
+        for (joint, w) in self.wiring.iter().enumerate() {
+            if outputs.vented.get(w.valve) == Some(&true) {
                 self.plant.deflate(joint, self.period.as_secs_f64(), DEFLATE_TIME_CONSTANT_S);
             }
         }
         let ts = self.fault_clock(t);
-        // What the IMU measures: the plant's angles with its sensor noise, so that a rig at
-        // rest flickers in the last bits as a real one does.
-        let truth = self.plant.true_angles();
-        let truth = [truth[0], truth[1]];
-        let mut sample = Sample::new(2);
-        let measured = match self.plant.read(&mut sample) {
-            Ok(()) => [sample.joints[0].angle, sample.joints[1].angle],
-            Err(_) => truth,
+        // What the sensors measure: the plant's angles with its sensor noise, so that a rig
+        // at rest flickers in the last bits as a real one does.
+        let n = self.wiring.len();
+        let truth = self.plant.true_angles().to_vec();
+        let mut sample = Sample::new(n);
+        let measured: Vec<f64> = match self.plant.read(&mut sample) {
+            Ok(()) => sample.joints.iter().map(|j| j.angle).collect(),
+            Err(_) => truth.clone(),
         };
+        // Each analog sensor on its board's channel. The first one's wire breaks with its
+        // fault, and it slips in its sleeve with the slip fault, reading SLIP_RAD more.
+        let lost = self.faults.sensor_lost_after_s.is_some_and(|at| ts >= at);
+        let slipped = self.faults.slip_after_s.is_some_and(|at| ts >= at);
+        let mut first = true;
+        for (w, &angle) in self.wiring.iter().zip(&measured) {
+            if let JointAngle::Analog(a) = w.angle
+                && let Some(BoardSide::Line(board)) = self.boards.get_mut(a.board)
+                && let Some(raw) = board.adc.get_mut(a.channel)
+            {
+                *raw = match (first, lost, slipped) {
+                    (true, true, _) => 0,
+                    (true, false, true) => a.reading(angle + SLIP_RAD),
+                    _ => a.reading(angle),
+                };
+                first = false;
+            }
+        }
+        if !self.wiring.iter().any(|w| matches!(w.angle, JointAngle::Shoulder(_))) {
+            return outputs;
+        }
+        let truth = [truth[0], truth[1]];
+        let measured = [measured[0], measured[1]];
         let measured = if let Some(stroke) = self.hand.filter(|_| outputs.is_safe()) {
             // The hand moves the arm; the IMU adds its own noise as ever.
             let since = t.saturating_sub(self.hand_since.unwrap_or(t));
@@ -622,8 +653,10 @@ impl Emulator {
                 report(t, Report::Fault(name));
                 started += 1;
             }
-            if self.faults.disconnect_after_s.is_some_and(|d| ts >= d) {
-                imus[0] = None;
+            if self.faults.disconnect_after_s.is_some_and(|d| ts >= d)
+                && let Some(first) = imus.first_mut()
+            {
+                *first = None;
             }
             if self.faults.board_disconnect_after_s.is_some_and(|d| ts >= d) {
                 boards.iter_mut().for_each(|b| *b = None);
@@ -652,7 +685,7 @@ impl Emulator {
             }
             board_tx.iter_mut().chain(&mut imu_tx).for_each(Vec::clear);
             // The first IMU hears the host's configuration commands, at the host's baud.
-            if let Some(link) = imus[0].as_mut() {
+            if let Some(link) = imus.first_mut().and_then(Option::as_mut) {
                 self.sensor.host_baud = link.host_baud();
                 let mut heard = Vec::new();
                 loop {
@@ -783,7 +816,9 @@ pub fn serve_on_ptys(
         }
         Ok((masters, slaves))
     };
-    let (imus, imu_slaves) = pairs(1 + usize::from(emulator.second_imu), Duration::ZERO)?;
+    // An IMU only for a rig whose angles come from one.
+    let has_imu = emulator.wiring.iter().any(|w| matches!(w.angle, JointAngle::Shoulder(_)));
+    let (imus, imu_slaves) = pairs(usize::from(has_imu) * (1 + usize::from(emulator.second_imu)), Duration::ZERO)?;
     let imus = imus.into_iter().map(PtyMaster::new).collect::<std::io::Result<Vec<_>>>()?;
     let (boards, board_slaves) = pairs(emulator.boards.len(), Duration::ZERO)?;
     let boards = boards.into_iter().map(PtyMaster::new).collect::<std::io::Result<Vec<_>>>()?;

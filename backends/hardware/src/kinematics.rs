@@ -9,7 +9,7 @@
 //!   at the start of each trial, with the arm at known angles, fixes the rotation from the
 //!   IMU's world frame (z up, from gravity) to the shoulder frame. Two vectors fix a
 //!   rotation: the arm's direction, and the vertical (TRIAD).
-//! - [`AxisMapping`]: each joint angle from one Euler angle of the IMU, with a sign and an
+//! - [`AxisMap`]: a joint angle from one Euler angle of the IMU, with a sign and an
 //!   offset, for rigs whose IMU is mounted so that one axis follows one joint.
 
 use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
@@ -105,21 +105,15 @@ pub struct AxisMap {
     pub offset_rad: f64,
 }
 
-/// One [`AxisMap`] per joint (AB/AD, F/E).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AxisMapping(pub [AxisMap; 2]);
-
-impl AxisMapping {
-    /// Joint angles from the IMU's (roll, pitch, yaw) in degrees, as frame 0x53 gives them.
-    pub fn angles(&self, euler_deg: [f64; 3]) -> [f64; 2] {
-        self.0.map(|m| m.sign * euler_deg[m.axis as usize].to_radians() + m.offset_rad)
+impl AxisMap {
+    /// The joint angle from the IMU's (roll, pitch, yaw) in degrees, as frame 0x53 gives them.
+    pub fn angle(&self, euler_deg: [f64; 3]) -> f64 {
+        self.sign * euler_deg[self.axis as usize].to_radians() + self.offset_rad
     }
 
-    /// The offsets that make the current reading read `theta` (a calibration at rest).
-    pub fn calibrated(mut self, euler_deg: [f64; 3], theta: [f64; 2]) -> AxisMapping {
-        for (m, th) in self.0.iter_mut().zip(theta) {
-            m.offset_rad = th - m.sign * euler_deg[m.axis as usize].to_radians();
-        }
+    /// The offset that makes the current reading read `theta` (a calibration at rest).
+    pub fn calibrated(mut self, euler_deg: [f64; 3], theta: f64) -> AxisMap {
+        self.offset_rad = theta - self.sign * euler_deg[self.axis as usize].to_radians();
         self
     }
 }
@@ -191,14 +185,12 @@ mod tests {
 
     #[test]
     fn axis_mapping_applies_sign_and_offset_and_calibrates() {
-        let m = AxisMapping([
-            AxisMap { axis: EulerAxis::Roll, sign: -1.0, offset_rad: 0.0 },
-            AxisMap { axis: EulerAxis::Pitch, sign: 1.0, offset_rad: 0.1 },
-        ]);
-        let th = m.angles([-30.0, 10.0, 99.0]);
-        assert_relative_eq!(th[0], 30f64.to_radians(), epsilon = 1e-12);
-        assert_relative_eq!(th[1], 10f64.to_radians() + 0.1, epsilon = 1e-12);
-        let c = m.calibrated([5.0, -3.0, 0.0], [0.2, 0.2]);
-        assert_eq!(c.angles([5.0, -3.0, 0.0]), [0.2, 0.2]);
+        let roll = AxisMap { axis: EulerAxis::Roll, sign: -1.0, offset_rad: 0.0 };
+        let pitch = AxisMap { axis: EulerAxis::Pitch, sign: 1.0, offset_rad: 0.1 };
+        assert_relative_eq!(roll.angle([-30.0, 10.0, 99.0]), 30f64.to_radians(), epsilon = 1e-12);
+        assert_relative_eq!(pitch.angle([-30.0, 10.0, 99.0]), 10f64.to_radians() + 0.1, epsilon = 1e-12);
+        for m in [roll, pitch] {
+            assert_eq!(m.calibrated([5.0, -3.0, 0.0], 0.2).angle([5.0, -3.0, 0.0]), 0.2);
+        }
     }
 }

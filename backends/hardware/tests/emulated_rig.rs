@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
 use softtrack_api::{Backend, BackendError, Command, JointSpec, Sample};
-use softtrack_hardware::backend::{Actuators, Hardware, Mapping, StartCheck};
+use softtrack_hardware::backend::{Hardware, JointAngle, StartCheck, Wiring};
 use softtrack_hardware::board::{FirmataBoard, FirmataBoardState, Outputs, PinMap, ValvePin};
 use softtrack_hardware::emulator::{BoardSide, Emulator, Faults, Report, Rig};
 use softtrack_hardware::imu::ImuLimits;
@@ -25,6 +25,11 @@ const PERIOD: Duration = Duration::from_millis(10);
 const SAFE_DEADLINE: Duration = Duration::from_millis(100);
 const START_CHECK: StartCheck =
     StartCheck { tolerance_rad: 0.05, hold: Duration::from_millis(300), timeout: Duration::from_millis(2500) };
+
+/// The shoulder's joints on pumps and valves 0 and 1, their angles from its kinematics.
+fn shoulder_wiring() -> Vec<Wiring> {
+    (0..2).map(|i| Wiring { pump: i, valve: i, angle: JointAngle::Shoulder(i) }).collect()
+}
 
 fn pins() -> PinMap {
     PinMap {
@@ -61,7 +66,7 @@ impl EmulatedRig {
             plant,
             Rig::facing(0.4),
             vec![BoardSide::Firmata(FirmataBoardState::new(pins()).without_reset())],
-            [0, 1],
+            shoulder_wiring(),
             PERIOD,
             faults,
         );
@@ -83,13 +88,13 @@ impl EmulatedRig {
         let imu = serialport::new(&self.imu_path, 115_200).timeout(Duration::from_millis(5)).open_native().unwrap();
         let board = serialport::new(&self.board_path, 57_600).timeout(Duration::from_millis(5)).open_native().unwrap();
         let limits = ImuLimits { silence: Duration::from_millis(200), max_repeats: 50 };
-        let actuators = Actuators { pump_of_joint: [0, 1], pumps: 2, valves: 2 };
         Hardware::connect(
-            imu,
-            limits,
+            Some((imu, limits)),
             FirmataBoard::new(board, pins()),
-            Mapping::Orientation(OrientationMapping::default()),
-            actuators,
+            OrientationMapping::default(),
+            shoulder_wiring(),
+            (2, 2),
+            PERIOD,
             START_CHECK,
         )
         .unwrap()

@@ -275,6 +275,10 @@ pub struct EmulateArgs {
     /// trial, though it still acts on what it hears.
     #[arg(long, value_name = "S")]
     pub board_mute_after: Option<f64>,
+    /// The first joint's analog angle sensor reads 0 (a broken wiper wire) S seconds into
+    /// the first trial.
+    #[arg(long, value_name = "S")]
+    pub sensor_lost_after: Option<f64>,
     /// The board resets when its port opens and its bootloader holds the line this long, in
     /// seconds, as an Uno or Mega does (DTR); 0 for a board that does not reset.
     #[arg(long, value_name = "S", default_value_t = 1.6)]

@@ -46,7 +46,11 @@ pub(crate) fn run(
 ) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => params.clone(),
-        BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => PlantParams::preset(Preset::Mannequin, &case.robot),
+        // The paper's mannequin plays the shoulder; any other robot is its joints' models.
+        BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => {
+            let preset = if softtrack_api::is_shoulder(&case.robot) { Preset::Mannequin } else { Preset::Linear };
+            PlantParams::preset(preset, &case.robot)
+        }
     };
     let hw = match &case.backend {
         BackendPlan::Hardware(hw) => hw.clone(),
@@ -67,7 +71,7 @@ pub(crate) fn run(
                 BoardSide::Firmata(state)
             }
             Protocol::Line => {
-                let mut state = LineBoardState::new(b.pumps.len(), b.valves.len());
+                let mut state = LineBoardState::new(b.pumps.len(), b.valves.len()).with_adc(LINE_BOARD_ADC);
                 state.boot = board.boot;
                 if board.silent {
                     state.mute_from = Some(Duration::ZERO);
@@ -79,13 +83,15 @@ pub(crate) fn run(
     let mut plant = Plant::new(params, &case.robot, case.period_s);
     plant.reset(&case.initial_rad, 0).map_err(std::io::Error::other)?;
     let period = Duration::from_secs_f64(case.period_s);
-    let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), boards, hw.pump_of_joint, period, faults);
+    let wiring =
+        hw.wiring(&case.robot).map_err(|(key, why)| std::io::Error::other(format!("backend.hardware.{key} {why}")))?;
+    let mut emulator = Emulator::new(plant, Rig::facing(heading_rad), boards, wiring, period, faults);
     emulator.hand = hand;
     emulator.second_imu = hw.second_imu.is_some();
     emulator.sensor = Sensor::new(if board.imu_factory {
         SensorSettings::factory()
     } else {
-        SensorSettings::ready(hw.imu.baud, 1.0 / case.period_s)
+        SensorSettings::ready(hw.imu.as_ref().map_or(115_200, |i| i.baud), 1.0 / case.period_s)
     });
     let stop = AtomicBool::new(false);
     let mut safe = None;
@@ -108,6 +114,9 @@ pub(crate) fn run(
         Report::Board(i, what) => say(format_args!("{:.3} {} {what}", t.as_secs_f64(), tables[i])),
     })
 }
+
+/// The analog channels of an emulated line board: the line-board firmware's four.
+const LINE_BOARD_ADC: usize = 4;
 
 /// Set `outputs` from each line on stdin that gives (at least) its pumps and valves, until stdin closes
 /// (then the board is safe: whatever drove it is gone).

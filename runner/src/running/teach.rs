@@ -126,10 +126,11 @@ pub(crate) fn teach(
     check_output(out).map_err(TeachError::Output)?;
     let case = &plan.cases[0];
     let provenance = Provenance::now();
-    let mut rig = hw.open(1.0 / case.period_s).map_err(TeachError::Rig)?;
+    let mut rig = hw.open(&case.robot, 1.0 / case.period_s).map_err(TeachError::Rig)?;
+    let sensors = hw.imu.as_ref().map_or_else(|| "the rig's sensors".to_string(), |i| i.port.clone());
     ready(&format!(
         "recording {duration_s} s from {}: hold the arm at {} rad to start; the pumps are off and the valves vented",
-        hw.imu.port,
+        sensors,
         angles(&case.initial_rad)
     ));
     let demo = crate::trial::supervisor::guarded(|| record(case, &mut *rig, duration_s))
@@ -141,7 +142,7 @@ pub(crate) fn teach(
         case.name,
         demo.time_s.len(),
         demo.time_s.last().copied().unwrap_or(0.0),
-        hw.imu.port,
+        sensors,
         angles(&case.initial_rad),
         provenance.started_utc,
         env!("CARGO_PKG_VERSION"),

@@ -32,7 +32,7 @@ pub(crate) fn is_run_wide(backend: &BackendPlan) -> bool {
 pub fn open_run_wide(plan: &Plan) -> Option<Result<Box<dyn Backend + Send>, BackendError>> {
     let case = plan.cases.iter().find(|c| is_run_wide(&c.backend))?;
     Some(match &case.backend {
-        BackendPlan::Hardware(hw) => hw.open(1.0 / case.period_s),
+        BackendPlan::Hardware(hw) => hw.open(&case.robot, 1.0 / case.period_s),
         BackendPlan::Plugin { library, config } => {
             library.create(case.period_s, &case.robot, config).map(|b| Box::new(b) as Box<dyn Backend + Send>)
         }

@@ -36,7 +36,7 @@ pub(crate) fn describe(plan: &Plan) -> String {
                 format!("plugin ({}{mode})", library.path().display())
             }
             crate::experiment::config::BackendPlan::Hardware(hw) => {
-                let mut parts = vec![format!("IMU {}", hw.imu.port)];
+                let mut parts: Vec<String> = hw.imu.iter().map(|i| format!("IMU {}", i.port)).collect();
                 parts.extend(hw.second_imu.as_ref().map(|i| format!("second IMU {}", i.port)));
                 parts.extend(
                     hw.boards().map(|(t, b)| format!("{} {} over {:?}", t.replace('_', " "), b.port, b.protocol)),

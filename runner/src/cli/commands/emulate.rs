@@ -24,6 +24,7 @@ pub(crate) fn run(args: EmulateArgs) -> Outcome {
         slip_after_s: args.slip_after,
         board_disconnect_after_s: args.board_disconnect_after,
         board_mute_after_s: args.board_mute_after,
+        sensor_lost_after_s: args.sensor_lost_after,
     };
     let boot = std::time::Duration::from_secs_f64(args.board_boot);
     let parts = crate::running::emulate::Parts {

@@ -653,7 +653,7 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
             hw.check().map_err(|(field, allowed)| {
                 ctx.err(&format!("backend.hardware.{field}"), format!("must be {allowed}"))
             })?;
-            hw.check_joints(robot).map_err(|why| ctx.err("backend.hardware", why))?;
+            hw.check_joints(robot).map_err(|(key, why)| ctx.err(&format!("backend.hardware.{key}"), why))?;
             Ok(BackendPlan::Hardware(hw))
         }
         BackendKind::Plugin => {
