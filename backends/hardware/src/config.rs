@@ -593,26 +593,27 @@ impl HardwareConfig {
         for (i, name) in names.iter().enumerate() {
             let given = self.joints.get(*name).cloned().unwrap_or_default();
             let key = |k: &str| format!("joints.{name}.{k}");
-            let pump = given.pump.unwrap_or(i);
-            if pump >= pumps {
-                let k = if given.pump.is_some() { key("pump") } else { "board.pumps".into() };
-                return Err((
-                    k,
-                    format!(
-                        "gives {pumps} pump(s) across the boards, but joint {name} needs pump {pump} (pumps are numbered from 0 across the boards; set joints.{name}.pump)"
-                    ),
-                ));
-            }
-            let valve = given.valve.unwrap_or(pump);
-            if valve >= valves {
-                let k = if given.valve.is_some() { key("valve") } else { "board.valves".into() };
-                return Err((
-                    k,
-                    format!(
-                        "gives {valves} valve(s) across the boards, but joint {name} needs valve {valve} (set joints.{name}.valve)"
-                    ),
-                ));
-            }
+            // A number past the boards' outputs: at the joint's key if it gave one, else at
+            // the boards' list, which is then too short for the default.
+            let within = |what: &str, n: usize, count: usize, given: bool| -> Result<usize, (String, String)> {
+                if n < count {
+                    return Ok(n);
+                }
+                Err(if given {
+                    (key(what), format!("is beyond the {count} {what}(s) of the boards (numbered from 0 across them)"))
+                } else {
+                    (
+                        format!("board.{what}s"),
+                        format!(
+                            "gives {count} {what}(s) across the boards, but joint {name}, the {}th in the file, needs \
+                             {what} {n} by default: add one, or set joints.{name}.{what}",
+                            i + 1
+                        ),
+                    )
+                })
+            };
+            let pump = within("pump", given.pump.unwrap_or(i), pumps, given.pump.is_some())?;
+            let valve = within("valve", given.valve.unwrap_or(pump), valves, given.valve.is_some())?;
             if let Some(other) = wiring.iter().zip(&names).find(|(w, _)| w.pump == pump).map(|(_, n)| n) {
                 return Err((
                     key("pump"),

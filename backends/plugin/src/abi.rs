@@ -118,10 +118,11 @@ pub struct VTableHeader {
 }
 
 /// What the entry symbol returns: the plugin's functions. Every call but `last_error` and
-/// `destroy` returns a status the host checks.
+/// `destroy` returns a status the host checks. The versions differ only in what `create` and
+/// `read` are given: [`VTable`] is ABI 2's, [`v1::VTable`] ABI 1's.
 #[repr(C)]
-pub struct VTable {
-    /// [`ABI_VERSION`].
+pub struct VTableOf<Args, Sample> {
+    /// The ABI's version.
     pub abi_version: u32,
     /// `size_of::<VTable>()`.
     pub struct_size: u32,
@@ -129,7 +130,7 @@ pub struct VTable {
     pub flags: u32,
     /// Make an instance from the arguments into `*out`; on failure, the reason into the
     /// error buffer (NUL-terminated, at most its length).
-    pub create: unsafe extern "C" fn(*const CreateArgs, *mut *mut Instance, *mut c_char, usize) -> Status,
+    pub create: unsafe extern "C" fn(*const Args, *mut *mut Instance, *mut c_char, usize) -> Status,
     /// Start a trial from the initial angles, rad, one per joint, with a seed for any noise.
     pub reset: unsafe extern "C" fn(*mut Instance, *const f64, u64) -> Status,
     /// The next sample, waiting for it on a real-time backend.
@@ -145,10 +146,18 @@ pub struct VTable {
     pub destroy: unsafe extern "C" fn(*mut Instance),
 }
 
+/// ABI 2's vtable.
+pub type VTable = VTableOf<CreateArgs, Sample>;
+
+impl<A, S> std::fmt::Debug for VTableOf<A, S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VTable").field("abi_version", &self.abi_version).field("flags", &self.flags).finish()
+    }
+}
+
 /// ABI 1, frozen: two joints, `[AB/AD, F/E]`, and no names. Only what differs from ABI 2.
 pub mod v1 {
-    use super::{Instance, JointModel, JointSample, Status};
-    use std::ffi::c_char;
+    use super::{JointModel, JointSample};
 
     /// The major version.
     pub const ABI_VERSION: u32 = 1;
@@ -183,30 +192,8 @@ pub mod v1 {
         pub missed: u32,
     }
 
-    /// The vtable: ABI 2's, with these argument types.
-    #[repr(C)]
-    pub struct VTable {
-        /// 1.
-        pub abi_version: u32,
-        /// `size_of::<VTable>()`.
-        pub struct_size: u32,
-        /// `FLAG_*`.
-        pub flags: u32,
-        /// As in ABI 2.
-        pub create: unsafe extern "C" fn(*const CreateArgs, *mut *mut Instance, *mut c_char, usize) -> Status,
-        /// Two initial angles.
-        pub reset: unsafe extern "C" fn(*mut Instance, *const f64, u64) -> Status,
-        /// As in ABI 2, into a two-joint sample.
-        pub read: unsafe extern "C" fn(*mut Instance, *mut Sample) -> Status,
-        /// Two PWM values.
-        pub write: unsafe extern "C" fn(*mut Instance, *const f64) -> Status,
-        /// As in ABI 2.
-        pub safe_stop: unsafe extern "C" fn(*mut Instance) -> Status,
-        /// As in ABI 2.
-        pub last_error: unsafe extern "C" fn(*const Instance, *mut c_char, usize) -> usize,
-        /// As in ABI 2.
-        pub destroy: unsafe extern "C" fn(*mut Instance),
-    }
+    /// ABI 1's vtable: ABI 2's, with these argument types.
+    pub type VTable = super::VTableOf<CreateArgs, Sample>;
 }
 
 #[cfg(test)]

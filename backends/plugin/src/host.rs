@@ -54,18 +54,6 @@ impl PartialEq for Library {
     }
 }
 
-impl std::fmt::Debug for VTable {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("VTable").field("abi_version", &self.abi_version).field("flags", &self.flags).finish()
-    }
-}
-
-impl std::fmt::Debug for abi::v1::VTable {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("v1::VTable").field("abi_version", &self.abi_version).field("flags", &self.flags).finish()
-    }
-}
-
 /// The vtable a library's entry `symbol` returns, checked to be of `version` and of `T`'s
 /// size; `None` if the library has no such symbol.
 fn checked_vtable<T>(
