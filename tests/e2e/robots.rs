@@ -175,18 +175,22 @@ fn a_run_written_before_joints_by_name_still_reports_exports_and_resumes() {
     assert_eq!(read("summary.csv"), old);
 }
 
-/// gripper-rig.toml with the middle finger on a second line board: thumb and index on the
-/// first board's pumps, valves and analog channels 0 and 1, middle on the second's first.
-const FINGERS_ON_TWO_BOARDS: [&str; 9] = [
+/// gripper-rig.toml with a line board per finger: thumb on `board`, index on `second_board`,
+/// middle on `boards.palm`, each finger on its board's pump 0, valve 0 and channel 0.
+const FINGERS_ON_THREE_BOARDS: [&str; 13] = [
     "repetitions=1",
-    "backend.hardware.board.pumps=[0, 1]",
-    "backend.hardware.board.valves=[{ pin = 0 }, { pin = 1 }]",
+    "backend.hardware.board.pumps=[0]",
+    "backend.hardware.board.valves=[{ pin = 0 }]",
     "backend.hardware.second_board={ protocol = \"line\", port = \"-\", baud = 115200, pumps = [0], valves = [{ pin = 0 }] }",
-    "backend.hardware.joints.middle.angle.board=\"second_board\"",
+    "backend.hardware.boards.palm={ protocol = \"line\", port = \"-\", baud = 115200, pumps = [0], valves = [{ pin = 0 }] }",
+    "backend.hardware.joints.index.angle.board=\"second_board\"",
+    "backend.hardware.joints.index.angle.channel=0",
+    "backend.hardware.joints.middle.angle.board=\"boards.palm\"",
     "backend.hardware.joints.middle.angle.channel=0",
     "trial.max_missed_cycles=400",
     "trial.duration_s=5",
     "trial.steady_state_window.start_s=4",
+    "backend.hardware.start_check.timeout_s=5",
 ];
 
 /// The emulated three-finger rig, with the emulator's fault `switches`, and a run on it.
@@ -197,7 +201,7 @@ fn fingers_on_the_rig(
 ) -> (crate::util::Emulated, crate::util::Run, TempDir) {
     let tmp = TempDir::new(name);
     let file = "examples/gripper-rig.toml";
-    let mut all: Vec<&str> = FINGERS_ON_TWO_BOARDS.to_vec();
+    let mut all: Vec<&str> = FINGERS_ON_THREE_BOARDS.to_vec();
     all.extend(sets);
     let emulator = crate::util::Emulated::start(file, &all, switches);
     let mut host: Vec<String> = all.iter().map(|s| s.to_string()).collect();
@@ -206,17 +210,17 @@ fn fingers_on_the_rig(
     (emulator, run, tmp)
 }
 
-/// Three fingers, each on its pump, valve and bend sensor, across two line boards with no
+/// Three fingers, each on its pump, valve and bend sensor, on three line boards with no
 /// IMU (the host's clock paces the loop): each tracks as the same fingers do on the plant,
 /// within the sensor's resolution (about 2 mrad a count) and one cycle's more delay.
 #[test]
-fn a_three_finger_rig_of_analog_sensors_on_two_boards_tracks_as_the_plant_does() {
+fn a_three_finger_rig_of_analog_sensors_on_three_boards_tracks_as_the_plant_does() {
     let (emulator, rig, tmp) = fingers_on_the_rig("robots-rig", &[], &[]);
     assert_eq!(rig.output.status.code(), Some(0), "{}\nemulator:\n{}", rig.stderr(), emulator.log());
     // The same fingers on the plant, starting open as on the rig, without the palm's coupling,
     // which the emulator does not play.
     let mut plant_sets: Vec<&str> =
-        FINGERS_ON_TWO_BOARDS.iter().copied().filter(|s| s.starts_with("trial.") || s.starts_with("rep")).collect();
+        FINGERS_ON_THREE_BOARDS.iter().copied().filter(|s| s.starts_with("trial.") || s.starts_with("rep")).collect();
     plant_sets.extend([
         "joints.thumb.initial_rad=0.0",
         "joints.index.initial_rad=0.0",
@@ -239,13 +243,13 @@ fn a_three_finger_rig_of_analog_sensors_on_two_boards_tracks_as_the_plant_does()
 }
 
 /// The emulator seconds from a fault's start to the safe state of every pump and valve of
-/// both boards, which must stay safe after it.
+/// every board, which must stay safe after it.
 fn fault_to_safe_s(emulator: &crate::util::Emulated, fault: &str, run: &crate::util::Run) -> f64 {
     let log = || format!("emulator:\n{}host:\n{}", emulator.log(), run.stderr());
     let (at, _) = emulator.event(&format!("fault {fault}"), 0.0).unwrap_or_else(|| panic!("{}", log()));
     let (safe, _) = emulator.event("board safe", at).unwrap_or_else(|| panic!("never safe: {}", log()));
     assert!(emulator.event_now("board live", safe).is_none(), "{}", log());
-    eprintln!("{fault} on the finger rig: {:.3} s from the fault to every valve of both boards vented", safe - at);
+    eprintln!("{fault} on the finger rig: {:.3} s from the fault to every valve of every board vented", safe - at);
     safe - at
 }
 
@@ -257,7 +261,7 @@ fn fault_of(run: &crate::util::Run) -> (String, String) {
 }
 
 #[test]
-fn a_lost_finger_sensor_vents_every_valve_of_both_boards() {
+fn a_lost_finger_sensor_vents_every_valve_of_every_board() {
     let (emulator, run, _tmp) = fingers_on_the_rig("robots-rig-lost", &["--sensor-lost-after", "1"], &[]);
     assert_eq!(
         run.output.status.code(),
@@ -272,7 +276,7 @@ fn a_lost_finger_sensor_vents_every_valve_of_both_boards() {
 }
 
 #[test]
-fn a_finger_past_its_range_vents_every_valve_of_both_boards() {
+fn a_finger_past_its_range_vents_every_valve_of_every_board() {
     let (emulator, run, _tmp) = fingers_on_the_rig("robots-rig-slip", &["--slip-after", "1"], &[]);
     assert_eq!(
         run.output.status.code(),
@@ -286,7 +290,7 @@ fn a_finger_past_its_range_vents_every_valve_of_both_boards() {
     assert!(message.contains("thumb"), "{message}");
 }
 
-/// Both boards unplugged: neither hears the safe state, and each vents by its own watchdog.
+/// Every board unplugged: none hears the safe state, and each vents by its own watchdog.
 #[test]
 fn lost_boards_vent_by_their_own_watchdogs() {
     let (emulator, run, _tmp) = fingers_on_the_rig("robots-rig-boards", &["--board-disconnect-after", "1"], &[]);

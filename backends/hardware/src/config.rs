@@ -30,6 +30,10 @@ pub struct HardwareConfig {
     /// A second board, for rigs with one microcontroller per actuator. Its pumps and valves
     /// are numbered after the first board's.
     pub second_board: Option<BoardConfig>,
+    /// More boards, by name (`[backend.hardware.boards.<name>]`), numbered after `board` and
+    /// `second_board` in the order of their names.
+    #[serde(default)]
+    pub boards: std::collections::BTreeMap<String, BoardConfig>,
     /// How the IMU sits on the arm, for the shoulder's kinematics.
     #[serde(default)]
     pub mapping: MappingConfig,
@@ -496,57 +500,63 @@ impl MappingConfig {
 
 impl HardwareConfig {
     /// The first field out of range, as (key under `backend.hardware`, what is allowed).
-    pub fn check(&self) -> Result<(), (&'static str, &'static str)> {
+    pub fn check(&self) -> Result<(), (String, &'static str)> {
+        self.check_fields().map_err(|(key, allowed)| (key.into_owned(), allowed))
+    }
+
+    fn check_fields(&self) -> Result<(), (std::borrow::Cow<'static, str>, &'static str)> {
         let unit = |v: [f64; 3]| v.iter().all(|x| x.is_finite()) && Vector3::from(v).norm() > 1e-6;
         if !unit(self.mapping.arm_axis) {
-            return Err(("mapping.arm_axis", "a finite, non-zero vector"));
+            return Err(("mapping.arm_axis".into(), "a finite, non-zero vector"));
         }
         if !unit(self.mapping.up) {
-            return Err(("mapping.up", "a finite, non-zero vector"));
+            return Err(("mapping.up".into(), "a finite, non-zero vector"));
         }
         for (table, b) in self.boards() {
+            let key = |field: &str| format!("{table}.{field}").into();
             if b.pumps.is_empty() {
-                return Err((if table == "board" { "board.pumps" } else { "second_board.pumps" }, "at least one pump"));
+                return Err((key("pumps"), "at least one pump"));
             }
             if !(20..=5000).contains(&b.watchdog_ms) {
-                return Err((
-                    if table == "board" { "board.watchdog_ms" } else { "second_board.watchdog_ms" },
-                    "between 20 and 5000",
-                ));
+                return Err((key("watchdog_ms"), "between 20 and 5000"));
             }
             if !(100..=60_000).contains(&b.handshake_ms) {
-                return Err((
-                    if table == "board" { "board.handshake_ms" } else { "second_board.handshake_ms" },
-                    "between 100 and 60000",
-                ));
+                return Err((key("handshake_ms"), "between 100 and 60000"));
             }
         }
+        if let Some(name) = self.boards.keys().find(|n| softtrack_api::check_joint_name(n).is_err()) {
+            return Err((format!("boards.{name}").into(), "named with a letter, then letters, digits or _"));
+        }
+        let static_key = |(k, why): (&'static str, &'static str)| (std::borrow::Cow::Borrowed(k), why);
         if let Some(imu) = &self.imu {
-            imu.check(["imu.silence_ms", "imu.configure.rate_hz", "imu.configure.outputs", "imu.configure.baud"])?;
+            imu.check(["imu.silence_ms", "imu.configure.rate_hz", "imu.configure.outputs", "imu.configure.baud"])
+                .map_err(static_key)?;
         }
         if let Some(second) = &self.second_imu {
             if self.imu.is_none() {
-                return Err(("second_imu", "given with an imu: it cross-checks the first one"));
+                return Err(("second_imu".into(), "given with an imu: it cross-checks the first one"));
             }
-            second.check([
-                "second_imu.silence_ms",
-                "second_imu.configure.rate_hz",
-                "second_imu.configure.outputs",
-                "second_imu.configure.baud",
-            ])?;
+            second
+                .check([
+                    "second_imu.silence_ms",
+                    "second_imu.configure.rate_hz",
+                    "second_imu.configure.outputs",
+                    "second_imu.configure.baud",
+                ])
+                .map_err(static_key)?;
         }
         if !(self.imu_agreement_rad.is_finite() && self.imu_agreement_rad > 0.0) {
-            return Err(("imu_agreement_rad", "a finite number > 0"));
+            return Err(("imu_agreement_rad".into(), "a finite number > 0"));
         }
         let sc = self.start_check;
         if !(sc.tolerance_rad.is_finite() && sc.tolerance_rad > 0.0) {
-            return Err(("start_check.tolerance_rad", "a finite number > 0"));
+            return Err(("start_check.tolerance_rad".into(), "a finite number > 0"));
         }
         if !(sc.hold_s.is_finite() && sc.hold_s >= 0.0) {
-            return Err(("start_check.hold_s", "a finite number >= 0"));
+            return Err(("start_check.hold_s".into(), "a finite number >= 0"));
         }
         if !(sc.timeout_s.is_finite() && sc.timeout_s > sc.hold_s && sc.timeout_s <= 3600.0) {
-            return Err(("start_check.timeout_s", "more than start_check.hold_s and at most 3600"));
+            return Err(("start_check.timeout_s".into(), "more than start_check.hold_s and at most 3600"));
         }
         Ok(())
     }
@@ -567,7 +577,7 @@ impl HardwareConfig {
                 format!("is not a joint of the experiment, whose joints are {names:?}"),
             ));
         }
-        let boards: Vec<(&str, &BoardConfig)> = self.boards().collect();
+        let boards: Vec<(String, &BoardConfig)> = self.boards().collect();
         let pumps: usize = boards.iter().map(|(_, b)| b.pumps.len()).sum();
         let valves: usize = boards.iter().map(|(_, b)| b.valves.len()).sum();
         // Which board and pin a pump or valve number is, for messages.
@@ -690,7 +700,7 @@ impl HardwareConfig {
                 }
                 Some(AngleConfig::Analog { board, channel, raw, rad }) => {
                     let Some(at) = boards.iter().position(|(t, _)| *t == board) else {
-                        let tables: Vec<&str> = boards.iter().map(|(t, _)| *t).collect();
+                        let tables: Vec<&str> = boards.iter().map(|(t, _)| t.as_str()).collect();
                         return Err((
                             key("angle.board"),
                             format!("is {board:?}, which is not one of the rig's boards {tables:?}"),
@@ -749,9 +759,12 @@ impl HardwareConfig {
         Ok(wiring)
     }
 
-    /// The boards, first then second, each with its table's name.
-    pub fn boards(&self) -> impl Iterator<Item = (&'static str, &BoardConfig)> {
-        std::iter::once(("board", &self.board)).chain(self.second_board.as_ref().map(|b| ("second_board", b)))
+    /// The boards in the order their pumps, valves and numbers go: `board`, `second_board`,
+    /// then `boards.<name>` by name; each with its table under `backend.hardware`.
+    pub fn boards(&self) -> impl Iterator<Item = (String, &BoardConfig)> {
+        std::iter::once(("board".to_string(), &self.board))
+            .chain(self.second_board.as_ref().map(|b| ("second_board".to_string(), b)))
+            .chain(self.boards.iter().map(|(name, b)| (format!("boards.{name}"), b)))
     }
 
     /// Open every port: the sensors are listened to first (nothing is driven yet), then each
@@ -845,10 +858,48 @@ mod tests {
         assert_eq!(c.check(), Ok(()));
         assert_eq!(
             c.boards().map(|(t, b)| (t, b.pumps.clone())).collect::<Vec<_>>(),
-            [("board", vec![9]), ("second_board", vec![5])]
+            [("board".to_string(), vec![9]), ("second_board".to_string(), vec![5])]
         );
         let one = parse(&format!("{PORTS}board.pumps = [9]\nboard.valves = [{{ pin = 7 }}]"));
         assert_eq!(one.wiring(&robot(&["abad", "fe"])).unwrap_err().0, "board.pumps");
+    }
+
+    /// Any number of boards: more under `boards.<name>`, numbered after the first two in the
+    /// order of their names, each a place for pumps, valves and analog sensors.
+    #[test]
+    fn more_boards_by_name_number_their_pumps_after_the_first_two() {
+        let line =
+            |port: &str| format!("{{ protocol = \"line\", port = \"{port}\", pumps = [0], valves = [{{ pin = 0 }}] }}");
+        let text = format!(
+            "board = {}\nsecond_board = {}\nboards.palm = {}\nboards.wrist = {}\n\
+             joints.a.angle = {{ kind = \"analog\", board = \"boards.wrist\", channel = 0, raw = [100, 900], rad = [0, 1] }}\n\
+             joints.b.angle = {{ kind = \"analog\", channel = 0, raw = [100, 900], rad = [0, 1] }}\n\
+             joints.c.angle = {{ kind = \"analog\", board = \"boards.palm\", channel = 3, raw = [100, 900], rad = [0, 1] }}\n\
+             joints.a.pump = 3\njoints.b.pump = 0\njoints.c.pump = 2\n",
+            line("/dev/a"),
+            line("/dev/b"),
+            line("/dev/c"),
+            line("/dev/d")
+        );
+        let c = parse(&text);
+        assert_eq!(c.check(), Ok(()));
+        let tables: Vec<String> = c.boards().map(|(t, _)| t).collect();
+        assert_eq!(tables, ["board", "second_board", "boards.palm", "boards.wrist"]);
+        let w = c.wiring(&robot(&["a", "b", "c"])).unwrap();
+        assert_eq!(w.iter().map(|w| w.pump).collect::<Vec<_>>(), [3, 0, 2]);
+        assert!(matches!(w[0].angle, JointAngle::Analog(s) if s.board == 3 && s.channel == 0));
+        assert!(matches!(w[2].angle, JointAngle::Analog(s) if s.board == 2 && s.channel == 3));
+        let twice = text.replace("joints.c.pump = 2", "joints.c.pump = 3");
+        assert_eq!(
+            c_wiring_error(&twice),
+            "is pump 3 (boards.wrist number 0), which already drives joint a: each joint needs a pump of its own"
+        );
+        let bad = parse(&text.replace("boards.palm", "boards.2nd"));
+        assert_eq!(bad.check().unwrap_err().0, "boards.2nd");
+    }
+
+    fn c_wiring_error(text: &str) -> String {
+        wiring_error(text, &["a", "b", "c"]).1
     }
 
     #[test]

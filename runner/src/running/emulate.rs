@@ -96,9 +96,10 @@ pub(crate) fn run(
     let stop = AtomicBool::new(false);
     let mut safe = None;
     // One line per port, named by its table under [backend.hardware], then `ready`.
-    let tables: Vec<&str> = hw.boards().map(|(table, _)| table).collect();
+    let tables: Vec<String> = hw.boards().map(|(table, _)| table).collect();
     let ready = |imus: &[String], boards: &[String]| {
-        for (table, path) in ["imu", "second_imu"].iter().zip(imus).chain(tables.iter().zip(boards)) {
+        let imu_tables = ["imu", "second_imu"].map(String::from);
+        for (table, path) in imu_tables.iter().zip(imus).chain(tables.iter().zip(boards)) {
             say(format_args!("{table} {path}"));
         }
         say(format_args!("ready"));
