@@ -94,8 +94,6 @@ pub struct Hardware<R: Read, B: Board> {
     calibration: Option<Calibration>,
     /// Each joint's Euler-angle map with the offset calibrated at the last trial's start.
     axes: Vec<Option<AxisMap>>,
-    pumps: usize,
-    valves: usize,
     start_check: StartCheck,
     trial_start: Instant,
     second: Option<SecondImu>,
@@ -104,6 +102,8 @@ pub struct Hardware<R: Read, B: Board> {
     next_tick: Option<Instant>,
     /// The outputs of the last write, kept so that a cycle does not allocate.
     outputs: Outputs,
+    /// Every pump at 0 and every valve vented, for every board: what a beat between trials sends.
+    safe: Outputs,
 }
 
 /// A second IMU on the arm that cross-checks the first. It is read on its own thread, which
@@ -195,14 +195,13 @@ impl<R: Read, B: Board> Hardware<R, B> {
             axes: vec![None; wiring.len()],
             wiring,
             calibration: None,
-            pumps,
-            valves,
             start_check,
             trial_start: Instant::now(),
             second: None,
             period,
             next_tick: None,
             outputs: Outputs::safe(pumps, valves),
+            safe: Outputs::safe(pumps, valves),
         })
     }
 
@@ -250,8 +249,7 @@ impl<R: Read, B: Board> Hardware<R, B> {
             }
         };
         if safe && self.wiring.iter().any(|w| matches!(w.angle, JointAngle::Analog(_))) {
-            let safe = Outputs::safe(self.pumps, self.valves);
-            self.board.apply(&safe).map_err(actuator)?;
+            self.board.apply(&self.safe).map_err(actuator)?;
         }
         self.board.poll().map_err(actuator)?;
         // The first readings come with the answer to the first beat: wait for them, as long
@@ -272,18 +270,22 @@ impl<R: Read, B: Board> Hardware<R, B> {
         })
     }
 
-    /// Joint `j`'s angle at this reading.
-    fn angle(&self, j: usize, reading: &Reading) -> Result<f64, BackendError> {
-        let euler = || reading.orientation.as_ref().map(euler_deg);
+    /// What this reading's orientation gives, computed once for all the joints that use it:
+    /// the shoulder's two angles and the Euler angles in degrees (NaN where not calibrated or
+    /// not needed).
+    fn imu_angles(&self, reading: &Reading) -> ImuAngles {
+        let Some(q) = reading.orientation.as_ref() else { return ImuAngles::NONE };
+        ImuAngles {
+            shoulder: self.calibration.map_or([f64::NAN; 2], |c| c.angles(q)),
+            euler_deg: if self.axes.iter().any(Option::is_some) { euler_deg(q) } else { [f64::NAN; 3] },
+        }
+    }
+
+    /// Joint `j`'s angle at this reading, whose IMU gives `imu`.
+    fn angle(&self, j: usize, imu: &ImuAngles) -> Result<f64, BackendError> {
         match self.wiring[j].angle {
-            JointAngle::Shoulder(i) => Ok(match (self.calibration, reading.orientation.as_ref()) {
-                (Some(c), Some(q)) => c.angles(q)[i],
-                _ => f64::NAN,
-            }),
-            JointAngle::Axis(_) => Ok(match (self.axes[j], euler()) {
-                (Some(m), Some(e)) => m.angle(e),
-                _ => f64::NAN,
-            }),
+            JointAngle::Shoulder(i) => Ok(imu.shoulder[i]),
+            JointAngle::Axis(_) => Ok(self.axes[j].map_or(f64::NAN, |m| m.angle(imu.euler_deg))),
             JointAngle::Analog(a) => match self.board.adc(a.board).get(a.channel) {
                 Some(&raw) => a.angle(raw).map_err(sensor),
                 None => Err(sensor(format!(
@@ -318,7 +320,8 @@ impl<R: Read, B: Board> Hardware<R, B> {
         let mut held_since = None;
         loop {
             let r = self.next_reading(true)?;
-            let angles = (0..self.wiring.len()).map(|j| self.angle(j, &r)).collect::<Result<Vec<f64>, _>>()?;
+            let imu = self.imu_angles(&r);
+            let angles = (0..self.wiring.len()).map(|j| self.angle(j, &imu)).collect::<Result<Vec<f64>, _>>()?;
             // NaN compares false: an unreadable angle is not near the start.
             if angles.iter().zip(start).all(|(a, s)| (a - s).abs() <= tolerance_rad) {
                 if r.at - *held_since.get_or_insert(r.at) >= hold {
@@ -339,6 +342,17 @@ impl<R: Read, B: Board> Hardware<R, B> {
             }
         }
     }
+}
+
+/// The angles one IMU reading gives its joints.
+struct ImuAngles {
+    shoulder: [f64; 2],
+    euler_deg: [f64; 3],
+}
+
+impl ImuAngles {
+    /// No IMU: nothing is known.
+    const NONE: ImuAngles = ImuAngles { shoulder: [f64::NAN; 2], euler_deg: [f64::NAN; 3] };
 }
 
 /// How long a line board may take to send its first analog readings after a beat.
@@ -390,8 +404,9 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
 
     fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
         let r = self.next_reading(false)?;
+        let imu = self.imu_angles(&r);
         for j in 0..self.wiring.len() {
-            sample.joints[j] = JointSample { angle: self.angle(j, &r)?, ..JointSample::default() };
+            sample.joints[j] = JointSample { angle: self.angle(j, &imu)?, ..JointSample::default() };
         }
         if let Some(second) = &self.second {
             // The second IMU cross-checks the shoulder's kinematics, which every joint then
