@@ -2,7 +2,8 @@
 //! its version, how it streams, its bodies by name and its frame rate. (OptiTrack's own
 //! Python client decodes the same server in .ci/run: tests/natnet/natnetsdk_client.py.)
 
-use crate::util::{Emulated, softtrack};
+use crate::hardware::SHORT;
+use crate::util::{Emulated, TempDir, softtrack};
 
 /// The emulator of q1's rig with a NatNet server on a free loopback port, and its address.
 fn motive(switches: &[&str]) -> (Emulated, String) {
@@ -51,4 +52,122 @@ fn probe_of_multicast_names_the_group() {
     assert_eq!(code, 0, "{stdout}{stderr}");
     assert!(stdout.contains("streaming multicast to 239.255.42.99:41511"), "{stdout}");
     assert!(stdout.contains("  torso: tracked in"), "{stdout}");
+}
+
+/// q1's rig, shortened, on the emulator with Motive beside it (`switches` for the emulated
+/// Motive), and the host's `[backend.hardware.truth]` pointed at it: the run, and the
+/// emulator's own record of the plant's true and measured angles.
+fn q1_with_mocap(name: &str, switches: &[&str], sets: &[&str]) -> (crate::util::Run, String, TempDir) {
+    let tmp = TempDir::new(name);
+    let plant_log = tmp.path().join("plant.csv");
+    let mut all = vec!["--natnet", "127.0.0.1:0", "--plant-log", plant_log.to_str().unwrap()];
+    all.extend(switches);
+    let emulator = Emulated::start("q1.toml", &SHORT, &all);
+    let at = emulator.ports.iter().find(|(table, _)| table == "natnet").expect("a natnet line").1.clone();
+    let mut host: Vec<String> = SHORT.iter().map(|s| s.to_string()).collect();
+    host.extend(emulator.host_sets());
+    host.extend([
+        "backend.hardware.imu.silence_ms=1000".to_string(),
+        "trial.steady_state_window.start_s=1".to_string(),
+        "backend.hardware.truth.kind=natnet".to_string(),
+        format!("backend.hardware.truth.server={at}"),
+        "backend.hardware.truth.shoulder.torso=torso".to_string(),
+        "backend.hardware.truth.shoulder.upper_arm=upper_arm".to_string(),
+    ]);
+    host.extend(sets.iter().map(|s| s.to_string()));
+    let output = crate::util::experiment_command("q1.toml", &host, &tmp).output().unwrap();
+    // A run the rig refused has no folder.
+    let run = if output.stdout.is_empty() {
+        crate::util::Run { output, dir: Default::default() }
+    } else {
+        crate::util::finished(output)
+    };
+    drop(emulator);
+    let log = std::fs::read_to_string(&plant_log).unwrap();
+    (run, log, tmp)
+}
+
+/// The RMS of the emulated IMU's own error (measured − true) on joint `column` (0: abad)
+/// over the last `share` of the ticks while the board was live: the trial's window.
+fn known_imu_rms(plant_log: &str, column: usize, share: f64) -> f64 {
+    let live: Vec<f64> = plant_log
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(1) == Some("true"))
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').skip(2).map(|x| x.parse().unwrap()).collect();
+            f[2 * column + 1] - f[2 * column]
+        })
+        .collect();
+    let tail = &live[live.len() - (live.len() as f64 * share) as usize..];
+    (tail.iter().map(|e| e * e).sum::<f64>() / tail.len() as f64).sqrt()
+}
+
+#[test]
+fn a_rig_run_with_motive_fills_the_truth_and_the_sensor_error_is_the_emulators_own() {
+    for (name, switches) in [
+        ("mocap-truth", vec![]),
+        ("mocap-truth-late", vec!["--natnet-latency", "50", "--natnet-occlusion", "0.05", "--natnet-drift", "200"]),
+    ] {
+        let (run, plant_log, _tmp) = q1_with_mocap(name, &switches, &[]);
+        assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+        let metric = |m: &str| run.metric("q1", "abad", m);
+        let (sensor, known) = (metric("sensor_rmse_rad"), known_imu_rms(&plant_log, 0, 7.0 / 8.0));
+        let unknown = metric("truth_unknown_cycles");
+        eprintln!(
+            "{name}: sensor RMSE against Motive {:.3} mrad, the emulator's own IMU error {:.3} mrad, \
+             tracking RMSE against Motive {:.3} mrad (measured {:.3}), {unknown} of 700 cycles without truth",
+            sensor * 1e3,
+            known * 1e3,
+            metric("truth_rmse_rad") * 1e3,
+            metric("rmse_rad") * 1e3,
+        );
+        assert!((sensor - known).abs() < 1e-3, "sensor error {sensor} rad against the emulator's own {known}");
+        if switches.is_empty() {
+            assert_eq!(unknown, 0.0);
+        } else {
+            assert!(unknown > 0.0 && unknown < 0.2 * 700.0, "{unknown} cycles without truth");
+        }
+        let events = crate::util::events(&run.dir.join("trials/q1-001.mcap"));
+        assert!(events.iter().any(|(kind, m)| kind == "truth" && m.contains("latency")), "{events:?}");
+        let md = std::fs::read_to_string(run.dir.join("summary.md")).unwrap();
+        assert!(md.contains("## Sensor error") && md.contains("| q1 | abad |"), "{md}");
+    }
+}
+
+#[test]
+fn motive_going_away_midway_is_a_warning_and_cycles_without_truth_or_with_required_a_fault() {
+    // Motive serves the first trial's start and goes away 5 s into the emulator's life,
+    // some 2 s into the trial.
+    let (run, _, _tmp) = q1_with_mocap("mocap-gone", &["--natnet-stop-after", "5"], &[]);
+    assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+    let events = crate::util::events(&run.dir.join("trials/q1-001.mcap"));
+    let warning = events.iter().find(|(kind, _)| kind == "warning").unwrap_or_else(|| panic!("{events:?}"));
+    assert!(warning.1.contains("sent no frame for") && warning.1.contains("truth.silence_ms"), "{warning:?}");
+    let unknown = run.metric("q1", "abad", "truth_unknown_cycles");
+    assert!(unknown > 300.0, "{unknown} cycles without truth");
+
+    let (run, _, _tmp) =
+        q1_with_mocap("mocap-gone-required", &["--natnet-stop-after", "5"], &["backend.hardware.truth.required=true"]);
+    assert_eq!(
+        run.output.status.code(),
+        Some(softtrack::running::exit::Exit::TrialsAborted as i32),
+        "{}",
+        run.stderr()
+    );
+    let events = crate::util::events(&run.dir.join("trials/q1-001.mcap"));
+    let (kind, message) = events.last().unwrap();
+    assert_eq!(kind, "sensor", "{events:?}");
+    assert!(message.contains("sent no frame for") && message.contains("(truth.required)"), "{message}");
+}
+
+#[test]
+fn a_body_motive_does_not_have_is_refused_before_any_pump_moves() {
+    let (run, _, _tmp) = q1_with_mocap("mocap-unknown-body", &[], &["backend.hardware.truth.shoulder.torso=chest"]);
+    let stderr = run.stderr();
+    assert_eq!(run.output.status.code(), Some(softtrack::running::exit::Exit::RigNotReady as i32), "{stderr}");
+    assert!(
+        stderr.contains(r#"has no rigid body named "chest"; its rigid bodies are ["torso", "upper_arm"]"#),
+        "{stderr}"
+    );
 }

@@ -156,7 +156,22 @@ fn a_run_written_before_joints_by_name_still_reports_exports_and_resumes() {
     let read = |name: &str| std::fs::read_to_string(run.join(name)).unwrap();
     let old = std::fs::read_to_string(fixture.join("run/summary.csv")).unwrap();
     ok(&["report"]);
-    assert_eq!(read("summary.csv"), old);
+    // Every column the old tables had, with the same values; the report may add columns
+    // of metrics softtrack has learnt since (the sensor's error against the truth).
+    let holds_the_old = |new: &str| {
+        let table =
+            |text: &str| text.lines().map(|l| l.split(',').map(String::from).collect::<Vec<_>>()).collect::<Vec<_>>();
+        let (old_rows, new_rows) = (table(&old), table(new));
+        assert_eq!(old_rows.len(), new_rows.len(), "{new}");
+        let columns: Vec<usize> = old_rows[0]
+            .iter()
+            .map(|c| new_rows[0].iter().position(|n| n == c).unwrap_or_else(|| panic!("column {c} is gone: {new}")))
+            .collect();
+        for (o, n) in old_rows.iter().zip(&new_rows) {
+            assert_eq!(*o, columns.iter().map(|&k| n[k].clone()).collect::<Vec<_>>(), "{new}");
+        }
+    };
+    holds_the_old(&read("summary.csv"));
     ok(&["export"]);
     let csv = read("csv/q5-001.csv");
     let header = csv.lines().next().unwrap();
@@ -172,7 +187,7 @@ fn a_run_written_before_joints_by_name_still_reports_exports_and_resumes() {
     std::fs::write(run.join("journal.jsonl"), journal).unwrap();
     ok(&["resume", "--quiet"]);
     assert!(run.join("trials/q5-002.mcap").exists(), "trial 2 ran again");
-    assert_eq!(read("summary.csv"), old);
+    holds_the_old(&read("summary.csv"));
 }
 
 /// gripper-rig.toml with a line board per finger: thumb on `board`, index on `second_board`,

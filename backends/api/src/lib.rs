@@ -125,6 +125,15 @@ impl Command {
     }
 }
 
+/// Whether the truth of an earlier sample is all in ([`Backend::late_truth`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LateTruth {
+    /// It may still come: ask again next cycle.
+    Pending,
+    /// It is what the joints hold now, known or not, and will not change.
+    Settled,
+}
+
 /// Why a backend call failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BackendError {
@@ -176,6 +185,26 @@ pub trait Backend {
     fn is_real_time(&self) -> bool {
         false
     }
+
+    /// The truth of the sample `read` gave at `time_s`, for a backend whose truth comes
+    /// after its sample (motion capture: a frame reaches the host tens of milliseconds after
+    /// the instant it shows). Sets `true_angle` and `true_velocity` of `joints` (that
+    /// sample's, as `read` left them) and says whether they are settled. The runner asks for
+    /// each sample in order, once per cycle until it is settled, and logs the sample then;
+    /// it never waits for one in the loop. A backend settles every sample within a bounded
+    /// time (its own limit on the truth's latency), known or not. The default: the truth
+    /// `read` gave is all there is.
+    fn late_truth(&mut self, _time_s: f64, _joints: &mut [JointSample]) -> LateTruth {
+        LateTruth::Settled
+    }
+
+    /// An event for the trial's log, as (kind, message), each once: something the operator
+    /// should know that does not stop the trial (kind `warning`: a truth stream that stopped),
+    /// or how a sensor is doing (kind `truth`: the motion capture's latency). The runner asks
+    /// each cycle, until there is none.
+    fn event(&mut self) -> Option<(&'static str, String)> {
+        None
+    }
 }
 
 impl<B: Backend + ?Sized> Backend for Box<B> {
@@ -193,6 +222,12 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
     }
     fn is_real_time(&self) -> bool {
         (**self).is_real_time()
+    }
+    fn late_truth(&mut self, time_s: f64, joints: &mut [JointSample]) -> LateTruth {
+        (**self).late_truth(time_s, joints)
+    }
+    fn event(&mut self) -> Option<(&'static str, String)> {
+        (**self).event()
     }
 }
 

@@ -16,11 +16,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use softtrack_api::{Backend, BackendError, Command, JointSample, Sample};
+use softtrack_api::{Backend, BackendError, Command, JointSample, LateTruth, Sample};
 
 use crate::board::{Board, Outputs};
 use crate::imu::{ImuFault, ImuLimits, ImuReader, ImuSample};
 use crate::kinematics::{AxisMap, Calibration, LinkAxis, LinkCalibration, OrientationMapping};
+use crate::mocap::Mocap;
 
 /// Where a joint's angle comes from on the rig.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -123,6 +124,12 @@ pub struct Hardware<R: Read, B: Board> {
     named_now: Vec<Option<nalgebra::UnitQuaternion<f64>>>,
     /// Each joint's link calibration, for joints measured by an IMU on their link.
     links: Vec<Option<LinkCalibration>>,
+    /// Motion capture, the joints' truth, and the trial's start in its seconds.
+    truth: Option<(Mocap, f64)>,
+    /// Events for the trial's log, oldest first.
+    events: std::collections::VecDeque<(&'static str, String)>,
+    /// Whether this trial has logged the motion capture's timing.
+    truth_timed: bool,
     /// Without an IMU: the loop's period and when the next cycle is due.
     period: Duration,
     next_tick: Option<Instant>,
@@ -235,6 +242,9 @@ impl<R: Read, B: Board> Hardware<R, B> {
             second: None,
             named: Vec::new(),
             named_now: Vec::new(),
+            truth: None,
+            events: std::collections::VecDeque::new(),
+            truth_timed: false,
             period,
             next_tick: None,
             outputs: Outputs::safe(pumps, valves),
@@ -260,6 +270,12 @@ impl<R: Read, B: Board> Hardware<R, B> {
     pub fn with_link_imu<R2: Read + Send + 'static>(mut self, table: String, link: R2, limits: ImuLimits) -> Self {
         self.named.push(ImuOnThread::start(table, link, limits));
         self.named_now.push(None);
+        self
+    }
+
+    /// Give each joint its true angle from motion capture.
+    pub fn with_truth(mut self, mocap: Mocap) -> Self {
+        self.truth = Some((mocap, 0.0));
         self
     }
 
@@ -484,7 +500,21 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
             let c = self.mapping.calibrate(&q2, at).map_err(sensor)?;
             self.second.as_mut().expect("just seen").calibrated = Some(c);
         }
+        if let Some((mocap, _)) = self.truth.as_mut() {
+            // The latency is logged over the trial's first second, from now.
+            let _ = mocap.timing();
+            self.truth_timed = false;
+            if let Err(why) = mocap.calibrate(r.at, initial_angle) {
+                if mocap.required() {
+                    return Err(BackendError::NotReady(format!("{why} (truth.required)")));
+                }
+                self.events.push_back(("warning", format!("no truth this trial: {why}")));
+            }
+        }
         self.trial_start = Instant::now();
+        if let Some((mocap, t0)) = self.truth.as_mut() {
+            *t0 = mocap.seconds(self.trial_start);
+        }
         Ok(())
     }
 
@@ -514,6 +544,20 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
         }
         sample.time_s = r.at.saturating_duration_since(self.trial_start).as_secs_f64();
         sample.missed = r.missed;
+        if let Some((mocap, _)) = self.truth.as_mut() {
+            if mocap.required()
+                && let Some(why) = mocap.lost()
+            {
+                return Err(sensor(format!("{why} (truth.required)")));
+            }
+            if let Some((lost, line)) = mocap.change() {
+                self.events.push_back((if lost { "warning" } else { "truth" }, line));
+            }
+            if !self.truth_timed && sample.time_s >= 1.0 {
+                self.truth_timed = true;
+                self.events.extend(mocap.timing().map(|line| ("truth", line)));
+            }
+        }
         Ok(())
     }
 
@@ -533,5 +577,16 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
 
     fn is_real_time(&self) -> bool {
         true
+    }
+
+    fn late_truth(&mut self, time_s: f64, joints: &mut [JointSample]) -> LateTruth {
+        match &self.truth {
+            Some((mocap, t0)) if !mocap.settle(t0 + time_s, joints) => LateTruth::Pending,
+            _ => LateTruth::Settled,
+        }
+    }
+
+    fn event(&mut self) -> Option<(&'static str, String)> {
+        self.events.pop_front()
     }
 }

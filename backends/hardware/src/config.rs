@@ -10,7 +10,9 @@ use crate::backend::{AnalogSensor, Hardware, ImuId, ImuLink, JointAngle, StartCh
 use crate::board::{Board, Boards, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
 use crate::kinematics::{AxisMap, EulerAxis, LinkAxis, OrientationMapping};
+use crate::mocap::{JointTruth, Mocap, TruthPlan, Up};
 use crate::{detect, witmotion};
+use std::net::{Ipv4Addr, SocketAddrV4};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -51,6 +53,93 @@ pub struct HardwareConfig {
     /// When a trial after the first may start: the arm back at the start, at rest.
     #[serde(default)]
     pub start_check: StartCheckConfig,
+    /// Motion capture as ground truth: each joint's true angle from rigid bodies that
+    /// OptiTrack Motive streams over NatNet, logged beside the measured one.
+    pub truth: Option<TruthConfig>,
+}
+
+/// Motion capture as the rig's ground truth: OptiTrack Motive's rigid bodies over NatNet
+/// (3.0 to 4.1). Motive says at connect whether it streams by multicast or unicast.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TruthConfig {
+    /// `natnet`: OptiTrack Motive's streaming protocol.
+    pub kind: TruthKind,
+    /// Motive's address (its Local Interface in the streaming settings), with the command
+    /// port if not 1510: "192.168.1.10" or "192.168.1.10:1510".
+    pub server: String,
+    /// This machine's address on the network to Motive: the interface that joins Motive's
+    /// multicast group. Default: the system's choice.
+    #[serde(default = "default_local")]
+    pub local: String,
+    /// Motive's streaming Up Axis: `y` (Motive's default) or `z`.
+    #[serde(default)]
+    pub up: UpAxis,
+    /// Whether losing the stream stops the trial (a sensor fault); by default it is a
+    /// warning in the log, and the cycles without truth are counted.
+    #[serde(default)]
+    pub required: bool,
+    /// No frame for this long is a lost stream, in ms.
+    #[serde(default = "default_truth_silence_ms")]
+    pub silence_ms: u64,
+    /// A cycle whose truth has not come this long after it has none, in ms: motion capture
+    /// reaches the host tens of ms after the exposure, and the log waits this long at most.
+    #[serde(default = "default_latency_limit_ms")]
+    pub latency_limit_ms: u64,
+    /// The shoulder's bodies: its abad and fe from the upper arm's body in the torso's, by
+    /// the same kinematics as the IMU. Other joints name their body in `joints.<name>.truth`.
+    pub shoulder: Option<ShoulderBodies>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TruthKind {
+    Natnet,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum UpAxis {
+    #[default]
+    Y,
+    Z,
+}
+
+/// The shoulder's two rigid bodies in Motive.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ShoulderBodies {
+    /// The torso's body, made in Motive with the mannequin upright.
+    pub torso: String,
+    /// The upper arm's body.
+    pub upper_arm: String,
+    /// The body's axis along the upper arm, towards the elbow, in its frame.
+    #[serde(default = "default_arm_axis")]
+    pub arm_axis: [f64; 3],
+}
+
+fn default_local() -> String {
+    "0.0.0.0".into()
+}
+fn default_truth_silence_ms() -> u64 {
+    500
+}
+fn default_latency_limit_ms() -> u64 {
+    250
+}
+
+/// A joint's truth: the rigid body on the link it turns.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JointTruthConfig {
+    /// The body's name in Motive.
+    pub body: String,
+    /// The joint's axis in that body's frame; the angle grows as the body turns about it by
+    /// the right-hand rule.
+    pub axis: [f64; 3],
+    /// `gravity` (the default: Motive's up), or the name of the body on the inner link.
+    #[serde(default = "default_relative_to")]
+    pub relative_to: String,
 }
 
 /// When a trial after the first may start: the arm back at the start pose, at rest.
@@ -90,6 +179,9 @@ pub struct JointHardware {
     pub valve: Option<usize>,
     /// Where its angle comes from. Default, for the shoulder's abad and fe: `{ kind = "shoulder" }`.
     pub angle: Option<AngleConfig>,
+    /// Its true angle, with `[backend.hardware.truth]`: the body on the link it turns.
+    /// Default, for the shoulder's abad and fe: `truth.shoulder`'s bodies.
+    pub truth: Option<JointTruthConfig>,
 }
 
 /// Where a joint's angle comes from.
@@ -596,7 +688,113 @@ impl HardwareConfig {
     /// Why this rig cannot drive these joints, if it cannot, as (key under
     /// `backend.hardware`, why).
     pub fn check_joints(&self, joints: &[softtrack_api::JointSpec]) -> Result<(), (String, String)> {
-        self.wiring(joints).map(drop)
+        self.wiring(joints)?;
+        self.truth_plan(joints).map(drop)
+    }
+
+    /// The motion capture's plan, checked, if the rig has one: the server, the bodies, and
+    /// each joint's truth.
+    pub fn truth_plan(&self, joints: &[softtrack_api::JointSpec]) -> Result<Option<TruthPlan>, (String, String)> {
+        let Some(t) = &self.truth else {
+            if let Some(j) = joints.iter().find(|j| self.joints.get(&j.name).is_some_and(|h| h.truth.is_some())) {
+                return Err((
+                    format!("joints.{}.truth", j.name),
+                    "needs [backend.hardware.truth]: the server it comes from".into(),
+                ));
+            }
+            return Ok(None);
+        };
+        let bad = |key: &str, why: &str| Err((format!("truth.{key}"), why.to_string()));
+        let server = match t.server.parse::<SocketAddrV4>() {
+            Ok(at) => at,
+            Err(_) => match t.server.parse::<Ipv4Addr>() {
+                Ok(ip) => SocketAddrV4::new(ip, crate::natnet::COMMAND_PORT),
+                Err(_) => {
+                    return bad("server", "must be an IPv4 address, as \"192.168.1.10\" or \"192.168.1.10:1510\"");
+                }
+            },
+        };
+        let Ok(local) = t.local.parse::<Ipv4Addr>() else {
+            return bad("local", "must be this machine's IPv4 address on the network to Motive, as \"192.168.1.20\"");
+        };
+        if !(1..=60_000).contains(&t.silence_ms) {
+            return bad("silence_ms", "must be between 1 and 60000");
+        }
+        if !(1..=2_000).contains(&t.latency_limit_ms) {
+            return bad("latency_limit_ms", "must be between 1 and 2000");
+        }
+        let unit = |v: [f64; 3]| v.iter().all(|x| x.is_finite()) && Vector3::from(v).norm() > 1e-6;
+        let mut bodies: Vec<String> = Vec::new();
+        let mut slot = |name: &str| match bodies.iter().position(|b| b == name) {
+            Some(k) => k,
+            None => {
+                bodies.push(name.to_string());
+                bodies.len() - 1
+            }
+        };
+        let shoulder = softtrack_api::is_shoulder(joints);
+        let mut plan_joints = Vec::with_capacity(joints.len());
+        for (i, j) in joints.iter().enumerate() {
+            let given = self.joints.get(&j.name).and_then(|h| h.truth.clone());
+            let truth = match (given, &t.shoulder) {
+                (Some(g), _) => {
+                    let key = format!("joints.{}.truth", j.name);
+                    if !unit(g.axis) {
+                        return Err((format!("{key}.axis"), "must be a finite, non-zero vector".into()));
+                    }
+                    if g.relative_to == g.body {
+                        return Err((
+                            format!("{key}.relative_to"),
+                            "names the joint's own body: name the body on the inner link, or gravity".into(),
+                        ));
+                    }
+                    let reference = (g.relative_to != "gravity").then(|| slot(&g.relative_to));
+                    JointTruth::Link {
+                        body: slot(&g.body),
+                        link: LinkAxis { axis: Unit::new_normalize(Vector3::from(g.axis)) },
+                        reference,
+                    }
+                }
+                (None, Some(s)) if shoulder => {
+                    if !unit(s.arm_axis) {
+                        return bad("shoulder.arm_axis", "must be a finite, non-zero vector");
+                    }
+                    let mapping = OrientationMapping {
+                        arm_axis: Unit::new_normalize(Vector3::from(s.arm_axis)),
+                        up: self.mapping.mapping().up,
+                    };
+                    JointTruth::Shoulder { joint: i, torso: slot(&s.torso), upper_arm: slot(&s.upper_arm), mapping }
+                }
+                (None, _) => {
+                    return Err((
+                        format!("joints.{}", j.name),
+                        format!(
+                            "has no truth, and [backend.hardware.truth] needs one for every joint: joints.{}.truth = {{ body = \"<its body in Motive>\", axis = [0.0, 0.0, 1.0] }}{}",
+                            j.name,
+                            if shoulder {
+                                ", or truth.shoulder = { torso = \"torso\", upper_arm = \"upper_arm\" }"
+                            } else {
+                                ""
+                            }
+                        ),
+                    ));
+                }
+            };
+            plan_joints.push(truth);
+        }
+        Ok(Some(TruthPlan {
+            server,
+            local,
+            up: match t.up {
+                UpAxis::Y => Up::Y,
+                UpAxis::Z => Up::Z,
+            },
+            required: t.required,
+            silence: Duration::from_millis(t.silence_ms),
+            latency_limit: Duration::from_millis(t.latency_limit_ms),
+            bodies,
+            joints: plan_joints,
+        }))
     }
 
     /// Each joint's pump, valve and angle source, in the experiment's order, checked: every
@@ -905,8 +1103,16 @@ impl HardwareConfig {
         joints: &[softtrack_api::JointSpec],
         rate_hz: f64,
     ) -> Result<Box<dyn Backend + Send>, BackendError> {
-        let wiring =
-            self.wiring(joints).map_err(|(key, why)| BackendError::Open(format!("backend.hardware.{key} {why}")))?;
+        let located = |(key, why): (String, String)| BackendError::Open(format!("backend.hardware.{key} {why}"));
+        let wiring = self.wiring(joints).map_err(located)?;
+        // Motive first: it only listens, and a wrong address is told before the boards'
+        // handshakes take their seconds.
+        let mocap = match self.truth_plan(joints).map_err(located)? {
+            Some(plan) => {
+                Some(Mocap::connect(plan).map_err(|e| BackendError::Open(format!("backend.hardware.truth: {e}")))?)
+            }
+            None => None,
+        };
         let imu = match &self.imu {
             Some(imu) => Some((imu.open("imu", rate_hz)?, imu.limits())),
             None => None,
@@ -965,6 +1171,9 @@ impl HardwareConfig {
         }
         for (link, limits, table) in named {
             rig = rig.with_link_imu(table, link, limits);
+        }
+        if let Some(mocap) = mocap {
+            rig = rig.with_truth(mocap);
         }
         Ok(Box::new(rig))
     }

@@ -241,10 +241,51 @@ pub fn sensor_frames(q: &UnitQuaternion<f64>, t: Duration) -> [Frame; 6] {
     ]
 }
 
+/// The plant's true angles at each tick, by the instant the tick's frames left (what the
+/// emulated Motive films, at its own instants), with the angles its sensors measured then.
+#[derive(Debug, Default)]
+pub struct TruthTrack {
+    ticks: std::collections::VecDeque<(Instant, Vec<f64>)>,
+    /// Every tick since the last take: (instant, true angles, measured angles, board live).
+    pub taken: Vec<(Instant, Vec<f64>, Vec<f64>, bool)>,
+    /// Whether to keep `taken` (someone logs it).
+    pub keep: bool,
+}
+
+impl TruthTrack {
+    /// Seconds of ticks kept: more than any latency the emulated Motive is given.
+    const KEPT: Duration = Duration::from_secs(2);
+
+    fn push(&mut self, at: Instant, truth: &[f64], measured: &[f64], live: bool) {
+        self.ticks.push_back((at, truth.to_vec()));
+        while self.ticks.front().is_some_and(|(t, _)| at.duration_since(*t) > Self::KEPT) {
+            self.ticks.pop_front();
+        }
+        if self.keep {
+            self.taken.push((at, truth.to_vec(), measured.to_vec(), live));
+        }
+    }
+
+    /// The true angles at `at`: interpolated between the ticks around it, extrapolated from
+    /// the last two past the newest; none before the first two ticks.
+    pub fn at(&self, at: Instant) -> Option<Vec<f64>> {
+        let n = self.ticks.len();
+        if n < 2 {
+            return None;
+        }
+        let b = self.ticks.partition_point(|(t, _)| *t < at).clamp(1, n - 1);
+        let ((ta, a), (tb, b)) = (&self.ticks[b - 1], &self.ticks[b]);
+        let span = tb.duration_since(*ta).as_secs_f64();
+        let since = at.saturating_duration_since(*ta).as_secs_f64() - ta.saturating_duration_since(at).as_secs_f64();
+        let w = if span > 0.0 { since / span } else { 0.0 };
+        Some(a.iter().zip(b).map(|(a, b)| a + (b - a) * w).collect())
+    }
+}
+
 /// What the emulated Motive tracks: for the shoulder, a `torso` body (id 1) and an
 /// `upper_arm` body (id 2) oriented as the IMU's rig has the arm; for any other robot, a
 /// `base` body (id 1) and one body per joint, named after it (ids from 2), each turned about
-/// Motive's vertical by its joint's angle. Poses are in Motive's frame: y up, metres.
+/// Motive's x axis (horizontal) by its joint's angle. Poses are in Motive's frame: y up, metres.
 #[derive(Clone, Debug)]
 pub struct MocapScene {
     pub rig: Rig,
@@ -295,7 +336,7 @@ impl MocapScene {
         let mut poses = vec![pose(1, torso, UnitQuaternion::identity())];
         poses.extend(theta.iter().zip(2..).map(|(&th, id)| {
             let at = torso + Vector3::new(0.05 * f64::from(id - 1), 0.0, 0.0);
-            pose(id, at, UnitQuaternion::from_axis_angle(&Vector3::y_axis(), th))
+            pose(id, at, UnitQuaternion::from_axis_angle(&Vector3::x_axis(), th))
         }));
         poses
     }
@@ -499,7 +540,7 @@ pub struct Emulator {
     frozen_at: Option<UnitQuaternion<f64>>,
     /// The plant's true angles after the last period, for whoever watches the arm from
     /// outside (the emulated motion capture).
-    pub truth: std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
+    pub truth: std::sync::Arc<std::sync::Mutex<TruthTrack>>,
 }
 
 /// How far the heading of every emulated IMU's world wanders, in rad, over a period of
@@ -582,7 +623,7 @@ impl Emulator {
             sensor: Sensor::new(SensorSettings::ready(115_200, 1.0 / period.as_secs_f64())),
             named: Vec::new(),
             frozen_at: None,
-            truth: std::sync::Arc::new(std::sync::Mutex::new(Vec::new())),
+            truth: std::sync::Arc::new(std::sync::Mutex::new(TruthTrack::default())),
         }
     }
 
@@ -691,12 +732,18 @@ impl Emulator {
         // at rest flickers in the last bits as a real one does.
         let n = self.wiring.len();
         let truth = self.plant.true_angles().to_vec();
-        truth.clone_into(&mut self.truth.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
         let mut sample = Sample::new(n);
         let measured: Vec<f64> = match self.plant.read(&mut sample) {
             Ok(()) => sample.joints.iter().map(|j| j.angle).collect(),
             Err(_) => truth.clone(),
         };
+        // This tick's frames leave now: the instant whose truth they carry.
+        self.truth.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(
+            Instant::now(),
+            &truth,
+            &measured,
+            !outputs.is_safe(),
+        );
         // Each analog sensor on its board's channel. The first one's wire breaks with its
         // fault, and it slips in its sleeve with the slip fault, reading SLIP_RAD more.
         let lost = self.faults.sensor_lost_after_s.is_some_and(|at| ts >= at);

@@ -33,6 +33,7 @@ pub mod firmata;
 pub mod imu;
 pub mod kinematics;
 pub mod line;
+pub mod mocap;
 pub mod natnet;
 pub mod probe;
 pub mod witmotion;

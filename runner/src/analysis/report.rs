@@ -479,6 +479,34 @@ impl Summary {
                 );
             }
         }
+        if self.cases.iter().any(|c| c.joints.iter().any(|j| j.get("sensor_rmse_rad").is_some())) {
+            out += "\n## Sensor error\n\nAgainst the true angle where the backend knows it (the plant's model; \
+                    motion capture on a rig), over the steady-state window's cycles whose truth is known: the \
+                    sensor's own error (measured − true), and the tracking error of the true angle (true − θd). \
+                    Mean ± SD over trials.\n\n";
+            out += "| case | joint | sensor RMSE mrad | sensor mean mrad | sensor SD mrad | true tracking RMSE mrad | truth unknown cycles |\n";
+            out += "|---|---|---|---|---|---|---|\n";
+            for c in &self.cases {
+                for j in c.joints.iter().filter(|j| j.get("sensor_rmse_rad").is_some()) {
+                    let f = |name: &str, scale: f64, digits: usize| {
+                        j.get(name).map_or("–".to_string(), |s| {
+                            format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits)
+                        })
+                    };
+                    let _ = writeln!(
+                        out,
+                        "| {} | {} | {} | {} | {} | {} | {} |",
+                        c.case,
+                        j.joint,
+                        f("sensor_rmse_rad", 1e3, 3),
+                        f("sensor_mean_error_rad", 1e3, 3),
+                        f("sensor_sd_rad", 1e3, 3),
+                        f("truth_rmse_rad", 1e3, 3),
+                        f("truth_unknown_cycles", 1.0, 1),
+                    );
+                }
+            }
+        }
         // Only rig trials have loop timing and few trials abort: these lists stay short.
         let mut timed: Vec<(String, u32, crate::trial::metrics::LoopTiming)> = Vec::new();
         let mut aborted: Vec<(String, u32, String)> = Vec::new();

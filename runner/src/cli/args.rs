@@ -328,6 +328,27 @@ pub struct EmulateArgs {
     /// Write each body of each frame it sends to this CSV.
     #[arg(long, value_name = "FILE", requires = "natnet")]
     pub natnet_log: Option<PathBuf>,
+    /// Motive's latency from a frame's mid-exposure to its transmission, in ms (as it
+    /// stamps each frame).
+    #[arg(long, value_name = "MS", default_value_t = 4.0, requires = "natnet")]
+    pub natnet_latency: f64,
+    /// How much faster Motive's clock runs than this machine's, in parts per million.
+    #[arg(long, value_name = "PPM", default_value_t = 0.0, requires = "natnet")]
+    pub natnet_drift: f64,
+    /// The share of frames, 0 to 0.5, in which one body is occluded, in runs of 6 frames.
+    #[arg(long, value_name = "FRACTION", default_value_t = 0.0, requires = "natnet")]
+    pub natnet_occlusion: f64,
+    /// Each body's orientation noise: a turn of this SD about each axis, in rad.
+    #[arg(long, value_name = "RAD", default_value_t = 0.0, requires = "natnet")]
+    pub natnet_noise: f64,
+    /// Motive goes away (sends and answers nothing) this many seconds after it started.
+    #[arg(long, value_name = "S", requires = "natnet")]
+    pub natnet_stop_after: Option<f64>,
+    /// Write the plant's true and measured angles at every IMU period to this CSV
+    /// (`time_s,live,<joint>_true_rad,<joint>_measured_rad,...`): the sensors' own error,
+    /// known.
+    #[arg(long, value_name = "FILE")]
+    pub plant_log: Option<PathBuf>,
 }
 
 fn parse_natnet_version(s: &str) -> Result<natnet::Version, String> {

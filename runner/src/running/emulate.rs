@@ -9,7 +9,8 @@ use softtrack_api::Backend;
 use softtrack_hardware::board::{FirmataBoardState, LineBoardState, Outputs};
 use softtrack_hardware::config::{HardwareConfig, Protocol};
 use softtrack_hardware::emulator::{
-    BoardSide, Emulator, ExternalBoard, Faults, MocapScene, Report, Rig, Sensor, SensorSettings, Stroke, serve_on_ptys,
+    BoardSide, Emulator, ExternalBoard, Faults, MocapScene, Report, Rig, Sensor, SensorSettings, Stroke, TruthTrack,
+    serve_on_ptys,
 };
 use softtrack_hardware::natnet::Server;
 use softtrack_plant::{Plant, PlantParams, Preset};
@@ -38,6 +39,41 @@ pub(crate) struct Parts {
     pub imu_factory: bool,
 }
 
+/// Write the plant's true and measured angles of every tick to `path`, a few times a second
+/// (`time_s,live,<joint>_true_rad,<joint>_measured_rad,...`, `time_s` since the first
+/// tick), until the emulator stops.
+fn log_plant(
+    path: &std::path::Path,
+    joints: Vec<String>,
+    track: std::sync::Arc<std::sync::Mutex<TruthTrack>>,
+) -> std::io::Result<()> {
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let columns: Vec<String> =
+        joints.iter().flat_map(|j| [format!("{j}_true_rad"), format!("{j}_measured_rad")]).collect();
+    writeln!(file, "time_s,live,{}", columns.join(","))?;
+    file.flush()?;
+    track.lock().unwrap_or_else(std::sync::PoisonError::into_inner).keep = true;
+    std::thread::spawn(move || {
+        let mut first = None;
+        loop {
+            std::thread::sleep(Duration::from_millis(200));
+            let taken = std::mem::take(&mut track.lock().unwrap_or_else(std::sync::PoisonError::into_inner).taken);
+            for (at, truth, measured, live) in taken {
+                let t = at.duration_since(*first.get_or_insert(at)).as_secs_f64();
+                let _ = write!(file, "{t},{live}");
+                for (a, b) in truth.iter().zip(&measured) {
+                    let _ = write!(file, ",{a},{b}");
+                }
+                let _ = writeln!(file);
+            }
+            if file.flush().is_err() {
+                return;
+            }
+        }
+    });
+    Ok(())
+}
+
 /// The emulated Motive: where it listens for NatNet requests, whether it also streams to a
 /// multicast group, its NatNet version, its frame rate, and the file of the frames it sends.
 #[derive(Clone, Debug)]
@@ -47,7 +83,24 @@ pub(crate) struct Mocap {
     pub version: natnet::Version,
     pub rate_hz: f64,
     pub log: Option<std::path::PathBuf>,
+    /// From a frame's mid-exposure to its transmission, as Motive stamps it.
+    pub latency: Duration,
+    /// How much faster the server's clock runs than the host's, in parts per million.
+    pub drift_ppm: f64,
+    /// The share of frames in which one body is occluded (in runs of six frames).
+    pub occlusion: f64,
+    /// Each body's orientation noise, a turn of this SD (rad) about a random axis.
+    pub noise_rad: f64,
+    /// The server stops (sends and answers nothing) this long after it started.
+    pub stop_after: Option<Duration>,
 }
+
+/// Where the server's clock stood when the emulator started: Motive has been running for
+/// a while, so its clock and the host's differ by far more than a latency.
+const SERVER_CLOCK_AT_START_S: f64 = 1234.5;
+
+/// Frames in a run of occlusion (a hand passing in front of a body, 50 ms at 120 Hz).
+const OCCLUSION_RUN: u32 = 6;
 
 pub(crate) fn run(
     case: &Case,
@@ -56,6 +109,7 @@ pub(crate) fn run(
     hand: Option<Stroke>,
     heading_rad: f64,
     mocap: Option<Mocap>,
+    plant_log: Option<&std::path::Path>,
 ) -> std::io::Result<()> {
     let params = match &case.backend {
         BackendPlan::Plant { params, .. } => params.clone(),
@@ -115,6 +169,10 @@ pub(crate) fn run(
         }
         None => None,
     };
+    if let Some(path) = plant_log {
+        let names: Vec<String> = case.robot.iter().map(|j| j.name.clone()).collect();
+        log_plant(path, names, emulator.truth.clone())?;
+    }
     let stop = AtomicBool::new(false);
     let mut safe = None;
     // One line per port, named by its table under [backend.hardware], then `ready`.
@@ -147,13 +205,16 @@ pub(crate) fn run(
 }
 
 /// Start the emulated Motive on its own thread: it answers requests as they come and sends
-/// a frame of `scene`'s bodies at the true angles every `1 / rate_hz` s, by its own clock
-/// (as a camera system does, unsynchronised with the rig), logging each body of each frame
-/// as sent (`frame,time_s,id,name,x,y,z,qx,qy,qz,qw,tracked`). Returns where it listens.
+/// a frame of `scene`'s bodies every `1 / rate_hz` s by its own clock (as a camera system
+/// does, unsynchronised with the rig): the bodies at the true angles of the frame's
+/// mid-exposure, interpolated between the plant's ticks, sent `latency` later, with the
+/// mocap's noise and occlusions, each body of each frame logged as sent
+/// (`frame,time_s,id,name,x,y,z,qx,qy,qz,qw,tracked`, `time_s` the mid-exposure on the
+/// server's clock). Returns where it listens.
 fn serve_natnet(
     mocap: &Mocap,
     scene: MocapScene,
-    truth: std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
+    truth: std::sync::Arc<std::sync::Mutex<TruthTrack>>,
 ) -> std::io::Result<std::net::SocketAddr> {
     let bodies = scene.bodies();
     let mut server = Server::bind(mocap.at, mocap.group, &bodies, mocap.version).map_err(std::io::Error::other)?;
@@ -166,46 +227,101 @@ fn serve_natnet(
         }
         None => None,
     };
-    let period = Duration::from_secs_f64(1.0 / mocap.rate_hz);
+    let m = mocap.clone();
+    let period = Duration::from_secs_f64(1.0 / m.rate_hz);
     std::thread::spawn(move || {
         let start = std::time::Instant::now();
+        let mut noise = Noise(0x9E37_79B9_7F4A_7C15);
+        let mut occluded: Option<(usize, u32)> = None;
         for n in 0u32.. {
+            let mid = start + period * n;
+            if let Some(wait) = (mid + m.latency).checked_duration_since(std::time::Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            if m.stop_after.is_some_and(|s| start.elapsed() >= s) {
+                return;
+            }
             if server.poll().is_err() {
                 return;
             }
-            let theta = truth.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
-            if !theta.is_empty() {
-                let t = period.as_secs_f64() * f64::from(n);
-                let frame = mocap_frame(n as i32, t, scene.poses(&theta));
-                if server.send(&frame).is_err() {
-                    return;
-                }
-                if let Some(file) = log.as_mut() {
-                    for b in &frame.rigid_bodies {
-                        let name = &bodies.iter().find(|x| x.id == b.id).expect("a body of the scene").name;
-                        let [x, y, z] = b.position;
-                        let [qx, qy, qz, qw] = b.orientation;
-                        let _ = writeln!(
-                            file,
-                            "{n},{t},{},{name},{x},{y},{z},{qx},{qy},{qz},{qw},{}",
-                            b.id,
-                            b.tracking_valid()
-                        );
-                    }
-                    let _ = file.flush();
-                }
+            let Some(theta) = truth.lock().unwrap_or_else(std::sync::PoisonError::into_inner).at(mid) else { continue };
+            let mut poses = scene.poses(&theta);
+            for pose in &mut poses {
+                noise.turn(pose, m.noise_rad);
             }
-            if let Some(wait) = (period * (n + 1)).checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
+            // Runs of occlusion, each of one body, covering `occlusion` of the frames.
+            occluded = match occluded {
+                Some((body, left)) if left > 1 => Some((body, left - 1)),
+                _ if noise.uniform() < m.occlusion / f64::from(OCCLUSION_RUN) => {
+                    Some(((noise.uniform() * poses.len() as f64) as usize % poses.len(), OCCLUSION_RUN))
+                }
+                _ => None,
+            };
+            if let Some((body, _)) = occluded {
+                // Motive clears the tracking-valid bit and sends no pose.
+                let b = &mut poses[body];
+                (b.params, b.position, b.orientation) = (0, [0.0; 3], [0.0, 0.0, 0.0, 1.0]);
+            }
+            let server_s = |at: std::time::Instant| {
+                SERVER_CLOCK_AT_START_S + at.duration_since(start).as_secs_f64() * (1.0 + m.drift_ppm * 1e-6)
+            };
+            let t = server_s(mid);
+            let frame = mocap_frame(n as i32, t, server_s(mid + m.latency), poses);
+            if server.send(&frame).is_err() {
+                return;
+            }
+            if let Some(file) = log.as_mut() {
+                for b in &frame.rigid_bodies {
+                    let name = &bodies.iter().find(|x| x.id == b.id).expect("a body of the scene").name;
+                    let [x, y, z] = b.position;
+                    let [qx, qy, qz, qw] = b.orientation;
+                    let _ = writeln!(
+                        file,
+                        "{n},{t},{},{name},{x},{y},{z},{qx},{qy},{qz},{qw},{}",
+                        b.id,
+                        b.tracking_valid()
+                    );
+                }
+                let _ = file.flush();
             }
         }
     });
     Ok(at)
 }
 
-/// A NatNet frame at server time `t_s` with `bodies`: mid-exposure at `t_s` on the server's
-/// clock, and sent a fixed 4 ms later (the cameras' readout and the solve).
-fn mocap_frame(n: i32, t_s: f64, bodies: Vec<natnet::RigidBody>) -> natnet::FrameOfData {
+/// The emulated Motive's noise: a xorshift, so that a take is the same every run.
+struct Noise(u64);
+
+impl Noise {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A standard normal draw (Box-Muller).
+    fn normal(&mut self) -> f64 {
+        let u = self.uniform().max(1e-300);
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * self.uniform()).cos()
+    }
+
+    /// Turn `body` by a rotation of SD `sd_rad` about each axis.
+    fn turn(&mut self, body: &mut natnet::RigidBody, sd_rad: f64) {
+        if sd_rad <= 0.0 {
+            return;
+        }
+        let [x, y, z, w] = body.orientation.map(f64::from);
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let e = nalgebra::Vector3::new(self.normal(), self.normal(), self.normal()) * sd_rad;
+        let q = q * nalgebra::UnitQuaternion::from_scaled_axis(e);
+        body.orientation = [q.i as f32, q.j as f32, q.k as f32, q.w as f32];
+    }
+}
+
+/// A NatNet frame with `bodies`: mid-exposure at `t_s` on the server's clock, received from
+/// the cameras 1 ms before its transmission at `transmit_s`.
+fn mocap_frame(n: i32, t_s: f64, transmit_s: f64, bodies: Vec<natnet::RigidBody>) -> natnet::FrameOfData {
     let ticks = |s: f64| (s * softtrack_hardware::natnet::CLOCK_HZ as f64).round() as u64;
     let empty = || natnet::RawSection { count: 0, payload: Vec::new() };
     natnet::FrameOfData {
@@ -223,8 +339,8 @@ fn mocap_frame(n: i32, t_s: f64, bodies: Vec<natnet::RigidBody>) -> natnet::Fram
             timecode_subframe: 0,
             timestamp: t_s,
             camera_mid_exposure: ticks(t_s),
-            camera_data_received: ticks(t_s + 0.003),
-            transmit: ticks(t_s + 0.004),
+            camera_data_received: ticks(t_s.max(transmit_s - 0.001)),
+            transmit: ticks(transmit_s),
             precision_timestamp_secs: 0,
             precision_timestamp_fractional_secs: 0,
         },

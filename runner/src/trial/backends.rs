@@ -76,6 +76,12 @@ impl Backend for Paced<'_> {
     fn is_real_time(&self) -> bool {
         self.inner.is_real_time()
     }
+    fn late_truth(&mut self, time_s: f64, joints: &mut [softtrack_api::JointSample]) -> softtrack_api::LateTruth {
+        self.inner.late_truth(time_s, joints)
+    }
+    fn event(&mut self) -> Option<(&'static str, String)> {
+        self.inner.event()
+    }
 }
 
 /// A backend that could not be created for a trial: the trial fails at its start with why.

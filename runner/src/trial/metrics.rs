@@ -134,7 +134,17 @@ pub struct JointMetrics {
     /// Cycles inside the window.
     pub samples: u64,
     pub measured: ErrorStats,
+    /// The tracking error against the true angle (true − reference), over the window's
+    /// cycles whose truth is known; none when no cycle's is.
     pub truth: Option<ErrorStats>,
+    /// The sensor's own error (measured − true) over the same cycles: how much of the
+    /// measured tracking error is the sensor's.
+    #[serde(default)]
+    pub sensor: Option<ErrorStats>,
+    /// The window's cycles whose truth is not known (a motion-capture frame occluded, late
+    /// or lost); 0 on a backend that always knows it.
+    #[serde(default)]
+    pub truth_unknown: u64,
     /// ∫u² dt over the window, in %²·s.
     pub effort_pwm2_s: f64,
     /// ∫u² dt over the whole trial, in %²·s.
@@ -169,6 +179,18 @@ impl JointMetrics {
                 ("truth_mean_error_rad", t.mean_rad),
                 ("truth_sd_rad", t.sd_rad),
                 ("truth_max_abs_error_rad", t.max_abs_rad),
+            ]);
+        }
+        if self.truth.is_some() || self.truth_unknown > 0 {
+            out.push(("truth_unknown_cycles", self.truth_unknown as f64));
+        }
+        if let Some(t) = &self.sensor {
+            out.extend([
+                ("sensor_mse_rad2", t.mse_rad2),
+                ("sensor_rmse_rad", t.rmse_rad),
+                ("sensor_mean_error_rad", t.mean_rad),
+                ("sensor_sd_rad", t.sd_rad),
+                ("sensor_max_abs_error_rad", t.max_abs_rad),
             ]);
         }
         out
@@ -258,11 +280,16 @@ pub(crate) fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f
         .collect();
     let n = inside.len();
     let measured = ErrorStats::of(inside.iter().map(|c| c.measured - c.reference.angle), period_s);
-    let truth = inside
-        .iter()
-        .all(|c| c.true_angle.is_some())
-        .then(|| ErrorStats::of(inside.iter().map(|c| c.true_angle.unwrap_or(0.0) - c.reference.angle), period_s))
-        .filter(|_| n > 0);
+    let known = inside.iter().filter_map(|c| c.true_angle.map(|t| (t, *c)));
+    let truth_unknown = (n - known.clone().count()) as u64;
+    let (truth, sensor) = if known.clone().next().is_some() {
+        (
+            Some(ErrorStats::of(known.clone().map(|(t, c)| t - c.reference.angle), period_s)),
+            Some(ErrorStats::of(known.map(|(t, c)| c.measured - t), period_s)),
+        )
+    } else {
+        (None, None)
+    };
     let effort = inside.iter().map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
     let effort_trial = trace.joint(j).map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
     let saturated = inside.iter().filter(|c| c.output.saturated()).count();
@@ -272,6 +299,8 @@ pub(crate) fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f
         samples: n as u64,
         measured,
         truth,
+        sensor,
+        truth_unknown,
         effort_pwm2_s: effort,
         effort_trial_pwm2_s: effort_trial,
         saturated_fraction: per(saturated as f64),

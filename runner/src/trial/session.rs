@@ -3,7 +3,7 @@
 
 use std::ops::{Deref, DerefMut};
 
-use softtrack_api::{Backend, Command, Sample};
+use softtrack_api::{Backend, Command, LateTruth, Sample};
 
 use crate::experiment::config::Case;
 use crate::experiment::control::{Output, Reference};
@@ -83,7 +83,20 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         c.reset();
     }
     let mut cycles = vec![JointCycle::default(); case.joints.len()];
-    let abort = |observer: &mut dyn Observer, time_s: f64, fault: Fault| {
+    let mut held = Unsettled::default();
+    // Every way out: the safe state first, then every cycle already run is logged (with
+    // the truth that has come by then), then why it ended.
+    let end = |backend: &mut SafeStop<'_, B>, held: &mut Unsettled, observer: &mut dyn Observer, time_s, fault| {
+        let stopped = backend.safe_stop();
+        held.drain(&mut **backend, case, observer);
+        let fault = match (fault, stopped) {
+            (Some(fault), _) => fault,
+            (None, Err(e)) => Fault::Actuator(format!("safe stop failed: {e}")),
+            (None, Ok(())) => {
+                observer.event(time_s, "stop", "completed");
+                return Ending::Completed;
+            }
+        };
         observer.event(time_s, fault.kind().as_str(), &fault.to_string());
         Ending::Aborted { time_s, fault }
     };
@@ -95,7 +108,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
             Fault::NotReady(m) => Fault::NotReady(m),
             other => Fault::NotReady(other.to_string()),
         };
-        return abort(observer, 0.0, fault);
+        return end(&mut backend, &mut held, observer, 0.0, Some(fault));
     }
     let mut last_time = 0.0;
     let real_time = backend.is_real_time();
@@ -105,19 +118,20 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     let mut command = Command::safe(case.robot.len());
     for _ in 0..case.steps {
         if let Err(e) = backend.read(&mut sample) {
-            return abort(observer, last_time, e.into());
+            return end(&mut backend, &mut held, observer, last_time, Some(e.into()));
         }
         let arrival = real_time.then(std::time::Instant::now);
         last_time = sample.time_s;
         missed += u64::from(sample.missed);
         if missed > case.max_missed_cycles {
-            return abort(observer, sample.time_s, Fault::MissedCycles { missed, limit: case.max_missed_cycles });
+            let fault = Fault::MissedCycles { missed, limit: case.max_missed_cycles };
+            return end(&mut backend, &mut held, observer, sample.time_s, Some(fault));
         }
         if crate::trial::supervisor::interrupted() {
-            return abort(observer, sample.time_s, Fault::Interrupted);
+            return end(&mut backend, &mut held, observer, sample.time_s, Some(Fault::Interrupted));
         }
         if let Err(fault) = supervisor.check(&sample) {
-            return abort(observer, sample.time_s, fault);
+            return end(&mut backend, &mut held, observer, sample.time_s, Some(fault));
         }
         for ((plan, ctrl), cycle) in case.joints.iter().zip(&mut controllers).zip(&mut cycles) {
             let i = plan.index;
@@ -125,32 +139,122 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
             let reference = plan.trajectory.at(sample.time_s);
             let output = ctrl.update(sample.time_s, reference, js.angle);
             command.pwm_percent[i] = output.u;
-            *cycle = JointCycle {
-                reference,
-                measured: js.angle,
-                true_angle: js.true_angle,
-                true_velocity: js.true_velocity,
-                output,
-            };
+            *cycle = JointCycle { reference, measured: js.angle, true_angle: None, true_velocity: None, output };
         }
         if let Err(e) = backend.write(&command) {
-            return abort(observer, sample.time_s, e.into());
+            return end(&mut backend, &mut held, observer, sample.time_s, Some(e.into()));
         }
-        if let Some(arrival) = arrival {
+        let timing = arrival.map(|arrival| {
             let period = last_arrival.map_or(case.period_s, |prev: std::time::Instant| (arrival - prev).as_secs_f64());
-            observer.timing(sample.time_s, period, arrival.elapsed().as_secs_f64(), sample.missed);
             last_arrival = Some(arrival);
+            Timing { period_s: period, compute_s: arrival.elapsed().as_secs_f64(), missed: sample.missed }
+        });
+        while let Some((kind, message)) = backend.event() {
+            observer.event(sample.time_s, kind, &message);
         }
-        observer.cycle(sample.time_s, &cycles);
+        held.push(sample.time_s, &sample.joints, &cycles, timing);
+        held.settle(&mut *backend, case, observer);
         if let Some(why) = observer.failure() {
-            return abort(observer, sample.time_s, Fault::Storage(why));
+            return end(&mut backend, &mut held, observer, sample.time_s, Some(Fault::Storage(why)));
         }
     }
-    if let Err(e) = backend.safe_stop() {
-        return abort(observer, last_time, Fault::Actuator(format!("safe stop failed: {e}")));
+    end(&mut backend, &mut held, observer, last_time, None)
+}
+
+/// A real-time cycle's wall-clock timing, as [`Observer::timing`] takes it.
+#[derive(Clone, Copy, Debug)]
+struct Timing {
+    period_s: f64,
+    compute_s: f64,
+    missed: u32,
+}
+
+/// One cycle run and not yet logged: its sample's joints, whose truth may still come.
+#[derive(Debug, Default)]
+struct Held {
+    time_s: f64,
+    joints: Vec<softtrack_api::JointSample>,
+    cycles: Vec<JointCycle>,
+    timing: Option<Timing>,
+}
+
+/// The cycles run whose truth the backend has not settled, in order. Each is logged, with
+/// its timing, once it is settled, so that the log holds every cycle in order with its
+/// truth. A backend whose truth comes with its sample (every simulation) settles each at
+/// once, and the cycle is logged in the cycle it ran, as before. Entries are reused: the
+/// loop does not allocate once the queue has reached its depth.
+#[derive(Debug, Default)]
+struct Unsettled {
+    queue: std::collections::VecDeque<Held>,
+    spare: Vec<Held>,
+}
+
+/// How long the end of a trial waits for truth still to come, at most, whatever the
+/// backend says: a backend that never settles cannot hang a run.
+const TRUTH_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
+impl Unsettled {
+    fn push(
+        &mut self,
+        time_s: f64,
+        joints: &[softtrack_api::JointSample],
+        cycles: &[JointCycle],
+        timing: Option<Timing>,
+    ) {
+        let mut held = self.spare.pop().unwrap_or_default();
+        held.time_s = time_s;
+        held.joints.clear();
+        held.joints.extend_from_slice(joints);
+        held.cycles.clear();
+        held.cycles.extend_from_slice(cycles);
+        held.timing = timing;
+        self.queue.push_back(held);
     }
-    observer.event(last_time, "stop", "completed");
-    Ending::Completed
+
+    /// Log every cycle at the front whose truth is settled.
+    fn settle<B: Backend + ?Sized>(&mut self, backend: &mut B, case: &Case, observer: &mut dyn Observer) {
+        while let Some(front) = self.queue.front_mut() {
+            if backend.late_truth(front.time_s, &mut front.joints) == LateTruth::Pending {
+                return;
+            }
+            self.log_front(case, observer);
+        }
+    }
+
+    fn log_front(&mut self, case: &Case, observer: &mut dyn Observer) {
+        let Some(mut held) = self.queue.pop_front() else { return };
+        for (plan, cycle) in case.joints.iter().zip(&mut held.cycles) {
+            let truth = held.joints[plan.index];
+            cycle.true_angle = truth.true_angle;
+            cycle.true_velocity = truth.true_velocity;
+        }
+        if let Some(t) = held.timing {
+            observer.timing(held.time_s, t.period_s, t.compute_s, t.missed);
+        }
+        observer.cycle(held.time_s, &held.cycles);
+        self.spare.push(held);
+    }
+
+    /// At the end of a trial, with the rig safe: wait for the truth still to come, then log
+    /// every cycle left, settled or not (as far as the truth goes, unknown).
+    fn drain<B: Backend + ?Sized>(&mut self, backend: &mut B, case: &Case, observer: &mut dyn Observer) {
+        let begin = std::time::Instant::now();
+        loop {
+            self.settle(backend, case, observer);
+            if self.queue.is_empty() || begin.elapsed() > TRUTH_WAIT {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        while !self.queue.is_empty() {
+            if let Some(front) = self.queue.front_mut() {
+                for j in &mut front.joints {
+                    (j.true_angle, j.true_velocity) = (None, None);
+                }
+            }
+            self.log_front(case, observer);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -275,5 +379,80 @@ mod tests {
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_trial(&c, &mut m, 1, &mut Null)));
         assert!(result.is_err());
         assert_ends_safe(&m);
+    }
+
+    /// A plant-like backend whose truth (the sample's time, as the angle) comes `lag`
+    /// reads after its sample, or once it is stopped; never, with `lag` none.
+    struct LateTruthMock {
+        reads: usize,
+        lag: Option<usize>,
+        stopped: bool,
+    }
+
+    impl Backend for LateTruthMock {
+        fn reset(&mut self, _: &[f64], _: u64) -> Result<(), BackendError> {
+            Ok(())
+        }
+        fn read(&mut self, sample: &mut Sample) -> Result<(), BackendError> {
+            self.reads += 1;
+            sample.joints.fill(JointSample { angle: 0.2, ..Default::default() });
+            sample.time_s = (self.reads - 1) as f64 * 0.01;
+            Ok(())
+        }
+        fn write(&mut self, _: &Command) -> Result<(), BackendError> {
+            Ok(())
+        }
+        fn safe_stop(&mut self) -> Result<(), BackendError> {
+            self.stopped = true;
+            Ok(())
+        }
+        fn late_truth(&mut self, time_s: f64, joints: &mut [JointSample]) -> LateTruth {
+            let read = (time_s / 0.01).round() as usize + 1;
+            match self.lag {
+                Some(lag) if self.reads >= read + lag || self.stopped => {
+                    joints.fill(JointSample { true_angle: Some(time_s), true_velocity: Some(1.0), ..joints[0] });
+                    LateTruth::Settled
+                }
+                _ => LateTruth::Pending,
+            }
+        }
+    }
+
+    #[derive(Default)]
+    struct Cycles(Vec<(f64, Option<f64>)>, Vec<String>);
+    impl Observer for Cycles {
+        fn cycle(&mut self, t: f64, joints: &[JointCycle]) {
+            self.0.push((t, joints[0].true_angle));
+        }
+        fn event(&mut self, _: f64, kind: &str, _: &str) {
+            self.1.push(kind.into());
+        }
+    }
+
+    #[test]
+    fn truth_that_comes_late_is_logged_with_its_own_cycle_in_order() {
+        let mut m = LateTruthMock { reads: 0, lag: Some(3), stopped: false };
+        let mut seen = Cycles::default();
+        assert_eq!(run_trial(&case(), &mut m, 1, &mut seen), Ending::Completed);
+        assert_eq!(seen.0.len(), 100);
+        // Every cycle with the truth of its own instant, the last three too: their truth
+        // comes after the rig is safe, while the runner waits for it.
+        for (k, (t, truth)) in seen.0.iter().enumerate() {
+            assert_eq!(*t, k as f64 * 0.01);
+            assert_eq!(*truth, Some(*t), "cycle {k}");
+        }
+        assert_eq!(seen.1, ["start", "stop"]);
+    }
+
+    #[test]
+    fn truth_that_never_comes_does_not_hang_the_trial_nor_lose_its_cycles() {
+        let mut m = LateTruthMock { reads: 0, lag: None, stopped: false };
+        let mut seen = Cycles::default();
+        let begin = std::time::Instant::now();
+        assert_eq!(run_trial(&case(), &mut m, 1, &mut seen), Ending::Completed);
+        assert!(begin.elapsed() < TRUTH_WAIT + std::time::Duration::from_secs(1));
+        assert_eq!(seen.0.len(), 100);
+        assert!(seen.0.iter().all(|(_, truth)| truth.is_none()));
+        assert_eq!(seen.1, ["start", "stop"]);
     }
 }
