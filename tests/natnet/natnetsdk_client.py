@@ -2,7 +2,11 @@
 against `softtrack emulate --natnet`: every frame it decodes must carry the bodies, ids,
 names, positions and quaternions the emulator logged for that frame number.
 
-The emulator plays q1's rig, and a `softtrack run` of q1 drives it, so the upper arm moves.
+The emulator plays q1's rig, and a `softtrack run` of q1 drives it, so the upper arm moves;
+that run takes its truth from the same Motive. Its trial log is then read with rosbags,
+from the schemas in the file alone: its /tf messages (tf2_msgs/msg/TFMessage) must hold
+both bodies at poses between those of the Motive frames around each cycle, their MCAP
+sequence numbers Motive's frame numbers, and its cycles the true angle.
 Run as: python natnetsdk_client.py SOFTTRACK_BINARY VERSION [multicast]
 (multicast needs a network where the sample's bind to the interface's own address receives
 group traffic, as on Windows; on Linux it receives none.)
@@ -18,6 +22,7 @@ import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 import natnetsdk.NatNetClient as sample
 from natnetsdk.NatNetClient import NatNetClient
@@ -53,9 +58,11 @@ for line in emulator.stdout:
 threading.Thread(target=lambda: [None for _ in emulator.stdout], daemon=True).start()
 host, port = natnet.rsplit(":", 1)
 
+truth = ["backend.hardware.truth.kind=natnet", f"backend.hardware.truth.server={natnet}",
+         "backend.hardware.truth.shoulder.torso=torso", "backend.hardware.truth.shoulder.upper_arm=upper_arm"]
 run = subprocess.Popen([binary, "run", "--quiet", "--results", os.path.join(work, "results"), experiment,
-                        *sets, *[arg for s in ports for arg in ("--set", s)]],
-                       stdout=subprocess.DEVNULL)
+                        *sets, *[arg for s in ports + truth for arg in ("--set", s)]],
+                       stdout=subprocess.PIPE, text=True)
 
 # The client as OptiTrack's sample sets it up, on loopback.
 client = NatNetClient()
@@ -118,7 +125,7 @@ client.send_request(client.command_socket, client.NAT_REQUEST_MODELDEF, "",
                     (client.server_ip_address, client.command_port))
 time.sleep(3.0)
 client.shutdown()
-run.wait(timeout=60)
+run_dir = run.communicate(timeout=60)[0].strip().splitlines()[-1]
 emulator.kill()
 emulator.wait()
 
@@ -165,10 +172,60 @@ if moved < 10:
     failures.append(f"the upper arm took only {moved} orientations: the run did not move it")
 if run.returncode != 0:
     failures.append(f"softtrack run exited {run.returncode}")
+else:
+    # The run's log as rosbags reads it: Motive's bodies on /tf, the truth in each cycle.
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    trial_log = Path(run_dir) / "trials" / "q1-001.mcap"
+    with open(trial_log, "rb") as f:
+        sequence = {m.log_time: m.sequence for _, _, m in make_reader(f).iter_messages(topics=["/tf"])}
+
+    def z_up(row):
+        """A logged Motive position (y up) in the log's z-up world: a quarter turn about x."""
+        x, y, z = (f32(row[k]) for k in ("x", "y", "z"))
+        return (x, -z, y)
+
+    tf_count, known = 0, 0
+    with AnyReader([trial_log]) as reader:
+        for conn, log_time, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/softtrack/cycle":
+                known += msg.truth_known
+            if conn.topic != "/tf":
+                continue
+            tf_count += 1
+            if conn.msgtype != "tf2_msgs/msg/TFMessage":
+                failures.append(f"/tf is {conn.msgtype}")
+                break
+            bodies = {t.child_frame_id: t for t in msg.transforms}
+            if list(bodies) != ["torso", "upper_arm"]:
+                failures.append(f"/tf at {log_time}: bodies {list(bodies)}")
+                continue
+            for t in msg.transforms:
+                stamp = t.header.stamp.sec * 1_000_000_000 + t.header.stamp.nanosec
+                if stamp != log_time or t.header.frame_id != "world":
+                    failures.append(f"/tf at {log_time}: stamp {stamp} in {t.header.frame_id!r}")
+            # The message's sequence number is the Motive frame nearest the cycle, so each
+            # body lies between the logged frames one either side of it.
+            n = sequence[log_time]
+            for name, body in bodies.items():
+                around = [z_up(r) for k in (n - 1, n, n + 1) for r in logged.get(k, []) if r["name"] == name]
+                p = body.transform.translation
+                if len(around) < 2 or not all(
+                    min(a[i] for a in around) - 1e-6 <= v <= max(a[i] for a in around) + 1e-6
+                    for i, v in enumerate((p.x, p.y, p.z))
+                ):
+                    failures.append(f"/tf at {log_time} (frame {n}): {name} at {p}, frames around it {around}")
+    if tf_count < 300:
+        failures.append(f"only {tf_count} /tf messages in a 4 s trial at 100 Hz")
+    if known < 0.9 * tf_count:
+        failures.append(f"only {known} cycles with truth, of {tf_count} with poses")
 for f in failures[:20]:
     print(f)
 if failures:
     sys.exit(1)
 mode = "multicast" if multicast else "unicast"
 print(f"natnetsdk decoded {compared} frames of NatNet {version} ({mode}), bodies {sorted(names.values())}, "
-      f"{moved} upper-arm orientations: each equal to the emulator's log")
+      f"{moved} upper-arm orientations: each equal to the emulator's log; rosbags read {tf_count} /tf messages "
+      f"of the run that took its truth from it, each between the Motive frames around it, {known} cycles with truth")

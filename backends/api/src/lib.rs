@@ -125,6 +125,18 @@ impl Command {
     }
 }
 
+/// A rigid body's pose at a sample's instant, as a truth sensor sees it (motion capture), in
+/// its world frame with z up, in metres.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BodyPose {
+    /// The body, by its place in [`Backend::bodies`].
+    pub body: usize,
+    /// The position, m.
+    pub position: [f64; 3],
+    /// The orientation as a unit quaternion, x, y, z, w (ROS's order).
+    pub orientation: [f64; 4],
+}
+
 /// Whether the truth of an earlier sample is all in ([`Backend::late_truth`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LateTruth {
@@ -198,6 +210,19 @@ pub trait Backend {
         LateTruth::Settled
     }
 
+    /// The rigid bodies a truth sensor tracks, by its names for them, whose poses
+    /// [`Backend::poses`] gives: motion capture's bodies. None by default.
+    fn bodies(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    /// The bodies' poses at the sample read at `time_s`, once its truth is settled, into
+    /// `poses` (empty when called), with the truth sensor's frame number nearest that instant;
+    /// none when it has no frame there. Bodies it did not track then are left out.
+    fn poses(&mut self, _time_s: f64, _poses: &mut Vec<BodyPose>) -> Option<u32> {
+        None
+    }
+
     /// An event for the trial's log, as (kind, message), each once: something the operator
     /// should know that does not stop the trial (kind `warning`: a truth stream that stopped),
     /// or how a sensor is doing (kind `truth`: the motion capture's latency). The runner asks
@@ -228,6 +253,12 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
     }
     fn event(&mut self) -> Option<(&'static str, String)> {
         (**self).event()
+    }
+    fn bodies(&self) -> Vec<String> {
+        (**self).bodies()
+    }
+    fn poses(&mut self, time_s: f64, poses: &mut Vec<BodyPose>) -> Option<u32> {
+        (**self).poses(time_s, poses)
     }
 }
 

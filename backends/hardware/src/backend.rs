@@ -589,4 +589,12 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
     fn event(&mut self) -> Option<(&'static str, String)> {
         self.events.pop_front()
     }
+
+    fn bodies(&self) -> Vec<String> {
+        self.truth.as_ref().map_or_else(Vec::new, |(mocap, _)| mocap.bodies().to_vec())
+    }
+
+    fn poses(&mut self, time_s: f64, poses: &mut Vec<softtrack_api::BodyPose>) -> Option<u32> {
+        self.truth.as_ref().and_then(|(mocap, t0)| mocap.poses(t0 + time_s, poses))
+    }
 }

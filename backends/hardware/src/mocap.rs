@@ -77,6 +77,8 @@ struct Frame {
     at: f64,
     number: i32,
     orientations: Vec<Option<UnitQuaternion<f64>>>,
+    /// Each body's position in the same world, m.
+    positions: Vec<Option<nalgebra::Vector3<f64>>>,
 }
 
 /// The server's clock against the host's, from arrival − transmission minima.
@@ -423,13 +425,27 @@ impl Mocap {
         true
     }
 
-    /// The Motive frame number at instant `t`, the nearer of the two around it.
-    pub fn frame_number(&self, t: f64) -> Option<i32> {
+    /// The bodies (named by the plan's `bodies`) at instant `t`, each tracked in both frames
+    /// around it, interpolated (position linearly, orientation by slerp), into `poses`; and
+    /// the Motive frame number nearer to `t`. None without frames around it.
+    pub fn poses(&self, t: f64, poses: &mut Vec<softtrack_api::BodyPose>) -> Option<u32> {
         let s = self.lock();
-        match self.bracket(&s, t, f64::INFINITY) {
-            Bracket::Between(a, b, w) => Some(if w < 0.5 { a.number } else { b.number }),
-            _ => None,
+        let Bracket::Between(a, b, w) = self.bracket(&s, t, f64::INFINITY) else { return None };
+        for k in 0..self.plan.bodies.len() {
+            let (Some(q), Some(pa), Some(pb)) = (slerp(a, b, k, w), a.positions[k], b.positions[k]) else { continue };
+            let p = pa.lerp(&pb, w);
+            poses.push(softtrack_api::BodyPose {
+                body: k,
+                position: [p.x, p.y, p.z],
+                orientation: [q.i, q.j, q.k, q.w],
+            });
         }
+        u32::try_from(if w < 0.5 { a.number } else { b.number }).ok()
+    }
+
+    /// The bodies' names in Motive, as [`Mocap::poses`] numbers them.
+    pub fn bodies(&self) -> &[String] {
+        &self.plan.bodies
     }
 }
 
@@ -480,18 +496,16 @@ fn read_frames(
             let arrival = base.elapsed().as_secs_f64();
             let timing = frame.timing;
             let (mid, transmit) = (timing.camera_mid_exposure as f64 / clock_hz, timing.transmit as f64 / clock_hz);
-            let orientations = ids
-                .iter()
-                .map(|id| {
-                    let b = frame.rigid_bodies.iter().find(|b| b.id == *id)?;
-                    if !b.tracking_valid() {
-                        return None;
-                    }
+            let mut orientations = Vec::with_capacity(ids.len());
+            let mut positions = Vec::with_capacity(ids.len());
+            for id in &ids {
+                let tracked = frame.rigid_bodies.iter().find(|b| b.id == *id).filter(|b| b.tracking_valid());
+                orientations.push(tracked.map(|b| {
                     let [x, y, z, w] = b.orientation.map(f64::from);
-                    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-                    Some(to_z_up * q)
-                })
-                .collect();
+                    to_z_up * UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
+                }));
+                positions.push(tracked.map(|b| to_z_up * nalgebra::Vector3::from(b.position.map(f64::from))));
+            }
             let mut s = stream.lock().unwrap_or_else(PoisonError::into_inner);
             s.clock.observe(transmit, arrival);
             let at = s.clock.host(mid);
@@ -511,7 +525,7 @@ fn read_frames(
             if s.frames.back().is_some_and(|f| f.at >= at) {
                 s.frames.clear();
             }
-            s.frames.push_back(Frame { at, number: frame.frame_number, orientations });
+            s.frames.push_back(Frame { at, number: frame.frame_number, orientations, positions });
             while s.frames.front().is_some_and(|f| f.at < at - KEPT_S) {
                 s.frames.pop_front();
             }

@@ -21,11 +21,12 @@ use crate::records::messages::{self, LogEncoding, MessageType};
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
 
 /// The topics a trial log has, in the order [`Topic`] numbers them.
-const TOPICS: [(&str, &MessageType); 4] = [
+const TOPICS: [(&str, &MessageType); 5] = [
     (messages::JOINT_STATES_TOPIC, &messages::JOINT_STATE),
     (messages::CYCLE_TOPIC, &messages::CYCLE),
     (messages::EVENTS_TOPIC, &messages::EVENT),
     (messages::LOOP_TOPIC, &messages::LOOP_TIMING),
+    (messages::TF_TOPIC, &messages::TF_MESSAGE),
 ];
 
 /// One of a trial log's topics.
@@ -35,6 +36,7 @@ pub enum Topic {
     Cycle = 1,
     Events = 2,
     Loop = 3,
+    Tf = 4,
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -111,6 +111,48 @@ pub struct LoopTiming {
     pub overrun: bool,
 }
 
+/// `geometry_msgs/msg/Vector3`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    pub x: Real,
+    pub y: Real,
+    pub z: Real,
+}
+
+/// `geometry_msgs/msg/Quaternion`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub x: Real,
+    pub y: Real,
+    pub z: Real,
+    pub w: Real,
+}
+
+/// `geometry_msgs/msg/Transform`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`: one body (`child_frame_id`) in the world frame.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/msg/TFMessage` on `/tf`: the tracked bodies' poses at a cycle, so that
+/// Foxglove's 3D panel and RViz show them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+/// The frame the bodies' poses on `/tf` are in: motion capture's world, turned z up.
+pub const WORLD_FRAME: &str = "world";
+
 /// A message type as a log names and describes it.
 pub struct MessageType {
     /// The ROS 2 name, `pkg/msg/Type`, which is also the MCAP schema name.
@@ -154,11 +196,38 @@ pub const LOOP_TIMING: MessageType = MessageType {
     dependencies: &[],
 };
 
+const VECTOR3: MessageType = MessageType {
+    name: "geometry_msgs/msg/Vector3",
+    definition: "float64 x\nfloat64 y\nfloat64 z\n",
+    dependencies: &[],
+};
+const QUATERNION: MessageType = MessageType {
+    name: "geometry_msgs/msg/Quaternion",
+    definition: "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+    dependencies: &[],
+};
+const TRANSFORM: MessageType = MessageType {
+    name: "geometry_msgs/msg/Transform",
+    definition: "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n",
+    dependencies: &[&VECTOR3, &QUATERNION],
+};
+const TRANSFORM_STAMPED: MessageType = MessageType {
+    name: "geometry_msgs/msg/TransformStamped",
+    definition: "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n",
+    dependencies: &[&HEADER, &TIME, &TRANSFORM, &VECTOR3, &QUATERNION],
+};
+pub const TF_MESSAGE: MessageType = MessageType {
+    name: "tf2_msgs/msg/TFMessage",
+    definition: "geometry_msgs/TransformStamped[] transforms\n",
+    dependencies: &[&TRANSFORM_STAMPED, &HEADER, &TIME, &TRANSFORM, &VECTOR3, &QUATERNION],
+};
+
 /// The topics of a log, and the type each carries.
 pub const JOINT_STATES_TOPIC: &str = "/joint_states";
 pub const CYCLE_TOPIC: &str = "/softtrack/cycle";
 pub const EVENTS_TOPIC: &str = "/softtrack/events";
 pub const LOOP_TOPIC: &str = "/softtrack/loop";
+pub const TF_TOPIC: &str = "/tf";
 
 /// The QoS rosbag2 records for a reliable, volatile publisher, as the `offered_qos_profiles`
 /// channel metadata it reads back for `ros2 bag play`. Durations are "infinite".
@@ -362,6 +431,16 @@ mod tests {
         };
         let event = Event { time_s: Real(30.0), kind: "stop".into(), message: "completed \"ü\"".into() };
         let timing = LoopTiming { period_s: Real(0.01), compute_s: Real(1e-6), missed: 3, overrun: true };
+        let tf = TfMessage {
+            transforms: vec![TransformStamped {
+                header: Header { stamp: Time::of(0.25), frame_id: WORLD_FRAME.into() },
+                child_frame_id: "upper_arm".into(),
+                transform: Transform {
+                    translation: Vector3 { x: Real(0.1), y: Real(-0.0), z: Real(1.07) },
+                    rotation: Quaternion { x: Real(0.0), y: Real(0.6), z: Real(0.0), w: Real(0.8) },
+                },
+            }],
+        };
         for encoding in [LogEncoding::Cdr, LogEncoding::Json] {
             let mut buf = Vec::new();
             encoding.encode(&cycle, &mut buf);
@@ -377,6 +456,9 @@ mod tests {
             let back: JointState = encoding.decode(&buf).unwrap();
             assert_eq!(back.position[0].0.to_bits(), 0.2f64.to_bits());
             assert!(back.position[1].0.is_nan(), "{encoding:?}");
+            buf.clear();
+            encoding.encode(&tf, &mut buf);
+            assert_eq!(encoding.decode::<TfMessage>(&buf).unwrap(), tf);
         }
     }
 
@@ -400,7 +482,12 @@ mod tests {
         assert_eq!(keys(&Event::default()), sorted(&EVENT));
         assert_eq!(keys(&LoopTiming::default()), sorted(&LOOP_TIMING));
         assert_eq!(keys(&sample_state()), sorted(&JOINT_STATE));
-        for ty in [&CYCLE, &EVENT, &LOOP_TIMING, &JOINT_STATE] {
+        assert_eq!(keys(&TfMessage::default()), sorted(&TF_MESSAGE));
+        assert_eq!(keys(&TransformStamped::default()), sorted(&TRANSFORM_STAMPED));
+        assert_eq!(keys(&Transform::default()), sorted(&TRANSFORM));
+        assert_eq!(keys(&Quaternion::default()), sorted(&QUATERNION));
+        assert_eq!(keys(&Vector3::default()), sorted(&VECTOR3));
+        for ty in [&CYCLE, &EVENT, &LOOP_TIMING, &JOINT_STATE, &TF_MESSAGE] {
             let _ = json_schema(ty); // panics on a type it cannot resolve
         }
     }

@@ -16,7 +16,7 @@ use mcap::records::{MessageHeader, Metadata};
 
 use crate::records::live::{Topic, TrialStream};
 use crate::records::messages::{
-    self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, Time,
+    self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, TfMessage, Time,
 };
 use crate::trial::session::{JointCycle as LoopCycle, Observer};
 
@@ -42,6 +42,9 @@ pub struct TrialWriter {
     events: u16,
     /// The `/softtrack/loop` channel, added at the first timing record.
     loop_channel: Option<u16>,
+    /// The `/tf` channel, added at the first poses, and its message, kept to reuse.
+    tf_channel: Option<u16>,
+    tf: TfMessage,
     /// The messages of the cycle being written, kept to reuse their buffers.
     joint_state: JointState,
     cycle: Cycle,
@@ -103,6 +106,8 @@ impl TrialWriter {
             cycles,
             events,
             loop_channel: None,
+            tf_channel: None,
+            tf: TfMessage::default(),
             joint_state,
             cycle: Cycle::default(),
             period_s,
@@ -121,6 +126,20 @@ impl TrialWriter {
     }
 
     fn put<T: serde::Serialize>(&mut self, channel: u16, topic: Topic, time_s: f64, message: &T) {
+        let sequence = self.sequence;
+        self.sequence = self.sequence.wrapping_add(1);
+        self.put_numbered(channel, topic, time_s, sequence, message);
+    }
+
+    /// `put` with the MCAP message's sequence number given.
+    fn put_numbered<T: serde::Serialize>(
+        &mut self,
+        channel: u16,
+        topic: Topic,
+        time_s: f64,
+        sequence: u32,
+        message: &T,
+    ) {
         if self.error.is_some() {
             return;
         }
@@ -138,8 +157,7 @@ impl TrialWriter {
             }
         }
         let t = messages::ns(time_s);
-        let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: t, publish_time: t };
-        self.sequence = self.sequence.wrapping_add(1);
+        let header = MessageHeader { channel_id: channel, sequence, log_time: t, publish_time: t };
         if let Err(e) = self.writer.write_to_known_channel(&header, &self.buf) {
             self.error = Some(e);
         }
@@ -263,6 +281,37 @@ impl Observer for TrialWriter {
             time_s,
             &LoopTiming { period_s: Real(period_s), compute_s: Real(compute_s), missed, overrun },
         );
+    }
+
+    fn poses(&mut self, time_s: f64, frame: u32, bodies: &[String], poses: &[softtrack_api::BodyPose]) {
+        let id = match self.tf_channel {
+            Some(id) => id,
+            None => match add_channel(&mut self.writer, self.encoding, &messages::TF_MESSAGE, messages::TF_TOPIC) {
+                Ok(id) => *self.tf_channel.insert(id),
+                Err(e) => {
+                    self.error.get_or_insert(e);
+                    return;
+                }
+            },
+        };
+        let mut tf = std::mem::take(&mut self.tf);
+        tf.transforms.resize_with(poses.len(), Default::default);
+        for (t, p) in tf.transforms.iter_mut().zip(poses) {
+            t.header.stamp = Time::of(time_s);
+            if t.header.frame_id != messages::WORLD_FRAME {
+                t.header.frame_id = messages::WORLD_FRAME.into();
+            }
+            t.child_frame_id.clone_from(&bodies[p.body]);
+            let [x, y, z] = p.position.map(Real);
+            let [qx, qy, qz, qw] = p.orientation.map(Real);
+            t.transform = messages::Transform {
+                translation: messages::Vector3 { x, y, z },
+                rotation: messages::Quaternion { x: qx, y: qy, z: qz, w: qw },
+            };
+        }
+        // The MCAP sequence number of a pose message is the motion capture's frame number.
+        self.put_numbered(id, Topic::Tf, time_s, frame, &tf);
+        self.tf = tf;
     }
 
     fn failure(&self) -> Option<String> {

@@ -136,6 +136,10 @@ impl Observer for Tee<'_> {
         self.0.timing(time_s, period_s, compute_s, missed);
         self.1.timing(time_s, period_s, compute_s, missed);
     }
+    fn poses(&mut self, time_s: f64, frame: u32, bodies: &[String], poses: &[softtrack_api::BodyPose]) {
+        self.0.poses(time_s, frame, bodies, poses);
+        self.1.poses(time_s, frame, bodies, poses);
+    }
     fn failure(&self) -> Option<String> {
         self.0.failure().or_else(|| self.1.failure())
     }

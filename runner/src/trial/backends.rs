@@ -82,6 +82,12 @@ impl Backend for Paced<'_> {
     fn event(&mut self) -> Option<(&'static str, String)> {
         self.inner.event()
     }
+    fn bodies(&self) -> Vec<String> {
+        self.inner.bodies()
+    }
+    fn poses(&mut self, time_s: f64, poses: &mut Vec<softtrack_api::BodyPose>) -> Option<u32> {
+        self.inner.poses(time_s, poses)
+    }
 }
 
 /// A backend that could not be created for a trial: the trial fails at its start with why.

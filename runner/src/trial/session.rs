@@ -3,7 +3,7 @@
 
 use std::ops::{Deref, DerefMut};
 
-use softtrack_api::{Backend, Command, LateTruth, Sample};
+use softtrack_api::{Backend, BodyPose, Command, LateTruth, Sample};
 
 use crate::experiment::config::Case;
 use crate::experiment::control::{Output, Reference};
@@ -28,6 +28,9 @@ pub trait Observer {
     /// sample arrived, the time from this sample to the command sent, and the sensor samples
     /// skipped because the loop was late.
     fn timing(&mut self, _time_s: f64, _period_s: f64, _compute_s: f64, _missed: u32) {}
+    /// The tracked bodies' poses at a cycle (motion capture's, on a rig that has it), with the
+    /// frame number of the truth sensor nearest that instant; `bodies` names them.
+    fn poses(&mut self, _time_s: f64, _frame: u32, _bodies: &[String], _poses: &[BodyPose]) {}
     /// Why this observer can no longer keep up (its log cannot be written), which ends the
     /// trial in the safe state.
     fn failure(&self) -> Option<String> {
@@ -102,6 +105,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     };
 
     observer.event(0.0, "start", &format!("case {} seed {seed}", case.name));
+    held.bodies = backend.bodies();
     if let Err(e) = backend.reset(&case.initial_rad, seed) {
         // Whatever failed, the trial never started: the rig is not ready.
         let fault = match Fault::from(e) {
@@ -152,8 +156,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         while let Some((kind, message)) = backend.event() {
             observer.event(sample.time_s, kind, &message);
         }
-        held.push(sample.time_s, &sample.joints, &cycles, timing);
-        held.settle(&mut *backend, case, observer);
+        held.log(&mut *backend, case, observer, sample.time_s, &mut sample.joints, &mut cycles, timing);
         if let Some(why) = observer.failure() {
             return end(&mut backend, &mut held, observer, sample.time_s, Some(Fault::Storage(why)));
         }
@@ -187,6 +190,9 @@ struct Held {
 struct Unsettled {
     queue: std::collections::VecDeque<Held>,
     spare: Vec<Held>,
+    /// The backend's tracked bodies, and the poses of the cycle being logged.
+    bodies: Vec<String>,
+    poses: Vec<BodyPose>,
 }
 
 /// How long the end of a trial waits for truth still to come, at most, whatever the
@@ -194,6 +200,41 @@ struct Unsettled {
 const TRUTH_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 impl Unsettled {
+    /// Log the cycle just run, once its truth is settled: at once when nothing is held and
+    /// the backend settles it now (every simulation, every cycle: nothing is copied), else
+    /// after the cycles held before it.
+    #[allow(clippy::too_many_arguments)]
+    fn log<B: Backend + ?Sized>(
+        &mut self,
+        backend: &mut B,
+        case: &Case,
+        observer: &mut dyn Observer,
+        time_s: f64,
+        joints: &mut [softtrack_api::JointSample],
+        cycles: &mut [JointCycle],
+        timing: Option<Timing>,
+    ) {
+        if self.queue.is_empty() && backend.late_truth(time_s, joints) == LateTruth::Settled {
+            for (plan, cycle) in case.joints.iter().zip(cycles.iter_mut()) {
+                (cycle.true_angle, cycle.true_velocity) =
+                    (joints[plan.index].true_angle, joints[plan.index].true_velocity);
+            }
+            if let Some(t) = timing {
+                observer.timing(time_s, t.period_s, t.compute_s, t.missed);
+            }
+            observer.cycle(time_s, cycles);
+            if !self.bodies.is_empty() {
+                self.poses.clear();
+                if let Some(frame) = backend.poses(time_s, &mut self.poses) {
+                    observer.poses(time_s, frame, &self.bodies, &self.poses);
+                }
+            }
+            return;
+        }
+        self.push(time_s, joints, cycles, timing);
+        self.settle(backend, case, observer);
+    }
+
     fn push(
         &mut self,
         time_s: f64,
@@ -217,11 +258,14 @@ impl Unsettled {
             if backend.late_truth(front.time_s, &mut front.joints) == LateTruth::Pending {
                 return;
             }
-            self.log_front(case, observer);
+            self.poses.clear();
+            let frame = if self.bodies.is_empty() { None } else { backend.poses(front.time_s, &mut self.poses) };
+            self.log_front(case, observer, frame);
         }
     }
 
-    fn log_front(&mut self, case: &Case, observer: &mut dyn Observer) {
+    /// Log the front cycle, with its bodies' poses at `frame` if it has them.
+    fn log_front(&mut self, case: &Case, observer: &mut dyn Observer, frame: Option<u32>) {
         let Some(mut held) = self.queue.pop_front() else { return };
         for (plan, cycle) in case.joints.iter().zip(&mut held.cycles) {
             let truth = held.joints[plan.index];
@@ -232,6 +276,9 @@ impl Unsettled {
             observer.timing(held.time_s, t.period_s, t.compute_s, t.missed);
         }
         observer.cycle(held.time_s, &held.cycles);
+        if let Some(frame) = frame {
+            observer.poses(held.time_s, frame, &self.bodies, &self.poses);
+        }
         self.spare.push(held);
     }
 
@@ -252,7 +299,7 @@ impl Unsettled {
                     (j.true_angle, j.true_velocity) = (None, None);
                 }
             }
-            self.log_front(case, observer);
+            self.log_front(case, observer, None);
         }
     }
 }
