@@ -414,3 +414,53 @@ fn a_knee_on_one_euler_angle_of_the_pacing_imu_tracks_as_the_plant_does() {
     assert!((u_rig - u_plant).abs() < crate::hardware::PU_TOLERANCE, "mean u {u_rig} vs {u_plant}");
     assert!((e_rig - e_plant).abs() < 0.01, "RMSE {e_rig} vs {e_plant} rad");
 }
+
+/// The three-finger rig with the emulated Motive beside it (a `base` body and one per
+/// finger, each turned about Motive's horizontal x axis by its joint): each finger's truth
+/// from its own body, the thumb and the middle against the base's, the index against
+/// gravity. Each finger's sensor error against that truth is a few mrad (the bend sensor's
+/// resolution and the age of its reading), and no cycle lacks truth.
+#[test]
+fn fingers_with_a_motive_body_each_know_their_true_angles() {
+    let tmp = TempDir::new("robots-mocap");
+    let emulator = crate::util::Emulated::start(
+        "examples/gripper-rig.toml",
+        &FINGERS_ON_THREE_BOARDS,
+        &["--natnet", "127.0.0.1:0"],
+    );
+    let at = emulator.ports.iter().find(|(table, _)| table == "natnet").expect("a natnet line").1.clone();
+    let mut host: Vec<String> = FINGERS_ON_THREE_BOARDS.iter().map(|s| s.to_string()).collect();
+    host.extend(emulator.host_sets());
+    host.extend([
+        "backend.hardware.truth.kind=\"natnet\"".to_string(),
+        format!("backend.hardware.truth.server=\"{at}\""),
+        "backend.hardware.joints.thumb.truth={ body = \"thumb\", axis = [1.0, 0.0, 0.0], relative_to = \"base\" }"
+            .into(),
+        "backend.hardware.joints.index.truth={ body = \"index\", axis = [1.0, 0.0, 0.0] }".into(),
+        "backend.hardware.joints.middle.truth={ body = \"middle\", axis = [1.0, 0.0, 0.0], relative_to = \"base\" }"
+            .into(),
+    ]);
+    let rig = crate::util::run_experiment_with_exit("examples/gripper-rig.toml", &host, &tmp);
+    assert_eq!(rig.output.status.code(), Some(0), "{}\nemulator:\n{}", rig.stderr(), emulator.log());
+    for joint in ["thumb", "index", "middle"] {
+        let metric = |m: &str| rig.metric("gripper-rig", joint, m);
+        let (mean, sd) = (metric("sensor_mean_error_rad"), metric("sensor_sd_rad"));
+        let unknown = metric("truth_unknown_cycles");
+        eprintln!(
+            "{joint}: the bend sensor's error against Motive {:.3} mrad RMS: mean {:.3} mrad, SD {:.3} mrad; {unknown} cycles without truth",
+            metric("sensor_rmse_rad") * 1e3,
+            mean * 1e3,
+            sd * 1e3
+        );
+        // The bend sensor is absolute and Motive's angles are calibrated to the trial's
+        // initial angle: their difference holds how far from it the finger really started
+        // (the start check allows 50 mrad). What varies is the sensor's resolution and its
+        // age: on this rig the host's clock paces the loop and a cycle takes the board's
+        // newest reading, up to a period old, which the truth at the cycle's instant shows
+        // (0.6 to 1.4 mrad SD measured). A wrong axis, sign or reference is off by the finger's
+        // whole move, hundreds of mrad.
+        assert!(sd < 5e-3, "{joint}: sensor error SD {sd} rad");
+        assert!(mean.abs() < 0.01, "{joint}: sensor error mean {mean} rad");
+        assert_eq!(unknown, 0.0, "{joint}");
+    }
+}

@@ -41,6 +41,8 @@ TOPICS = {
     "/softtrack/cycle": "softtrack_msgs/msg/Cycle",
     "/softtrack/events": "softtrack_msgs/msg/Event",
     "/softtrack/loop": "softtrack_msgs/msg/LoopTiming",
+    # The bodies of a rig's motion capture; this rig has none, so the channel stays quiet.
+    "/tf": "tf2_msgs/msg/TFMessage",
 }
 MESSAGE_DATA = 0x01  # server to client binary opcode
 

@@ -41,6 +41,13 @@ impl JointSummary {
     pub fn get(&self, name: &str) -> Option<Spread> {
         self.metrics.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
     }
+
+    /// A table cell of metric `name`: mean ± SD over trials times `scale`, to `digits`
+    /// decimals; a dash where the joint has no such metric.
+    fn cell(&self, name: &str, scale: f64, digits: usize) -> String {
+        self.get(name)
+            .map_or("–".to_string(), |s| format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits))
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -456,11 +463,7 @@ impl Summary {
         out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
         for c in &self.cases {
             for j in &c.joints {
-                let f = |name: &str, scale: f64, digits: usize| {
-                    j.get(name).map_or("–".to_string(), |s| {
-                        format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits)
-                    })
-                };
+                let f = |name: &str, scale: f64, digits: usize| j.cell(name, scale, digits);
                 let _ = writeln!(
                     out,
                     "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} |",
@@ -488,11 +491,7 @@ impl Summary {
             out += "|---|---|---|---|---|---|---|\n";
             for c in &self.cases {
                 for j in c.joints.iter().filter(|j| j.get("sensor_rmse_rad").is_some()) {
-                    let f = |name: &str, scale: f64, digits: usize| {
-                        j.get(name).map_or("–".to_string(), |s| {
-                            format!("{:.d$} ± {:.d$}", s.mean * scale, s.sd * scale, d = digits)
-                        })
-                    };
+                    let f = |name: &str, scale: f64, digits: usize| j.cell(name, scale, digits);
                     let _ = writeln!(
                         out,
                         "| {} | {} | {} | {} | {} | {} | {} |",
