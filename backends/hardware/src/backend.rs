@@ -545,12 +545,12 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
         sample.time_s = r.at.saturating_duration_since(self.trial_start).as_secs_f64();
         sample.missed = r.missed;
         if let Some((mocap, _)) = self.truth.as_mut() {
-            if mocap.required()
-                && let Some(why) = mocap.lost()
-            {
+            // One look at the stream a cycle: a fault with `required`, else a line on a change.
+            let lost = mocap.lost();
+            if let Some(why) = lost.as_ref().filter(|_| mocap.required()) {
                 return Err(sensor(format!("{why} (truth.required)")));
             }
-            if let Some((lost, line)) = mocap.change() {
+            if let Some((lost, line)) = mocap.change(lost) {
                 self.events.push_back((if lost { "warning" } else { "truth" }, line));
             }
             if !self.truth_timed && sample.time_s >= 1.0 {

@@ -159,7 +159,7 @@ pub struct Mocap {
     links: Vec<Option<LinkCalibration>>,
     /// The server as it described itself, for messages.
     pub describe: String,
-    /// The newest frame seen, for the stream-lost check.
+    /// Whether the stream was lost at the last look, so that a change is told once.
     lost: bool,
 }
 
@@ -246,9 +246,9 @@ impl Mocap {
         })
     }
 
-    /// The stream's state worth a line in the log, once it changes: lost, or back.
-    pub fn change(&mut self) -> Option<(bool, String)> {
-        let lost = self.lost();
+    /// The stream's state worth a line in the log, once it changes: lost, or back. `lost`
+    /// is [`Mocap::lost`] now, which the caller has already asked for.
+    pub fn change(&mut self, lost: Option<String>) -> Option<(bool, String)> {
         if lost.is_some() == self.lost {
             return None;
         }
