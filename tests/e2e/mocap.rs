@@ -171,3 +171,92 @@ fn a_body_motive_does_not_have_is_refused_before_any_pump_moves() {
         "{stderr}"
     );
 }
+
+/// Each `/tf` message of a log as (its time, s; its MCAP sequence: the Motive frame nearest).
+fn tf_frames(mcap_path: &std::path::Path) -> Vec<(f64, u32)> {
+    let bytes = std::fs::read(mcap_path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.channel.topic == "/tf")
+        .map(|m| (m.log_time as f64 * 1e-9, m.sequence))
+        .collect()
+}
+
+#[test]
+fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed_tables() {
+    let tmp = TempDir::new("mocap-take");
+    let take = tmp.path().join("take.csv");
+    let switches = ["--natnet-take", take.to_str().unwrap(), "--natnet-occlusion", "0.02"];
+    // Two repetitions of one move: each alone matches both places in the take as well.
+    let (run, _, _tmp) =
+        q1_with_mocap("mocap-take-run", &switches, &["repetitions=2", "trial.steady_state_window.start_s=6"]);
+    assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+    let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout).to_string();
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    eprintln!("{stdout}");
+    let out = run.dir.join("truth");
+    let period = 1.0 / 120.0;
+    let alignment = std::fs::read_to_string(out.join("alignment.csv")).unwrap();
+    for (k, line) in alignment.lines().skip(1).enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let (file, found): (&str, f64) = (f[1], f[2].parse().unwrap());
+        assert_eq!(file, format!("trials/q1-00{}.mcap", k + 1));
+        // The streamed run's truth says where each cycle lies among Motive's frames: the
+        // take's frame n is the emulator's n-th, n / 120 s into the take.
+        let tf = tf_frames(&run.dir.join(file));
+        let used = tf.iter().map(|&(t, n)| f64::from(n) * period - t).sum::<f64>() / tf.len() as f64;
+        eprintln!("{file}: found {found:.5} s, the emulator's {used:.5} s: {:+.2} ms", (found - used) * 1e3);
+        assert!((found - used).abs() < period, "{file}: found {found} s, the emulator's {used} s");
+    }
+    // The tables from the take against the streamed run's: the tracking against the truth
+    // within 1 %, the sensor's error (tens of µrad) within 10 µrad; what is left is the
+    // alignment's fraction of a millisecond and the six decimals of Motive's export.
+    let summary = |dir: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+    };
+    let metrics = |s: serde_json::Value| s["cases"][0]["joints"]["abad"]["metrics"].clone();
+    let (streamed, taken) = (metrics(summary(&run.dir)), metrics(summary(&out)));
+    let mut compared = 0;
+    let mut off = Vec::new();
+    for (name, value) in streamed.as_object().unwrap() {
+        let (a, b) = (value["mean"].as_f64().unwrap(), taken[name]["mean"].as_f64().unwrap());
+        let relative = (a - b).abs() / a.abs().max(b.abs()).max(f64::MIN_POSITIVE);
+        eprintln!("{name}: streamed {a:e}, from the take {b:e}, relative {relative:.1e}");
+        let close = match name.as_str() {
+            "sensor_mse_rad2" => (a.sqrt() - b.sqrt()).abs() <= 1e-5,
+            "sensor_max_abs_error_rad" => (a - b).abs() <= 5e-5,
+            n if n.starts_with("sensor_") => (a - b).abs() <= 1e-5,
+            n if n.starts_with("truth_") => relative <= 1e-2,
+            _ => a == b,
+        };
+        if !close {
+            off.push(format!("{name}: streamed {a}, from the take {b}"));
+        }
+        compared += 1;
+    }
+    assert!(off.is_empty(), "{off:#?}");
+    assert!(compared >= 20, "{streamed}");
+    assert!(!tf_frames(&out.join("trials/q1-002.mcap")).is_empty(), "the copy has the take's poses on /tf");
+
+    // The take cut before the second trial ends does not cover it.
+    let text = std::fs::read_to_string(&take).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let cut = tmp.path().join("cut.csv");
+    std::fs::write(&cut, lines[..lines.len() * 3 / 4].join("\n")).unwrap();
+    let output = softtrack().arg("truth").arg(&run.dir).arg(&cut).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("cut.csv: the take does not cover"), "{stderr}");
+}
+
+#[test]
+fn softtrack_truth_refuses_a_simulated_run() {
+    let tmp = TempDir::new("truth-plant");
+    let run = crate::util::run_experiment("q1.toml", &SHORT, &tmp);
+    let output = softtrack().arg("truth").arg(&run.dir).arg("take.csv").output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("case q1 did not run on a rig: a simulation knows its truth already"), "{stderr}");
+}

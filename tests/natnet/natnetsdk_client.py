@@ -6,7 +6,10 @@ The emulator plays q1's rig, and a `softtrack run` of q1 drives it, so the upper
 that run takes its truth from the same Motive. Its trial log is then read with rosbags,
 from the schemas in the file alone: its /tf messages (tf2_msgs/msg/TFMessage) must hold
 both bodies at poses between those of the Motive frames around each cycle, their MCAP
-sequence numbers Motive's frame numbers, and its cycles the true angle.
+sequence numbers Motive's frame numbers, and its cycles the true angle. The emulator's take
+(--natnet-take, Motive's CSV export) is read with pandas as labs read Motive's exports (its
+Name, quantity and axis header rows as the columns): every frame's cells must be the
+emulator's logged pose to the export's six decimals, and empty where a body was occluded.
 Run as: python natnetsdk_client.py SOFTTRACK_BINARY VERSION [multicast]
 (multicast needs a network where the sample's bind to the interface's own address receives
 group traffic, as on Windows; on Linux it receives none.)
@@ -40,7 +43,9 @@ sets = [arg for s in trial for arg in ("--set", s)]
 
 work = tempfile.mkdtemp()
 log = os.path.join(work, "frames.csv")
-switches = ["--natnet", "127.0.0.1:0", "--natnet-version", version, "--natnet-log", log]
+take = os.path.join(work, "take.csv")
+switches = ["--natnet", "127.0.0.1:0", "--natnet-version", version, "--natnet-log", log, "--natnet-take", take,
+            "--natnet-occlusion", "0.05"]
 if multicast:
     switches += ["--natnet-multicast", "239.255.42.99:1511"]
 emulator = subprocess.Popen([binary, "emulate", experiment, *sets, *switches],
@@ -186,7 +191,7 @@ else:
         x, y, z = (f32(row[k]) for k in ("x", "y", "z"))
         return (x, -z, y)
 
-    tf_count, known = 0, 0
+    tf_count, known, both = 0, 0, 0
     with AnyReader([trial_log]) as reader:
         for conn, log_time, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
@@ -199,9 +204,11 @@ else:
                 failures.append(f"/tf is {conn.msgtype}")
                 break
             bodies = {t.child_frame_id: t for t in msg.transforms}
-            if list(bodies) != ["torso", "upper_arm"]:
+            # A body occluded in a frame around the cycle is left out.
+            if not bodies or not set(bodies) <= {"torso", "upper_arm"}:
                 failures.append(f"/tf at {log_time}: bodies {list(bodies)}")
                 continue
+            both += len(bodies) == 2
             for t in msg.transforms:
                 stamp = t.header.stamp.sec * 1_000_000_000 + t.header.stamp.nanosec
                 if stamp != log_time or t.header.frame_id != "world":
@@ -219,8 +226,38 @@ else:
                     failures.append(f"/tf at {log_time} (frame {n}): {name} at {p}, frames around it {around}")
     if tf_count < 300:
         failures.append(f"only {tf_count} /tf messages in a 4 s trial at 100 Hz")
-    if known < 0.9 * tf_count:
+    if both < 0.8 * tf_count:
+        failures.append(f"only {both} of {tf_count} /tf messages with both bodies")
+    if known < 0.8 * tf_count:
         failures.append(f"only {known} cycles with truth, of {tf_count} with poses")
+
+# The take as pandas reads a Motive export: after the metadata line and the blank line, the
+# rows Type, Name, ID, quantity and axis; the columns by (name, quantity, axis).
+import pandas as pd
+
+frame_rows = pd.read_csv(take, skiprows=[0, 1], header=[1, 3, 4])
+meta = open(take).readline().strip().split(",")
+meta = dict(zip(meta[0::2], meta[1::2]))
+if meta.get("Format Version") != "1.23" or meta.get("Rotation Type") != "Quaternion":
+    failures.append(f"take header {meta}")
+take_frames, occluded = 0, 0
+frame_column = frame_rows.columns[0]
+for _, row in frame_rows.iterrows():
+    number = int(row[frame_column])
+    for r in logged.get(number, []):
+        cells = [row[(r["name"], q, a)] for q, a in
+                 [("Rotation", "X"), ("Rotation", "Y"), ("Rotation", "Z"), ("Rotation", "W"),
+                  ("Position", "X"), ("Position", "Y"), ("Position", "Z")]]
+        want = [f32(r[k]) for k in ("qx", "qy", "qz", "qw", "x", "y", "z")]
+        if r["tracked"] == "false":
+            occluded += 1
+            if not all(pd.isna(c) for c in cells):
+                failures.append(f"take frame {number}: {r['name']} occluded, but its cells are {cells}")
+        elif any(pd.isna(c) or abs(c - w) > 5e-7 for c, w in zip(cells, want)):
+            failures.append(f"take frame {number}: {r['name']} is {cells}, logged {want}")
+    take_frames += 1
+if take_frames < 300 or occluded == 0:
+    failures.append(f"the take has {take_frames} frames, {occluded} occluded bodies")
 for f in failures[:20]:
     print(f)
 if failures:
@@ -228,4 +265,5 @@ if failures:
 mode = "multicast" if multicast else "unicast"
 print(f"natnetsdk decoded {compared} frames of NatNet {version} ({mode}), bodies {sorted(names.values())}, "
       f"{moved} upper-arm orientations: each equal to the emulator's log; rosbags read {tf_count} /tf messages "
-      f"of the run that took its truth from it, each between the Motive frames around it, {known} cycles with truth")
+      f"of the run that took its truth from it, each between the Motive frames around it, {known} cycles with truth; "
+      f"pandas read the take's {take_frames} frames, each the emulator's, {occluded} occluded bodies empty")

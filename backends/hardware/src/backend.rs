@@ -511,7 +511,9 @@ impl<R: Read, B: Board> Backend for Hardware<R, B> {
                 self.events.push_back(("warning", format!("no truth this trial: {why}")));
             }
         }
-        self.trial_start = Instant::now();
+        // A trial's time starts at the sample its sensors (and their truth) were calibrated at,
+        // so that whatever reads its log can take the truth's calibration there too.
+        self.trial_start = r.at;
         if let Some((mocap, t0)) = self.truth.as_mut() {
             *t0 = mocap.seconds(self.trial_start);
         }

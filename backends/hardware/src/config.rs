@@ -10,7 +10,7 @@ use crate::backend::{AnalogSensor, Hardware, ImuId, ImuLink, JointAngle, StartCh
 use crate::board::{Board, Boards, FirmataBoard, LineBoard, PinMap, ValvePin};
 use crate::imu::ImuLimits;
 use crate::kinematics::{AxisMap, EulerAxis, LinkAxis, OrientationMapping};
-use crate::mocap::{JointTruth, Mocap, TruthPlan, Up};
+use crate::mocap::{BodyPlan, JointTruth, Mocap, StreamPlan, TruthPlan, Up};
 use crate::{detect, witmotion};
 use std::net::{Ipv4Addr, SocketAddrV4};
 
@@ -58,21 +58,24 @@ pub struct HardwareConfig {
     pub truth: Option<TruthConfig>,
 }
 
-/// Motion capture as the rig's ground truth: OptiTrack Motive's rigid bodies over NatNet
-/// (3.0 to 4.1). Motive says at connect whether it streams by multicast or unicast.
+/// Motion capture as the rig's ground truth: OptiTrack Motive's rigid bodies, streamed over
+/// NatNet (3.0 to 4.1) while the rig runs, or recorded as a take and aligned afterwards with
+/// `softtrack truth`. Motive says at connect whether it streams by multicast or unicast.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TruthConfig {
-    /// `natnet`: OptiTrack Motive's streaming protocol.
+    /// `natnet`: streamed by OptiTrack Motive while the rig runs; `take`: from a take Motive
+    /// records, exported as CSV and given to `softtrack truth` after the run.
     pub kind: TruthKind,
-    /// Motive's address (its Local Interface in the streaming settings), with the command
-    /// port if not 1510: "192.168.1.10" or "192.168.1.10:1510".
-    pub server: String,
+    /// With `natnet`: Motive's address (its Local Interface in the streaming settings), with
+    /// the command port if not 1510: "192.168.1.10" or "192.168.1.10:1510".
+    pub server: Option<String>,
     /// This machine's address on the network to Motive: the interface that joins Motive's
     /// multicast group. Default: the system's choice.
     #[serde(default = "default_local")]
     pub local: String,
-    /// Motive's streaming Up Axis: `y` (Motive's default) or `z`.
+    /// Motive's Up Axis, in its streaming settings (or its CSV export's axis convention):
+    /// `y` (Motive's default) or `z`.
     #[serde(default)]
     pub up: UpAxis,
     /// Whether losing the stream stops the trial (a sensor fault); by default it is a
@@ -95,6 +98,7 @@ pub struct TruthConfig {
 #[serde(rename_all = "lowercase")]
 pub enum TruthKind {
     Natnet,
+    Take,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -699,30 +703,57 @@ impl HardwareConfig {
             if let Some(j) = joints.iter().find(|j| self.joints.get(&j.name).is_some_and(|h| h.truth.is_some())) {
                 return Err((
                     format!("joints.{}.truth", j.name),
-                    "needs [backend.hardware.truth]: the server it comes from".into(),
+                    "needs [backend.hardware.truth]: where the motion capture comes from".into(),
                 ));
             }
             return Ok(None);
         };
         let bad = |key: &str, why: &str| Err((format!("truth.{key}"), why.to_string()));
-        let server = match t.server.parse::<SocketAddrV4>() {
-            Ok(at) => at,
-            Err(_) => match t.server.parse::<Ipv4Addr>() {
-                Ok(ip) => SocketAddrV4::new(ip, crate::natnet::COMMAND_PORT),
-                Err(_) => {
-                    return bad("server", "must be an IPv4 address, as \"192.168.1.10\" or \"192.168.1.10:1510\"");
+        let stream = match (t.kind, &t.server) {
+            (TruthKind::Take, Some(_)) => {
+                return bad(
+                    "server",
+                    "is for kind = \"natnet\": a take is aligned after the run, by `softtrack truth`",
+                );
+            }
+            (TruthKind::Take, None) => None,
+            (TruthKind::Natnet, None) => {
+                return bad("server", "is missing: kind = \"natnet\" needs Motive's address, as \"192.168.1.10\"");
+            }
+            (TruthKind::Natnet, Some(server)) => {
+                let server = match server.parse::<SocketAddrV4>() {
+                    Ok(at) => at,
+                    Err(_) => match server.parse::<Ipv4Addr>() {
+                        Ok(ip) => SocketAddrV4::new(ip, crate::natnet::COMMAND_PORT),
+                        Err(_) => {
+                            return bad(
+                                "server",
+                                "must be an IPv4 address, as \"192.168.1.10\" or \"192.168.1.10:1510\"",
+                            );
+                        }
+                    },
+                };
+                let Ok(local) = t.local.parse::<Ipv4Addr>() else {
+                    return bad(
+                        "local",
+                        "must be this machine's IPv4 address on the network to Motive, as \"192.168.1.20\"",
+                    );
+                };
+                if !(1..=60_000).contains(&t.silence_ms) {
+                    return bad("silence_ms", "must be between 1 and 60000");
                 }
-            },
+                if !(1..=2_000).contains(&t.latency_limit_ms) {
+                    return bad("latency_limit_ms", "must be between 1 and 2000");
+                }
+                Some(StreamPlan {
+                    server,
+                    local,
+                    required: t.required,
+                    silence: Duration::from_millis(t.silence_ms),
+                    latency_limit: Duration::from_millis(t.latency_limit_ms),
+                })
+            }
         };
-        let Ok(local) = t.local.parse::<Ipv4Addr>() else {
-            return bad("local", "must be this machine's IPv4 address on the network to Motive, as \"192.168.1.20\"");
-        };
-        if !(1..=60_000).contains(&t.silence_ms) {
-            return bad("silence_ms", "must be between 1 and 60000");
-        }
-        if !(1..=2_000).contains(&t.latency_limit_ms) {
-            return bad("latency_limit_ms", "must be between 1 and 2000");
-        }
         let unit = |v: [f64; 3]| v.iter().all(|x| x.is_finite()) && Vector3::from(v).norm() > 1e-6;
         let mut bodies: Vec<String> = Vec::new();
         let mut slot = |name: &str| match bodies.iter().position(|b| b == name) {
@@ -783,17 +814,15 @@ impl HardwareConfig {
             plan_joints.push(truth);
         }
         Ok(Some(TruthPlan {
-            server,
-            local,
-            up: match t.up {
-                UpAxis::Y => Up::Y,
-                UpAxis::Z => Up::Z,
+            stream,
+            bodies: BodyPlan {
+                up: match t.up {
+                    UpAxis::Y => Up::Y,
+                    UpAxis::Z => Up::Z,
+                },
+                bodies,
+                joints: plan_joints,
             },
-            required: t.required,
-            silence: Duration::from_millis(t.silence_ms),
-            latency_limit: Duration::from_millis(t.latency_limit_ms),
-            bodies,
-            joints: plan_joints,
         }))
     }
 
@@ -1108,10 +1137,12 @@ impl HardwareConfig {
         // Motive first: it only listens, and a wrong address is told before the boards'
         // handshakes take their seconds.
         let mocap = match self.truth_plan(joints).map_err(located)? {
-            Some(plan) => {
-                Some(Mocap::connect(plan).map_err(|e| BackendError::Open(format!("backend.hardware.truth: {e}")))?)
-            }
-            None => None,
+            Some(TruthPlan { stream: Some(stream), bodies }) => Some(
+                Mocap::connect(stream, bodies)
+                    .map_err(|e| BackendError::Open(format!("backend.hardware.truth: {e}")))?,
+            ),
+            // A take's truth comes after the run.
+            Some(TruthPlan { stream: None, .. }) | None => None,
         };
         let imu = match &self.imu {
             Some(imu) => Some((imu.open("imu", rate_hz)?, imu.limits())),

@@ -36,4 +36,5 @@ pub mod line;
 pub mod mocap;
 pub mod natnet;
 pub mod probe;
+pub mod take;
 pub mod witmotion;

@@ -25,7 +25,7 @@ use softtrack_api::JointSample;
 use crate::kinematics::{Calibration, LinkAxis, LinkCalibration, OrientationMapping};
 use crate::natnet::{NatNetError, Session};
 
-/// Which way Motive streams up.
+/// Which way Motive's world is up (its streaming and export settings' Up Axis).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Up {
     Y,
@@ -34,7 +34,7 @@ pub enum Up {
 
 impl Up {
     /// The turn from Motive's world to the kinematics' (z up, as the IMUs' is).
-    fn to_z_up(self) -> UnitQuaternion<f64> {
+    pub fn to_z_up(self) -> UnitQuaternion<f64> {
         match self {
             Up::Y => UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
             Up::Z => UnitQuaternion::identity(),
@@ -53,32 +53,46 @@ pub enum JointTruth {
     Link { body: usize, link: LinkAxis, reference: Option<usize> },
 }
 
-/// Everything the rig's motion capture needs, checked: the server, the bodies by name, and
-/// each joint's truth.
+/// Everything the rig's motion capture needs, checked: where the frames come from, the
+/// bodies by name, and each joint's truth.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TruthPlan {
+    /// Motive's stream while the rig runs; none when the truth comes afterwards from a
+    /// recorded take (`softtrack truth`).
+    pub stream: Option<StreamPlan>,
+    pub bodies: BodyPlan,
+}
+
+/// Where the stream comes from, and what losing it means.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StreamPlan {
     pub server: SocketAddrV4,
     pub local: Ipv4Addr,
-    pub up: Up,
     pub required: bool,
     pub silence: Duration,
     pub latency_limit: Duration,
+}
+
+/// The bodies and what each joint's truth is made of: all that a take needs too.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BodyPlan {
+    pub up: Up,
     /// The rigid bodies by their names in Motive.
     pub bodies: Vec<String>,
     /// One per joint, in the experiment's order.
     pub joints: Vec<JointTruth>,
 }
 
-/// One frame on the host's clock: its exposure's instant (s since the stream's base), its
-/// Motive frame number, and each body's orientation in the kinematics' world (none where
-/// Motive did not track it).
+/// One mocap frame: its exposure's instant (on the host's clock for a stream, on the take's
+/// for a take), its Motive frame number, and each body's orientation in the kinematics'
+/// world (none where Motive did not track it).
 #[derive(Clone, Debug)]
-struct Frame {
-    at: f64,
-    number: i32,
-    orientations: Vec<Option<UnitQuaternion<f64>>>,
+pub struct Frame {
+    pub at: f64,
+    pub number: i32,
+    pub orientations: Vec<Option<UnitQuaternion<f64>>>,
     /// Each body's position in the same world, m.
-    positions: Vec<Option<nalgebra::Vector3<f64>>>,
+    pub positions: Vec<Option<nalgebra::Vector3<f64>>>,
 }
 
 /// The server's clock against the host's, from arrival − transmission minima.
@@ -150,13 +164,11 @@ const KEPT_S: f64 = 3.0;
 
 /// The rig's motion capture: the stream, and each joint's truth calibrated at the trial's start.
 pub struct Mocap {
-    plan: TruthPlan,
+    plan: StreamPlan,
+    truth: BodyTruth,
     base: Instant,
     stream: Arc<Mutex<Stream>>,
     stop: Arc<AtomicBool>,
-    /// Each joint's calibration at the last trial's start; none where it could not be made.
-    shoulder: Option<Calibration>,
-    links: Vec<Option<LinkCalibration>>,
     /// The server as it described itself, for messages.
     pub describe: String,
     /// Whether the stream was lost at the last look, so that a change is told once.
@@ -171,18 +183,196 @@ const REST_S: f64 = 0.2;
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Where a frame's truth stands for one instant.
-enum Bracket<'a> {
+pub enum Bracket<'a> {
+    /// Its frames may still come.
     Pending,
+    /// It has none: before the first frame, across missing frames, or too late.
     Unknown,
+    /// Between these two frames, a fraction of the way from the first.
     Between(&'a Frame, &'a Frame, f64),
+}
+
+/// The frames around instant `t` among `frames` (in time order, `period` apart when none is
+/// missing); `late` when the frames after `t` can no longer come.
+pub fn bracket(frames: &VecDeque<Frame>, period: Option<f64>, t: f64, late: bool) -> Bracket<'_> {
+    let pending = if late { Bracket::Unknown } else { Bracket::Pending };
+    let Some(last) = frames.back() else { return pending };
+    if t > last.at {
+        return pending;
+    }
+    let b = frames.partition_point(|f| f.at < t);
+    if b == 0 {
+        return if frames[0].at == t { Bracket::Between(&frames[0], &frames[0], 0.0) } else { Bracket::Unknown };
+    }
+    let (fa, fb) = (&frames[b - 1], &frames[b]);
+    // Frames missing between them: not a cycle's truth.
+    if period.is_some_and(|p| fb.at - fa.at > 2.5 * p) {
+        return Bracket::Unknown;
+    }
+    Bracket::Between(fa, fb, (t - fa.at) / (fb.at - fa.at))
+}
+
+/// Each joint's truth from the bodies' orientations, calibrated at a trial's start: the same
+/// for a stream and for a take.
+#[derive(Clone, Debug)]
+pub struct BodyTruth {
+    pub plan: BodyPlan,
+    /// Each joint's calibration at the last trial's start; none where it could not be made.
+    shoulder: Option<Calibration>,
+    links: Vec<Option<LinkCalibration>>,
+}
+
+impl BodyTruth {
+    pub fn new(plan: BodyPlan) -> BodyTruth {
+        let joints = plan.joints.len();
+        BodyTruth { plan, shoulder: None, links: vec![None; joints] }
+    }
+
+    /// No calibration: no truth until the next.
+    pub fn forget(&mut self) {
+        self.shoulder = None;
+        self.links.fill(None);
+    }
+
+    /// Every body's orientation at a trial's start `t`, `around` it among `frames`: a body
+    /// occluded there is taken from the nearest frame within REST_S that has every body (the
+    /// arm is at rest at a trial's start, so that is as good). Empty when there is none.
+    pub fn at_start(&self, frames: &VecDeque<Frame>, around: Bracket<'_>, t: f64) -> Vec<Option<UnitQuaternion<f64>>> {
+        let bodies = self.plan.bodies.len();
+        if let Bracket::Between(a, b, w) = around {
+            let q: Vec<_> = (0..bodies).map(|k| slerp(a, b, k, w)).collect();
+            if q.iter().all(Option::is_some) {
+                return q;
+            }
+        }
+        frames
+            .iter()
+            .filter(|f| (f.at - t).abs() <= REST_S && f.orientations.iter().all(Option::is_some))
+            .min_by(|a, b| (a.at - t).abs().total_cmp(&(b.at - t).abs()))
+            .map_or_else(Vec::new, |f| f.orientations.clone())
+    }
+
+    /// Calibrate every joint's truth so that it reads `theta` where the bodies are
+    /// `orientations` (a trial's start). An error says why there is no truth this trial.
+    pub fn calibrate(&mut self, orientations: &[Option<UnitQuaternion<f64>>], theta: &[f64]) -> Result<(), String> {
+        self.forget();
+        let body = |k: usize| {
+            orientations[k]
+                .ok_or_else(|| format!("rigid body {:?} is not tracked at the trial's start", self.plan.bodies[k]))
+        };
+        for (j, truth) in self.plan.joints.iter().enumerate() {
+            match *truth {
+                JointTruth::Shoulder { torso, upper_arm, mapping, .. } => {
+                    if self.shoulder.is_none() {
+                        let q = self.plan.up.torso_frame(&body(torso)?, &body(upper_arm)?);
+                        let shoulder = self.shoulder_angles(theta);
+                        self.shoulder =
+                            Some(mapping.calibrate(&q, shoulder).map_err(|e| format!("motion capture: {e}"))?);
+                    }
+                }
+                JointTruth::Link { body: k, link, reference } => {
+                    let q = body(k)?;
+                    self.links[j] = Some(match reference {
+                        None => link.against_gravity(&q, theta[j]).map_err(|e| format!("motion capture: {e}"))?,
+                        Some(r) => link.against(&body(r)?, &q, theta[j]),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The shoulder's two angles among `theta` (0 for one the plan does not have).
+    fn shoulder_angles(&self, theta: &[f64]) -> [f64; 2] {
+        [0, 1].map(|i| {
+            self.plan
+                .joints
+                .iter()
+                .zip(theta)
+                .find(|(t, _)| matches!(t, JointTruth::Shoulder { joint, .. } if *joint == i))
+                .map_or(0.0, |(_, &a)| a)
+        })
+    }
+
+    /// Joint `j`'s angle from the bodies' orientations `q`, with this trial's calibration.
+    fn angle(&self, j: usize, q: &dyn Fn(usize) -> Option<UnitQuaternion<f64>>) -> Option<f64> {
+        match self.plan.joints[j] {
+            JointTruth::Shoulder { joint, torso, upper_arm, .. } => {
+                let c = self.shoulder?;
+                Some(c.angles(&self.plan.up.torso_frame(&q(torso)?, &q(upper_arm)?))[joint])
+            }
+            JointTruth::Link { body, reference, .. } => {
+                let c = self.links[j]?;
+                let reference = match reference {
+                    Some(r) => Some(q(r)?),
+                    None => None,
+                };
+                c.angle(&q(body)?, reference.as_ref()).ok()
+            }
+        }
+    }
+
+    /// Each joint's true angle and velocity at an instant `around` frames into `joints` (none
+    /// without frames around it, or a body untracked in either).
+    pub fn settle(&self, around: Bracket<'_>, joints: &mut [JointSample]) {
+        let Bracket::Between(a, b, w) = around else {
+            for js in joints.iter_mut() {
+                (js.true_angle, js.true_velocity) = (None, None);
+            }
+            return;
+        };
+        let dt = b.at - a.at;
+        for (j, js) in joints.iter_mut().enumerate() {
+            let at = self.angle(j, &|k| slerp(a, b, k, w));
+            let ends = self.angle(j, &|k| a.orientations[k]).zip(self.angle(j, &|k| b.orientations[k]));
+            (js.true_angle, js.true_velocity) = match (at, ends) {
+                // The velocity: the mean over the frame interval around the instant.
+                (Some(theta), Some((ta, tb))) => (Some(theta), Some(if dt > 0.0 { (tb - ta) / dt } else { 0.0 })),
+                _ => (None, None),
+            };
+        }
+    }
+
+    /// How fast the bodies turn between frames `a` and `b`, without any calibration: the sum,
+    /// over the shoulder and each other joint, of the angular speed of its body against its
+    /// reference (the torso's, the inner link's, or the world), rad/s. None where a body is
+    /// untracked. The IMUs' counterpart: the shoulder's √(abaḋ² + fė²), each other joint's |θ̇|.
+    pub fn speed(&self, a: &Frame, b: &Frame) -> Option<f64> {
+        let dt = b.at - a.at;
+        if dt <= 0.0 {
+            return None;
+        }
+        let turn = |f: &Frame, body: usize, reference: Option<usize>| -> Option<UnitQuaternion<f64>> {
+            let q = f.orientations[body]?;
+            Some(match reference {
+                Some(r) => f.orientations[r]?.inverse() * q,
+                None => q,
+            })
+        };
+        let mut sum = 0.0;
+        let mut shoulder = false;
+        for truth in &self.plan.joints {
+            let (body, reference) = match *truth {
+                JointTruth::Shoulder { .. } if shoulder => continue,
+                JointTruth::Shoulder { torso, upper_arm, .. } => {
+                    shoulder = true;
+                    (upper_arm, Some(torso))
+                }
+                JointTruth::Link { body, reference, .. } => (body, reference),
+            };
+            let (qa, qb) = (turn(a, body, reference)?, turn(b, body, reference)?);
+            sum += qa.angle_to(&qb) / dt;
+        }
+        Some(sum)
+    }
 }
 
 impl Mocap {
     /// Connect to Motive, find every body of the plan by name, and start reading frames.
-    pub fn connect(plan: TruthPlan) -> Result<Mocap, String> {
+    pub fn connect(plan: StreamPlan, bodies: BodyPlan) -> Result<Mocap, String> {
         let session = Session::connect(plan.server, plan.local, CONNECT_TIMEOUT).map_err(|e| e.to_string())?;
-        let mut ids = Vec::with_capacity(plan.bodies.len());
-        for name in &plan.bodies {
+        let mut ids = Vec::with_capacity(bodies.bodies.len());
+        for name in &bodies.bodies {
             match session.bodies.iter().find(|b| &b.name == name) {
                 Some(b) => ids.push(b.id),
                 None => {
@@ -208,10 +398,9 @@ impl Mocap {
         let stream = Arc::new(Mutex::new(Stream::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let clock_hz = info.high_res_clock_frequency as f64;
-        let to_z_up = plan.up.to_z_up();
+        let to_z_up = bodies.up.to_z_up();
         read_frames(session, ids, clock_hz, to_z_up, base, stream.clone(), stop.clone());
-        let joints = plan.joints.len();
-        Ok(Mocap { plan, base, stream, stop, shoulder: None, links: vec![None; joints], describe, lost: false })
+        Ok(Mocap { plan, truth: BodyTruth::new(bodies), base, stream, stop, describe, lost: false })
     }
 
     /// Whether losing the stream stops a trial.
@@ -277,60 +466,21 @@ impl Mocap {
         })
     }
 
-    fn bracket<'a>(&self, s: &'a Stream, t: f64, now: f64) -> Bracket<'a> {
-        let late = now - t > self.plan.latency_limit.as_secs_f64();
-        let pending = if late { Bracket::Unknown } else { Bracket::Pending };
-        let Some(last) = s.frames.back() else { return pending };
-        if t > last.at {
-            return pending;
-        }
-        let b = s.frames.partition_point(|f| f.at < t);
-        if b == 0 {
-            return if s.frames[0].at == t {
-                Bracket::Between(&s.frames[0], &s.frames[0], 0.0)
-            } else {
-                Bracket::Unknown
-            };
-        }
-        let (fa, fb) = (&s.frames[b - 1], &s.frames[b]);
-        // Frames missing between them: not a cycle's truth.
-        if s.period.is_some_and(|p| fb.at - fa.at > 2.5 * p) {
-            return Bracket::Unknown;
-        }
-        Bracket::Between(fa, fb, (t - fa.at) / (fb.at - fa.at))
-    }
-
     /// Wait (at most the latency limit, and a little more) for the truth of instant `at`,
     /// then calibrate every joint's truth so that it reads `theta` there. Between trials:
     /// the rig is safe, so this may wait. An error says why there is no truth this trial.
     pub fn calibrate(&mut self, at: Instant, theta: &[f64]) -> Result<(), String> {
-        self.shoulder = None;
-        self.links.fill(None);
+        self.truth.forget();
         let t = self.seconds(at);
         let deadline = Instant::now() + self.plan.latency_limit + Duration::from_millis(50);
-        let bodies = self.plan.bodies.len();
         let orientations = loop {
             {
                 let s = self.lock();
                 let now = self.seconds(Instant::now());
-                let around = match self.bracket(&s, t, now) {
-                    Bracket::Between(a, b, w) => Some((0..bodies).map(|k| slerp(a, b, k, w)).collect::<Vec<_>>()),
-                    Bracket::Unknown => None,
-                    Bracket::Pending => (Instant::now() <= deadline).then_some(Vec::new()),
-                };
-                match around {
-                    Some(q) if q.is_empty() => {}
-                    Some(q) if q.iter().all(Option::is_some) => break q,
-                    // A body occluded at that instant: the arm is at rest at a trial's start,
-                    // so the nearest frame that has every body, within REST_S, is as good.
-                    _ => {
-                        break s
-                            .frames
-                            .iter()
-                            .filter(|f| (f.at - t).abs() <= REST_S && f.orientations.iter().all(Option::is_some))
-                            .min_by(|a, b| (a.at - t).abs().total_cmp(&(b.at - t).abs()))
-                            .map_or_else(Vec::new, |f| f.orientations.clone());
-                    }
+                match bracket(&s.frames, s.period, t, self.late(t, now)) {
+                    Bracket::Pending if Instant::now() <= deadline => {}
+                    Bracket::Pending => break Vec::new(),
+                    around => break self.truth.at_start(&s.frames, around, t),
                 }
             }
             std::thread::sleep(Duration::from_millis(2));
@@ -341,60 +491,12 @@ impl Mocap {
                 None => format!("motion capture ({}) has no frame around the trial's start", self.describe),
             });
         }
-        let body = |k: usize| {
-            orientations[k]
-                .ok_or_else(|| format!("rigid body {:?} is not tracked at the trial's start", self.plan.bodies[k]))
-        };
-        for (j, truth) in self.plan.joints.clone().into_iter().enumerate() {
-            match truth {
-                JointTruth::Shoulder { torso, upper_arm, mapping, .. } => {
-                    if self.shoulder.is_none() {
-                        let q = self.plan.up.torso_frame(&body(torso)?, &body(upper_arm)?);
-                        let shoulder = self.shoulder_angles(theta);
-                        self.shoulder =
-                            Some(mapping.calibrate(&q, shoulder).map_err(|e| format!("motion capture: {e}"))?);
-                    }
-                }
-                JointTruth::Link { body: k, link, reference } => {
-                    let q = body(k)?;
-                    self.links[j] = Some(match reference {
-                        None => link.against_gravity(&q, theta[j]).map_err(|e| format!("motion capture: {e}"))?,
-                        Some(r) => link.against(&body(r)?, &q, theta[j]),
-                    });
-                }
-            }
-        }
-        Ok(())
+        self.truth.calibrate(&orientations, theta)
     }
 
-    /// The shoulder's two angles among `theta` (0 for one the plan does not have).
-    fn shoulder_angles(&self, theta: &[f64]) -> [f64; 2] {
-        [0, 1].map(|i| {
-            self.plan
-                .joints
-                .iter()
-                .zip(theta)
-                .find(|(t, _)| matches!(t, JointTruth::Shoulder { joint, .. } if *joint == i))
-                .map_or(0.0, |(_, &a)| a)
-        })
-    }
-
-    /// Joint `j`'s angle from the bodies' orientations `q`, with this trial's calibration.
-    fn angle(&self, j: usize, q: &dyn Fn(usize) -> Option<UnitQuaternion<f64>>) -> Option<f64> {
-        match self.plan.joints[j] {
-            JointTruth::Shoulder { joint, torso, upper_arm, .. } => {
-                let c = self.shoulder?;
-                Some(c.angles(&self.plan.up.torso_frame(&q(torso)?, &q(upper_arm)?))[joint])
-            }
-            JointTruth::Link { body, reference, .. } => {
-                let c = self.links[j]?;
-                let reference = match reference {
-                    Some(r) => Some(q(r)?),
-                    None => None,
-                };
-                c.angle(&q(body)?, reference.as_ref()).ok()
-            }
-        }
+    /// Whether the truth of instant `t` is too late to come, at `now`.
+    fn late(&self, t: f64, now: f64) -> bool {
+        now - t > self.plan.latency_limit.as_secs_f64()
     }
 
     /// The truth of the sample at instant `t` (stream seconds) into `joints`, if it has
@@ -402,27 +504,13 @@ impl Mocap {
     pub fn settle(&self, t: f64, joints: &mut [JointSample]) -> bool {
         let s = self.lock();
         let now = self.seconds(Instant::now());
-        let (a, b, w) = match self.bracket(&s, t, now) {
-            Bracket::Pending => return false,
-            Bracket::Unknown => {
-                for js in joints.iter_mut() {
-                    (js.true_angle, js.true_velocity) = (None, None);
-                }
-                return true;
+        match bracket(&s.frames, s.period, t, self.late(t, now)) {
+            Bracket::Pending => false,
+            around => {
+                self.truth.settle(around, joints);
+                true
             }
-            Bracket::Between(a, b, w) => (a, b, w),
-        };
-        let dt = b.at - a.at;
-        for (j, js) in joints.iter_mut().enumerate() {
-            let at = self.angle(j, &|k| slerp(a, b, k, w));
-            let ends = self.angle(j, &|k| a.orientations[k]).zip(self.angle(j, &|k| b.orientations[k]));
-            (js.true_angle, js.true_velocity) = match (at, ends) {
-                // The velocity: the mean over the frame interval around the instant.
-                (Some(theta), Some((ta, tb))) => (Some(theta), Some(if dt > 0.0 { (tb - ta) / dt } else { 0.0 })),
-                _ => (None, None),
-            };
         }
-        true
     }
 
     /// The bodies (named by the plan's `bodies`) at instant `t`, each tracked in both frames
@@ -430,23 +518,25 @@ impl Mocap {
     /// the Motive frame number nearer to `t`. None without frames around it.
     pub fn poses(&self, t: f64, poses: &mut Vec<softtrack_api::BodyPose>) -> Option<u32> {
         let s = self.lock();
-        let Bracket::Between(a, b, w) = self.bracket(&s, t, f64::INFINITY) else { return None };
-        for k in 0..self.plan.bodies.len() {
-            let (Some(q), Some(pa), Some(pb)) = (slerp(a, b, k, w), a.positions[k], b.positions[k]) else { continue };
-            let p = pa.lerp(&pb, w);
-            poses.push(softtrack_api::BodyPose {
-                body: k,
-                position: [p.x, p.y, p.z],
-                orientation: [q.i, q.j, q.k, q.w],
-            });
-        }
-        u32::try_from(if w < 0.5 { a.number } else { b.number }).ok()
+        let Bracket::Between(a, b, w) = bracket(&s.frames, s.period, t, false) else { return None };
+        poses_between(a, b, w, poses)
     }
 
     /// The bodies' names in Motive, as [`Mocap::poses`] numbers them.
     pub fn bodies(&self) -> &[String] {
-        &self.plan.bodies
+        &self.truth.plan.bodies
     }
+}
+
+/// The bodies tracked in both frames `a` and `b`, a fraction `w` of the way between them, into
+/// `poses`; and the Motive frame number nearer.
+pub fn poses_between(a: &Frame, b: &Frame, w: f64, poses: &mut Vec<softtrack_api::BodyPose>) -> Option<u32> {
+    for k in 0..a.orientations.len() {
+        let (Some(q), Some(pa), Some(pb)) = (slerp(a, b, k, w), a.positions[k], b.positions[k]) else { continue };
+        let p = pa.lerp(&pb, w);
+        poses.push(softtrack_api::BodyPose { body: k, position: [p.x, p.y, p.z], orientation: [q.i, q.j, q.k, q.w] });
+    }
+    u32::try_from(if w < 0.5 { a.number } else { b.number }).ok()
 }
 
 impl Drop for Mocap {

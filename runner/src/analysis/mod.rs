@@ -1,6 +1,7 @@
 //! What is made from the records: the summary tables and their renderers (`report`), the
 //! plots and the report page (`plots`), CSV for MATLAB and pandas (`export`), a joint's model
-//! fitted from a log (`identify`), and gains and poles for a model (`gains`).
+//! fitted from a log (`identify`), gains and poles for a model (`gains`), and a rig run's
+//! truth from a recorded motion-capture take (`truth`).
 //!
 //! May use: `records`, `trial`, `experiment` and `storage`. Nothing here runs a trial.
 
@@ -9,3 +10,4 @@ pub(crate) mod gains;
 pub mod identify;
 pub(crate) mod plots;
 pub(crate) mod report;
+pub(crate) mod truth;

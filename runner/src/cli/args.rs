@@ -46,6 +46,10 @@ pub enum Cmd {
     Merge(MergeArgs),
     /// Rebuild a run folder's tables from its MCAP logs alone, and draw its plots and report.
     Report(ReportArgs),
+    /// A rig run's ground truth from a Motive take recorded beside it (Motive's CSV export of
+    /// rigid bodies): each trial found in the take by the correlation of angular speed, its
+    /// truth written into copies of its logs and the tables, in RUN_DIR/truth/.
+    Truth(TruthArgs),
     /// Fit G(s) = γ0 / (s² + γ1 s + γ2) to a record of PWM input and angle output (a trial's
     /// MCAP, or a CSV time_s,u_percent,angle_rad), and print the TOML to paste.
     Identify(IdentifyArgs),
@@ -173,6 +177,18 @@ pub struct ReportArgs {
     /// The run folder, results/<experiment>/<run-id>.
     #[arg(value_name = "RUN_DIR")]
     pub run_dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct TruthArgs {
+    /// The run folder, results/<experiment>/<run-id>, of a rig run with
+    /// [backend.hardware.truth] (kind "take" or "natnet"), which names the bodies.
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+    /// The take: Motive's CSV export (File > Export Tracking Data: CSV, Rigid Bodies on,
+    /// Rotation Type Quaternion), covering every trial of the run.
+    #[arg(value_name = "TAKE")]
+    pub take: PathBuf,
 }
 
 /// How a batch of trials runs, for `run` and `resume`.
@@ -328,6 +344,11 @@ pub struct EmulateArgs {
     /// Write each body of each frame it sends to this CSV.
     #[arg(long, value_name = "FILE", requires = "natnet")]
     pub natnet_log: Option<PathBuf>,
+    /// Record a take too, and write it to this file as Motive's CSV export does (format 1.23,
+    /// rigid bodies, quaternions, in Motive's world as streamed): frame 0 is the first frame
+    /// streamed, with the same noise and occlusions. For `softtrack truth`.
+    #[arg(long, value_name = "FILE", requires = "natnet")]
+    pub natnet_take: Option<PathBuf>,
     /// Motive's latency from a frame's mid-exposure to its transmission, in ms (as it
     /// stamps each frame).
     #[arg(long, value_name = "MS", default_value_t = 4.0, requires = "natnet")]

@@ -23,6 +23,7 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Resume(args)) => commands::run::resume(args),
         Some(Cmd::Merge(args)) => commands::merge::merge(args),
         Some(Cmd::Report(args)) => commands::report::report(args),
+        Some(Cmd::Truth(args)) => commands::truth::truth(args),
         Some(Cmd::Identify(args)) => commands::identify::run(args),
         Some(Cmd::Gains(args)) => commands::gains::run(args),
         Some(Cmd::Probe(args)) => commands::probe::run(args),

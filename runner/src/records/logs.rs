@@ -46,6 +46,22 @@ pub struct TrialLog {
     pub trace: Trace,
     /// `None` when it ran to its end; else the fault's kind, message and time.
     pub fault: Option<(FaultKind, String, f64)>,
+    /// Every event in order: its time, kind and message, and how many cycles the log holds
+    /// before it.
+    pub events: Vec<LoggedEvent>,
+    /// The metadata record, as written.
+    pub metadata: std::collections::BTreeMap<String, String>,
+    /// How its messages are encoded.
+    pub encoding: LogEncoding,
+}
+
+/// An event of a log, and where it lies among the cycles.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoggedEvent {
+    pub time_s: f64,
+    pub kind: String,
+    pub message: String,
+    pub after_cycles: usize,
 }
 
 pub fn read(path: &Path) -> Result<TrialLog, LogError> {
@@ -159,6 +175,7 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
     let mut timing = Vec::new();
     let mut events = Vec::new();
     let mut channels: HashMap<u16, (String, LogEncoding)> = HashMap::new();
+    let mut cycle_encoding = None;
     for_each_record(bytes, |record| {
         let (channel, data) = match record {
             Record::Channel(c) => {
@@ -190,6 +207,7 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
             }
             messages::CYCLE_TOPIC => {
                 let cycle: Cycle = encoding.decode(&data).map_err(bad)?;
+                cycle_encoding.get_or_insert(encoding);
                 if cycle.joints.len() != joints.len() {
                     return Err(bad(format!("{} joints, but the trial drove {}", cycle.joints.len(), joints.len())));
                 }
@@ -197,7 +215,12 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
             }
             messages::EVENTS_TOPIC => {
                 let e: Event = encoding.decode(&data).map_err(bad)?;
-                events.push((e.time_s.0, e.kind, e.message));
+                events.push(LoggedEvent {
+                    time_s: e.time_s.0,
+                    kind: e.kind,
+                    message: e.message,
+                    after_cycles: cycles.len(),
+                });
             }
             messages::LOOP_TOPIC => {
                 let l: LoopTiming = encoding.decode(&data).map_err(bad)?;
@@ -238,15 +261,15 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
             });
         }
     }
-    let fault = if events.iter().any(|(_, kind, _)| kind == "stop") {
+    let fault = if events.iter().any(|e| e.kind == "stop") {
         None
     } else {
-        match events.iter().rev().find(|(_, kind, _)| kind != "start") {
-            Some((t, kind, message)) => {
-                let kind = FaultKind::parse(kind).ok_or_else(|| {
-                    content(format!("an event of kind `{kind}`, which is neither start, stop nor a fault's kind"))
+        match events.iter().rev().find(|e| e.kind != "start") {
+            Some(e) => {
+                let kind = FaultKind::parse(&e.kind).ok_or_else(|| {
+                    content(format!("an event of kind `{}`, which is neither start, stop nor a fault's kind", e.kind))
                 })?;
-                Some((kind, message.clone(), *t))
+                Some((kind, e.message.clone(), e.time_s))
             }
             None => Some((FaultKind::CutOff, "the log ends without a stop event".into(), f64::NAN)),
         }
@@ -262,6 +285,9 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
         window: Window { start_s: num("window_start_s")?, end_s: num("window_end_s")? },
         trace,
         fault,
+        events,
+        encoding: cycle_encoding.unwrap_or(LogEncoding::Cdr),
+        metadata: meta.into_iter().collect(),
     })
 }
 

@@ -118,6 +118,11 @@ impl RunRecord {
         RunRecord::from_value(value).map_err(|e| not_a_run(format!("{FILE_NAME}: {e}")))
     }
 
+    /// Case `i`'s resolved configuration, as the run recorded it.
+    pub(crate) fn resolved_config(&self, i: usize) -> Option<&Value> {
+        self.value["cases"].get(i).map(|c| &c["resolved_config"])
+    }
+
     /// Write it to `dir`, atomically.
     pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
         let text = serde_json::to_string_pretty(&self.value).expect("json values serialise") + "\n";

@@ -83,6 +83,8 @@ pub(crate) struct Mocap {
     pub version: natnet::Version,
     pub rate_hz: f64,
     pub log: Option<std::path::PathBuf>,
+    /// Where its take goes, as Motive's CSV export.
+    pub take: Option<std::path::PathBuf>,
     /// From a frame's mid-exposure to its transmission, as Motive stamps it.
     pub latency: Duration,
     /// How much faster the server's clock runs than the host's, in parts per million.
@@ -227,6 +229,13 @@ fn serve_natnet(
         }
         None => None,
     };
+    let mut take = match &mocap.take {
+        Some(path) => {
+            let named: Vec<(i32, String)> = bodies.iter().map(|b| (b.id, b.name.clone())).collect();
+            Some(softtrack_hardware::take::TakeWriter::create(path, &named, mocap.rate_hz, 0)?)
+        }
+        None => None,
+    };
     let m = mocap.clone();
     let period = Duration::from_secs_f64(1.0 / m.rate_hz);
     std::thread::spawn(move || {
@@ -266,6 +275,12 @@ fn serve_natnet(
                 SERVER_CLOCK_AT_START_S + at.duration_since(start).as_secs_f64() * (1.0 + m.drift_ppm * 1e-6)
             };
             let t = server_s(mid);
+            if let Some(w) = take.as_mut() {
+                let pose = |b: &natnet::RigidBody| {
+                    b.tracking_valid().then(|| (b.position.map(f64::from), b.orientation.map(f64::from)))
+                };
+                let _ = w.frame(u64::from(n), &poses.iter().map(pose).collect::<Vec<_>>());
+            }
             let frame = mocap_frame(n as i32, t, server_s(mid + m.latency), poses);
             if server.send(&frame).is_err() {
                 return;

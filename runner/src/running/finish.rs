@@ -72,8 +72,9 @@ pub(crate) fn finish(
 }
 
 /// `softtrack report`: a folder's tables from its MCAP logs alone (summary.*; the manifest
-/// stays the run's own record), then its plots and report page.
-pub(crate) fn rebuild(run_dir: &Path) -> Result<Finished, FinishError> {
+/// stays the run's own record unless `manifest` says write it), then its plots and report
+/// page.
+pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, FinishError> {
     let record = RunRecord::read(run_dir)?;
     let bands = Collector::new(&record.cases);
     let outcomes = crate::records::logs::outcomes(run_dir, &record.cases, |log, outcome| {
@@ -81,7 +82,7 @@ pub(crate) fn rebuild(run_dir: &Path) -> Result<Finished, FinishError> {
             bands.add(&log.case, &log.trace);
         }
     })?;
-    finish(run_dir, &record.experiment, &record.cases, Trials::Held(outcomes), bands, &[], Manifest::Keep)
+    finish(run_dir, &record.experiment, &record.cases, Trials::Held(outcomes), bands, &[], manifest)
 }
 
 /// The summary files, and the manifest if asked, each written atomically. The files are

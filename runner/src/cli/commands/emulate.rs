@@ -64,6 +64,7 @@ pub(crate) fn run(args: EmulateArgs) -> Outcome {
         version: args.natnet_version,
         rate_hz: args.natnet_rate,
         log: args.natnet_log.clone(),
+        take: args.natnet_take.clone(),
         latency: std::time::Duration::from_secs_f64(args.natnet_latency / 1e3),
         drift_ppm: args.natnet_drift,
         occlusion: args.natnet_occlusion,

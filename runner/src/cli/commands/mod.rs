@@ -13,6 +13,7 @@ pub(crate) mod probe;
 pub(crate) mod report;
 pub(crate) mod run;
 pub(crate) mod teach;
+pub(crate) mod truth;
 
 use std::error::Error;
 

@@ -163,6 +163,12 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
     experiment(path, table, &sources, overrides)
 }
 
+/// A case again from its resolved configuration (as run.json records it): what ran, whatever
+/// the experiment file says now.
+pub fn resolved_case(resolved: Table) -> Result<Case, ConfigError> {
+    validate::case(None, resolved, &source::Sources::default()).map(|(_, case)| case)
+}
+
 /// An experiment file's plan, from its table as read and merged with what it extends.
 fn experiment(
     path: &Path,
