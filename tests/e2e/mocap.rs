@@ -187,7 +187,9 @@ fn tf_frames(mcap_path: &std::path::Path) -> Vec<(f64, u32)> {
 fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed_tables() {
     let tmp = TempDir::new("mocap-take");
     let take = tmp.path().join("take.csv");
-    let switches = ["--natnet-take", take.to_str().unwrap(), "--natnet-occlusion", "0.02"];
+    // No occlusions: a body occluded at a trial's start calibrates the stream from the nearest
+    // frame it has by then, the take from the nearest of all (tests below count occlusions).
+    let switches = ["--natnet-take", take.to_str().unwrap()];
     // Two repetitions of one move: each alone matches both places in the take as well.
     let (run, _, _tmp) =
         q1_with_mocap("mocap-take-run", &switches, &["repetitions=2", "trial.steady_state_window.start_s=6"]);
@@ -259,4 +261,55 @@ fn softtrack_truth_refuses_a_simulated_run() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("case q1 did not run on a rig: a simulation knows its truth already"), "{stderr}");
+}
+
+#[test]
+fn a_rig_run_that_records_a_take_gets_its_sensor_error_from_softtrack_truth() {
+    // The lab's own way: the rig runs with the bodies named (kind = "take") and no stream,
+    // Motive records, and the take is given to the run afterwards.
+    let tmp = TempDir::new("mocap-take-only");
+    let (take, plant_log) = (tmp.path().join("take.csv"), tmp.path().join("plant.csv"));
+    let switches = [
+        "--natnet",
+        "127.0.0.1:0",
+        "--natnet-take",
+        take.to_str().unwrap(),
+        "--plant-log",
+        plant_log.to_str().unwrap(),
+        "--natnet-occlusion",
+        "0.05",
+    ];
+    let emulator = Emulated::start("q1.toml", &SHORT, &switches);
+    let mut host: Vec<String> = SHORT.iter().map(|s| s.to_string()).collect();
+    host.extend(emulator.host_sets());
+    host.extend(
+        [
+            "backend.hardware.imu.silence_ms=1000",
+            "trial.steady_state_window.start_s=1",
+            "backend.hardware.truth.kind=take",
+            "backend.hardware.truth.shoulder.torso=torso",
+            "backend.hardware.truth.shoulder.upper_arm=upper_arm",
+        ]
+        .map(String::from),
+    );
+    let run = crate::util::finished(crate::util::experiment_command("q1.toml", &host, &tmp).output().unwrap());
+    drop(emulator);
+    assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+    let events = crate::util::events(&run.dir.join("trials/q1-001.mcap"));
+    assert!(!events.iter().any(|(kind, _)| kind == "truth"), "no stream, no truth events: {events:?}");
+    let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let taken = crate::util::Run { output, dir: run.dir.join("truth") };
+    let (sensor, known) = (
+        taken.metric("q1", "abad", "sensor_rmse_rad"),
+        known_imu_rms(&std::fs::read_to_string(&plant_log).unwrap(), 0, 7.0 / 8.0),
+    );
+    eprintln!(
+        "sensor RMSE against the take {:.3} mrad, the emulator's own IMU error {:.3} mrad",
+        sensor * 1e3,
+        known * 1e3
+    );
+    assert!((sensor - known).abs() < 1e-3, "sensor error {sensor} rad against the emulator's own {known}");
+    let unknown = taken.metric("q1", "abad", "truth_unknown_cycles");
+    assert!(unknown > 0.0 && unknown < 0.2 * 700.0, "{unknown} cycles without truth");
 }

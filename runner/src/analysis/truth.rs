@@ -51,6 +51,8 @@ pub(crate) enum TruthError {
     Take(#[from] take::TakeError),
     #[error("{dir}: case {case} {what}")]
     Case { dir: String, case: String, what: String },
+    #[error("{dir}: no trial of the run has a log in trials/")]
+    NoTrials { dir: String },
     #[error("{take}: the take does not cover {what}")]
     NotCovered { take: String, what: String },
     #[error(transparent)]
@@ -148,6 +150,9 @@ pub(crate) fn apply(run_dir: &Path, take_path: &Path) -> Result<(PathBuf, Vec<Al
             let speed = log_speed(&log, &cases[c].plan, &cases[c].driven, h);
             trials.push(Trial { log, file: format!("trials/{name}"), case: c, speed });
         }
+    }
+    if trials.is_empty() {
+        return Err(TruthError::NoTrials { dir });
     }
     let speeds: Vec<Vec<f64>> =
         takes.iter().map(|(plan, take)| take_speed(&BodyTruth::new(plan.clone()), take, h)).collect();

@@ -15,7 +15,8 @@ pub(crate) fn truth(args: TruthArgs) -> Outcome {
             TruthError::RunJson(RunJsonError::NotARun { .. })
             | TruthError::Take(_)
             | TruthError::Case { .. }
-            | TruthError::NotCovered { .. } => Exit::Config,
+            | TruthError::NotCovered { .. }
+            | TruthError::NoTrials { .. } => Exit::Config,
             _ => Exit::Failure,
         };
         Failed { exit, error: e.into() }
