@@ -64,6 +64,9 @@ pub enum Cmd {
     /// cycle and a column per field (time_s, abad_angle_rad, abad_u_percent, ...); for a run
     /// folder also trials.csv, a row per trial, joint and metric
     Export(ExportArgs),
+    /// The experiment's robot as URDF on stdout, its joints named as on /joint_states, for
+    /// robot_state_publisher and RViz: `softtrack urdf FILE > robot.urdf`
+    Urdf(UrdfArgs),
     /// The completion script for SHELL on stdout, e.g.
     /// `softtrack completions bash > ~/.local/share/bash-completion/completions/softtrack`
     Completions(CompletionsArgs),
@@ -257,6 +260,12 @@ pub struct RunArgs {
 
 fn parse_run_id(s: &str) -> Result<String, String> {
     crate::running::run::check_run_id(s).map(|()| s.to_string())
+}
+
+#[derive(Debug, Args)]
+pub struct UrdfArgs {
+    #[command(flatten)]
+    pub experiment: ExperimentArgs,
 }
 
 #[derive(Debug, Args)]

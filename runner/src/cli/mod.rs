@@ -24,6 +24,7 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Merge(args)) => commands::merge::merge(args),
         Some(Cmd::Report(args)) => commands::report::report(args),
         Some(Cmd::Truth(args)) => commands::truth::truth(args),
+        Some(Cmd::Urdf(args)) => commands::urdf::run(args),
         Some(Cmd::Identify(args)) => commands::identify::run(args),
         Some(Cmd::Gains(args)) => commands::gains::run(args),
         Some(Cmd::Probe(args)) => commands::probe::run(args),

@@ -1,7 +1,8 @@
 //! What a run leaves behind, each format read and written in one module: a trial's log
 //! (`messages` the types and encodings, `record` the writer, `logs` the reader), the same
 //! messages served live (`live`), `journal.jsonl` (`journal`), `run.json` (`run_json`), where
-//! and by what a run ran (`provenance`), and `heartbeat.json` (`heartbeat`).
+//! and by what a run ran (`provenance`), `heartbeat.json` (`heartbeat`), and the robot as URDF
+//! (`urdf`).
 //!
 //! May use: `trial`, `experiment` and `storage`. Nothing here computes a table or decides
 //! what runs next.
@@ -14,3 +15,4 @@ pub mod messages;
 pub mod provenance;
 pub mod record;
 pub(crate) mod run_json;
+pub mod urdf;

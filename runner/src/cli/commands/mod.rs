@@ -14,6 +14,7 @@ pub(crate) mod report;
 pub(crate) mod run;
 pub(crate) mod teach;
 pub(crate) mod truth;
+pub(crate) mod urdf;
 
 use std::error::Error;
 
