@@ -183,6 +183,7 @@ const REST_S: f64 = 0.2;
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Where a frame's truth stands for one instant.
+#[derive(Clone, Copy)]
 pub enum Bracket<'a> {
     /// Its frames may still come.
     Pending,

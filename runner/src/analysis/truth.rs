@@ -328,8 +328,10 @@ fn place<'a>(
     let k = ((rate_hz / COARSE_HZ).round() as usize).max(1);
     // The coarse correlation of every trial at every lag that keeps it inside the take.
     let mut curves: Vec<Vec<f64>> = Vec::with_capacity(trials.len());
+    let mut lengths: Vec<usize> = Vec::with_capacity(trials.len());
     for t in trials {
         let (a, b) = (blocks(&t.speed, k), blocks(take_of(t), k));
+        lengths.push(a.len());
         if a.len() > b.len() {
             return Err(not_covered(format!(
                 "{}: the trial lasts {:.1} s, the take {:.1} s",
@@ -352,7 +354,7 @@ fn place<'a>(
         if i == 0 {
             total.clone_from(curve);
         } else {
-            let gap = blocks(&trials[i - 1].speed, k).len().saturating_sub(1);
+            let gap = lengths[i - 1].saturating_sub(1);
             // The best total of the trials before, ending at or before each lag.
             let (mut run, mut arg) = (f64::NEG_INFINITY, usize::MAX);
             let prev = &best;
@@ -522,9 +524,9 @@ fn write_copy(
     let mut poses = Vec::new();
     for (i, &t) in log.trace.time_s.iter().enumerate() {
         replay(&mut w, i);
-        let at = t + offset_s;
+        let around = bracket(&take.frames, period, t + offset_s, true);
         if no_truth.is_none() {
-            truth.settle(bracket(&take.frames, period, at, true), &mut samples);
+            truth.settle(around, &mut samples);
         }
         cycle.clear();
         cycle.extend(log.trace.cycles[i * n..(i + 1) * n].iter().zip(&ct.driven).map(|(c, &j)| JointCycle {
@@ -536,7 +538,7 @@ fn write_copy(
             w.timing(t, period_s, compute_s, missed);
         }
         w.cycle(t, &cycle);
-        if let Bracket::Between(a, b, wt) = bracket(&take.frames, period, at, true) {
+        if let Bracket::Between(a, b, wt) = around {
             poses.clear();
             if let Some(frame) = poses_between(a, b, wt, &mut poses) {
                 let frame = u32::try_from(i64::from(frame) + take.start_frame.unwrap_or(0)).unwrap_or(frame);
