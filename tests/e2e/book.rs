@@ -261,15 +261,19 @@ impl Sandbox {
     /// Where a command can run. A command on a rig file (a run, `teach`) and `probe` of the
     /// ports the book names run against `softtrack emulate`, a rig as it comes out of the box
     /// (a factory WitMotion, an Uno that resets as its port opens). A command that serves a
-    /// port (`--live`), keeps to the wall clock (`--realtime`), scans the machine's ports
+    /// port (`--live`), joins a ROS 2 graph (`--ros2`), keeps to the wall clock (`--realtime`), scans the machine's ports
     /// (`probe` alone) or a network (`--natnet`), is the emulator, or names ports of its own
-    /// is parsed, not run: the rig's tests run its like (tests/e2e/hardware.rs, live.rs, mocap.rs).
+    /// is parsed, not run: the rig's tests run its like (tests/e2e/hardware.rs, live.rs, mocap.rs,
+    /// and tests/ros2/ in .ci/run).
     fn needs(&self, args: &[String]) -> Needs {
         let first = args.first().map(String::as_str).unwrap_or_default();
-        let more = args
-            .iter()
-            .any(|a| a == "--live" || a == "--realtime" || a == "--natnet" || a.contains("backend.kind=hardware"))
-            || first == "emulate"
+        let more = args.iter().any(|a| {
+            a == "--live"
+                || a == "--ros2"
+                || a == "--realtime"
+                || a == "--natnet"
+                || a.contains("backend.kind=hardware")
+        }) || first == "emulate"
             || (first == "probe" && args.len() == 1);
         let rig = (first == "probe" && args.iter().all(|a| a == "probe" || BOOK_PORTS.iter().any(|(p, _)| p == a)))
             || (first != "check" && args.iter().any(|a| self.rig_files.contains(a)));

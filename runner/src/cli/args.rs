@@ -222,8 +222,15 @@ pub struct BatchArgs {
         value_parser = crate::records::live::parse_addr
     )]
     pub live: Option<std::net::SocketAddr>,
+    /// Join the ROS 2 graph as a node (`/softtrack`, or as `[ros2]` says; domain
+    /// `ROS_DOMAIN_ID`): the running trial on /joint_states and /softtrack/*, the run on
+    /// /softtrack/status, the robot on /robot_description. One trial is published at a
+    /// time; a subscriber that falls behind loses messages, never the loop's cycles. A
+    /// trajectory of kind `topic` joins it without the flag.
+    #[arg(long)]
+    pub ros2: bool,
     /// Hold simulated trials to the wall clock, one after the other, so that a person can
-    /// watch them (with --live). The results are the same.
+    /// watch them (with --live or --ros2). The results are the same.
     #[arg(long)]
     pub realtime: bool,
 }

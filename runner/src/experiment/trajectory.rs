@@ -1,6 +1,8 @@
-//! Desired joint trajectories: each gives θd, θ̇d and θ̈d at any time.
+//! Desired joint trajectories: each gives θd, θ̇d and θ̈d at any time, but a reference from
+//! a topic, which gives it cycle by cycle as messages come (`Follower`).
 
 use std::path::Path;
+use std::sync::{Arc, Mutex};
 
 use crate::experiment::control::Reference;
 
@@ -204,12 +206,180 @@ fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
         .collect()
 }
 
+/// The message a `topic` trajectory reads.
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TopicMessage {
+    /// `std_msgs/msg/Float64`: θd alone (its velocity and acceleration taken as 0).
+    #[default]
+    Float64,
+    /// `trajectory_msgs/msg/JointTrajectoryPoint`: θd with its velocity and acceleration.
+    JointTrajectoryPoint,
+}
+
+impl TopicMessage {
+    /// The ROS 2 type, as `package/msg/Type`.
+    pub fn ros_type(self) -> (&'static str, &'static str) {
+        match self {
+            TopicMessage::Float64 => ("std_msgs", "Float64"),
+            TopicMessage::JointTrajectoryPoint => ("trajectory_msgs", "JointTrajectoryPoint"),
+        }
+    }
+}
+
+/// θd from a ROS 2 topic: the latest message, held between messages, moved towards at most
+/// `max_velocity_rad_per_s`, and held with zero velocity once no message has come for
+/// `timeout_s`. Until the first message it holds `start_rad`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TopicReference {
+    /// The topic's full name.
+    pub topic: String,
+    pub message: TopicMessage,
+    /// The element of a `JointTrajectoryPoint`'s arrays that is this joint's.
+    pub index: usize,
+    pub timeout_s: f64,
+    pub max_velocity_rad_per_s: f64,
+    pub start_rad: f64,
+    /// Where the node puts what arrives.
+    pub feed: Feed,
+}
+
+/// The latest reference received on a topic, shared by the node that receives it and the
+/// trial that follows it: the node replaces it, the loop looks without ever waiting.
+#[derive(Clone, Debug, Default)]
+pub struct Feed(Arc<Mutex<Received>>);
+
+/// What a feed holds: how many messages have come, and the last.
+#[derive(Clone, Copy, Debug, Default)]
+struct Received {
+    count: u64,
+    reference: Reference,
+}
+
+/// Where a feed is, not what it holds, is all two trajectories share.
+impl PartialEq for Feed {
+    fn eq(&self, _: &Feed) -> bool {
+        true
+    }
+}
+
+impl Feed {
+    /// A message has come (the node's side).
+    pub fn put(&self, reference: Reference) {
+        let mut r = self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        r.count += 1;
+        r.reference = reference;
+    }
+
+    /// The latest message if it is newer than the `seen`-th, with its number. The loop's
+    /// side: while the node holds the lock (a copy's time), this is the previous answer.
+    fn newer_than(&self, seen: u64) -> Option<(u64, Reference)> {
+        let r = self.0.try_lock().ok()?;
+        (r.count != seen).then_some((r.count, r.reference))
+    }
+}
+
+/// A change in whether a topic reference is being fed, logged as an event.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FeedChange {
+    /// No message for `timeout_s`: θd holds still.
+    Stale,
+    /// Messages come again after a stale period.
+    Fresh,
+}
+
+impl FeedChange {
+    /// The event's kind in the log.
+    pub fn kind(self) -> &'static str {
+        match self {
+            FeedChange::Stale => "stale",
+            FeedChange::Fresh => "fresh",
+        }
+    }
+
+    /// The event's message, for `joint` following `t`.
+    pub fn describe(self, joint: &str, t: &TopicReference) -> String {
+        match self {
+            FeedChange::Stale => format!(
+                "{joint}: no message on {} for {} s: the reference holds still until one comes",
+                t.topic, t.timeout_s
+            ),
+            FeedChange::Fresh => format!("{joint}: messages on {} again", t.topic),
+        }
+    }
+}
+
+/// One trial's following of a [`TopicReference`], cycle by cycle.
+#[derive(Clone, Debug)]
+pub struct Follower {
+    seen: u64,
+    /// The trial time of the cycle the last message was first seen at (0 before any).
+    last_message_s: f64,
+    /// What the topic asks for now.
+    target: Reference,
+    /// The reference of the previous cycle.
+    held: Reference,
+    stale: bool,
+}
+
+impl Follower {
+    pub fn new(t: &TopicReference) -> Follower {
+        let start = Reference { angle: t.start_rad, velocity: 0.0, acceleration: 0.0 };
+        // A trial follows what comes during it: a message left from before is not news.
+        let seen = t.feed.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner).count;
+        Follower { seen, last_message_s: 0.0, target: start, held: start, stale: false }
+    }
+
+    /// The reference at the cycle at `time_s`, `period_s` after the previous one, within
+    /// `range`; and whether the feed went stale or fresh at it.
+    pub fn next(
+        &mut self,
+        t: &TopicReference,
+        time_s: f64,
+        period_s: f64,
+        range: (f64, f64),
+    ) -> (Reference, Option<FeedChange>) {
+        let mut change = None;
+        if let Some((count, reference)) = t.feed.newer_than(self.seen) {
+            self.seen = count;
+            self.last_message_s = time_s;
+            self.target = reference;
+            if self.stale {
+                self.stale = false;
+                change = Some(FeedChange::Fresh);
+            }
+        } else if !self.stale && time_s - self.last_message_s > t.timeout_s {
+            self.stale = true;
+            self.target = Reference { angle: self.held.angle, velocity: 0.0, acceleration: 0.0 };
+            change = Some(FeedChange::Stale);
+        }
+        // Outside the joint range, the reference holds at the limit, as a clamped one does.
+        let want = if (range.0..=range.1).contains(&self.target.angle) {
+            self.target
+        } else {
+            Reference { angle: self.target.angle.clamp(range.0, range.1), velocity: 0.0, acceleration: 0.0 }
+        };
+        let step = t.max_velocity_rad_per_s * period_s;
+        let delta = want.angle - self.held.angle;
+        let next = if delta.abs() <= step {
+            want
+        } else {
+            // Limited: moving at the limit towards what was asked, with no acceleration.
+            let step = step.copysign(delta);
+            Reference { angle: self.held.angle + step, velocity: step / period_s, acceleration: 0.0 }
+        };
+        self.held = next;
+        (next, change)
+    }
+}
+
 /// The kinds of trajectory, with what each does outside the joint range.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
     Quintic(Quintic),
     Harmonic(Harmonic),
     Recorded(Recorded),
+    Topic(TopicReference),
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -227,6 +397,16 @@ impl Trajectory {
             Shape::Quintic(q) => q.at(t),
             Shape::Harmonic(h) => h.at(t),
             Shape::Recorded(r) => r.at(t),
+            // What it holds before any message: the rest is known only as the trial runs.
+            Shape::Topic(r) => Reference { angle: r.start_rad, velocity: 0.0, acceleration: 0.0 },
+        }
+    }
+
+    /// The follower of a trajectory that comes from a topic.
+    pub fn follower(&self) -> Option<Follower> {
+        match &self.shape {
+            Shape::Topic(t) => Some(Follower::new(t)),
+            _ => None,
         }
     }
 
@@ -362,5 +542,77 @@ mod tests {
             // Without the uniform grid: 16 rad/s and thousands of rad/s².
             assert!(at.velocity.abs() < 0.02 && at.acceleration.abs() < 1.0, "{at:?} at {k}");
         }
+    }
+    fn topic(timeout_s: f64, max_velocity_rad_per_s: f64) -> TopicReference {
+        TopicReference {
+            topic: "/target".into(),
+            message: TopicMessage::Float64,
+            index: 0,
+            timeout_s,
+            max_velocity_rad_per_s,
+            start_rad: 0.2,
+            feed: Feed::default(),
+        }
+    }
+
+    #[test]
+    fn a_topic_reference_is_what_arrived_from_the_cycle_it_arrived_and_holds_between() {
+        let t = topic(0.5, 1.0);
+        let mut f = Follower::new(&t);
+        let range = (0.0, 1.0);
+        assert_eq!(f.next(&t, 0.0, 0.01, range), (Reference { angle: 0.2, velocity: 0.0, acceleration: 0.0 }, None));
+        let sent = Reference { angle: 0.205, velocity: 0.1, acceleration: 0.02 };
+        t.feed.put(sent);
+        assert_eq!(f.next(&t, 0.01, 0.01, range), (sent, None));
+        // No new message: the same reference, velocity and all.
+        assert_eq!(f.next(&t, 0.02, 0.01, range), (sent, None));
+    }
+
+    #[test]
+    fn a_message_from_before_the_trial_is_not_followed() {
+        let t = topic(0.5, 1.0);
+        t.feed.put(Reference { angle: 0.9, velocity: 0.0, acceleration: 0.0 });
+        let mut f = Follower::new(&t);
+        assert_eq!(f.next(&t, 0.0, 0.01, (0.0, 1.0)).0.angle, 0.2);
+    }
+
+    #[test]
+    fn a_topic_reference_goes_stale_after_its_timeout_holds_still_and_comes_back() {
+        let t = topic(0.05, 1.0);
+        let mut f = Follower::new(&t);
+        let range = (0.0, 1.0);
+        t.feed.put(Reference { angle: 0.21, velocity: 0.3, acceleration: 0.1 });
+        f.next(&t, 0.0, 0.01, range);
+        let mut changes = Vec::new();
+        for k in 1..=10 {
+            let (r, change) = f.next(&t, f64::from(k) * 0.01, 0.01, range);
+            changes.extend(change.map(|c| (k, c)));
+            if k > 5 {
+                assert_eq!(r, Reference { angle: 0.21, velocity: 0.0, acceleration: 0.0 }, "cycle {k}");
+            }
+        }
+        // Stale at the first cycle more than 0.05 s after the message: the sixth.
+        assert_eq!(changes, [(6, FeedChange::Stale)]);
+        t.feed.put(Reference { angle: 0.215, velocity: 0.0, acceleration: 0.0 });
+        assert_eq!(f.next(&t, 0.11, 0.01, range).1, Some(FeedChange::Fresh));
+    }
+
+    #[test]
+    fn a_jump_in_the_topic_moves_the_reference_at_the_limit_and_a_value_outside_the_range_holds_at_it() {
+        let t = topic(10.0, 0.5);
+        let mut f = Follower::new(&t);
+        t.feed.put(Reference { angle: 2.0, velocity: 0.0, acceleration: 0.0 });
+        let mut last = 0.2;
+        for k in 0..300 {
+            let (r, _) = f.next(&t, f64::from(k) * 0.01, 0.01, (0.1, 1.0));
+            // Within 1e-12 of 0.5 rad/s · 10 ms a cycle, never beyond the range.
+            assert!(r.angle - last <= 0.005 + 1e-12 && r.angle <= 1.0, "cycle {k}: {r:?}");
+            if r.angle < 1.0 {
+                assert!((r.velocity - 0.5).abs() < 1e-9 && r.acceleration == 0.0, "cycle {k}: {r:?}");
+            }
+            last = r.angle;
+        }
+        assert_eq!(last, 1.0);
+        assert_eq!(f.next(&t, 3.0, 0.01, (0.1, 1.0)).0, Reference { angle: 1.0, velocity: 0.0, acceleration: 0.0 });
     }
 }

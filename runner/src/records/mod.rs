@@ -1,6 +1,7 @@
 //! What a run leaves behind, each format read and written in one module: a trial's log
 //! (`messages` the types and encodings, `record` the writer, `logs` the reader), the same
-//! messages served live (`live`), `journal.jsonl` (`journal`), `run.json` (`run_json`), where
+//! messages served live to Foxglove (`live`) and to the ROS 2 graph (`ros2`, which also
+//! receives references from it), `journal.jsonl` (`journal`), `run.json` (`run_json`), where
 //! and by what a run ran (`provenance`), `heartbeat.json` (`heartbeat`), and the robot as URDF
 //! (`urdf`).
 //!
@@ -14,5 +15,6 @@ pub mod logs;
 pub mod messages;
 pub mod provenance;
 pub mod record;
+pub mod ros2;
 pub(crate) mod run_json;
 pub mod urdf;

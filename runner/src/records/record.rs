@@ -18,6 +18,7 @@ use crate::records::live::{Topic, TrialStream};
 use crate::records::messages::{
     self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, TfMessage, Time,
 };
+use crate::records::ros2::GraphStream;
 use crate::trial::session::{JointCycle as LoopCycle, Observer};
 
 /// The metadata record's name.
@@ -55,6 +56,10 @@ pub struct TrialWriter {
     /// `--live`: where each message goes too, CDR-encoded (into `live_buf` for a JSON log).
     live: Option<TrialStream>,
     live_buf: Vec<u8>,
+    /// `--ros2`: where each message goes too, CDR-encoded (into `graph_buf` for a JSON log,
+    /// and for `/joint_states`, stamped with the wall clock there).
+    graph: Option<GraphStream>,
+    graph_buf: Vec<u8>,
     /// The first write error; later writes are skipped and `finish` reports it.
     error: Option<mcap::McapError>,
 }
@@ -116,6 +121,8 @@ impl TrialWriter {
             buf: Vec::with_capacity(256),
             live: None,
             live_buf: Vec::new(),
+            graph: None,
+            graph_buf: Vec::new(),
             error: None,
         })
     }
@@ -123,6 +130,11 @@ impl TrialWriter {
     /// Also send every message to a live view, from now on.
     pub fn show(&mut self, live: TrialStream) {
         self.live = Some(live);
+    }
+
+    /// Also publish every message in the ROS 2 graph, from now on.
+    pub fn publish(&mut self, graph: GraphStream) {
+        self.graph = Some(graph);
     }
 
     fn put<T: serde::Serialize>(&mut self, channel: u16, topic: Topic, time_s: f64, message: &T) {
@@ -154,6 +166,17 @@ impl TrialWriter {
                     live.send(topic, &self.live_buf);
                 }
                 LogEncoding::Json => {}
+            }
+        }
+        // `/joint_states` goes to the graph from `cycle`, with its own stamp.
+        if let Some(graph) = self.graph.as_mut().filter(|_| topic != Topic::JointStates) {
+            match self.encoding {
+                LogEncoding::Cdr => graph.send(topic, &self.buf),
+                LogEncoding::Json => {
+                    self.graph_buf.clear();
+                    LogEncoding::Cdr.encode(message, &mut self.graph_buf);
+                    graph.send(topic, &self.graph_buf);
+                }
             }
         }
         let t = messages::ns(time_s);
@@ -242,6 +265,13 @@ impl Observer for TrialWriter {
         state.position.clear();
         state.position.extend(joints.iter().map(|c| Real(c.measured)));
         self.put(self.joint_states, Topic::JointStates, time_s, &state);
+        if let Some(graph) = &mut self.graph {
+            // In the graph a stamp is the wall clock's, which tf and RViz go by.
+            state.header.stamp = graph.stamp(time_s);
+            self.graph_buf.clear();
+            LogEncoding::Cdr.encode(&state, &mut self.graph_buf);
+            graph.send(Topic::JointStates, &self.graph_buf);
+        }
         self.joint_state = state;
 
         let mut cycle = std::mem::take(&mut self.cycle);

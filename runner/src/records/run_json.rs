@@ -70,6 +70,10 @@ impl RunRecord {
                     "sweep": c.sweep,
                     "seed": c.seed,
                     "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
+                    // A reference from a topic is what another node sent while the trial ran:
+                    // the seed does not make such a trial again.
+                    "deterministic": c.reference_topics().next().is_none(),
+                    "reference_topics": c.reference_topics().map(|t| t.topic.as_str()).collect::<Vec<_>>(),
                     "resolved_config": toml_to_json(&c.resolved),
                 })
             })
@@ -137,7 +141,10 @@ impl RunRecord {
             return Some("it has a different number of cases".into());
         }
         let (old, new) = (old.into_iter().flatten(), new.into_iter().flatten());
-        let (old, new) = old.zip(new).find(|(a, b)| a != b)?;
+        // What the old record says: a field added since (a run folder of an older softtrack)
+        // is not a difference.
+        let differs = |a: &Value, b: &Value| a.as_object().into_iter().flatten().any(|(k, v)| b.get(k) != Some(v));
+        let (old, new) = old.zip(new).find(|(a, b)| differs(a, b))?;
         let field = ["name", "repetitions", "seed", "resolved_config", "joints", "description"]
             .into_iter()
             .find(|k| old[k] != new[k])

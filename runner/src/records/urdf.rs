@@ -19,6 +19,29 @@ pub const UPPER_ARM_M: f64 = 0.14;
 /// joint turn it.
 pub const LINK_M: f64 = 0.05;
 
+/// A protocol whose cases drive different robots: one description holds one.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: case {other} declares other joints than case {first}: a URDF describes one robot")]
+pub struct TwoRobots {
+    file: String,
+    first: String,
+    other: String,
+}
+
+/// The URDF of the robot `plan`'s cases drive, which must be one.
+pub fn of_plan(plan: &crate::experiment::config::Plan) -> Result<String, TwoRobots> {
+    let first = &plan.cases[0];
+    let names = |c: &crate::experiment::config::Case| c.robot.iter().map(|j| j.name.clone()).collect::<Vec<_>>();
+    if let Some(other) = plan.cases.iter().find(|c| names(c) != names(first)) {
+        return Err(TwoRobots {
+            file: plan.source.display().to_string(),
+            first: first.name.clone(),
+            other: other.name.clone(),
+        });
+    }
+    Ok(urdf(&plan.name, &first.robot))
+}
+
 /// The URDF of `robot` (every declared joint, in the file's order), named `name`.
 pub fn urdf(name: &str, robot: &[JointSpec]) -> String {
     let mut out = String::new();

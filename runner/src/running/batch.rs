@@ -141,6 +141,11 @@ pub(crate) fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) ->
 
 impl Resumed {
     /// Run what is left, opening the rig first if the plan has one.
+    /// The plan it resumes.
+    pub(crate) fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
     pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
         let rig = if self.todo.is_empty() {
             None

@@ -71,6 +71,9 @@ pub struct RunOptions {
     pub fixed_id: bool,
     /// `--live`: every trial's messages are served there too, one trial at a time.
     pub live: Option<std::sync::Arc<crate::records::live::LiveView>>,
+    /// `--ros2`: the node every trial's messages are published by too, one trial at a time,
+    /// and which feeds the references of `topic` trajectories.
+    pub ros2: Option<std::sync::Arc<crate::records::ros2::Ros2Node>>,
     /// `--realtime`: simulated trials run one after the other, each held to the wall clock,
     /// so that a person can watch them. The results are the same.
     pub realtime: bool,
@@ -85,6 +88,7 @@ impl RunOptions {
             fail_fast: false,
             fixed_id: false,
             live: None,
+            ros2: None,
             realtime: false,
         }
     }
@@ -154,14 +158,17 @@ pub fn run_one(
     path: &Path,
     provenance: &Provenance,
     bands: &crate::analysis::plots::Collector,
-    live: Option<&std::sync::Arc<crate::records::live::LiveView>>,
+    opts: &RunOptions,
 ) -> Result<(TrialOutcome, std::fs::File), RecordError> {
     let case = spec.case;
     let keys: Vec<&str> = case.joints.iter().map(|j| j.name.as_str()).collect();
     let metadata = provenance.trial_metadata(spec);
     let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
-    if let Some(stream) = live.and_then(|l| l.show()) {
+    if let Some(stream) = opts.live.as_ref().and_then(|l| l.show()) {
         writer.show(stream);
+    }
+    if let Some(stream) = opts.ros2.as_ref().and_then(|n| n.show()) {
+        writer.publish(stream);
     }
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
     let ending =
@@ -251,6 +258,22 @@ pub fn execute(
     let bands = crate::analysis::plots::Collector::new(&infos);
     let kept_logs: Vec<String> =
         kept.iter().filter(|o| o.status == Status::Completed).map(|o| o.file.clone()).collect();
+    // A trial following a topic follows another node in real time.
+    let realtime = opts.realtime || plan.cases.iter().any(|c| c.reference_topics().next().is_some());
+    let status = |spec: &TrialSpec<'_>, state: &'static str, level: u8, detail: String| {
+        if let Some(node) = &opts.ros2 {
+            node.status(crate::records::ros2::RunState {
+                state,
+                case: spec.case.name.clone(),
+                repetition: spec.repetition,
+                trial: spec.index + 1,
+                trials: all.len(),
+                run_dir: run_dir.display().to_string(),
+                level,
+                detail,
+            });
+        }
+    };
     // Set by the first aborted trial under --fail-fast: the trials not yet started are skipped.
     let failed = std::sync::Mutex::new(None::<String>);
     // The first file that could not be written (a log, the journal). From then on no trial
@@ -282,10 +305,10 @@ pub fn execute(
         journal.started(spec.index, &name)?;
         let path = trials_dir.join(&name);
         let case = spec.case;
-        let live = opts.live.as_ref();
+        status(spec, "running", 0, String::new());
         let ran = match rig {
-            Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, live),
-            _ => run_one(spec, &mut *for_trial(case, opts.realtime), &path, provenance, &bands, live),
+            Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, opts),
+            _ => run_one(spec, &mut *for_trial(case, realtime), &path, provenance, &bands, opts),
         };
         let (out, log) = match ran {
             Ok(done) => done,
@@ -297,6 +320,10 @@ pub fn execute(
             }
         };
         drop(log);
+        match &out.fault {
+            None => status(spec, "completed", 0, String::new()),
+            Some(why) => status(spec, "aborted", 1, why.clone()),
+        }
         journal.finished(spec.index, &out, Some(path))?;
         if opts.fail_fast && out.status == Status::Aborted {
             failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
@@ -322,7 +349,7 @@ pub fn execute(
     };
     match rig.as_deref_mut() {
         // Paced trials are watched: one at a time, in order.
-        None if serial || opts.realtime => specs.iter().for_each(|s| kept_going(s)),
+        None if serial || realtime => specs.iter().for_each(|s| kept_going(s)),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
             for spec in &specs {
@@ -349,6 +376,18 @@ pub fn execute(
         None => specs.par_iter().for_each(|s| kept_going(s)),
     }
     progress.finish_and_clear();
+    if let Some(node) = &opts.ros2 {
+        node.status(crate::records::ros2::RunState {
+            state: "finished",
+            case: String::new(),
+            repetition: 0,
+            trial: 0,
+            trials: all.len(),
+            run_dir: run_dir.display().to_string(),
+            level: 0,
+            detail: String::new(),
+        });
+    }
     // The last group of finished trials goes to disk before the tables are read from it.
     let closed = journal.close();
     let first_error = first_error.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);

@@ -7,6 +7,7 @@ use softtrack_api::{Backend, BodyPose, Command, LateTruth, Sample};
 
 use crate::experiment::config::Case;
 use crate::experiment::control::{Output, Reference};
+use crate::experiment::trajectory::Shape;
 use crate::trial::supervisor::{Fault, Supervisor};
 
 /// One control cycle of one driven joint.
@@ -86,6 +87,8 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         c.reset();
     }
     let mut cycles = vec![JointCycle::default(); case.joints.len()];
+    // A reference from a topic follows what comes, cycle by cycle; the others are formulas.
+    let mut followers: Vec<_> = case.joints.iter().map(|j| j.trajectory.follower()).collect();
     let mut held = Unsettled::default();
     // Every way out: the safe state first, then every cycle already run is logged (with
     // the truth that has come by then), then why it ended.
@@ -137,10 +140,21 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
         if let Err(fault) = supervisor.check(&sample) {
             return end(&mut backend, &mut held, observer, sample.time_s, Some(fault));
         }
-        for ((plan, ctrl), cycle) in case.joints.iter().zip(&mut controllers).zip(&mut cycles) {
+        for (((plan, ctrl), cycle), follower) in
+            case.joints.iter().zip(&mut controllers).zip(&mut cycles).zip(&mut followers)
+        {
             let i = plan.index;
             let js = sample.joints[i];
-            let reference = plan.trajectory.at(sample.time_s);
+            let reference = match (follower, &plan.trajectory.shape) {
+                (Some(f), Shape::Topic(t)) => {
+                    let (reference, change) = f.next(t, sample.time_s, case.period_s, plan.trajectory.range);
+                    if let Some(change) = change {
+                        observer.event(sample.time_s, change.kind(), &change.describe(&plan.name, t));
+                    }
+                    reference
+                }
+                _ => plan.trajectory.at(sample.time_s),
+            };
             let output = ctrl.update(sample.time_s, reference, js.angle);
             command.pwm_percent[i] = output.u;
             *cycle = JointCycle { reference, measured: js.angle, true_angle: None, true_velocity: None, output };

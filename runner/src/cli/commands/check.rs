@@ -104,6 +104,15 @@ pub(crate) fn describe(plan: &Plan) -> String {
                 "    closed-loop poles, z: {}",
                 fmt_poles(law.closed_loop_poles(&j.model, case.period_s))
             );
+            if let crate::experiment::trajectory::Shape::Topic(t) = &j.trajectory.shape {
+                let (package, ty) = t.message.ros_type();
+                let _ = writeln!(
+                    out,
+                    "    reference from the ROS 2 topic {} ({package}/msg/{ty}): {} rad until a message comes, \
+                     held still after {} s without one, at most {} rad/s; in real time, not deterministic",
+                    t.topic, t.start_rad, t.timeout_s, t.max_velocity_rad_per_s
+                );
+            }
         }
     }
     out

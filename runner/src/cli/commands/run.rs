@@ -5,7 +5,10 @@ use std::path::Path;
 
 use super::{Failed, OrExit, Outcome, catch_interrupts, load};
 use crate::cli::args::{BatchArgs, ResumeArgs, RunArgs};
+use crate::experiment::config::Plan;
+use crate::experiment::trajectory::Shape;
 use crate::records::provenance::Provenance;
+use crate::records::ros2::{Ros2Error, Ros2Node};
 use crate::records::run_json::RunRecord;
 use crate::running::batch::{BatchError, Resumed};
 use crate::running::exit::Exit;
@@ -14,33 +17,39 @@ use crate::running::run::{self, RunError, RunOptions, RunOutput};
 pub(crate) fn run(args: RunArgs) -> Outcome {
     let plan = load(&args.experiment)?;
     let mut provenance = Provenance::now();
-    let mut opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results)? };
+    let mut opts = RunOptions { shard: args.shard, ..batch_options(&args.batch, &args.results, &plan)? };
     if let Some(id) = &args.run_id {
         provenance.run_id = id.clone();
         opts.fixed_id = true;
         let dir = run::run_dir_of(&opts.results_dir, &plan.name, id, args.shard);
         if RunRecord::exists(&dir) {
-            return resume_dir(&args.batch, &opts, &dir, |d| crate::running::batch::continue_run(d, &plan, args.shard));
+            return resume_dir(&args.batch, Some(opts), &dir, |d| {
+                crate::running::batch::continue_run(d, &plan, args.shard)
+            });
         }
     }
     run_batch(&args.batch, || run::run(&plan, &opts, &provenance))
 }
 
 pub(crate) fn resume(args: ResumeArgs) -> Outcome {
-    let opts = batch_options(&args.batch, Path::new("results"))?;
-    resume_dir(&args.batch, &opts, &args.run_dir, crate::running::batch::prepare_resume)
+    resume_dir(&args.batch, None, &args.run_dir, crate::running::batch::prepare_resume)
 }
 
-/// Resume the run in `run_dir`, made ready by `prepare`.
+/// Resume the run in `run_dir`, made ready by `prepare`, with `opts` (by default those of
+/// `batch`, once the plan is known).
 fn resume_dir(
     batch: &BatchArgs,
-    opts: &RunOptions,
+    opts: Option<RunOptions>,
     run_dir: &Path,
     prepare: impl FnOnce(&Path) -> Result<Resumed, BatchError>,
 ) -> Outcome {
     // Before anything moves: a Ctrl-C from here on ends the resume cleanly.
     catch_interrupts()?;
     let resumed = prepare(run_dir).map_err(|e| Failed { exit: e.exit(), error: e.into() })?;
+    let opts = match opts {
+        Some(opts) => opts,
+        None => batch_options(batch, Path::new("results"), resumed.plan())?,
+    };
     if let Some(torn) = &resumed.torn {
         eprintln!("{}: {torn}", run_dir.display());
     }
@@ -56,11 +65,12 @@ fn resume_dir(
             }
         );
     }
-    run_batch(batch, || resumed.run(opts))
+    run_batch(batch, || resumed.run(&opts))
 }
 
-/// The options of a batch, with its `--live` server started.
-fn batch_options(batch: &BatchArgs, results: &Path) -> Result<RunOptions, Failed> {
+/// The options of a batch of `plan`, with its `--live` server started and its ROS 2 node
+/// joined.
+fn batch_options(batch: &BatchArgs, results: &Path, plan: &Plan) -> Result<RunOptions, Failed> {
     let live = match batch.live {
         None => None,
         Some(addr) => {
@@ -69,10 +79,36 @@ fn batch_options(batch: &BatchArgs, results: &Path) -> Result<RunOptions, Failed
             Some(view)
         }
     };
+    let references: Vec<_> = plan
+        .cases
+        .iter()
+        .flat_map(|c| c.joints.iter())
+        .filter_map(|j| match &j.trajectory.shape {
+            Shape::Topic(t) => Some((j.name.clone(), t.clone())),
+            _ => None,
+        })
+        .collect();
+    let ros2 = if batch.ros2 || !references.is_empty() {
+        let settings = &plan.cases[0].ros2;
+        let urdf = crate::records::urdf::of_plan(plan).or_exit(Exit::Config)?;
+        let node = Ros2Node::join(settings, urdf, &references).map_err(|e| {
+            let exit = if matches!(e, Ros2Error::DomainEnv { .. }) { Exit::Config } else { Exit::Failure };
+            Failed { exit, error: e.into() }
+        })?;
+        let info = node.info();
+        eprintln!(
+            "ros2: node {} in domain {} (joint states on {}, the run on {})",
+            info.node, info.domain, info.topics.joint_states, info.topics.status
+        );
+        Some(node)
+    } else {
+        None
+    };
     Ok(RunOptions {
         progress: !batch.quiet,
         fail_fast: batch.fail_fast,
         live,
+        ros2,
         realtime: batch.realtime,
         ..RunOptions::new(results)
     })

@@ -19,7 +19,7 @@ use toml::{Table, Value};
 
 use crate::experiment::control::JointController;
 use crate::experiment::trajectory::Trajectory;
-pub use raw::LogEncoding;
+pub use raw::{LogEncoding, TopicMessage};
 pub use source::Origin;
 
 /// A configuration error: where, which key, the value found, and what is allowed.
@@ -99,6 +99,8 @@ pub struct Case {
     pub initial_rad: Vec<f64>,
     /// The driven joints, in the file's order.
     pub joints: Vec<JointPlan>,
+    /// How the run's ROS 2 node appears in the graph (`[ros2]`).
+    pub ros2: Ros2Settings,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
     pub resolved: Table,
     /// The sweep point this case is, as (dotted key, value); empty outside a sweep.
@@ -108,6 +110,45 @@ pub struct Case {
 impl Case {
     pub fn duration_s(&self) -> f64 {
         self.steps as f64 * self.period_s
+    }
+
+    /// The topics its references come from, in joint order: a case with any is not
+    /// deterministic (what it tracks is what another node sends), and it runs in real time.
+    pub fn reference_topics(&self) -> impl Iterator<Item = &crate::experiment::trajectory::TopicReference> {
+        self.joints.iter().filter_map(|j| match &j.trajectory.shape {
+            crate::experiment::trajectory::Shape::Topic(t) => Some(t),
+            _ => None,
+        })
+    }
+}
+
+/// `[ros2]`: the node a run starts in the ROS 2 graph with `--ros2`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Ros2Settings {
+    /// The DDS domain; `None`: `ROS_DOMAIN_ID`, else 0.
+    pub domain_id: Option<u16>,
+    pub node: String,
+    pub namespace: String,
+}
+
+impl Default for Ros2Settings {
+    fn default() -> Self {
+        Ros2Settings { domain_id: None, node: "softtrack".into(), namespace: "/".into() }
+    }
+}
+
+/// The highest DDS domain id: RTPS numbers a participant's ports 7400 + 250 · domain + …,
+/// which must stay below 65536.
+pub const MAX_DOMAIN_ID: u32 = 232;
+
+/// A domain id, as `[ros2] domain_id` or `ROS_DOMAIN_ID` gives it.
+pub fn check_domain_id(id: u32) -> Result<u16, String> {
+    if id <= MAX_DOMAIN_ID {
+        Ok(id as u16)
+    } else {
+        Err(format!(
+            "must be a DDS domain id from 0 to {MAX_DOMAIN_ID} (0 to 101 on Linux for ROS 2's default port range); got {id}"
+        ))
     }
 }
 

@@ -4,6 +4,8 @@
 use serde::{Deserialize, Serialize};
 use softtrack_plant::Preset;
 
+pub use crate::experiment::trajectory::TopicMessage;
+
 #[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawExperiment {
@@ -27,6 +29,21 @@ pub struct RawExperiment {
     /// characters.
     #[schemars(with = "Option<JointTables>")]
     pub joints: Option<toml::Table>,
+    /// The ROS 2 node that `--ros2` (or a trajectory of kind `topic`) starts.
+    pub ros2: Option<RawRos2>,
+}
+
+/// `[ros2]`: how softtrack appears in the ROS 2 graph.
+#[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRos2 {
+    /// The DDS domain, 0 to 232; default `ROS_DOMAIN_ID`, else 0.
+    #[schemars(range(min = 0, max = 232))]
+    pub domain_id: Option<u32>,
+    /// The node's name; default `softtrack`.
+    pub node: Option<String>,
+    /// The node's namespace, which its topics are under too; default `/`.
+    pub namespace: Option<String>,
 }
 
 /// Joint tables by name (the loader reads them as a table, to keep the file's order, then
@@ -218,11 +235,12 @@ pub enum TrajectoryKind {
     Quintic,
     Harmonic,
     Recorded,
+    Topic,
 }
 
 impl TrajectoryKind {
-    pub(crate) const ALL: [TrajectoryKind; 3] =
-        [TrajectoryKind::Quintic, TrajectoryKind::Harmonic, TrajectoryKind::Recorded];
+    pub(crate) const ALL: [TrajectoryKind; 4] =
+        [TrajectoryKind::Quintic, TrajectoryKind::Harmonic, TrajectoryKind::Recorded, TrajectoryKind::Topic];
 
     /// The keys a trajectory of this kind takes, as for [`ControllerKind::keys`].
     pub(crate) fn keys(self) -> &'static [&'static str] {
@@ -230,6 +248,9 @@ impl TrajectoryKind {
             TrajectoryKind::Quintic => &["kind", "out_of_range", "start_rad", "target_rad", "delay_s", "move_s"],
             TrajectoryKind::Harmonic => &["kind", "out_of_range", "amplitude_rad", "frequency_rad_per_s", "phase_rad"],
             TrajectoryKind::Recorded => &["kind", "out_of_range", "file", "column", "smoothing_s"],
+            TrajectoryKind::Topic => {
+                &["kind", "topic", "message", "index", "timeout_s", "max_velocity_rad_per_s", "start_rad"]
+            }
         }
     }
 
@@ -238,6 +259,7 @@ impl TrajectoryKind {
             TrajectoryKind::Quintic => "quintic",
             TrajectoryKind::Harmonic => "harmonic",
             TrajectoryKind::Recorded => "recorded",
+            TrajectoryKind::Topic => "topic",
         }
     }
 }
@@ -273,14 +295,16 @@ pub enum RawOutOfRange {
 #[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
-    /// `quintic` (an end-point move), `harmonic` (θd = A sin(ωt + φ) + A, between 0 and 2A), or `recorded` (a
-    /// demonstration's CSV, replayed).
+    /// `quintic` (an end-point move), `harmonic` (θd = A sin(ωt + φ) + A, between 0 and 2A),
+    /// `recorded` (a demonstration's CSV, replayed), or `topic` (θd as another ROS 2 node
+    /// publishes it, during the trial).
     pub kind: TrajectoryKind,
     /// What to do where the trajectory leaves the joint's range: `reject` the file, or
     /// `clamp` the reference.
     pub out_of_range: Option<RawOutOfRange>,
     // quintic
-    /// Quintic: where the move starts, in rad; defaults to the joint's `initial_rad`.
+    /// Quintic: where the move starts; topic: what θd holds until the first message comes.
+    /// In rad; defaults to the joint's `initial_rad`.
     pub start_rad: Option<f64>,
     /// Quintic: the end point, in rad, inside the joint's range.
     pub target_rad: Option<f64>,
@@ -307,4 +331,20 @@ pub struct RawTrajectory {
     /// Recorded: the smoothing of its velocity and acceleration, in s.
     #[schemars(range(min = 0.0))]
     pub smoothing_s: Option<f64>,
+    // topic
+    /// Topic: the ROS 2 topic θd comes from, e.g. `/shoulder/abad_target` (a relative name
+    /// is under the node's namespace).
+    pub topic: Option<String>,
+    /// Topic: its message type (default `float64`).
+    pub message: Option<TopicMessage>,
+    /// Topic: which element of a `joint_trajectory_point`'s arrays is this joint's (default 0).
+    pub index: Option<u32>,
+    /// Topic: after this long without a message, in s, θd holds its last value with zero
+    /// velocity and a `stale` event is logged (default 0.5).
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub timeout_s: Option<f64>,
+    /// Topic: the fastest θd may move, in rad/s, whatever the topic does (default 1.0), so
+    /// that a jump in the topic cannot command a jump in PWM.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub max_velocity_rad_per_s: Option<f64>,
 }

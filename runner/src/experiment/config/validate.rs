@@ -9,9 +9,9 @@ use toml::{Table, Value};
 
 use super::raw::*;
 use super::source::Sources;
-use super::{BackendPlan, Case, ConfigError, ControllerLaw, JointPlan, Window};
+use super::{BackendPlan, Case, ConfigError, ControllerLaw, JointPlan, Ros2Settings, Window};
 use crate::experiment::control::{Feedforward, GpiGains, JointController, PidGains, TustinRealisation};
-use crate::experiment::trajectory::{Harmonic, OutOfRange, Quintic, Recorded, Shape, Trajectory};
+use crate::experiment::trajectory::{Harmonic, OutOfRange, Quintic, Recorded, Shape, TopicReference, Trajectory};
 
 /// Validation context: the merged table (to show values) and where each key came from.
 struct Ctx<'a> {
@@ -211,6 +211,7 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
 
     // The robot: every declared joint, in the file's order.
     let (robot, initial_rad, raw_joints) = robot(&ctx, raw.joints.as_ref())?;
+    let ros2 = ros2(&ctx, raw.ros2.as_ref())?;
 
     // The driven joints: those `actuators` names (default all), in the file's order.
     let driven: Vec<usize> = match &raw.actuators {
@@ -249,9 +250,25 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
             &raw_joints[index],
             robot[index].model,
             initial_rad[index],
-            period_s,
-            steps,
+            (period_s, steps),
+            &ros2.namespace,
         )?);
+    }
+
+    // One topic is one type in the ROS 2 graph.
+    for (i, a) in joints.iter().enumerate() {
+        let Shape::Topic(ta) = &a.trajectory.shape else { continue };
+        let clash = joints[..i].iter().find_map(|b| match &b.trajectory.shape {
+            Shape::Topic(tb) if tb.topic == ta.topic && tb.message != ta.message => Some(&b.name),
+            _ => None,
+        });
+        if let Some(other) = clash {
+            let key = format!("joints.{}.trajectory.topic", a.name);
+            return Err(ctx.err(
+                &key,
+                format!("is {other}'s reference topic too, with another message type: one topic has one type"),
+            ));
+        }
     }
 
     let backend = backend(&ctx, &raw.backend, &robot)?;
@@ -284,6 +301,7 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         robot,
         initial_rad,
         joints,
+        ros2,
         resolved: merged.clone(),
         sweep: Vec::new(),
     };
@@ -372,8 +390,8 @@ fn joint_plan(
     j: &RawJoint,
     model: JointModel,
     initial_rad: f64,
-    period_s: f64,
-    steps: u64,
+    (period_s, steps): (f64, u64),
+    namespace: &str,
 ) -> Result<JointPlan> {
     let k = |name: &str| format!("{prefix}.{name}");
     let pwm_min = ctx.finite(&k("pwm_min"), j.pwm_min)?;
@@ -395,7 +413,7 @@ fn joint_plan(
             format!("missing table: {name} is driven (see `actuators`), so it needs a trajectory"),
         )
     })?;
-    let trajectory = trajectory(ctx, &traj_key, raw_traj, name, &model, initial_rad, period_s, steps)?;
+    let trajectory = trajectory(ctx, &traj_key, raw_traj, name, &model, initial_rad, (period_s, steps), namespace)?;
     Ok(JointPlan { name: name.to_string(), index, model, controller, law, trajectory, abort_margin_rad })
 }
 
@@ -524,8 +542,8 @@ fn trajectory(
     joint: &str,
     model: &JointModel,
     initial_rad: f64,
-    period_s: f64,
-    steps: u64,
+    (period_s, steps): (f64, u64),
+    namespace: &str,
 ) -> Result<Trajectory> {
     let k = |name: &str| format!("{prefix}.{name}");
     let range = (model.min_rad, model.max_rad);
@@ -578,6 +596,34 @@ fn trajectory(
                 .map_err(|e| ctx.err(&k("file"), e.to_string()))?;
             Shape::Recorded(rec)
         }
+        TrajectoryKind::Topic => {
+            ctx.only_keys(prefix, TrajectoryKind::Topic.keys(), "kind = \"topic\"")?;
+            let name = t.topic.as_deref().ok_or_else(|| {
+                ctx.missing(
+                    prefix,
+                    "topic",
+                    "missing key, expected the ROS 2 topic θd comes from, e.g. \"/abad_target\"",
+                )
+            })?;
+            let topic = topic_name(name, namespace).map_err(|why| ctx.err(&k("topic"), why))?;
+            let message = t.message.unwrap_or_default();
+            let index = match (message, t.index) {
+                (TopicMessage::Float64, Some(_)) => {
+                    return Err(ctx.err(&k("index"), "applies to message = \"joint_trajectory_point\" only"));
+                }
+                (_, index) => index.unwrap_or(0) as usize,
+            };
+            Shape::Topic(TopicReference {
+                topic,
+                message,
+                index,
+                timeout_s: ctx.positive(&k("timeout_s"), t.timeout_s.unwrap_or(0.5))?,
+                max_velocity_rad_per_s: ctx
+                    .positive(&k("max_velocity_rad_per_s"), t.max_velocity_rad_per_s.unwrap_or(0.5))?,
+                start_rad: in_range(&k("start_rad"), t.start_rad.unwrap_or(initial_rad))?,
+                feed: Default::default(),
+            })
+        }
     };
     let out_of_range = match t.out_of_range.unwrap_or(RawOutOfRange::Reject) {
         RawOutOfRange::Reject => OutOfRange::Reject,
@@ -599,6 +645,57 @@ fn trajectory(
         }
     }
     Ok(traj)
+}
+
+/// `[ros2]`, checked: names as ROS 2 allows them, a domain DDS can number ports for.
+fn ros2(ctx: &Ctx<'_>, r: Option<&RawRos2>) -> Result<Ros2Settings> {
+    let Some(r) = r else { return Ok(Ros2Settings::default()) };
+    let mut settings = Ros2Settings::default();
+    if let Some(id) = r.domain_id {
+        settings.domain_id = Some(super::check_domain_id(id).map_err(|why| ctx.err("ros2.domain_id", why))?);
+    }
+    if let Some(node) = &r.node {
+        if !is_ros_token(node) {
+            return Err(ctx.err("ros2.node", "must be a ROS 2 node name: a letter or `_`, then letters, digits or `_`"));
+        }
+        settings.node.clone_from(node);
+    }
+    if let Some(ns) = &r.namespace {
+        let ok = ns == "/" || (ns.starts_with('/') && ns[1..].split('/').all(is_ros_token));
+        if !ok {
+            return Err(ctx.err(
+                "ros2.namespace",
+                "must be a ROS 2 namespace: `/`, or `/` then names of letters, digits and `_` separated by `/`",
+            ));
+        }
+        settings.namespace.clone_from(ns);
+    }
+    Ok(settings)
+}
+
+/// A ROS 2 name token: a letter or `_`, then letters, digits or `_`.
+fn is_ros_token(s: &str) -> bool {
+    let mut chars = s.chars();
+    chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+/// A topic name as ROS 2 resolves it: absolute as written, or relative to `namespace`.
+fn topic_name(name: &str, namespace: &str) -> std::result::Result<String, String> {
+    let relative = name.strip_prefix('/').unwrap_or(name);
+    if relative.is_empty() || !relative.split('/').all(is_ros_token) {
+        return Err(format!(
+            "{name:?} is not a ROS 2 topic name: names of letters, digits and `_` (not starting with a digit) \
+             separated by `/`"
+        ));
+    }
+    Ok(if name.starts_with('/') {
+        name.to_string()
+    } else if namespace == "/" {
+        format!("/{name}")
+    } else {
+        format!("{namespace}/{name}")
+    })
 }
 
 fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<BackendPlan> {
