@@ -38,24 +38,35 @@ fn subscribed_client(view: &LiveView) -> WebSocket<TcpStream> {
     ws
 }
 
-fn cycles(c: &mut Criterion) {
+/// One cycle of a two-joint trial logged to /dev/null (the cost of encoding and writing, not
+/// of the disk), the writer first given its view or node by `attach`.
+fn per_cycle(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    attach: impl Fn(&mut TrialWriter),
+) {
     let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
+    group.bench_function(name, |b| {
+        let mut writer =
+            TrialWriter::create("/dev/null".as_ref(), &["abad", "fe"], 0.01, LogEncoding::Cdr, Default::default())
+                .unwrap();
+        attach(&mut writer);
+        let mut step = 0u64;
+        b.iter(|| {
+            step += 1;
+            writer.cycle(step as f64 * 0.01, &joints);
+        });
+        drop(writer.finish());
+    });
+}
+
+fn cycles(c: &mut Criterion) {
     let mut group = c.benchmark_group("live_per_cycle");
     let mut bench = |name: &str, view: Option<&std::sync::Arc<LiveView>>| {
-        group.bench_function(name, |b| {
-            // /dev/null: the cost of encoding and writing, not of the disk.
-            let mut writer =
-                TrialWriter::create("/dev/null".as_ref(), &["abad", "fe"], 0.01, LogEncoding::Cdr, Default::default())
-                    .unwrap();
+        per_cycle(&mut group, name, |writer| {
             if let Some(stream) = view.and_then(|v| v.show()) {
                 writer.show(stream);
             }
-            let mut step = 0u64;
-            b.iter(|| {
-                step += 1;
-                writer.cycle(step as f64 * 0.01, &joints);
-            });
-            drop(writer.finish());
         });
     };
     bench("without_live", None);
@@ -98,21 +109,13 @@ fn wait_for_subscription(view: &std::sync::Arc<LiveView>) {
 fn ros2_cycles(c: &mut Criterion) {
     use softtrack::records::ros2::Ros2Node;
     let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
+    let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
     let mut group = c.benchmark_group("ros2_per_cycle");
     let mut bench = |name: &str, node: Option<&std::sync::Arc<Ros2Node>>| {
-        group.bench_function(name, |b| {
-            let mut writer =
-                TrialWriter::create("/dev/null".as_ref(), &["abad", "fe"], 0.01, LogEncoding::Cdr, Default::default())
-                    .unwrap();
+        per_cycle(&mut group, name, |writer| {
             if let Some(stream) = node.and_then(|n| n.show()) {
                 writer.publish(stream);
             }
-            let mut step = 0u64;
-            b.iter(|| {
-                step += 1;
-                writer.cycle(step as f64 * 0.01, &joints);
-            });
-            drop(writer.finish());
         });
     };
     bench("without_ros2", None);

@@ -18,6 +18,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 
+import joint_state_stamps
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
@@ -105,25 +106,8 @@ def main(softtrack):
             for conn, _, raw in reader.messages():
                 log.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
 
-    logged = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m for m in log["/joint_states"]}
-    by_position = {}
-    for t, m in logged.items():
-        by_position.setdefault(tuple(m.position), []).append(t)
-    offsets = set()
-    for m in got_states:
-        t = by_position.get(tuple(m.position))
-        if t is None:
-            fail(f"a joint state received ({list(m.position)}) is no message of the log")
-        if len(t) == 1:
-            offsets.add(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec - t[0])
-    if len(offsets) != 1:
-        fail(f"the stamps received are the log's plus {len(offsets)} different constants, not one")
-    offset = offsets.pop()
-    for m in got_states:
-        ours = logged.get(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec - offset)
-        if ours is None or (list(m.name), list(m.position), list(m.velocity), list(m.effort)) != (
-                list(ours.name), list(ours.position), list(ours.velocity), list(ours.effort)):
-            fail(f"the joint state stamped {m.header.stamp} differs from the log's")
+    logged = log["/joint_states"]
+    joint_state_stamps.check(got_states, logged, fail)
 
     fields = [f for f in JointCycle.__annotations__]
     by_time = {m.time_s: m for m in log["/softtrack/cycle"]}

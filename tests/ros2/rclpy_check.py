@@ -15,6 +15,8 @@ softtrack's.
    velocity); a `stale` event must come a timeout after the last message of the first burst,
    with the reference held still and at zero velocity, and a `fresh` event when messages come
    again; F/E must follow within 20 mrad; run.json must say the case is not deterministic.
+3. The teleop example again, while this script publishes /abad_target as std_msgs/String:
+   the run must be refused (exit 1) with the message that says so, and write nothing.
 
     python tests/ros2/rclpy_check.py target/release/softtrack
 """
@@ -28,6 +30,7 @@ import sys
 import tempfile
 import time
 
+import joint_state_stamps
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
@@ -82,12 +85,13 @@ def subscribers(softtrack, results):
     sets = ["repetitions=1", "trial.duration_s=6", "trial.steady_state_window.start_s=4"]
     run = start(softtrack, os.path.join(ROOT, "experiments", "q5.toml"), sets, results)
     graph = {}
+    topics = ["/joint_states", "/softtrack/cycle", "/softtrack/events", "/softtrack/loop", "/softtrack/status",
+              "/robot_description"]
 
     def look():
-        names = node.get_node_names_and_namespaces()
-        if ("softtrack", "/") in names and "/softtrack/cycle" not in graph:
-            for topic in ["/joint_states", "/softtrack/cycle", "/softtrack/events", "/softtrack/loop",
-                          "/softtrack/status", "/robot_description"]:
+        # Discovery comes piece by piece: an endpoint is the node's once ros_discovery_info says so.
+        if len(graph) < len(topics) and ("softtrack", "/") in node.get_node_names_and_namespaces():
+            for topic in topics:
                 info = [i for i in node.get_publishers_info_by_topic(topic) if i.node_name == "softtrack"]
                 if info:
                     graph[topic] = info[0]
@@ -110,7 +114,8 @@ def subscribers(softtrack, results):
     for topic, (ty, reliability, durability) in expected.items():
         info = graph.get(topic)
         if info is None:
-            fail(f"/softtrack does not publish {topic} (publishers: {node.get_publishers_info_by_topic(topic)})")
+            found = [(i.node_name, i.topic_type) for i in node.get_publishers_info_by_topic(topic)]
+            fail(f"/softtrack does not publish {topic} (its publishers, by node and type: {found})")
         got = (info.topic_type, info.qos_profile.reliability, info.qos_profile.durability)
         if got != (ty, reliability, durability):
             fail(f"{topic}: type and QoS {got}, expected {(ty, reliability, durability)}")
@@ -130,26 +135,8 @@ def subscribers(softtrack, results):
         fail(f"/softtrack/status while running: {values}")
 
     log = read_log(os.path.join(run_dir, "trials", "q5-001.mcap"))
-    logged = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m for _, m in log["/joint_states"]}
-    # Where the arm rests, many messages are alike: the offset is found from those that are not.
-    by_position = {}
-    for t, m in logged.items():
-        by_position.setdefault(tuple(m.position), []).append(t)
-    offsets = set()
-    for m in states:
-        t = by_position.get(tuple(m.position))
-        if t is None:
-            fail(f"a joint state received ({list(m.position)}) is no message of the log")
-        if len(t) == 1:
-            offsets.add(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec - t[0])
-    if len(offsets) != 1:
-        fail(f"the stamps received are the log's plus {len(offsets)} different constants, not one")
-    offset = offsets.pop()
-    for m in states:
-        ours = logged[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec - offset]
-        if (list(m.name), list(m.position), list(m.velocity), list(m.effort)) != (
-            list(ours.name), list(ours.position), list(ours.velocity), list(ours.effort)):
-            fail(f"the joint state stamped {m.header.stamp} differs from the log's")
+    logged = [m for _, m in log["/joint_states"]]
+    offset = joint_state_stamps.check(states, logged, fail)
     wall = time.time_ns()
     if not 0 < wall - offset < 600 * 10**9:
         fail(f"the stamps are not the wall clock's: trial time 0 at {offset} ns, now {wall} ns")
@@ -267,11 +254,29 @@ def publisher(softtrack, results):
         fail(f"fe is up to {error} rad from its reference during the first burst")
 
 
+def mismatch(softtrack, results):
+    node = Node("softtrack_mismatch_check")
+    node.create_publisher(String, "/abad_target", 10)
+    spin_until(node, lambda: False, 1.0)
+    run = subprocess.run([softtrack, "run", os.path.join(ROOT, "experiments", "examples", "teleop.toml"),
+                          "--quiet", "--results", results], capture_output=True, text=True, timeout=60)
+    node.destroy_node()
+    want = ("error: /abad_target is published as std_msgs/msg/String in the ROS 2 graph, but the reference of "
+            "abad reads it as std_msgs/msg/Float64")
+    if run.returncode != 1 or not run.stderr.startswith(want):
+        fail(f"a reference topic of another type: exit {run.returncode}, {run.stderr!r}")
+    if os.path.exists(os.path.join(results, "teleop")):
+        fail("a run refused for a reference topic of another type wrote a run folder")
+    print(f"rclpy_check: a reference topic published as std_msgs/String is refused: {run.stderr.strip()}")
+
+
 def main(softtrack):
     rclpy.init()
     with tempfile.TemporaryDirectory() as results:
         subscribers(softtrack, results)
         publisher(softtrack, results)
+    with tempfile.TemporaryDirectory() as results:
+        mismatch(softtrack, results)
     rclpy.shutdown()
 
 

@@ -29,8 +29,9 @@ use crate::records::messages::{self, Time};
 /// How many messages may wait for the node's thread: two seconds of a 100 Hz trial's.
 const QUEUE: usize = 1024;
 
-/// How long joining waits for the graph to show a reference topic's publishers, at most.
-const DISCOVERY_WAIT: Duration = Duration::from_secs(1);
+/// How long joining waits for the graph to show a reference topic's publishers, at most:
+/// RustDDS had found Fast DDS's publishers 1.2 s after joining, every time measured.
+const DISCOVERY_WAIT: Duration = Duration::from_secs(3);
 
 #[derive(Debug, thiserror::Error)]
 pub enum Ros2Error {
@@ -528,13 +529,18 @@ impl Joined {
         })
     }
 
-    /// A reference topic that the graph shows with another type, if any.
+    /// A reference topic that another node publishes with another type, if any.
     fn mismatch(&self) -> Option<Ros2Error> {
-        let found = self.context.discovered_topics();
+        // Publishers as DDS discovered them: topics named as DDS names them (`rt/…`).
+        let writers = self.context.domain_participant().discovered_writers();
         self.readings.iter().find_map(|(r, _)| {
             let (package, ty) = r.message.ros_type();
             let expected = MessageTypeName::new(package, ty).dds_msg_type();
-            let other = found.iter().find(|t| t.name == r.topic && t.type_name != expected)?;
+            let dds_name = format!("rt{}", r.topic);
+            let other = writers
+                .iter()
+                .map(|w| &w.publication_topic_data)
+                .find(|t| t.topic_name == dds_name && t.type_name != expected)?;
             Some(Ros2Error::TypeMismatch {
                 topic: r.topic.clone(),
                 found: ros_type_of(&other.type_name),
