@@ -109,7 +109,6 @@ fn wait_for_subscription(view: &std::sync::Arc<LiveView>) {
 fn ros2_cycles(c: &mut Criterion) {
     use softtrack::records::ros2::Ros2Node;
     let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
-    let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
     let mut group = c.benchmark_group("ros2_per_cycle");
     let mut bench = |name: &str, node: Option<&std::sync::Arc<Ros2Node>>| {
         per_cycle(&mut group, name, |writer| {
