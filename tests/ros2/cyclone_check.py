@@ -119,7 +119,7 @@ def main(softtrack):
             if [getattr(a, f) for f in fields] != [getattr(b, f) for f in fields]:
                 fail(f"the cycle at {c.time_s} s differs from the log's")
     shares = (len(got_states) / len(logged), len(got_cycles) / len(by_time))
-    print(f"cyclone_check: Cyclone DDS read {len(got_states)} of {len(logged)} joint states "
+    print(f"cyclone_check: in domain {domain}, Cyclone DDS read {len(got_states)} of {len(logged)} joint states "
           f"({100 * shares[0]:.1f} %) off rt/joint_states and {len(got_cycles)} of {len(by_time)} cycles "
           f"({100 * shares[1]:.1f} %) off rt/softtrack/cycle, each the log's")
     if min(shares) < 0.95:

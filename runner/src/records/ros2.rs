@@ -134,7 +134,7 @@ impl Names {
 }
 
 /// A run's state, on `/softtrack/status` as a `diagnostic_msgs/msg/DiagnosticStatus`: level
-/// 0 while all is well, 1 once a trial aborted, 2 when the run failed.
+/// 1 (warn) for a trial that aborted, else 0.
 #[derive(Clone, Debug)]
 pub struct RunState {
     pub state: &'static str,
@@ -606,7 +606,7 @@ impl Joined {
                 Err(RecvTimeoutError::Disconnected) => return,
             }
             self.take_references(&mut malformed);
-            if !reported && last_check.elapsed() > Duration::from_millis(500) {
+            if !reported && !self.readings.is_empty() && last_check.elapsed() > Duration::from_millis(500) {
                 last_check = Instant::now();
                 if let Some(e) = self.mismatch() {
                     eprintln!("ros2: {e}; the reference holds still");
@@ -642,9 +642,9 @@ impl Joined {
                     },
                 };
                 let Some(sample) = sample else { break };
+                // (A Float64 reference's index is 0: the file may not give it another.)
                 for (joint, index, feed) in &reading.joints {
-                    let index = if reading.message == TopicMessage::Float64 { 0 } else { *index };
-                    match sample.get(index) {
+                    match sample.get(*index) {
                         Some(r) if r.angle.is_finite() && r.velocity.is_finite() && r.acceleration.is_finite() => {
                             feed.put(*r)
                         }

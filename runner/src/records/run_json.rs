@@ -73,7 +73,7 @@ impl RunRecord {
                     // A reference from a topic is what another node sent while the trial ran:
                     // the seed does not make such a trial again.
                     "deterministic": c.reference_topics().next().is_none(),
-                    "reference_topics": c.reference_topics().map(|t| t.topic.as_str()).collect::<Vec<_>>(),
+                    "reference_topics": c.reference_topics().map(|(_, t)| t.topic.as_str()).collect::<Vec<_>>(),
                     "resolved_config": toml_to_json(&c.resolved),
                 })
             })

@@ -6,7 +6,6 @@ use std::path::Path;
 use super::{Failed, OrExit, Outcome, catch_interrupts, load};
 use crate::cli::args::{BatchArgs, ResumeArgs, RunArgs};
 use crate::experiment::config::Plan;
-use crate::experiment::trajectory::Shape;
 use crate::records::provenance::Provenance;
 use crate::records::ros2::{Ros2Error, Ros2Node};
 use crate::records::run_json::RunRecord;
@@ -79,15 +78,8 @@ fn batch_options(batch: &BatchArgs, results: &Path, plan: &Plan) -> Result<RunOp
             Some(view)
         }
     };
-    let references: Vec<_> = plan
-        .cases
-        .iter()
-        .flat_map(|c| c.joints.iter())
-        .filter_map(|j| match &j.trajectory.shape {
-            Shape::Topic(t) => Some((j.name.clone(), t.clone())),
-            _ => None,
-        })
-        .collect();
+    let references: Vec<_> =
+        plan.cases.iter().flat_map(|c| c.reference_topics()).map(|(j, t)| (j.to_string(), t.clone())).collect();
     let ros2 = if batch.ros2 || !references.is_empty() {
         let settings = &plan.cases[0].ros2;
         let urdf = crate::records::urdf::of_plan(plan).or_exit(Exit::Config)?;

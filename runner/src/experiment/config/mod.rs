@@ -112,11 +112,12 @@ impl Case {
         self.steps as f64 * self.period_s
     }
 
-    /// The topics its references come from, in joint order: a case with any is not
-    /// deterministic (what it tracks is what another node sends), and it runs in real time.
-    pub fn reference_topics(&self) -> impl Iterator<Item = &crate::experiment::trajectory::TopicReference> {
+    /// The joints whose references come from a topic, with them, in joint order: a case
+    /// with any is not deterministic (what it tracks is what another node sends), and it runs
+    /// in real time.
+    pub fn reference_topics(&self) -> impl Iterator<Item = (&str, &crate::experiment::trajectory::TopicReference)> {
         self.joints.iter().filter_map(|j| match &j.trajectory.shape {
-            crate::experiment::trajectory::Shape::Topic(t) => Some(t),
+            crate::experiment::trajectory::Shape::Topic(t) => Some((j.name.as_str(), t)),
             _ => None,
         })
     }
