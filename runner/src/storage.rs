@@ -178,6 +178,42 @@ pub(crate) fn read_text(path: &Path, limit: Limit) -> Result<String, ReadError> 
     })
 }
 
+/// A file a plan was made from (an experiment file, what it `extends`, a CSV), as it was
+/// read: its path as given, and the SHA-256 of the bytes read, so that what ran can be told
+/// apart from what the file holds later.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Input {
+    pub path: PathBuf,
+    /// Lowercase hex, as `sha256sum` prints it.
+    pub sha256: String,
+    /// The id git gives these bytes as a blob (`git hash-object`), to tell whether the file
+    /// is the one its repository's commit holds.
+    pub git_blob: String,
+}
+
+impl Input {
+    fn of(path: &Path, bytes: &[u8]) -> Input {
+        use sha2::Digest;
+        let digest = sha2::Sha256::digest(bytes);
+        let sha256 = digest.iter().fold(String::with_capacity(64), |mut s, b| {
+            use std::fmt::Write;
+            let _ = write!(s, "{b:02x}");
+            s
+        });
+        let git_blob = gix::objs::compute_hash(gix::hash::Kind::Sha1, gix::objs::Kind::Blob, bytes)
+            .map(|id| id.to_string())
+            .unwrap_or_default();
+        Input { path: path.to_path_buf(), sha256, git_blob }
+    }
+}
+
+/// [`read_text`] of an input of the plan, and its [`Input`] record, of the same bytes.
+pub(crate) fn read_input(path: &Path, limit: Limit) -> Result<(String, Input), ReadError> {
+    let text = read_text(path, limit)?;
+    let input = Input::of(path, text.as_bytes());
+    Ok((text, input))
+}
+
 /// A write that failed: the file and the OS's reason.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot write {path}: {source}")]
@@ -309,6 +345,10 @@ mod tests {
         );
         std::fs::write(&path, "a = 1\n").unwrap();
         assert_eq!(read_text(&path, Limit::Experiment).unwrap(), "a = 1\n");
+        // As `git hash-object` and `sha256sum` print them for the same bytes.
+        let (_, input) = read_input(&path, Limit::Experiment).unwrap();
+        assert_eq!(input.git_blob, "1337a530cbc1bd7d20aee2d80f1f174a9182417d");
+        assert_eq!(input.sha256, "cb78bd8a17f7b751fe0d4663366dcbc257204033ef7ddd64b1f2969573b5b2e2");
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -419,10 +419,19 @@ fn q1_through_the_firmware_in_simavr_with_the_plant_as_the_arm() {
     );
     assert!((u(&rig) - u(&plant)).abs() < PU_TOLERANCE, "mean u: rig {} vs plant {}", u(&rig), u(&plant));
     assert!(e.abs() < 0.02, "rig steady-state mean error {e} rad");
-    // The chip drove pump 0 and held valve 0 during the trial, and was left safe after it.
+    // The chip drove pump 0 and held valve 0 during the trial, and was left safe after it
+    // by softtrack, not by its watchdog. The harness prints the chip's outputs from its own
+    // thread as it sees them change, so the last change can be printed after softtrack has
+    // exited (a clean-clone CI run on a loaded machine read the log before it).
+    let safe = "pumps=0,0,0,0 valves=vent,vent,vent,vent";
+    let last_out = |lines: &[String]| lines.iter().rev().find(|l| l.starts_with("out ")).cloned();
+    let waited = Instant::now();
+    while !last_out(&sim.lines()).is_some_and(|l| l.ends_with(safe)) && waited.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let lines = sim.lines();
     assert!(lines.iter().any(|l| l.starts_with("out ") && l.contains("valves=hold")), "valve 0 never held");
-    let last = lines.iter().rev().find(|l| l.starts_with("out ")).unwrap();
-    assert!(last.ends_with("pumps=0,0,0,0 valves=vent,vent,vent,vent"), "left {last}");
+    let last = last_out(&lines).unwrap();
+    assert!(last.ends_with(safe), "left {last}");
     assert!(!lines.iter().any(|l| l.contains("VENTED watchdog")), "the board's watchdog tripped mid-trial");
 }

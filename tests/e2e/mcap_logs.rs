@@ -74,7 +74,7 @@ fn logs_follow_the_ros2_profile_every_message_decodes_and_counts_match() {
         assert_eq!(meta.name, "softtrack");
         let config: toml::Table = toml::from_str(&meta.metadata["resolved_config"]).unwrap();
         assert_eq!(config["name"].as_str(), Some("q5"));
-        assert!(meta.metadata.contains_key("seed") && meta.metadata.contains_key("git_commit"));
+        assert!(meta.metadata.contains_key("seed") && meta.metadata.contains_key("softtrack_commit"));
         // One chunk at least per second of trial time.
         let chunks = summary.chunk_indexes.len();
         assert!(chunks >= 30, "{chunks} chunks for a 30 s trial");

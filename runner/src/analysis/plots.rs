@@ -14,6 +14,7 @@ use plotters::prelude::*;
 use rayon::prelude::*;
 
 use crate::analysis::report::Summary;
+use crate::experiment::config::Logging;
 use crate::records::logs::LogError;
 use crate::trial::identity::CaseInfo;
 use crate::trial::metrics::Trace;
@@ -142,28 +143,41 @@ impl CaseBands {
 
 /// The bands of every case of a run, filled as its trials complete.
 pub struct Collector {
-    cases: Vec<(String, std::sync::Mutex<CaseBands>)>,
+    /// Per case of the run, in order, its bands if it is plotted.
+    cases: Vec<(String, Option<std::sync::Mutex<CaseBands>>)>,
 }
 
 impl Collector {
-    /// Bands for every case, or for none when there are too many to plot.
+    /// Bands for every case whose trials keep full logs, or for none when there are too many
+    /// cases to plot. A case that logs less is not plotted: after a resume, the bands of its
+    /// earlier trials could not be read back from their logs, and the plot would depend on
+    /// whether the run was stopped.
     pub fn new(cases: &[CaseInfo]) -> Collector {
+        let plotted = |c: &CaseInfo| cases.len() <= MAX_PLOTTED_CASES && c.log == Logging::Full;
         let cases = cases
             .iter()
             .filter(|_| cases.len() <= MAX_PLOTTED_CASES)
-            .map(|c| (c.name.clone(), std::sync::Mutex::new(CaseBands::new(c.steps, c.period_s, c.joints.len()))))
+            .map(|c| {
+                let bands =
+                    plotted(c).then(|| std::sync::Mutex::new(CaseBands::new(c.steps, c.period_s, c.joints.len())));
+                (c.name.clone(), bands)
+            })
             .collect();
         Collector { cases }
     }
 
     pub fn add(&self, case: &str, trace: &Trace) {
-        if let Some((_, bands)) = self.cases.iter().find(|(name, _)| name == case) {
+        if let Some((_, Some(bands))) = self.cases.iter().find(|(name, _)| name == case) {
             bands.lock().unwrap_or_else(std::sync::PoisonError::into_inner).add(trace);
         }
     }
 
-    pub fn into_bands(self) -> Vec<CaseBands> {
-        self.cases.into_iter().map(|(_, b)| b.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner)).collect()
+    /// Each case's bands, `None` where it is not plotted; empty when no case is.
+    pub fn into_bands(self) -> Vec<Option<CaseBands>> {
+        self.cases
+            .into_iter()
+            .map(|(_, b)| b.map(|b| b.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner)))
+            .collect()
     }
 }
 
@@ -295,11 +309,15 @@ fn draw_case(run_dir: &Path, case: &CaseInfo, bands: &CaseBands) -> Result<Optio
 pub(crate) fn draw(
     run_dir: &Path,
     cases: &[CaseInfo],
-    bands: &[CaseBands],
+    bands: &[Option<CaseBands>],
     summary: &Summary,
 ) -> Result<Vec<PathBuf>, PlotError> {
     let plotted: Vec<Option<PathBuf>> = if cases.len() <= MAX_PLOTTED_CASES && bands.len() == cases.len() {
-        cases.par_iter().zip(bands).map(|(c, b)| draw_case(run_dir, c, b)).collect::<Result<_, _>>()?
+        cases
+            .par_iter()
+            .zip(bands)
+            .map(|(c, b)| b.as_ref().map_or(Ok(None), |b| draw_case(run_dir, c, b)))
+            .collect::<Result<_, _>>()?
     } else {
         vec![None; cases.len()]
     };
@@ -351,6 +369,9 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
             Some(p) => {
                 let file = p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
                 let _ = writeln!(out, "![{}](plots/{file})\n", case.name);
+            }
+            None if case.log != Logging::Full => {
+                out += "Not plotted: its trials do not keep full logs (`trial.log`).\n\n";
             }
             None if cases.len() <= MAX_PLOTTED_CASES => out += "No completed trial, so no plot.\n\n",
             None => {}

@@ -694,6 +694,7 @@ mod tests {
             steps: 100,
             period_s: 0.01,
             sweep: Vec::new(),
+            log: Default::default(),
         }
     }
 

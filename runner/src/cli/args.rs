@@ -41,6 +41,10 @@ pub enum Cmd {
     /// Finish a run that was killed or interrupted: run only the trials that did not finish,
     /// in the same run folder, and rewrite its tables over all of them.
     Resume(ResumeArgs),
+    /// Run chosen cases of a finished run again, with full logs, into RUN_DIR/reruns/<run-id>/,
+    /// and check that every trial gives the run's outcome bit for bit: the logs of the best
+    /// points of a sweep that logged nothing.
+    Rerun(RerunArgs),
     /// Join the run folders of every shard of a `--shard K/N` run into one run folder, with
     /// the tables a single run would have given.
     Merge(MergeArgs),
@@ -161,6 +165,18 @@ pub struct ResumeArgs {
     /// The run folder, results/<experiment>/<run-id>.
     #[arg(value_name = "RUN_DIR")]
     pub run_dir: PathBuf,
+    #[command(flatten)]
+    pub batch: BatchArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct RerunArgs {
+    /// The run folder, results/<experiment>/<run-id>.
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+    /// The cases to run again, by name as in summary.csv (comma-separated, or the flag again).
+    #[arg(long, value_name = "CASE", value_delimiter = ',', required = true)]
+    pub cases: Vec<String>,
     #[command(flatten)]
     pub batch: BatchArgs,
 }

@@ -21,6 +21,7 @@ pub fn main(cli: Cli) -> Exit {
         Some(Cmd::Emulate(args)) => commands::emulate::run(args),
         Some(Cmd::Teach(args)) => commands::teach::run(args),
         Some(Cmd::Resume(args)) => commands::run::resume(args),
+        Some(Cmd::Rerun(args)) => commands::run::rerun(args),
         Some(Cmd::Merge(args)) => commands::merge::merge(args),
         Some(Cmd::Report(args)) => commands::report::report(args),
         Some(Cmd::Truth(args)) => commands::truth::truth(args),

@@ -67,6 +67,8 @@ impl Harmonic {
 /// after the last it holds the end angle at rest.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Recorded {
+    /// The CSV, as read.
+    pub source: crate::storage::Input,
     time_s: Vec<f64>,
     angle: Vec<f64>,
     velocity: Vec<f64>,
@@ -91,7 +93,7 @@ impl Recorded {
     /// steps into spikes the feedforward would send straight to the pumps.
     pub fn from_csv(path: &Path, column: &str, smoothing_s: f64) -> Result<Recorded, RecordingError> {
         let shown = path.display().to_string();
-        let text = crate::storage::read_text(path, crate::storage::Limit::Csv)?;
+        let (text, source) = crate::storage::read_input(path, crate::storage::Limit::Csv)?;
         let fmt = |line: usize, message: String| RecordingError::Format { path: shown.clone(), line, message };
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
         let (hline, header) = lines.next().ok_or_else(|| fmt(1, "empty file, expected a header".into()))?;
@@ -146,7 +148,7 @@ impl Recorded {
             velocity = moving_average(&velocity, half);
             acceleration = moving_average(&acceleration, half);
         }
-        Ok(Recorded { time_s, angle, velocity, acceleration })
+        Ok(Recorded { source, time_s, angle, velocity, acceleration })
     }
 
     pub fn duration_s(&self) -> f64 {

@@ -50,6 +50,9 @@ pub struct TrialWriter {
     joint_state: JointState,
     cycle: Cycle,
     period_s: f64,
+    /// Every how many cycles one is logged (`trial.log`), and the cycles seen so far.
+    every: u32,
+    cycles_seen: u64,
     sequence: u32,
     next_chunk_s: f64,
     buf: Vec<u8>,
@@ -116,6 +119,8 @@ impl TrialWriter {
             joint_state,
             cycle: Cycle::default(),
             period_s,
+            every: 1,
+            cycles_seen: 0,
             sequence: 0,
             next_chunk_s: 1.0,
             buf: Vec::with_capacity(256),
@@ -125,6 +130,17 @@ impl TrialWriter {
             graph_buf: Vec::new(),
             error: None,
         })
+    }
+
+    /// Log only cycles 0, `n`, 2`n`, … from now on (and their loop timing and poses); every
+    /// event is still logged.
+    pub fn log_every(&mut self, n: u32) {
+        self.every = n.max(1);
+    }
+
+    /// Whether cycle `k` (from 0) is logged.
+    fn logs_cycle(&self, k: u64) -> bool {
+        k % u64::from(self.every) == 0
     }
 
     /// Also send every message to a live view, from now on.
@@ -254,6 +270,10 @@ fn add_channel(
 
 impl Observer for TrialWriter {
     fn cycle(&mut self, time_s: f64, joints: &[LoopCycle]) {
+        self.cycles_seen += 1;
+        if !self.logs_cycle(self.cycles_seen - 1) {
+            return;
+        }
         if time_s >= self.next_chunk_s {
             if let Err(e) = self.writer.flush() {
                 self.error.get_or_insert(e);
@@ -294,6 +314,10 @@ impl Observer for TrialWriter {
     }
 
     fn timing(&mut self, time_s: f64, period_s: f64, compute_s: f64, missed: u32) {
+        // The loop reports a cycle's timing just before the cycle itself.
+        if !self.logs_cycle(self.cycles_seen) {
+            return;
+        }
         let id = match self.loop_channel {
             Some(id) => id,
             None => match add_channel(&mut self.writer, self.encoding, &messages::LOOP_TIMING, messages::LOOP_TOPIC) {
@@ -314,6 +338,10 @@ impl Observer for TrialWriter {
     }
 
     fn poses(&mut self, time_s: f64, frame: u32, bodies: &[String], poses: &[softtrack_api::BodyPose]) {
+        // The poses of a cycle come just after it.
+        if !self.logs_cycle(self.cycles_seen.saturating_sub(1)) {
+            return;
+        }
         let id = match self.tf_channel {
             Some(id) => id,
             None => match add_channel(&mut self.writer, self.encoding, &messages::TF_MESSAGE, messages::TF_TOPIC) {

@@ -68,6 +68,7 @@ impl RunRecord {
                     "steps": c.steps,
                     "period_s": c.period_s,
                     "sweep": c.sweep,
+                    "log": c.log,
                     "seed": c.seed,
                     "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
                     // A reference from a topic is what another node sent while the trial ran:
@@ -88,8 +89,8 @@ impl RunRecord {
             "seed": plan.seed,
             "started_utc": provenance.started_utc,
             "command_line": provenance.command_line,
-            "git": { "commit": provenance.git_commit, "dirty": provenance.git_dirty },
-            "versions": Provenance::versions(),
+            "build": Provenance::build(),
+            "inputs": crate::records::provenance::inputs(&plan.inputs),
             "cases": cases,
         });
         RunRecord::from_value(value).expect("the record of a plan reads back")
@@ -156,6 +157,7 @@ impl RunRecord {
     pub(crate) fn add_resume(
         &mut self,
         provenance: &Provenance,
+        inputs: &[crate::storage::Input],
         trials_kept: usize,
         trials_to_run: usize,
         repaired: &impl serde::Serialize,
@@ -163,7 +165,8 @@ impl RunRecord {
         let entry = json!({
             "started_utc": provenance.started_utc,
             "command_line": provenance.command_line,
-            "git": { "commit": provenance.git_commit, "dirty": provenance.git_dirty },
+            "build": Provenance::build(),
+            "inputs": crate::records::provenance::inputs(inputs),
             "trials_kept": trials_kept,
             "trials_to_run": trials_to_run,
             "journal_repaired": repaired,
@@ -172,6 +175,13 @@ impl RunRecord {
             Some(list) => list.push(entry),
             None => self.value["resumed"] = json!([entry]),
         }
+    }
+
+    /// This record, saying it reruns cases of the run in `run_dir`.
+    pub(crate) fn rerun_of(mut self, run_dir: &Path) -> RunRecord {
+        let absolute = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
+        self.value["rerun_of"] = json!(absolute.display().to_string());
+        self
     }
 
     /// The record of the run joined from the shard folders `from`, of which this is one.
@@ -220,8 +230,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("softtrack-run-json-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let mut run = record(json!([case("a", 1)]));
-        run.add_resume(&Provenance::now(), 1, 0, &None::<String>);
-        run.add_resume(&Provenance::now(), 1, 0, &None::<String>);
+        run.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
+        run.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
         run.write(&dir).unwrap();
         let back = RunRecord::read(&dir).unwrap();
         assert_eq!(back.value, run.value);

@@ -1,5 +1,6 @@
 //! Batches that outlive one process: `softtrack resume` finishes a run folder from its
-//! journal, `softtrack merge` joins the folders of a `--shard K/N` run into one.
+//! journal, `softtrack merge` joins the folders of a `--shard K/N` run into one, and
+//! `softtrack rerun` runs chosen cases of a run again with full logs.
 //!
 //! Both rest on the same facts: run.json says what the run is (the experiment file, its
 //! overrides, every case's resolved configuration and seeds, the shard), and journal.jsonl
@@ -35,6 +36,9 @@ pub(crate) enum BatchError {
     Changed { file: String, dir: String, what: String },
     #[error("{0}")]
     Shards(String),
+    /// `rerun` of something that cannot be run again the same.
+    #[error("{dir}: {why}")]
+    NotRerunnable { dir: String, why: String },
     #[error(transparent)]
     Journal(#[from] journal::JournalError),
     #[error(transparent)]
@@ -54,6 +58,7 @@ impl BatchError {
             BatchError::Reload(_)
             | BatchError::Changed { .. }
             | BatchError::Shards(_)
+            | BatchError::NotRerunnable { .. }
             | BatchError::RunJson(RunJsonError::NotARun { .. }) => Exit::Config,
             _ => Exit::Failure,
         }
@@ -84,22 +89,7 @@ pub(crate) struct Resumed {
 pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let mut record = RunRecord::read(run_dir)?;
     refuse_if_alive(run_dir)?;
-    // Where it was, else where the run was started from, relative to here (another machine).
-    let file = record
-        .experiment_file_absolute
-        .clone()
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from(&record.experiment_file));
-    let plan = config::load(&file, &record.overrides).map_err(BatchError::Reload)?;
-    let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
-    // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
-    if let Some(what) = record.case_difference(&RunRecord::new(&provenance, &plan, record.shard)) {
-        return Err(BatchError::Changed {
-            file: record.experiment_file.clone(),
-            dir: run_dir.display().to_string(),
-            what,
-        });
-    }
+    let (plan, provenance) = reload(run_dir, &record)?;
     // A torn last line is cut off before anything is appended after it.
     let torn = journal::repair(run_dir)?;
     let replay = journal::read(run_dir)?;
@@ -116,9 +106,131 @@ pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     for &i in &todo {
         set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
     }
-    record.add_resume(&provenance, kept.len(), todo.len(), &torn);
+    record.add_resume(&provenance, &plan.inputs, kept.len(), todo.len(), &torn);
     record.write(run_dir)?;
     Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, torn, provenance })
+}
+
+/// The plan of the run in `run_dir` (as `record`, its run.json, says), reloaded from its
+/// experiment file with its overrides, and refused if it is not the same plan.
+fn reload(run_dir: &Path, record: &RunRecord) -> Result<(Plan, Provenance), BatchError> {
+    // Where it was, else where the run was started from, relative to here (another machine).
+    let file = record
+        .experiment_file_absolute
+        .clone()
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from(&record.experiment_file));
+    let plan = config::load(&file, &record.overrides).map_err(BatchError::Reload)?;
+    let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
+    // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
+    if let Some(what) = record.case_difference(&RunRecord::new(&provenance, &plan, record.shard)) {
+        return Err(BatchError::Changed {
+            file: record.experiment_file.clone(),
+            dir: run_dir.display().to_string(),
+            what,
+        });
+    }
+    Ok((plan, provenance))
+}
+
+/// `softtrack rerun`: chosen cases of a run, ready to run again with full logs into a new
+/// folder `RUN_DIR/reruns/<run-id>/`, and what each of their trials gave the first time.
+pub(crate) struct Rerun {
+    plan: Plan,
+    run_dir: PathBuf,
+    /// The run's outcome of each trial that runs again, by (case, repetition).
+    original: std::collections::BTreeMap<(String, u32), TrialOutcome>,
+    provenance: Provenance,
+}
+
+/// Check that `cases` of the run in `run_dir` can be run again the same (simulated, not
+/// following a topic, every trial finished), and make their folder.
+pub(crate) fn prepare_rerun(run_dir: &Path, cases: &[String]) -> Result<Rerun, BatchError> {
+    let record = RunRecord::read(run_dir)?;
+    let (mut plan, provenance) = reload(run_dir, &record)?;
+    let refuse = |why: String| BatchError::NotRerunnable { dir: run_dir.display().to_string(), why };
+    for name in cases {
+        let Some(case) = plan.cases.iter().find(|c| &c.name == name) else {
+            let known: Vec<&str> = plan.cases.iter().take(5).map(|c| c.name.as_str()).collect();
+            let more = if plan.cases.len() > known.len() { ", …" } else { "" };
+            return Err(refuse(format!(
+                "has no case {name}; its cases are {}{more} ({} in all, as in summary.csv)",
+                known.join(", "),
+                plan.cases.len()
+            )));
+        };
+        if crate::trial::backends::is_run_wide(&case.backend) {
+            return Err(refuse(format!("case {name} ran on a rig, whose trials cannot be run again the same")));
+        }
+        if case.reference_topics().next().is_some() {
+            return Err(refuse(format!("case {name} followed a ROS 2 topic, so it cannot be run again the same")));
+        }
+    }
+    let replay = journal::read(run_dir)?;
+    let mut original = std::collections::BTreeMap::new();
+    for spec in trial::trials(&plan).iter().filter(|t| cases.contains(&t.case.name)) {
+        match replay.finished.get(&spec.index).filter(|o| !o.unfinished()) {
+            Some(o) => original.insert((spec.case.name.clone(), spec.repetition), o.clone()),
+            None => {
+                return Err(refuse(format!(
+                    "trial {} has not finished; `softtrack resume {}` first",
+                    spec.file_name(),
+                    run_dir.display()
+                )));
+            }
+        };
+    }
+    plan.cases.retain(|c| cases.contains(&c.name));
+    for case in &mut plan.cases {
+        case.log = config::Logging::Full;
+    }
+    let dir = run::create_run_dir(&run_dir.join("reruns"), &provenance.run_id)?;
+    crate::storage::create_dir(&dir.join("trials"))?;
+    RunRecord::new(&provenance, &plan, None).rerun_of(run_dir).write(&dir)?;
+    Ok(Rerun { plan, run_dir: dir, original, provenance })
+}
+
+impl Rerun {
+    pub(crate) fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// Run the cases again, then compare each trial's outcome with the run's: the same
+    /// status, fault and metrics, bit for bit.
+    pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
+        let todo = trial::trials(&self.plan).iter().map(|t| t.index).collect();
+        let out = run::execute(&self.plan, None, &self.run_dir, todo, Vec::new(), opts, &self.provenance)?;
+        let again = out
+            .outcomes()
+            .map_err(|what| RunError::NotReproduced { dir: self.run_dir.display().to_string(), differences: what })?;
+        // Everything but where the trial sits in its plan and where its log is.
+        let comparable = |o: &TrialOutcome| {
+            let mut v = serde_json::to_value(o).expect("an outcome serialises");
+            for field in ["trial", "file"] {
+                v.as_object_mut().map(|m| m.remove(field));
+            }
+            v
+        };
+        if out.interrupted() {
+            // Cut short: there is nothing whole to compare, and the exit code says so.
+            return Ok(out);
+        }
+        let differences: Vec<String> = again
+            .iter()
+            .filter_map(|o| {
+                let first = self.original.get(&(o.case.clone(), o.repetition))?;
+                let (path, was, is) = first_difference(&comparable(first), &comparable(o), String::new())?;
+                Some(format!("{}: {path}: the run gave {was}, this gives {is}", o.file))
+            })
+            .collect();
+        if !differences.is_empty() {
+            return Err(RunError::NotReproduced {
+                dir: self.run_dir.display().to_string(),
+                differences: differences.join("\n"),
+            });
+        }
+        Ok(out)
+    }
 }
 
 /// `softtrack run --run-id ID` when the run's folder already holds a run: the same plan goes
@@ -154,6 +266,28 @@ impl Resumed {
         };
         run::execute(&self.plan, rig, &self.run_dir, self.todo, self.kept, opts, &self.provenance)
     }
+}
+
+/// Where two JSON values first differ (a dotted path), and what each holds there. Numbers
+/// are compared as written, which for f64s read back bit for bit (float_roundtrip) is bits.
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: String) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    let join = |k: &str| if at.is_empty() { k.to_string() } else { format!("{at}.{k}") };
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let keys: BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+            keys.into_iter().find_map(|k| match (x.get(k), y.get(k)) {
+                (Some(p), Some(q)) => first_difference(p, q, join(k)),
+                (p, q) => Some((join(k), show(p), show(q))),
+            })
+        }
+        _ if a.to_string() == b.to_string() => None,
+        _ => Some((if at.is_empty() { "outcome".into() } else { at }, a.to_string(), b.to_string())),
+    }
+}
+
+fn show(v: Option<&serde_json::Value>) -> String {
+    v.map_or_else(|| "nothing".to_string(), serde_json::Value::to_string)
 }
 
 fn dir_name(dir: &Path) -> String {

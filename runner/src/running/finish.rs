@@ -27,6 +27,12 @@ pub enum FinishError {
     Log(#[from] LogError),
     #[error(transparent)]
     RunJson(#[from] RunJsonError),
+    /// `report` of a run whose trials do not all keep full logs.
+    #[error(
+        "{dir}: case {case} logs {log}, so its tables cannot be rebuilt from its logs; they are the run's own \
+         summary.*, written from its journal"
+    )]
+    NotFullLogs { dir: String, case: String, log: String },
 }
 
 /// Whether the manifest is written too. It is the run's own record of its trials, so a run
@@ -76,6 +82,13 @@ pub(crate) fn finish(
 /// page.
 pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, FinishError> {
     let record = RunRecord::read(run_dir)?;
+    if let Some(case) = record.cases.iter().find(|c| c.log != crate::experiment::config::Logging::Full) {
+        let log = match case.log {
+            crate::experiment::config::Logging::Every(n) => format!("one cycle in {n}"),
+            _ => "nothing".to_string(),
+        };
+        return Err(FinishError::NotFullLogs { dir: run_dir.display().to_string(), case: case.name.clone(), log });
+    }
     let bands = Collector::new(&record.cases);
     let outcomes = crate::records::logs::outcomes(run_dir, &record.cases, |log, outcome| {
         if outcome.status == crate::trial::identity::Status::Completed {

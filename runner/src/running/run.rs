@@ -43,6 +43,12 @@ pub enum RunError {
         #[source]
         source: Box<RunError>,
     },
+    /// `rerun` gave another outcome than the run did.
+    #[error(
+        "{dir}: the rerun did not give the run's outcomes, so this binary or machine does not reproduce \
+         that run:\n{differences}"
+    )]
+    NotReproduced { dir: String, differences: String },
     /// Every trial ran and is in the journal, but the tables or plots could not be written.
     #[error(
         "{dir}: the trials ran, but the tables or plots could not be written. Once the cause is fixed, \
@@ -149,9 +155,18 @@ impl Observer for Tee<'_> {
     }
 }
 
-/// Run one trial on `backend`, logging to `path`; its outcome, and its log closed but not
-/// yet synced. A panic inside the trial is caught here: the backend was already put in the
-/// safe state by the session's guard while unwinding.
+/// Records nothing: the trial of a case that keeps no log (`trial.log = "none"`).
+struct NoLog;
+
+impl Observer for NoLog {
+    fn cycle(&mut self, _: f64, _: &[JointCycle]) {}
+    fn event(&mut self, _: f64, _: &str, _: &str) {}
+}
+
+/// Run one trial on `backend`, logging to `path` as its case's `trial.log` says; its
+/// outcome, and its log closed but not yet synced (none when the case keeps no log). A panic
+/// inside the trial is caught here: the backend was already put in the safe state by the
+/// session's guard while unwinding.
 pub fn run_one(
     spec: &TrialSpec<'_>,
     backend: &mut dyn Backend,
@@ -159,38 +174,48 @@ pub fn run_one(
     provenance: &Provenance,
     bands: &crate::analysis::plots::Collector,
     opts: &RunOptions,
-) -> Result<(TrialOutcome, std::fs::File), RecordError> {
+) -> Result<(TrialOutcome, Option<std::fs::File>), RecordError> {
     let case = spec.case;
-    let keys: Vec<&str> = case.joints.iter().map(|j| j.name.as_str()).collect();
-    let metadata = provenance.trial_metadata(spec);
-    let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
-    if let Some(stream) = opts.live.as_ref().and_then(|l| l.show()) {
-        writer.show(stream);
-    }
-    if let Some(stream) = opts.ros2.as_ref().and_then(|n| n.show()) {
-        writer.publish(stream);
-    }
+    let mut writer = match case.log.every() {
+        None => None,
+        Some(every) => {
+            let keys: Vec<&str> = case.joints.iter().map(|j| j.name.as_str()).collect();
+            let metadata = provenance.trial_metadata(spec);
+            let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
+            writer.log_every(every);
+            if let Some(stream) = opts.live.as_ref().and_then(|l| l.show()) {
+                writer.show(stream);
+            }
+            if let Some(stream) = opts.ros2.as_ref().and_then(|n| n.show()) {
+                writer.publish(stream);
+            }
+            Some(writer)
+        }
+    };
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let ending =
-        crate::trial::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(&mut writer, &mut trace)))
-            .unwrap_or_else(|(msg, backtrace)| {
-                // The safe state is already out: the guard sent it while unwinding.
-                eprintln!("trial {} panicked: {msg}", spec.file_name());
-                if backtrace.status() == std::backtrace::BacktraceStatus::Captured {
-                    eprintln!("{backtrace}");
-                }
-                let fault = Fault::Panic(msg);
-                writer.event(trace.time_s.last().copied().unwrap_or(0.0), fault.kind().as_str(), &fault.to_string());
-                Ending::Aborted { time_s: trace.time_s.last().copied().unwrap_or(0.0), fault }
-            });
-    let log = writer.finish()?;
-    let base = TrialOutcome::started(
-        spec.index,
-        &case.name,
-        spec.repetition,
-        spec.seed,
-        format!("trials/{}", spec.file_name()),
-    );
+    let ending = {
+        let log: &mut dyn Observer = match writer.as_mut() {
+            Some(w) => w,
+            None => &mut NoLog,
+        };
+        crate::trial::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(log, &mut trace)))
+    };
+    let ending = ending.unwrap_or_else(|(msg, backtrace)| {
+        // The safe state is already out: the guard sent it while unwinding.
+        eprintln!("trial {} panicked: {msg}", spec.file_name());
+        if backtrace.status() == std::backtrace::BacktraceStatus::Captured {
+            eprintln!("{backtrace}");
+        }
+        let fault = Fault::Panic(msg);
+        let time_s = trace.time_s.last().copied().unwrap_or(0.0);
+        if let Some(w) = writer.as_mut() {
+            w.event(time_s, fault.kind().as_str(), &fault.to_string());
+        }
+        Ending::Aborted { time_s, fault }
+    });
+    let log = writer.map(TrialWriter::finish).transpose()?;
+    let file = if log.is_some() { format!("trials/{}", spec.file_name()) } else { String::new() };
+    let base = TrialOutcome::started(spec.index, &case.name, spec.repetition, spec.seed, file);
     let keys: Vec<String> = case.joints.iter().map(|j| j.name.clone()).collect();
     let outcome = match ending {
         Ending::Completed => {
@@ -257,7 +282,7 @@ pub fn execute(
     // Trials that finished before a resume are in their logs, not in memory.
     let bands = crate::analysis::plots::Collector::new(&infos);
     let kept_logs: Vec<String> =
-        kept.iter().filter(|o| o.status == Status::Completed).map(|o| o.file.clone()).collect();
+        kept.iter().filter(|o| o.status == Status::Completed && !o.file.is_empty()).map(|o| o.file.clone()).collect();
     // A trial following a topic follows another node in real time.
     let realtime = opts.realtime || plan.cases.iter().any(|c| c.reference_topics().next().is_some());
     let status = |spec: &TrialSpec<'_>, state: &'static str, level: u8, detail: String| {
@@ -319,12 +344,13 @@ pub fn execute(
                 return Err(e.into());
             }
         };
+        let logged = log.is_some().then_some(path);
         drop(log);
         match &out.fault {
             None => status(spec, "completed", 0, String::new()),
             Some(why) => status(spec, "aborted", 1, why.clone()),
         }
-        journal.finished(spec.index, &out, Some(path))?;
+        journal.finished(spec.index, &out, logged)?;
         if opts.fail_fast && out.status == Status::Aborted {
             failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
         }

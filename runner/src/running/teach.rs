@@ -146,7 +146,7 @@ pub(crate) fn teach(
         angles(&case.initial_rad),
         provenance.started_utc,
         env!("CARGO_PKG_VERSION"),
-        provenance.git_commit.as_deref().unwrap_or("(no git)"),
+        crate::records::provenance::build_commit().unwrap_or("(commit unknown)"),
     );
     crate::storage::write_atomic(out, &demo.to_csv(&about))?;
     Ok(demo)

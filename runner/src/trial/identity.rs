@@ -262,6 +262,9 @@ pub struct CaseInfo {
     /// The sweep point, as (dotted key, value); empty outside a sweep.
     #[serde(default)]
     pub sweep: Vec<(String, String)>,
+    /// What its trials log (`trial.log`); a run recorded before it was a choice logged all.
+    #[serde(default)]
+    pub log: crate::experiment::config::Logging,
 }
 
 impl CaseInfo {
@@ -276,6 +279,7 @@ impl CaseInfo {
                 steps: c.steps,
                 period_s: c.period_s,
                 sweep: c.sweep.clone(),
+                log: c.log,
             })
             .collect()
     }

@@ -11,7 +11,7 @@ pub(crate) fn report(args: ReportArgs) -> Outcome {
         crate::running::finish::rebuild(&args.run_dir, crate::running::finish::Manifest::Keep).map_err(|e| {
             // A folder that is not a run is a bad command line, as for resume.
             let exit = match e {
-                FinishError::RunJson(RunJsonError::NotARun { .. }) => Exit::Config,
+                FinishError::RunJson(RunJsonError::NotARun { .. }) | FinishError::NotFullLogs { .. } => Exit::Config,
                 _ => Exit::Failure,
             };
             Failed { exit, error: e.into() }

@@ -1,10 +1,10 @@
-//! `softtrack run` and `softtrack resume`: a batch of trials on `--jobs` threads, Ctrl-C
-//! caught, its table and folder printed.
+//! `softtrack run`, `softtrack resume` and `softtrack rerun`: a batch of trials on `--jobs`
+//! threads, Ctrl-C caught, its table and folder printed.
 
 use std::path::Path;
 
 use super::{Failed, OrExit, Outcome, catch_interrupts, load};
-use crate::cli::args::{BatchArgs, ResumeArgs, RunArgs};
+use crate::cli::args::{BatchArgs, RerunArgs, ResumeArgs, RunArgs};
 use crate::experiment::config::Plan;
 use crate::records::provenance::Provenance;
 use crate::records::ros2::{Ros2Error, Ros2Node};
@@ -32,6 +32,14 @@ pub(crate) fn run(args: RunArgs) -> Outcome {
 
 pub(crate) fn resume(args: ResumeArgs) -> Outcome {
     resume_dir(&args.batch, None, &args.run_dir, crate::running::batch::prepare_resume)
+}
+
+pub(crate) fn rerun(args: RerunArgs) -> Outcome {
+    catch_interrupts()?;
+    let rerun = crate::running::batch::prepare_rerun(&args.run_dir, &args.cases)
+        .map_err(|e| Failed { exit: e.exit(), error: e.into() })?;
+    let opts = batch_options(&args.batch, Path::new("results"), rerun.plan())?;
+    run_batch(&args.batch, || rerun.run(&opts))
 }
 
 /// Resume the run in `run_dir`, made ready by `prepare`, with `opts` (by default those of

@@ -19,7 +19,7 @@ use toml::{Table, Value};
 
 use crate::experiment::control::JointController;
 use crate::experiment::trajectory::Trajectory;
-pub use raw::{LogEncoding, TopicMessage};
+pub use raw::{LogEncoding, Logging, TopicMessage};
 pub use source::Origin;
 
 /// A configuration error: where, which key, the value found, and what is allowed.
@@ -67,11 +67,24 @@ pub struct Plan {
     pub overrides: Vec<String>,
     pub seed: u64,
     pub cases: Vec<Case>,
+    /// Every file the plan was read from, each once: the experiment (or protocol) file, what
+    /// it `extends`, its entries, their CSVs.
+    pub inputs: Vec<crate::storage::Input>,
 }
 
 impl Plan {
     pub fn trials(&self) -> u64 {
         self.cases.iter().map(|c| u64::from(c.repetitions)).sum()
+    }
+}
+
+/// Add to `inputs` what `more` has that it lacks (a file read twice, as every case of a
+/// sweep reads its CSV, is one input).
+fn add_inputs<'a>(inputs: &mut Vec<crate::storage::Input>, more: impl IntoIterator<Item = &'a crate::storage::Input>) {
+    for input in more {
+        if !inputs.contains(input) {
+            inputs.push(input.clone());
+        }
     }
 }
 
@@ -90,6 +103,8 @@ pub struct Case {
     /// Sensor samples a real-time trial may skip before it aborts.
     pub max_missed_cycles: u64,
     pub log_encoding: LogEncoding,
+    /// What each trial logs: every cycle, every N-th, or nothing.
+    pub log: Logging,
     pub window: Window,
     pub backend: BackendPlan,
     /// The robot: every declared joint, driven or not, in the file's order. The backend is
@@ -110,6 +125,14 @@ pub struct Case {
 impl Case {
     pub fn duration_s(&self) -> f64 {
         self.steps as f64 * self.period_s
+    }
+
+    /// The files this case read itself: the CSVs of its recorded trajectories.
+    pub fn inputs(&self) -> impl Iterator<Item = &crate::storage::Input> {
+        self.joints.iter().filter_map(|j| match &j.trajectory.shape {
+            crate::experiment::trajectory::Shape::Recorded(r) => Some(&r.source),
+            _ => None,
+        })
     }
 
     /// The joints whose references come from a topic, with them, in joint order: a case
@@ -266,6 +289,9 @@ fn experiment(
     let points = sweep::points(table.remove("sweep"), &sources)?;
     let mut plan_cases = Vec::new();
     let mut header = None;
+    let mut inputs = sources.files.clone();
+    // The first case that drives a rig, and its backend: every other must drive the same.
+    let mut first_rig: Option<(String, BackendPlan)> = None;
     for ((case_name, case_table), point) in cases.iter().flat_map(|c| points.iter().map(move |p| (c, p))) {
         let mut merged = table.clone();
         source::merge(&mut merged, case_table.clone());
@@ -282,26 +308,38 @@ fn experiment(
         case.sweep = point.values.clone();
         header.get_or_insert(raw_header);
         // A run opens the rig once and runs its trials one after the other on it.
-        let rig = |c: &Case| match &c.backend {
-            BackendPlan::Hardware(_) => Some(c.backend.clone()),
-            BackendPlan::Plugin { library, .. } if library.is_real_time() => Some(c.backend.clone()),
-            _ => None,
+        let drives_rig = match &case.backend {
+            BackendPlan::Hardware(_) => true,
+            BackendPlan::Plugin { library, .. } => library.is_real_time(),
+            BackendPlan::Plant { .. } => false,
         };
-        if let (Some(mine), Some((first, theirs))) =
-            (rig(&case), plan_cases.iter().find_map(|c: &Case| Some((&c.name, rig(c)?))))
-            && mine != theirs
-        {
-            return Err(ConfigError::at(
-                case_sources.key("backend"),
-                "backend",
-                None,
-                format!("must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"),
-            ));
+        match &first_rig {
+            Some((first, theirs)) if drives_rig && case.backend != *theirs => {
+                return Err(ConfigError::at(
+                    case_sources.key("backend"),
+                    "backend",
+                    None,
+                    format!(
+                        "must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"
+                    ),
+                ));
+            }
+            None if drives_rig => first_rig = Some((case.name.clone(), case.backend.clone())),
+            _ => {}
         }
+        add_inputs(&mut inputs, case.inputs());
         plan_cases.push(case);
     }
     let (name, description, seed) = header.expect("at least one case");
-    Ok(Plan { name, description, source: path.to_path_buf(), overrides: overrides.to_vec(), seed, cases: plan_cases })
+    Ok(Plan {
+        name,
+        description,
+        source: path.to_path_buf(),
+        overrides: overrides.to_vec(),
+        seed,
+        cases: plan_cases,
+        inputs,
+    })
 }
 
 #[cfg(test)]

@@ -46,6 +46,7 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
     }
     let base = path.parent().unwrap_or(Path::new(""));
     let mut cases = Vec::new();
+    let mut inputs = sources.files.clone();
     for (i, entry) in raw.entries.iter().enumerate() {
         let key = format!("entries[{i}].file");
         let file = base.join(&entry.file);
@@ -61,6 +62,7 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
         sets.extend(entry.set.iter().cloned());
         sets.extend(overrides.iter().cloned());
         let plan = super::experiment(&file, entry_table, &entry_sources, &sets)?;
+        super::add_inputs(&mut inputs, &plan.inputs);
         for case in plan.cases {
             if let Some(earlier) = cases.iter().position(|c: &super::Case| c.name == case.name) {
                 return Err(error_at(
@@ -96,5 +98,6 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
         overrides: overrides.to_vec(),
         seed,
         cases,
+        inputs,
     })
 }

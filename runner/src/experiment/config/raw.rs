@@ -70,6 +70,109 @@ pub struct RawTrial {
     /// How the trial logs encode their messages: `cdr` (the ROS 2 profile) or `json`.
     #[serde(default)]
     pub log_encoding: LogEncoding,
+    /// What each trial logs: `"full"` (every cycle; the default), `{ every = N }` (every N-th
+    /// cycle, and every event) or `"none"` (no log: the metrics, the journal and the tables
+    /// only). The metrics are computed from every cycle whichever it is.
+    #[serde(default)]
+    pub log: Logging,
+}
+
+/// What a trial logs (`trial.log`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Logging {
+    /// Every cycle and event.
+    #[default]
+    Full,
+    /// Cycles 0, N, 2N, … and every event.
+    Every(u32),
+    /// Nothing: no log file.
+    None,
+}
+
+impl Logging {
+    /// Every how many cycles one is logged, if any is.
+    pub fn every(self) -> Option<u32> {
+        match self {
+            Logging::Full => Some(1),
+            Logging::Every(n) => Some(n),
+            Logging::None => None,
+        }
+    }
+}
+
+const LOGGING_EXPECTED: &str = "\"full\", \"none\" or { every = N } with N a whole number of cycles from 1";
+
+impl<'de> Deserialize<'de> for Logging {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Logging, D::Error> {
+        use serde::de::{self, Unexpected};
+        struct Expected;
+        impl<'de> de::Visitor<'de> for Expected {
+            type Value = Logging;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(LOGGING_EXPECTED)
+            }
+            fn visit_str<E: de::Error>(self, s: &str) -> Result<Logging, E> {
+                match s {
+                    "full" => Ok(Logging::Full),
+                    "none" => Ok(Logging::None),
+                    _ => Err(E::invalid_value(Unexpected::Str(s), &self)),
+                }
+            }
+            fn visit_map<A: de::MapAccess<'de>>(self, mut map: A) -> Result<Logging, A::Error> {
+                let mut every = None;
+                while let Some(key) = map.next_key::<String>()? {
+                    match key.as_str() {
+                        "every" => every = Some(map.next_value::<i64>()?),
+                        other => return Err(de::Error::unknown_field(other, &["every"])),
+                    }
+                }
+                match every {
+                    None => Err(de::Error::missing_field("every")),
+                    Some(n) => match u32::try_from(n) {
+                        Ok(n) if n >= 1 => Ok(Logging::Every(n)),
+                        _ => Err(de::Error::invalid_value(Unexpected::Signed(n), &self)),
+                    },
+                }
+            }
+        }
+        d.deserialize_any(Expected)
+    }
+}
+
+impl Serialize for Logging {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        match self {
+            Logging::Full => s.serialize_str("full"),
+            Logging::None => s.serialize_str("none"),
+            Logging::Every(n) => {
+                let mut map = s.serialize_map(Some(1))?;
+                map.serialize_entry("every", n)?;
+                map.end()
+            }
+        }
+    }
+}
+
+impl schemars::JsonSchema for Logging {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Logging".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "description": "What a trial logs.",
+            "oneOf": [
+                { "description": "Every cycle and event (\"full\"), or no log at all (\"none\").",
+                  "enum": ["full", "none"] },
+                { "description": "Every N-th cycle, and every event.",
+                  "type": "object",
+                  "properties": { "every": { "type": "integer", "minimum": 1, "maximum": 4294967295u32 } },
+                  "required": ["every"],
+                  "additionalProperties": false }
+            ]
+        })
+    }
 }
 
 /// A trial log's message encoding; one per file.

@@ -40,6 +40,8 @@ pub struct Sources {
     origins: HashMap<String, Located>,
     /// The experiment file itself, for errors with no better place.
     pub root: PathBuf,
+    /// Every file read: the experiment file first, then each file it `extends`, in turn.
+    pub files: Vec<crate::storage::Input>,
 }
 
 impl Sources {
@@ -85,8 +87,9 @@ impl Sources {
 pub fn load(path: &Path) -> Result<(Table, Sources), ConfigError> {
     let mut sources = Sources { root: path.to_path_buf(), ..Sources::default() };
     let mut chain = Vec::new();
-    let text = crate::storage::read_text(path, crate::storage::Limit::Experiment)
+    let (text, input) = crate::storage::read_input(path, crate::storage::Limit::Experiment)
         .map_err(|e| ConfigError::bare(format!("{}: cannot read experiment file: {}", path.display(), e.reason())))?;
+    sources.files.push(input);
     let table = load_chain(path, &text, &mut chain, &mut sources)?;
     Ok((table, sources))
 }
@@ -121,8 +124,8 @@ fn load_chain(path: &Path, text: &str, chain: &mut Vec<PathBuf>, sources: &mut S
         Some(Value::String(rel)) => {
             let target = path.parent().unwrap_or(Path::new(".")).join(&rel);
             // A file that cannot be read is reported at the key that names it.
-            let text =
-                crate::storage::read_text(&target, crate::storage::Limit::Experiment).map_err(|e| ConfigError {
+            let (text, input) =
+                crate::storage::read_input(&target, crate::storage::Limit::Experiment).map_err(|e| ConfigError {
                     origin: own.get("extends").map(|l: &Located| l.value.clone()),
                     key: "extends".into(),
                     value: Some(format!("{rel:?}")),
@@ -132,6 +135,7 @@ fn load_chain(path: &Path, text: &str, chain: &mut Vec<PathBuf>, sources: &mut S
                         e.to_string()
                     },
                 })?;
+            sources.files.push(input);
             Some(load_chain(&target, &text, chain, sources)?)
         }
         Some(other) => {

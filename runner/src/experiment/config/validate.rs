@@ -296,6 +296,7 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         steps,
         max_missed_cycles: raw.trial.max_missed_cycles.unwrap_or((steps / 20).max(10)),
         log_encoding: raw.trial.log_encoding,
+        log: raw.trial.log,
         window: Window { start_s, end_s },
         backend,
         robot,
