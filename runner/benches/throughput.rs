@@ -5,11 +5,16 @@
 //!   behind `dyn Backend`, to price the C ABI;
 //! - `q1_to_q8`: the 60 end-point trials end to end, MCAP logs and tables included;
 //! - `paper_protocol`: experiments/paper.toml's 110 trials end to end, the same way, with
-//!   the journal, the plots and the report page.
+//!   the journal, the plots and the report page;
+//! - `processes`: whole `softtrack` processes, as a user starts them, timed from outside
+//!   (process start, config, run folder, trials, syncs, tables, plots): `q8`, one small run
+//!   (8 trials), where the fixed cost of a run shows; `q1_to_q8`, q1..q8 as eight `softtrack
+//!   run` processes one after the other with full logs, as a user reproduces the end-point
+//!   table. (In this file rather than its own: each bench binary is another fat-LTO link in CI.)
 
 use std::path::Path;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use rayon::prelude::*;
 use softtrack::experiment::config;
 use softtrack::records::provenance::Provenance;
@@ -194,5 +199,44 @@ fn short_trials(c: &mut Criterion) {
     whole_run(c, "q1_3000_trials_of_2_s", &plan);
 }
 
-criterion_group!(benches, joint_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials);
+/// Run `softtrack run <experiment> --quiet` into `results`.
+fn run_process(experiment: &str, results: &Path) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_softtrack"))
+        .current_dir(experiments().join(".."))
+        .args(["run", "--quiet", "--results"])
+        .arg(results)
+        .arg(format!("experiments/{experiment}"))
+        .output()
+        .expect("softtrack runs");
+    assert!(out.status.success(), "{experiment}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn processes(c: &mut Criterion) {
+    let results = std::env::temp_dir().join(format!("softtrack-bench-processes-{}", std::process::id()));
+    let mut group = c.benchmark_group("processes");
+    group.sample_size(20);
+    // The results of the iteration before are removed outside the timing.
+    let empty = || {
+        let _ = std::fs::remove_dir_all(&results);
+    };
+    group.bench_function("q8", |b| {
+        b.iter_batched(empty, |()| run_process("q8.toml", &results), BatchSize::PerIteration)
+    });
+    group.sample_size(10);
+    group.bench_function("q1_to_q8", |b| {
+        b.iter_batched(
+            empty,
+            |()| {
+                for q in 1..=8 {
+                    run_process(&format!("q{q}.toml"), &results);
+                }
+            },
+            BatchSize::PerIteration,
+        )
+    });
+    group.finish();
+    let _ = std::fs::remove_dir_all(&results);
+}
+
+criterion_group!(benches, joint_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials, processes);
 criterion_main!(benches);
