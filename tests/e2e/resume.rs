@@ -557,3 +557,29 @@ fn regression_a_resume_whose_experiment_no_longer_validates_names_the_key() {
         )
     );
 }
+
+#[test]
+fn regression_a_run_that_logs_nothing_killed_twice_then_resumed_gives_the_uninterrupted_tables() {
+    let tmp = TempDir::new("resume-no-log");
+    let file = protocol(&tmp);
+    // Ten times LONG's trials: without logs they run that much faster.
+    let sets = ["--set", "repetitions=8", "--set", "trial.duration_s=4000", "--set", "trial.log=\"none\""];
+    let expected = uninterrupted_with(&file, &tmp, &sets).0;
+    let results = tmp.path().join("killed");
+    let mut child = start_run_with(&file, &results, &sets);
+    let dir = run_dir(&results);
+    for kill in 0..2 {
+        if kill > 0 {
+            child = start_resume(&dir);
+        }
+        assert!(wait_for(&mut child, &dir, 2), "the run finished before kill {kill}");
+        signal(&child, "KILL");
+        let _ = child.wait();
+    }
+    let out = start_resume(&dir).wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_each_of_completed_once(&dir, LONG_TRIALS);
+    assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
+    // No log was ever written, nor set aside.
+    assert_eq!(std::fs::read_dir(dir.join("trials")).unwrap().count(), 0);
+}

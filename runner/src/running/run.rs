@@ -155,14 +155,6 @@ impl Observer for Tee<'_> {
     }
 }
 
-/// Records nothing: the trial of a case that keeps no log (`trial.log = "none"`).
-struct NoLog;
-
-impl Observer for NoLog {
-    fn cycle(&mut self, _: f64, _: &[JointCycle]) {}
-    fn event(&mut self, _: f64, _: &str, _: &str) {}
-}
-
 /// Run one trial on `backend`, logging to `path` as its case's `trial.log` says; its
 /// outcome, and its log closed but not yet synced (none when the case keeps no log). A panic
 /// inside the trial is caught here: the backend was already put in the safe state by the
@@ -193,13 +185,10 @@ pub fn run_one(
         }
     };
     let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let ending = {
-        let log: &mut dyn Observer = match writer.as_mut() {
-            Some(w) => w,
-            None => &mut NoLog,
-        };
-        crate::trial::supervisor::guarded(|| run_trial(case, backend, spec.seed, &mut Tee(log, &mut trace)))
-    };
+    let ending = crate::trial::supervisor::guarded(|| match writer.as_mut() {
+        Some(log) => run_trial(case, backend, spec.seed, &mut Tee(log, &mut trace)),
+        None => run_trial(case, backend, spec.seed, &mut trace),
+    });
     let ending = ending.unwrap_or_else(|(msg, backtrace)| {
         // The safe state is already out: the guard sent it while unwinding.
         eprintln!("trial {} panicked: {msg}", spec.file_name());
