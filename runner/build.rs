@@ -27,17 +27,19 @@ fn main() {
         args.extend(SOURCES);
         git(&root, &args).map(|s| (!s.is_empty()).to_string()).unwrap_or_default()
     };
-    // A new commit moves HEAD (or the branch it names), which is where a rebuild must look.
-    if let Some(head) = git(&root, &["rev-parse", "--git-path", "HEAD"]) {
-        println!("cargo:rerun-if-changed={}", root.join(head).display());
-    }
+    // A new commit moves HEAD (or the branch it names), which is where a rebuild must look:
+    // the folder of its loose ref (a clone's refs start packed, and the first commit writes a
+    // loose file there), or packed-refs. Only paths that exist are named, because cargo takes
+    // a missing one for changed and would rebuild the crate on every command.
+    let mut watched = Vec::new();
+    watched.extend(git(&root, &["rev-parse", "--git-path", "HEAD"]).map(|p| root.join(p)));
     if let Some(branch) = git(&root, &["symbolic-ref", "-q", "HEAD"]) {
-        if let Some(reference) = git(&root, &["rev-parse", "--git-path", &branch]) {
-            println!("cargo:rerun-if-changed={}", root.join(reference).display());
-        }
-        if let Some(packed) = git(&root, &["rev-parse", "--git-path", "packed-refs"]) {
-            println!("cargo:rerun-if-changed={}", root.join(packed).display());
-        }
+        let reference = git(&root, &["rev-parse", "--git-path", &branch]).map(|p| root.join(p));
+        watched.extend(reference.and_then(|p| p.parent().map(Path::to_path_buf)));
+        watched.extend(git(&root, &["rev-parse", "--git-path", "packed-refs"]).map(|p| root.join(p)));
+    }
+    for path in watched.iter().filter(|p| p.exists()) {
+        println!("cargo:rerun-if-changed={}", path.display());
     }
     println!("cargo:rustc-env=SOFTTRACK_COMMIT={commit}");
     println!("cargo:rustc-env=SOFTTRACK_DIRTY={dirty}");
