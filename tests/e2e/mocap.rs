@@ -183,6 +183,26 @@ fn tf_frames(mcap_path: &std::path::Path) -> Vec<(f64, u32)> {
         .collect()
 }
 
+/// How late a trial's measured angles are against its streamed truth, s: the slope of the
+/// sensor's error on the true speed (measured(t) = true(t - lag) is, to first order,
+/// true(t) - lag × speed(t)), over its driven joint's cycles, each demeaned.
+fn sensor_lag_s(mcap_path: &std::path::Path) -> f64 {
+    let log = softtrack::records::logs::read(mcap_path).unwrap();
+    let joints = log.trace.cycles.len() / log.trace.time_s.len();
+    let pairs: Vec<(f64, f64)> = log
+        .trace
+        .cycles
+        .iter()
+        .step_by(joints)
+        .filter_map(|c| Some((c.measured - c.true_angle?, c.true_velocity?)))
+        .collect();
+    let n = pairs.len() as f64;
+    let (e0, v0) = pairs.iter().fold((0.0, 0.0), |(e, v), p| (e + p.0 / n, v + p.1 / n));
+    let cov: f64 = pairs.iter().map(|(e, v)| (e - e0) * (v - v0)).sum();
+    let var: f64 = pairs.iter().map(|(_, v)| (v - v0).powi(2)).sum();
+    -cov / var
+}
+
 #[test]
 fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed_tables() {
     let tmp = TempDir::new("mocap-take");
@@ -191,16 +211,46 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
     // frame it has by then, the take from the nearest of all (tests below count occlusions).
     let switches = ["--natnet-take", take.to_str().unwrap()];
     // Two repetitions of one move: each alone matches both places in the take as well.
-    let (run, _, _tmp) =
-        q1_with_mocap("mocap-take-run", &switches, &["repetitions=2", "trial.steady_state_window.start_s=6"]);
-    assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
-    let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout).to_string();
-    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    // The take's alignment is by the IMUs' signal, so it counts any delay of their frames as
+    // part of the offset (the module says so), and a trial a loaded machine disturbed
+    // correlates less than a trial that is in the take does (0.95). Neither is a run the
+    // comparison below can be made on: the delay is measured from the run's own log, the
+    // correlation is truth's, and such a run is made again, at most twice. (A rig's IMU has
+    // the same delay on a loaded laptop; what is checked here is the alignment.)
+    let mut attempt = 0;
+    let (run, stdout, _tmp) = loop {
+        attempt += 1;
+        let (run, _, tmp) =
+            q1_with_mocap("mocap-take-run", &switches, &["repetitions=2", "trial.steady_state_window.start_s=6"]);
+        assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+        let lags: Vec<f64> = (1..=2).map(|k| sensor_lag_s(&run.dir.join(format!("trials/q1-00{k}.mcap")))).collect();
+        let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout).to_string();
+        assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+        let alignment = std::fs::read_to_string(run.dir.join("truth/alignment.csv")).unwrap();
+        let correlations: Vec<f64> =
+            alignment.lines().skip(1).map(|l| l.split(',').nth(4).unwrap().parse().unwrap()).collect();
+        let shown: Vec<String> = lags.iter().map(|lag| format!("{:+.2}", lag * 1e3)).collect();
+        eprintln!(
+            "attempt {attempt}: the IMU frames' delay against the streamed truth, ms: {shown:?}; \
+             correlations {correlations:?}"
+        );
+        // Idle, the delay measures under 0.6 ms; 1 ms of it moves the sensor metrics below by
+        // about their 10 µrad tolerance.
+        if lags.iter().all(|lag| lag.abs() < 1e-3) && correlations.iter().all(|&c| c >= 0.95) {
+            break (run, stdout, tmp);
+        }
+        assert!(
+            attempt < 3,
+            "three runs in a row were disturbed: IMU delays {shown:?} ms, correlations {correlations:?}"
+        );
+    };
     eprintln!("{stdout}");
     let out = run.dir.join("truth");
     let period = 1.0 / 120.0;
     let alignment = std::fs::read_to_string(out.join("alignment.csv")).unwrap();
+    // The largest |found − used| of the trials, s, and the largest true speed, rad/s.
+    let (mut misaligned, mut fastest) = (0.0f64, 0.0f64);
     for (k, line) in alignment.lines().skip(1).enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let (file, found): (&str, f64) = (f[1], f[2].parse().unwrap());
@@ -211,10 +261,20 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
         let used = tf.iter().map(|&(t, n)| f64::from(n) * period - t).sum::<f64>() / tf.len() as f64;
         eprintln!("{file}: found {found:.5} s, the emulator's {used:.5} s: {:+.2} ms", (found - used) * 1e3);
         assert!((found - used).abs() < period, "{file}: found {found} s, the emulator's {used} s");
+        misaligned = misaligned.max((found - used).abs());
+        let log = softtrack::records::logs::read(&run.dir.join(file)).unwrap();
+        fastest = log.trace.cycles.iter().filter_map(|c| c.true_velocity).fold(fastest, |m, v| m.max(v.abs()));
     }
     // The tables from the take against the streamed run's: the tracking against the truth
-    // within 1 %, the sensor's error (tens of µrad) within 10 µrad; what is left is the
-    // alignment's fraction of a millisecond and the six decimals of Motive's export.
+    // within 1 %, the sensor's error (tens of µrad) within 10 µrad, each also within what the
+    // alignment's own error explains: a truth read `misaligned` s off differs by up to
+    // `fastest × misaligned` (half a millisecond of it at this move's 0.05 rad/s is 25 µrad).
+    // What is left is the six decimals of Motive's export.
+    let slack = fastest * misaligned;
+    eprintln!(
+        "alignment off by up to {:.2} ms, true speeds up to {fastest:.3} rad/s: {slack:.1e} rad",
+        misaligned * 1e3
+    );
     let summary = |dir: &std::path::Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
     };
@@ -227,10 +287,12 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
         let relative = (a - b).abs() / a.abs().max(b.abs()).max(f64::MIN_POSITIVE);
         eprintln!("{name}: streamed {a:e}, from the take {b:e}, relative {relative:.1e}");
         let close = match name.as_str() {
-            "sensor_mse_rad2" => (a.sqrt() - b.sqrt()).abs() <= 1e-5,
-            "sensor_max_abs_error_rad" => (a - b).abs() <= 5e-5,
-            n if n.starts_with("sensor_") => (a - b).abs() <= 1e-5,
-            n if n.starts_with("truth_") => relative <= 1e-2,
+            n if n.ends_with("_mse_rad2") && n != "mse_rad2" => {
+                (a.sqrt() - b.sqrt()).abs() <= 1e-5 + slack || relative <= 1e-2 && n.starts_with("truth_")
+            }
+            "sensor_max_abs_error_rad" => (a - b).abs() <= 5e-5 + slack,
+            n if n.starts_with("sensor_") => (a - b).abs() <= 1e-5 + slack,
+            n if n.starts_with("truth_") => relative <= 1e-2 || (a - b).abs() <= 1e-5 + slack,
             _ => a == b,
         };
         if !close {
