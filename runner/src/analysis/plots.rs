@@ -348,13 +348,21 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
             error, averaged over the case's completed trials, with a band of ± 1 SD over trials. \
             Time is in seconds (the paper's figures use centiseconds).\n\n";
     if cases.len() > MAX_PLOTTED_CASES {
+        // A heading per case would make a page of 10⁵ headings that no one reads: the tables
+        // hold every case, and summary.md's Sweep section shows them over the grid.
+        let completed: u64 = summary.cases.iter().map(|c| u64::from(c.completed)).sum();
+        let trials: u64 = summary.cases.iter().map(|c| u64::from(c.trials)).sum();
         let _ = writeln!(
             out,
-            "This run has {} cases, more than {MAX_PLOTTED_CASES}: it is a sweep, so no plot was drawn per case. \
-             The tables hold every case.\n",
+            "This run has {} cases, more than {MAX_PLOTTED_CASES}: it is a sweep, so no plot was drawn and no \
+             case is listed here; {completed} of its {trials} trials completed. The tables hold every case, and \
+             [summary.md](summary.md)'s Sweep section shows them over the grid.",
             cases.len()
         );
+        return out;
     }
+    let by_name: std::collections::HashMap<&str, &crate::analysis::report::CaseSummary> =
+        summary.cases.iter().map(|c| (c.case.as_str(), c)).collect();
     let mut current = "";
     for (case, plot) in cases.iter().zip(plotted) {
         let fig = figure(&case.name);
@@ -362,7 +370,7 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
             let _ = writeln!(out, "## {fig}\n");
             current = fig;
         }
-        let c = summary.cases.iter().find(|c| c.case == case.name);
+        let c = by_name.get(case.name.as_str());
         let (done, total) = c.map_or((0, 0), |c| (c.completed, c.trials));
         let _ = writeln!(out, "### {}\n\n{} ({done}/{total} trials completed)\n", case.name, case.description);
         match plot {
@@ -373,8 +381,7 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
             None if case.log != Logging::Full => {
                 out += "Not plotted: its trials do not keep full logs (`trial.log`).\n\n";
             }
-            None if cases.len() <= MAX_PLOTTED_CASES => out += "No completed trial, so no plot.\n\n",
-            None => {}
+            None => out += "No completed trial, so no plot.\n\n",
         }
     }
     out

@@ -559,41 +559,35 @@ impl Summary {
         out += "Each cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
                 the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
                 high share at the limit means the gains ask for more than the actuator has.\n\n";
+        // Each case's place: its row value, its column value and the rest, found once, so
+        // that the grids take one look-up per cell (a sweep of 10⁵ points has 10⁵ cells).
         let value = |c: &CaseSummary, key: &str| c.sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone());
-        let distinct = |key: &str| {
-            let mut seen: Vec<String> = Vec::new();
-            for c in &swept {
-                if let Some(v) = value(c, key)
-                    && !seen.contains(&v)
-                {
-                    seen.push(v);
-                }
-            }
-            seen
-        };
         let leaf = |key: &str| key.rsplit('.').next().unwrap_or(key).to_string();
         let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
-        let rows = distinct(rows_key);
-        let cols = cols_key.map(distinct).unwrap_or_else(|| vec![String::new()]);
-        // One grid per combination of the remaining keys, in the order they first appear.
-        let mut groups: Vec<Vec<(String, String)>> = Vec::new();
-        for c in &swept {
-            let rest: Vec<(String, String)> = c.sweep.iter().skip(2).cloned().collect();
-            if !groups.contains(&rest) {
-                groups.push(rest);
-            }
+        // The values of a key, and the groups, in the order they first appear.
+        fn first_seen<T: Clone + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> Vec<T> {
+            let mut seen = std::collections::HashSet::new();
+            items.filter(|x| seen.insert(x.clone())).collect()
         }
-        let joints: Vec<String> = {
-            let mut j: Vec<String> = Vec::new();
-            for c in &swept {
-                for js in &c.joints {
-                    if !j.contains(&js.joint) {
-                        j.push(js.joint.clone());
-                    }
-                }
-            }
-            j
-        };
+        let rows = first_seen(swept.iter().filter_map(|c| value(c, rows_key)));
+        let cols = cols_key
+            .map(|k| first_seen(swept.iter().filter_map(|c| value(c, k))))
+            .unwrap_or_else(|| vec![String::new()]);
+        // One grid per combination of the remaining keys.
+        let rest = |c: &CaseSummary| -> Vec<(String, String)> { c.sweep.iter().skip(2).cloned().collect() };
+        let groups = first_seen(swept.iter().map(|c| rest(c)));
+        let joints = first_seen(swept.iter().flat_map(|c| c.joints.iter().map(|j| j.joint.clone())));
+        let mut place: std::collections::HashMap<
+            (Option<String>, Option<String>, Vec<(String, String)>),
+            &CaseSummary,
+        > = std::collections::HashMap::new();
+        for c in &swept {
+            let col = match cols_key {
+                Some(k) => value(c, k),
+                None => Some(String::new()),
+            };
+            place.entry((value(c, rows_key), col, rest(c))).or_insert(c);
+        }
         for joint in &joints {
             for group in &groups {
                 let at = if group.is_empty() {
@@ -615,11 +609,7 @@ impl Summary {
                 for row in &rows {
                     let _ = write!(out, "| {row} |");
                     for col in &cols {
-                        let case = swept.iter().find(|c| {
-                            value(c, rows_key).as_ref() == Some(row)
-                                && cols_key.is_none_or(|k| value(c, k).as_ref() == Some(col))
-                                && c.sweep.iter().skip(2).cloned().collect::<Vec<_>>() == *group
-                        });
+                        let case = place.get(&(Some(row.clone()), Some(col.clone()), group.clone()));
                         let cell = case.and_then(|c| c.joints.iter().find(|j| &j.joint == joint)).map_or(
                             "–".to_string(),
                             |j| match (j.get("mse_rad2"), j.get("effort_pwm2_s"), j.get("saturated_fraction")) {
