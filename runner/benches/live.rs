@@ -10,7 +10,7 @@ use std::net::TcpStream;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use softtrack::records::live::{LiveView, Topic};
-use softtrack::records::messages::LogEncoding;
+use softtrack::records::messages::{LogCompression, LogEncoding};
 use softtrack::records::record::TrialWriter;
 use softtrack::trial::session::{JointCycle, Observer};
 use tungstenite::client::IntoClientRequest;
@@ -47,9 +47,14 @@ fn per_cycle(
 ) {
     let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
     group.bench_function(name, |b| {
-        let mut writer =
-            TrialWriter::create("/dev/null".as_ref(), &["abad", "fe"], 0.01, LogEncoding::Cdr, Default::default())
-                .unwrap();
+        let mut writer = TrialWriter::create(
+            "/dev/null".as_ref(),
+            &["abad", "fe"],
+            0.01,
+            (LogEncoding::Cdr, LogCompression::Zstd),
+            Default::default(),
+        )
+        .unwrap();
         attach(&mut writer);
         let mut step = 0u64;
         b.iter(|| {
@@ -160,8 +165,14 @@ fn ros2_cycles(c: &mut Criterion) {
     };
     // Until the subscriber has had a message: discovery is done both ways.
     let warm = std::time::Instant::now();
-    let mut writer =
-        TrialWriter::create("/dev/null".as_ref(), &["abad", "fe"], 0.01, LogEncoding::Cdr, Default::default()).unwrap();
+    let mut writer = TrialWriter::create(
+        "/dev/null".as_ref(),
+        &["abad", "fe"],
+        0.01,
+        (LogEncoding::Cdr, LogCompression::Zstd),
+        Default::default(),
+    )
+    .unwrap();
     writer.publish(node.show().unwrap());
     let mut step = 0u64;
     while matched_rx.try_recv().is_err() {

@@ -12,7 +12,7 @@
 //!   run` processes one after the other with full logs, as a user reproduces the end-point
 //!   table. (In this file rather than its own: each bench binary is another fat-LTO link in CI.)
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use rayon::prelude::*;
@@ -199,6 +199,93 @@ fn short_trials(c: &mut Criterion) {
     whole_run(c, "q1_3000_trials_of_2_s", &plan);
 }
 
+/// One 30 s two-joint trial (q5), end to end as `whole_run`, with its log's chunks in each
+/// compression: what `trial.log_compression` costs (log_size has the bytes).
+fn log_compression(c: &mut Criterion) {
+    for compression in ["zstd", "lz4", "none"] {
+        let sets = ["repetitions=1".to_string(), format!("trial.log_compression={compression}")];
+        let plan = config::load(&experiments().join("q5.toml"), &sets).unwrap();
+        whole_run(c, &format!("q5_one_trial_log_{compression}"), &plan);
+    }
+}
+
+/// The chunks of that trial's log compressed by each codec, on their own: LZ4 as the MCAP
+/// writer drives it (the records written one by one into an LZ4 frame whose content
+/// checksum, XXH32, the lz4 crate turns on), the same without the checksum, LZ4 over the
+/// whole chunk at once without it, and zstd at level 1 (what the writer does for
+/// `log_compression = "zstd"`). Prints each one's bytes; the chunks are the uncompressed log's.
+fn chunk_codecs(c: &mut Criterion) {
+    use std::io::Write;
+    let sets = ["repetitions=1", "trial.log_compression=none"].map(String::from);
+    let plan = config::load(&experiments().join("q5.toml"), &sets).unwrap();
+    let out = std::env::temp_dir().join(format!("softtrack-bench-codecs-{}", std::process::id()));
+    let run = run::run(&plan, &RunOptions::new(&out), &Provenance::now()).unwrap();
+    let log = std::fs::read(run.run_dir.join("trials/q5-001.mcap")).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    // Each chunk's records, each record's bytes apart (opcode, length, body).
+    let data: Vec<Vec<u8>> = mcap::read::LinearReader::new(&log)
+        .unwrap()
+        .filter_map(|r| match r.unwrap() {
+            mcap::records::Record::Chunk { data, .. } => Some(data.into_owned()),
+            _ => None,
+        })
+        .collect();
+    let chunks: Vec<Vec<&[u8]>> = data
+        .iter()
+        .map(|chunk| {
+            let (mut records, mut rest) = (Vec::new(), chunk.as_slice());
+            while !rest.is_empty() {
+                let n = 9 + u64::from_le_bytes(rest[1..9].try_into().unwrap()) as usize;
+                records.push(&rest[..n]);
+                rest = &rest[n..];
+            }
+            records
+        })
+        .collect();
+    let raw: usize = chunks.iter().flatten().map(|r| r.len()).sum();
+    let lz4 = |checksum: bool, whole: bool| {
+        let mut total = 0;
+        for records in &chunks {
+            let mut encoder = lz4::EncoderBuilder::new()
+                .block_checksum(lz4::liblz4::BlockChecksum::NoBlockChecksum)
+                .checksum(if checksum {
+                    lz4::liblz4::ContentChecksum::ChecksumEnabled
+                } else {
+                    lz4::liblz4::ContentChecksum::NoChecksum
+                })
+                .build(Vec::with_capacity(64 << 10))
+                .unwrap();
+            if whole {
+                encoder.write_all(&records.concat()).unwrap();
+            } else {
+                for r in records {
+                    encoder.write_all(r).unwrap();
+                }
+            }
+            total += encoder.finish().0.len();
+        }
+        total
+    };
+    let zstd1 =
+        || chunks.iter().map(|records| zstd::bulk::compress(&records.concat(), 1).unwrap().len()).sum::<usize>();
+    println!(
+        "chunk_codecs: {} chunks, {raw} bytes uncompressed; lz4 per record with checksum {} bytes, without {}, \
+         whole chunk without {}; zstd 1 {}",
+        chunks.len(),
+        lz4(true, false),
+        lz4(false, false),
+        lz4(false, true),
+        zstd1()
+    );
+    let mut group = c.benchmark_group("chunk_codecs");
+    group.throughput(Throughput::Bytes(raw as u64));
+    group.bench_function("lz4_per_record_with_checksum", |b| b.iter(|| lz4(true, false)));
+    group.bench_function("lz4_per_record", |b| b.iter(|| lz4(false, false)));
+    group.bench_function("lz4_whole_chunk", |b| b.iter(|| lz4(false, true)));
+    group.bench_function("zstd_1_whole_chunk", |b| b.iter(zstd1));
+    group.finish();
+}
+
 /// Run `softtrack run <experiment> --quiet` into `results`.
 fn run_process(experiment: &str, results: &Path) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_softtrack"))
@@ -234,9 +321,58 @@ fn processes(c: &mut Criterion) {
             BatchSize::PerIteration,
         )
     });
+    // The same eight experiments by runner/benches/python_peer.py, one process, side by side.
+    match peer_python() {
+        Ok(python) => {
+            let files: Vec<String> = (1..=8).map(|q| format!("experiments/q{q}.toml")).collect();
+            group.bench_function("python_peer_q1_to_q8", |b| {
+                b.iter_batched(
+                    empty,
+                    |()| {
+                        let out = std::process::Command::new(&python)
+                            .current_dir(experiments().join(".."))
+                            .arg("runner/benches/python_peer.py")
+                            .arg(&results)
+                            .args(&files)
+                            .output()
+                            .expect("python runs");
+                        assert!(out.status.success(), "python_peer.py: {}", String::from_utf8_lossy(&out.stderr));
+                    },
+                    BatchSize::PerIteration,
+                )
+            });
+        }
+        Err(why) => println!("processes/python_peer_q1_to_q8: not run: {why}"),
+    }
     group.finish();
     let _ = std::fs::remove_dir_all(&results);
 }
 
-criterion_group!(benches, joint_steps, plugin_steps, q1_to_q8, paper_protocol, short_trials, processes);
+/// A Python with the official MCAP writer for ROS 2: `SOFTTRACK_PEER_PYTHON`, else the
+/// virtual environment .ci/run makes (target/ros2-venv).
+fn peer_python() -> Result<PathBuf, String> {
+    let python = std::env::var_os("SOFTTRACK_PEER_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| experiments().join("../target/ros2-venv/bin/python"));
+    let check = std::process::Command::new(&python).args(["-c", "import mcap_ros2.writer"]).output();
+    match check {
+        Ok(out) if out.status.success() => Ok(python),
+        Ok(out) => Err(format!("{} has no mcap_ros2: {}", python.display(), String::from_utf8_lossy(&out.stderr))),
+        Err(e) => {
+            Err(format!("{}: {e} (set SOFTTRACK_PEER_PYTHON to a Python with mcap-ros2-support)", python.display()))
+        }
+    }
+}
+
+criterion_group!(
+    benches,
+    joint_steps,
+    plugin_steps,
+    q1_to_q8,
+    paper_protocol,
+    short_trials,
+    log_compression,
+    chunk_codecs,
+    processes
+);
 criterion_main!(benches);

@@ -506,7 +506,7 @@ fn write_copy(
     metadata.insert("truth_offset_s".into(), offset_s.to_string());
     metadata.insert("truth_correlation".into(), correlation.to_string());
     let joints: Vec<&str> = log.joints.iter().map(String::as_str).collect();
-    let mut w = TrialWriter::create(path, &joints, log.period_s, log.encoding, metadata)?;
+    let mut w = TrialWriter::create(path, &joints, log.period_s, (log.encoding, log.compression), metadata)?;
     let n = log.trace.joints;
     let mut events = log.events.iter().peekable();
     let mut replay = |w: &mut TrialWriter, before: usize| {

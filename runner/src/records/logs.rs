@@ -10,7 +10,7 @@ use std::path::Path;
 
 use crate::experiment::config::Window;
 use crate::experiment::control::{Output, Reference};
-use crate::records::messages::{self, Cycle, Event, JointState, LogEncoding, LoopTiming};
+use crate::records::messages::{self, Cycle, Event, JointState, LogCompression, LogEncoding, LoopTiming};
 use crate::records::record::METADATA_NAME;
 use crate::trial::identity::{Status, TrialOutcome};
 use crate::trial::metrics::Trace;
@@ -53,6 +53,8 @@ pub struct TrialLog {
     pub metadata: std::collections::BTreeMap<String, String>,
     /// How its messages are encoded.
     pub encoding: LogEncoding,
+    /// How its chunks are compressed (its first chunk's; `None` with no chunk).
+    pub compression: LogCompression,
 }
 
 /// An event of a log, and where it lies among the cycles.
@@ -122,7 +124,8 @@ impl From<LogError> for ScanError {
 /// Every record of a log's data section in file order, the records inside its chunks
 /// included, to `f`. No length in the file is taken at its word beyond what the file could
 /// hold: a record (a chunk's decompressed records too) may claim at most 255 times the file's
-/// size, LZ4's largest possible expansion. (mcap's own `MessageStream` sets no such bound
+/// size, LZ4's largest possible expansion (a log's zstd chunks expand some 5 times). (mcap's
+/// own `MessageStream` sets no such bound
 /// inside compressed chunks, and a flipped bit there made it allocate 2.6 EB.)
 fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), LogError>) -> Result<(), ScanError> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
@@ -162,6 +165,12 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
         .find(|m| m.name == METADATA_NAME)
         .ok_or_else(|| content(format!("no `{METADATA_NAME}` metadata record")))?;
     let meta = mcap::read::metadata(bytes, index).map_err(mcap_err)?.metadata;
+    let compression = match summary.chunk_indexes.first().map(|c| c.compression.as_str()) {
+        Some("zstd") => LogCompression::Zstd,
+        Some("lz4") => LogCompression::Lz4,
+        Some("") | None => LogCompression::None,
+        Some(other) => return Err(content(format!("chunks compressed as `{other}`, which is neither zstd nor lz4"))),
+    };
     let get = |key: &str| meta.get(key).ok_or_else(|| content(format!("metadata has no `{key}`")));
     let num = |key: &str| -> Result<f64, LogError> {
         get(key)?.parse::<f64>().map_err(|e| content(format!("metadata `{key}`: {e}")))
@@ -287,6 +296,7 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<TrialLog, LogError> {
         fault,
         events,
         encoding: cycle_encoding.unwrap_or(LogEncoding::Cdr),
+        compression,
         metadata: meta.into_iter().collect(),
     })
 }
@@ -367,7 +377,7 @@ mod tests {
 
     /// A log of `cycles` cycles of q5's first trial with `events` after them, parsed back.
     fn round_trip(
-        encoding: LogEncoding,
+        (encoding, compression): (LogEncoding, LogCompression),
         cycles: usize,
         events: &[&str],
     ) -> (Vec<Vec<JointCycle>>, Result<TrialLog, LogError>) {
@@ -376,11 +386,12 @@ mod tests {
         let metadata = crate::records::provenance::Provenance::now().trial_metadata(spec);
         let keys: Vec<&str> = spec.case.joints.iter().map(|j| j.name.as_str()).collect();
         let path = std::env::temp_dir().join(format!(
-            "softtrack-logs-{}-{encoding:?}-{}.mcap",
+            "softtrack-logs-{}-{encoding:?}-{compression:?}-{}.mcap",
             std::process::id(),
             events.join("-")
         ));
-        let mut writer = TrialWriter::create(&path, &keys, spec.case.period_s, encoding, metadata).unwrap();
+        let mut writer =
+            TrialWriter::create(&path, &keys, spec.case.period_s, (encoding, compression), metadata).unwrap();
         writer.event(0.0, "start", "case q5");
         let mut written = Vec::new();
         for k in 0..cycles {
@@ -407,35 +418,38 @@ mod tests {
     }
 
     #[test]
-    fn a_log_reads_back_bit_for_bit_in_both_encodings() {
-        for encoding in [LogEncoding::Cdr, LogEncoding::Json] {
-            let (written, back) = round_trip(encoding, 25, &["stop"]);
-            let log = back.unwrap();
-            assert_eq!((log.trial, log.case.as_str(), log.repetition), (1, "q5", 1));
-            assert_eq!(log.fault, None);
-            assert_eq!(log.trace.time_s.len(), 25);
-            let read: Vec<&JointCycle> = log.trace.cycles.iter().collect();
-            let flat: Vec<&JointCycle> = written.iter().flatten().collect();
-            assert_eq!(read.len(), flat.len());
-            for (a, b) in read.iter().zip(&flat) {
-                let bits = |c: &JointCycle| {
-                    [c.reference.angle, c.reference.velocity, c.reference.acceleration, c.measured, c.output.u]
-                        .map(f64::to_bits)
-                };
-                assert_eq!(bits(a), bits(b), "{encoding:?}");
-                assert_eq!(a.true_angle.map(f64::to_bits), b.true_angle.map(f64::to_bits));
+    fn a_log_reads_back_bit_for_bit_in_both_encodings_and_every_compression() {
+        for compression in [LogCompression::Lz4, LogCompression::Zstd, LogCompression::None] {
+            for encoding in [LogEncoding::Cdr, LogEncoding::Json] {
+                let (written, back) = round_trip((encoding, compression), 25, &["stop"]);
+                let log = back.unwrap();
+                assert_eq!((log.encoding, log.compression), (encoding, compression));
+                assert_eq!((log.trial, log.case.as_str(), log.repetition), (1, "q5", 1));
+                assert_eq!(log.fault, None);
+                assert_eq!(log.trace.time_s.len(), 25);
+                let read: Vec<&JointCycle> = log.trace.cycles.iter().collect();
+                let flat: Vec<&JointCycle> = written.iter().flatten().collect();
+                assert_eq!(read.len(), flat.len());
+                for (a, b) in read.iter().zip(&flat) {
+                    let bits = |c: &JointCycle| {
+                        [c.reference.angle, c.reference.velocity, c.reference.acceleration, c.measured, c.output.u]
+                            .map(f64::to_bits)
+                    };
+                    assert_eq!(bits(a), bits(b), "{encoding:?} {compression:?}");
+                    assert_eq!(a.true_angle.map(f64::to_bits), b.true_angle.map(f64::to_bits));
+                }
             }
         }
     }
 
     #[test]
     fn the_last_event_of_a_log_without_stop_is_its_fault() {
-        let (_, back) = round_trip(LogEncoding::Cdr, 3, &["sensor"]);
+        let (_, back) = round_trip((LogEncoding::Cdr, LogCompression::Lz4), 3, &["sensor"]);
         let (kind, message, _) = back.unwrap().fault.unwrap();
         assert_eq!((kind, message.as_str()), (FaultKind::Sensor, "why"));
-        let (_, back) = round_trip(LogEncoding::Cdr, 3, &[]);
+        let (_, back) = round_trip((LogEncoding::Cdr, LogCompression::Lz4), 3, &[]);
         assert_eq!(back.unwrap().fault.unwrap().0, FaultKind::CutOff);
-        let (_, back) = round_trip(LogEncoding::Cdr, 3, &["melted"]);
+        let (_, back) = round_trip((LogEncoding::Cdr, LogCompression::Lz4), 3, &["melted"]);
         let err = back.unwrap_err().to_string();
         assert!(err.contains("an event of kind `melted`"), "{err}");
     }

@@ -12,7 +12,7 @@
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::experiment::config::LogEncoding;
+pub use crate::experiment::config::{LogCompression, LogEncoding};
 
 /// An f64 that JSON writes as `null` when it is not finite (JSON has no NaN) and reads back
 /// as NaN; CDR carries every f64 bit for bit.

@@ -16,7 +16,8 @@ use mcap::records::{MessageHeader, Metadata};
 
 use crate::records::live::{Topic, TrialStream};
 use crate::records::messages::{
-    self, Cycle, Event, JointCycle, JointState, LogEncoding, LoopTiming, MessageType, Real, TfMessage, Time,
+    self, Cycle, Event, JointCycle, JointState, LogCompression, LogEncoding, LoopTiming, MessageType, Real, TfMessage,
+    Time,
 };
 use crate::records::ros2::GraphStream;
 use crate::trial::session::{JointCycle as LoopCycle, Observer};
@@ -73,23 +74,29 @@ impl TrialWriter {
         path: &Path,
         joints: &[&str],
         period_s: f64,
-        encoding: LogEncoding,
+        (encoding, compression): (LogEncoding, LogCompression),
         metadata: BTreeMap<String, String>,
     ) -> Result<Self, RecordError> {
         let shown = path.display().to_string();
         let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
-        // CDR logs in LZ4 chunks: a 30 s two-joint trial is 0.56 MB instead of 0.97, and rosbag2
-        // and Foxglove read LZ4. JSON logs stay uncompressed, so they can be grepped. (logs.rs
-        // reads chunks with every length bounded by the file's size.) No per-chunk CRCs: the
-        // writer updates a chunk CRC on every small record write, which cost 12 % of the run;
-        // the summary's CRC still covers the indexes a reader trusts.
-        let compression = match encoding {
-            LogEncoding::Cdr => Some(mcap::Compression::Lz4),
-            LogEncoding::Json => None,
+        // Each chunk compressed on its own, as `trial.log_compression` says (its doc comment
+        // has the measurements behind the default); rosbag2, Foxglove and rosbags read zstd and
+        // LZ4 alike. (logs.rs reads chunks with every length bounded by the file's size.) No
+        // per-chunk CRCs: the writer updates a chunk CRC on every small record write, which
+        // cost 12 % of the run; the summary's CRC still covers the indexes a reader trusts.
+        let (compression, level) = match compression {
+            // Level 1: zstd's fastest standard level, already smaller than LZ4's.
+            LogCompression::Zstd => (Some(mcap::Compression::Zstd), 1),
+            // The lz4 crate's default, which the writer uses unless told.
+            LogCompression::Lz4 => (Some(mcap::Compression::Lz4), 0),
+            LogCompression::None => (None, 0),
         };
         let opts = mcap::WriteOptions::new()
             .compression(compression)
+            .compression_level(level)
+            // One thread: a chunk is tens of kB, and trials already run one per core.
+            .compression_threads(0)
             .calculate_chunk_crcs(false)
             // Each chunk is built in memory and written once, instead of written in place and
             // its header patched by seeking back; the buffer is kept small, as chunks close
@@ -390,7 +397,9 @@ mod tests {
     #[test]
     fn a_log_that_cannot_be_created_is_an_error_naming_it() {
         let path = Path::new("/nonexistent/softtrack/q1-001.mcap");
-        let err = TrialWriter::create(path, &["abad"], 0.01, LogEncoding::Cdr, BTreeMap::new()).err().unwrap();
+        let err = TrialWriter::create(path, &["abad"], 0.01, (LogEncoding::Cdr, LogCompression::Zstd), BTreeMap::new())
+            .err()
+            .unwrap();
         assert!(err.to_string().contains("/nonexistent/softtrack/q1-001.mcap"), "{err}");
     }
 }

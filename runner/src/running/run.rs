@@ -173,7 +173,8 @@ pub fn run_one(
         Some(every) => {
             let keys: Vec<&str> = case.joints.iter().map(|j| j.name.as_str()).collect();
             let metadata = provenance.trial_metadata(spec);
-            let mut writer = TrialWriter::create(path, &keys, case.period_s, case.log_encoding, metadata)?;
+            let mut writer =
+                TrialWriter::create(path, &keys, case.period_s, (case.log_encoding, case.log_compression), metadata)?;
             writer.log_every(every);
             if let Some(stream) = opts.live.as_ref().and_then(|l| l.show()) {
                 writer.show(stream);

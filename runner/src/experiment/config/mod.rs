@@ -19,7 +19,7 @@ use toml::{Table, Value};
 
 use crate::experiment::control::JointController;
 use crate::experiment::trajectory::Trajectory;
-pub use raw::{LogEncoding, Logging, TopicMessage};
+pub use raw::{LogCompression, LogEncoding, Logging, TopicMessage};
 pub use source::Origin;
 
 /// A configuration error: where, which key, the value found, and what is allowed.
@@ -103,6 +103,7 @@ pub struct Case {
     /// Sensor samples a real-time trial may skip before it aborts.
     pub max_missed_cycles: u64,
     pub log_encoding: LogEncoding,
+    pub log_compression: LogCompression,
     /// What each trial logs: every cycle, every N-th, or nothing.
     pub log: Logging,
     pub window: Window,

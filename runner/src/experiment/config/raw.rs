@@ -70,6 +70,11 @@ pub struct RawTrial {
     /// How the trial logs encode their messages: `cdr` (the ROS 2 profile) or `json`.
     #[serde(default)]
     pub log_encoding: LogEncoding,
+    /// How a log's chunks are compressed: `lz4`, `zstd` or `none`. Default for `cdr` logs:
+    /// `zstd` on a rig (15 % smaller; the loop waits on the clock anyway), `lz4` on the plant
+    /// and plugins (half zstd's CPU: it is most of a simulated run's cost after the loop).
+    /// Default for `json` logs: `none`, so they stay greppable.
+    pub log_compression: Option<LogCompression>,
     /// What each trial logs: `"full"` (every cycle; the default), `{ every = N }` (every N-th
     /// cycle, and every event) or `"none"` (no log: the metrics, the journal and the tables
     /// only). The metrics are computed from every cycle whichever it is.
@@ -184,6 +189,18 @@ pub enum LogEncoding {
     Cdr,
     /// JSON messages with JSON Schemas, for reading a log as text.
     Json,
+}
+
+/// How a trial log's chunks are compressed, each on its own (MCAP's chunk compression).
+#[derive(schemars::JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogCompression {
+    /// Zstandard at level 1.
+    Zstd,
+    /// LZ4 frames.
+    Lz4,
+    /// Uncompressed.
+    None,
 }
 
 #[derive(schemars::JsonSchema, Clone, Debug, Deserialize, Serialize)]
