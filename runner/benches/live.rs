@@ -38,6 +38,18 @@ fn subscribed_client(view: &LiveView) -> WebSocket<TcpStream> {
     ws
 }
 
+/// A two-joint trial's log into /dev/null, in the plant's default format (CDR, LZ4 chunks).
+fn null_writer() -> TrialWriter {
+    TrialWriter::create(
+        "/dev/null".as_ref(),
+        &["abad", "fe"],
+        0.01,
+        (LogEncoding::Cdr, LogCompression::Lz4),
+        Default::default(),
+    )
+    .unwrap()
+}
+
 /// One cycle of a two-joint trial logged to /dev/null (the cost of encoding and writing, not
 /// of the disk), the writer first given its view or node by `attach`.
 fn per_cycle(
@@ -47,14 +59,7 @@ fn per_cycle(
 ) {
     let joints = [JointCycle { measured: 0.3, ..Default::default() }; 2];
     group.bench_function(name, |b| {
-        let mut writer = TrialWriter::create(
-            "/dev/null".as_ref(),
-            &["abad", "fe"],
-            0.01,
-            (LogEncoding::Cdr, LogCompression::Zstd),
-            Default::default(),
-        )
-        .unwrap();
+        let mut writer = null_writer();
         attach(&mut writer);
         let mut step = 0u64;
         b.iter(|| {
@@ -165,14 +170,7 @@ fn ros2_cycles(c: &mut Criterion) {
     };
     // Until the subscriber has had a message: discovery is done both ways.
     let warm = std::time::Instant::now();
-    let mut writer = TrialWriter::create(
-        "/dev/null".as_ref(),
-        &["abad", "fe"],
-        0.01,
-        (LogEncoding::Cdr, LogCompression::Zstd),
-        Default::default(),
-    )
-    .unwrap();
+    let mut writer = null_writer();
     writer.publish(node.show().unwrap());
     let mut step = 0u64;
     while matched_rx.try_recv().is_err() {

@@ -536,6 +536,98 @@ pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
 mod tests {
     use super::*;
 
+    /// Counts each thread's own allocations: tests run side by side, and `run_one` runs its
+    /// trial on the thread that calls it.
+    struct Counting;
+
+    thread_local! {
+        static ALLOCATIONS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    }
+
+    fn counted() {
+        // Not during a thread's teardown, when its locals are gone.
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+    }
+
+    // SAFETY: every call is handed to the system allocator as it came.
+    unsafe impl std::alloc::GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+            counted();
+            unsafe { std::alloc::System.alloc(layout) }
+        }
+        unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+            counted();
+            unsafe { std::alloc::System.alloc_zeroed(layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, size: usize) -> *mut u8 {
+            counted();
+            unsafe { std::alloc::System.realloc(ptr, layout, size) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+            unsafe { std::alloc::System.dealloc(ptr, layout) }
+        }
+    }
+
+    #[global_allocator]
+    static COUNTING: Counting = Counting;
+
+    /// The allocations of one q5 trial of `seconds` at `rate_hz`, `trial.log` and
+    /// `trial.log_compression` as given, run by `run_one` as a run runs it.
+    fn trial_allocations(seconds: u32, rate_hz: u32, log: &str, compression: &str) -> u64 {
+        let sets = [
+            format!("trial.duration_s={seconds}"),
+            format!("trial.rate_hz={rate_hz}"),
+            "trial.steady_state_window.start_s=1".to_string(),
+            format!("trial.log={log}"),
+            format!("trial.log_compression={compression}"),
+        ];
+        let plan = crate::experiment::config::load(Path::new("../experiments/q5.toml"), &sets).unwrap();
+        let specs = trials(&plan);
+        let case = specs[0].case;
+        let BackendPlan::Plant { params, .. } = &case.backend else { panic!("q5 runs on the plant") };
+        let mut plant = softtrack_plant::Plant::new(params.clone(), &case.robot, case.period_s);
+        let bands = crate::analysis::plots::Collector::new(&crate::trial::identity::CaseInfo::of(&plan));
+        let dir = std::env::temp_dir();
+        let path =
+            dir.join(format!("softtrack-allocations-{}-{seconds}-{rate_hz}-{compression}.mcap", std::process::id()));
+        let (opts, provenance) = (RunOptions::new(&dir), Provenance::now());
+        let before = ALLOCATIONS.with(std::cell::Cell::get);
+        let (outcome, file) = run_one(&specs[0], &mut plant, &path, &provenance, &bands, &opts).unwrap();
+        drop(file);
+        let after = ALLOCATIONS.with(std::cell::Cell::get);
+        assert_eq!(outcome.status, Status::Completed);
+        let _ = std::fs::remove_file(&path);
+        after - before
+    }
+
+    #[test]
+    fn a_trial_allocates_per_chunk_of_its_log_never_per_cycle() {
+        // What a trial of 60 s allocates more than one of 30 s is what its loop allocates in
+        // 30 s: 30 more chunks of log (one a second of trial time), and 3000 more cycles at
+        // 100 Hz or 6000 at 200 Hz. Per cycle, the second would be twice the first.
+        let more = |rate_hz, log, compression| {
+            trial_allocations(60, rate_hz, log, compression).saturating_sub(trial_allocations(
+                30,
+                rate_hz,
+                log,
+                compression,
+            ))
+        };
+        for compression in ["lz4", "zstd", "none"] {
+            let (at_100, at_200) = (more(100, "full", compression), more(200, "full", compression));
+            eprintln!("{compression}: 30 s more at 100 Hz, {at_100} more allocations; at 200 Hz, {at_200}");
+            // A chunk of 200 messages a channel grows its message indexes once more than one
+            // of 100: a quarter more, and a few allocations over.
+            assert!(
+                at_200 * 4 <= at_100 * 5 + 40,
+                "{compression}: {at_100} more allocations for 3000 more cycles, {at_200} for 6000: per cycle"
+            );
+        }
+        // Without a log, a longer trial costs a growth or two of what it keeps (2 today).
+        let none = more(100, "\"none\"", "lz4");
+        assert!(none < 10, "trial.log = \"none\": {none} more allocations for 3000 more cycles");
+    }
+
     #[test]
     fn a_run_id_names_one_folder_and_nothing_above_it() {
         for ok in ["4242", "2026-12-16T10-00-00Z", "sweep_a.1"] {
