@@ -226,11 +226,21 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
         let lags: Vec<f64> = (1..=2).map(|k| sensor_lag_s(&run.dir.join(format!("trials/q1-00{k}.mcap")))).collect();
         let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
         let stdout = String::from_utf8_lossy(&output.stdout).to_string();
-        assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
-        let alignment = std::fs::read_to_string(run.dir.join("truth/alignment.csv")).unwrap();
-        let correlations: Vec<f64> =
-            alignment.lines().skip(1).map(|l| l.split(',').nth(4).unwrap().parse().unwrap()).collect();
+        let stderr = String::from_utf8_lossy(&output.stderr).to_string();
         let shown: Vec<String> = lags.iter().map(|lag| format!("{:+.2}", lag * 1e3)).collect();
+        // A trial so disturbed that nowhere in the take correlates 0.8 is refused by truth
+        // (exit 2), as a trial that is not in the take is: that too is a disturbed run.
+        let correlations: Vec<f64> = if output.status.success() {
+            let alignment = std::fs::read_to_string(run.dir.join("truth/alignment.csv")).unwrap();
+            alignment.lines().skip(1).map(|l| l.split(',').nth(4).unwrap().parse().unwrap()).collect()
+        } else {
+            assert!(
+                output.status.code() == Some(2) && stderr.contains("the take does not cover") && attempt < 3,
+                "attempt {attempt} (IMU delays {shown:?} ms): {stdout}{stderr}"
+            );
+            eprintln!("attempt {attempt}: {stderr}");
+            vec![0.0]
+        };
         eprintln!(
             "attempt {attempt}: the IMU frames' delay against the streamed truth, ms: {shown:?}; \
              correlations {correlations:?}"
@@ -249,7 +259,7 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
     let out = run.dir.join("truth");
     let period = 1.0 / 120.0;
     let alignment = std::fs::read_to_string(out.join("alignment.csv")).unwrap();
-    // The largest |found − used| of the trials, s, and the largest true speed, rad/s.
+    // The largest |found − used| of the trials, s, and the largest RMS true speed, rad/s.
     let (mut misaligned, mut fastest) = (0.0f64, 0.0f64);
     for (k, line) in alignment.lines().skip(1).enumerate() {
         let f: Vec<&str> = line.split(',').collect();
@@ -263,16 +273,28 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
         assert!((found - used).abs() < period, "{file}: found {found} s, the emulator's {used} s");
         misaligned = misaligned.max((found - used).abs());
         let log = softtrack::records::logs::read(&run.dir.join(file)).unwrap();
-        fastest = log.trace.cycles.iter().filter_map(|c| c.true_velocity).fold(fastest, |m, v| m.max(v.abs()));
+        // The RMS true speed over the metrics' window (from 6 s), as the metrics are taken:
+        // a rig's true speed is Motive's poses differenced, so its largest is their noise.
+        let joints = log.trace.cycles.len() / log.trace.time_s.len();
+        let window: Vec<f64> = log
+            .trace
+            .cycles
+            .chunks(joints)
+            .zip(&log.trace.time_s)
+            .filter(|&(_, &t)| t >= 6.0)
+            .flat_map(|(c, _)| c.iter().filter_map(|c| c.true_velocity))
+            .collect();
+        let rms = (window.iter().map(|v| v * v).sum::<f64>() / window.len() as f64).sqrt();
+        fastest = fastest.max(rms);
     }
     // The tables from the take against the streamed run's: the tracking against the truth
     // within 1 %, the sensor's error (tens of µrad) within 10 µrad, each also within what the
-    // alignment's own error explains: a truth read `misaligned` s off differs by up to
+    // alignment's own error explains: a truth read `misaligned` s off differs by about
     // `fastest × misaligned` (half a millisecond of it at this move's 0.05 rad/s is 25 µrad).
     // What is left is the six decimals of Motive's export.
     let slack = fastest * misaligned;
     eprintln!(
-        "alignment off by up to {:.2} ms, true speeds up to {fastest:.3} rad/s: {slack:.1e} rad",
+        "alignment off by up to {:.2} ms, RMS true speed up to {fastest:.3} rad/s: {slack:.1e} rad",
         misaligned * 1e3
     );
     let summary = |dir: &std::path::Path| -> serde_json::Value {
