@@ -124,7 +124,7 @@ impl From<LogError> for ScanError {
 /// Every record of a log's data section in file order, the records inside its chunks
 /// included, to `f`. No length in the file is taken at its word beyond what the file could
 /// hold: a record (a chunk's decompressed records too) may claim at most 255 times the file's
-/// size, LZ4's largest possible expansion (a log's zstd chunks expand some 5 times). (mcap's
+/// size, LZ4's largest possible expansion (a log's zstd chunks expand about 2.3 times). (mcap's
 /// own `MessageStream` sets no such bound
 /// inside compressed chunks, and a flipped bit there made it allocate 2.6 EB.)
 fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), LogError>) -> Result<(), ScanError> {

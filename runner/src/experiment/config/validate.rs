@@ -296,9 +296,9 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         steps,
         max_missed_cycles: raw.trial.max_missed_cycles.unwrap_or((steps / 20).max(10)),
         log_encoding: raw.trial.log_encoding,
-        // The defaults `cargo bench --bench throughput -- chunk_codecs` and `log_size` chose:
-        // on a rig the loop waits on the clock, so the smaller zstd; elsewhere a log's cost is
-        // the run's, so LZ4, which costs half as much (the format reference has the numbers).
+        // The defaults the `log_size` and `throughput` benches chose: on a rig the loop waits
+        // on the clock, so the smaller zstd; elsewhere a log's cost is the run's, so LZ4, at
+        // about half zstd's CPU (docs/src/logs.md has the numbers).
         log_compression: raw.trial.log_compression.unwrap_or(match (raw.trial.log_encoding, raw.backend.kind) {
             (LogEncoding::Json, _) => LogCompression::None,
             (LogEncoding::Cdr, BackendKind::Hardware) => LogCompression::Zstd,
