@@ -273,6 +273,10 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
         assert!((found - used).abs() < period, "{file}: found {found} s, the emulator's {used} s");
         misaligned = misaligned.max((found - used).abs());
         let log = softtrack::records::logs::read(&run.dir.join(file)).unwrap();
+        // A rig's logs default to zstd chunks, and truth's copies keep what the original had.
+        let copy = softtrack::records::logs::read(&out.join(file)).unwrap();
+        let zstd = softtrack::records::messages::LogCompression::Zstd;
+        assert_eq!((log.compression, copy.compression), (zstd, zstd), "{file}");
         // The RMS true speed over the metrics' window (from 6 s), as the metrics are taken:
         // a rig's true speed is Motive's poses differenced, so its largest is their noise.
         let joints = log.trace.cycles.len() / log.trace.time_s.len();
