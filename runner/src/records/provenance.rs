@@ -85,7 +85,7 @@ impl Provenance {
         m.insert("period_s".into(), case.period_s.to_string());
         m.insert("window_start_s".into(), case.window.start_s.to_string());
         m.insert("window_end_s".into(), case.window.end_s.to_string());
-        m.insert("resolved_config".into(), toml::to_string(&case.resolved).unwrap_or_default());
+        m.insert("resolved_config".into(), toml::to_string(&case.resolved.table()).unwrap_or_default());
         m.insert("run_id".into(), self.run_id.clone());
         m.insert("softtrack_version".into(), env!("CARGO_PKG_VERSION").into());
         m.insert("softtrack_commit".into(), build_commit().unwrap_or_default().into());

@@ -75,7 +75,7 @@ impl RunRecord {
                     // the seed does not make such a trial again.
                     "deterministic": c.reference_topics().next().is_none(),
                     "reference_topics": c.reference_topics().map(|(_, t)| t.topic.as_str()).collect::<Vec<_>>(),
-                    "resolved_config": toml_to_json(&c.resolved),
+                    "resolved_config": toml_to_json(&c.resolved.table()),
                 })
             })
             .collect();

@@ -118,9 +118,40 @@ pub struct Case {
     /// How the run's ROS 2 node appears in the graph (`[ros2]`).
     pub ros2: Ros2Settings,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
-    pub resolved: Table,
+    pub resolved: Resolved,
     /// The sweep point this case is, as (dotted key, value); empty outside a sweep.
     pub sweep: Vec<(String, String)>,
+}
+
+/// A case's merged configuration, kept as its parts: its file case's table, then the tables
+/// laid over it in order (its sweep point's keys, the command line's). A sweep's cases share
+/// the first, so a plan of many points does not hold a whole table for each.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Resolved {
+    base: std::sync::Arc<Table>,
+    /// The sweep point's keys (parts and value), then the command line's tables.
+    point: Vec<(Vec<String>, Value)>,
+    overrides: std::sync::Arc<Vec<Table>>,
+}
+
+impl Resolved {
+    /// The merged table itself.
+    pub fn table(&self) -> Table {
+        let mut table = (*self.base).clone();
+        for (parts, value) in &self.point {
+            source::merge(&mut table, source::nested(parts, value.clone()));
+        }
+        for o in self.overrides.iter() {
+            source::merge(&mut table, o.clone());
+        }
+        table
+    }
+}
+
+impl From<Table> for Resolved {
+    fn from(table: Table) -> Resolved {
+        Resolved { base: std::sync::Arc::new(table), point: Vec::new(), overrides: Default::default() }
+    }
 }
 
 impl Case {
@@ -232,7 +263,7 @@ pub fn load(path: &Path, overrides: &[String]) -> Result<Plan, ConfigError> {
 /// A case again from its resolved configuration (as run.json records it): what ran, whatever
 /// the experiment file says now.
 pub fn resolved_case(resolved: Table) -> Result<Case, ConfigError> {
-    validate::case(None, resolved, &source::Sources::default()).map(|(_, case)| case)
+    validate::case(None, resolved, &source::Sources::default(), &validate::Memo::default()).map(|(_, case)| case)
 }
 
 /// An experiment file's plan, from its table as read and merged with what it extends.
@@ -247,6 +278,7 @@ fn experiment(
     for arg in overrides {
         override_tables.push(source::parse_override(arg, &mut override_sources)?);
     }
+    let override_tables = std::sync::Arc::new(override_tables);
     let cases = match table.remove("cases") {
         None => vec![(None, Table::new())],
         Some(Value::Table(cases)) if !cases.is_empty() => {
@@ -293,43 +325,49 @@ fn experiment(
     let mut inputs = sources.files.clone();
     // The first case that drives a rig, and its backend: every other must drive the same.
     let mut first_rig: Option<(String, BackendPlan)> = None;
-    for ((case_name, case_table), point) in cases.iter().flat_map(|c| points.iter().map(move |p| (c, p))) {
-        let mut merged = table.clone();
-        source::merge(&mut merged, case_table.clone());
-        for o in point.tables.iter().chain(&override_tables) {
-            source::merge(&mut merged, o.clone());
-        }
-        // Keys inside a case were written under `cases.<name>.`; errors in the merged table
-        // name them by their plain path, so the case's origins are laid over the file's, then
-        // the sweep point's, then the command line's.
-        let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
-        let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
-        let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources)?;
-        case.name += &point.suffix;
-        case.sweep = point.values.clone();
-        header.get_or_insert(raw_header);
-        // A run opens the rig once and runs its trials one after the other on it.
-        let drives_rig = match &case.backend {
-            BackendPlan::Hardware(_) => true,
-            BackendPlan::Plugin { library, .. } => library.is_real_time(),
-            BackendPlan::Plant { .. } => false,
-        };
-        match &first_rig {
-            Some((first, theirs)) if drives_rig && case.backend != *theirs => {
-                return Err(ConfigError::at(
-                    case_sources.key("backend"),
-                    "backend",
-                    None,
-                    format!(
-                        "must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"
-                    ),
-                ));
+    let memo = validate::Memo::default();
+    for (case_name, case_table) in &cases {
+        // What every point of this case starts from, merged once.
+        let mut base = table.clone();
+        source::merge(&mut base, case_table.clone());
+        let base = std::sync::Arc::new(base);
+        for i in 0..points.len() {
+            let point = points.point(i, sources)?;
+            let resolved = Resolved { base: base.clone(), point: point.keys, overrides: override_tables.clone() };
+            let merged = resolved.table();
+            // Keys inside a case were written under `cases.<name>.`; errors in the merged table
+            // name them by their plain path, so the case's origins are laid over the file's, then
+            // the sweep point's, then the command line's.
+            let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
+            let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
+            let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
+            case.name += &point.suffix;
+            case.sweep = point.values;
+            case.resolved = resolved;
+            header.get_or_insert(raw_header);
+            // A run opens the rig once and runs its trials one after the other on it.
+            let drives_rig = match &case.backend {
+                BackendPlan::Hardware(_) => true,
+                BackendPlan::Plugin { library, .. } => library.is_real_time(),
+                BackendPlan::Plant { .. } => false,
+            };
+            match &first_rig {
+                Some((first, theirs)) if drives_rig && case.backend != *theirs => {
+                    return Err(ConfigError::at(
+                        case_sources.key("backend"),
+                        "backend",
+                        None,
+                        format!(
+                            "must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"
+                        ),
+                    ));
+                }
+                None if drives_rig => first_rig = Some((case.name.clone(), case.backend.clone())),
+                _ => {}
             }
-            None if drives_rig => first_rig = Some((case.name.clone(), case.backend.clone())),
-            _ => {}
+            add_inputs(&mut inputs, case.inputs());
+            plan_cases.push(case);
         }
-        add_inputs(&mut inputs, case.inputs());
-        plan_cases.push(case);
     }
     let (name, description, seed) = header.expect("at least one case");
     Ok(Plan {

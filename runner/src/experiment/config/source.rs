@@ -5,6 +5,7 @@
 use std::collections::HashMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use toml::{Table, Value};
 
@@ -35,9 +36,14 @@ struct Located {
 }
 
 /// The merged configuration of one experiment file and where each dotted key came from.
+///
+/// Origins are kept in layers, looked up from the first: a case's are its own over its
+/// file's, a sweep point's over those, so that laying one over another (once a point) shares
+/// the file's origins rather than copying them.
 #[derive(Clone, Debug, Default)]
 pub struct Sources {
-    origins: HashMap<String, Located>,
+    /// `(prefix, origins)`: a path `p` is looked up as `prefix + p` in `origins`.
+    layers: Vec<(String, Arc<HashMap<String, Located>>)>,
     /// The experiment file itself, for errors with no better place.
     pub root: PathBuf,
     /// Every file read: the experiment file first, then each file it `extends`, in turn.
@@ -57,22 +63,34 @@ impl Sources {
 
     /// These origins with the keys under `prefix` also known without it, then `top` over all.
     pub fn layered(&self, prefix: &str, top: &Sources) -> Sources {
-        let mut out = self.clone();
+        let mut layers = top.layers.clone();
         if !prefix.is_empty() {
-            for (k, v) in &self.origins {
-                if let Some(plain) = k.strip_prefix(prefix) {
-                    out.origins.insert(plain.to_string(), v.clone());
-                }
-            }
+            layers.extend(self.layers.iter().map(|(q, origins)| (format!("{q}{prefix}"), origins.clone())));
         }
-        out.origins.extend(top.origins.iter().map(|(k, v)| (k.clone(), v.clone())));
-        out
+        layers.extend(self.layers.iter().cloned());
+        Sources { layers, ..self.clone() }
+    }
+
+    /// The origins this holds itself, to add to: only a file's or an override's own, before
+    /// anything is laid over them.
+    fn own(&mut self) -> &mut HashMap<String, Located> {
+        if self.layers.is_empty() {
+            self.layers.push((String::new(), Arc::default()));
+        }
+        debug_assert!(self.layers.len() == 1 && self.layers[0].0.is_empty(), "origins added to layered sources");
+        Arc::make_mut(&mut self.layers[0].1)
+    }
+
+    fn get(&self, path: &str) -> Option<&Located> {
+        self.layers.iter().find_map(|(prefix, origins)| {
+            if prefix.is_empty() { origins.get(path) } else { origins.get(&format!("{prefix}{path}")) }
+        })
     }
 
     fn find(&self, path: &str, pick: impl Fn(&Located) -> &Origin) -> Origin {
         let mut p = path;
         loop {
-            if let Some(l) = self.origins.get(p) {
+            if let Some(l) = self.get(p) {
                 return pick(l).clone();
             }
             match p.rfind(['.', '[']) {
@@ -149,7 +167,7 @@ fn load_chain(path: &Path, text: &str, chain: &mut Vec<PathBuf>, sources: &mut S
     };
     chain.pop();
     // The file's own keys win over those of the file it extends.
-    sources.origins.extend(own);
+    sources.own().extend(own);
     Ok(match base {
         Some(mut base) => {
             merge(&mut base, table);
@@ -210,13 +228,18 @@ pub fn override_table(parts: &[&str], value: Value, origin: Origin, sources: &mu
             prefix.push('.');
         }
         prefix.push_str(p);
-        sources.origins.insert(prefix.clone(), Located { key: origin.clone(), value: origin.clone() });
+        sources.own().insert(prefix.clone(), Located { key: origin.clone(), value: origin.clone() });
     }
+    nested(parts, value)
+}
+
+/// The table that sets the dotted key `parts` to `value`, e.g. `{ a = { b = value } }`.
+pub fn nested<S: AsRef<str>>(parts: &[S], value: Value) -> Table {
     let mut table = Table::new();
-    table.insert(parts[parts.len() - 1].to_string(), value);
+    table.insert(parts[parts.len() - 1].as_ref().to_string(), value);
     for p in parts[..parts.len() - 1].iter().rev() {
         let mut outer = Table::new();
-        outer.insert(p.to_string(), Value::Table(table));
+        outer.insert(p.as_ref().to_string(), Value::Table(table));
         table = outer;
     }
     table

@@ -26,7 +26,8 @@ pub struct Point {
     pub suffix: String,
     /// Each swept key (its full dotted path) with its value here, as shown in the name.
     pub values: Vec<(String, String)>,
-    pub tables: Vec<Table>,
+    /// Each swept key's parts with its value, in order: the point's keys over its case's.
+    pub keys: Vec<(Vec<String>, Value)>,
     pub sources: Sources,
 }
 
@@ -34,20 +35,60 @@ fn err(sources: &Sources, key: &str, message: impl Into<String>) -> ConfigError 
     ConfigError::at(sources.value(key), key, None, message)
 }
 
+/// A sweep's points, each made when asked for: a sweep of 10⁵ points holds its axes, not
+/// its points.
+pub struct Grid {
+    /// Per axis, its entries; per entry, each key's `sweep.<kind>.<key>` path, the value's
+    /// index in its list and the value. (A list is one axis of several keys.)
+    axes: Vec<Vec<Vec<(String, usize, Value)>>>,
+    len: usize,
+}
+
+impl Grid {
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Point `i` (< `len`): every combination of one entry per axis, the first axis slowest.
+    pub fn point(&self, i: usize, sources: &Sources) -> Result<Point, ConfigError> {
+        let mut point =
+            Point { suffix: String::new(), values: Vec::new(), keys: Vec::new(), sources: Sources::default() };
+        let mut rest = i;
+        let mut picks = vec![0; self.axes.len()];
+        for (pick, axis) in picks.iter_mut().zip(&self.axes).rev() {
+            *pick = rest % axis.len();
+            rest /= axis.len();
+        }
+        for (axis, pick) in self.axes.iter().zip(picks) {
+            for (path, index, value) in &axis[pick] {
+                let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
+                let parts: Vec<&str> = key.split('.').collect();
+                if parts.iter().any(|p| p.is_empty()) {
+                    return Err(err(sources, path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
+                }
+                let shown = match value {
+                    Value::String(s) => s.clone(),
+                    v => v.to_string(),
+                };
+                point.suffix += &format!("-{}={shown}", parts[parts.len() - 1]);
+                point.values.push((key.to_string(), shown));
+                let origin = sources.value(&format!("{path}[{index}]"));
+                override_table(&parts, Value::Boolean(false), origin, &mut point.sources);
+                point.keys.push((parts.iter().map(|p| p.to_string()).collect(), value.clone()));
+            }
+        }
+        Ok(point)
+    }
+}
+
 /// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
-pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Vec<Point>, ConfigError> {
+pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigError> {
     let Some(sweep) = sweep else {
-        return Ok(vec![Point {
-            suffix: String::new(),
-            values: Vec::new(),
-            tables: Vec::new(),
-            sources: Sources::default(),
-        }]);
+        return Ok(Grid { axes: Vec::new(), len: 1 });
     };
     let Value::Table(mut sweep) = sweep else {
         return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
     };
-    // Per axis, its points; per point, each key's path, the value's index and the value.
     let mut axes: Vec<Vec<Vec<(String, usize, Value)>>> = Vec::new();
     let take = |sweep: &mut Table, kind: &str| -> Result<Vec<(String, Vec<Value>)>, ConfigError> {
         let table = format!("sweep.{kind}");
@@ -95,35 +136,5 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Vec<Point>, Con
     if count > MAX_POINTS {
         return Err(err(sources, "sweep", format!("makes {count} cases, more than {MAX_POINTS}")));
     }
-    // Every combination of one entry per axis, the first axis slowest.
-    let mut combos: Vec<Vec<(String, usize, Value)>> = vec![Vec::new()];
-    for axis in &axes {
-        combos = combos
-            .into_iter()
-            .flat_map(|c| axis.iter().map(move |entry| c.iter().cloned().chain(entry.iter().cloned()).collect()))
-            .collect();
-    }
-    combos
-        .into_iter()
-        .map(|combo| {
-            let mut point =
-                Point { suffix: String::new(), values: Vec::new(), tables: Vec::new(), sources: Sources::default() };
-            for (path, index, value) in combo {
-                let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
-                let parts: Vec<&str> = key.split('.').collect();
-                if parts.iter().any(|p| p.is_empty()) {
-                    return Err(err(sources, &path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
-                }
-                let shown = match &value {
-                    Value::String(s) => s.clone(),
-                    v => v.to_string(),
-                };
-                point.suffix += &format!("-{}={shown}", parts[parts.len() - 1]);
-                point.values.push((key.to_string(), shown));
-                let origin = sources.value(&format!("{path}[{index}]"));
-                point.tables.push(override_table(&parts, value, origin, &mut point.sources));
-            }
-            Ok(point)
-        })
-        .collect()
+    Ok(Grid { axes, len: count })
 }

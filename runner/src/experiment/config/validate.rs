@@ -13,10 +13,53 @@ use super::{BackendPlan, Case, ConfigError, ControllerLaw, JointPlan, Ros2Settin
 use crate::experiment::control::{Feedforward, GpiGains, JointController, PidGains, TustinRealisation};
 use crate::experiment::trajectory::{Harmonic, OutOfRange, Quintic, Recorded, Shape, TopicReference, Trajectory};
 
-/// Validation context: the merged table (to show values) and where each key came from.
+/// Validation context: the merged table (to show values), where each key came from, and
+/// what earlier cases of the plan already worked out.
 struct Ctx<'a> {
     table: &'a Table,
     sources: &'a Sources,
+    memo: &'a Memo,
+}
+
+/// The costly checks of a case that its plan's other cases share: a sweep's points mostly
+/// differ in a gain or two, so each trajectory (on its loop) is scanned for excursions once,
+/// and each controller's closed-loop poles are found once, rather than once a point. Keys are
+/// the inputs' `Debug` text, which spells every `f64` so that it reads back exactly.
+#[derive(Default)]
+pub(super) struct Memo {
+    excursions: std::cell::RefCell<std::collections::HashMap<String, Option<(f64, f64)>>>,
+    poles: std::cell::RefCell<std::collections::HashMap<String, Vec<nalgebra::Complex<f64>>>>,
+}
+
+impl Memo {
+    fn excursion(&self, trajectory: &Trajectory, period_s: f64, steps: u64) -> Option<(f64, f64)> {
+        let key = match &trajectory.shape {
+            // A recording is its samples: the scan costs little next to reading its CSV.
+            Shape::Recorded(_) => return trajectory.first_excursion(period_s, steps),
+            shape => format!("{shape:?} {:?} {period_s:?} {steps}", trajectory.range),
+        };
+        if let Some(&found) = self.excursions.borrow().get(&key) {
+            return found;
+        }
+        let found = trajectory.first_excursion(period_s, steps);
+        self.excursions.borrow_mut().insert(key, found);
+        found
+    }
+
+    fn closed_loop_poles(
+        &self,
+        feedback: &TustinRealisation,
+        model: &JointModel,
+        period_s: f64,
+    ) -> Vec<nalgebra::Complex<f64>> {
+        let key = format!("{feedback:?} {model:?} {period_s:?}");
+        if let Some(poles) = self.poles.borrow().get(&key) {
+            return poles.clone();
+        }
+        let poles = feedback.closed_loop_poles(model, period_s);
+        self.poles.borrow_mut().insert(key, poles.clone());
+        poles
+    }
 }
 
 type Result<T> = std::result::Result<T, ConfigError>;
@@ -115,12 +158,12 @@ fn join(a: &str, b: &str) -> String {
 /// Deserialize `value` into `T`, turning serde's error into one that names the key.
 /// A whole file's table as `T`, with errors at their keys.
 pub(super) fn whole<T: serde::de::DeserializeOwned>(table: &Table, sources: &Sources) -> Result<T> {
-    shape(&Ctx { table, sources }, "", Value::Table(table.clone()))
+    shape(&Ctx { table, sources, memo: &Memo::default() }, "", Value::Table(table.clone()))
 }
 
 /// An error at `key` of a file's table.
 pub(super) fn error_at(table: &Table, sources: &Sources, key: &str, message: impl Into<String>) -> ConfigError {
-    Ctx { table, sources }.err(key, message)
+    Ctx { table, sources, memo: &Memo::default() }.err(key, message)
 }
 
 fn shape<T: serde::de::DeserializeOwned>(ctx: &Ctx<'_>, prefix: &str, value: Value) -> Result<T> {
@@ -154,8 +197,13 @@ fn between<'s>(s: &'s str, start: &str, end: &str) -> Option<&'s str> {
 
 /// Validate one case of an experiment. Returns the experiment's (name, description, seed)
 /// and the case.
-pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) -> Result<((String, String, u64), Case)> {
-    let ctx = Ctx { table: &merged, sources };
+pub(super) fn case(
+    case_name: Option<&str>,
+    merged: Table,
+    sources: &Sources,
+    memo: &Memo,
+) -> Result<((String, String, u64), Case)> {
+    let ctx = Ctx { table: &merged, sources, memo };
     let raw: RawExperiment = shape(&ctx, "", Value::Table(merged.clone()))?;
 
     if raw.name.is_empty() || !raw.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
@@ -311,9 +359,11 @@ pub(super) fn case(case_name: Option<&str>, merged: Table, sources: &Sources) ->
         initial_rad,
         joints,
         ros2,
-        resolved: merged.clone(),
+        resolved: Table::new().into(),
         sweep: Vec::new(),
     };
+    // The table as run, moved in once nothing borrows it any more.
+    let case = Case { resolved: merged.into(), ..case };
     Ok(((raw.name, raw.description, raw.seed), case))
 }
 
@@ -524,7 +574,7 @@ fn controller(
         None => default_aw,
     };
     let feedback = TustinRealisation::new(law, period_s, aw);
-    let poles = feedback.closed_loop_poles(model, period_s);
+    let poles = ctx.memo.closed_loop_poles(&feedback, model, period_s);
     let worst = poles.iter().map(|z| z.norm()).fold(0.0, f64::max);
     if !(worst < 1.0) {
         let list: Vec<String> = poles.iter().map(|z| format!("{:.4}", z.norm())).collect();
@@ -640,7 +690,7 @@ fn trajectory(
     };
     let traj = Trajectory { shape, out_of_range, range };
     if out_of_range == OutOfRange::Reject {
-        if let Some((at, angle)) = traj.first_excursion(period_s, steps) {
+        if let Some((at, angle)) = ctx.memo.excursion(&traj, period_s, steps) {
             return Err(ConfigError::at(
                 ctx.sources.key(prefix),
                 prefix,
