@@ -13,7 +13,7 @@ use crate::records::provenance::Provenance;
 use crate::records::record::{RecordError, TrialWriter};
 use crate::running::finish::Manifest;
 use crate::storage::WriteError;
-use crate::trial::backends::{for_trial, is_run_wide, open_run_wide};
+use crate::trial::backends::{TrialBackend, for_trial, is_run_wide, open_run_wide};
 use crate::trial::identity::{Shard, Status, TrialOutcome, TrialSpec, trials};
 use crate::trial::metrics::Trace;
 use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
@@ -159,9 +159,9 @@ impl Observer for Tee<'_> {
 /// outcome, and its log closed but not yet synced (none when the case keeps no log). A panic
 /// inside the trial is caught here: the backend was already put in the safe state by the
 /// session's guard while unwinding.
-pub fn run_one(
+pub fn run_one<B: Backend + ?Sized>(
     spec: &TrialSpec<'_>,
-    backend: &mut dyn Backend,
+    backend: &mut B,
     path: &Path,
     provenance: &Provenance,
     bands: &crate::analysis::plots::Collector,
@@ -245,7 +245,7 @@ pub fn run_on(
     if !trials_dir.is_dir() {
         crate::storage::create_dir(&trials_dir)?;
     }
-    crate::records::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
+    crate::records::run_json::RunRecord::write_new(provenance, plan, opts.shard, &run_dir)?;
     let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
     execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
 }
@@ -323,7 +323,10 @@ pub fn execute(
         status(spec, "running", 0, String::new());
         let ran = match rig {
             Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, opts),
-            _ => run_one(spec, &mut *for_trial(case, realtime), &path, provenance, &bands, opts),
+            _ => match for_trial(case, realtime) {
+                TrialBackend::Plant(mut plant) => run_one(spec, &mut plant, &path, provenance, &bands, opts),
+                TrialBackend::Other(mut other) => run_one(spec, &mut *other, &path, provenance, &bands, opts),
+            },
         };
         let (out, log) = match ran {
             Ok(done) => done,

@@ -108,17 +108,31 @@ impl Backend for Unopened {
     }
 }
 
+/// A trial's own backend. The plant is kept as itself so that the trial loop is compiled for
+/// it, with its `read` and `write` inlined into the session's; anything else is behind the
+/// contract.
+pub(crate) enum TrialBackend<'a> {
+    Plant(Plant),
+    Other(Box<dyn Backend + 'a>),
+}
+
 /// A new backend for one trial of `case`, which is not run-wide: the plant, or an instance
 /// of the plugin (a plugin that refuses to create one fails the trial at its start, with
 /// why). Paced to the wall clock under `realtime`.
-pub(crate) fn for_trial(case: &Case, realtime: bool) -> Box<dyn Backend + '_> {
+pub(crate) fn for_trial(case: &Case, realtime: bool) -> TrialBackend<'_> {
     let backend: Box<dyn Backend> = match &case.backend {
-        BackendPlan::Plant { params, .. } => Box::new(Plant::new(params.clone(), &case.robot, case.period_s)),
+        BackendPlan::Plant { params, .. } => {
+            let plant = Plant::new(params.clone(), &case.robot, case.period_s);
+            if !realtime {
+                return TrialBackend::Plant(plant);
+            }
+            Box::new(plant)
+        }
         BackendPlan::Plugin { library, config } => match library.create(case.period_s, &case.robot, config) {
             Ok(plugin) => Box::new(plugin),
             Err(e) => Box::new(Unopened(e.to_string())),
         },
         BackendPlan::Hardware(_) => unreachable!("the rig is run-wide: the run opened it"),
     };
-    if realtime { Box::new(Paced { inner: backend, start: None }) } else { backend }
+    TrialBackend::Other(if realtime { Box::new(Paced { inner: backend, start: None }) } else { backend })
 }

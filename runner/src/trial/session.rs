@@ -79,7 +79,12 @@ impl<B: Backend + ?Sized> Drop for SafeStop<'_, B> {
 }
 
 /// Run one trial of `case` against `backend`. The safe state is sent on every way out.
-pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, observer: &mut dyn Observer) -> Ending {
+pub fn run_trial<B: Backend + ?Sized, O: Observer + ?Sized>(
+    case: &Case,
+    backend: &mut B,
+    seed: u64,
+    observer: &mut O,
+) -> Ending {
     let mut backend = SafeStop::new(backend);
     let supervisor = Supervisor::new(&case.joints);
     let mut controllers: Vec<_> = case.joints.iter().map(|j| j.controller).collect();
@@ -92,7 +97,7 @@ pub fn run_trial<B: Backend + ?Sized>(case: &Case, backend: &mut B, seed: u64, o
     let mut held = Unsettled::default();
     // Every way out: the safe state first, then every cycle already run is logged (with
     // the truth that has come by then), then why it ended.
-    let end = |backend: &mut SafeStop<'_, B>, held: &mut Unsettled, observer: &mut dyn Observer, time_s, fault| {
+    let end = |backend: &mut SafeStop<'_, B>, held: &mut Unsettled, observer: &mut O, time_s, fault| {
         let stopped = backend.safe_stop();
         held.drain(&mut **backend, case, observer);
         let fault = match (fault, stopped) {
@@ -218,11 +223,11 @@ impl Unsettled {
     /// the backend settles it now (every simulation, every cycle: nothing is copied), else
     /// after the cycles held before it.
     #[allow(clippy::too_many_arguments)]
-    fn log<B: Backend + ?Sized>(
+    fn log<B: Backend + ?Sized, O: Observer + ?Sized>(
         &mut self,
         backend: &mut B,
         case: &Case,
-        observer: &mut dyn Observer,
+        observer: &mut O,
         time_s: f64,
         joints: &mut [softtrack_api::JointSample],
         cycles: &mut [JointCycle],
@@ -267,7 +272,7 @@ impl Unsettled {
     }
 
     /// Log every cycle at the front whose truth is settled.
-    fn settle<B: Backend + ?Sized>(&mut self, backend: &mut B, case: &Case, observer: &mut dyn Observer) {
+    fn settle<B: Backend + ?Sized, O: Observer + ?Sized>(&mut self, backend: &mut B, case: &Case, observer: &mut O) {
         while let Some(front) = self.queue.front_mut() {
             if backend.late_truth(front.time_s, &mut front.joints) == LateTruth::Pending {
                 return;
@@ -279,7 +284,7 @@ impl Unsettled {
     }
 
     /// Log the front cycle, with its bodies' poses at `frame` if it has them.
-    fn log_front(&mut self, case: &Case, observer: &mut dyn Observer, frame: Option<u32>) {
+    fn log_front<O: Observer + ?Sized>(&mut self, case: &Case, observer: &mut O, frame: Option<u32>) {
         let Some(mut held) = self.queue.pop_front() else { return };
         for (plan, cycle) in case.joints.iter().zip(&mut held.cycles) {
             let truth = held.joints[plan.index];
@@ -298,7 +303,7 @@ impl Unsettled {
 
     /// At the end of a trial, with the rig safe: wait for the truth still to come, then log
     /// every cycle left, settled or not (as far as the truth goes, unknown).
-    fn drain<B: Backend + ?Sized>(&mut self, backend: &mut B, case: &Case, observer: &mut dyn Observer) {
+    fn drain<B: Backend + ?Sized, O: Observer + ?Sized>(&mut self, backend: &mut B, case: &Case, observer: &mut O) {
         let begin = std::time::Instant::now();
         loop {
             self.settle(backend, case, observer);
