@@ -53,47 +53,98 @@ struct Parts {
     cases: Vec<CaseInfo>,
 }
 
+/// Everything the record of a new run says but its cases.
+fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Value {
+    json!({
+        "experiment": plan.name,
+        "description": plan.description,
+        "experiment_file": plan.source.display().to_string(),
+        "experiment_file_absolute": std::fs::canonicalize(&plan.source).unwrap_or_else(|_| plan.source.clone()),
+        "overrides": plan.overrides,
+        "shard": shard,
+        "seed": plan.seed,
+        "started_utc": provenance.started_utc,
+        "command_line": provenance.command_line,
+        "build": Provenance::build(),
+        "inputs": crate::records::provenance::inputs(&plan.inputs),
+    })
+}
+
+/// One case's entry in `cases`.
+fn case_record(c: &crate::experiment::config::Case) -> Value {
+    json!({
+        "name": c.name,
+        "description": c.description,
+        "joints": c.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
+        "repetitions": c.repetitions,
+        "steps": c.steps,
+        "period_s": c.period_s,
+        "sweep": c.sweep,
+        "log": c.log,
+        "seed": c.seed,
+        "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
+        // A reference from a topic is what another node sent while the trial ran:
+        // the seed does not make such a trial again.
+        "deterministic": c.reference_topics().next().is_none(),
+        "reference_topics": c.reference_topics().map(|(_, t)| t.topic.as_str()).collect::<Vec<_>>(),
+        "resolved_config": toml_to_json(&c.resolved.table()),
+    })
+}
+
+/// A new run's record: its head's keys, in the head's order, where `cases` (there as a
+/// placeholder, so that it falls where the map puts it) stands for the cases, each made as it
+/// is written.
+struct Streamed<'a> {
+    head: &'a serde_json::Map<String, Value>,
+    plan: &'a Plan,
+}
+
+impl serde::Serialize for Streamed<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = s.serialize_map(Some(self.head.len()))?;
+        for (key, value) in self.head {
+            match key.as_str() {
+                "cases" => map.serialize_entry(key, &Cases(self.plan))?,
+                _ => map.serialize_entry(key, value)?,
+            }
+        }
+        map.end()
+    }
+}
+
+struct Cases<'a>(&'a Plan);
+
+impl serde::Serialize for Cases<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.cases.iter().map(case_record))
+    }
+}
+
 impl RunRecord {
     /// The record of a run of `plan` (shard `shard`) started as `provenance` says.
     pub(crate) fn new(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> RunRecord {
-        let cases: Vec<Value> = plan
-            .cases
-            .iter()
-            .map(|c| {
-                json!({
-                    "name": c.name,
-                    "description": c.description,
-                    "joints": c.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
-                    "repetitions": c.repetitions,
-                    "steps": c.steps,
-                    "period_s": c.period_s,
-                    "sweep": c.sweep,
-                    "log": c.log,
-                    "seed": c.seed,
-                    "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
-                    // A reference from a topic is what another node sent while the trial ran:
-                    // the seed does not make such a trial again.
-                    "deterministic": c.reference_topics().next().is_none(),
-                    "reference_topics": c.reference_topics().map(|(_, t)| t.topic.as_str()).collect::<Vec<_>>(),
-                    "resolved_config": toml_to_json(&c.resolved.table()),
-                })
-            })
-            .collect();
-        let value = json!({
-            "experiment": plan.name,
-            "description": plan.description,
-            "experiment_file": plan.source.display().to_string(),
-            "experiment_file_absolute": std::fs::canonicalize(&plan.source).unwrap_or_else(|_| plan.source.clone()),
-            "overrides": plan.overrides,
-            "shard": shard,
-            "seed": plan.seed,
-            "started_utc": provenance.started_utc,
-            "command_line": provenance.command_line,
-            "build": Provenance::build(),
-            "inputs": crate::records::provenance::inputs(&plan.inputs),
-            "cases": cases,
-        });
+        let mut value = head(provenance, plan, shard);
+        value["cases"] = plan.cases.iter().map(case_record).collect();
         RunRecord::from_value(value).expect("the record of a plan reads back")
+    }
+
+    /// Write the record of a new run of `plan` to `dir`, atomically, as [`RunRecord::new`]
+    /// and [`RunRecord::write`] would, but one case at a time: a sweep's record is most of its
+    /// plan's size again, which a run need not hold.
+    pub(crate) fn write_new(
+        provenance: &Provenance,
+        plan: &Plan,
+        shard: Option<Shard>,
+        dir: &Path,
+    ) -> Result<(), WriteError> {
+        let mut head = head(provenance, plan, shard);
+        head["cases"] = Value::Null;
+        let record = Streamed { head: head.as_object().expect("an object"), plan };
+        crate::storage::write_atomic_with(&dir.join(FILE_NAME), |w| {
+            serde_json::to_writer_pretty(&mut *w, &record)?;
+            w.write_all(b"\n")
+        })
     }
 
     fn from_value(value: Value) -> Result<RunRecord, serde_json::Error> {
@@ -238,6 +289,23 @@ mod tests {
         assert_eq!(back.value["resumed"].as_array().unwrap().len(), 2);
         let merged = back.merged(&[dir.clone()]);
         assert!(merged.same_run(&back) && merged.shard.is_none());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_new_runs_record_streamed_is_the_record_written_whole() {
+        let dir = std::env::temp_dir().join(format!("softtrack-run-json-streamed-{}", std::process::id()));
+        let (whole, streamed) = (dir.join("whole"), dir.join("streamed"));
+        std::fs::create_dir_all(&whole).unwrap();
+        std::fs::create_dir_all(&streamed).unwrap();
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let plan = crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &["seed=7".into()]).unwrap();
+        let (provenance, shard) = (Provenance::now(), Some(Shard { k: 2, n: 3 }));
+        RunRecord::new(&provenance, &plan, shard).write(&whole).unwrap();
+        RunRecord::write_new(&provenance, &plan, shard, &streamed).unwrap();
+        let read = |d: &Path| std::fs::read(d.join(FILE_NAME)).unwrap();
+        assert_eq!(read(&streamed), read(&whole));
+        assert_eq!(RunRecord::read(&streamed).unwrap().cases.len(), 12);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
