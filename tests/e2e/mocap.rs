@@ -259,8 +259,9 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
     let out = run.dir.join("truth");
     let period = 1.0 / 120.0;
     let alignment = std::fs::read_to_string(out.join("alignment.csv")).unwrap();
-    // The largest |found − used| of the trials, s, and the largest RMS true speed, rad/s.
-    let (mut misaligned, mut fastest) = (0.0f64, 0.0f64);
+    // The largest |found − used| of the trials, s, the largest RMS true speed and the
+    // largest true speed of any cycle, rad/s.
+    let (mut misaligned, mut fastest, mut fastest_cycle) = (0.0f64, 0.0f64, 0.0f64);
     for (k, line) in alignment.lines().skip(1).enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let (file, found): (&str, f64) = (f[1], f[2].parse().unwrap());
@@ -290,15 +291,20 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
             .collect();
         let rms = (window.iter().map(|v| v * v).sum::<f64>() / window.len() as f64).sqrt();
         fastest = fastest.max(rms);
+        fastest_cycle = window.iter().fold(fastest_cycle, |m, v| m.max(v.abs()));
     }
     // The tables from the take against the streamed run's: the tracking against the truth
     // within 1 %, the sensor's error (tens of µrad) within 10 µrad, each also within what the
     // alignment's own error explains: a truth read `misaligned` s off differs by about
     // `fastest × misaligned` (half a millisecond of it at this move's 0.05 rad/s is 25 µrad).
-    // What is left is the six decimals of Motive's export.
+    // What is left is the six decimals of Motive's export. The largest error is one cycle's,
+    // so its slack is that of the fastest cycle (the last of a trial can be 0.25 rad/s: a
+    // run here differed by 77 µrad there), which motion capture's noise makes loose.
     let slack = fastest * misaligned;
+    let slack_cycle = fastest_cycle * misaligned;
     eprintln!(
-        "alignment off by up to {:.2} ms, RMS true speed up to {fastest:.3} rad/s: {slack:.1e} rad",
+        "alignment off by up to {:.2} ms, RMS true speed up to {fastest:.3} rad/s: {slack:.1e} rad, \
+         any cycle's up to {fastest_cycle:.3} rad/s: {slack_cycle:.1e} rad",
         misaligned * 1e3
     );
     let summary = |dir: &std::path::Path| -> serde_json::Value {
@@ -316,7 +322,7 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
             n if n.ends_with("_mse_rad2") && n != "mse_rad2" => {
                 (a.sqrt() - b.sqrt()).abs() <= 1e-5 + slack || relative <= 1e-2 && n.starts_with("truth_")
             }
-            "sensor_max_abs_error_rad" => (a - b).abs() <= 5e-5 + slack,
+            "sensor_max_abs_error_rad" => (a - b).abs() <= 5e-5 + slack_cycle,
             n if n.starts_with("sensor_") => (a - b).abs() <= 1e-5 + slack,
             n if n.starts_with("truth_") => relative <= 1e-2 || (a - b).abs() <= 1e-5 + slack,
             _ => a == b,

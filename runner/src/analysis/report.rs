@@ -12,6 +12,11 @@ use crate::trial::identity::{CaseInfo, Status, TrialOutcome};
 use crate::trial::metrics::Spread;
 use crate::trial::supervisor::FaultKind;
 
+/// Most cases a run's tables list one by one (summary.md, the terminal): a page's worth.
+pub(crate) const LISTED_CASES: usize = 50;
+/// How many cases, the best, they list when a run has more.
+pub(crate) const BEST_CASES: usize = 20;
+
 /// The paper's steady-state MSE (mrad²) and its "SDE" (mrad, which is the RMSE: docs/src/paper.md
 /// section 9.4), by case and joint key (docs/src/paper.md section 7).
 pub(crate) fn paper_value(case: &str, joint: &str) -> Option<(f64, f64)> {
@@ -422,13 +427,49 @@ impl Summary {
         Ok(())
     }
 
+    /// The cases summary.md and the terminal list one by one: every case of a run of up to
+    /// [`LISTED_CASES`], else the [`BEST_CASES`] with the lowest MSE (summed over their joints;
+    /// a case with no completed trial last, ties in the run's order), best first. A sweep of 10⁴
+    /// cases is read from its Sweep grids and its CSV, not from a table of 2 · 10⁴ rows.
+    fn listed(&self) -> Vec<&CaseSummary> {
+        if self.cases.len() <= LISTED_CASES {
+            return self.cases.iter().collect();
+        }
+        let mse = |c: &CaseSummary| -> f64 {
+            let sum: f64 = c.joints.iter().map(|j| j.get("mse_rad2").map_or(f64::NAN, |m| m.mean)).sum();
+            if sum.is_finite() { sum } else { f64::INFINITY }
+        };
+        let mut ranked: Vec<(f64, &CaseSummary)> = self.cases.iter().map(|c| (mse(c), c)).collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        ranked.into_iter().take(BEST_CASES).map(|(_, c)| c).collect()
+    }
+
+    /// What the tables say of the cases they leave out, if any.
+    fn unlisted_note(&self) -> Option<String> {
+        (self.cases.len() > LISTED_CASES).then(|| {
+            format!(
+                "This run has {} cases, more than {LISTED_CASES}: the tables below list the {BEST_CASES} with \
+                 the lowest MSE (summed over their joints), best first. summary.csv and summary.json hold \
+                 every case{}.\n\n",
+                self.cases.len(),
+                if self.cases.iter().any(|c| !c.sweep.is_empty()) {
+                    ", and the Sweep section shows them all over the grid"
+                } else {
+                    ""
+                }
+            )
+        })
+    }
+
     pub fn to_markdown(&self) -> std::io::Result<String> {
         let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
         out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
                 over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
                 where it has one (its \"SDE\" is an RMSE: docs/src/paper.md section 9.4) and our ratio to it.\n\n";
-        let single: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 1).collect();
-        let both: Vec<&CaseSummary> = self.cases.iter().filter(|c| c.joints.len() == 2).collect();
+        let listed = self.listed();
+        out += &self.unlisted_note().unwrap_or_default();
+        let single: Vec<&CaseSummary> = listed.iter().copied().filter(|c| c.joints.len() == 1).collect();
+        let both: Vec<&CaseSummary> = listed.iter().copied().filter(|c| c.joints.len() == 2).collect();
         for (title, group) in
             [("Single actuator (layout of Table mse_1)", single), ("Both actuators (layout of Table mse_2)", both)]
         {
@@ -461,7 +502,7 @@ impl Summary {
         out += "## Every metric (mean ± SD over trials)\n\n";
         out += "| case | joint | trials | MSE mrad² | RMSE mrad | SD mrad | max abs e mrad | IAE mrad·s | effort %²·s | saturated | mean u % |\n";
         out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
-        for c in &self.cases {
+        for c in &listed {
             for j in &c.joints {
                 let f = |name: &str, scale: f64, digits: usize| j.cell(name, scale, digits);
                 let _ = writeln!(
@@ -482,14 +523,14 @@ impl Summary {
                 );
             }
         }
-        if self.cases.iter().any(|c| c.joints.iter().any(|j| j.get("sensor_rmse_rad").is_some())) {
+        if listed.iter().any(|c| c.joints.iter().any(|j| j.get("sensor_rmse_rad").is_some())) {
             out += "\n## Sensor error\n\nAgainst the true angle where the backend knows it (the plant's model; \
                     motion capture on a rig), over the steady-state window's cycles whose truth is known: the \
                     sensor's own error (measured − true), and the tracking error of the true angle (true − θd). \
                     Mean ± SD over trials.\n\n";
             out += "| case | joint | sensor RMSE mrad | sensor mean mrad | sensor SD mrad | true tracking RMSE mrad | truth unknown cycles |\n";
             out += "|---|---|---|---|---|---|---|\n";
-            for c in &self.cases {
+            for c in &listed {
                 for j in c.joints.iter().filter(|j| j.get("sensor_rmse_rad").is_some()) {
                     let f = |name: &str, scale: f64, digits: usize| j.cell(name, scale, digits);
                     let _ = writeln!(
@@ -562,7 +603,10 @@ impl Summary {
         // Each case's place: its row value, its column value and the rest, found once, so
         // that the grids take one look-up per cell (a sweep of 10⁵ points has 10⁵ cells).
         let value = |c: &CaseSummary, key: &str| c.sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone());
-        let leaf = |key: &str| key.rsplit('.').next().unwrap_or(key).to_string();
+        // Each key as the case names show it.
+        let labels: std::collections::HashMap<&str, String> =
+            keys.iter().copied().zip(crate::experiment::config::sweep::labels(&keys)).collect();
+        let leaf = |key: &str| labels.get(key).cloned().unwrap_or_else(|| key.to_string());
         let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
         // The values of a key, and the groups, in the order they first appear.
         fn first_seen<T: Clone + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> Vec<T> {
@@ -635,7 +679,7 @@ impl Summary {
             "{:<12} {:<5} {:>7} {:>12} {:>10} {:>10} {:>8}\n",
             "case", "joint", "trials", "MSE mrad²", "RMSE mrad", "paper MSE", "mean u%"
         );
-        for c in &self.cases {
+        for c in self.listed() {
             for j in &c.joints {
                 let mse = j.get("mse_rad2").map_or(f64::NAN, |s| s.mean * 1e6);
                 let rmse = j.get("rmse_rad").map_or(f64::NAN, |s| s.mean * 1e3);
@@ -653,6 +697,13 @@ impl Summary {
                     u
                 );
             }
+        }
+        if self.cases.len() > LISTED_CASES {
+            let _ = writeln!(
+                out,
+                "(the {BEST_CASES} of {} cases with the lowest MSE; summary.csv has every case)",
+                self.cases.len()
+            );
         }
         out
     }
@@ -721,6 +772,53 @@ mod tests {
             completed(2, "q1", 2, 3e-6),
             completed(3, "q2", 0, 5e-6),
         ])
+    }
+
+    #[test]
+    fn a_run_of_many_cases_lists_its_best_in_the_tables_and_keeps_every_case_in_the_csv() {
+        // 60 cases whose MSE falls and rises again; the one with no completed trial is last.
+        let names: Vec<String> = (0..60).map(|i| format!("c{i:02}")).collect();
+        let infos: Vec<CaseInfo> = names.iter().map(|n| case(n, 1)).collect();
+        let trials: Vec<TrialOutcome> = names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| match i {
+                0 => aborted(i, n, 0, FaultKind::Sensor),
+                _ => completed(i, n, 0, 1e-6 * (1.0 + (i as f64 - 30.5).abs())),
+            })
+            .collect();
+        let s = summarise("e", &infos, Trials::Held(trials)).unwrap();
+        let md = s.to_markdown().unwrap();
+        assert!(md.contains("This run has 60 cases, more than 50: the tables below list the 20"), "{md}");
+        let every = md.split("## Every metric").nth(1).unwrap();
+        // Each row's case number, in order.
+        let numbers = |table: &str| -> Vec<String> {
+            table
+                .lines()
+                .filter_map(|l| l.strip_prefix("| c"))
+                .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
+                .map(|l| l[..2].to_string())
+                .collect()
+        };
+        let rows = numbers(every);
+        // 30 and 31 tie (1.5e-6): the run's order breaks it.
+        let best = ["30", "31", "29", "32", "28", "33", "27", "34", "26", "35"];
+        assert_eq!(rows[..10], best, "{every}");
+        assert_eq!(rows.len(), 20);
+        assert!(!md.contains("| c00 |"), "a case with no completed trial ranks last");
+        let terminal = s.to_terminal();
+        assert_eq!(terminal.lines().skip(1).filter(|l| l.starts_with('c')).count(), 20, "{terminal}");
+        assert!(terminal.ends_with("(the 20 of 60 cases with the lowest MSE; summary.csv has every case)\n"));
+        let mut csv = Vec::new();
+        s.write_csv(&mut csv).unwrap();
+        let csv = String::from_utf8(csv).unwrap();
+        assert!(names.iter().all(|n| csv.contains(&format!("\n{n},abad,"))), "{csv}");
+        // Up to 50 cases, every one is listed in the run's order, with no note.
+        let s = summarise("e", &infos[..50], Trials::Held((1..50).map(|i| completed(i, &names[i], 0, 1e-6)).collect()))
+            .unwrap();
+        let md = s.to_markdown().unwrap();
+        assert!(!md.contains("This run has"));
+        assert_eq!(numbers(md.split("## Every metric").nth(1).unwrap()).len(), 50);
     }
 
     #[test]

@@ -479,6 +479,41 @@ mod tests {
     }
 
     #[test]
+    fn two_joints_swept_in_the_same_gain_are_told_apart_in_case_names() {
+        let d = dir("same-leaf");
+        let text = format!(
+            "extends = {:?}\n[sweep.grid]\n\"joints.abad.controller.wn_rad_per_s\" = [5.0, 6.0]\n\
+             \"joints.abad.controller.xi\" = [0.8]\n\"joints.fe.controller.wn_rad_per_s\" = [6.0, 5.0]\n",
+            experiments().join("q5.toml").display().to_string()
+        );
+        std::fs::write(d.join("s.toml"), text).unwrap();
+        let plan = load(&d.join("s.toml"), &[]).unwrap();
+        let names: Vec<&str> = plan.cases.iter().map(|c| c.name.as_str()).collect();
+        let name =
+            |a: &str, f: &str| format!("q5-abad.controller.wn_rad_per_s={a}-xi=0.8-fe.controller.wn_rad_per_s={f}");
+        assert_eq!(names, [name("5.0", "6.0"), name("5.0", "5.0"), name("6.0", "6.0"), name("6.0", "5.0")]);
+        // One key swept both ways is refused, naming where.
+        let text = format!(
+            "extends = {:?}\n[sweep.grid]\n\"joints.abad.controller.xi\" = [0.8]\n\
+             [sweep.list]\n\"joints.abad.controller.xi\" = [0.9]\n",
+            experiments().join("q5.toml").display().to_string()
+        );
+        std::fs::write(d.join("twice.toml"), text).unwrap();
+        let err = load(&d.join("twice.toml"), &[]).err().expect("refused").to_string();
+        assert!(err.contains("sweep.list.joints.abad.controller.xi") && err.contains("sweep a key once"), "{err}");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_sweep_labels_each_key_by_as_few_last_parts_as_tell_it_apart() {
+        let keys =
+            ["joints.abad.controller.wn_rad_per_s", "joints.abad.controller.xi", "joints.fe.controller.wn_rad_per_s"];
+        assert_eq!(sweep::labels(&keys), ["abad.controller.wn_rad_per_s", "xi", "fe.controller.wn_rad_per_s"]);
+        assert_eq!(sweep::labels(&["a.b.c", "b.c", "x.c"]), ["a.b.c", "b.c", "x.c"]);
+        assert_eq!(sweep::labels(&["backend.plant.imu_noise_rad.abad"]), ["abad"]);
+    }
+
+    #[test]
     fn override_wins_over_file_and_case() {
         let plan = load(&experiments().join("gpi-vs-pid.toml"), &["repetitions=2".into()]).unwrap();
         assert!(plan.cases.iter().all(|c| c.repetitions == 2));

@@ -10,8 +10,10 @@
 //! ```
 //!
 //! A point's values are applied like `--set`, after the file's keys and before the command
-//! line's. Its case is named `<case>-<leaf>=<value>-…` by the last part of each key, so each
-//! point has its own trials and seeds, the same whichever other points run.
+//! line's. Its case is named `<case>-<label>=<value>-…`, each key's label being its last
+//! part, or as many of its last parts as tell it from the other swept keys
+//! (`abad.controller.wn_rad_per_s` beside `fe.controller.wn_rad_per_s`), so each point has its
+//! own trials and seeds, the same whichever other points run.
 
 use toml::{Table, Value};
 
@@ -41,7 +43,28 @@ pub struct Grid {
     /// Per axis, its entries; per entry, each key's `sweep.<kind>.<key>` path, the value's
     /// index in its list and the value. (A list is one axis of several keys.)
     axes: Vec<Vec<Vec<(String, usize, Value)>>>,
+    /// Each key's `sweep.<kind>.<key>` path with its label.
+    labels: std::collections::HashMap<String, String>,
     len: usize,
+}
+
+/// Each of `keys` (dotted) by its label: its last part, or its last parts as far back as they
+/// differ from every other key's, so that no two keys share a label.
+pub fn labels(keys: &[&str]) -> Vec<String> {
+    let parts: Vec<Vec<&str>> = keys.iter().map(|k| k.split('.').collect()).collect();
+    fn ends<'a>(p: &'a [&'a str], n: usize) -> &'a [&'a str] {
+        &p[p.len().saturating_sub(n)..]
+    }
+    parts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let n = (1..=p.len())
+                .find(|&n| parts.iter().enumerate().all(|(j, q)| j == i || ends(q, n) != ends(p, n)))
+                .unwrap_or(p.len());
+            ends(p, n).join(".")
+        })
+        .collect()
 }
 
 impl Grid {
@@ -70,7 +93,7 @@ impl Grid {
                     Value::String(s) => s.clone(),
                     v => v.to_string(),
                 };
-                point.suffix += &format!("-{}={shown}", parts[parts.len() - 1]);
+                point.suffix += &format!("-{}={shown}", self.labels[path]);
                 point.values.push((key.to_string(), shown));
                 let origin = sources.value(&format!("{path}[{index}]"));
                 override_table(&parts, Value::Boolean(false), origin, &mut point.sources);
@@ -84,7 +107,7 @@ impl Grid {
 /// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
 pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigError> {
     let Some(sweep) = sweep else {
-        return Ok(Grid { axes: Vec::new(), len: 1 });
+        return Ok(Grid { axes: Vec::new(), labels: Default::default(), len: 1 });
     };
     let Value::Table(mut sweep) = sweep else {
         return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
@@ -132,9 +155,23 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
                 .collect(),
         );
     }
+    let paths: Vec<String> = grid
+        .iter()
+        .map(|(k, _)| format!("sweep.grid.{k}"))
+        .chain(list.iter().map(|(k, _)| format!("sweep.list.{k}")))
+        .collect();
+    let keys: Vec<&str> = grid.iter().chain(&list).map(|(k, _)| k.as_str()).collect();
+    if let Some((key, _)) = list.iter().find(|(key, _)| grid.iter().any(|(k, _)| k == key)) {
+        return Err(err(
+            sources,
+            &format!("sweep.list.{key}"),
+            format!("is swept in sweep.grid too: sweep a key once"),
+        ));
+    }
+    let labels = paths.into_iter().zip(labels(&keys)).collect();
     let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
     if count > MAX_POINTS {
         return Err(err(sources, "sweep", format!("makes {count} cases, more than {MAX_POINTS}")));
     }
-    Ok(Grid { axes, len: count })
+    Ok(Grid { axes, labels, len: count })
 }
