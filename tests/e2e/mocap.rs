@@ -361,39 +361,53 @@ fn softtrack_truth_refuses_a_simulated_run() {
 fn a_rig_run_that_records_a_take_gets_its_sensor_error_from_softtrack_truth() {
     // The lab's own way: the rig runs with the bodies named (kind = "take") and no stream,
     // Motive records, and the take is given to the run afterwards.
-    let tmp = TempDir::new("mocap-take-only");
-    let (take, plant_log) = (tmp.path().join("take.csv"), tmp.path().join("plant.csv"));
-    let switches = [
-        "--natnet",
-        "127.0.0.1:0",
-        "--natnet-take",
-        take.to_str().unwrap(),
-        "--plant-log",
-        plant_log.to_str().unwrap(),
-        "--natnet-occlusion",
-        "0.05",
-    ];
-    let emulator = Emulated::start("q1.toml", &SHORT, &switches);
-    let mut host: Vec<String> = SHORT.iter().map(|s| s.to_string()).collect();
-    host.extend(emulator.host_sets());
-    host.extend(
-        [
-            "backend.hardware.imu.silence_ms=1000",
-            "trial.steady_state_window.start_s=1",
-            "backend.hardware.truth.kind=take",
-            "backend.hardware.truth.shoulder.torso=torso",
-            "backend.hardware.truth.shoulder.upper_arm=upper_arm",
-        ]
-        .map(String::from),
-    );
-    let run = crate::util::finished(crate::util::experiment_command("q1.toml", &host, &tmp).output().unwrap());
-    drop(emulator);
-    assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
-    let events = crate::util::events(&run.dir.join("trials/q1-001.mcap"));
-    assert!(!events.iter().any(|(kind, _)| kind == "truth"), "no stream, no truth events: {events:?}");
-    let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-    let taken = crate::util::Run { output, dir: run.dir.join("truth") };
+    // A trial a loaded machine disturbed correlates less with the take than a trial in the
+    // take does, and truth refuses it (exit 2): such a run is made again, at most twice (the
+    // take-alignment test above says why; a full test run here correlated 0.704).
+    let mut attempt = 0;
+    let (taken, plant_log, _tmp) = loop {
+        attempt += 1;
+        let tmp = TempDir::new("mocap-take-only");
+        let (take, plant_log) = (tmp.path().join("take.csv"), tmp.path().join("plant.csv"));
+        let switches = [
+            "--natnet",
+            "127.0.0.1:0",
+            "--natnet-take",
+            take.to_str().unwrap(),
+            "--plant-log",
+            plant_log.to_str().unwrap(),
+            "--natnet-occlusion",
+            "0.05",
+        ];
+        let emulator = Emulated::start("q1.toml", &SHORT, &switches);
+        let mut host: Vec<String> = SHORT.iter().map(|s| s.to_string()).collect();
+        host.extend(emulator.host_sets());
+        host.extend(
+            [
+                "backend.hardware.imu.silence_ms=1000",
+                "trial.steady_state_window.start_s=1",
+                "backend.hardware.truth.kind=take",
+                "backend.hardware.truth.shoulder.torso=torso",
+                "backend.hardware.truth.shoulder.upper_arm=upper_arm",
+            ]
+            .map(String::from),
+        );
+        let run = crate::util::finished(crate::util::experiment_command("q1.toml", &host, &tmp).output().unwrap());
+        drop(emulator);
+        assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+        let events = crate::util::events(&run.dir.join("trials/q1-001.mcap"));
+        assert!(!events.iter().any(|(kind, _)| kind == "truth"), "no stream, no truth events: {events:?}");
+        let output = softtrack().arg("truth").arg(&run.dir).arg(&take).output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr).to_string();
+        if output.status.success() {
+            break (crate::util::Run { output, dir: run.dir.join("truth") }, plant_log, tmp);
+        }
+        assert!(
+            output.status.code() == Some(2) && stderr.contains("the take does not cover") && attempt < 3,
+            "attempt {attempt}: {stderr}"
+        );
+        eprintln!("attempt {attempt}: {stderr}");
+    };
     let (sensor, known) = (
         taken.metric("q1", "abad", "sensor_rmse_rad"),
         known_imu_rms(&std::fs::read_to_string(&plant_log).unwrap(), 0, 7.0 / 8.0),

@@ -203,6 +203,9 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
     let mut cases: Vec<Option<CaseSummary>> = (0..infos.len()).map(|_| None).collect();
     let mut current: Option<(usize, CaseAccumulator)> = None;
     let mut counts = Counts::default();
+    // A trial's case by its name: a sweep of 10⁵ cases would search them for every trial.
+    let index: std::collections::HashMap<&str, usize> =
+        infos.iter().enumerate().map(|(i, c)| (c.name.as_str(), i)).collect();
     trials.visit(
         |e| e,
         |o| {
@@ -214,9 +217,8 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
                 Some(FaultKind::NotReady) => counts.not_ready = true,
                 _ => {}
             }
-            let i = infos
-                .iter()
-                .position(|c| c.name == o.case)
+            let i = *index
+                .get(o.case.as_str())
                 .ok_or_else(|| format!("trial {} is of case {}, which the run does not have", o.trial, o.case))?;
             if current.as_ref().is_some_and(|(c, _)| *c != i) {
                 let (c, acc) = current.take().expect("checked just now");

@@ -46,6 +46,8 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
     }
     let base = path.parent().unwrap_or(Path::new(""));
     let mut cases = Vec::new();
+    // Each case's name with the entry it came from.
+    let mut entry_of: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
     let mut inputs = sources.files.clone();
     for (i, entry) in raw.entries.iter().enumerate() {
         let key = format!("entries[{i}].file");
@@ -64,7 +66,7 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
         let plan = super::experiment(&file, entry_table, &entry_sources, &sets)?;
         super::add_inputs(&mut inputs, &plan.inputs);
         for case in plan.cases {
-            if let Some(earlier) = cases.iter().position(|c: &super::Case| c.name == case.name) {
+            if let Some(earlier) = entry_of.insert(case.name.clone(), i) {
                 return Err(error_at(
                     &table,
                     sources,
