@@ -162,11 +162,7 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
         .collect();
     let keys: Vec<&str> = grid.iter().chain(&list).map(|(k, _)| k.as_str()).collect();
     if let Some((key, _)) = list.iter().find(|(key, _)| grid.iter().any(|(k, _)| k == key)) {
-        return Err(err(
-            sources,
-            &format!("sweep.list.{key}"),
-            format!("is swept in sweep.grid too: sweep a key once"),
-        ));
+        return Err(err(sources, &format!("sweep.list.{key}"), "is swept in sweep.grid too: sweep a key once"));
     }
     let labels = paths.into_iter().zip(labels(&keys)).collect();
     let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
