@@ -21,7 +21,7 @@ use softtrack::records::provenance::Provenance;
 use softtrack::running::run::{self, RunOptions};
 use softtrack::trial::session::{JointCycle, Observer, run_trial};
 use softtrack_api::{Backend, Command, Sample};
-use softtrack_plant::Plant;
+use softtrack_plant::{Plant, PlantParams};
 
 fn experiments() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments")
@@ -81,7 +81,7 @@ fn joint_steps(c: &mut Criterion) {
         group.throughput(Throughput::Elements(case.steps * case.joints.len() as u64));
         group.bench_function(name.as_str(), |b| {
             b.iter(|| {
-                let mut plant = Plant::new(params.clone(), &case.robot, case.period_s);
+                let mut plant = Plant::new(PlantParams::clone(params), &case.robot, case.period_s);
                 run_trial(case, &mut plant, 1, &mut Null)
             })
         });
@@ -119,7 +119,7 @@ fn plugin_steps(c: &mut Criterion) {
     let mut group = c.benchmark_group("plugin_steps");
     group.throughput(Throughput::Elements(2 * STEPS));
     group.bench_function("builtin_plant_dyn", |b| {
-        let mut plant = Plant::new(params.clone(), &case.robot, case.period_s);
+        let mut plant = Plant::new(PlantParams::clone(params), &case.robot, case.period_s);
         b.iter(|| steps(&mut plant, case, STEPS))
     });
     group.bench_function("example_plugin", |b| {

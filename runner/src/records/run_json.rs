@@ -3,13 +3,18 @@
 //! its first trial; `resume` adds an entry to its `resumed` list; `merge` writes the merged
 //! folder's. `resume` and `merge` read it to know the plan, `report` to know the cases. This
 //! module is its one reader and its one writer.
+//!
+//! A sweep's cases are most of the file (2.6 kB each), so neither side holds them parsed: a
+//! new run's record is written one case at a time from the plan, and a record read back keeps
+//! each case as the text it was written as, parsed one at a time when it is compared.
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::value::RawValue;
+use serde_json::{Map, Value, json};
 
-use crate::experiment::config::Plan;
+use crate::experiment::config::{Case, Plan};
 use crate::records::provenance::{Provenance, toml_to_json};
 use crate::storage::{Limit, WriteError};
 use crate::trial::identity::CaseInfo;
@@ -28,7 +33,10 @@ pub(crate) struct RunRecord {
     pub overrides: Vec<String>,
     pub shard: Option<Shard>,
     pub cases: Vec<CaseInfo>,
-    value: Value,
+    /// Every key as written, `cases` a placeholder where the map puts it.
+    head: Map<String, Value>,
+    /// Each entry of `cases` as written, text (a tree of values is several times its size).
+    case_records: Vec<Box<RawValue>>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -39,7 +47,7 @@ pub enum RunJsonError {
     Write(#[from] WriteError),
 }
 
-/// The fields read back; the rest is provenance, kept as written.
+/// The fields read back besides the cases; the rest is provenance, kept as written.
 #[derive(Deserialize)]
 struct Parts {
     experiment: String,
@@ -50,12 +58,11 @@ struct Parts {
     overrides: Vec<String>,
     #[serde(default)]
     shard: Option<Shard>,
-    cases: Vec<CaseInfo>,
 }
 
-/// Everything the record of a new run says but its cases.
-fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Value {
-    json!({
+/// Everything the record of a new run says but its cases (a placeholder for them).
+fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Map<String, Value> {
+    let head = json!({
         "experiment": plan.name,
         "description": plan.description,
         "experiment_file": plan.source.display().to_string(),
@@ -67,11 +74,14 @@ fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Value {
         "command_line": provenance.command_line,
         "build": Provenance::build(),
         "inputs": crate::records::provenance::inputs(&plan.inputs),
-    })
+        "cases": null,
+    });
+    let Value::Object(head) = head else { unreachable!("a json! object") };
+    head
 }
 
 /// One case's entry in `cases`.
-fn case_record(c: &crate::experiment::config::Case) -> Value {
+fn case_record(c: &Case) -> Value {
     json!({
         "name": c.name,
         "description": c.description,
@@ -91,21 +101,19 @@ fn case_record(c: &crate::experiment::config::Case) -> Value {
     })
 }
 
-/// A new run's record: its head's keys, in the head's order, where `cases` (there as a
-/// placeholder, so that it falls where the map puts it) stands for the cases, each made as it
-/// is written.
-struct Streamed<'a> {
-    head: &'a serde_json::Map<String, Value>,
-    plan: &'a Plan,
+/// A record as written: its head's keys in the head's order, `cases` given by `cases`.
+struct Written<'a, C> {
+    head: &'a Map<String, Value>,
+    cases: C,
 }
 
-impl serde::Serialize for Streamed<'_> {
+impl<C: serde::Serialize> serde::Serialize for Written<'_, C> {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeMap;
         let mut map = s.serialize_map(Some(self.head.len()))?;
         for (key, value) in self.head {
             match key.as_str() {
-                "cases" => map.serialize_entry(key, &Cases(self.plan))?,
+                "cases" => map.serialize_entry(key, &self.cases)?,
                 _ => map.serialize_entry(key, value)?,
             }
         }
@@ -113,6 +121,14 @@ impl serde::Serialize for Streamed<'_> {
     }
 }
 
+fn write_record(dir: &Path, record: &impl serde::Serialize) -> Result<(), WriteError> {
+    crate::storage::write_atomic_with(&dir.join(FILE_NAME), |w| {
+        serde_json::to_writer_pretty(&mut *w, record)?;
+        w.write_all(b"\n")
+    })
+}
+
+/// A plan's cases, each made into its entry as it is written.
 struct Cases<'a>(&'a Plan);
 
 impl serde::Serialize for Cases<'_> {
@@ -121,42 +137,85 @@ impl serde::Serialize for Cases<'_> {
     }
 }
 
+/// The record of a new run, written from its plan.
+pub(crate) struct NewRecord<'a> {
+    head: Map<String, Value>,
+    plan: &'a Plan,
+}
+
+impl NewRecord<'_> {
+    /// This record, saying it reruns cases of the run in `run_dir`.
+    pub(crate) fn rerun_of(mut self, run_dir: &Path) -> Self {
+        let absolute = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
+        self.head.insert("rerun_of".into(), json!(absolute.display().to_string()));
+        self
+    }
+
+    /// Write it to `dir`, atomically, one case at a time.
+    pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
+        write_record(dir, &Written { head: &self.head, cases: Cases(self.plan) })
+    }
+}
+
+/// The head and each case's text of a run.json, the cases left unparsed.
+struct Layout {
+    head: Map<String, Value>,
+    cases: Vec<Box<RawValue>>,
+}
+
+impl<'de> Deserialize<'de> for Layout {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Layout, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Layout;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a run record (an object)")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Layout, A::Error> {
+                let (mut head, mut cases) = (Map::new(), None);
+                while let Some(key) = map.next_key::<String>()? {
+                    if key == "cases" {
+                        cases = Some(map.next_value::<Vec<Box<RawValue>>>()?);
+                        head.insert(key, Value::Null);
+                    } else {
+                        let value = map.next_value()?;
+                        head.insert(key, value);
+                    }
+                }
+                let cases = cases.ok_or_else(|| serde::de::Error::missing_field("cases"))?;
+                Ok(Layout { head, cases })
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
+/// A case entry as written, parsed.
+fn parsed(case: &RawValue) -> Value {
+    serde_json::from_str(case.get()).expect("a case entry read back is JSON")
+}
+
 impl RunRecord {
-    /// The record of a run of `plan` (shard `shard`) started as `provenance` says.
-    pub(crate) fn new(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> RunRecord {
-        let mut value = head(provenance, plan, shard);
-        value["cases"] = plan.cases.iter().map(case_record).collect();
-        RunRecord::from_value(value).expect("the record of a plan reads back")
+    /// The record of a new run of `plan` (shard `shard`) started as `provenance` says.
+    pub(crate) fn new<'a>(provenance: &Provenance, plan: &'a Plan, shard: Option<Shard>) -> NewRecord<'a> {
+        NewRecord { head: head(provenance, plan, shard), plan }
     }
 
-    /// Write the record of a new run of `plan` to `dir`, atomically, as [`RunRecord::new`]
-    /// and [`RunRecord::write`] would, but one case at a time: a sweep's record is most of its
-    /// plan's size again, which a run need not hold.
-    pub(crate) fn write_new(
-        provenance: &Provenance,
-        plan: &Plan,
-        shard: Option<Shard>,
-        dir: &Path,
-    ) -> Result<(), WriteError> {
-        let mut head = head(provenance, plan, shard);
-        head["cases"] = Value::Null;
-        let record = Streamed { head: head.as_object().expect("an object"), plan };
-        crate::storage::write_atomic_with(&dir.join(FILE_NAME), |w| {
-            serde_json::to_writer_pretty(&mut *w, &record)?;
-            w.write_all(b"\n")
-        })
-    }
-
-    fn from_value(value: Value) -> Result<RunRecord, serde_json::Error> {
-        let p = Parts::deserialize(&value)?;
+    fn parse(text: &str) -> Result<RunRecord, serde_json::Error> {
+        let Layout { head, cases } = serde_json::from_str(text)?;
+        let mut object = Value::Object(head);
+        let p = Parts::deserialize(&object)?;
+        let infos = cases.iter().map(|c| serde_json::from_str::<CaseInfo>(c.get())).collect::<Result<_, _>>()?;
+        let Value::Object(head) = object.take() else { unreachable!("made an object above") };
         Ok(RunRecord {
             experiment: p.experiment,
             experiment_file: p.experiment_file,
             experiment_file_absolute: p.experiment_file_absolute,
             overrides: p.overrides,
             shard: p.shard,
-            cases: p.cases,
-            value,
+            cases: infos,
+            head,
+            case_records: cases,
         })
     }
 
@@ -169,39 +228,26 @@ impl RunRecord {
         let not_a_run = |why: String| RunJsonError::NotARun { dir: dir.display().to_string(), why };
         let text =
             crate::storage::read_text(&dir.join(FILE_NAME), Limit::RunRecord).map_err(|e| not_a_run(e.to_string()))?;
-        let value: Value =
-            serde_json::from_str(&text).map_err(|e| not_a_run(format!("{FILE_NAME} does not parse: {e}")))?;
-        RunRecord::from_value(value).map_err(|e| not_a_run(format!("{FILE_NAME}: {e}")))
+        RunRecord::parse(&text).map_err(|e| not_a_run(format!("{FILE_NAME} does not parse: {e}")))
     }
 
     /// Case `i`'s resolved configuration, as the run recorded it.
-    pub(crate) fn resolved_config(&self, i: usize) -> Option<&Value> {
-        self.value["cases"].get(i).map(|c| &c["resolved_config"])
+    pub(crate) fn resolved_config(&self, i: usize) -> Option<Value> {
+        self.case_records.get(i).map(|c| parsed(c)["resolved_config"].take())
     }
 
     /// Write it to `dir`, atomically.
     pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
-        let text = serde_json::to_string_pretty(&self.value).expect("json values serialise") + "\n";
-        crate::storage::write_atomic(&dir.join(FILE_NAME), &text)
+        write_record(dir, &Written { head: &self.head, cases: &self.case_records })
     }
 
-    /// How `now`'s cases differ from these (the run's), if they do: a resume must run the
-    /// same cases, with the same resolved configurations and seeds.
-    pub(crate) fn case_difference(&self, now: &RunRecord) -> Option<String> {
-        let (old, new) = (self.value["cases"].as_array(), now.value["cases"].as_array());
-        if old.map(Vec::len) != new.map(Vec::len) {
+    /// How `plan`'s cases differ from these (the run's), if they do: a resume must run the
+    /// same cases, with the same resolved configurations and seeds. One case at a time.
+    pub(crate) fn case_difference(&self, plan: &Plan) -> Option<String> {
+        if self.case_records.len() != plan.cases.len() {
             return Some("it has a different number of cases".into());
         }
-        let (old, new) = (old.into_iter().flatten(), new.into_iter().flatten());
-        // What the old record says: a field added since (a run folder of an older softtrack)
-        // is not a difference.
-        let differs = |a: &Value, b: &Value| a.as_object().into_iter().flatten().any(|(k, v)| b.get(k) != Some(v));
-        let (old, new) = old.zip(new).find(|(a, b)| differs(a, b))?;
-        let field = ["name", "repetitions", "seed", "resolved_config", "joints", "description"]
-            .into_iter()
-            .find(|k| old[k] != new[k])
-            .unwrap_or("cases");
-        Some(format!("case {} differs in {field}", old["name"]))
+        self.case_records.iter().zip(&plan.cases).find_map(|(old, case)| difference(&parsed(old), &case_record(case)))
     }
 
     /// Say when and by what the run was resumed (one entry per resume, in order).
@@ -222,31 +268,46 @@ impl RunRecord {
             "trials_to_run": trials_to_run,
             "journal_repaired": repaired,
         });
-        match self.value.get_mut("resumed").and_then(Value::as_array_mut) {
+        match self.head.get_mut("resumed").and_then(Value::as_array_mut) {
             Some(list) => list.push(entry),
-            None => self.value["resumed"] = json!([entry]),
+            None => {
+                self.head.insert("resumed".into(), json!([entry]));
+            }
         }
-    }
-
-    /// This record, saying it reruns cases of the run in `run_dir`.
-    pub(crate) fn rerun_of(mut self, run_dir: &Path) -> RunRecord {
-        let absolute = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
-        self.value["rerun_of"] = json!(absolute.display().to_string());
-        self
     }
 
     /// The record of the run joined from the shard folders `from`, of which this is one.
     pub(crate) fn merged(&self, from: &[PathBuf]) -> RunRecord {
-        let mut value = self.value.clone();
-        value["shard"] = Value::Null;
-        value["merged_from"] = from.iter().map(|d| d.display().to_string()).collect();
-        RunRecord { shard: None, value, ..self.clone() }
+        let mut merged = RunRecord { shard: None, ..self.clone() };
+        merged.head.insert("shard".into(), Value::Null);
+        merged.head.insert("merged_from".into(), from.iter().map(|d| d.display().to_string()).collect());
+        merged
     }
 
     /// Whether `other` records the same experiment and resolved cases (the shards of one run).
     pub(crate) fn same_run(&self, other: &RunRecord) -> bool {
-        self.experiment == other.experiment && self.value["cases"] == other.value["cases"]
+        self.experiment == other.experiment
+            && self.case_records.len() == other.case_records.len()
+            && self
+                .case_records
+                .iter()
+                .zip(&other.case_records)
+                .all(|(a, b)| a.get() == b.get() || parsed(a) == parsed(b))
     }
+}
+
+/// How a case `new` differs from the run's record of it, `old`, if it does: by the first
+/// field that does, in order of what a reader would look for. A field `old` lacks (a run
+/// folder of an older softtrack) is not a difference.
+fn difference(old: &Value, new: &Value) -> Option<String> {
+    if !old.as_object().into_iter().flatten().any(|(k, v)| new.get(k) != Some(v)) {
+        return None;
+    }
+    let field = ["name", "repetitions", "seed", "resolved_config", "joints", "description"]
+        .into_iter()
+        .find(|k| old[k] != new[k])
+        .unwrap_or("cases");
+    Some(format!("case {} differs in {field}", old["name"]))
 }
 
 #[cfg(test)]
@@ -254,10 +315,8 @@ mod tests {
     use super::*;
 
     fn record(cases: Value) -> RunRecord {
-        RunRecord::from_value(json!({
-            "experiment": "e", "experiment_file": "e.toml", "cases": cases,
-        }))
-        .unwrap()
+        let text = json!({ "experiment": "e", "experiment_file": "e.toml", "cases": cases }).to_string();
+        RunRecord::parse(&text).unwrap()
     }
 
     fn case(name: &str, seed: u64) -> Value {
@@ -266,46 +325,98 @@ mod tests {
     }
 
     #[test]
-    fn case_difference_names_the_case_and_the_field() {
-        let run = record(json!([case("a", 1), case("b", 2)]));
-        assert_eq!(run.case_difference(&run.clone()), None);
-        assert_eq!(
-            run.case_difference(&record(json!([case("a", 1), case("b", 3)]))).unwrap(),
-            "case \"b\" differs in seed"
-        );
-        assert_eq!(run.case_difference(&record(json!([case("a", 1)]))).unwrap(), "it has a different number of cases");
+    fn a_difference_names_the_case_and_the_field() {
+        assert_eq!(difference(&case("a", 1), &case("a", 1)), None);
+        assert_eq!(difference(&case("b", 2), &case("b", 3)).unwrap(), "case \"b\" differs in seed");
+        // A field the run's record lacks (an older softtrack's) is not one.
+        let mut newer = case("a", 1);
+        newer["trial_seeds"] = json!([5]);
+        assert_eq!(difference(&case("a", 1), &newer), None);
+    }
+
+    #[test]
+    fn a_changed_plan_is_told_from_the_runs_record_case_by_case() {
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let load = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &set).unwrap()
+        };
+        let dir = std::env::temp_dir().join(format!("softtrack-run-json-diff-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let plan = load(&["seed=7"]);
+        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
+        let run = RunRecord::read(&dir).unwrap();
+        assert_eq!(run.case_difference(&plan), None);
+        let other = load(&["seed=8"]);
+        let first = &other.cases[0].name;
+        assert_eq!(run.case_difference(&other).unwrap(), format!("case \"{first}\" differs in seed"));
+        let mut fewer = load(&["seed=7"]);
+        fewer.cases.pop();
+        assert_eq!(run.case_difference(&fewer).unwrap(), "it has a different number of cases");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_record_reads_back_as_written() {
         let dir = std::env::temp_dir().join(format!("softtrack-run-json-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let mut run = record(json!([case("a", 1)]));
+        let (first, again) = (dir.join("first"), dir.join("again"));
+        std::fs::create_dir_all(&first).unwrap();
+        std::fs::create_dir_all(&again).unwrap();
+        let mut run = record(json!([case("a", 1), case("b", 2)]));
         run.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
         run.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
-        run.write(&dir).unwrap();
-        let back = RunRecord::read(&dir).unwrap();
-        assert_eq!(back.value, run.value);
-        assert_eq!(back.value["resumed"].as_array().unwrap().len(), 2);
-        let merged = back.merged(&[dir.clone()]);
+        run.write(&first).unwrap();
+        let back = RunRecord::read(&first).unwrap();
+        back.write(&again).unwrap();
+        let read = |d: &Path| std::fs::read_to_string(d.join(FILE_NAME)).unwrap();
+        assert_eq!(read(&again), read(&first));
+        let whole: Value = serde_json::from_str(&read(&first)).unwrap();
+        assert_eq!(whole["resumed"].as_array().unwrap().len(), 2);
+        assert_eq!(whole["cases"][1], case("b", 2));
+        assert_eq!(back.cases.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["a", "b"]);
+        let merged = back.merged(std::slice::from_ref(&first));
         assert!(merged.same_run(&back) && merged.shard.is_none());
+        assert!(!merged.same_run(&record(json!([case("a", 1), case("b", 3)]))));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
-    fn a_new_runs_record_streamed_is_the_record_written_whole() {
+    fn a_new_runs_record_is_the_record_of_its_plan_written_whole() {
         let dir = std::env::temp_dir().join(format!("softtrack-run-json-streamed-{}", std::process::id()));
-        let (whole, streamed) = (dir.join("whole"), dir.join("streamed"));
-        std::fs::create_dir_all(&whole).unwrap();
-        std::fs::create_dir_all(&streamed).unwrap();
+        std::fs::create_dir_all(&dir).unwrap();
         let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
         let plan = crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &["seed=7".into()]).unwrap();
         let (provenance, shard) = (Provenance::now(), Some(Shard { k: 2, n: 3 }));
-        RunRecord::new(&provenance, &plan, shard).write(&whole).unwrap();
-        RunRecord::write_new(&provenance, &plan, shard, &streamed).unwrap();
-        let read = |d: &Path| std::fs::read(d.join(FILE_NAME)).unwrap();
-        assert_eq!(read(&streamed), read(&whole));
-        assert_eq!(RunRecord::read(&streamed).unwrap().cases.len(), 12);
+        RunRecord::new(&provenance, &plan, shard).write(&dir).unwrap();
+        // The same record built whole as one tree of values, and written the usual way.
+        let mut whole = Value::Object(head(&provenance, &plan, shard));
+        whole["cases"] = plan.cases.iter().map(case_record).collect();
+        let text = std::fs::read_to_string(dir.join(FILE_NAME)).unwrap();
+        assert_eq!(text, serde_json::to_string_pretty(&whole).unwrap() + "\n");
+        assert_eq!(RunRecord::read(&dir).unwrap().cases.len(), 12);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Regression: resume parsed a sweep's run.json into one tree of values and built a second
+    /// for the plan to compare with: 4.1 GB at the peak for a 10⁵-case sweep whose run held
+    /// 1.5 GB. The cases are now held as their text and parsed one at a time.
+    #[test]
+    fn resume_holds_a_sweeps_record_as_its_text_not_as_a_tree_of_values() {
+        let dir = std::env::temp_dir().join(format!("softtrack-run-json-peak-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let plan = crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &[]).unwrap();
+        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
+        let (difference, peak) = crate::counting::peak_during(|| RunRecord::read(&dir).unwrap().case_difference(&plan));
+        assert_eq!(difference, None);
+        // The text, each case's text again, one case parsed at a time: under what the file
+        // parsed whole takes alone (here 2.7 and 4.4 times the file's size).
+        let text = std::fs::read_to_string(dir.join(FILE_NAME)).unwrap();
+        let (_, tree) = crate::counting::peak_during(|| serde_json::from_str::<Value>(&text).unwrap());
+        assert!(
+            peak < tree,
+            "reading and comparing run.json held {peak} B at the peak; the file parsed whole, {tree} B"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

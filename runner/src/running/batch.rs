@@ -123,7 +123,7 @@ fn reload(run_dir: &Path, record: &RunRecord) -> Result<(Plan, Provenance), Batc
     let plan = config::load(&file, &record.overrides).map_err(BatchError::Reload)?;
     let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
     // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
-    if let Some(what) = record.case_difference(&RunRecord::new(&provenance, &plan, record.shard)) {
+    if let Some(what) = record.case_difference(&plan) {
         return Err(BatchError::Changed {
             file: record.experiment_file.clone(),
             dir: run_dir.display().to_string(),
@@ -245,7 +245,7 @@ pub(crate) fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) ->
     if record.shard != shard {
         return Err(other("it is another shard".into()));
     }
-    if let Some(what) = record.case_difference(&RunRecord::new(&Provenance::now(), plan, shard)) {
+    if let Some(what) = record.case_difference(plan) {
         return Err(other(what));
     }
     prepare_resume(run_dir)

@@ -114,7 +114,7 @@ pub(crate) fn run(
     plant_log: Option<&std::path::Path>,
 ) -> std::io::Result<()> {
     let params = match &case.backend {
-        BackendPlan::Plant { params, .. } => params.clone(),
+        BackendPlan::Plant { params, .. } => PlantParams::clone(params),
         // The paper's mannequin plays the shoulder; any other robot is its joints' models.
         BackendPlan::Hardware(_) | BackendPlan::Plugin { .. } => {
             let preset = if softtrack_api::is_shoulder(&case.robot) { Preset::Mannequin } else { Preset::Linear };

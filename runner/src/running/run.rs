@@ -245,7 +245,7 @@ pub fn run_on(
     if !trials_dir.is_dir() {
         crate::storage::create_dir(&trials_dir)?;
     }
-    crate::records::run_json::RunRecord::write_new(provenance, plan, opts.shard, &run_dir)?;
+    crate::records::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
     let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
     execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
 }
@@ -539,41 +539,6 @@ pub fn create_run_dir(parent: &Path, id: &str) -> Result<PathBuf, RunError> {
 mod tests {
     use super::*;
 
-    /// Counts each thread's own allocations: tests run side by side, and `run_one` runs its
-    /// trial on the thread that calls it.
-    struct Counting;
-
-    thread_local! {
-        static ALLOCATIONS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
-    }
-
-    fn counted() {
-        // Not during a thread's teardown, when its locals are gone.
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-    }
-
-    // SAFETY: every call is handed to the system allocator as it came.
-    unsafe impl std::alloc::GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
-            counted();
-            unsafe { std::alloc::System.alloc(layout) }
-        }
-        unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
-            counted();
-            unsafe { std::alloc::System.alloc_zeroed(layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, size: usize) -> *mut u8 {
-            counted();
-            unsafe { std::alloc::System.realloc(ptr, layout, size) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
-            unsafe { std::alloc::System.dealloc(ptr, layout) }
-        }
-    }
-
-    #[global_allocator]
-    static COUNTING: Counting = Counting;
-
     /// The allocations of one q5 trial of `seconds` at `rate_hz`, `trial.log` and
     /// `trial.log_compression` as given, run by `run_one` as a run runs it.
     fn trial_allocations(seconds: u32, rate_hz: u32, log: &str, compression: &str) -> u64 {
@@ -588,16 +553,17 @@ mod tests {
         let specs = trials(&plan);
         let case = specs[0].case;
         let BackendPlan::Plant { params, .. } = &case.backend else { panic!("q5 runs on the plant") };
-        let mut plant = softtrack_plant::Plant::new(params.clone(), &case.robot, case.period_s);
+        let mut plant =
+            softtrack_plant::Plant::new(softtrack_plant::PlantParams::clone(params), &case.robot, case.period_s);
         let bands = crate::analysis::plots::Collector::new(&crate::trial::identity::CaseInfo::of(&plan));
         let dir = std::env::temp_dir();
         let path =
             dir.join(format!("softtrack-allocations-{}-{seconds}-{rate_hz}-{compression}.mcap", std::process::id()));
         let (opts, provenance) = (RunOptions::new(&dir), Provenance::now());
-        let before = ALLOCATIONS.with(std::cell::Cell::get);
+        let before = crate::counting::allocations();
         let (outcome, file) = run_one(&specs[0], &mut plant, &path, &provenance, &bands, &opts).unwrap();
         drop(file);
-        let after = ALLOCATIONS.with(std::cell::Cell::get);
+        let after = crate::counting::allocations();
         assert_eq!(outcome.status, Status::Completed);
         let _ = std::fs::remove_file(&path);
         after - before

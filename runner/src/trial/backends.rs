@@ -5,7 +5,7 @@
 //! Everything above (the session, the logs, the tables) sees only the Backend contract.
 
 use softtrack_api::{Backend, BackendError};
-use softtrack_plant::Plant;
+use softtrack_plant::{Plant, PlantParams};
 
 use crate::experiment::config::{BackendPlan, Case, Plan};
 
@@ -122,7 +122,7 @@ pub(crate) enum TrialBackend<'a> {
 pub(crate) fn for_trial(case: &Case, realtime: bool) -> TrialBackend<'_> {
     let backend: Box<dyn Backend> = match &case.backend {
         BackendPlan::Plant { params, .. } => {
-            let plant = Plant::new(params.clone(), &case.robot, case.period_s);
+            let plant = Plant::new(PlantParams::clone(params), &case.robot, case.period_s);
             if !realtime {
                 return TrialBackend::Plant(plant);
             }

@@ -219,7 +219,8 @@ pub struct Window {
 pub enum BackendPlan {
     Plant {
         preset: Preset,
-        params: PlantParams,
+        /// Shared by the cases that have the same: a sweep's points mostly differ elsewhere.
+        params: std::sync::Arc<PlantParams>,
     },
     Hardware(HardwareConfig),
     /// A loaded, checked plugin library and its `backend.config` as TOML text.
@@ -320,12 +321,14 @@ fn experiment(
         }
     };
     let points = sweep::points(table.remove("sweep"), &sources)?;
-    let mut plan_cases = Vec::new();
+    let mut plan_cases = Vec::with_capacity(cases.len() * points.len());
     let mut header = None;
     let mut inputs = sources.files.clone();
     // The first case that drives a rig, and its backend: every other must drive the same.
     let mut first_rig: Option<(String, BackendPlan)> = None;
     let memo = validate::Memo::default();
+    // The last case's plant parameters, which the next shares if it has the same.
+    let mut shared_params: Option<std::sync::Arc<PlantParams>> = None;
     for (case_name, case_table) in &cases {
         // What every point of this case starts from, merged once.
         let mut base = table.clone();
@@ -344,6 +347,12 @@ fn experiment(
             case.name += &point.suffix;
             case.sweep = point.values;
             case.resolved = resolved;
+            if let BackendPlan::Plant { params, .. } = &mut case.backend {
+                match &shared_params {
+                    Some(shared) if shared == params => *params = std::sync::Arc::clone(shared),
+                    _ => shared_params = Some(std::sync::Arc::clone(params)),
+                }
+            }
             header.get_or_insert(raw_header);
             // A run opens the rig once and runs its trials one after the other on it.
             let drives_rig = match &case.backend {

@@ -287,7 +287,8 @@ pub(super) fn case(
         }
     };
 
-    let mut joints = Vec::new();
+    // A plan holds one of these per case: no room to spare (a pushed-to Vec keeps four).
+    let mut joints = Vec::with_capacity(driven.len());
     for index in driven {
         let name = &robot[index].name;
         let prefix = format!("joints.{name}");
@@ -795,7 +796,7 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
             params
                 .check(robot)
                 .map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
-            Ok(BackendPlan::Plant { preset, params })
+            Ok(BackendPlan::Plant { preset, params: std::sync::Arc::new(params) })
         }
         BackendKind::Hardware => {
             let table = b.hardware.clone().ok_or_else(|| {
