@@ -328,7 +328,7 @@ const REPO_FOLDERS: [&str; 9] =
 /// The serial ports the book names, and which of the emulator's tables each is.
 const BOOK_PORTS: [(&str, &str); 2] = [("/dev/ttyUSB0", "imu"), ("/dev/ttyACM0", "board")];
 
-const TEST_COMMAND: &str = "cargo test --workspace --release --locked --all-targets";
+const TEST_COMMAND: &str = "cargo test --workspace --profile ci --locked --all-targets";
 
 fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
@@ -466,7 +466,7 @@ fn the_format_reference_is_the_schemas() {
     let shipped = std::fs::read_to_string(&path).unwrap_or_default();
     assert!(
         shipped == page,
-        "docs/src/format-reference.md is not what the schema gives; regenerate it with\n  SOFTTRACK_BLESS=1 cargo test --release --test e2e the_format_reference_is_the_schemas"
+        "docs/src/format-reference.md is not what the schema gives; regenerate it with\n  SOFTTRACK_BLESS=1 cargo test --profile ci --test e2e the_format_reference_is_the_schemas"
     );
 }
 

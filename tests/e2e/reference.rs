@@ -6,7 +6,7 @@
 //! 4th significant digit, listing each cell that moved. A change that is meant to move them
 //! regenerates the reference, and the committed report beside it, with
 //!
-//!     SOFTTRACK_BLESS=1 cargo test --release --test e2e paper_tables
+//!     SOFTTRACK_BLESS=1 cargo test --profile ci --test e2e paper_tables
 //!
 //! and the diff of cells.csv and summary.md goes into the commit for review.
 
@@ -96,7 +96,7 @@ fn paper_tables_match_results_reference() {
     assert!(
         moved.is_empty() && gone == 0,
         "{} of {} cells moved beyond {DIGITS} significant digits ({gone} cells gone):\n{}\n\
-         If the change is meant to move them: SOFTTRACK_BLESS=1 cargo test --release --test e2e paper_tables",
+         If the change is meant to move them: SOFTTRACK_BLESS=1 cargo test --profile ci --test e2e paper_tables",
         moved.len(),
         now.len(),
         moved.join("\n")

@@ -14,11 +14,11 @@
 # seconds of wall time and the requeue and the cancel land in the middle of one.
 #
 # Needs root (the daemons run as root here), the Debian packages munge, slurmctld, slurmd and
-# slurm-client, a C compiler, and target/release/softtrack (built by the test suite).
+# slurm-client, a C compiler, and target/ci/softtrack (built by the test command).
 set -euo pipefail
 unset SCRATCH
 root="$(cd "$(dirname "$0")/../.." && pwd)"
-bin="$root/target/release"
+bin="$root/target/ci"
 test -x "$bin/softtrack" || { echo "slurm: $bin/softtrack is not built" >&2; exit 1; }
 work="$(mktemp -d /tmp/softtrack-slurm-XXXXXX)"
 export SLURM_CONF="$work/slurm.conf"
