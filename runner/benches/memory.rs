@@ -9,6 +9,9 @@
 //! - `wide`: q5 (both joints, 30 s at 100 Hz, the paper's length) over 100 × 10 × 10 gains
 //!   of AB/AD's ωn and ξ and F/E's ωn, one trial each, `trial.log = "none"`: 10⁴ cases, the
 //!   gain sweep a user runs before touching the rig, on every core.
+//! - `killed`: the wide sweep through the binary, once whole, then SIGKILLed at a random
+//!   instant, resumed, SIGKILLed again and resumed to the end; its tables must be the whole
+//!   run's, byte for byte (the bench fails if not).
 
 use std::path::Path;
 use std::process::Command;
@@ -104,6 +107,76 @@ fn child(which: &str) {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A random fraction in [from, to): from the clock, which is what "at random" needs here.
+fn fraction(from: f64, to: f64) -> f64 {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+    from + (to - from) * f64::from(nanos % 1_000_000) / 1e6
+}
+
+fn finished(run_dir: &Path) -> usize {
+    let journal = std::fs::read_to_string(run_dir.join("journal.jsonl")).unwrap_or_default();
+    journal.lines().filter(|l| l.contains(r#""state":"finished""#)).count()
+}
+
+/// The one run folder under `results`, once there is one.
+fn only_run(results: &Path) -> Option<std::path::PathBuf> {
+    let experiment = std::fs::read_dir(results).ok()?.next()?.ok()?.path();
+    Some(std::fs::read_dir(experiment).ok()?.next()?.ok()?.path())
+}
+
+/// Start `args` of the binary, wait until the run folder under `results` has more than
+/// `before` trials finished, then `extra` more, and SIGKILL it: a kill while it runs trials.
+fn killed_while_running(args: &[&std::ffi::OsStr], results: &Path, before: usize, extra: std::time::Duration) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_softtrack")).args(args).spawn().unwrap();
+    while only_run(results).is_none_or(|d| finished(&d) <= before) {
+        assert!(child.try_wait().unwrap().is_none(), "softtrack {args:?} ended before it finished a trial");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    std::thread::sleep(extra);
+    assert!(child.try_wait().unwrap().is_none(), "softtrack {args:?} ended before its kill");
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+fn run_args<'a>(results: &'a Path, file: &'a Path) -> [&'a std::ffi::OsStr; 5] {
+    ["run".as_ref(), "--quiet".as_ref(), "--results".as_ref(), results.as_os_str(), file.as_os_str()]
+}
+
+fn killed_twice() {
+    let dir = std::env::temp_dir().join(format!("softtrack-memory-bench-killed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = sweep_file(&dir, "wide");
+    let (whole_results, results) = (dir.join("whole"), dir.join("killed"));
+    let start = std::time::Instant::now();
+    let out = Command::new(env!("CARGO_BIN_EXE_softtrack")).args(run_args(&whole_results, &file)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let whole = start.elapsed();
+    let (first, second) = (whole.mul_f64(fraction(0.1, 0.4)), whole.mul_f64(fraction(0.02, 0.1)));
+    killed_while_running(&run_args(&results, &file), &results, 0, first);
+    let run_dir = only_run(&results).unwrap();
+    let after_first = finished(&run_dir);
+    let resume = ["resume".as_ref(), "--quiet".as_ref(), run_dir.as_os_str()];
+    killed_while_running(&resume, &results, after_first, second);
+    let after_second = finished(&run_dir);
+    let status =
+        Command::new(env!("CARGO_BIN_EXE_softtrack")).args(resume).stdout(std::process::Stdio::null()).status();
+    assert!(status.unwrap().success());
+    let whole_dir = only_run(&whole_results).unwrap();
+    for table in ["summary.csv", "summary.json", "summary.md", "manifest.json", "report.md"] {
+        let read = |d: &Path| std::fs::read(d.join(table)).unwrap();
+        assert!(read(&run_dir) == read(&whole_dir), "{table} of the run killed twice differs from the whole run's");
+    }
+    println!(
+        "wide sweep run whole in {:.2} s; killed {:.2} s after its first trial ({after_first} finished), resumed and \
+         killed {:.2} s after the resume's first trial ({after_second}), resumed: summary.csv, summary.json, \
+         summary.md, manifest.json and report.md are the whole run's, byte for byte",
+        whole.as_secs_f64(),
+        first.as_secs_f64(),
+        second.as_secs_f64(),
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 fn main() {
     if let Ok(which) = std::env::var(CHILD) {
         return child(&which);
@@ -116,4 +189,5 @@ fn main() {
         let status = Command::new(std::env::current_exe().unwrap()).env(CHILD, which).status().unwrap();
         assert!(status.success());
     }
+    killed_twice();
 }
