@@ -324,6 +324,20 @@ mod tests {
                 "period_s": 0.01, "seed": seed, "resolved_config": {} })
     }
 
+    /// experiments/sweep-gains.toml (12 cases) with `--set`s.
+    fn sweep_gains(set: &[&str]) -> Plan {
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &set).unwrap()
+    }
+
+    /// A new folder for test `name`.
+    fn folder(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("softtrack-run-json-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
     #[test]
     fn a_difference_names_the_case_and_the_field() {
         assert_eq!(difference(&case("a", 1), &case("a", 1)), None);
@@ -336,21 +350,15 @@ mod tests {
 
     #[test]
     fn a_changed_plan_is_told_from_the_runs_record_case_by_case() {
-        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
-        let load = |set: &[&str]| {
-            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &set).unwrap()
-        };
-        let dir = std::env::temp_dir().join(format!("softtrack-run-json-diff-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let plan = load(&["seed=7"]);
+        let dir = folder("diff");
+        let plan = sweep_gains(&["seed=7"]);
         RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
         let run = RunRecord::read(&dir).unwrap();
         assert_eq!(run.case_difference(&plan), None);
-        let other = load(&["seed=8"]);
+        let other = sweep_gains(&["seed=8"]);
         let first = &other.cases[0].name;
         assert_eq!(run.case_difference(&other).unwrap(), format!("case \"{first}\" differs in seed"));
-        let mut fewer = load(&["seed=7"]);
+        let mut fewer = sweep_gains(&["seed=7"]);
         fewer.cases.pop();
         assert_eq!(run.case_difference(&fewer).unwrap(), "it has a different number of cases");
         std::fs::remove_dir_all(&dir).unwrap();
@@ -358,7 +366,7 @@ mod tests {
 
     #[test]
     fn a_record_reads_back_as_written() {
-        let dir = std::env::temp_dir().join(format!("softtrack-run-json-{}", std::process::id()));
+        let dir = folder("read-back");
         let (first, again) = (dir.join("first"), dir.join("again"));
         std::fs::create_dir_all(&first).unwrap();
         std::fs::create_dir_all(&again).unwrap();
@@ -382,10 +390,7 @@ mod tests {
 
     #[test]
     fn a_new_runs_record_is_the_record_of_its_plan_written_whole() {
-        let dir = std::env::temp_dir().join(format!("softtrack-run-json-streamed-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
-        let plan = crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &["seed=7".into()]).unwrap();
+        let (dir, plan) = (folder("streamed"), sweep_gains(&["seed=7"]));
         let (provenance, shard) = (Provenance::now(), Some(Shard { k: 2, n: 3 }));
         RunRecord::new(&provenance, &plan, shard).write(&dir).unwrap();
         // The same record built whole as one tree of values, and written the usual way.
@@ -402,10 +407,7 @@ mod tests {
     /// 1.5 GB. The cases are now held as their text and parsed one at a time.
     #[test]
     fn resume_holds_a_sweeps_record_as_its_text_not_as_a_tree_of_values() {
-        let dir = std::env::temp_dir().join(format!("softtrack-run-json-peak-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
-        let plan = crate::experiment::config::load(&experiments.join("sweep-gains.toml"), &[]).unwrap();
+        let (dir, plan) = (folder("peak"), sweep_gains(&[]));
         RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
         let (difference, peak) = crate::counting::peak_during(|| RunRecord::read(&dir).unwrap().case_difference(&plan));
         assert_eq!(difference, None);
