@@ -203,6 +203,12 @@ fn sensor_lag_s(mcap_path: &std::path::Path) -> f64 {
     -cov / var
 }
 
+/// Whether `softtrack truth` refused a trial as it refuses one a loaded machine disturbed:
+/// nowhere in the take correlates well enough (exit 2), as for a trial the take does not hold.
+fn disturbed(truth: &std::process::Output) -> bool {
+    truth.status.code() == Some(2) && String::from_utf8_lossy(&truth.stderr).contains("the take does not cover")
+}
+
 #[test]
 fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed_tables() {
     let tmp = TempDir::new("mocap-take");
@@ -234,10 +240,7 @@ fn softtrack_truth_finds_each_trial_in_the_emulators_take_and_gives_the_streamed
             let alignment = std::fs::read_to_string(run.dir.join("truth/alignment.csv")).unwrap();
             alignment.lines().skip(1).map(|l| l.split(',').nth(4).unwrap().parse().unwrap()).collect()
         } else {
-            assert!(
-                output.status.code() == Some(2) && stderr.contains("the take does not cover") && attempt < 3,
-                "attempt {attempt} (IMU delays {shown:?} ms): {stdout}{stderr}"
-            );
+            assert!(disturbed(&output) && attempt < 3, "attempt {attempt} (IMU delays {shown:?} ms): {stdout}{stderr}");
             eprintln!("attempt {attempt}: {stderr}");
             vec![0.0]
         };
@@ -402,10 +405,7 @@ fn a_rig_run_that_records_a_take_gets_its_sensor_error_from_softtrack_truth() {
         if output.status.success() {
             break (crate::util::Run { output, dir: run.dir.join("truth") }, plant_log, tmp);
         }
-        assert!(
-            output.status.code() == Some(2) && stderr.contains("the take does not cover") && attempt < 3,
-            "attempt {attempt}: {stderr}"
-        );
+        assert!(disturbed(&output) && attempt < 3, "attempt {attempt}: {stderr}");
         eprintln!("attempt {attempt}: {stderr}");
     };
     let (sensor, known) = (

@@ -203,10 +203,8 @@ impl RunRecord {
 
     fn parse(text: &str) -> Result<RunRecord, serde_json::Error> {
         let Layout { head, cases } = serde_json::from_str(text)?;
-        let mut object = Value::Object(head);
-        let p = Parts::deserialize(&object)?;
+        let p = Parts::deserialize(&head)?;
         let infos = cases.iter().map(|c| serde_json::from_str::<CaseInfo>(c.get())).collect::<Result<_, _>>()?;
-        let Value::Object(head) = object.take() else { unreachable!("made an object above") };
         Ok(RunRecord {
             experiment: p.experiment,
             experiment_file: p.experiment_file,
