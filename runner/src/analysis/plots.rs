@@ -166,6 +166,11 @@ impl Collector {
         Collector { cases }
     }
 
+    /// Whether `case` is plotted, so that its trials' cycles are worth keeping.
+    pub fn plots(&self, case: &str) -> bool {
+        self.cases.iter().any(|(name, bands)| name == case && bands.is_some())
+    }
+
     pub fn add(&self, case: &str, trace: &Trace) {
         if let Some((_, Some(bands))) = self.cases.iter().find(|(name, _)| name == case) {
             bands.lock().unwrap_or_else(std::sync::PoisonError::into_inner).add(trace);

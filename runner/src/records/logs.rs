@@ -305,11 +305,10 @@ impl TrialLog {
     /// The trial's outcome, computed as the run computed it.
     pub fn outcome(&self, file: String) -> TrialOutcome {
         let fault = self.fault.clone().map(|(kind, message, t)| (kind, message, Some(t).filter(|t| t.is_finite())));
+        let tally = crate::trial::metrics::Tally::of(&self.trace, self.window, self.period_s);
         TrialOutcome::started(self.trial, &self.case, self.repetition, self.seed, file).ended(
-            &self.trace,
+            &tally,
             &self.joints,
-            self.window,
-            self.period_s,
             fault,
         )
     }

@@ -15,7 +15,7 @@ use crate::running::finish::Manifest;
 use crate::storage::WriteError;
 use crate::trial::backends::{TrialBackend, for_trial, is_run_wide, open_run_wide};
 use crate::trial::identity::{Shard, Status, TrialOutcome, TrialSpec, trials};
-use crate::trial::metrics::Trace;
+use crate::trial::metrics::{Tally, Trace};
 use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
 use crate::trial::supervisor::{Fault, FaultKind};
 
@@ -185,10 +185,14 @@ pub fn run_one<B: Backend + ?Sized>(
             Some(writer)
         }
     };
-    let mut trace = Trace::with_capacity(case.steps, case.joints.len());
-    let ending = crate::trial::supervisor::guarded(|| match writer.as_mut() {
-        Some(log) => run_trial(case, backend, spec.seed, &mut Tee(log, &mut trace)),
-        None => run_trial(case, backend, spec.seed, &mut trace),
+    // The metrics are summed as the trial runs; its cycles are kept only for a plotted case.
+    let mut tally = Tally::new(case.joints.len(), case.window, case.period_s);
+    let mut trace = bands.plots(&case.name).then(|| Trace::with_capacity(case.steps, case.joints.len()));
+    let ending = crate::trial::supervisor::guarded(|| match (writer.as_mut(), trace.as_mut()) {
+        (None, None) => run_trial(case, backend, spec.seed, &mut tally),
+        (Some(log), None) => run_trial(case, backend, spec.seed, &mut Tee(log, &mut tally)),
+        (None, Some(trace)) => run_trial(case, backend, spec.seed, &mut Tee(trace, &mut tally)),
+        (Some(log), Some(trace)) => run_trial(case, backend, spec.seed, &mut Tee(log, &mut Tee(trace, &mut tally))),
     });
     let ending = ending.unwrap_or_else(|(msg, backtrace)| {
         // The safe state is already out: the guard sent it while unwinding.
@@ -197,7 +201,7 @@ pub fn run_one<B: Backend + ?Sized>(
             eprintln!("{backtrace}");
         }
         let fault = Fault::Panic(msg);
-        let time_s = trace.time_s.last().copied().unwrap_or(0.0);
+        let time_s = tally.last_time_s().unwrap_or(0.0);
         if let Some(w) = writer.as_mut() {
             w.event(time_s, fault.kind().as_str(), &fault.to_string());
         }
@@ -209,11 +213,13 @@ pub fn run_one<B: Backend + ?Sized>(
     let keys: Vec<String> = case.joints.iter().map(|j| j.name.clone()).collect();
     let outcome = match ending {
         Ending::Completed => {
-            bands.add(&case.name, &trace);
-            base.ended(&trace, &keys, case.window, case.period_s, None)
+            if let Some(trace) = &trace {
+                bands.add(&case.name, trace);
+            }
+            base.ended(&tally, &keys, None)
         }
         Ending::Aborted { time_s, fault } => {
-            base.ended(&trace, &keys, case.window, case.period_s, Some((fault.kind(), fault.to_string(), Some(time_s))))
+            base.ended(&tally, &keys, Some((fault.kind(), fault.to_string(), Some(time_s))))
         }
     };
     Ok((outcome, log))
@@ -542,6 +548,11 @@ mod tests {
     /// The allocations of one q5 trial of `seconds` at `rate_hz`, `trial.log` and
     /// `trial.log_compression` as given, run by `run_one` as a run runs it.
     fn trial_allocations(seconds: u32, rate_hz: u32, log: &str, compression: &str) -> u64 {
+        trial_cost(seconds, rate_hz, log, compression).0
+    }
+
+    /// The allocations of such a trial, and the most bytes it held at once.
+    fn trial_cost(seconds: u32, rate_hz: u32, log: &str, compression: &str) -> (u64, u64) {
         let sets = [
             format!("trial.duration_s={seconds}"),
             format!("trial.rate_hz={rate_hz}"),
@@ -561,12 +572,26 @@ mod tests {
             dir.join(format!("softtrack-allocations-{}-{seconds}-{rate_hz}-{compression}.mcap", std::process::id()));
         let (opts, provenance) = (RunOptions::new(&dir), Provenance::now());
         let before = crate::counting::allocations();
-        let (outcome, file) = run_one(&specs[0], &mut plant, &path, &provenance, &bands, &opts).unwrap();
-        drop(file);
+        let (outcome, peak) = crate::counting::peak_during(|| {
+            let (outcome, file) = run_one(&specs[0], &mut plant, &path, &provenance, &bands, &opts).unwrap();
+            drop(file);
+            outcome
+        });
         let after = crate::counting::allocations();
         assert_eq!(outcome.status, Status::Completed);
         let _ = std::fs::remove_file(&path);
-        after - before
+        (after - before, peak)
+    }
+
+    #[test]
+    fn regression_a_log_free_trial_holds_none_of_its_cycles() {
+        // Its metrics were summed over a trace of every cycle, about 100 bytes a cycle and
+        // joint: 600 kB more for 30 s more of q5 at 100 Hz. Summed as it runs, it holds the
+        // same bytes however long it is.
+        let peak = |seconds| trial_cost(seconds, 100, "\"none\"", "lz4").1;
+        let (short, long) = (peak(30), peak(60));
+        eprintln!("trial.log = \"none\": {short} bytes held at most in 30 s, {long} in 60 s");
+        assert!(long <= short + 1024, "{long} bytes held in 60 s against {short} in 30 s: the trial keeps its cycles");
     }
 
     #[test]

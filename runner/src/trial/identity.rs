@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::experiment::config::{Case, Plan};
-use crate::trial::metrics::{LoopTiming, Trace, joint_metrics, loop_timing};
+use crate::trial::metrics::{LoopTiming, Tally};
 use crate::trial::supervisor::FaultKind;
 
 /// One trial to run: a case and a repetition, with its seed.
@@ -213,24 +213,18 @@ impl TrialOutcome {
     }
 
     /// The outcome of a trial that ran: the metrics of each of `joints` (keys, in the
-    /// trace's order) over `window` if it completed, else the fault (kind, message, time) that
-    /// ended it. The run computes it from its trace, `softtrack report` from the log.
+    /// tally's order) if it completed, else the fault (kind, message, time) that ended it.
+    /// The run sums its cycles as they run, `softtrack report` those of the log.
     pub fn ended(
         self,
-        trace: &Trace,
+        tally: &Tally,
         joints: &[String],
-        window: crate::experiment::config::Window,
-        period_s: f64,
         fault: Option<(FaultKind, String, Option<f64>)>,
     ) -> TrialOutcome {
-        let loop_timing = loop_timing(trace, period_s);
+        let loop_timing = tally.loop_timing();
         match fault {
             None => TrialOutcome {
-                metrics: joints
-                    .iter()
-                    .enumerate()
-                    .map(|(j, key)| (key.clone(), joint_metrics(trace, j, window, period_s)))
-                    .collect(),
+                metrics: joints.iter().enumerate().map(|(j, key)| (key.clone(), tally.metrics(j))).collect(),
                 loop_timing,
                 ..self
             },

@@ -31,11 +31,6 @@ impl Trace {
         let n = steps.min(1 << 20) as usize;
         Trace { time_s: Vec::with_capacity(n), joints, cycles: Vec::with_capacity(n * joints), timing: Vec::new() }
     }
-
-    /// Driven joint `j` over all cycles.
-    fn joint(&self, j: usize) -> impl Iterator<Item = &JointCycle> + Clone {
-        self.cycles.iter().skip(j).step_by(self.joints.max(1))
-    }
 }
 
 impl Observer for Trace {
@@ -67,25 +62,26 @@ pub struct LoopTiming {
     pub missed: u64,
 }
 
-/// The loop timing of a trace, if it has any.
-pub(crate) fn loop_timing(trace: &Trace, period_s: f64) -> Option<LoopTiming> {
+/// The loop timing of a trial's real-time cycles (period, compute time, samples skipped), if
+/// it has any.
+fn loop_timing(timing: &[(f64, f64, u32)], period_s: f64) -> Option<LoopTiming> {
     // The first cycle has no previous sample to measure a period from.
-    let cycles = trace.timing.get(1..).filter(|t| !t.is_empty())?;
+    let cycles = timing.get(1..).filter(|t| !t.is_empty())?;
     let mut jitter: Vec<f64> = cycles.iter().map(|(p, _, _)| (p - period_s).abs() * 1e3).collect();
-    let mut compute: Vec<f64> = trace.timing.iter().map(|(_, c, _)| c * 1e3).collect();
+    let mut compute: Vec<f64> = timing.iter().map(|(_, c, _)| c * 1e3).collect();
     jitter.sort_by(f64::total_cmp);
     compute.sort_by(f64::total_cmp);
     // Nearest rank: the smallest value with at least q of the samples at or below it.
     let pct = |v: &[f64], q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
     Some(LoopTiming {
-        cycles: trace.timing.len(),
+        cycles: timing.len(),
         jitter_p50_ms: pct(&jitter, 0.5),
         jitter_p99_ms: pct(&jitter, 0.99),
         jitter_max_ms: jitter[jitter.len() - 1],
         compute_p99_ms: pct(&compute, 0.99),
         compute_max_ms: compute[compute.len() - 1],
         overruns: cycles.iter().filter(|(p, _, _)| *p > 1.5 * period_s).count(),
-        missed: trace.timing.iter().map(|(_, _, m)| u64::from(*m)).sum(),
+        missed: timing.iter().map(|(_, _, m)| u64::from(*m)).sum(),
     })
 }
 
@@ -102,28 +98,40 @@ pub struct ErrorStats {
     pub iae_rad_s: f64,
 }
 
-impl ErrorStats {
-    fn of(errors: impl Iterator<Item = f64> + Clone, dt: f64) -> ErrorStats {
-        let n = errors.clone().count() as f64;
-        if n == 0.0 {
+/// The running sums an [`ErrorStats`] is made of, one error at a time.
+#[derive(Clone, Copy, Debug, Default)]
+struct ErrorSums {
+    n: u64,
+    sum: f64,
+    sq: f64,
+    max: f64,
+    abs: f64,
+}
+
+impl ErrorSums {
+    #[inline]
+    fn add(&mut self, e: f64) {
+        self.n += 1;
+        self.sum += e;
+        self.sq += e * e;
+        self.max = self.max.max(e.abs());
+        self.abs += e.abs();
+    }
+
+    fn stats(&self, dt: f64) -> ErrorStats {
+        if self.n == 0 {
             return ErrorStats::default();
         }
-        let (mut sum, mut sq, mut max, mut abs) = (0.0, 0.0, 0.0_f64, 0.0);
-        for e in errors {
-            sum += e;
-            sq += e * e;
-            max = max.max(e.abs());
-            abs += e.abs();
-        }
-        let mean = sum / n;
-        let mse = sq / n;
+        let n = self.n as f64;
+        let mean = self.sum / n;
+        let mse = self.sq / n;
         ErrorStats {
             mse_rad2: mse,
             rmse_rad: mse.sqrt(),
             mean_rad: mean,
             sd_rad: (mse - mean * mean).max(0.0).sqrt(),
-            max_abs_rad: max,
-            iae_rad_s: abs * dt,
+            max_abs_rad: self.max,
+            iae_rad_s: self.abs * dt,
         }
     }
 }
@@ -267,44 +275,134 @@ impl<'de> Deserialize<'de> for ByJoint {
     }
 }
 
-/// The metrics of driven joint `j` (its position in the case's joints) over `window`.
-pub(crate) fn joint_metrics(trace: &Trace, j: usize, window: Window, period_s: f64) -> JointMetrics {
-    // A little slack so that a window edge on a sample instant includes it despite rounding.
-    let eps = period_s * 1e-6;
-    let inside: Vec<&JointCycle> = trace
-        .time_s
-        .iter()
-        .zip(trace.joint(j))
-        .filter(|(t, _)| **t >= window.start_s - eps && **t < window.end_s - eps)
-        .map(|(_, c)| c)
-        .collect();
-    let n = inside.len();
-    let measured = ErrorStats::of(inside.iter().map(|c| c.measured - c.reference.angle), period_s);
-    let known = inside.iter().filter_map(|c| c.true_angle.map(|t| (t, *c)));
-    let truth_unknown = (n - known.clone().count()) as u64;
-    let (truth, sensor) = if known.clone().next().is_some() {
-        (
-            Some(ErrorStats::of(known.clone().map(|(t, c)| t - c.reference.angle), period_s)),
-            Some(ErrorStats::of(known.map(|(t, c)| c.measured - t), period_s)),
-        )
-    } else {
-        (None, None)
-    };
-    let effort = inside.iter().map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
-    let effort_trial = trace.joint(j).map(|c| c.output.u * c.output.u).sum::<f64>() * period_s;
-    let saturated = inside.iter().filter(|c| c.output.saturated()).count();
-    let u_sum: f64 = inside.iter().map(|c| c.output.u).sum();
-    let per = |x: f64| if n == 0 { 0.0 } else { x / n as f64 };
-    JointMetrics {
-        samples: n as u64,
-        measured,
-        truth,
-        sensor,
-        truth_unknown,
-        effort_pwm2_s: effort,
-        effort_trial_pwm2_s: effort_trial,
-        saturated_fraction: per(saturated as f64),
-        u_mean_percent: per(u_sum),
+/// One trial's metrics, summed cycle by cycle as it runs, so that a trial keeps no cycles
+/// for them: a log-free sweep trial would otherwise copy its 3000 cycles of every joint into
+/// memory only to sum them once at the end. A trace read back from a log is summed the same
+/// way ([`Tally::of`]), so the run and `softtrack report` compute the same bits.
+#[derive(Clone, Debug)]
+pub struct Tally {
+    /// The window's edges as the cycles' times are compared with them.
+    from_s: f64,
+    to_s: f64,
+    period_s: f64,
+    joints: Vec<JointTally>,
+    /// On a real-time backend: each cycle's period and compute time in s, and the samples
+    /// it skipped. Empty in simulation.
+    timing: Vec<(f64, f64, u32)>,
+    last_time_s: Option<f64>,
+}
+
+/// One driven joint's sums. Sums of `f64` start at −0.0, as `Iterator::sum` does, so that a
+/// joint whose every term is zero sums to the same signed zero either way.
+#[derive(Clone, Copy, Debug)]
+struct JointTally {
+    /// The window's cycles, and those of them whose truth is known.
+    inside: u64,
+    measured: ErrorSums,
+    truth: ErrorSums,
+    sensor: ErrorSums,
+    effort: f64,
+    effort_trial: f64,
+    saturated: u64,
+    u_sum: f64,
+}
+
+impl Default for JointTally {
+    fn default() -> JointTally {
+        JointTally {
+            inside: 0,
+            measured: ErrorSums::default(),
+            truth: ErrorSums::default(),
+            sensor: ErrorSums::default(),
+            effort: -0.0,
+            effort_trial: -0.0,
+            saturated: 0,
+            u_sum: -0.0,
+        }
+    }
+}
+
+impl Tally {
+    /// Sums for `joints` driven joints over `window`, of cycles `period_s` apart.
+    pub fn new(joints: usize, window: Window, period_s: f64) -> Tally {
+        // A little slack so that a window edge on a sample instant includes it despite rounding.
+        let eps = period_s * 1e-6;
+        Tally {
+            from_s: window.start_s - eps,
+            to_s: window.end_s - eps,
+            period_s,
+            joints: vec![JointTally::default(); joints],
+            timing: Vec::new(),
+            last_time_s: None,
+        }
+    }
+
+    /// The sums of a whole trace, cycle by cycle in its order.
+    pub fn of(trace: &Trace, window: Window, period_s: f64) -> Tally {
+        let mut tally = Tally::new(trace.joints, window, period_s);
+        let joints = trace.joints.max(1);
+        for (k, &t) in trace.time_s.iter().enumerate() {
+            tally.cycle(t, trace.cycles.get(k * joints..(k + 1) * joints).unwrap_or_default());
+        }
+        tally.timing.clone_from(&trace.timing);
+        tally
+    }
+
+    /// The time of the last cycle summed, if any was.
+    pub fn last_time_s(&self) -> Option<f64> {
+        self.last_time_s
+    }
+
+    /// The metrics of driven joint `j` (its place in the case's joints).
+    pub fn metrics(&self, j: usize) -> JointMetrics {
+        let t = self.joints.get(j).copied().unwrap_or_default();
+        let n = t.inside;
+        let per = |x: f64| if n == 0 { 0.0 } else { x / n as f64 };
+        let known = t.truth.n > 0;
+        JointMetrics {
+            samples: n,
+            measured: t.measured.stats(self.period_s),
+            truth: known.then(|| t.truth.stats(self.period_s)),
+            sensor: known.then(|| t.sensor.stats(self.period_s)),
+            truth_unknown: n - t.truth.n,
+            effort_pwm2_s: t.effort * self.period_s,
+            effort_trial_pwm2_s: t.effort_trial * self.period_s,
+            saturated_fraction: per(t.saturated as f64),
+            u_mean_percent: per(t.u_sum),
+        }
+    }
+
+    /// How well a real-time loop kept its period, if the trial ran on one.
+    pub fn loop_timing(&self) -> Option<LoopTiming> {
+        loop_timing(&self.timing, self.period_s)
+    }
+}
+
+impl Observer for Tally {
+    #[inline]
+    fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
+        self.last_time_s = Some(time_s);
+        let inside = time_s >= self.from_s && time_s < self.to_s;
+        for (t, c) in self.joints.iter_mut().zip(joints) {
+            let u = c.output.u;
+            t.effort_trial += u * u;
+            if !inside {
+                continue;
+            }
+            t.inside += 1;
+            t.measured.add(c.measured - c.reference.angle);
+            if let Some(truth) = c.true_angle {
+                t.truth.add(truth - c.reference.angle);
+                t.sensor.add(c.measured - truth);
+            }
+            t.effort += u * u;
+            t.saturated += u64::from(c.output.saturated());
+            t.u_sum += u;
+        }
+    }
+    fn event(&mut self, _: f64, _: &str, _: &str) {}
+    fn timing(&mut self, _: f64, period_s: f64, compute_s: f64, missed: u32) {
+        self.timing.push((period_s, compute_s, missed));
     }
 }
 
@@ -354,14 +452,14 @@ mod tests {
     #[test]
     fn loop_timing_counts_jitter_from_the_second_cycle_and_flags_overruns() {
         let mut t = Trace::default();
-        assert_eq!(loop_timing(&t, 0.01), None);
+        assert_eq!(loop_timing(&t.timing, 0.01), None);
         // The first period is a placeholder; then 100 cycles, one of them 20 ms late.
         t.timing(0.0, 0.5, 1e-4, 0);
         for k in 0..100 {
             let period = if k == 50 { 0.03 } else { 0.0101 };
             t.timing(0.0, period, 2e-4, u32::from(k == 50) * 2);
         }
-        let l = loop_timing(&t, 0.01).unwrap();
+        let l = loop_timing(&t.timing, 0.01).unwrap();
         assert_eq!((l.cycles, l.overruns, l.missed), (101, 1, 2));
         assert_relative_eq!(l.jitter_p50_ms, 0.1, max_relative = 1e-9);
         // 99 of the 100 are 0.1 ms off: the 99th percentile is one of them, the max is not.
@@ -373,7 +471,7 @@ mod tests {
     #[test]
     fn mse_is_sd_squared_plus_mean_squared() {
         let t = trace(&[0.1, -0.3, 0.2, 0.5, 0.0, 0.4]);
-        let m = joint_metrics(&t, 0, Window { start_s: 0.0, end_s: 0.6 }, 0.1).measured;
+        let m = Tally::of(&t, Window { start_s: 0.0, end_s: 0.6 }, 0.1).metrics(0).measured;
         assert_relative_eq!(m.mse_rad2, m.sd_rad.powi(2) + m.mean_rad.powi(2), max_relative = 1e-12);
         assert_relative_eq!(m.rmse_rad, m.mse_rad2.sqrt(), max_relative = 1e-15);
         assert_relative_eq!(m.max_abs_rad, 0.5);
@@ -382,7 +480,7 @@ mod tests {
     #[test]
     fn window_selects_its_samples_only() {
         let t = trace(&[9.0, 9.0, 1.0, 1.0, 9.0]);
-        let m = joint_metrics(&t, 0, Window { start_s: 0.2, end_s: 0.4 }, 0.1);
+        let m = Tally::of(&t, Window { start_s: 0.2, end_s: 0.4 }, 0.1).metrics(0);
         assert_eq!(m.samples, 2);
         assert_relative_eq!(m.measured.mse_rad2, 1.0, max_relative = 1e-12);
         assert_relative_eq!(m.saturated_fraction, 0.5);
