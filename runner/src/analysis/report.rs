@@ -330,28 +330,35 @@ impl Summary {
             cases: C,
             trials: T,
         }
-        // A run has few cases: they are collected; its trials are streamed (TrialRows).
-        let cases: Vec<CaseJson<'_>> = self
-            .cases
-            .iter()
-            .map(|c| CaseJson {
-                case: &c.case,
-                trials: c.trials,
-                completed: c.completed,
-                aborted: c.aborted,
-                joints: c
-                    .joints
-                    .iter()
-                    .map(|j| {
-                        let metrics =
-                            j.metrics.iter().map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) })).collect();
-                        let paper = paper_value(&c.case, &j.joint)
-                            .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
-                        (j.joint.as_str(), JointJson { metrics, paper })
-                    })
-                    .collect(),
-            })
-            .collect();
+        /// The cases' rows, made one at a time: a sweep may have 10⁵ of them.
+        struct CaseRows<'a>(&'a [CaseSummary]);
+        impl Serialize for CaseRows<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_seq(self.0.iter().map(|c| {
+                    CaseJson {
+                        case: &c.case,
+                        trials: c.trials,
+                        completed: c.completed,
+                        aborted: c.aborted,
+                        joints: c
+                            .joints
+                            .iter()
+                            .map(|j| {
+                                let metrics = j
+                                    .metrics
+                                    .iter()
+                                    .map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) }))
+                                    .collect();
+                                let paper = paper_value(&c.case, &j.joint)
+                                    .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
+                                (j.joint.as_str(), JointJson { metrics, paper })
+                            })
+                            .collect(),
+                    }
+                }))
+            }
+        }
+        let cases = CaseRows(&self.cases);
         /// The trials' rows, read one at a time.
         struct TrialRows<'a>(&'a Trials);
         impl Serialize for TrialRows<'_> {
