@@ -122,7 +122,7 @@ pub(crate) fn run(
         }
     };
     let hw = match &case.backend {
-        BackendPlan::Hardware(hw) => hw.clone(),
+        BackendPlan::Hardware(hw) => HardwareConfig::clone(hw),
         BackendPlan::Plant { .. } | BackendPlan::Plugin { .. } => default_hardware(),
     };
     let boards = hw

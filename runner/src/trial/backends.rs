@@ -13,7 +13,7 @@ use crate::experiment::config::{BackendPlan, Case, Plan};
 /// is at most one: every hardware case of a file names the same `[backend.hardware]`.
 pub fn rig_config(plan: &Plan) -> Option<&softtrack_hardware::config::HardwareConfig> {
     plan.cases.iter().find_map(|c| match &c.backend {
-        BackendPlan::Hardware(hw) => Some(hw),
+        BackendPlan::Hardware(hw) => Some(&**hw),
         _ => None,
     })
 }

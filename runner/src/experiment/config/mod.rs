@@ -12,6 +12,7 @@ mod validate;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
 use softtrack_api::{JointModel, JointSpec};
 use softtrack_hardware::config::HardwareConfig;
 use softtrack_plant::{PlantParams, Preset};
@@ -222,12 +223,11 @@ pub enum BackendPlan {
         /// Shared by the cases that have the same: a sweep's points mostly differ elsewhere.
         params: std::sync::Arc<PlantParams>,
     },
-    Hardware(HardwareConfig),
+    /// Boxed: a case holds its backend inline, and a rig's description is several times the
+    /// size of the rest of a case, which a sweep of 10⁵ plant cases would pay for each.
+    Hardware(Box<HardwareConfig>),
     /// A loaded, checked plugin library and its `backend.config` as TOML text.
-    Plugin {
-        library: softtrack_plugin::Library,
-        config: String,
-    },
+    Plugin { library: softtrack_plugin::Library, config: String },
 }
 
 #[derive(Clone, Debug)]
@@ -327,43 +327,46 @@ fn experiment(
     // The first case that drives a rig, and its backend: every other must drive the same.
     let mut first_rig: Option<(String, BackendPlan)> = None;
     let memo = validate::Memo::default();
-    // The last case's plant parameters, which the next shares if it has the same.
-    let mut shared_params: Option<std::sync::Arc<PlantParams>> = None;
     for (case_name, case_table) in &cases {
         // What every point of this case starts from, merged once.
         let mut base = table.clone();
         source::merge(&mut base, case_table.clone());
         let base = std::sync::Arc::new(base);
-        for i in 0..points.len() {
-            let point = points.point(i, sources)?;
-            let resolved = Resolved { base: base.clone(), point: point.keys, overrides: override_tables.clone() };
-            let merged = resolved.table();
-            // Keys inside a case were written under `cases.<name>.`; errors in the merged table
-            // name them by their plain path, so the case's origins are laid over the file's, then
-            // the sweep point's, then the command line's.
-            let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
-            let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
-            let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
-            case.name += &point.suffix;
-            case.sweep = point.values;
-            case.resolved = resolved;
-            if let BackendPlan::Plant { params, .. } = &mut case.backend {
-                match &shared_params {
-                    Some(shared) if shared == params => *params = std::sync::Arc::clone(shared),
-                    _ => shared_params = Some(std::sync::Arc::clone(params)),
-                }
-            }
+        // The points are validated side by side, each on its own (a sweep of 10⁵ spends
+        // seconds here); what they share is then worked out in their order, so the plan and
+        // the first error reported are the same as one by one.
+        let built: Vec<Result<_, ConfigError>> = (0..points.len())
+            .into_par_iter()
+            .map(|i| {
+                let point = points.point(i, sources)?;
+                let resolved = Resolved { base: base.clone(), point: point.keys, overrides: override_tables.clone() };
+                let merged = resolved.table();
+                // Keys inside a case were written under `cases.<name>.`; errors in the merged
+                // table name them by their plain path, so the case's origins are laid over the
+                // file's, then the sweep point's, then the command line's.
+                let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
+                let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
+                let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
+                case.name += &point.suffix;
+                case.sweep = point.values;
+                case.resolved = resolved;
+                // A run opens the rig once and runs its trials one after the other on it.
+                let drives_rig = match &case.backend {
+                    BackendPlan::Hardware(_) => true,
+                    BackendPlan::Plugin { library, .. } => library.is_real_time(),
+                    BackendPlan::Plant { .. } => false,
+                };
+                let rig = drives_rig.then(|| case_sources.key("backend"));
+                Ok((raw_header, case, rig))
+            })
+            .collect();
+        for result in built {
+            let (raw_header, case, rig) = result?;
             header.get_or_insert(raw_header);
-            // A run opens the rig once and runs its trials one after the other on it.
-            let drives_rig = match &case.backend {
-                BackendPlan::Hardware(_) => true,
-                BackendPlan::Plugin { library, .. } => library.is_real_time(),
-                BackendPlan::Plant { .. } => false,
-            };
-            match &first_rig {
-                Some((first, theirs)) if drives_rig && case.backend != *theirs => {
+            match (&first_rig, rig) {
+                (Some((first, theirs)), Some(origin)) if case.backend != *theirs => {
                     return Err(ConfigError::at(
-                        case_sources.key("backend"),
+                        origin,
                         "backend",
                         None,
                         format!(
@@ -371,7 +374,7 @@ fn experiment(
                         ),
                     ));
                 }
-                None if drives_rig => first_rig = Some((case.name.clone(), case.backend.clone())),
+                (None, Some(_)) => first_rig = Some((case.name.clone(), case.backend.clone())),
                 _ => {}
             }
             add_inputs(&mut inputs, case.inputs());

@@ -23,12 +23,15 @@ struct Ctx<'a> {
 
 /// The costly checks of a case that its plan's other cases share: a sweep's points mostly
 /// differ in a gain or two, so each trajectory (on its loop) is scanned for excursions once,
-/// and each controller's closed-loop poles are found once, rather than once a point. Keys are
-/// the inputs' `Debug` text, which spells every `f64` so that it reads back exactly.
+/// each controller's closed-loop poles are found once, and each plant's parameters are made
+/// once and shared by the cases that have them, rather than once a point. Keys are the
+/// inputs' `Debug` text, which spells every `f64` so that it reads back exactly.
 #[derive(Default)]
 pub(super) struct Memo {
-    excursions: std::cell::RefCell<std::collections::HashMap<String, Option<(f64, f64)>>>,
-    poles: std::cell::RefCell<std::collections::HashMap<String, Vec<nalgebra::Complex<f64>>>>,
+    // Behind locks: a sweep's points are validated on every core.
+    excursions: std::sync::Mutex<std::collections::HashMap<String, Option<(f64, f64)>>>,
+    poles: std::sync::Mutex<std::collections::HashMap<String, Vec<nalgebra::Complex<f64>>>>,
+    plants: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<PlantParams>>>,
 }
 
 impl Memo {
@@ -38,11 +41,11 @@ impl Memo {
             Shape::Recorded(_) => return trajectory.first_excursion(period_s, steps),
             shape => format!("{shape:?} {:?} {period_s:?} {steps}", trajectory.range),
         };
-        if let Some(&found) = self.excursions.borrow().get(&key) {
+        if let Some(&found) = lock(&self.excursions).get(&key) {
             return found;
         }
         let found = trajectory.first_excursion(period_s, steps);
-        self.excursions.borrow_mut().insert(key, found);
+        lock(&self.excursions).insert(key, found);
         found
     }
 
@@ -53,13 +56,18 @@ impl Memo {
         period_s: f64,
     ) -> Vec<nalgebra::Complex<f64>> {
         let key = format!("{feedback:?} {model:?} {period_s:?}");
-        if let Some(poles) = self.poles.borrow().get(&key) {
+        if let Some(poles) = lock(&self.poles).get(&key) {
             return poles.clone();
         }
         let poles = feedback.closed_loop_poles(model, period_s);
-        self.poles.borrow_mut().insert(key, poles.clone());
+        lock(&self.poles).insert(key, poles.clone());
         poles
     }
+}
+
+/// A memo's map: a panic while it was held leaves nothing half-inserted in it.
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 type Result<T> = std::result::Result<T, ConfigError>;
@@ -228,7 +236,8 @@ pub(super) fn case(
             ctx.err("trial.duration_s", format!("must last at least two loop periods ({:.4} s)", 2.0 * period_s))
         );
     }
-    // A trial is kept in memory for its metrics (about 100 bytes a cycle and joint).
+    // A plotted case's trials are kept in memory (about 100 bytes a cycle and joint), and
+    // `softtrack report` reads a log whole.
     const MAX_STEPS: u64 = 10_000_000;
     if steps > MAX_STEPS {
         return Err(ctx.err(
@@ -780,6 +789,10 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
     match b.kind {
         BackendKind::Plant => {
             let preset = b.preset.unwrap_or(Preset::Mannequin);
+            let key = format!("{preset:?} {robot:?} {:?}", b.plant);
+            if let Some(params) = lock(&ctx.memo.plants).get(&key) {
+                return Ok(BackendPlan::Plant { preset, params: std::sync::Arc::clone(params) });
+            }
             let mut params =
                 toml::Table::try_from(PlantParams::preset(preset, robot)).expect("plant parameters serialise");
             if let Some(user) = &b.plant {
@@ -796,7 +809,9 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
             params
                 .check(robot)
                 .map_err(|(field, allowed)| ctx.err(&format!("backend.plant.{field}"), format!("must be {allowed}")))?;
-            Ok(BackendPlan::Plant { preset, params: std::sync::Arc::new(params) })
+            let params = std::sync::Arc::new(params);
+            lock(&ctx.memo.plants).insert(key, std::sync::Arc::clone(&params));
+            Ok(BackendPlan::Plant { preset, params })
         }
         BackendKind::Hardware => {
             let table = b.hardware.clone().ok_or_else(|| {
@@ -811,7 +826,7 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
                 ctx.err(&format!("backend.hardware.{field}"), format!("must be {allowed}"))
             })?;
             hw.check_joints(robot).map_err(|(key, why)| ctx.err(&format!("backend.hardware.{key}"), why))?;
-            Ok(BackendPlan::Hardware(hw))
+            Ok(BackendPlan::Hardware(Box::new(hw)))
         }
         BackendKind::Plugin => {
             let path = b.path.as_ref().ok_or_else(|| {
