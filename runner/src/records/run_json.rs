@@ -133,7 +133,19 @@ struct Cases<'a>(&'a Plan);
 
 impl serde::Serialize for Cases<'_> {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.collect_seq(self.0.cases.iter().map(case_record))
+        use rayon::prelude::*;
+        use serde::ser::SerializeSeq;
+        // A few hundred entries at a time are made side by side, then written in order: a
+        // chunk's values (about 10 kB a case as a tree) are all that is held.
+        const CHUNK: usize = 256;
+        let mut seq = s.serialize_seq(Some(self.0.cases.len()))?;
+        for chunk in self.0.cases.chunks(CHUNK) {
+            let entries: Vec<Value> = chunk.par_iter().map(case_record).collect();
+            for entry in &entries {
+                seq.serialize_element(entry)?;
+            }
+        }
+        seq.end()
     }
 }
 
