@@ -131,7 +131,7 @@ pub struct Case {
 pub struct Resolved {
     base: std::sync::Arc<Table>,
     /// The sweep point's keys (parts and value), then the command line's tables.
-    point: Vec<(Vec<String>, Value)>,
+    point: Vec<(std::sync::Arc<[String]>, Value)>,
     overrides: std::sync::Arc<Vec<Table>>,
 }
 

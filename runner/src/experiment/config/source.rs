@@ -221,13 +221,13 @@ pub fn parse_override(arg: &str, sources: &mut Sources) -> Result<Table, ConfigE
 
 /// The table that sets the dotted key `parts` to `value`, with `origin` recorded for it and
 /// each of its parents: how `--set` and a sweep point change a file.
-pub fn override_table(parts: &[&str], value: Value, origin: Origin, sources: &mut Sources) -> Table {
+pub fn override_table<S: AsRef<str>>(parts: &[S], value: Value, origin: Origin, sources: &mut Sources) -> Table {
     let mut prefix = String::new();
     for p in parts {
         if !prefix.is_empty() {
             prefix.push('.');
         }
-        prefix.push_str(p);
+        prefix.push_str(p.as_ref());
         sources.own().insert(prefix.clone(), Located { key: origin.clone(), value: origin.clone() });
     }
     nested(parts, value)

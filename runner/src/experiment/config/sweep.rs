@@ -29,7 +29,7 @@ pub struct Point {
     /// Each swept key (its full dotted path) with its value here, as shown in the name.
     pub values: Vec<(String, String)>,
     /// Each swept key's parts with its value, in order: the point's keys over its case's.
-    pub keys: Vec<(Vec<String>, Value)>,
+    pub keys: Vec<(std::sync::Arc<[String]>, Value)>,
     pub sources: Sources,
 }
 
@@ -45,7 +45,16 @@ pub struct Grid {
     axes: Vec<Vec<Vec<(String, usize, Value)>>>,
     /// Each key's `sweep.<kind>.<key>` path with its label.
     labels: std::collections::HashMap<String, String>,
+    /// Each key's path with the key's parts, which every point of it shares.
+    parts: std::collections::HashMap<String, std::sync::Arc<[String]>>,
     len: usize,
+}
+
+/// The key a `sweep.<kind>.<key>` path sweeps, and its parts (none empty), if it is one.
+fn swept_key(path: &str) -> (&str, Option<std::sync::Arc<[String]>>) {
+    let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
+    let parts: Vec<String> = key.split('.').map(str::to_string).collect();
+    (key, (!parts.iter().any(String::is_empty)).then(|| parts.into()))
 }
 
 /// Each of `keys` (dotted) by its label: its last part, or its last parts as far back as they
@@ -84,11 +93,10 @@ impl Grid {
         }
         for (axis, pick) in self.axes.iter().zip(picks) {
             for (path, index, value) in &axis[pick] {
-                let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
-                let parts: Vec<&str> = key.split('.').collect();
-                if parts.iter().any(|p| p.is_empty()) {
+                let (key, _) = swept_key(path);
+                let Some(parts) = self.parts.get(path) else {
                     return Err(err(sources, path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
-                }
+                };
                 let shown = match value {
                     Value::String(s) => s.clone(),
                     v => v.to_string(),
@@ -96,8 +104,8 @@ impl Grid {
                 point.suffix += &format!("-{}={shown}", self.labels[path]);
                 point.values.push((key.to_string(), shown));
                 let origin = sources.value(&format!("{path}[{index}]"));
-                override_table(&parts, Value::Boolean(false), origin, &mut point.sources);
-                point.keys.push((parts.iter().map(|p| p.to_string()).collect(), value.clone()));
+                override_table(parts, Value::Boolean(false), origin, &mut point.sources);
+                point.keys.push((std::sync::Arc::clone(parts), value.clone()));
             }
         }
         Ok(point)
@@ -107,7 +115,7 @@ impl Grid {
 /// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
 pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigError> {
     let Some(sweep) = sweep else {
-        return Ok(Grid { axes: Vec::new(), labels: Default::default(), len: 1 });
+        return Ok(Grid { axes: Vec::new(), labels: Default::default(), parts: Default::default(), len: 1 });
     };
     let Value::Table(mut sweep) = sweep else {
         return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
@@ -164,10 +172,11 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
     if let Some((key, _)) = list.iter().find(|(key, _)| grid.iter().any(|(k, _)| k == key)) {
         return Err(err(sources, &format!("sweep.list.{key}"), "is swept in sweep.grid too: sweep a key once"));
     }
+    let parts = paths.iter().filter_map(|p| Some((p.clone(), swept_key(p).1?))).collect();
     let labels = paths.into_iter().zip(labels(&keys)).collect();
     let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
     if count > MAX_POINTS {
         return Err(err(sources, "sweep", format!("makes {count} cases, more than {MAX_POINTS}")));
     }
-    Ok(Grid { axes, labels, len: count })
+    Ok(Grid { axes, labels, parts, len: count })
 }
