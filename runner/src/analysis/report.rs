@@ -58,7 +58,6 @@ impl JointSummary {
 #[derive(Clone, Debug, Serialize)]
 pub struct CaseSummary {
     pub case: String,
-    pub description: String,
     pub trials: u32,
     pub completed: u32,
     pub aborted: u32,
@@ -188,7 +187,6 @@ impl CaseAccumulator {
         CaseSummary {
             sweep: case.sweep.clone(),
             case: case.name.clone(),
-            description: case.description.clone(),
             trials: self.trials,
             completed: self.completed,
             aborted: self.trials - self.completed,

@@ -252,8 +252,9 @@ pub fn run_on(
         crate::storage::create_dir(&trials_dir)?;
     }
     crate::records::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
-    let todo = trials(plan).into_iter().filter(|t| opts.shard.is_none_or(|s| s.holds(t.index))).map(|t| t.index);
-    execute(plan, rig, &run_dir, todo.collect(), Vec::new(), opts, provenance)
+    // A trial's index is its place among the plan's trials: no need to make them to count.
+    let todo = (0..plan.trials() as usize).filter(|&i| opts.shard.is_none_or(|s| s.holds(i))).collect();
+    execute(plan, rig, &run_dir, todo, Vec::new(), opts, provenance)
 }
 
 /// Run the trials `todo` (indices into `trial::identity::trials`) of `plan` into the existing `run_dir`,
