@@ -333,52 +333,55 @@ fn experiment(
         source::merge(&mut base, case_table.clone());
         let base = std::sync::Arc::new(base);
         // The points are validated side by side, each on its own (a sweep of 10⁵ spends
-        // seconds here); what they share is then worked out in their order, so the plan and
-        // the first error reported are the same as one by one.
-        let built: Vec<Result<_, ConfigError>> = (0..points.len())
-            .into_par_iter()
-            .map(|i| {
-                let point = points.point(i, sources)?;
-                let resolved = Resolved { base: base.clone(), point: point.keys, overrides: override_tables.clone() };
-                let merged = resolved.table();
-                // Keys inside a case were written under `cases.<name>.`; errors in the merged
-                // table name them by their plain path, so the case's origins are laid over the
-                // file's, then the sweep point's, then the command line's.
-                let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
-                let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
-                let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
-                case.name += &point.suffix;
-                case.sweep = point.values;
-                case.resolved = resolved;
-                // A run opens the rig once and runs its trials one after the other on it.
-                let drives_rig = match &case.backend {
-                    BackendPlan::Hardware(_) => true,
-                    BackendPlan::Plugin { library, .. } => library.is_real_time(),
-                    BackendPlan::Plant { .. } => false,
-                };
-                let rig = drives_rig.then(|| case_sources.key("backend"));
-                Ok((raw_header, case, rig))
-            })
-            .collect();
-        for result in built {
-            let (raw_header, case, rig) = result?;
-            header.get_or_insert(raw_header);
-            match (&first_rig, rig) {
-                (Some((first, theirs)), Some(origin)) if case.backend != *theirs => {
-                    return Err(ConfigError::at(
-                        origin,
-                        "backend",
-                        None,
-                        format!(
-                            "must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"
-                        ),
-                    ));
+        // seconds here), a thousand at a time; what they share is then worked out in their
+        // order, so the plan and the first error reported are the same as one by one, and an
+        // error in the first points is reported without validating the rest.
+        let build = |i: usize| {
+            let point = points.point(i, sources)?;
+            let resolved = Resolved { base: base.clone(), point: point.keys, overrides: override_tables.clone() };
+            let merged = resolved.table();
+            // Keys inside a case were written under `cases.<name>.`; errors in the merged
+            // table name them by their plain path, so the case's origins are laid over the
+            // file's, then the sweep point's, then the command line's.
+            let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
+            let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
+            let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
+            case.name += &point.suffix;
+            case.sweep = point.values;
+            case.resolved = resolved;
+            // A run opens the rig once and runs its trials one after the other on it.
+            let drives_rig = match &case.backend {
+                BackendPlan::Hardware(_) => true,
+                BackendPlan::Plugin { library, .. } => library.is_real_time(),
+                BackendPlan::Plant { .. } => false,
+            };
+            let rig = drives_rig.then(|| case_sources.key("backend"));
+            Ok((raw_header, case, rig))
+        };
+        const CHUNK: usize = 1024;
+        for chunk in (0..points.len()).step_by(CHUNK) {
+            let built: Vec<Result<_, ConfigError>> =
+                (chunk..points.len().min(chunk + CHUNK)).into_par_iter().map(&build).collect();
+            for result in built {
+                let (raw_header, case, rig) = result?;
+                header.get_or_insert(raw_header);
+                match (&first_rig, rig) {
+                    (Some((first, theirs)), Some(origin)) if case.backend != *theirs => {
+                        return Err(ConfigError::at(
+                            origin,
+                            "backend",
+                            None,
+                            format!(
+                                "must be the same as case {first}'s: a run drives one rig (or real-time plugin), opened once"
+                            ),
+                        ));
+                    }
+                    (None, Some(_)) => first_rig = Some((case.name.clone(), case.backend.clone())),
+                    _ => {}
                 }
-                (None, Some(_)) => first_rig = Some((case.name.clone(), case.backend.clone())),
-                _ => {}
+                add_inputs(&mut inputs, case.inputs());
+                plan_cases.push(case);
             }
-            add_inputs(&mut inputs, case.inputs());
-            plan_cases.push(case);
         }
     }
     let (name, description, seed) = header.expect("at least one case");
