@@ -296,7 +296,7 @@ pub struct Tally {
 /// joint whose every term is zero sums to the same signed zero either way.
 #[derive(Clone, Copy, Debug)]
 struct JointTally {
-    /// The window's cycles, and those of them whose truth is known.
+    /// The window's cycles (those of them whose truth is known are `truth.n`).
     inside: u64,
     measured: ErrorSums,
     truth: ErrorSums,
