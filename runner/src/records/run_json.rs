@@ -135,18 +135,27 @@ impl serde::Serialize for Cases<'_> {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         use rayon::prelude::*;
         use serde::ser::SerializeSeq;
-        // A few hundred entries at a time are made side by side, then written in order: a
-        // chunk's values (about 10 kB a case as a tree) are all that is held.
+        // A few hundred entries at a time are made and printed side by side, then written in
+        // order: at 10⁵ cases, one by one they took as long as the plan. A chunk's text is
+        // all that is held.
         const CHUNK: usize = 256;
         let mut seq = s.serialize_seq(Some(self.0.cases.len()))?;
         for chunk in self.0.cases.chunks(CHUNK) {
-            let entries: Vec<Value> = chunk.par_iter().map(case_record).collect();
+            let entries: Vec<Box<RawValue>> = chunk.par_iter().map(case_entry).collect();
             for entry in &entries {
                 seq.serialize_element(entry)?;
             }
         }
         seq.end()
     }
+}
+
+/// `case`'s entry as run.json prints it inside `cases`, two levels deep: printed on its own,
+/// then every line after its first indented by those two levels (a string's newlines are
+/// escapes, never line breaks), which is what printing the record whole gives, byte for byte.
+fn case_entry(case: &Case) -> Box<RawValue> {
+    let text = serde_json::to_string_pretty(&case_record(case)).expect("a case's record prints");
+    RawValue::from_string(text.replace('\n', "\n    ")).expect("a printed record is JSON")
 }
 
 /// The record of a new run, written from its plan.
