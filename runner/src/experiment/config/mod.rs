@@ -463,6 +463,24 @@ mod tests {
         assert!(matches!(e.origin, Some(Origin::File { line: 7, col: 16, .. })), "{e}");
     }
 
+    /// The points are validated side by side, in chunks: the error reported must still be the
+    /// first point's in the sweep's order, here two bad values past the first chunk.
+    #[test]
+    fn a_sweep_reports_its_first_bad_point_in_order() {
+        let d = dir("first-bad-point");
+        let mut xi: Vec<String> = (0..1200).map(|i| format!("{:.4}", 0.6 + i as f64 * 1e-4)).collect();
+        xi[1100] = "-2.0".into();
+        xi[1150] = "-3.0".into();
+        let text = format!(
+            "extends = {:?}\nname = \"x\"\n[sweep.grid]\n\"joints.abad.controller.xi\" = [{}]\n",
+            experiments().join("q1.toml").display().to_string(),
+            xi.join(", ")
+        );
+        std::fs::write(d.join("x.toml"), text).unwrap();
+        let e = load(&d.join("x.toml"), &[]).unwrap_err();
+        assert_eq!((e.key.as_str(), e.value.as_deref()), ("joints.abad.controller.xi", Some("-2.0")), "{e}");
+    }
+
     #[test]
     fn set_cases_and_sweeps_reach_a_joint_of_any_name() {
         let d = dir("any-name");
