@@ -355,8 +355,8 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
     if cases.len() > MAX_PLOTTED_CASES {
         // A heading per case would make a page of 10⁵ headings that no one reads: the tables
         // hold every case, and summary.md's Sweep section shows them over the grid.
-        let completed: u64 = summary.cases.iter().map(|c| u64::from(c.completed)).sum();
-        let trials: u64 = summary.cases.iter().map(|c| u64::from(c.trials)).sum();
+        let completed: u64 = summary.by_case.iter().map(|c| u64::from(c.completed)).sum();
+        let trials: u64 = summary.by_case.iter().map(|c| u64::from(c.trials)).sum();
         let _ = writeln!(
             out,
             "This run has {} cases, more than {MAX_PLOTTED_CASES}: it is a sweep, so no plot was drawn and no \
@@ -366,17 +366,14 @@ fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>
         );
         return out;
     }
-    let by_name: std::collections::HashMap<&str, &crate::analysis::report::CaseSummary> =
-        summary.cases.iter().map(|c| (c.case.as_str(), c)).collect();
     let mut current = "";
-    for (case, plot) in cases.iter().zip(plotted) {
+    for ((case, plot), count) in cases.iter().zip(plotted).zip(&summary.by_case) {
         let fig = figure(&case.name);
         if fig != current {
             let _ = writeln!(out, "## {fig}\n");
             current = fig;
         }
-        let c = by_name.get(case.name.as_str());
-        let (done, total) = c.map_or((0, 0), |c| (c.completed, c.trials));
+        let (done, total) = (count.completed, count.trials);
         let _ = writeln!(out, "### {}\n\n{} ({done}/{total} trials completed)\n", case.name, case.description);
         match plot {
             Some(p) => {

@@ -62,14 +62,40 @@ pub struct CaseSummary {
     pub completed: u32,
     pub aborted: u32,
     pub joints: Vec<JointSummary>,
-    /// The sweep point, as (dotted key, value); empty outside a sweep.
-    pub sweep: Vec<(String, String)>,
 }
 
+/// A case's trials, and how many of them completed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CaseCount {
+    pub trials: u32,
+    pub completed: u32,
+}
+
+/// A sweep case's cell in summary.md's grids, for one driven joint: the means of its MSE, its
+/// control effort and its share of cycles at a limit; none without a completed trial.
+type SweepCell = Option<[f64; 3]>;
+
+/// What a run's tables need beyond its trials' outcomes, made in one pass over them. It is
+/// bounded by what the tables list one by one, not by the run's size: summary.json and
+/// summary.csv make each case's summary again as they write it (`each_case`), so a sweep of
+/// 10⁵ cases never holds 10⁵ summaries.
 #[derive(Debug)]
 pub struct Summary {
     pub experiment: String,
-    pub cases: Vec<CaseSummary>,
+    /// The cases summary.md and the terminal list one by one, as they list them: every case
+    /// of a run of up to [`LISTED_CASES`], in the run's order; else the [`BEST_CASES`] with
+    /// the lowest MSE (summed over their joints; a case with no completed trial last, ties in
+    /// the run's order), best first.
+    pub listed: Vec<CaseSummary>,
+    /// Every case's counts, in plan order.
+    pub by_case: Vec<CaseCount>,
+    /// summary.csv's metric columns: the longest list of fields any trial has (a truth column
+    /// or not).
+    columns: Vec<&'static str>,
+    /// For a sweep, every case's cells, joint by joint, in plan order; case `c`'s begin at
+    /// `cells_at[c]`. Empty outside a sweep.
+    cells: Vec<SweepCell>,
+    cells_at: Vec<usize>,
     pub trials: Trials,
     pub counts: Counts,
 }
@@ -185,7 +211,6 @@ impl CaseAccumulator {
             })
             .collect();
         CaseSummary {
-            sweep: case.sweep.clone(),
             case: case.name.clone(),
             trials: self.trials,
             completed: self.completed,
@@ -195,16 +220,118 @@ impl CaseAccumulator {
     }
 }
 
-/// The tables over `trials`, which are in plan order (by `trial`): one pass, holding one
-/// case's metric values at a time.
-pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result<Summary, String> {
-    let mut cases: Vec<Option<CaseSummary>> = (0..infos.len()).map(|_| None).collect();
-    let mut current: Option<(usize, CaseAccumulator)> = None;
-    let mut counts = Counts::default();
+/// Each case's summary in plan order, made from `trials` (in plan order, so a case's trials
+/// are together) and handed to `f` one case at a time; a case with no trial here (another
+/// shard's) has an empty one. `each` sees every trial first.
+fn each_case<E>(
+    infos: &[CaseInfo],
+    trials: &Trials,
+    err: impl Fn(String) -> E,
+    mut each: impl FnMut(&TrialOutcome),
+    mut f: impl FnMut(usize, CaseSummary) -> Result<(), E>,
+) -> Result<(), E> {
+    let empty = |c: usize| CaseAccumulator::new(infos[c].joints.len()).finish(&infos[c]);
     // A trial's case by its name: a sweep of 10⁵ cases would search them for every trial.
     let index: std::collections::HashMap<&str, usize> =
         infos.iter().enumerate().map(|(i, c)| (c.name.as_str(), i)).collect();
-    trials.visit(
+    let mut current: Option<(usize, CaseAccumulator)> = None;
+    // The first case neither handed on nor current.
+    let mut next = 0;
+    trials.visit(&err, |o| {
+        each(o);
+        let i = *index
+            .get(o.case.as_str())
+            .ok_or_else(|| err(format!("trial {} is of case {}, which the run does not have", o.trial, o.case)))?;
+        if current.as_ref().is_none_or(|(c, _)| *c != i) {
+            if let Some((c, acc)) = current.take() {
+                f(c, acc.finish(&infos[c]))?;
+            }
+            if i < next {
+                return Err(err(format!("trial {} of case {} is out of plan order", o.trial, o.case)));
+            }
+            for c in next..i {
+                f(c, empty(c))?;
+            }
+            next = i + 1;
+            current = Some((i, CaseAccumulator::new(infos[i].joints.len())));
+        }
+        let (_, acc) = current.as_mut().expect("set just now");
+        acc.trials += 1;
+        if o.status == Status::Completed {
+            acc.completed += 1;
+            for (j, key) in infos[i].joints.iter().enumerate() {
+                if let Some(m) = o.metrics.get(key) {
+                    acc.per_trial[j].push(m.fields());
+                }
+            }
+        }
+        Ok(())
+    })?;
+    if let Some((c, acc)) = current {
+        f(c, acc.finish(&infos[c]))?;
+    }
+    (next..infos.len()).try_for_each(|c| f(c, empty(c)))
+}
+
+/// The cases a run's tables list one by one, chosen as the cases come (see
+/// [`Summary::listed`]).
+struct Listing {
+    every: bool,
+    /// (summed MSE, case index, case); at most [`BEST_CASES`] when not `every`.
+    kept: Vec<(f64, usize, CaseSummary)>,
+}
+
+impl Listing {
+    fn new(cases: usize) -> Listing {
+        Listing { every: cases <= LISTED_CASES, kept: Vec::new() }
+    }
+
+    fn offer(&mut self, index: usize, case: CaseSummary) {
+        if self.every {
+            self.kept.push((0.0, index, case));
+            return;
+        }
+        let sum: f64 = case.joints.iter().map(|j| j.get("mse_rad2").map_or(f64::NAN, |m| m.mean)).sum();
+        let mse = if sum.is_finite() { sum } else { f64::INFINITY };
+        if self.kept.len() < BEST_CASES {
+            self.kept.push((mse, index, case));
+            return;
+        }
+        // The worst kept; a later case ties with it and loses, as it would in the run's order.
+        let worst = (0..self.kept.len())
+            .max_by(|&a, &b| self.kept[a].0.total_cmp(&self.kept[b].0).then(self.kept[a].1.cmp(&self.kept[b].1)))
+            .expect("BEST_CASES kept");
+        if mse.total_cmp(&self.kept[worst].0).is_lt() {
+            self.kept[worst] = (mse, index, case);
+        }
+    }
+
+    fn into_listed(mut self) -> Vec<CaseSummary> {
+        self.kept.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        self.kept.into_iter().map(|(_, _, c)| c).collect()
+    }
+}
+
+/// A joint's cell in the Sweep grids.
+fn sweep_cell(j: &JointSummary) -> SweepCell {
+    match (j.get("mse_rad2"), j.get("effort_pwm2_s"), j.get("saturated_fraction")) {
+        (Some(m), Some(e), Some(s)) if m.mean.is_finite() => Some([m.mean, e.mean, s.mean]),
+        _ => None,
+    }
+}
+
+/// What the tables need of `trials`, which are in plan order (by `trial`): one pass, holding
+/// one case's metric values at a time and what [`Summary`] keeps.
+pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) -> Result<Summary, String> {
+    let mut counts = Counts::default();
+    let mut columns: Vec<&'static str> = Vec::new();
+    let mut by_case = Vec::with_capacity(infos.len());
+    let swept = infos.iter().any(|c| !c.sweep.is_empty());
+    let (mut cells, mut cells_at) = (Vec::new(), Vec::new());
+    let mut listing = Listing::new(infos.len());
+    each_case(
+        infos,
+        &trials,
         |e| e,
         |o| {
             if o.status != Status::Completed {
@@ -215,38 +342,33 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
                 Some(FaultKind::NotReady) => counts.not_ready = true,
                 _ => {}
             }
-            let i = *index
-                .get(o.case.as_str())
-                .ok_or_else(|| format!("trial {} is of case {}, which the run does not have", o.trial, o.case))?;
-            if current.as_ref().is_some_and(|(c, _)| *c != i) {
-                let (c, acc) = current.take().expect("checked just now");
-                cases[c] = Some(acc.finish(&infos[c]));
-            }
-            if cases[i].is_some() {
-                return Err(format!("trial {} of case {} is out of plan order", o.trial, o.case));
-            }
-            let (_, acc) = current.get_or_insert_with(|| (i, CaseAccumulator::new(infos[i].joints.len())));
-            acc.trials += 1;
-            if o.status == Status::Completed {
-                acc.completed += 1;
-                for (j, key) in infos[i].joints.iter().enumerate() {
-                    if let Some(m) = o.metrics.get(key) {
-                        acc.per_trial[j].push(m.fields());
-                    }
+            for m in o.metrics.values() {
+                let fields = m.fields();
+                if fields.len() > columns.len() {
+                    columns = fields.into_iter().map(|(n, _)| n).collect();
                 }
             }
+        },
+        |c, case| {
+            by_case.push(CaseCount { trials: case.trials, completed: case.completed });
+            if swept {
+                cells_at.push(cells.len());
+                cells.extend(case.joints.iter().map(sweep_cell));
+            }
+            listing.offer(c, case);
             Ok(())
         },
     )?;
-    if let Some((c, acc)) = current {
-        cases[c] = Some(acc.finish(&infos[c]));
-    }
-    let cases = cases
-        .into_iter()
-        .zip(infos)
-        .map(|(c, info)| c.unwrap_or_else(|| CaseAccumulator::new(info.joints.len()).finish(info)))
-        .collect();
-    Ok(Summary { experiment: experiment.to_string(), cases, trials, counts })
+    Ok(Summary {
+        experiment: experiment.to_string(),
+        listed: listing.into_listed(),
+        by_case,
+        columns,
+        cells,
+        cells_at,
+        trials,
+        counts,
+    })
 }
 
 /// A number in JSON: JSON has no NaN, so a metric with no completed trial is null.
@@ -320,43 +442,52 @@ struct TrialJson<'a> {
 
 impl Summary {
     /// summary.json: everything, deterministically (no time, no path, no run id), written
-    /// as it is serialised.
-    pub fn write_json(&self, w: &mut dyn Write) -> std::io::Result<()> {
+    /// as it is serialised. `infos` are the run's cases, in plan order.
+    pub fn write_json(&self, infos: &[CaseInfo], w: &mut dyn Write) -> std::io::Result<()> {
         #[derive(Serialize)]
         struct SummaryJson<'a, C, T> {
             experiment: &'a str,
             cases: C,
             trials: T,
         }
-        /// The cases' rows, made one at a time: a sweep may have 10⁵ of them.
-        struct CaseRows<'a>(&'a [CaseSummary]);
+        /// The cases' rows, each made from its trials as it is written: a sweep may have 10⁵.
+        struct CaseRows<'a>(&'a [CaseInfo], &'a Trials);
         impl Serialize for CaseRows<'_> {
             fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.collect_seq(self.0.iter().map(|c| {
-                    CaseJson {
-                        case: &c.case,
-                        trials: c.trials,
-                        completed: c.completed,
-                        aborted: c.aborted,
-                        joints: c
-                            .joints
-                            .iter()
-                            .map(|j| {
-                                let metrics = j
-                                    .metrics
-                                    .iter()
-                                    .map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) }))
-                                    .collect();
-                                let paper = paper_value(&c.case, &j.joint)
-                                    .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
-                                (j.joint.as_str(), JointJson { metrics, paper })
-                            })
-                            .collect(),
-                    }
-                }))
+                use serde::ser::{Error, SerializeSeq};
+                let mut seq = s.serialize_seq(Some(self.0.len()))?;
+                each_case(
+                    self.0,
+                    self.1,
+                    S::Error::custom,
+                    |_| {},
+                    |_, c| {
+                        seq.serialize_element(&CaseJson {
+                            case: &c.case,
+                            trials: c.trials,
+                            completed: c.completed,
+                            aborted: c.aborted,
+                            joints: c
+                                .joints
+                                .iter()
+                                .map(|j| {
+                                    let metrics = j
+                                        .metrics
+                                        .iter()
+                                        .map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) }))
+                                        .collect();
+                                    let paper = paper_value(&c.case, &j.joint)
+                                        .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
+                                    (j.joint.as_str(), JointJson { metrics, paper })
+                                })
+                                .collect(),
+                        })
+                    },
+                )?;
+                seq.end()
             }
         }
-        let cases = CaseRows(&self.cases);
+        let cases = CaseRows(infos, &self.trials);
         /// The trials' rows, read one at a time.
         struct TrialRows<'a>(&'a Trials);
         impl Serialize for TrialRows<'_> {
@@ -387,21 +518,12 @@ impl Summary {
     }
 
     /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
-    /// joint.
-    pub fn write_csv(&self, out: &mut dyn Write) -> std::io::Result<()> {
+    /// joint. `infos` are the run's cases, in plan order.
+    pub fn write_csv(&self, infos: &[CaseInfo], out: &mut dyn Write) -> std::io::Result<()> {
         let io = std::io::Error::other;
-        // The columns: the longest list of fields any trial has (a truth column or not).
-        let mut names: Vec<&'static str> = Vec::new();
-        self.trials.visit(io, |t| {
-            for m in t.metrics.values() {
-                if m.fields().len() > names.len() {
-                    names = m.fields().into_iter().map(|(n, _)| n).collect();
-                }
-            }
-            Ok(())
-        })?;
+        let names = &self.columns;
         write!(out, "case,joint,row,status,seed")?;
-        for n in &names {
+        for n in names {
             write!(out, ",{n}")?;
         }
         writeln!(out)?;
@@ -413,53 +535,42 @@ impl Summary {
             for (joint, m) in &t.metrics {
                 let f = m.fields();
                 write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed)?;
-                for n in &names {
+                for n in names {
                     write!(out, ",{}", cell(f.iter().find(|(k, _)| k == n).map(|(_, v)| *v)))?;
                 }
                 writeln!(out)?;
             }
             Ok(())
         })?;
-        for c in &self.cases {
-            for j in &c.joints {
-                for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
-                    write!(out, "{},{},{row},,", c.case, j.joint)?;
-                    for n in &names {
-                        write!(out, ",{}", cell(j.get(n).map(pick)))?;
+        each_case(
+            infos,
+            &self.trials,
+            io,
+            |_| {},
+            |_, c| {
+                for j in &c.joints {
+                    for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
+                        write!(out, "{},{},{row},,", c.case, j.joint)?;
+                        for n in names {
+                            write!(out, ",{}", cell(j.get(n).map(pick)))?;
+                        }
+                        writeln!(out)?;
                     }
-                    writeln!(out)?;
                 }
-            }
-        }
-        Ok(())
-    }
-
-    /// The cases summary.md and the terminal list one by one: every case of a run of up to
-    /// [`LISTED_CASES`], else the [`BEST_CASES`] with the lowest MSE (summed over their joints;
-    /// a case with no completed trial last, ties in the run's order), best first. A sweep of 10⁴
-    /// cases is read from its Sweep grids and its CSV, not from a table of 2 · 10⁴ rows.
-    fn listed(&self) -> Vec<&CaseSummary> {
-        if self.cases.len() <= LISTED_CASES {
-            return self.cases.iter().collect();
-        }
-        let mse = |c: &CaseSummary| -> f64 {
-            let sum: f64 = c.joints.iter().map(|j| j.get("mse_rad2").map_or(f64::NAN, |m| m.mean)).sum();
-            if sum.is_finite() { sum } else { f64::INFINITY }
-        };
-        let mut ranked: Vec<(f64, &CaseSummary)> = self.cases.iter().map(|c| (mse(c), c)).collect();
-        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-        ranked.into_iter().take(BEST_CASES).map(|(_, c)| c).collect()
+                Ok(())
+            },
+        )
     }
 
     /// What the tables say of the cases they leave out, if any.
-    fn unlisted_note(&self) -> Option<String> {
-        (self.cases.len() > LISTED_CASES).then(|| {
+    fn unlisted_note(&self, infos: &[CaseInfo]) -> Option<String> {
+        (self.by_case.len() > LISTED_CASES).then(|| {
             format!(
                 "This run has {} cases, more than {LISTED_CASES}: the tables below list the {BEST_CASES} with \
                  the lowest MSE (summed over their joints), best first. summary.csv and summary.json hold \
                  every case{}.\n\n",
-                self.cases.len(),
-                if self.cases.iter().any(|c| !c.sweep.is_empty()) {
+                self.by_case.len(),
+                if infos.iter().any(|c| !c.sweep.is_empty()) {
                     ", and the Sweep section shows them all over the grid"
                 } else {
                     ""
@@ -468,13 +579,14 @@ impl Summary {
         })
     }
 
-    pub fn to_markdown(&self) -> std::io::Result<String> {
+    /// summary.md. `infos` are the run's cases, in plan order.
+    pub fn to_markdown(&self, infos: &[CaseInfo]) -> std::io::Result<String> {
         let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
         out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
                 over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
                 where it has one (its \"SDE\" is an RMSE: docs/src/paper.md section 9.4) and our ratio to it.\n\n";
-        let listed = self.listed();
-        out += &self.unlisted_note().unwrap_or_default();
+        let listed: Vec<&CaseSummary> = self.listed.iter().collect();
+        out += &self.unlisted_note(infos).unwrap_or_default();
         let single: Vec<&CaseSummary> = listed.iter().copied().filter(|c| c.joints.len() == 1).collect();
         let both: Vec<&CaseSummary> = listed.iter().copied().filter(|c| c.joints.len() == 2).collect();
         for (title, group) in
@@ -505,7 +617,7 @@ impl Summary {
             }
             out += "\n";
         }
-        out += &self.sweep_markdown();
+        out += &self.sweep_markdown(infos);
         out += "## Every metric (mean ± SD over trials)\n\n";
         out += "| case | joint | trials | MSE mrad² | RMSE mrad | SD mrad | max abs e mrad | IAE mrad·s | effort %²·s | saturated | mean u % |\n";
         out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
@@ -599,48 +711,44 @@ impl Summary {
 
     /// For a sweep: per driven joint, MSE and control effort over the grid of the first two
     /// swept keys (one grid per value of any others), to choose gains by.
-    fn sweep_markdown(&self) -> String {
-        let swept: Vec<&CaseSummary> = self.cases.iter().filter(|c| !c.sweep.is_empty()).collect();
-        let Some(first) = swept.first() else { return String::new() };
-        let keys: Vec<&str> = first.sweep.iter().map(|(k, _)| k.as_str()).collect();
+    fn sweep_markdown(&self, infos: &[CaseInfo]) -> String {
+        let swept: Vec<usize> = (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty()).collect();
+        let Some(&first) = swept.first() else { return String::new() };
+        let keys: Vec<&str> = infos[first].sweep.iter().map(|(k, _)| k.as_str()).collect();
         let mut out = String::from("## Sweep\n\n");
         out += "Each cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
                 the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
                 high share at the limit means the gains ask for more than the actuator has.\n\n";
         // Each case's place: its row value, its column value and the rest, found once, so
         // that the grids take one look-up per cell (a sweep of 10⁵ points has 10⁵ cells).
-        let value = |c: &CaseSummary, key: &str| c.sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone());
+        let value = |c: usize, key: &str| infos[c].sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str());
         // Each key as the case names show it.
         let labels: std::collections::HashMap<&str, String> =
             keys.iter().copied().zip(crate::experiment::config::sweep::labels(&keys)).collect();
         let leaf = |key: &str| labels.get(key).cloned().unwrap_or_else(|| key.to_string());
         let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
         // The values of a key, and the groups, in the order they first appear.
-        fn first_seen<T: Clone + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> Vec<T> {
+        fn first_seen<T: Copy + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> Vec<T> {
             let mut seen = std::collections::HashSet::new();
-            items.filter(|x| seen.insert(x.clone())).collect()
+            items.filter(|x| seen.insert(*x)).collect()
         }
-        let rows = first_seen(swept.iter().filter_map(|c| value(c, rows_key)));
-        let cols = cols_key
-            .map(|k| first_seen(swept.iter().filter_map(|c| value(c, k))))
-            .unwrap_or_else(|| vec![String::new()]);
+        let rows = first_seen(swept.iter().filter_map(|&c| value(c, rows_key)));
+        let cols = cols_key.map(|k| first_seen(swept.iter().filter_map(|&c| value(c, k)))).unwrap_or_else(|| vec![""]);
         // One grid per combination of the remaining keys.
-        let rest = |c: &CaseSummary| -> Vec<(String, String)> { c.sweep.iter().skip(2).cloned().collect() };
-        let groups = first_seen(swept.iter().map(|c| rest(c)));
-        let joints = first_seen(swept.iter().flat_map(|c| c.joints.iter().map(|j| j.joint.clone())));
-        let mut place: std::collections::HashMap<
-            (Option<String>, Option<String>, Vec<(String, String)>),
-            &CaseSummary,
-        > = std::collections::HashMap::new();
-        for c in &swept {
+        let rest = |c: usize| infos[c].sweep.get(2..).unwrap_or_default();
+        let groups = first_seen(swept.iter().map(|&c| rest(c)));
+        let joints = first_seen(swept.iter().flat_map(|&c| infos[c].joints.iter().map(String::as_str)));
+        type Place<'a> = (Option<&'a str>, Option<&'a str>, &'a [(String, String)]);
+        let mut place: std::collections::HashMap<Place<'_>, usize> = std::collections::HashMap::new();
+        for &c in &swept {
             let col = match cols_key {
                 Some(k) => value(c, k),
-                None => Some(String::new()),
+                None => Some(""),
             };
             place.entry((value(c, rows_key), col, rest(c))).or_insert(c);
         }
-        for joint in &joints {
-            for group in &groups {
+        for &joint in &joints {
+            for &group in &groups {
                 let at = if group.is_empty() {
                     String::new()
                 } else {
@@ -657,19 +765,21 @@ impl Summary {
                 out += "\n|---|";
                 out += &"---|".repeat(cols.len());
                 out += "\n";
-                for row in &rows {
+                for &row in &rows {
                     let _ = write!(out, "| {row} |");
-                    for col in &cols {
-                        let case = place.get(&(Some(row.clone()), Some(col.clone()), group.clone()));
-                        let cell = case.and_then(|c| c.joints.iter().find(|j| &j.joint == joint)).map_or(
-                            "–".to_string(),
-                            |j| match (j.get("mse_rad2"), j.get("effort_pwm2_s"), j.get("saturated_fraction")) {
-                                (Some(m), Some(e), Some(s)) if m.mean.is_finite() => {
-                                    format!("{:.3} · {:.0} · {:.2}", m.mean * 1e6, e.mean, s.mean)
+                    for &col in &cols {
+                        let cell = place
+                            .get(&(Some(row), Some(col), group))
+                            .and_then(|&c| {
+                                let j = infos[c].joints.iter().position(|j| j == joint)?;
+                                Some(self.cells[self.cells_at[c] + j])
+                            })
+                            .map_or("–".to_string(), |cell| match cell {
+                                Some([mse, effort, saturated]) => {
+                                    format!("{:.3} · {:.0} · {:.2}", mse * 1e6, effort, saturated)
                                 }
-                                _ => "no completed trial".into(),
-                            },
-                        );
+                                None => "no completed trial".into(),
+                            });
                         let _ = write!(out, " {cell} |");
                     }
                     out += "\n";
@@ -686,7 +796,7 @@ impl Summary {
             "{:<12} {:<5} {:>7} {:>12} {:>10} {:>10} {:>8}\n",
             "case", "joint", "trials", "MSE mrad²", "RMSE mrad", "paper MSE", "mean u%"
         );
-        for c in self.listed() {
+        for c in &self.listed {
             for j in &c.joints {
                 let mse = j.get("mse_rad2").map_or(f64::NAN, |s| s.mean * 1e6);
                 let rmse = j.get("rmse_rad").map_or(f64::NAN, |s| s.mean * 1e3);
@@ -705,11 +815,11 @@ impl Summary {
                 );
             }
         }
-        if self.cases.len() > LISTED_CASES {
+        if self.by_case.len() > LISTED_CASES {
             let _ = writeln!(
                 out,
                 "(the {BEST_CASES} of {} cases with the lowest MSE; summary.csv has every case)",
-                self.cases.len()
+                self.by_case.len()
             );
         }
         out
@@ -767,8 +877,12 @@ mod tests {
         }
     }
 
+    fn mixed_cases() -> [CaseInfo; 2] {
+        [case("q1", 3), case("q2", 1)]
+    }
+
     fn summary(trials: Vec<TrialOutcome>) -> Summary {
-        summarise("e", &[case("q1", 3), case("q2", 1)], Trials::Held(trials)).unwrap()
+        summarise("e", &mixed_cases(), Trials::Held(trials)).unwrap()
     }
 
     /// q1: two trials completed around one aborted; q2: one completed.
@@ -795,7 +909,7 @@ mod tests {
             })
             .collect();
         let s = summarise("e", &infos, Trials::Held(trials)).unwrap();
-        let md = s.to_markdown().unwrap();
+        let md = s.to_markdown(&infos).unwrap();
         assert!(md.contains("This run has 60 cases, more than 50: the tables below list the 20"), "{md}");
         let every = md.split("## Every metric").nth(1).unwrap();
         // Each row's case number, in order.
@@ -817,13 +931,13 @@ mod tests {
         assert_eq!(terminal.lines().skip(1).filter(|l| l.starts_with('c')).count(), 20, "{terminal}");
         assert!(terminal.ends_with("(the 20 of 60 cases with the lowest MSE; summary.csv has every case)\n"));
         let mut csv = Vec::new();
-        s.write_csv(&mut csv).unwrap();
+        s.write_csv(&infos, &mut csv).unwrap();
         let csv = String::from_utf8(csv).unwrap();
         assert!(names.iter().all(|n| csv.contains(&format!("\n{n},abad,"))), "{csv}");
         // Up to 50 cases, every one is listed in the run's order, with no note.
         let s = summarise("e", &infos[..50], Trials::Held((1..50).map(|i| completed(i, &names[i], 0, 1e-6)).collect()))
             .unwrap();
-        let md = s.to_markdown().unwrap();
+        let md = s.to_markdown(&infos[..50]).unwrap();
         assert!(!md.contains("This run has"));
         assert_eq!(numbers(md.split("## Every metric").nth(1).unwrap()).len(), 50);
     }
@@ -831,11 +945,11 @@ mod tests {
     #[test]
     fn a_case_averages_its_completed_trials_only() {
         let s = mixed();
-        let q1 = &s.cases[0];
+        let q1 = &s.listed[0];
         assert_eq!((q1.trials, q1.completed, q1.aborted), (3, 2, 1));
         let mse = q1.joints[0].get("mse_rad2").unwrap();
         assert_eq!(mse, Spread::of(&[1e-6, 3e-6]));
-        assert_eq!(s.cases[1].joints[0].get("mse_rad2").unwrap().mean, 5e-6);
+        assert_eq!(s.listed[1].joints[0].get("mse_rad2").unwrap().mean, 5e-6);
         assert_eq!(s.counts, Counts { not_completed: 1, interrupted: false, not_ready: false });
     }
 
@@ -860,7 +974,7 @@ mod tests {
     fn the_renderers_number_repetitions_from_one_and_name_every_case() {
         let s = mixed();
         let mut csv = Vec::new();
-        s.write_csv(&mut csv).unwrap();
+        s.write_csv(&mixed_cases(), &mut csv).unwrap();
         let csv = String::from_utf8(csv).unwrap();
         let rows: Vec<&str> = csv.lines().collect();
         // `row` is the repetition, then `mean` and `sd` over the case.
@@ -870,12 +984,12 @@ mod tests {
         assert!(rows[1].starts_with("q1,abad,1,completed,7,"), "{}", rows[1]);
         assert!(rows[2].starts_with("q1,,2,aborted,7"), "{}", rows[2]);
         let mut json = Vec::new();
-        s.write_json(&mut json).unwrap();
+        s.write_json(&mixed_cases(), &mut json).unwrap();
         let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
         let reps: Vec<u64> =
             json["trials"].as_array().unwrap().iter().map(|t| t["repetition"].as_u64().unwrap()).collect();
         assert_eq!(reps, [1, 2, 3, 1]);
-        let md = s.to_markdown().unwrap();
+        let md = s.to_markdown(&mixed_cases()).unwrap();
         assert!(md.contains("q1 repetition 2: it stopped"), "{md}");
         let terminal = s.to_terminal();
         assert!(terminal.contains("q1") && terminal.contains("2/3") && terminal.contains("q2"), "{terminal}");

@@ -63,7 +63,7 @@ pub(crate) fn finish(
 ) -> Result<Finished, FinishError> {
     let summary = report::summarise(experiment, cases, trials)
         .map_err(|what| FinishError::Tables { dir: run_dir.display().to_string(), what })?;
-    write_tables(run_dir, &summary, manifest)?;
+    write_tables(run_dir, cases, &summary, manifest)?;
     let plot_err = |e: PlotError| FinishError::Plot(Box::new(e));
     for file in read_back {
         let log = crate::records::logs::read(&run_dir.join(file)).map_err(|e| plot_err(e.into()))?;
@@ -101,16 +101,16 @@ pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, Fi
 /// The summary files, and the manifest if asked, each written atomically. The files are
 /// independent, each reading the trials on its own: written side by side, a sweep of
 /// thousands of short trials waits half as long for its tables.
-fn write_tables(run_dir: &Path, summary: &Summary, manifest: Manifest) -> Result<(), WriteError> {
+fn write_tables(run_dir: &Path, cases: &[CaseInfo], summary: &Summary, manifest: Manifest) -> Result<(), WriteError> {
     let [json, csv, md] = SUMMARIES.map(|f| run_dir.join(f));
     let markdown = || -> Result<(), WriteError> {
-        let text = summary.to_markdown().map_err(|e| WriteError::new(&md, e))?;
+        let text = summary.to_markdown(cases).map_err(|e| WriteError::new(&md, e))?;
         write_atomic(&md, &text)
     };
     let summaries = || {
         let (json, (csv, md)) = rayon::join(
-            || write_atomic_with(&json, |w| summary.write_json(w)),
-            || rayon::join(|| write_atomic_with(&csv, |w| summary.write_csv(w)), markdown),
+            || write_atomic_with(&json, |w| summary.write_json(cases, w)),
+            || rayon::join(|| write_atomic_with(&csv, |w| summary.write_csv(cases, w)), markdown),
         );
         json.and(csv).and(md)
     };
