@@ -313,11 +313,21 @@ impl Shared {
 
 /// The outcome on one `finished` line of a journal.
 pub fn outcome_of_line(line: &str) -> Result<TrialOutcome, String> {
-    match serde_json::from_str::<Line>(line.trim_end()) {
-        Ok(Line::Finished { outcome, .. }) => Ok(outcome),
-        Ok(Line::Started { trial, .. }) => {
+    // The line read as a plain struct, not as `Line`: serde reads an internally tagged enum
+    // by first copying the whole line into a tree of its own values, and the tables read every
+    // trial's line several times (a sweep's 10⁵ lines are 200 MB).
+    #[derive(Deserialize)]
+    struct AnyLine {
+        state: String,
+        trial: usize,
+        outcome: Option<TrialOutcome>,
+    }
+    match serde_json::from_str::<AnyLine>(line.trim_end()) {
+        Ok(AnyLine { state, outcome: Some(outcome), .. }) if state == "finished" => Ok(outcome),
+        Ok(AnyLine { state, trial, .. }) if state == "started" => {
             Err(format!("expected trial {trial}'s finished line, found its started line"))
         }
+        Ok(AnyLine { state, .. }) => Err(format!("not a journal line: state {state:?} with no outcome")),
         Err(e) => Err(format!("not a journal line: {e}")),
     }
 }
