@@ -89,7 +89,7 @@ fn case_record(c: &Case) -> Value {
         "repetitions": c.repetitions,
         "steps": c.steps,
         "period_s": c.period_s,
-        "sweep": c.sweep,
+        "sweep": c.sweep(),
         "log": c.log,
         "seed": c.seed,
         "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),

@@ -272,7 +272,7 @@ impl CaseInfo {
                 repetitions: c.repetitions,
                 steps: c.steps,
                 period_s: c.period_s,
-                sweep: c.sweep.clone(),
+                sweep: c.sweep(),
                 log: c.log,
             })
             .collect()

@@ -89,6 +89,20 @@ fn add_inputs<'a>(inputs: &mut Vec<crate::storage::Input>, more: impl IntoIterat
     }
 }
 
+/// What `case` has that equals `before`'s (its robot, its joints' references) made the
+/// same allocation: a sweep's points mostly differ in a gain or two, and a plan of 10⁵ of them
+/// would otherwise hold each of these 10⁵ times.
+fn share_with(case: &mut Case, before: &Case) {
+    if case.robot == before.robot {
+        case.robot = before.robot.clone();
+    }
+    for (joint, theirs) in case.joints.iter_mut().zip(&before.joints) {
+        if joint.trajectory == theirs.trajectory {
+            joint.trajectory = theirs.trajectory.clone();
+        }
+    }
+}
+
 /// One case: a set of trials with the same configuration.
 #[derive(Clone, Debug)]
 pub struct Case {
@@ -110,8 +124,9 @@ pub struct Case {
     pub window: Window,
     pub backend: BackendPlan,
     /// The robot: every declared joint, driven or not, in the file's order. The backend is
-    /// opened with these (the plant simulates every one of them).
-    pub robot: Vec<JointSpec>,
+    /// opened with these (the plant simulates every one of them). Shared by the cases that
+    /// have the same robot, as a sweep's points mostly do.
+    pub robot: std::sync::Arc<[JointSpec]>,
     /// Where each joint of `robot` is when a trial starts, rad.
     pub initial_rad: Vec<f64>,
     /// The driven joints, in the file's order.
@@ -120,8 +135,6 @@ pub struct Case {
     pub ros2: Ros2Settings,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
     pub resolved: Resolved,
-    /// The sweep point this case is, as (dotted key, value); empty outside a sweep.
-    pub sweep: Vec<(String, String)>,
 }
 
 /// A case's merged configuration, kept as its parts: its file case's table, then the tables
@@ -156,6 +169,23 @@ impl From<Table> for Resolved {
 }
 
 impl Case {
+    /// The sweep point this case is, as (dotted key, value as the case name shows it); empty
+    /// outside a sweep. Made from the point's keys rather than kept beside them: a sweep of
+    /// 10⁵ points would hold every key's name once per point.
+    pub fn sweep(&self) -> Vec<(String, String)> {
+        self.resolved
+            .point
+            .iter()
+            .map(|(parts, value)| {
+                let shown = match value {
+                    Value::String(s) => s.clone(),
+                    v => v.to_string(),
+                };
+                (parts.join("."), shown)
+            })
+            .collect()
+    }
+
     pub fn duration_s(&self) -> f64 {
         self.steps as f64 * self.period_s
     }
@@ -239,7 +269,8 @@ pub struct JointPlan {
     pub model: JointModel,
     pub controller: JointController,
     pub law: ControllerLaw,
-    pub trajectory: Trajectory,
+    /// Shared by the cases that track the same reference, as a sweep's points mostly do.
+    pub trajectory: std::sync::Arc<Trajectory>,
     pub abort_margin_rad: f64,
 }
 
@@ -347,7 +378,6 @@ fn experiment(
             let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
             let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
             case.name += &point.suffix;
-            case.sweep = point.values;
             case.resolved = resolved;
             // A run opens the rig once and runs its trials one after the other on it.
             let drives_rig = match &case.backend {
@@ -363,7 +393,10 @@ fn experiment(
             let built: Vec<Result<_, ConfigError>> =
                 (chunk..points.len().min(chunk + CHUNK)).into_par_iter().map(&build).collect();
             for result in built {
-                let (raw_header, case, rig) = result?;
+                let (raw_header, mut case, rig) = result?;
+                if let Some(before) = plan_cases.last() {
+                    share_with(&mut case, before);
+                }
                 header.get_or_insert(raw_header);
                 match (&first_rig, rig) {
                     (Some((first, theirs)), Some(origin)) if case.backend != *theirs => {
@@ -508,7 +541,7 @@ mod tests {
             };
             assert!(xi == 0.8 || xi == 1.0);
         }
-        assert_eq!(plan.cases.iter().map(|c| c.sweep.len()).collect::<Vec<_>>(), [1, 1, 1, 1]);
+        assert_eq!(plan.cases.iter().map(|c| c.sweep().len()).collect::<Vec<_>>(), [1, 1, 1, 1]);
     }
 
     #[test]

@@ -365,12 +365,11 @@ pub(super) fn case(
         log: raw.trial.log,
         window: Window { start_s, end_s },
         backend,
-        robot,
+        robot: robot.into(),
         initial_rad,
         joints,
         ros2,
         resolved: Table::new().into(),
-        sweep: Vec::new(),
     };
     // The table as run, moved in once nothing borrows it any more.
     let case = Case { resolved: merged.into(), ..case };
@@ -483,7 +482,15 @@ fn joint_plan(
         )
     })?;
     let trajectory = trajectory(ctx, &traj_key, raw_traj, name, &model, initial_rad, (period_s, steps), namespace)?;
-    Ok(JointPlan { name: name.to_string(), index, model, controller, law, trajectory, abort_margin_rad })
+    Ok(JointPlan {
+        name: name.to_string(),
+        index,
+        model,
+        controller,
+        law,
+        trajectory: std::sync::Arc::new(trajectory),
+        abort_margin_rad,
+    })
 }
 
 fn controller(
