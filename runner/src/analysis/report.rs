@@ -943,6 +943,51 @@ mod tests {
     }
 
     #[test]
+    fn regression_the_tables_held_a_summary_of_every_case() {
+        // A sweep's tables held every case's summary (about 1.9 kB a case, 190 MB at 10⁵):
+        // now they keep the listed cases and a few numbers a case, and write every case.
+        let infos: Vec<CaseInfo> = (0..2000).map(|i| case(&format!("c{i:04}"), 1)).collect();
+        let trials =
+            || Trials::Held((0..2000).map(|i| completed(i, &infos[i].name, 0, 1e-6 * (i + 1) as f64)).collect());
+        let s = summarise("e", &infos, trials()).unwrap();
+        assert_eq!(s.listed.len(), BEST_CASES);
+        assert_eq!(s.listed[0].case, "c0000");
+        assert_eq!(s.by_case.len(), 2000);
+        assert!(s.by_case.iter().all(|c| *c == CaseCount { trials: 1, completed: 1 }));
+        let mut json = Vec::new();
+        s.write_json(&infos, &mut json).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        let cases = json["cases"].as_array().unwrap();
+        assert_eq!(cases.len(), 2000);
+        assert_eq!(cases[1999]["case"], "c1999");
+        assert_eq!(cases[1999]["joints"]["abad"]["metrics"]["mse_rad2"]["mean"], 2e-3);
+        let mut csv = Vec::new();
+        s.write_csv(&infos, &mut csv).unwrap();
+        let means = String::from_utf8(csv).unwrap().lines().filter(|l| l.contains(",mean,")).count();
+        assert_eq!(means, 2000);
+    }
+
+    #[test]
+    fn a_shards_tables_have_every_case_and_trials_out_of_order_are_refused() {
+        // A shard ran q2 only: q1 is in the tables, with no trial.
+        let s = summary(vec![completed(3, "q2", 0, 5e-6)]);
+        assert_eq!(s.by_case, [CaseCount { trials: 0, completed: 0 }, CaseCount { trials: 1, completed: 1 }]);
+        let mut json = Vec::new();
+        s.write_json(&mixed_cases(), &mut json).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        assert_eq!(json["cases"][0]["case"], "q1");
+        assert_eq!(json["cases"][0]["trials"], 0);
+        // A case's trials after a later case's are not in plan order.
+        let err = summarise(
+            "e",
+            &mixed_cases(),
+            Trials::Held(vec![completed(0, "q1", 0, 1e-6), completed(3, "q2", 0, 1e-6), completed(1, "q1", 1, 1e-6)]),
+        )
+        .unwrap_err();
+        assert!(err.contains("out of plan order"), "{err}");
+    }
+
+    #[test]
     fn a_case_averages_its_completed_trials_only() {
         let s = mixed();
         let q1 = &s.listed[0];
