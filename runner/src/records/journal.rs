@@ -398,23 +398,67 @@ pub fn read(run_dir: &Path) -> Result<Replay, JournalError> {
 /// [`read`] of a journal's bytes, `shown` naming it in errors. The torn last line may end
 /// anywhere, even inside a character.
 pub fn parse(bytes: &[u8], shown: &str) -> Result<Replay, JournalError> {
-    let corrupt = |line: usize, message: String| JournalError::Corrupt { path: shown.to_string(), line, message };
-    let whole = bytes.iter().rposition(|&b| b == b'\n').map_or(&bytes[..0], |end| &bytes[..end]);
     let mut replay = Replay::default();
-    for (i, line) in whole.split(|&b| b == b'\n').enumerate() {
-        let line = std::str::from_utf8(line).map_err(|e| corrupt(i + 1, format!("not UTF-8 text: {e}")))?;
+    each_line(bytes, shown, |line| match line {
+        Line::Started { trial, .. } => replay.started.push(trial),
+        Line::Finished { trial, outcome } => {
+            replay.finished.insert(trial, outcome);
+        }
+    })?;
+    Ok(replay)
+}
+
+/// How a trial's last `finished` line says it ended: what `resume` needs of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ended {
+    /// It must run again ([`TrialOutcome::unfinished`]).
+    pub unfinished: bool,
+    /// Its log (relative to the run folder) if it completed and kept one; else empty.
+    pub log: String,
+}
+
+/// [`read`], keeping of each finished trial only how it ended: a resume of 10⁵ trials would
+/// otherwise hold the whole journal and every outcome in it. Every line is still read whole,
+/// so a damaged one is the same error.
+pub fn read_ended(run_dir: &Path) -> Result<BTreeMap<usize, Ended>, JournalError> {
+    let path = run_dir.join(FILE_NAME);
+    let file = match crate::storage::open_regular(&path) {
+        Ok((file, _)) => file,
+        Err(e) if e.is_not_found() => return Ok(BTreeMap::new()),
+        Err(e) => return Err(e.into()),
+    };
+    let mut ended = BTreeMap::new();
+    each_line(std::io::BufReader::new(file), &path.display().to_string(), |line| {
+        if let Line::Finished { trial, outcome } = line {
+            let unfinished = outcome.unfinished();
+            let completed = outcome.status == crate::trial::identity::Status::Completed;
+            let log = if completed { outcome.file } else { String::new() };
+            ended.insert(trial, Ended { unfinished, log });
+        }
+    })?;
+    Ok(ended)
+}
+
+/// `f` on every whole line of a journal, in order; the torn last line, which may end
+/// anywhere, even inside a character, is left out.
+fn each_line(mut reader: impl std::io::BufRead, shown: &str, mut f: impl FnMut(Line)) -> Result<(), JournalError> {
+    let corrupt = |line: usize, message: String| JournalError::Corrupt { path: shown.to_string(), line, message };
+    let mut bytes = Vec::new();
+    for number in 1.. {
+        bytes.clear();
+        reader
+            .read_until(b'\n', &mut bytes)
+            .map_err(|source| JournalError::Read { path: shown.to_string(), source })?;
+        if bytes.pop() != Some(b'\n') {
+            break;
+        }
+        let line = std::str::from_utf8(&bytes).map_err(|e| corrupt(number, format!("not UTF-8 text: {e}")))?;
         if line.trim().is_empty() {
             continue;
         }
-        match serde_json::from_str::<Line>(line) {
-            Ok(Line::Started { trial, .. }) => replay.started.push(trial),
-            Ok(Line::Finished { trial, outcome }) => {
-                replay.finished.insert(trial, outcome);
-            }
-            Err(e) => return Err(corrupt(i + 1, e.to_string())),
-        }
+        f(serde_json::from_str::<Line>(line).map_err(|e| corrupt(number, e.to_string()))?);
     }
-    Ok(replay)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -560,6 +604,46 @@ mod tests {
     }
 
     #[test]
+    fn how_each_trial_ended_is_what_the_whole_outcomes_say() {
+        let dir = std::env::temp_dir().join(format!("softtrack-journal-ended-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let (j, _) = Journal::open(&dir).unwrap();
+        let interrupted = TrialOutcome {
+            status: Status::Aborted,
+            fault_kind: Some(crate::trial::supervisor::FaultKind::Interrupted),
+            ..outcome("q2", 1.0)
+        };
+        let log_free = TrialOutcome { file: String::new(), ..outcome("q3", 1.0) };
+        j.started(0, "q1-001.mcap").unwrap();
+        j.finished(0, &outcome("q1", 1.0), None).unwrap();
+        j.started(1, "q2-001.mcap").unwrap();
+        j.finished(1, &interrupted, None).unwrap();
+        j.finished(2, &log_free, None).unwrap();
+        j.started(3, "q4-001.mcap").unwrap();
+        j.close().unwrap();
+        // A torn last line, as a crash leaves it.
+        let mut f = OpenOptions::new().append(true).open(dir.join(FILE_NAME)).unwrap();
+        f.write_all(b"{\"state\":\"finished\",\"tri").unwrap();
+        let whole: BTreeMap<usize, Ended> = read(&dir)
+            .unwrap()
+            .finished
+            .into_iter()
+            .map(|(i, o)| {
+                let log = if o.status == Status::Completed { o.file.clone() } else { String::new() };
+                (i, Ended { unfinished: o.unfinished(), log })
+            })
+            .collect();
+        let ended = read_ended(&dir).unwrap();
+        assert_eq!(ended, whole);
+        assert_eq!(ended.len(), 3);
+        assert_eq!(ended[&0].log, "trials/q1-001.mcap");
+        assert!(ended[&1].unfinished && ended[&1].log.is_empty());
+        assert!(!ended[&2].unfinished && ended[&2].log.is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn a_corrupt_line_before_the_end_is_an_error_naming_it() {
         let dir = std::env::temp_dir().join(format!("softtrack-journal-bad-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -567,6 +651,7 @@ mod tests {
         std::fs::write(dir.join(FILE_NAME), "{\"state\":\"started\",\"trial\":0,\"file\":\"a\"}\nnonsense\n").unwrap();
         let e = read(&dir).unwrap_err().to_string();
         assert!(e.ends_with(&format!("{FILE_NAME}:2: not a journal line: expected ident at line 1 column 2")), "{e}");
+        assert_eq!(read_ended(&dir).unwrap_err().to_string(), e, "resume's reading says the same");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

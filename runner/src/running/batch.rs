@@ -75,8 +75,9 @@ pub(crate) struct Resumed {
     run_dir: PathBuf,
     /// Indices of the trials to run.
     pub todo: Vec<usize>,
-    /// Outcomes of the trials that finished.
-    pub kept: Vec<TrialOutcome>,
+    /// How many trials finished before, and the logs of those that completed with one.
+    pub kept: usize,
+    kept_logs: Vec<String>,
     /// Partial logs moved to trials/partial/.
     pub set_aside: Vec<PathBuf>,
     /// The torn last line cut off the journal, if there was one.
@@ -92,9 +93,11 @@ pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let (plan, provenance) = reload(run_dir, &record)?;
     // A torn last line is cut off before anything is appended after it.
     let torn = journal::repair(run_dir)?;
-    let replay = journal::read(run_dir)?;
-    let kept: Vec<TrialOutcome> = replay.finished.into_values().filter(|o| !o.unfinished()).collect();
-    let done: BTreeSet<usize> = kept.iter().map(|o| o.trial).collect();
+    let ended = journal::read_ended(run_dir)?;
+    let done: BTreeSet<usize> = ended.iter().filter(|(_, e)| !e.unfinished).map(|(&i, _)| i).collect();
+    let kept = done.len();
+    let kept_logs: Vec<String> =
+        ended.into_values().filter(|e| !e.unfinished && !e.log.is_empty()).map(|e| e.log).collect();
     let all = trial::trials(&plan);
     let todo: Vec<usize> = all
         .iter()
@@ -106,9 +109,9 @@ pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     for &i in &todo {
         set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
     }
-    record.add_resume(&provenance, &plan.inputs, kept.len(), todo.len(), &torn);
+    record.add_resume(&provenance, &plan.inputs, kept, todo.len(), &torn);
     record.write(run_dir)?;
-    Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, set_aside, torn, provenance })
+    Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, kept_logs, set_aside, torn, provenance })
 }
 
 /// The plan of the run in `run_dir` (as `record`, its run.json, says), reloaded from its
@@ -199,7 +202,7 @@ impl Rerun {
     /// status, fault and metrics, bit for bit.
     pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
         let todo = trial::trials(&self.plan).iter().map(|t| t.index).collect();
-        let out = run::execute(&self.plan, None, &self.run_dir, todo, Vec::new(), opts, &self.provenance)?;
+        let out = run::execute(&self.plan, None, &self.run_dir, todo, (0, Vec::new()), opts, &self.provenance)?;
         let again = out
             .outcomes()
             .map_err(|what| RunError::NotReproduced { dir: self.run_dir.display().to_string(), differences: what })?;
@@ -264,7 +267,7 @@ impl Resumed {
         } else {
             crate::trial::backends::open_run_wide(&self.plan).transpose().map_err(RunError::Rig)?
         };
-        run::execute(&self.plan, rig, &self.run_dir, self.todo, self.kept, opts, &self.provenance)
+        run::execute(&self.plan, rig, &self.run_dir, self.todo, (self.kept, self.kept_logs), opts, &self.provenance)
     }
 }
 

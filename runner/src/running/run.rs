@@ -254,18 +254,18 @@ pub fn run_on(
     crate::records::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
     // A trial's index is its place among the plan's trials: no need to make them to count.
     let todo = (0..plan.trials() as usize).filter(|&i| opts.shard.is_none_or(|s| s.holds(i))).collect();
-    execute(plan, rig, &run_dir, todo, Vec::new(), opts, provenance)
+    execute(plan, rig, &run_dir, todo, (0, Vec::new()), opts, provenance)
 }
 
 /// Run the trials `todo` (indices into `trial::identity::trials`) of `plan` into the existing `run_dir`,
-/// journalling each, then write the manifest and the tables over those and `kept`, the
-/// outcomes of trials that finished before (a resumed run).
+/// journalling each, then write the manifest and the tables over those and the trials that
+/// finished before (a resumed run's `kept`: how many, and the logs of those that completed).
 pub fn execute(
     plan: &Plan,
     mut rig: Option<Box<dyn Backend + Send>>,
     run_dir: &Path,
     todo: Vec<usize>,
-    kept: Vec<TrialOutcome>,
+    (kept, kept_logs): (usize, Vec<String>),
     opts: &RunOptions,
     provenance: &Provenance,
 ) -> Result<RunOutput, RunError> {
@@ -273,13 +273,11 @@ pub fn execute(
     let all = trials(plan);
     let specs: Vec<&TrialSpec<'_>> = todo.iter().map(|&i| &all[i]).collect();
     let (journal, _) = crate::records::journal::Journal::open(run_dir)?;
-    let heartbeat = crate::records::heartbeat::Heartbeat::start(run_dir, kept.len() + specs.len(), kept.len());
+    let heartbeat = crate::records::heartbeat::Heartbeat::start(run_dir, kept + specs.len(), kept);
     let progress = progress_bar(&plan.name, specs.len() as u64, opts.progress);
     let infos = crate::trial::identity::CaseInfo::of(plan);
     // Trials that finished before a resume are in their logs, not in memory.
     let bands = crate::analysis::plots::Collector::new(&infos);
-    let kept_logs: Vec<String> =
-        kept.iter().filter(|o| o.status == Status::Completed && !o.file.is_empty()).map(|o| o.file.clone()).collect();
     // A trial following a topic follows another node in real time.
     let realtime = opts.realtime || plan.cases.iter().any(|c| c.reference_topics().next().is_some());
     let status = |spec: &TrialSpec<'_>, state: &'static str, level: u8, detail: String| {
@@ -423,7 +421,6 @@ pub fn execute(
         let _ = set_aside_unjournalled(run_dir);
         return Err(RunError::Stopped { dir: run_dir.display().to_string(), source: Box::new(e) });
     }
-    drop(kept);
     let offsets = crate::records::journal::finished_offsets(run_dir, all.len())?;
     let trials = report::Trials::Journal {
         path: run_dir.join(crate::records::journal::FILE_NAME),

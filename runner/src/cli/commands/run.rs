@@ -64,7 +64,7 @@ fn resume_dir(
         eprintln!(
             "resuming {}: {} trial(s) finished, {} to run{}",
             run_dir.display(),
-            resumed.kept.len(),
+            resumed.kept,
             resumed.todo.len(),
             match resumed.set_aside.len() {
                 0 => String::new(),
