@@ -411,7 +411,7 @@ pub fn parse(bytes: &[u8], shown: &str) -> Result<Replay, JournalError> {
 /// How a trial's last `finished` line says it ended: what `resume` needs of it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Ended {
-    /// It must run again ([`TrialOutcome::unfinished`]).
+    /// It must run again (what `TrialOutcome::unfinished` says of its outcome).
     pub unfinished: bool,
     /// Its log (relative to the run folder) if it completed and kept one; else empty.
     pub log: String,
