@@ -17,6 +17,7 @@ pub struct Quintic {
 }
 
 impl Quintic {
+    #[inline(always)]
     pub fn at(&self, t: f64) -> Reference {
         let d = self.target_rad - self.start_rad;
         let inv = 1.0 / self.move_s;
@@ -393,7 +394,10 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// The raw formula, before any clamping.
+    /// The raw formula, before any clamping. Inlined into the session loop: called, it
+    /// returns its reference through memory, and the loop's next 16-byte load of it stalls on
+    /// store forwarding.
+    #[inline(always)]
     pub fn formula_at(&self, t: f64) -> Reference {
         match &self.shape {
             Shape::Quintic(q) => q.at(t),

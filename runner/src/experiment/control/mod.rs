@@ -103,8 +103,9 @@ impl JointController {
     /// One control cycle at `time_s`: `u = sat(u_d − C(z) e)` with `e = θ − θd`, or the
     /// open-loop input.
     // Inlined into the session loop, once per joint and cycle: a call here costs more than
-    // the update's own arithmetic.
-    #[inline]
+    // the update's own arithmetic, and its output, returned through memory, stalls the loop's
+    // next 16-byte load of it on store forwarding. (A plain `#[inline]` was not taken.)
+    #[inline(always)]
     pub fn update(&mut self, time_s: f64, reference: Reference, measured: f64) -> Output {
         if let Some(p) = self.open_loop {
             let v = p.at(time_s);
