@@ -92,10 +92,8 @@ pub struct Summary {
     /// summary.csv's metric columns: the longest list of fields any trial has (a truth column
     /// or not).
     columns: Vec<&'static str>,
-    /// For a sweep, every case's cells, joint by joint, in plan order; case `c`'s begin at
-    /// `cells_at[c]`. Empty outside a sweep.
+    /// For a sweep, every case's cells, joint by joint, in plan order. Empty outside a sweep.
     cells: Vec<SweepCell>,
-    cells_at: Vec<usize>,
     pub trials: Trials,
     pub counts: Counts,
 }
@@ -327,7 +325,7 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
     let mut columns: Vec<&'static str> = Vec::new();
     let mut by_case = Vec::with_capacity(infos.len());
     let swept = infos.iter().any(|c| !c.sweep.is_empty());
-    let (mut cells, mut cells_at) = (Vec::new(), Vec::new());
+    let mut cells = Vec::new();
     let mut listing = Listing::new(infos.len());
     each_case(
         infos,
@@ -352,7 +350,6 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
         |c, case| {
             by_case.push(CaseCount { trials: case.trials, completed: case.completed });
             if swept {
-                cells_at.push(cells.len());
                 cells.extend(case.joints.iter().map(sweep_cell));
             }
             listing.offer(c, case);
@@ -365,7 +362,6 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
         by_case,
         columns,
         cells,
-        cells_at,
         trials,
         counts,
     })
@@ -738,6 +734,15 @@ impl Summary {
         let rest = |c: usize| infos[c].sweep.get(2..).unwrap_or_default();
         let groups = first_seen(swept.iter().map(|&c| rest(c)));
         let joints = first_seen(swept.iter().flat_map(|&c| infos[c].joints.iter().map(String::as_str)));
+        // Where each case's cells begin: they are laid out joint by joint, case after case.
+        let cells_at: Vec<usize> = infos
+            .iter()
+            .scan(0, |at, c| {
+                let here = *at;
+                *at += c.joints.len();
+                Some(here)
+            })
+            .collect();
         type Place<'a> = (Option<&'a str>, Option<&'a str>, &'a [(String, String)]);
         let mut place: std::collections::HashMap<Place<'_>, usize> = std::collections::HashMap::new();
         for &c in &swept {
@@ -772,7 +777,7 @@ impl Summary {
                             .get(&(Some(row), Some(col), group))
                             .and_then(|&c| {
                                 let j = infos[c].joints.iter().position(|j| j == joint)?;
-                                Some(self.cells[self.cells_at[c] + j])
+                                Some(self.cells[cells_at[c] + j])
                             })
                             .map_or("–".to_string(), |cell| match cell {
                                 Some([mse, effort, saturated]) => {

@@ -173,17 +173,7 @@ impl Case {
     /// outside a sweep. Made from the point's keys rather than kept beside them: a sweep of
     /// 10⁵ points would hold every key's name once per point.
     pub fn sweep(&self) -> Vec<(String, String)> {
-        self.resolved
-            .point
-            .iter()
-            .map(|(parts, value)| {
-                let shown = match value {
-                    Value::String(s) => s.clone(),
-                    v => v.to_string(),
-                };
-                (parts.join("."), shown)
-            })
-            .collect()
+        self.resolved.point.iter().map(|(parts, value)| (parts.join("."), sweep::shown(value))).collect()
     }
 
     pub fn duration_s(&self) -> f64 {

@@ -23,11 +23,17 @@ use super::source::{Sources, override_table};
 /// Most cases one sweep may make: a typo in a grid should not plan a billion trials.
 pub const MAX_POINTS: usize = 100_000;
 
+/// A swept value as case names (and a case's sweep point) show it: a string without its quotes.
+pub fn shown(value: &Value) -> String {
+    match value {
+        Value::String(s) => s.clone(),
+        v => v.to_string(),
+    }
+}
+
 /// One point: the suffix of its case names, and its overrides with their origins.
 pub struct Point {
     pub suffix: String,
-    /// Each swept key (its full dotted path) with its value here, as shown in the name.
-    pub values: Vec<(String, String)>,
     /// Each swept key's parts with its value, in order: the point's keys over its case's.
     pub keys: Vec<(std::sync::Arc<[String]>, Value)>,
     pub sources: Sources,
@@ -50,11 +56,11 @@ pub struct Grid {
     len: usize,
 }
 
-/// The key a `sweep.<kind>.<key>` path sweeps, and its parts (none empty), if it is one.
-fn swept_key(path: &str) -> (&str, Option<std::sync::Arc<[String]>>) {
+/// The parts (none empty) of the key a `sweep.<kind>.<key>` path sweeps, if it is one.
+fn swept_key(path: &str) -> Option<std::sync::Arc<[String]>> {
     let key = path.split_once('.').and_then(|(_, rest)| rest.split_once('.')).map_or("", |(_, k)| k);
     let parts: Vec<String> = key.split('.').map(str::to_string).collect();
-    (key, (!parts.iter().any(String::is_empty)).then(|| parts.into()))
+    (!parts.iter().any(String::is_empty)).then(|| parts.into())
 }
 
 /// Each of `keys` (dotted) by its label: its last part, or its last parts as far back as they
@@ -83,8 +89,7 @@ impl Grid {
 
     /// Point `i` (< `len`): every combination of one entry per axis, the first axis slowest.
     pub fn point(&self, i: usize, sources: &Sources) -> Result<Point, ConfigError> {
-        let mut point =
-            Point { suffix: String::new(), values: Vec::new(), keys: Vec::new(), sources: Sources::default() };
+        let mut point = Point { suffix: String::new(), keys: Vec::new(), sources: Sources::default() };
         let mut rest = i;
         let mut picks = vec![0; self.axes.len()];
         for (pick, axis) in picks.iter_mut().zip(&self.axes).rev() {
@@ -93,16 +98,10 @@ impl Grid {
         }
         for (axis, pick) in self.axes.iter().zip(picks) {
             for (path, index, value) in &axis[pick] {
-                let (key, _) = swept_key(path);
                 let Some(parts) = self.parts.get(path) else {
                     return Err(err(sources, path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
                 };
-                let shown = match value {
-                    Value::String(s) => s.clone(),
-                    v => v.to_string(),
-                };
-                point.suffix += &format!("-{}={shown}", self.labels[path]);
-                point.values.push((key.to_string(), shown));
+                point.suffix += &format!("-{}={}", self.labels[path], shown(value));
                 let origin = sources.value(&format!("{path}[{index}]"));
                 override_table(parts, Value::Boolean(false), origin, &mut point.sources);
                 point.keys.push((std::sync::Arc::clone(parts), value.clone()));
@@ -172,7 +171,7 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
     if let Some((key, _)) = list.iter().find(|(key, _)| grid.iter().any(|(k, _)| k == key)) {
         return Err(err(sources, &format!("sweep.list.{key}"), "is swept in sweep.grid too: sweep a key once"));
     }
-    let parts = paths.iter().filter_map(|p| Some((p.clone(), swept_key(p).1?))).collect();
+    let parts = paths.iter().filter_map(|p| Some((p.clone(), swept_key(p)?))).collect();
     let labels = paths.into_iter().zip(labels(&keys)).collect();
     let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
     if count > MAX_POINTS {
