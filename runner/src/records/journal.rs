@@ -490,9 +490,7 @@ mod tests {
 
     #[test]
     fn outcomes_read_back_bit_for_bit_and_a_torn_last_line_is_ignored() {
-        let dir = std::env::temp_dir().join(format!("softtrack-journal-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = temp("outcomes");
         let (j, torn) = Journal::open(&dir).unwrap();
         assert_eq!(torn, None);
         // 0.1 + 0.2 and 1/3 are the values a parser that is not correctly rounded gets wrong.
@@ -605,9 +603,7 @@ mod tests {
 
     #[test]
     fn how_each_trial_ended_is_what_the_whole_outcomes_say() {
-        let dir = std::env::temp_dir().join(format!("softtrack-journal-ended-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = temp("ended");
         let (j, _) = Journal::open(&dir).unwrap();
         let interrupted = TrialOutcome {
             status: Status::Aborted,
@@ -645,9 +641,7 @@ mod tests {
 
     #[test]
     fn a_corrupt_line_before_the_end_is_an_error_naming_it() {
-        let dir = std::env::temp_dir().join(format!("softtrack-journal-bad-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = temp("bad");
         std::fs::write(dir.join(FILE_NAME), "{\"state\":\"started\",\"trial\":0,\"file\":\"a\"}\nnonsense\n").unwrap();
         let e = read(&dir).unwrap_err().to_string();
         assert!(e.ends_with(&format!("{FILE_NAME}:2: not a journal line: expected ident at line 1 column 2")), "{e}");
