@@ -321,7 +321,8 @@ impl Plant {
     /// One sub-step of every joint: `x ← Φ x + Γ v` with the effective input `v` in PWM
     /// percent: the joint's own pump drive, plus the shares of the others' that reach it,
     /// less its load (and on the shoulder, less the gravity load). Then the stops.
-    #[inline]
+    // Inlined into `write`, and so into the session loop: a plain `#[inline]` was not taken.
+    #[inline(always)]
     fn substep(&mut self) {
         if self.shoulder {
             // The shoulder's two joints as arrays, so that the coupled step is as unrolled as
@@ -371,8 +372,23 @@ impl Plant {
             y += noise_sd * n;
         }
         let q = self.params.imu_quantum_rad;
-        if q > 0.0 { (y * self.inv_quantum).round() * q } else { y }
+        if q > 0.0 { round_half_away(y * self.inv_quantum) * q } else { y }
     }
+}
+
+/// `x.round()`, to the bit, without its call: on x86-64 without SSE4.1 `f64::round` is a
+/// call into compiler-builtins, once per joint and cycle. Below 2^52 the conversion to an
+/// integer truncates exactly and `x - trunc(x)` is exact, so the half-way test is exact too.
+#[inline(always)]
+fn round_half_away(x: f64) -> f64 {
+    // 2^52: from here on every f64 is an integer (and NaN and the infinities stay as they are).
+    if !(x.abs() < 4_503_599_627_370_496.0) {
+        return x;
+    }
+    let t = (x as i64) as f64;
+    let r = if (x - t).abs() >= 0.5 { t + 1.0f64.copysign(x) } else { t };
+    // -0.3 rounds to -0.0, as `round` gives it.
+    r.copysign(x)
 }
 
 /// Hold a joint's state `x = (θ, θ̇)` at its stops: below at `lo`, above at `hi`, where it
@@ -552,6 +568,38 @@ mod tests {
                 assert!((n - n.round()).abs() < 1e-6);
             }
             plant.write(&cmd(&[30.0, 30.0])).unwrap();
+        }
+    }
+
+    #[test]
+    fn the_quantiser_rounds_as_round_does_to_the_bit() {
+        let edges = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            9_007_199_254_740_993.0,
+            1e300,
+            f64::MIN_POSITIVE,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let random = (0..100_000).map(|_| {
+            let n: f64 = StandardNormal.sample(&mut rng);
+            n * 10f64.powi((n * 7.0) as i32)
+        });
+        for x in edges.into_iter().chain(random) {
+            assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x:e}");
         }
     }
 

@@ -416,6 +416,9 @@ impl Trajectory {
         }
     }
 
+    /// The reference at `t`, clamped to the range if the trajectory says so. Inlined into the
+    /// session loop for the same reason as [`formula_at`](Trajectory::formula_at).
+    #[inline(always)]
     pub fn at(&self, t: f64) -> Reference {
         let Reference { angle, velocity, acceleration } = self.formula_at(t);
         let (lo, hi) = self.range;

@@ -379,7 +379,7 @@ impl Tally {
 }
 
 impl Observer for Tally {
-    #[inline]
+    #[inline(always)]
     fn cycle(&mut self, time_s: f64, joints: &[JointCycle]) {
         self.last_time_s = Some(time_s);
         let inside = time_s >= self.from_s && time_s < self.to_s;
