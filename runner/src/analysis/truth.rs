@@ -203,7 +203,7 @@ pub(crate) fn apply(run_dir: &Path, take_path: &Path) -> Result<(PathBuf, Vec<Al
 
 /// Case `i` as it ran.
 fn resolved(record: &RunRecord, i: usize) -> Result<Case, String> {
-    let value = record.resolved_config(i).ok_or("has no resolved_config in run.json")?;
+    let value = record.resolved_config(i)?;
     let table: toml::Table =
         serde_json::from_value(value).map_err(|e| format!("has a resolved_config that is not a table: {e}"))?;
     crate::experiment::config::resolved_case(table)

@@ -4,9 +4,16 @@
 //! folder's. `resume` and `merge` read it to know the plan, `report` to know the cases. This
 //! module is its one reader and its one writer.
 //!
-//! A sweep's cases are most of the file (2.6 kB each), so neither side holds them parsed: a
-//! new run's record is written one case at a time from the plan, and a record read back keeps
-//! each case as the text it was written as, parsed one at a time when it is compared.
+//! A sweep's cases are most of the file, so neither side holds them parsed: a new run's
+//! record is written one case at a time from the plan, and a record read back keeps each case
+//! as the text it was written as, parsed one at a time when it is compared.
+//!
+//! A sweep point's resolved configuration is its sweep's base with the point's keys laid over
+//! it, then the command line's `--set`s. So the base is written once, in `sweep_bases`, and the
+//! point's entry has `resolved_point` (the base's index and the point's keys with their
+//! values) where a case outside a sweep has `resolved_config`: a case's configuration was
+//! 2.6 kB of the file, now a point's is the size of its keys. [`RunRecord::resolved_config`]
+//! gives either back whole.
 
 use std::path::{Path, PathBuf};
 
@@ -74,15 +81,48 @@ fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Map<Strin
         "command_line": provenance.command_line,
         "build": Provenance::build(),
         "inputs": crate::records::provenance::inputs(&plan.inputs),
+        "sweep_bases": sweep_bases(plan).iter().map(|b| toml_to_json(b)).collect::<Vec<_>>(),
         "cases": null,
     });
     let Value::Object(head) = head else { unreachable!("a json! object") };
     head
 }
 
+/// The bases of `plan`'s sweep points, each once, in the order of their first point: the
+/// cases of one file case share theirs.
+fn sweep_bases(plan: &Plan) -> Vec<&std::sync::Arc<toml::Table>> {
+    let mut bases: Vec<&std::sync::Arc<toml::Table>> = Vec::new();
+    for case in plan.cases.iter().filter(|c| !c.resolved.point().is_empty()) {
+        let base = case.resolved.base();
+        // The points of a base come one after the other: the last is nearly always it.
+        if !bases.iter().rev().any(|b| std::sync::Arc::ptr_eq(b, base)) {
+            bases.push(base);
+        }
+    }
+    bases
+}
+
+/// How a case's configuration is recorded: whole, or (a sweep point) as its base's index in
+/// `sweep_bases` and its keys.
+fn configuration(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> (&'static str, Value) {
+    let point = c.resolved.point();
+    let base = bases.iter().position(|b| std::sync::Arc::ptr_eq(b, c.resolved.base()));
+    match base {
+        Some(base) if !point.is_empty() => {
+            let keys: Map<String, Value> = point
+                .iter()
+                .map(|(parts, value)| (parts.join("."), serde_json::to_value(value).unwrap_or(Value::Null)))
+                .collect();
+            ("resolved_point", json!({ "base": base, "keys": keys }))
+        }
+        _ => ("resolved_config", toml_to_json(&c.resolved.table())),
+    }
+}
+
 /// One case's entry in `cases`.
-fn case_record(c: &Case) -> Value {
-    json!({
+fn case_record(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> Value {
+    let (key, configuration) = configuration(c, bases);
+    let mut record = json!({
         "name": c.name,
         "description": c.description,
         "joints": c.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
@@ -97,8 +137,9 @@ fn case_record(c: &Case) -> Value {
         // the seed does not make such a trial again.
         "deterministic": c.reference_topics().next().is_none(),
         "reference_topics": c.reference_topics().map(|(_, t)| t.topic.as_str()).collect::<Vec<_>>(),
-        "resolved_config": toml_to_json(&c.resolved.table()),
-    })
+    });
+    record[key] = configuration;
+    record
 }
 
 /// A record as written: its head's keys in the head's order, `cases` given by `cases`.
@@ -139,9 +180,10 @@ impl serde::Serialize for Cases<'_> {
         // order: at 10⁵ cases, one by one they took as long as the plan. A chunk's text is
         // all that is held.
         const CHUNK: usize = 256;
+        let bases = sweep_bases(self.0);
         let mut seq = s.serialize_seq(Some(self.0.cases.len()))?;
         for chunk in self.0.cases.chunks(CHUNK) {
-            let entries: Vec<Box<RawValue>> = chunk.par_iter().map(case_entry).collect();
+            let entries: Vec<Box<RawValue>> = chunk.par_iter().map(|c| case_entry(c, &bases)).collect();
             for entry in &entries {
                 seq.serialize_element(entry)?;
             }
@@ -153,8 +195,8 @@ impl serde::Serialize for Cases<'_> {
 /// `case`'s entry as run.json prints it inside `cases`, two levels deep: printed on its own,
 /// then every line after its first indented by those two levels (a string's newlines are
 /// escapes, never line breaks), which is what printing the record whole gives, byte for byte.
-fn case_entry(case: &Case) -> Box<RawValue> {
-    let text = serde_json::to_string_pretty(&case_record(case)).expect("a case's record prints");
+fn case_entry(case: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> Box<RawValue> {
+    let text = serde_json::to_string_pretty(&case_record(case, bases)).expect("a case's record prints");
     RawValue::from_string(text.replace('\n', "\n    ")).expect("a printed record is JSON")
 }
 
@@ -250,9 +292,28 @@ impl RunRecord {
         RunRecord::parse(&text).map_err(|e| not_a_run(format!("{FILE_NAME} does not parse: {e}")))
     }
 
-    /// Case `i`'s resolved configuration, as the run recorded it.
-    pub(crate) fn resolved_config(&self, i: usize) -> Option<Value> {
-        self.case_records.get(i).map(|c| parsed(c)["resolved_config"].take())
+    /// Case `i`'s resolved configuration, as the run recorded it: whole, or a sweep point's
+    /// base with its keys and the run's `--set`s laid over it. `Err` says what is wrong.
+    pub(crate) fn resolved_config(&self, i: usize) -> Result<Value, String> {
+        let mut case = self.case_records.get(i).map(|c| parsed(c)).ok_or("is not in run.json")?;
+        if let Some(whole) = case.get_mut("resolved_config") {
+            return Ok(whole.take());
+        }
+        let point = case.get("resolved_point").ok_or("has neither resolved_config nor resolved_point in run.json")?;
+        let base = point["base"]
+            .as_u64()
+            .and_then(|k| self.head.get("sweep_bases")?.get(usize::try_from(k).ok()?))
+            .ok_or("has a resolved_point whose base is not in run.json's sweep_bases")?;
+        let bad = |e: &dyn std::fmt::Display| format!("has a resolved_point that does not load: {e}");
+        let base: toml::Table = serde_json::from_value(base.clone()).map_err(|e| bad(&e))?;
+        let keys = point["keys"].as_object().ok_or("has a resolved_point without its keys")?;
+        let keys = keys
+            .iter()
+            .map(|(k, v)| Ok((k.as_str(), serde_json::from_value::<toml::Value>(v.clone())?)))
+            .collect::<Result<Vec<_>, serde_json::Error>>()
+            .map_err(|e| bad(&e))?;
+        let table = crate::experiment::config::point_table(base, &keys, &self.overrides).map_err(|e| bad(&e))?;
+        Ok(toml_to_json(&table))
     }
 
     /// Write it to `dir`, atomically.
@@ -266,7 +327,33 @@ impl RunRecord {
         if self.case_records.len() != plan.cases.len() {
             return Some("it has a different number of cases".into());
         }
-        self.case_records.iter().zip(&plan.cases).find_map(|(old, case)| difference(&parsed(old), &case_record(case)))
+        let bases = sweep_bases(plan);
+        let by_case = self.case_records.iter().zip(&plan.cases).find_map(|(old, case)| {
+            let old = parsed(old);
+            let mut new = case_record(case, &bases);
+            // A run recorded before `sweep_bases` has every case's configuration whole.
+            if old.get("resolved_config").is_some() && new.get("resolved_point").is_some() {
+                new["resolved_config"] = toml_to_json(&case.resolved.table());
+                new.as_object_mut().map(|m| m.remove("resolved_point"));
+            }
+            difference(&old, &new)
+        });
+        // A base that differs is told by its first point, as the field that holds it. The
+        // `--set`s are laid over every point, so other ones change them all.
+        let recorded = self.head.get("sweep_bases").and_then(Value::as_array);
+        by_case.or_else(|| {
+            let recorded = recorded?;
+            let overrides_differ = self.overrides != plan.overrides;
+            let k = (0..recorded.len().max(bases.len()))
+                .find(|&k| overrides_differ || recorded.get(k) != bases.get(k).map(|b| toml_to_json(b)).as_ref())?;
+            let first = bases.get(k).and_then(|b| {
+                plan.cases.iter().find(|c| std::sync::Arc::ptr_eq(c.resolved.base(), b) && !c.resolved.point().is_empty())
+            });
+            Some(match first {
+                Some(c) => format!("case {:?} differs in resolved_config", c.name),
+                None => format!("its sweep {k} is gone"),
+            })
+        })
     }
 
     /// Say when and by what the run was resumed (one entry per resume, in order).
@@ -306,6 +393,7 @@ impl RunRecord {
     /// Whether `other` records the same experiment and resolved cases (the shards of one run).
     pub(crate) fn same_run(&self, other: &RunRecord) -> bool {
         self.experiment == other.experiment
+            && self.head.get("sweep_bases") == other.head.get("sweep_bases")
             && self.case_records.len() == other.case_records.len()
             && self
                 .case_records
@@ -322,7 +410,7 @@ fn difference(old: &Value, new: &Value) -> Option<String> {
     if !old.as_object().into_iter().flatten().any(|(k, v)| new.get(k) != Some(v)) {
         return None;
     }
-    let field = ["name", "repetitions", "seed", "resolved_config", "joints", "description"]
+    let field = ["name", "repetitions", "seed", "resolved_config", "resolved_point", "joints", "description"]
         .into_iter()
         .find(|k| old[k] != new[k])
         .unwrap_or("cases");
@@ -384,6 +472,51 @@ mod tests {
     }
 
     #[test]
+    fn a_sweep_points_configuration_is_written_as_its_base_and_keys_and_read_back_whole() {
+        let dir = folder("points");
+        // One `--set` on a key the sweep does not sweep, one on a key it does: the command
+        // line's win over the point's, in the record as in the run.
+        let plan = sweep_gains(&["joints.fe.controller.xi=0.95", "joints.abad.controller.xi=1.0"]);
+        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
+        let text = std::fs::read_to_string(dir.join(FILE_NAME)).unwrap();
+        let whole: Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(whole["sweep_bases"].as_array().unwrap().len(), 1);
+        let run = RunRecord::read(&dir).unwrap();
+        for (i, case) in plan.cases.iter().enumerate() {
+            assert!(whole["cases"][i].get("resolved_config").is_none(), "{}", case.name);
+            assert_eq!(run.resolved_config(i).unwrap(), toml_to_json(&case.resolved.table()), "{}", case.name);
+        }
+        assert_eq!(run.resolved_config(0).unwrap()["joints"]["abad"]["controller"]["xi"], 1.0);
+        assert_eq!(run.case_difference(&plan), None);
+        // A base that changed is told by its first point.
+        let other = sweep_gains(&["joints.fe.controller.xi=0.9", "joints.abad.controller.xi=1.0"]);
+        let first = &other.cases[0].name;
+        assert_eq!(run.case_difference(&other).unwrap(), format!("case \"{first}\" differs in resolved_config"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A run folder written before `sweep_bases` has each point's configuration whole: it
+    /// still resumes, and still reads back.
+    #[test]
+    fn a_sweep_recorded_with_every_configuration_whole_still_compares_equal() {
+        let plan = sweep_gains(&[]);
+        let bases = sweep_bases(&plan);
+        let cases: Vec<Value> = plan
+            .cases
+            .iter()
+            .map(|c| {
+                let mut entry = case_record(c, &bases);
+                entry.as_object_mut().unwrap().remove("resolved_point");
+                entry["resolved_config"] = toml_to_json(&c.resolved.table());
+                entry
+            })
+            .collect();
+        let run = record(Value::Array(cases));
+        assert_eq!(run.case_difference(&plan), None);
+        assert_eq!(run.resolved_config(3).unwrap(), toml_to_json(&plan.cases[3].resolved.table()));
+    }
+
+    #[test]
     fn a_record_reads_back_as_written() {
         let dir = folder("read-back");
         let (first, again) = (dir.join("first"), dir.join("again"));
@@ -414,7 +547,8 @@ mod tests {
         RunRecord::new(&provenance, &plan, shard).write(&dir).unwrap();
         // The same record built whole as one tree of values, and written the usual way.
         let mut whole = Value::Object(head(&provenance, &plan, shard));
-        whole["cases"] = plan.cases.iter().map(case_record).collect();
+        let bases = sweep_bases(&plan);
+        whole["cases"] = plan.cases.iter().map(|c| case_record(c, &bases)).collect();
         let text = std::fs::read_to_string(dir.join(FILE_NAME)).unwrap();
         assert_eq!(text, serde_json::to_string_pretty(&whole).unwrap() + "\n");
         assert_eq!(RunRecord::read(&dir).unwrap().cases.len(), 12);

@@ -162,6 +162,28 @@ impl Resolved {
     }
 }
 
+impl Resolved {
+    /// What this case's point is laid over, shared by every point of its sweep.
+    pub(crate) fn base(&self) -> &std::sync::Arc<Table> {
+        &self.base
+    }
+
+    /// The sweep point's keys (parts and value); empty outside a sweep.
+    pub(crate) fn point(&self) -> &[(std::sync::Arc<[String]>, Value)] {
+        &self.point
+    }
+}
+
+/// A sweep point's merged configuration from its parts as run.json records them: its base,
+/// its keys (dotted: a swept key is written dotted in `[sweep]`, so no part holds a dot) and
+/// the command line's `--set`s, laid over in that order, as [`Resolved::table`] lays them.
+pub fn point_table(base: Table, keys: &[(&str, Value)], overrides: &[String]) -> Result<Table, ConfigError> {
+    let mut sources = source::Sources::default();
+    let overrides = overrides.iter().map(|arg| source::parse_override(arg, &mut sources)).collect::<Result<_, _>>()?;
+    let point = keys.iter().map(|(key, value)| (key.split('.').map(str::to_string).collect(), value.clone())).collect();
+    Ok(Resolved { base: std::sync::Arc::new(base), point, overrides: std::sync::Arc::new(overrides) }.table())
+}
+
 impl From<Table> for Resolved {
     fn from(table: Table) -> Resolved {
         Resolved { base: std::sync::Arc::new(table), point: Vec::new(), overrides: Default::default() }
