@@ -92,7 +92,7 @@ fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Map<Strin
 /// cases of one file case share theirs.
 fn sweep_bases(plan: &Plan) -> Vec<&std::sync::Arc<toml::Table>> {
     let mut bases: Vec<&std::sync::Arc<toml::Table>> = Vec::new();
-    for case in plan.cases.iter().filter(|c| !c.resolved.point().is_empty()) {
+    for case in plan.cases.iter().filter(|c| c.resolved.in_sweep()) {
         let base = case.resolved.base();
         // The points of a base come one after the other: the last is nearly always it.
         if !bases.iter().rev().any(|b| std::sync::Arc::ptr_eq(b, base)) {
@@ -108,7 +108,7 @@ fn configuration(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> (&'static 
     let point = c.resolved.point();
     let base = bases.iter().position(|b| std::sync::Arc::ptr_eq(b, c.resolved.base()));
     match base {
-        Some(base) if !point.is_empty() => {
+        Some(base) if c.resolved.in_sweep() => {
             let keys: Map<String, Value> = point
                 .iter()
                 .map(|(parts, value)| (parts.join("."), serde_json::to_value(value).unwrap_or(Value::Null)))
@@ -347,7 +347,7 @@ impl RunRecord {
             let k = (0..recorded.len().max(bases.len()))
                 .find(|&k| overrides_differ || recorded.get(k) != bases.get(k).map(|b| toml_to_json(b)).as_ref())?;
             let first = bases.get(k).and_then(|b| {
-                plan.cases.iter().find(|c| std::sync::Arc::ptr_eq(c.resolved.base(), b) && !c.resolved.point().is_empty())
+                plan.cases.iter().find(|c| std::sync::Arc::ptr_eq(c.resolved.base(), b) && c.resolved.in_sweep())
             });
             Some(match first {
                 Some(c) => format!("case {:?} differs in resolved_config", c.name),

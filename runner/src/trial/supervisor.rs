@@ -241,7 +241,7 @@ pub(crate) struct Supervisor {
 }
 
 impl Supervisor {
-    pub(crate) fn new(joints: &[JointPlan]) -> Supervisor {
+    pub(crate) fn new(joints: &[std::sync::Arc<JointPlan>]) -> Supervisor {
         Supervisor {
             limits: joints
                 .iter()

@@ -89,16 +89,49 @@ fn add_inputs<'a>(inputs: &mut Vec<crate::storage::Input>, more: impl IntoIterat
     }
 }
 
-/// What `case` has that equals `before`'s (its robot, its joints' references) made the
-/// same allocation: a sweep's points mostly differ in a gain or two, and a plan of 10⁵ of them
-/// would otherwise hold each of these 10⁵ times.
-fn share_with(case: &mut Case, before: &Case) {
-    if case.robot == before.robot {
-        case.robot = before.robot.clone();
-    }
-    for (joint, theirs) in case.joints.iter_mut().zip(&before.joints) {
-        if joint.trajectory == theirs.trajectory {
-            joint.trajectory = theirs.trajectory.clone();
+/// What the cases of a plan have alike, made the same allocation: a sweep's points mostly
+/// differ in a gain or two, and a plan of 10⁵ of them would otherwise hold each of these 10⁵
+/// times. A joint's plan is shared with every equal one before it (a sweep's fastest axis
+/// comes back to the same plans over and over), its robot and references with the case
+/// just before.
+#[derive(Default)]
+struct Sharing {
+    /// Each joint plan kept, by [`joint_key`].
+    joints: std::collections::HashMap<String, std::sync::Arc<JointPlan>>,
+}
+
+/// What tells a joint's plan from another, if it can be had cheaply: its `Debug` text, which
+/// spells every `f64` so that it reads back exactly. A recording's would be its samples, and
+/// a topic's feed is live, so a joint that follows either is shared only with the case before.
+fn joint_key(joint: &JointPlan) -> Option<String> {
+    use crate::experiment::trajectory::Shape;
+    matches!(joint.trajectory.shape, Shape::Quintic(_) | Shape::Harmonic(_)).then(|| format!("{joint:?}"))
+}
+
+impl Sharing {
+    /// Share what `case` has alike with the cases before it, `before` the last of them; `keys`
+    /// are its joints' [`joint_key`]s.
+    fn share(&mut self, case: &mut Case, before: Option<&Case>, keys: Vec<Option<String>>) {
+        if let Some(before) = before {
+            if case.robot == before.robot {
+                case.robot = before.robot.clone();
+            }
+        }
+        for (i, key) in keys.into_iter().enumerate() {
+            if let Some(kept) = key.as_ref().and_then(|k| self.joints.get(k)) {
+                case.joints[i] = kept.clone();
+                continue;
+            }
+            let theirs = before.and_then(|b| b.joints.get(i)).map(|j| &j.trajectory);
+            // Not yet shared: the case was just made.
+            if let (Some(joint), Some(theirs)) = (std::sync::Arc::get_mut(&mut case.joints[i]), theirs) {
+                if joint.trajectory == *theirs {
+                    joint.trajectory = theirs.clone();
+                }
+            }
+            if let Some(key) = key {
+                self.joints.insert(key, case.joints[i].clone());
+            }
         }
     }
 }
@@ -129,8 +162,8 @@ pub struct Case {
     pub robot: std::sync::Arc<[JointSpec]>,
     /// Where each joint of `robot` is when a trial starts, rad.
     pub initial_rad: Vec<f64>,
-    /// The driven joints, in the file's order.
-    pub joints: Vec<JointPlan>,
+    /// The driven joints, in the file's order. Each shared by the cases that have it alike.
+    pub joints: Vec<std::sync::Arc<JointPlan>>,
     /// How the run's ROS 2 node appears in the graph (`[ros2]`).
     pub ros2: Ros2Settings,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
@@ -139,38 +172,53 @@ pub struct Case {
 
 /// A case's merged configuration, kept as its parts: its file case's table, then the tables
 /// laid over it in order (its sweep point's keys, the command line's). A sweep's cases share
-/// the first, so a plan of many points does not hold a whole table for each.
-#[derive(Clone, Debug, PartialEq)]
+/// the first and their grid, so a plan of many points does not hold a whole table, nor its
+/// point's keys, for each: a point's keys are made from the grid when asked for.
+#[derive(Clone, Debug)]
 pub struct Resolved {
     base: std::sync::Arc<Table>,
-    /// The sweep point's keys (parts and value), then the command line's tables.
-    point: Vec<(std::sync::Arc<[String]>, Value)>,
+    /// The sweep's grid and the point's index in it; `None` outside a sweep.
+    point: Option<(std::sync::Arc<sweep::Grid>, usize)>,
+    /// The command line's tables, laid over the point's keys.
     overrides: std::sync::Arc<Vec<Table>>,
+}
+
+impl PartialEq for Resolved {
+    fn eq(&self, other: &Resolved) -> bool {
+        self.base == other.base && self.point() == other.point() && self.overrides == other.overrides
+    }
+}
+
+/// `base` with each of `keys` set, then each of `overrides` merged in, in that order.
+fn laid_over<P: AsRef<str>>(mut base: Table, keys: &[(impl AsRef<[P]>, Value)], overrides: &[Table]) -> Table {
+    for (parts, value) in keys {
+        source::merge(&mut base, source::nested(parts.as_ref(), value.clone()));
+    }
+    for o in overrides {
+        source::merge(&mut base, o.clone());
+    }
+    base
 }
 
 impl Resolved {
     /// The merged table itself.
     pub fn table(&self) -> Table {
-        let mut table = (*self.base).clone();
-        for (parts, value) in &self.point {
-            source::merge(&mut table, source::nested(parts, value.clone()));
-        }
-        for o in self.overrides.iter() {
-            source::merge(&mut table, o.clone());
-        }
-        table
+        laid_over((*self.base).clone(), &self.point(), &self.overrides)
     }
-}
 
-impl Resolved {
     /// What this case's point is laid over, shared by every point of its sweep.
     pub(crate) fn base(&self) -> &std::sync::Arc<Table> {
         &self.base
     }
 
+    /// Whether the case is a point of a sweep.
+    pub(crate) fn in_sweep(&self) -> bool {
+        self.point.is_some()
+    }
+
     /// The sweep point's keys (parts and value); empty outside a sweep.
-    pub(crate) fn point(&self) -> &[(std::sync::Arc<[String]>, Value)] {
-        &self.point
+    pub(crate) fn point(&self) -> Vec<(std::sync::Arc<[String]>, Value)> {
+        self.point.as_ref().map(|(grid, i)| grid.keys(*i)).unwrap_or_default()
     }
 }
 
@@ -179,14 +227,16 @@ impl Resolved {
 /// the command line's `--set`s, laid over in that order, as [`Resolved::table`] lays them.
 pub fn point_table(base: Table, keys: &[(&str, Value)], overrides: &[String]) -> Result<Table, ConfigError> {
     let mut sources = source::Sources::default();
-    let overrides = overrides.iter().map(|arg| source::parse_override(arg, &mut sources)).collect::<Result<_, _>>()?;
-    let point = keys.iter().map(|(key, value)| (key.split('.').map(str::to_string).collect(), value.clone())).collect();
-    Ok(Resolved { base: std::sync::Arc::new(base), point, overrides: std::sync::Arc::new(overrides) }.table())
+    let overrides: Vec<Table> =
+        overrides.iter().map(|arg| source::parse_override(arg, &mut sources)).collect::<Result<_, _>>()?;
+    let keys: Vec<(Vec<&str>, Value)> =
+        keys.iter().map(|(key, value)| (key.split('.').collect(), value.clone())).collect();
+    Ok(laid_over(base, &keys, &overrides))
 }
 
 impl From<Table> for Resolved {
     fn from(table: Table) -> Resolved {
-        Resolved { base: std::sync::Arc::new(table), point: Vec::new(), overrides: Default::default() }
+        Resolved { base: std::sync::Arc::new(table), point: None, overrides: Default::default() }
     }
 }
 
@@ -195,7 +245,7 @@ impl Case {
     /// outside a sweep. Made from the point's keys rather than kept beside them: a sweep of
     /// 10⁵ points would hold every key's name once per point.
     pub fn sweep(&self) -> Vec<(String, String)> {
-        self.resolved.point.iter().map(|(parts, value)| (parts.join("."), sweep::shown(value))).collect()
+        self.resolved.point().iter().map(|(parts, value)| (parts.join("."), sweep::shown(value))).collect()
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -272,7 +322,7 @@ pub enum BackendPlan {
     Plugin { library: softtrack_plugin::Library, config: String },
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct JointPlan {
     /// Its name in the file.
     pub name: String,
@@ -363,13 +413,14 @@ fn experiment(
             ));
         }
     };
-    let points = sweep::points(table.remove("sweep"), &sources)?;
+    let points = std::sync::Arc::new(sweep::points(table.remove("sweep"), &sources)?);
     let mut plan_cases = Vec::with_capacity(cases.len() * points.len());
     let mut header = None;
     let mut inputs = sources.files.clone();
     // The first case that drives a rig, and its backend: every other must drive the same.
     let mut first_rig: Option<(String, BackendPlan)> = None;
     let memo = validate::Memo::default();
+    let mut sharing = Sharing::default();
     for (case_name, case_table) in &cases {
         // What every point of this case starts from, merged once.
         let mut base = table.clone();
@@ -381,7 +432,9 @@ fn experiment(
         // error in the first points is reported without validating the rest.
         let build = |i: usize| {
             let point = points.point(i, sources)?;
-            let resolved = Resolved { base: base.clone(), point: point.keys, overrides: override_tables.clone() };
+            let in_sweep = !point.keys.is_empty();
+            let point_ref = in_sweep.then(|| (points.clone(), i));
+            let resolved = Resolved { base: base.clone(), point: point_ref, overrides: override_tables.clone() };
             let merged = resolved.table();
             // Keys inside a case were written under `cases.<name>.`; errors in the merged
             // table name them by their plain path, so the case's origins are laid over the
@@ -389,6 +442,7 @@ fn experiment(
             let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
             let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
             let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
+            let keys: Vec<Option<String>> = case.joints.iter().map(|j| joint_key(j)).collect();
             case.name += &point.suffix;
             case.resolved = resolved;
             // A run opens the rig once and runs its trials one after the other on it.
@@ -398,17 +452,15 @@ fn experiment(
                 BackendPlan::Plant { .. } => false,
             };
             let rig = drives_rig.then(|| case_sources.key("backend"));
-            Ok((raw_header, case, rig))
+            Ok((raw_header, case, rig, keys))
         };
         const CHUNK: usize = 1024;
         for chunk in (0..points.len()).step_by(CHUNK) {
             let built: Vec<Result<_, ConfigError>> =
                 (chunk..points.len().min(chunk + CHUNK)).into_par_iter().map(&build).collect();
             for result in built {
-                let (raw_header, mut case, rig) = result?;
-                if let Some(before) = plan_cases.last() {
-                    share_with(&mut case, before);
-                }
+                let (raw_header, mut case, rig, keys) = result?;
+                sharing.share(&mut case, plan_cases.last(), keys);
                 header.get_or_insert(raw_header);
                 match (&first_rig, rig) {
                     (Some((first, theirs)), Some(origin)) if case.backend != *theirs => {
@@ -453,6 +505,27 @@ mod tests {
 
     fn experiments() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments")
+    }
+
+    /// Each joint of a sweep's cases is one allocation per distinct plan: shared exactly when
+    /// equal, whichever cases they are.
+    #[test]
+    fn a_sweeps_cases_share_each_joint_plan_they_have_alike() {
+        let plan = load(&experiments().join("sweep-gains.toml"), &[]).unwrap();
+        assert_eq!(plan.cases.len(), 12);
+        for j in 0..plan.cases[0].joints.len() {
+            let plans: Vec<&std::sync::Arc<JointPlan>> = plan.cases.iter().map(|c| &c.joints[j]).collect();
+            for a in &plans {
+                for b in &plans {
+                    assert_eq!(std::sync::Arc::ptr_eq(a, b), ***a == ***b, "joint {j}");
+                }
+            }
+        }
+        // AB/AD's plan is its (wn, xi): six for the twelve points, each with and without noise.
+        let mut abad: Vec<*const JointPlan> = plan.cases.iter().map(|c| std::sync::Arc::as_ptr(&c.joints[0])).collect();
+        abad.sort();
+        abad.dedup();
+        assert_eq!(abad.len(), 6);
     }
 
     #[test]

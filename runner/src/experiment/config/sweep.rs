@@ -45,6 +45,7 @@ fn err(sources: &Sources, key: &str, message: impl Into<String>) -> ConfigError 
 
 /// A sweep's points, each made when asked for: a sweep of 10⁵ points holds its axes, not
 /// its points.
+#[derive(Debug)]
 pub struct Grid {
     /// Per axis, its entries; per entry, each key's `sweep.<kind>.<key>` path, the value's
     /// index in its list and the value. (A list is one axis of several keys.)
@@ -87,17 +88,32 @@ impl Grid {
         self.len
     }
 
-    /// Point `i` (< `len`): every combination of one entry per axis, the first axis slowest.
-    pub fn point(&self, i: usize, sources: &Sources) -> Result<Point, ConfigError> {
-        let mut point = Point { suffix: String::new(), keys: Vec::new(), sources: Sources::default() };
+    /// Point `i`'s entry of each axis: every combination of one entry per axis, the first
+    /// axis slowest.
+    fn picks(&self, i: usize) -> impl Iterator<Item = &Vec<(String, usize, Value)>> {
         let mut rest = i;
         let mut picks = vec![0; self.axes.len()];
         for (pick, axis) in picks.iter_mut().zip(&self.axes).rev() {
             *pick = rest % axis.len();
             rest /= axis.len();
         }
-        for (axis, pick) in self.axes.iter().zip(picks) {
-            for (path, index, value) in &axis[pick] {
+        self.axes.iter().zip(picks).map(|(axis, pick)| &axis[pick])
+    }
+
+    /// Point `i`'s keys (parts and value), as [`point`](Grid::point) gives them, of a grid
+    /// whose points were made once (which checked the keys).
+    pub fn keys(&self, i: usize) -> Vec<(std::sync::Arc<[String]>, Value)> {
+        self.picks(i)
+            .flatten()
+            .filter_map(|(path, _, value)| Some((std::sync::Arc::clone(self.parts.get(path)?), value.clone())))
+            .collect()
+    }
+
+    /// Point `i` (< `len`): every combination of one entry per axis, the first axis slowest.
+    pub fn point(&self, i: usize, sources: &Sources) -> Result<Point, ConfigError> {
+        let mut point = Point { suffix: String::new(), keys: Vec::new(), sources: Sources::default() };
+        for entry in self.picks(i) {
+            for (path, index, value) in entry {
                 let Some(parts) = self.parts.get(path) else {
                     return Err(err(sources, path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
                 };

@@ -296,12 +296,14 @@ pub(super) fn case(
         }
     };
 
-    // A plan holds one of these per case: no room to spare (a pushed-to Vec keeps four).
+    // A plan holds one of these per case: no room to spare (a pushed-to Vec keeps four). Made
+    // as Arcs here: mapped into them later, the Vec would keep the plans' room (collecting
+    // in place reuses the allocation), 344 B a joint for every case of a sweep.
     let mut joints = Vec::with_capacity(driven.len());
     for index in driven {
         let name = &robot[index].name;
         let prefix = format!("joints.{name}");
-        joints.push(joint_plan(
+        joints.push(std::sync::Arc::new(joint_plan(
             &ctx,
             &prefix,
             (name, index),
@@ -310,7 +312,7 @@ pub(super) fn case(
             initial_rad[index],
             (period_s, steps),
             &ros2.namespace,
-        )?);
+        )?));
     }
 
     // One topic is one type in the ROS 2 graph.
