@@ -710,14 +710,14 @@ impl Summary {
     fn sweep_markdown(&self, infos: &[CaseInfo]) -> String {
         let swept: Vec<usize> = (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty()).collect();
         let Some(&first) = swept.first() else { return String::new() };
-        let keys: Vec<&str> = infos[first].sweep.iter().map(|(k, _)| k.as_str()).collect();
+        let keys: Vec<&str> = infos[first].sweep.iter().map(|(k, _)| &**k).collect();
         let mut out = String::from("## Sweep\n\n");
         out += "Each cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
                 the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
                 high share at the limit means the gains ask for more than the actuator has.\n\n";
         // Each case's place: its row value, its column value and the rest, found once, so
         // that the grids take one look-up per cell (a sweep of 10⁵ points has 10⁵ cells).
-        let value = |c: usize, key: &str| infos[c].sweep.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str());
+        let value = |c: usize, key: &str| infos[c].sweep.iter().find(|(k, _)| &**k == key).map(|(_, v)| &**v);
         // Each key as the case names show it.
         let labels: std::collections::HashMap<&str, String> =
             keys.iter().copied().zip(crate::experiment::config::sweep::labels(&keys)).collect();
@@ -743,7 +743,7 @@ impl Summary {
                 Some(here)
             })
             .collect();
-        type Place<'a> = (Option<&'a str>, Option<&'a str>, &'a [(String, String)]);
+        type Place<'a> = (Option<&'a str>, Option<&'a str>, &'a [(std::sync::Arc<str>, std::sync::Arc<str>)]);
         let mut place: std::collections::HashMap<Place<'_>, usize> = std::collections::HashMap::new();
         for &c in &swept {
             let col = match cols_key {
@@ -851,8 +851,8 @@ mod tests {
     fn case(name: &str, repetitions: u32) -> CaseInfo {
         CaseInfo {
             name: name.into(),
-            description: String::new(),
-            joints: vec!["abad".into()],
+            description: "".into(),
+            joints: vec!["abad".to_string()].into(),
             repetitions,
             steps: 100,
             period_s: 0.01,

@@ -2,6 +2,8 @@
 //! them, the journal and the logs store them, the report sums them up, provenance records
 //! their seeds. Nothing here imports from those stages.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::experiment::config::{Case, Plan};
@@ -241,21 +243,23 @@ impl TrialOutcome {
 }
 
 /// What the tables need to know about a case besides its trials' outcomes: run.json and
-/// each trial's MCAP metadata carry it, so merge and report need no experiment file.
+/// each trial's MCAP metadata carry it, so merge and report need no experiment file. A run
+/// holds one per case from start to end, so what cases have alike is one allocation: the
+/// description, the joints, each swept key and each value a key takes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CaseInfo {
     pub name: String,
     #[serde(default)]
-    pub description: String,
+    pub description: Arc<str>,
     /// Driven joint keys, in the case's order.
-    pub joints: Vec<String>,
+    pub joints: Arc<[String]>,
     pub repetitions: u32,
     /// Cycles per trial, and the loop period: the plots' time grid.
     pub steps: u64,
     pub period_s: f64,
     /// The sweep point, as (dotted key, value); empty outside a sweep.
     #[serde(default)]
-    pub sweep: Vec<(String, String)>,
+    pub sweep: Vec<(Arc<str>, Arc<str>)>,
     /// What its trials log (`trial.log`); a run recorded before it was a choice logged all.
     #[serde(default)]
     pub log: crate::experiment::config::Logging,
@@ -263,17 +267,34 @@ pub struct CaseInfo {
 
 impl CaseInfo {
     pub fn of(plan: &Plan) -> Vec<CaseInfo> {
+        let mut strings: std::collections::HashSet<Arc<str>> = std::collections::HashSet::new();
+        let mut joints: Option<Arc<[String]>> = None;
+        let mut shared = |s: &str| -> Arc<str> {
+            if let Some(kept) = strings.get(s) {
+                return kept.clone();
+            }
+            let kept: Arc<str> = s.into();
+            strings.insert(kept.clone());
+            kept
+        };
         plan.cases
             .iter()
-            .map(|c| CaseInfo {
-                name: c.name.clone(),
-                description: c.description.clone(),
-                joints: c.joints.iter().map(|j| j.name.clone()).collect(),
-                repetitions: c.repetitions,
-                steps: c.steps,
-                period_s: c.period_s,
-                sweep: c.sweep(),
-                log: c.log,
+            .map(|c| {
+                let names: Vec<String> = c.joints.iter().map(|j| j.name.clone()).collect();
+                let joints = match &joints {
+                    Some(kept) if **kept == names[..] => kept.clone(),
+                    _ => joints.insert(names.into()).clone(),
+                };
+                CaseInfo {
+                    name: c.name.clone(),
+                    description: shared(&c.description),
+                    joints,
+                    repetitions: c.repetitions,
+                    steps: c.steps,
+                    period_s: c.period_s,
+                    sweep: c.sweep().iter().map(|(k, v)| (shared(k), shared(v))).collect(),
+                    log: c.log,
+                }
             })
             .collect()
     }
