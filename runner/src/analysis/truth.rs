@@ -132,7 +132,7 @@ pub(crate) fn apply(run_dir: &Path, take_path: &Path) -> Result<(PathBuf, Vec<Al
             .iter()
             .map(|j| case.robot.iter().position(|r| r.name == j.name).expect("a driven joint is the robot's"))
             .collect();
-        cases.push(CaseTruth { plan, driven, initial_rad: case.initial_rad.clone(), take });
+        cases.push(CaseTruth { plan, driven, initial_rad: case.initial_rad.to_vec(), take });
     }
     let rate_hz = takes[0].1.rate_hz;
     let h = 1.0 / rate_hz;

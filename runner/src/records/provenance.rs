@@ -77,7 +77,7 @@ impl Provenance {
             Some(n) => format!("every {n}"),
         };
         m.insert("log".into(), log);
-        m.insert("description".into(), case.description.clone());
+        m.insert("description".into(), case.description.to_string());
         m.insert("joints".into(), case.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>().join(","));
         m.insert("repetition".into(), (spec.repetition + 1).to_string());
         m.insert("repetitions".into(), case.repetitions.to_string());

@@ -113,9 +113,15 @@ impl Sharing {
     /// are its joints' [`joint_key`]s.
     fn share(&mut self, case: &mut Case, before: Option<&Case>, keys: Vec<Option<String>>) {
         if let Some(before) = before {
-            if case.robot == before.robot {
-                case.robot = before.robot.clone();
+            fn alike<T: PartialEq + ?Sized>(ours: &mut std::sync::Arc<T>, theirs: &std::sync::Arc<T>) {
+                if ours == theirs {
+                    *ours = theirs.clone();
+                }
             }
+            alike(&mut case.robot, &before.robot);
+            alike(&mut case.description, &before.description);
+            alike(&mut case.initial_rad, &before.initial_rad);
+            alike(&mut case.ros2, &before.ros2);
         }
         for (i, key) in keys.into_iter().enumerate() {
             if let Some(kept) = key.as_ref().and_then(|k| self.joints.get(k)) {
@@ -140,7 +146,7 @@ impl Sharing {
 #[derive(Clone, Debug)]
 pub struct Case {
     pub name: String,
-    pub description: String,
+    pub description: std::sync::Arc<str>,
     /// The seed of the file the case comes from: with the case name and the repetition it
     /// seeds each trial, so a case gives the same trials alone or inside a protocol.
     pub seed: u64,
@@ -161,11 +167,11 @@ pub struct Case {
     /// have the same robot, as a sweep's points mostly do.
     pub robot: std::sync::Arc<[JointSpec]>,
     /// Where each joint of `robot` is when a trial starts, rad.
-    pub initial_rad: Vec<f64>,
+    pub initial_rad: std::sync::Arc<[f64]>,
     /// The driven joints, in the file's order. Each shared by the cases that have it alike.
     pub joints: Vec<std::sync::Arc<JointPlan>>,
     /// How the run's ROS 2 node appears in the graph (`[ros2]`).
-    pub ros2: Ros2Settings,
+    pub ros2: std::sync::Arc<Ros2Settings>,
     /// The fully merged configuration of this case, as run (for the logs and run.json).
     pub resolved: Resolved,
 }
@@ -444,6 +450,8 @@ fn experiment(
             let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
             let keys: Vec<Option<String>> = case.joints.iter().map(|j| joint_key(j)).collect();
             case.name += &point.suffix;
+            // Held to the end: not the room the push grew it to.
+            case.name.shrink_to_fit();
             case.resolved = resolved;
             // A run opens the rig once and runs its trials one after the other on it.
             let drives_rig = match &case.backend {
@@ -520,6 +528,13 @@ mod tests {
                     assert_eq!(std::sync::Arc::ptr_eq(a, b), ***a == ***b, "joint {j}");
                 }
             }
+        }
+        for case in &plan.cases {
+            let first = &plan.cases[0];
+            assert!(std::sync::Arc::ptr_eq(&case.robot, &first.robot));
+            assert!(std::sync::Arc::ptr_eq(&case.description, &first.description));
+            assert!(std::sync::Arc::ptr_eq(&case.initial_rad, &first.initial_rad));
+            assert!(std::sync::Arc::ptr_eq(&case.ros2, &first.ros2));
         }
         // AB/AD's plan is its (wn, xi): six for the twelve points, each with and without noise.
         let mut abad: Vec<*const JointPlan> = plan.cases.iter().map(|c| std::sync::Arc::as_ptr(&c.joints[0])).collect();

@@ -349,7 +349,7 @@ pub(super) fn case(
     let name = case_name.map_or_else(|| raw.name.clone(), str::to_string);
     let case = Case {
         name,
-        description: raw.description.clone(),
+        description: raw.description.as_str().into(),
         seed: raw.seed,
         repetitions: raw.repetitions,
         period_s,
@@ -368,9 +368,9 @@ pub(super) fn case(
         window: Window { start_s, end_s },
         backend,
         robot: robot.into(),
-        initial_rad,
+        initial_rad: initial_rad.into(),
         joints,
-        ros2,
+        ros2: ros2.into(),
         resolved: Table::new().into(),
     };
     // The table as run, moved in once nothing borrows it any more.
