@@ -92,8 +92,9 @@ fn add_inputs<'a>(inputs: &mut Vec<crate::storage::Input>, more: impl IntoIterat
 /// What the cases of a plan have alike, made the same allocation: a sweep's points mostly
 /// differ in a gain or two, and a plan of 10⁵ of them would otherwise hold each of these 10⁵
 /// times. A joint's plan is shared with every equal one before it (a sweep's fastest axis
-/// comes back to the same plans over and over), its robot and references with the case
-/// just before.
+/// comes back to the same plans over and over); its robot, description, start angles and
+/// `[ros2]` settings, and the reference of a joint whose plan is its own, with the case just
+/// before.
 #[derive(Default)]
 struct Sharing {
     /// Each joint plan kept, by [`joint_key`].
@@ -187,12 +188,6 @@ pub struct Resolved {
     point: Option<(std::sync::Arc<sweep::Grid>, usize)>,
     /// The command line's tables, laid over the point's keys.
     overrides: std::sync::Arc<Vec<Table>>,
-}
-
-impl PartialEq for Resolved {
-    fn eq(&self, other: &Resolved) -> bool {
-        self.base == other.base && self.point() == other.point() && self.overrides == other.overrides
-    }
 }
 
 /// `base` with each of `keys` set, then each of `overrides` merged in, in that order.
