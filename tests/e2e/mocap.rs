@@ -109,20 +109,33 @@ fn a_rig_run_with_motive_fills_the_truth_and_the_sensor_error_is_the_emulators_o
         ("mocap-truth", vec![]),
         ("mocap-truth-late", vec!["--natnet-latency", "50", "--natnet-occlusion", "0.05", "--natnet-drift", "200"]),
     ] {
-        let (run, plant_log, _tmp) = q1_with_mocap(name, &switches, &[]);
-        assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
-        let metric = |m: &str| run.metric("q1", "abad", m);
-        let (sensor, known) = (metric("sensor_rmse_rad"), known_imu_rms(&plant_log, 0, 7.0 / 8.0));
-        let unknown = metric("truth_unknown_cycles");
-        eprintln!(
-            "{name}: sensor RMSE against Motive {:.3} mrad, the emulator's own IMU error {:.3} mrad, \
-             tracking RMSE against Motive {:.3} mrad (measured {:.3}), {unknown} of 700 cycles without truth",
-            sensor * 1e3,
-            known * 1e3,
-            metric("truth_rmse_rad") * 1e3,
-            metric("rmse_rad") * 1e3,
-        );
-        assert!((sensor - known).abs() < 1e-3, "sensor error {sensor} rad against the emulator's own {known}");
+        // The rig, its IMU and Motive are emulated in real time on the same cores: a machine
+        // loaded by the rest of the suite can mis-time one (in a full local run here, a sensor
+        // error of 1.78 mrad against the emulator's own 0.064, every cycle with its truth; alone
+        // it passed). A run whose sensor error is not the emulator's is made again, at most
+        // twice: a truth that is wrong is wrong three times.
+        let mut attempt = 0;
+        let (run, _tmp) = loop {
+            attempt += 1;
+            let (run, plant_log, tmp) = q1_with_mocap(name, &switches, &[]);
+            assert_eq!(run.output.status.code(), Some(0), "{}", run.stderr());
+            let metric = |m: &str| run.metric("q1", "abad", m);
+            let (sensor, known) = (metric("sensor_rmse_rad"), known_imu_rms(&plant_log, 0, 7.0 / 8.0));
+            eprintln!(
+                "{name}, attempt {attempt}: sensor RMSE against Motive {:.3} mrad, the emulator's own IMU error \
+                 {:.3} mrad, tracking RMSE against Motive {:.3} mrad (measured {:.3}), {} of 700 cycles without truth",
+                sensor * 1e3,
+                known * 1e3,
+                metric("truth_rmse_rad") * 1e3,
+                metric("rmse_rad") * 1e3,
+                metric("truth_unknown_cycles"),
+            );
+            if (sensor - known).abs() < 1e-3 {
+                break (run, tmp);
+            }
+            assert!(attempt < 3, "sensor error {sensor} rad against the emulator's own {known}, three runs in a row");
+        };
+        let unknown = run.metric("q1", "abad", "truth_unknown_cycles");
         if switches.is_empty() {
             assert_eq!(unknown, 0.0);
         } else {
