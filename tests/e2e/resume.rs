@@ -583,3 +583,44 @@ fn regression_a_run_that_logs_nothing_killed_twice_then_resumed_gives_the_uninte
     // No log was ever written, nor set aside.
     assert_eq!(std::fs::read_dir(dir.join("trials")).unwrap().count(), 0);
 }
+
+/// A sweep's run.json writes its merged file once and each point's keys: a sweep cut short
+/// (its journal's last trials lost, as a kill loses them) resumes against that record, runs
+/// just the lost trials, and ends with the tables of the sweep run whole.
+#[test]
+fn a_sweep_cut_short_resumes_against_its_points_keys_to_the_whole_runs_tables() {
+    let tmp = TempDir::new("sweep-resume");
+    let file = root().join("experiments/sweep-gains.toml");
+    let sets = ["--set", "repetitions=1"];
+    let run = |name: &str| {
+        let results = tmp.path().join(name);
+        let out = start_run_with(&file, &results, &sets).wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    };
+    let expected = std::fs::read_to_string(run("whole").join("summary.json")).unwrap();
+    let dir = run("cut");
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(record["sweep_bases"].as_array().unwrap().len(), 1);
+    let point = &record["cases"][0];
+    assert!(point.get("resolved_config").is_none(), "{point}");
+    assert_eq!(point["resolved_point"]["keys"]["joints.abad.controller.wn_rad_per_s"], 4.0, "{point}");
+    // Keep the journal's lines up to the sixth trial's `finished`: the other six run again.
+    let text = std::fs::read_to_string(dir.join("journal.jsonl")).unwrap();
+    let mut finished = 0;
+    let kept: String = text
+        .lines()
+        .take_while(|l| {
+            let go = finished < 6;
+            finished += usize::from(l.contains("\"finished\""));
+            go
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(dir.join("journal.jsonl"), kept).unwrap();
+    let resumed = start_resume(&dir).wait_with_output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert_each_of_completed_once(&dir, 12);
+    assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
+}

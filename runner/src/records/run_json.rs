@@ -105,11 +105,12 @@ fn sweep_bases(plan: &Plan) -> Vec<&std::sync::Arc<toml::Table>> {
 /// How a case's configuration is recorded: whole, or (a sweep point) as its base's index in
 /// `sweep_bases` and its keys.
 fn configuration(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> (&'static str, Value) {
-    let point = c.resolved.point();
     let base = bases.iter().position(|b| std::sync::Arc::ptr_eq(b, c.resolved.base()));
-    match base {
-        Some(base) if c.resolved.in_sweep() => {
-            let keys: Map<String, Value> = point
+    match base.filter(|_| c.resolved.in_sweep()) {
+        Some(base) => {
+            let keys: Map<String, Value> = c
+                .resolved
+                .point()
                 .iter()
                 .map(|(parts, value)| (parts.join("."), serde_json::to_value(value).unwrap_or(Value::Null)))
                 .collect();
