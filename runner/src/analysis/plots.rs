@@ -144,7 +144,7 @@ impl CaseBands {
 /// The bands of every case of a run, filled as its trials complete.
 pub struct Collector {
     /// Per case of the run, in order, its bands if it is plotted.
-    cases: Vec<(String, Option<std::sync::Mutex<CaseBands>>)>,
+    cases: Vec<(std::sync::Arc<str>, Option<std::sync::Mutex<CaseBands>>)>,
 }
 
 impl Collector {
@@ -168,11 +168,11 @@ impl Collector {
 
     /// Whether `case` is plotted, so that its trials' cycles are worth keeping.
     pub fn plots(&self, case: &str) -> bool {
-        self.cases.iter().any(|(name, bands)| name == case && bands.is_some())
+        self.cases.iter().any(|(name, bands)| &**name == case && bands.is_some())
     }
 
     pub fn add(&self, case: &str, trace: &Trace) {
-        if let Some((_, Some(bands))) = self.cases.iter().find(|(name, _)| name == case) {
+        if let Some((_, Some(bands))) = self.cases.iter().find(|(name, _)| &**name == case) {
             bands.lock().unwrap_or_else(std::sync::PoisonError::into_inner).add(trace);
         }
     }

@@ -2,7 +2,7 @@
 //! metric; summary.md laid out like the paper's Tables mse_1 and mse_2 with the paper's value
 //! beside each cell.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::io::Write;
 
@@ -209,7 +209,7 @@ impl CaseAccumulator {
             })
             .collect();
         CaseSummary {
-            case: case.name.clone(),
+            case: case.name.to_string(),
             trials: self.trials,
             completed: self.completed,
             aborted: self.trials - self.completed,
@@ -230,8 +230,7 @@ fn each_case<E>(
 ) -> Result<(), E> {
     let empty = |c: usize| CaseAccumulator::new(infos[c].joints.len()).finish(&infos[c]);
     // A trial's case by its name: a sweep of 10⁵ cases would search them for every trial.
-    let index: std::collections::HashMap<&str, usize> =
-        infos.iter().enumerate().map(|(i, c)| (c.name.as_str(), i)).collect();
+    let index: HashMap<&str, usize> = infos.iter().enumerate().map(|(i, c)| (&*c.name, i)).collect();
     let mut current: Option<(usize, CaseAccumulator)> = None;
     // The first case neither handed on nor current.
     let mut next = 0;
@@ -575,8 +574,17 @@ impl Summary {
         })
     }
 
-    /// summary.md. `infos` are the run's cases, in plan order.
+    /// summary.md, as text.
+    #[cfg(test)]
     pub fn to_markdown(&self, infos: &[CaseInfo]) -> std::io::Result<String> {
+        let mut out = Vec::new();
+        self.write_markdown(infos, &mut out)?;
+        String::from_utf8(out).map_err(std::io::Error::other)
+    }
+
+    /// Write summary.md. `infos` are the run's cases, in plan order. Streamed: a sweep's
+    /// section has a cell for every point, megabytes for 10⁵ of them.
+    pub fn write_markdown(&self, infos: &[CaseInfo], w: &mut dyn std::io::Write) -> std::io::Result<()> {
         let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
         out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
                 over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
@@ -613,8 +621,9 @@ impl Summary {
             }
             out += "\n";
         }
-        out += &self.sweep_markdown(infos);
-        out += "## Every metric (mean ± SD over trials)\n\n";
+        w.write_all(out.as_bytes())?;
+        self.write_sweep(infos, w)?;
+        let mut out = String::from("## Every metric (mean ± SD over trials)\n\n");
         out += "| case | joint | trials | MSE mrad² | RMSE mrad | SD mrad | max abs e mrad | IAE mrad·s | effort %²·s | saturated | mean u % |\n";
         out += "|---|---|---|---|---|---|---|---|---|---|---|\n";
         for c in &listed {
@@ -702,38 +711,50 @@ impl Summary {
                 let _ = writeln!(out, "- {case} repetition {}: {why}", repetition + 1);
             }
         }
-        Ok(out)
+        w.write_all(out.as_bytes())
     }
 
     /// For a sweep: per driven joint, MSE and control effort over the grid of the first two
     /// swept keys (one grid per value of any others), to choose gains by.
-    fn sweep_markdown(&self, infos: &[CaseInfo]) -> String {
+    fn write_sweep(&self, infos: &[CaseInfo], w: &mut dyn std::io::Write) -> std::io::Result<()> {
         let swept: Vec<usize> = (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty()).collect();
-        let Some(&first) = swept.first() else { return String::new() };
+        let Some(&first) = swept.first() else { return Ok(()) };
         let keys: Vec<&str> = infos[first].sweep.iter().map(|(k, _)| &**k).collect();
-        let mut out = String::from("## Sweep\n\n");
-        out += "Each cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
-                the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
-                high share at the limit means the gains ask for more than the actuator has.\n\n";
-        // Each case's place: its row value, its column value and the rest, found once, so
-        // that the grids take one look-up per cell (a sweep of 10⁵ points has 10⁵ cells).
+        w.write_all(
+            "## Sweep\n\nEach cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
+             the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
+             high share at the limit means the gains ask for more than the actuator has.\n\n"
+                .as_bytes(),
+        )?;
         let value = |c: usize, key: &str| infos[c].sweep.iter().find(|(k, _)| &**k == key).map(|(_, v)| &**v);
         // Each key as the case names show it.
-        let labels: std::collections::HashMap<&str, String> =
+        let labels: HashMap<&str, String> =
             keys.iter().copied().zip(crate::experiment::config::sweep::labels(&keys)).collect();
         let leaf = |key: &str| labels.get(key).cloned().unwrap_or_else(|| key.to_string());
         let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
-        // The values of a key, and the groups, in the order they first appear.
-        fn first_seen<T: Copy + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> Vec<T> {
-            let mut seen = std::collections::HashSet::new();
-            items.filter(|x| seen.insert(*x)).collect()
+        // The values of a key, and the groups, in the order they first appear, each with its
+        // place in that order.
+        fn first_seen<T: Copy + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> (Vec<T>, HashMap<T, u32>) {
+            let mut order = Vec::new();
+            let mut at = HashMap::new();
+            for x in items {
+                at.entry(x).or_insert_with(|| {
+                    order.push(x);
+                    order.len() as u32 - 1
+                });
+            }
+            (order, at)
         }
-        let rows = first_seen(swept.iter().filter_map(|&c| value(c, rows_key)));
-        let cols = cols_key.map(|k| first_seen(swept.iter().filter_map(|&c| value(c, k)))).unwrap_or_else(|| vec![""]);
+        let col = |c: usize| match cols_key {
+            Some(k) => value(c, k),
+            None => Some(""),
+        };
         // One grid per combination of the remaining keys.
         let rest = |c: usize| infos[c].sweep.get(2..).unwrap_or_default();
-        let groups = first_seen(swept.iter().map(|&c| rest(c)));
-        let joints = first_seen(swept.iter().flat_map(|&c| infos[c].joints.iter().map(String::as_str)));
+        let (rows, row_at) = first_seen(swept.iter().filter_map(|&c| value(c, rows_key)));
+        let (cols, col_at) = first_seen(swept.iter().filter_map(|&c| col(c)));
+        let (groups, group_at) = first_seen(swept.iter().map(|&c| rest(c)));
+        let (joints, _) = first_seen(swept.iter().flat_map(|&c| infos[c].joints.iter().map(String::as_str)));
         // Where each case's cells begin: they are laid out joint by joint, case after case.
         let cells_at: Vec<usize> = infos
             .iter()
@@ -743,17 +764,16 @@ impl Summary {
                 Some(here)
             })
             .collect();
-        type Place<'a> = (Option<&'a str>, Option<&'a str>, &'a [(std::sync::Arc<str>, std::sync::Arc<str>)]);
-        let mut place: std::collections::HashMap<Place<'_>, usize> = std::collections::HashMap::new();
+        // The first case at each (row, column, group), by their places: the grids take one
+        // look-up per cell, and a sweep of 10⁵ points has 10⁵ cells.
+        let mut place: HashMap<[u32; 3], u32> = HashMap::with_capacity(swept.len());
         for &c in &swept {
-            let col = match cols_key {
-                Some(k) => value(c, k),
-                None => Some(""),
-            };
-            place.entry((value(c, rows_key), col, rest(c))).or_insert(c);
+            if let (Some(r), Some(k)) = (value(c, rows_key), col(c)) {
+                place.entry([row_at[r], col_at[k], group_at[rest(c)]]).or_insert(c as u32);
+            }
         }
         for &joint in &joints {
-            for &group in &groups {
+            for (g, &group) in groups.iter().enumerate() {
                 let at = if group.is_empty() {
                     String::new()
                 } else {
@@ -762,37 +782,34 @@ impl Summary {
                         group.iter().map(|(k, v)| format!("{} = {v}", leaf(k))).collect::<Vec<_>>().join(", ")
                     )
                 };
-                let _ = writeln!(out, "### {joint}{at}\n");
-                let _ = write!(out, "| {} \\ {} |", leaf(rows_key), cols_key.map(leaf).unwrap_or_default());
+                writeln!(w, "### {joint}{at}\n")?;
+                write!(w, "| {} \\ {} |", leaf(rows_key), cols_key.map(leaf).unwrap_or_default())?;
                 for col in &cols {
-                    let _ = write!(out, " {col} |");
+                    write!(w, " {col} |")?;
                 }
-                out += "\n|---|";
-                out += &"---|".repeat(cols.len());
-                out += "\n";
-                for &row in &rows {
-                    let _ = write!(out, "| {row} |");
-                    for &col in &cols {
-                        let cell = place
-                            .get(&(Some(row), Some(col), group))
-                            .and_then(|&c| {
-                                let j = infos[c].joints.iter().position(|j| j == joint)?;
-                                Some(self.cells[cells_at[c] + j])
-                            })
-                            .map_or("–".to_string(), |cell| match cell {
-                                Some([mse, effort, saturated]) => {
-                                    format!("{:.3} · {:.0} · {:.2}", mse * 1e6, effort, saturated)
-                                }
-                                None => "no completed trial".into(),
-                            });
-                        let _ = write!(out, " {cell} |");
+                writeln!(w, "\n|---|{}", "---|".repeat(cols.len()))?;
+                for (r, &row) in rows.iter().enumerate() {
+                    write!(w, "| {row} |")?;
+                    for k in 0..cols.len() {
+                        let cell = place.get(&[r as u32, k as u32, g as u32]).and_then(|&c| {
+                            let c = c as usize;
+                            let j = infos[c].joints.iter().position(|j| j == joint)?;
+                            Some(self.cells[cells_at[c] + j])
+                        });
+                        match cell {
+                            None => write!(w, " – |")?,
+                            Some(Some([mse, effort, saturated])) => {
+                                write!(w, " {:.3} · {:.0} · {:.2} |", mse * 1e6, effort, saturated)?
+                            }
+                            Some(None) => write!(w, " no completed trial |")?,
+                        }
                     }
-                    out += "\n";
+                    writeln!(w)?;
                 }
-                out += "\n";
+                writeln!(w)?;
             }
         }
-        out
+        Ok(())
     }
 
     /// The short table printed at the end of a run.

@@ -106,7 +106,7 @@ pub(crate) fn apply(run_dir: &Path, take_path: &Path) -> Result<(PathBuf, Vec<Al
     let mut takes: Vec<(BodyPlan, Take)> = Vec::new();
     let mut cases: Vec<CaseTruth> = Vec::new();
     for (i, info) in record.cases.iter().enumerate() {
-        let bad = |what: String| TruthError::Case { dir: dir.clone(), case: info.name.clone(), what };
+        let bad = |what: String| TruthError::Case { dir: dir.clone(), case: info.name.to_string(), what };
         let case = resolved(&record, i).map_err(&bad)?;
         let BackendPlan::Hardware(hw) = &case.backend else {
             return Err(bad("did not run on a rig: a simulation knows its truth already".into()));

@@ -338,7 +338,7 @@ pub fn outcomes(
             if !path.exists() {
                 return Ok(TrialOutcome {
                     trial,
-                    case: case.name.clone(),
+                    case: case.name.to_string(),
                     repetition,
                     seed: 0,
                     file: String::new(),
@@ -351,7 +351,7 @@ pub fn outcomes(
                 });
             }
             let log = read(&path)?;
-            if log.trial != trial || log.case != case.name {
+            if log.trial != trial || *log.case != *case.name {
                 return Err(LogError::Content {
                     path: path.display().to_string(),
                     what: format!(
@@ -381,7 +381,7 @@ mod tests {
         events: &[&str],
     ) -> (Vec<Vec<JointCycle>>, Result<TrialLog, LogError>) {
         let plan = crate::experiment::config::load(Path::new("../experiments/q5.toml"), &[]).unwrap();
-        let spec = &crate::trial::identity::trials(&plan)[1];
+        let spec = &crate::trial::identity::TrialList::of(&plan).get(1);
         let metadata = crate::records::provenance::Provenance::now().trial_metadata(spec);
         let keys: Vec<&str> = spec.case.joints.iter().map(|j| j.name.as_str()).collect();
         let path = std::env::temp_dir().join(format!(

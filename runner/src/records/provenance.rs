@@ -70,7 +70,7 @@ impl Provenance {
         let mut m = BTreeMap::new();
         m.insert("experiment".into(), spec.experiment.to_string());
         m.insert("trial".into(), spec.index.to_string());
-        m.insert("case".into(), case.name.clone());
+        m.insert("case".into(), case.name.to_string());
         // A reader of a log that holds one cycle in N must not take it for the whole trial.
         let log = match case.log.every() {
             Some(1) | None => "full".to_string(),

@@ -534,7 +534,7 @@ mod tests {
         let whole: Value = serde_json::from_str(&read(&first)).unwrap();
         assert_eq!(whole["resumed"].as_array().unwrap().len(), 2);
         assert_eq!(whole["cases"][1], case("b", 2));
-        assert_eq!(back.cases.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["a", "b"]);
+        assert_eq!(back.cases.iter().map(|c| &*c.name).collect::<Vec<_>>(), ["a", "b"]);
         let merged = back.merged(std::slice::from_ref(&first));
         assert!(merged.same_run(&back) && merged.shard.is_none());
         assert!(!merged.same_run(&record(json!([case("a", 1), case("b", 3)]))));

@@ -35,8 +35,8 @@ pub fn of_plan(plan: &crate::experiment::config::Plan) -> Result<String, TwoRobo
     if let Some(other) = plan.cases.iter().find(|c| names(c) != names(first)) {
         return Err(TwoRobots {
             file: plan.source.display().to_string(),
-            first: first.name.clone(),
-            other: other.name.clone(),
+            first: first.name.to_string(),
+            other: other.name.to_string(),
         });
     }
     Ok(urdf(&plan.name, &first.robot))

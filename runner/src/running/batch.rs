@@ -98,16 +98,13 @@ pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
     let kept = done.len();
     let kept_logs: Vec<String> =
         ended.into_values().filter(|e| !e.unfinished && !e.log.is_empty()).map(|e| e.log).collect();
-    let all = trial::trials(&plan);
-    let todo: Vec<usize> = all
-        .iter()
-        .map(|t| t.index)
-        .filter(|&i| record.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i))
-        .collect();
+    let all = trial::TrialList::of(&plan);
+    let todo: Vec<usize> =
+        (0..all.len()).filter(|&i| record.shard.is_none_or(|s| s.holds(i)) && !done.contains(&i)).collect();
     // A trial that runs again starts its log afresh; what it logged before is kept aside.
     let mut set_aside = Vec::new();
     for &i in &todo {
-        set_aside.extend(run::set_aside(&run_dir.join("trials"), &all[i].file_name())?);
+        set_aside.extend(run::set_aside(&run_dir.join("trials"), &all.get(i).file_name())?);
     }
     record.add_resume(&provenance, &plan.inputs, kept, todo.len(), &torn);
     record.write(run_dir)?;
@@ -153,8 +150,8 @@ pub(crate) fn prepare_rerun(run_dir: &Path, cases: &[String]) -> Result<Rerun, B
     let (mut plan, provenance) = reload(run_dir, &record)?;
     let refuse = |why: String| BatchError::NotRerunnable { dir: run_dir.display().to_string(), why };
     for name in cases {
-        let Some(case) = plan.cases.iter().find(|c| &c.name == name) else {
-            let known: Vec<&str> = plan.cases.iter().take(5).map(|c| c.name.as_str()).collect();
+        let Some(case) = plan.cases.iter().find(|c| *c.name == **name) else {
+            let known: Vec<&str> = plan.cases.iter().take(5).map(|c| &*c.name).collect();
             let more = if plan.cases.len() > known.len() { ", …" } else { "" };
             return Err(refuse(format!(
                 "has no case {name}; its cases are {}{more} ({} in all, as in summary.csv)",
@@ -171,9 +168,9 @@ pub(crate) fn prepare_rerun(run_dir: &Path, cases: &[String]) -> Result<Rerun, B
     }
     let replay = journal::read(run_dir)?;
     let mut original = std::collections::BTreeMap::new();
-    for spec in trial::trials(&plan).iter().filter(|t| cases.contains(&t.case.name)) {
+    for spec in trial::TrialList::of(&plan).iter().filter(|t| cases.iter().any(|c| *c == *t.case.name)) {
         match replay.finished.get(&spec.index).filter(|o| !o.unfinished()) {
-            Some(o) => original.insert((spec.case.name.clone(), spec.repetition), o.clone()),
+            Some(o) => original.insert((spec.case.name.to_string(), spec.repetition), o.clone()),
             None => {
                 return Err(refuse(format!(
                     "trial {} has not finished; `softtrack resume {}` first",
@@ -183,9 +180,9 @@ pub(crate) fn prepare_rerun(run_dir: &Path, cases: &[String]) -> Result<Rerun, B
             }
         };
     }
-    plan.cases.retain(|c| cases.contains(&c.name));
+    plan.cases.retain(|c| cases.iter().any(|n| *n == *c.name));
     for case in &mut plan.cases {
-        case.log = config::Logging::Full;
+        std::sync::Arc::make_mut(&mut case.common).log = config::Logging::Full;
     }
     let dir = run::create_run_dir(&run_dir.join("reruns"), &provenance.run_id)?;
     crate::storage::create_dir(&dir.join("trials"))?;
@@ -201,7 +198,7 @@ impl Rerun {
     /// Run the cases again, then compare each trial's outcome with the run's: the same
     /// status, fault and metrics, bit for bit.
     pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
-        let todo = trial::trials(&self.plan).iter().map(|t| t.index).collect();
+        let todo = (0..self.plan.trials() as usize).collect();
         let out = run::execute(&self.plan, None, &self.run_dir, todo, (0, Vec::new()), opts, &self.provenance)?;
         let again = out
             .outcomes()

@@ -9,7 +9,7 @@ use crate::analysis::plots::{Collector, PlotError};
 use crate::analysis::report::{self, Summary, Trials};
 use crate::records::logs::LogError;
 use crate::records::run_json::{RunJsonError, RunRecord};
-use crate::storage::{WriteError, write_atomic, write_atomic_with};
+use crate::storage::{WriteError, write_atomic_with};
 use crate::trial::identity::CaseInfo;
 
 pub(crate) const MANIFEST: &str = "manifest.json";
@@ -87,7 +87,7 @@ pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, Fi
             crate::experiment::config::Logging::Every(n) => format!("one cycle in {n}"),
             _ => "nothing".to_string(),
         };
-        return Err(FinishError::NotFullLogs { dir: run_dir.display().to_string(), case: case.name.clone(), log });
+        return Err(FinishError::NotFullLogs { dir: run_dir.display().to_string(), case: case.name.to_string(), log });
     }
     let bands = Collector::new(&record.cases);
     let outcomes = crate::records::logs::outcomes(run_dir, &record.cases, |log, outcome| {
@@ -103,10 +103,7 @@ pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, Fi
 /// thousands of short trials waits half as long for its tables.
 fn write_tables(run_dir: &Path, cases: &[CaseInfo], summary: &Summary, manifest: Manifest) -> Result<(), WriteError> {
     let [json, csv, md] = SUMMARIES.map(|f| run_dir.join(f));
-    let markdown = || -> Result<(), WriteError> {
-        let text = summary.to_markdown(cases).map_err(|e| WriteError::new(&md, e))?;
-        write_atomic(&md, &text)
-    };
+    let markdown = || write_atomic_with(&md, |w| summary.write_markdown(cases, w));
     let summaries = || {
         let (json, (csv, md)) = rayon::join(
             || write_atomic_with(&json, |w| summary.write_json(cases, w)),

@@ -14,7 +14,7 @@ use crate::records::record::{RecordError, TrialWriter};
 use crate::running::finish::Manifest;
 use crate::storage::WriteError;
 use crate::trial::backends::{TrialBackend, for_trial, is_run_wide, open_run_wide};
-use crate::trial::identity::{Shard, Status, TrialOutcome, TrialSpec, trials};
+use crate::trial::identity::{Shard, Status, TrialList, TrialOutcome, TrialSpec};
 use crate::trial::metrics::{Tally, Trace};
 use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
 use crate::trial::supervisor::{Fault, FaultKind};
@@ -270,11 +270,10 @@ pub fn execute(
     provenance: &Provenance,
 ) -> Result<RunOutput, RunError> {
     let trials_dir = run_dir.join("trials");
-    let all = trials(plan);
-    let specs: Vec<&TrialSpec<'_>> = todo.iter().map(|&i| &all[i]).collect();
+    let all = TrialList::of(plan);
     let (journal, _) = crate::records::journal::Journal::open(run_dir)?;
-    let heartbeat = crate::records::heartbeat::Heartbeat::start(run_dir, kept + specs.len(), kept);
-    let progress = progress_bar(&plan.name, specs.len() as u64, opts.progress);
+    let heartbeat = crate::records::heartbeat::Heartbeat::start(run_dir, kept + todo.len(), kept);
+    let progress = progress_bar(&plan.name, todo.len() as u64, opts.progress);
     let infos = crate::trial::identity::CaseInfo::of(plan);
     // Trials that finished before a resume are in their logs, not in memory.
     let bands = crate::analysis::plots::Collector::new(&infos);
@@ -284,7 +283,7 @@ pub fn execute(
         if let Some(node) = &opts.ros2 {
             node.status(crate::records::ros2::RunState {
                 state,
-                case: spec.case.name.clone(),
+                case: spec.case.name.to_string(),
                 repetition: spec.repetition,
                 trial: spec.index + 1,
                 trials: all.len(),
@@ -353,7 +352,7 @@ pub fn execute(
             failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get_or_insert_with(|| out.file.clone());
         }
         heartbeat.trial_done();
-        progress.set_message(spec.case.name.clone());
+        progress.set_message(spec.case.name.to_string());
         progress.inc(1);
         Ok(Some(out))
     };
@@ -366,20 +365,20 @@ pub fn execute(
         plan.cases.iter().any(|c| matches!(&c.backend, BackendPlan::Plugin { library, .. } if library.is_serial()));
     // Outcomes are not collected: each is in the journal, and the tables are written from
     // there, so a run of any number of trials holds none of them.
-    let kept_going = |spec: &TrialSpec<'_>| {
-        if let Err(e) = one(spec, None) {
+    let kept_going = |&i: &usize| {
+        if let Err(e) = one(&all.get(i), None) {
             stop(e);
         }
     };
     match rig.as_deref_mut() {
         // Paced trials are watched: one at a time, in order.
-        None if serial || realtime => specs.iter().for_each(|s| kept_going(s)),
+        None if serial || realtime => todo.iter().for_each(kept_going),
         Some(rig) => {
             let mut not_ready: Option<String> = None;
-            for spec in &specs {
+            for spec in todo.iter().map(|&i| all.get(i)) {
                 let outcome = match &not_ready {
-                    Some(why) => skip(spec, FaultKind::NotReady, why.clone()).map(Some),
-                    None => one(spec, Some(&mut *rig)),
+                    Some(why) => skip(&spec, FaultKind::NotReady, why.clone()).map(Some),
+                    None => one(&spec, Some(&mut *rig)),
                 };
                 match outcome {
                     Err(e) => {
@@ -397,7 +396,7 @@ pub fn execute(
                 }
             }
         }
-        None => specs.par_iter().for_each(|s| kept_going(s)),
+        None => todo.par_iter().for_each(kept_going),
     }
     progress.finish_and_clear();
     if let Some(node) = &opts.ros2 {
@@ -559,8 +558,8 @@ mod tests {
             format!("trial.log_compression={compression}"),
         ];
         let plan = crate::experiment::config::load(Path::new("../experiments/q5.toml"), &sets).unwrap();
-        let specs = trials(&plan);
-        let case = specs[0].case;
+        let spec = TrialList::of(&plan).get(0);
+        let case = spec.case;
         let BackendPlan::Plant { params, .. } = &case.backend else { panic!("q5 runs on the plant") };
         let mut plant =
             softtrack_plant::Plant::new(softtrack_plant::PlantParams::clone(params), &case.robot, case.period_s);
@@ -571,7 +570,7 @@ mod tests {
         let (opts, provenance) = (RunOptions::new(&dir), Provenance::now());
         let before = crate::counting::allocations();
         let (outcome, peak) = crate::counting::peak_during(|| {
-            let (outcome, file) = run_one(&specs[0], &mut plant, &path, &provenance, &bands, &opts).unwrap();
+            let (outcome, file) = run_one(&spec, &mut plant, &path, &provenance, &bands, &opts).unwrap();
             drop(file);
             outcome
         });

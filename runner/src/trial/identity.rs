@@ -126,21 +126,48 @@ pub(crate) fn trial_seed(seed: u64, case: &str, repetition: u32) -> u64 {
     z ^ (z >> 31)
 }
 
-pub(crate) fn trials(plan: &Plan) -> Vec<TrialSpec<'_>> {
-    plan.cases
-        .iter()
-        .flat_map(|case| {
-            (0..case.repetitions).map(move |r| TrialSpec {
-                index: 0,
-                experiment: &plan.name,
-                case,
-                repetition: r,
-                seed: trial_seed(case.seed, &case.name, r),
-            })
-        })
-        .enumerate()
-        .map(|(index, spec)| TrialSpec { index, ..spec })
-        .collect()
+/// A plan's trials in order, every case's repetitions, each made from its index when asked:
+/// a sweep of 10⁵ points holds a number per case, not a spec per trial.
+pub(crate) struct TrialList<'a> {
+    plan: &'a Plan,
+    /// The index of each case's first trial, and after the last case the number of trials.
+    starts: Vec<usize>,
+}
+
+impl<'a> TrialList<'a> {
+    pub(crate) fn of(plan: &'a Plan) -> TrialList<'a> {
+        let mut starts = Vec::with_capacity(plan.cases.len() + 1);
+        starts.push(0);
+        for case in &plan.cases {
+            starts.push(starts[starts.len() - 1] + case.repetitions as usize);
+        }
+        TrialList { plan, starts }
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.starts[self.starts.len() - 1]
+    }
+
+    /// Trial `index`, which is less than [`len`](Self::len).
+    pub(crate) fn get(&self, index: usize) -> TrialSpec<'a> {
+        assert!(index < self.len(), "trial {index} of a plan of {}", self.len());
+        // The last case that starts at or before it (a case of no repetitions starts where
+        // the next does).
+        let c = self.starts.partition_point(|&s| s <= index) - 1;
+        let case = &self.plan.cases[c];
+        let repetition = (index - self.starts[c]) as u32;
+        TrialSpec {
+            index,
+            experiment: &self.plan.name,
+            case,
+            repetition,
+            seed: trial_seed(case.seed, &case.name, repetition),
+        }
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = TrialSpec<'a>> + '_ {
+        (0..self.len()).map(|i| self.get(i))
+    }
 }
 
 /// A deterministic slice of a plan's trials for one job of a cluster array: shard `k` of `n`
@@ -182,7 +209,7 @@ impl TrialOutcome {
     pub(crate) fn skipped(spec: &TrialSpec<'_>, kind: FaultKind, why: String) -> TrialOutcome {
         TrialOutcome {
             trial: spec.index,
-            case: spec.case.name.clone(),
+            case: spec.case.name.to_string(),
             repetition: spec.repetition,
             seed: spec.seed,
             file: String::new(),
@@ -248,7 +275,7 @@ impl TrialOutcome {
 /// description, the joints, each swept key and each value a key takes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CaseInfo {
-    pub name: String,
+    pub name: Arc<str>,
     #[serde(default)]
     pub description: Arc<str>,
     /// Driven joint keys, in the case's order.

@@ -119,10 +119,14 @@ impl Sharing {
                     *ours = theirs.clone();
                 }
             }
-            alike(&mut case.robot, &before.robot);
-            alike(&mut case.description, &before.description);
-            alike(&mut case.initial_rad, &before.initial_rad);
-            alike(&mut case.ros2, &before.ros2);
+            alike(&mut case.common, &before.common);
+            // Not yet shared: the case was just made. Its parts may still be alike.
+            if let Some(common) = std::sync::Arc::get_mut(&mut case.common) {
+                alike(&mut common.robot, &before.robot);
+                alike(&mut common.description, &before.description);
+                alike(&mut common.initial_rad, &before.initial_rad);
+                alike(&mut common.ros2, &before.ros2);
+            }
         }
         for (i, key) in keys.into_iter().enumerate() {
             if let Some(kept) = key.as_ref().and_then(|k| self.joints.get(k)) {
@@ -143,15 +147,30 @@ impl Sharing {
     }
 }
 
-/// One case: a set of trials with the same configuration.
+/// One case: a set of trials with the same configuration. What is not its own is in its
+/// [`CaseCommon`], which it reads through as if it were its own fields.
 #[derive(Clone, Debug)]
 pub struct Case {
-    pub name: String,
-    pub description: std::sync::Arc<str>,
+    /// Shared with the record of the case the tables keep.
+    pub name: std::sync::Arc<str>,
     /// The seed of the file the case comes from: with the case name and the repetition it
     /// seeds each trial, so a case gives the same trials alone or inside a protocol.
     pub seed: u64,
     pub repetitions: u32,
+    /// The driven joints, in the file's order. Each shared by the cases that have it alike.
+    pub joints: Vec<std::sync::Arc<JointPlan>>,
+    /// The fully merged configuration of this case, as run (for the logs and run.json).
+    pub resolved: Resolved,
+    /// Shared with the case before when they are equal, as a sweep's points mostly are: a
+    /// sweep of 10⁵ points over gains holds one.
+    pub common: std::sync::Arc<CaseCommon>,
+}
+
+/// What a case has that a sweep's points mostly have alike: everything but its name, seed,
+/// repetitions, joints and configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaseCommon {
+    pub description: std::sync::Arc<str>,
     pub period_s: f64,
     /// Control cycles per trial.
     pub steps: u64,
@@ -169,12 +188,15 @@ pub struct Case {
     pub robot: std::sync::Arc<[JointSpec]>,
     /// Where each joint of `robot` is when a trial starts, rad.
     pub initial_rad: std::sync::Arc<[f64]>,
-    /// The driven joints, in the file's order. Each shared by the cases that have it alike.
-    pub joints: Vec<std::sync::Arc<JointPlan>>,
     /// How the run's ROS 2 node appears in the graph (`[ros2]`).
     pub ros2: std::sync::Arc<Ros2Settings>,
-    /// The fully merged configuration of this case, as run (for the logs and run.json).
-    pub resolved: Resolved,
+}
+
+impl std::ops::Deref for Case {
+    type Target = CaseCommon;
+    fn deref(&self) -> &CaseCommon {
+        &self.common
+    }
 }
 
 /// A case's merged configuration, kept as its parts: its file case's table, then the tables
@@ -444,9 +466,9 @@ fn experiment(
             let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
             let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
             let keys: Vec<Option<String>> = case.joints.iter().map(|j| joint_key(j)).collect();
-            case.name += &point.suffix;
-            // Held to the end: not the room the push grew it to.
-            case.name.shrink_to_fit();
+            if !point.suffix.is_empty() {
+                case.name = format!("{}{}", case.name, point.suffix).into();
+            }
             case.resolved = resolved;
             // A run opens the rig once and runs its trials one after the other on it.
             let drives_rig = match &case.backend {
@@ -476,7 +498,7 @@ fn experiment(
                             ),
                         ));
                     }
-                    (None, Some(_)) => first_rig = Some((case.name.clone(), case.backend.clone())),
+                    (None, Some(_)) => first_rig = Some((case.name.to_string(), case.backend.clone())),
                     _ => {}
                 }
                 add_inputs(&mut inputs, case.inputs());
@@ -565,7 +587,7 @@ mod tests {
         assert_eq!(plan.cases.len(), 2);
         assert!(matches!(plan.cases[0].joints[0].law, ControllerLaw::Gpi { .. }));
         assert!(matches!(plan.cases[1].joints[0].law, ControllerLaw::Pid { .. }));
-        assert_eq!(plan.cases[1].name, "pid");
+        assert_eq!(&*plan.cases[1].name, "pid");
     }
 
     #[test]
@@ -649,7 +671,7 @@ mod tests {
         );
         std::fs::write(d.join("s.toml"), text).unwrap();
         let plan = load(&d.join("s.toml"), &[]).unwrap();
-        let names: Vec<&str> = plan.cases.iter().map(|c| c.name.as_str()).collect();
+        let names: Vec<&str> = plan.cases.iter().map(|c| &*c.name).collect();
         let name =
             |a: &str, f: &str| format!("q5-abad.controller.wn_rad_per_s={a}-xi=0.8-fe.controller.wn_rad_per_s={f}");
         assert_eq!(names, [name("5.0", "6.0"), name("5.0", "5.0"), name("6.0", "6.0"), name("6.0", "5.0")]);

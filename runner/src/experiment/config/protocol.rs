@@ -66,7 +66,7 @@ pub(super) fn load(path: &Path, table: Table, sources: &Sources, overrides: &[St
         let plan = super::experiment(&file, entry_table, &entry_sources, &sets)?;
         super::add_inputs(&mut inputs, &plan.inputs);
         for case in plan.cases {
-            if let Some(earlier) = entry_of.insert(case.name.clone(), i) {
+            if let Some(earlier) = entry_of.insert(case.name.to_string(), i) {
                 return Err(error_at(
                     &table,
                     sources,

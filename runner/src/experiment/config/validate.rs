@@ -9,7 +9,7 @@ use toml::{Table, Value};
 
 use super::raw::*;
 use super::source::Sources;
-use super::{BackendPlan, Case, ConfigError, ControllerLaw, JointPlan, Ros2Settings, Window};
+use super::{BackendPlan, Case, CaseCommon, ConfigError, ControllerLaw, JointPlan, Ros2Settings, Window};
 use crate::experiment::control::{Feedforward, GpiGains, JointController, PidGains, TustinRealisation};
 use crate::experiment::trajectory::{Harmonic, OutOfRange, Quintic, Recorded, Shape, TopicReference, Trajectory};
 
@@ -347,11 +347,8 @@ pub(super) fn case(
     }
 
     let name = case_name.map_or_else(|| raw.name.clone(), str::to_string);
-    let case = Case {
-        name,
+    let common = CaseCommon {
         description: raw.description.as_str().into(),
-        seed: raw.seed,
-        repetitions: raw.repetitions,
         period_s,
         steps,
         max_missed_cycles: raw.trial.max_missed_cycles.unwrap_or((steps / 20).max(10)),
@@ -369,9 +366,15 @@ pub(super) fn case(
         backend,
         robot: robot.into(),
         initial_rad: initial_rad.into(),
-        joints,
         ros2: ros2.into(),
+    };
+    let case = Case {
+        name: name.into(),
+        seed: raw.seed,
+        repetitions: raw.repetitions,
+        joints,
         resolved: Table::new().into(),
+        common: common.into(),
     };
     // The table as run, moved in once nothing borrows it any more.
     let case = Case { resolved: merged.into(), ..case };
