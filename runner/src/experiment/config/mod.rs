@@ -349,7 +349,7 @@ pub enum BackendPlan {
 pub struct JointPlan {
     /// Its name in the file.
     pub name: String,
-    /// Its place in [`Case::robot`], and so in every per-joint array of the Backend contract.
+    /// Its place in [`CaseCommon::robot`], and so in every per-joint array of the Backend contract.
     pub index: usize,
     pub model: JointModel,
     pub controller: JointController,
