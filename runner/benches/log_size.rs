@@ -29,7 +29,7 @@ fn main() {
             sets.extend(extra.map(String::from));
             let plan = softtrack::experiment::config::load(&experiments.join(file), &sets).unwrap();
             let _ = std::fs::remove_dir_all(&out);
-            let run = softtrack::running::run::run(&plan, &softtrack::running::run::RunOptions::new(&out), &provenance)
+            let run = softtrack::running::run::run(plan, &softtrack::running::run::RunOptions::new(&out), &provenance)
                 .unwrap();
             let (bytes, logs) = log_bytes(&run.run_dir);
             println!(

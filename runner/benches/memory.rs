@@ -89,8 +89,9 @@ fn child(which: &str) {
     let plan = softtrack::experiment::config::load(&sweep_file(&dir, kind), &sets).unwrap();
     let planned = start.elapsed();
     let opts = softtrack::running::run::RunOptions::new(dir.join("results"));
+    let (trials, cases) = (plan.trials(), plan.cases.len());
     let start = std::time::Instant::now();
-    let out = softtrack::running::run::run(&plan, &opts, &softtrack::records::provenance::Provenance::now()).unwrap();
+    let out = softtrack::running::run::run(plan, &opts, &softtrack::records::provenance::Provenance::now()).unwrap();
     let ran = start.elapsed();
     assert_eq!(out.aborted(), 0);
     let peak =
@@ -98,8 +99,8 @@ fn child(which: &str) {
     println!(
         "{kind:>5} sweep of {:>6} trials ({} cases): planned in {:.2} s, ran in {:.2} s, peak resident memory {peak}, \
          run folder {:.1} MB",
-        plan.trials(),
-        plan.cases.len(),
+        trials,
+        cases,
         planned.as_secs_f64(),
         ran.as_secs_f64(),
         bytes_under(&out.run_dir) as f64 / 1e6,

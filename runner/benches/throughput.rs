@@ -143,15 +143,17 @@ fn q1_to_q8(c: &mut Criterion) {
         group.throughput(Throughput::Elements(60));
         group.bench_function(name, |b| {
             b.iter_batched(
-                // Keep the disk from filling over the iterations, outside the timing.
+                // Keep the disk from filling over the iterations, outside the timing, and
+                // give each iteration its plans (a run uses its plan up).
                 || {
                     let _ = std::fs::remove_dir_all(&out);
+                    plans.clone()
                 },
                 // The eight files at once, as one protocol run would take them: every trial is
                 // independent, so the two cores stay busy to the end instead of idling on each
                 // file's last odd trial.
-                |()| {
-                    plans.par_iter().for_each(|p| {
+                |plans| {
+                    plans.into_par_iter().for_each(|p| {
                         run::run(p, &opts, &provenance).unwrap();
                     })
                 },
@@ -176,8 +178,9 @@ fn whole_run(c: &mut Criterion, name: &str, plan: &config::Plan) {
         b.iter_batched(
             || {
                 let _ = std::fs::remove_dir_all(&out);
+                plan.clone()
             },
-            |()| run::run(plan, &opts, &provenance).unwrap(),
+            |plan| run::run(plan, &opts, &provenance).unwrap(),
             criterion::BatchSize::PerIteration,
         )
     });
@@ -219,7 +222,7 @@ fn chunk_codecs(c: &mut Criterion) {
     let sets = ["repetitions=1", "trial.log_compression=none"].map(String::from);
     let plan = config::load(&experiments().join("q5.toml"), &sets).unwrap();
     let out = std::env::temp_dir().join(format!("softtrack-bench-codecs-{}", std::process::id()));
-    let run = run::run(&plan, &RunOptions::new(&out), &Provenance::now()).unwrap();
+    let run = run::run(plan, &RunOptions::new(&out), &Provenance::now()).unwrap();
     let log = std::fs::read(run.run_dir.join("trials/q5-001.mcap")).unwrap();
     let _ = std::fs::remove_dir_all(&out);
     // Each chunk's records, each record's bytes apart (opcode, length, body).

@@ -261,7 +261,7 @@ fn a_panic_in_the_loop_vents_the_rig_and_the_run_goes_on() {
     let backend = PanicsAt { inner: rig, writes: 0, at: 100, panicked: panicked.clone() };
     let opts = softtrack::running::run::RunOptions::new(tmp.path());
     let provenance = softtrack::records::provenance::Provenance::now();
-    let out = softtrack::running::run::run_on(&plan, Some(Box::new(backend)), &opts, &provenance).unwrap();
+    let out = softtrack::running::run::run_on(plan, Some(Box::new(backend)), &opts, &provenance).unwrap();
     assert_eq!(Exit::of(&out), Exit::TrialsAborted);
     let at = panicked.lock().unwrap().expect("the backend panicked");
     let (live, _) = emulator.event("board live", 0.0).unwrap();

@@ -166,6 +166,15 @@ impl Collector {
         Collector { cases }
     }
 
+    /// [`new`](Collector::new) for a plan's cases, whose records are made only if it has few
+    /// enough to plot.
+    pub fn of_plan(plan: &crate::experiment::config::Plan) -> Collector {
+        if plan.cases.len() > MAX_PLOTTED_CASES {
+            return Collector { cases: Vec::new() };
+        }
+        Collector::new(&CaseInfo::of(plan))
+    }
+
     /// Whether `case` is plotted, so that its trials' cycles are worth keeping.
     pub fn plots(&self, case: &str) -> bool {
         self.cases.iter().any(|(name, bands)| &**name == case && bands.is_some())

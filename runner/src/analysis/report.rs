@@ -324,7 +324,8 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
     let mut columns: Vec<&'static str> = Vec::new();
     let mut by_case = Vec::with_capacity(infos.len());
     let swept = infos.iter().any(|c| !c.sweep.is_empty());
-    let mut cells = Vec::new();
+    // Made to size: grown by doubling, 10⁵ points' cells held the old and the new room at once.
+    let mut cells = Vec::with_capacity(if swept { infos.iter().map(|c| c.joints.len()).sum() } else { 0 });
     let mut listing = Listing::new(infos.len());
     each_case(
         infos,
@@ -719,14 +720,14 @@ impl Summary {
     fn write_sweep(&self, infos: &[CaseInfo], w: &mut dyn std::io::Write) -> std::io::Result<()> {
         let swept: Vec<usize> = (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty()).collect();
         let Some(&first) = swept.first() else { return Ok(()) };
-        let keys: Vec<&str> = infos[first].sweep.iter().map(|(k, _)| &**k).collect();
+        let keys: Vec<&str> = infos[first].sweep.pairs().into_iter().map(|(k, _)| k).collect();
         w.write_all(
             "## Sweep\n\nEach cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
              the window in %²·s, then the share of cycles at a PWM limit. Lower MSE for less effort is better; a \
              high share at the limit means the gains ask for more than the actuator has.\n\n"
                 .as_bytes(),
         )?;
-        let value = |c: usize, key: &str| infos[c].sweep.iter().find(|(k, _)| &**k == key).map(|(_, v)| &**v);
+        let value = |c: usize, key: &str| infos[c].sweep.value(key);
         // Each key as the case names show it.
         let labels: HashMap<&str, String> =
             keys.iter().copied().zip(crate::experiment::config::sweep::labels(&keys)).collect();
@@ -734,11 +735,11 @@ impl Summary {
         let (rows_key, cols_key) = (keys[0], keys.get(1).copied());
         // The values of a key, and the groups, in the order they first appear, each with its
         // place in that order.
-        fn first_seen<T: Copy + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> (Vec<T>, HashMap<T, u32>) {
+        fn first_seen<T: Clone + Eq + std::hash::Hash>(items: impl Iterator<Item = T>) -> (Vec<T>, HashMap<T, u32>) {
             let mut order = Vec::new();
             let mut at = HashMap::new();
             for x in items {
-                at.entry(x).or_insert_with(|| {
+                at.entry(x.clone()).or_insert_with(|| {
                     order.push(x);
                     order.len() as u32 - 1
                 });
@@ -750,7 +751,11 @@ impl Summary {
             None => Some(""),
         };
         // One grid per combination of the remaining keys.
-        let rest = |c: usize| infos[c].sweep.get(2..).unwrap_or_default();
+        let rest = |c: usize| {
+            let mut pairs = infos[c].sweep.pairs();
+            pairs.drain(..pairs.len().min(2));
+            pairs
+        };
         let (rows, row_at) = first_seen(swept.iter().filter_map(|&c| value(c, rows_key)));
         let (cols, col_at) = first_seen(swept.iter().filter_map(|&c| col(c)));
         let (groups, group_at) = first_seen(swept.iter().map(|&c| rest(c)));
@@ -769,11 +774,11 @@ impl Summary {
         let mut place: HashMap<[u32; 3], u32> = HashMap::with_capacity(swept.len());
         for &c in &swept {
             if let (Some(r), Some(k)) = (value(c, rows_key), col(c)) {
-                place.entry([row_at[r], col_at[k], group_at[rest(c)]]).or_insert(c as u32);
+                place.entry([row_at[r], col_at[k], group_at[&rest(c)]]).or_insert(c as u32);
             }
         }
         for &joint in &joints {
-            for (g, &group) in groups.iter().enumerate() {
+            for (g, group) in groups.iter().enumerate() {
                 let at = if group.is_empty() {
                     String::new()
                 } else {
@@ -873,7 +878,7 @@ mod tests {
             repetitions,
             steps: 100,
             period_s: 0.01,
-            sweep: Vec::new(),
+            sweep: Default::default(),
             log: Default::default(),
         }
     }

@@ -199,7 +199,7 @@ impl Rerun {
     /// status, fault and metrics, bit for bit.
     pub(crate) fn run(self, opts: &RunOptions) -> Result<RunOutput, RunError> {
         let todo = (0..self.plan.trials() as usize).collect();
-        let out = run::execute(&self.plan, None, &self.run_dir, todo, (0, Vec::new()), opts, &self.provenance)?;
+        let out = run::execute(self.plan, None, &self.run_dir, todo, (0, Vec::new()), opts, &self.provenance)?;
         let again = out
             .outcomes()
             .map_err(|what| RunError::NotReproduced { dir: self.run_dir.display().to_string(), differences: what })?;
@@ -264,7 +264,7 @@ impl Resumed {
         } else {
             crate::trial::backends::open_run_wide(&self.plan).transpose().map_err(RunError::Rig)?
         };
-        run::execute(&self.plan, rig, &self.run_dir, self.todo, (self.kept, self.kept_logs), opts, &self.provenance)
+        run::execute(self.plan, rig, &self.run_dir, self.todo, (self.kept, self.kept_logs), opts, &self.provenance)
     }
 }
 

@@ -227,14 +227,14 @@ pub fn run_one<B: Backend + ?Sized>(
 
 /// Run every trial of the plan and write the run folder. A plan with hardware cases opens
 /// the rig once, before anything is written, and its trials run one after the other on it.
-pub fn run(plan: &Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
-    let rig = open_run_wide(plan).transpose().map_err(RunError::Rig)?;
+pub fn run(plan: Plan, opts: &RunOptions, provenance: &Provenance) -> Result<RunOutput, RunError> {
+    let rig = open_run_wide(&plan).transpose().map_err(RunError::Rig)?;
     run_on(plan, rig, opts, provenance)
 }
 
 /// [`run`] with the rig already open (tests wrap the hardware backend this way).
 pub fn run_on(
-    plan: &Plan,
+    plan: Plan,
     rig: Option<Box<dyn Backend + Send>>,
     opts: &RunOptions,
     provenance: &Provenance,
@@ -251,17 +251,20 @@ pub fn run_on(
     if !trials_dir.is_dir() {
         crate::storage::create_dir(&trials_dir)?;
     }
-    crate::records::run_json::RunRecord::new(provenance, plan, opts.shard).write(&run_dir)?;
+    crate::records::run_json::RunRecord::new(provenance, &plan, opts.shard).write(&run_dir)?;
     // A trial's index is its place among the plan's trials: no need to make them to count.
     let todo = (0..plan.trials() as usize).filter(|&i| opts.shard.is_none_or(|s| s.holds(i))).collect();
     execute(plan, rig, &run_dir, todo, (0, Vec::new()), opts, provenance)
 }
 
-/// Run the trials `todo` (indices into `trial::identity::trials`) of `plan` into the existing `run_dir`,
-/// journalling each, then write the manifest and the tables over those and the trials that
-/// finished before (a resumed run's `kept`: how many, and the logs of those that completed).
+/// Run the trials `todo` of `plan` (indices into its trials, every case's repetitions in
+/// order) into the existing `run_dir`, journalling each, then write the manifest and the
+/// tables over those and the trials that finished before (a resumed run's `kept`: how many,
+/// and the logs of those that completed).
+/// The plan is used up: its cases become the tables' records of them once their trials are
+/// run, so that a sweep of 10⁵ points does not hold both.
 pub fn execute(
-    plan: &Plan,
+    plan: Plan,
     mut rig: Option<Box<dyn Backend + Send>>,
     run_dir: &Path,
     todo: Vec<usize>,
@@ -270,13 +273,12 @@ pub fn execute(
     provenance: &Provenance,
 ) -> Result<RunOutput, RunError> {
     let trials_dir = run_dir.join("trials");
-    let all = TrialList::of(plan);
+    let all = TrialList::of(&plan);
     let (journal, _) = crate::records::journal::Journal::open(run_dir)?;
     let heartbeat = crate::records::heartbeat::Heartbeat::start(run_dir, kept + todo.len(), kept);
     let progress = progress_bar(&plan.name, todo.len() as u64, opts.progress);
-    let infos = crate::trial::identity::CaseInfo::of(plan);
     // Trials that finished before a resume are in their logs, not in memory.
-    let bands = crate::analysis::plots::Collector::new(&infos);
+    let bands = crate::analysis::plots::Collector::of_plan(&plan);
     // A trial following a topic follows another node in real time.
     let realtime = opts.realtime || plan.cases.iter().any(|c| c.reference_topics().next().is_some());
     let status = |spec: &TrialSpec<'_>, state: &'static str, level: u8, detail: String| {
@@ -425,8 +427,10 @@ pub fn execute(
         path: run_dir.join(crate::records::journal::FILE_NAME),
         offsets: offsets.into_iter().flatten().collect(),
     };
+    let Plan { name, cases, .. } = plan;
+    let infos = crate::trial::identity::CaseInfo::of_cases(cases);
     let finished =
-        crate::running::finish::finish(run_dir, &plan.name, &infos, trials, bands, &kept_logs, Manifest::Write)
+        crate::running::finish::finish(run_dir, &name, &infos, trials, bands, &kept_logs, Manifest::Write)
             .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
     heartbeat.finish(if crate::trial::supervisor::interrupted() { "interrupted" } else { "finished" });
     Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary: finished.summary, on_rig })

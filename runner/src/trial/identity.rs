@@ -284,16 +284,82 @@ pub struct CaseInfo {
     /// Cycles per trial, and the loop period: the plots' time grid.
     pub steps: u64,
     pub period_s: f64,
-    /// The sweep point, as (dotted key, value); empty outside a sweep.
+    /// The sweep point; empty outside a sweep.
     #[serde(default)]
-    pub sweep: Vec<(Arc<str>, Arc<str>)>,
+    pub sweep: SweepPoint,
     /// What its trials log (`trial.log`); a run recorded before it was a choice logged all.
     #[serde(default)]
     pub log: crate::experiment::config::Logging,
 }
 
+/// A case's sweep point, as (dotted key, value as the case names show it). Made from the
+/// run's plan, it is its grid and its place there, which hold each key and value once for
+/// every point (a list of pairs per case was about 110 bytes, 11 MB for 10⁵ points); read
+/// back from run.json, the pairs themselves. Written as the pairs either way.
+#[derive(Clone, Debug)]
+pub enum SweepPoint {
+    Grid(Arc<crate::experiment::config::sweep::Grid>, usize),
+    Listed(Vec<(Arc<str>, Arc<str>)>),
+}
+
+impl Default for SweepPoint {
+    /// No sweep.
+    fn default() -> Self {
+        SweepPoint::Listed(Vec::new())
+    }
+}
+
+impl SweepPoint {
+    /// Each swept key with its value, in the sweep's order.
+    pub fn pairs(&self) -> Vec<(&str, &str)> {
+        match self {
+            SweepPoint::Grid(grid, i) => grid.cells(*i).map(|(k, v)| (&**k, &**v)).collect(),
+            SweepPoint::Listed(pairs) => pairs.iter().map(|(k, v)| (&**k, &**v)).collect(),
+        }
+    }
+
+    /// The value of `key`, if this point sweeps it.
+    pub fn value(&self, key: &str) -> Option<&str> {
+        self.pairs().into_iter().find(|(k, _)| *k == key).map(|(_, v)| v)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        match self {
+            SweepPoint::Grid(grid, i) => grid.cells(*i).next().is_none(),
+            SweepPoint::Listed(pairs) => pairs.is_empty(),
+        }
+    }
+}
+
+impl PartialEq for SweepPoint {
+    fn eq(&self, other: &Self) -> bool {
+        self.pairs() == other.pairs()
+    }
+}
+
+impl Serialize for SweepPoint {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.pairs().serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for SweepPoint {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Vec::deserialize(d).map(SweepPoint::Listed)
+    }
+}
+
 impl CaseInfo {
     pub fn of(plan: &Plan) -> Vec<CaseInfo> {
+        CaseInfo::made(plan.cases.iter())
+    }
+
+    /// [`of`](CaseInfo::of) a plan's cases, each dropped once its record is made.
+    pub fn of_cases(cases: Vec<Case>) -> Vec<CaseInfo> {
+        CaseInfo::made(cases.into_iter())
+    }
+
+    fn made<C: std::borrow::Borrow<Case>>(cases: impl ExactSizeIterator<Item = C>) -> Vec<CaseInfo> {
         let mut strings: std::collections::HashSet<Arc<str>> = std::collections::HashSet::new();
         let mut joints: Option<Arc<[String]>> = None;
         let mut shared = |s: &str| -> Arc<str> {
@@ -304,26 +370,29 @@ impl CaseInfo {
             strings.insert(kept.clone());
             kept
         };
-        plan.cases
-            .iter()
-            .map(|c| {
-                let names: Vec<String> = c.joints.iter().map(|j| j.name.clone()).collect();
-                let joints = match &joints {
-                    Some(kept) if **kept == names[..] => kept.clone(),
-                    _ => joints.insert(names.into()).clone(),
-                };
-                CaseInfo {
-                    name: c.name.clone(),
-                    description: shared(&c.description),
-                    joints,
-                    repetitions: c.repetitions,
-                    steps: c.steps,
-                    period_s: c.period_s,
-                    sweep: c.sweep().iter().map(|(k, v)| (shared(k), shared(v))).collect(),
-                    log: c.log,
-                }
-            })
-            .collect()
+        let mut infos = Vec::with_capacity(cases.len());
+        infos.extend(cases.map(|c| {
+            let c = c.borrow();
+            let names: Vec<String> = c.joints.iter().map(|j| j.name.clone()).collect();
+            let joints = match &joints {
+                Some(kept) if **kept == names[..] => kept.clone(),
+                _ => joints.insert(names.into()).clone(),
+            };
+            CaseInfo {
+                name: c.name.clone(),
+                description: shared(&c.description),
+                joints,
+                repetitions: c.repetitions,
+                steps: c.steps,
+                period_s: c.period_s,
+                sweep: c
+                    .resolved
+                    .grid_point()
+                    .map_or_else(SweepPoint::default, |(grid, i)| SweepPoint::Grid(grid.clone(), i)),
+                log: c.log,
+            }
+        }));
+        infos
     }
 }
 

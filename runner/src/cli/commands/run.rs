@@ -27,7 +27,7 @@ pub(crate) fn run(args: RunArgs) -> Outcome {
             });
         }
     }
-    run_batch(&args.batch, || run::run(&plan, &opts, &provenance))
+    run_batch(&args.batch, || run::run(plan, &opts, &provenance))
 }
 
 pub(crate) fn resume(args: ResumeArgs) -> Outcome {

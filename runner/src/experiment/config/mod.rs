@@ -98,21 +98,40 @@ fn add_inputs<'a>(inputs: &mut Vec<crate::storage::Input>, more: impl IntoIterat
 #[derive(Default)]
 struct Sharing {
     /// Each joint plan kept, by [`joint_key`].
-    joints: std::collections::HashMap<String, std::sync::Arc<JointPlan>>,
+    joints: std::collections::HashMap<JointKey, std::sync::Arc<JointPlan>>,
 }
 
-/// What tells a joint's plan from another, if it can be had cheaply: its `Debug` text, which
-/// spells every `f64` so that it reads back exactly. A recording's would be its samples, and
-/// a topic's feed is live, so a joint that follows either is shared only with the case before.
-fn joint_key(joint: &JointPlan) -> Option<String> {
+/// The SHA-256 of a joint plan's `Debug` text.
+type JointKey = [u8; 32];
+
+/// What tells a joint's plan from another, if it can be had cheaply: the digest of its
+/// `Debug` text, which spells every `f64` so that it reads back exactly (the text itself, a
+/// kilobyte or two, was 15 MB for a sweep's 10⁴ plans). A recording's would be its samples,
+/// and a topic's feed is live, so a joint that follows either is shared only with the case
+/// before.
+fn joint_key(joint: &JointPlan) -> Option<JointKey> {
     use crate::experiment::trajectory::Shape;
-    matches!(joint.trajectory.shape, Shape::Quintic(_) | Shape::Harmonic(_)).then(|| format!("{joint:?}"))
+    use sha2::Digest;
+    /// The text as it is written, into the digest: no string of it is made.
+    struct Digesting(sha2::Sha256);
+    impl std::fmt::Write for Digesting {
+        fn write_str(&mut self, s: &str) -> std::fmt::Result {
+            self.0.update(s.as_bytes());
+            Ok(())
+        }
+    }
+    if !matches!(joint.trajectory.shape, Shape::Quintic(_) | Shape::Harmonic(_)) {
+        return None;
+    }
+    let mut digest = Digesting(sha2::Sha256::new());
+    std::fmt::write(&mut digest, format_args!("{joint:?}")).ok()?;
+    Some(digest.0.finalize().into())
 }
 
 impl Sharing {
     /// Share what `case` has alike with the cases before it, `before` the last of them; `keys`
     /// are its joints' [`joint_key`]s.
-    fn share(&mut self, case: &mut Case, before: Option<&Case>, keys: Vec<Option<String>>) {
+    fn share(&mut self, case: &mut Case, before: Option<&Case>, keys: Vec<Option<JointKey>>) {
         if let Some(before) = before {
             fn alike<T: PartialEq + ?Sized>(ours: &mut std::sync::Arc<T>, theirs: &std::sync::Arc<T>) {
                 if ours == theirs {
@@ -129,7 +148,8 @@ impl Sharing {
             }
         }
         for (i, key) in keys.into_iter().enumerate() {
-            if let Some(kept) = key.as_ref().and_then(|k| self.joints.get(k)) {
+            // Equal digests are equal texts; `==` makes sure of it all the same.
+            if let Some(kept) = key.as_ref().and_then(|k| self.joints.get(k)).filter(|k| ***k == *case.joints[i]) {
                 case.joints[i] = kept.clone();
                 continue;
             }
@@ -235,6 +255,11 @@ impl Resolved {
     }
 
     /// Whether the case is a point of a sweep.
+    /// The grid this case is a point of, and which point, in a sweep.
+    pub(crate) fn grid_point(&self) -> Option<(&std::sync::Arc<sweep::Grid>, usize)> {
+        self.point.as_ref().map(|(grid, i)| (grid, *i))
+    }
+
     pub(crate) fn in_sweep(&self) -> bool {
         self.point.is_some()
     }
@@ -265,10 +290,9 @@ impl From<Table> for Resolved {
 
 impl Case {
     /// The sweep point this case is, as (dotted key, value as the case name shows it); empty
-    /// outside a sweep. Made from the point's keys rather than kept beside them: a sweep of
-    /// 10⁵ points would hold every key's name once per point.
-    pub fn sweep(&self) -> Vec<(String, String)> {
-        self.resolved.point().iter().map(|(parts, value)| (parts.join("."), sweep::shown(value))).collect()
+    /// outside a sweep. Its grid's, which hold each once for every point.
+    pub fn sweep(&self) -> Vec<(std::sync::Arc<str>, std::sync::Arc<str>)> {
+        self.resolved.grid_point().map(|(grid, i)| grid.cells(i).cloned().collect()).unwrap_or_default()
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -465,7 +489,7 @@ fn experiment(
             let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
             let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
             let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
-            let keys: Vec<Option<String>> = case.joints.iter().map(|j| joint_key(j)).collect();
+            let keys: Vec<Option<JointKey>> = case.joints.iter().map(|j| joint_key(j)).collect();
             if !point.suffix.is_empty() {
                 case.name = format!("{}{}", case.name, point.suffix).into();
             }

@@ -54,6 +54,9 @@ pub struct Grid {
     labels: std::collections::HashMap<String, String>,
     /// Each key's path with the key's parts, which every point of it shares.
     parts: std::collections::HashMap<String, std::sync::Arc<[String]>>,
+    /// Per axis and entry, as `axes`: each key dotted with its value as case names show it,
+    /// for the tables; a point's are these, shared by every point with that entry.
+    cells: Vec<Vec<Vec<(std::sync::Arc<str>, std::sync::Arc<str>)>>>,
     len: usize,
 }
 
@@ -88,16 +91,27 @@ impl Grid {
         self.len
     }
 
-    /// Point `i`'s entry of each axis: every combination of one entry per axis, the first
-    /// axis slowest.
-    fn picks(&self, i: usize) -> impl Iterator<Item = &Vec<(String, usize, Value)>> {
+    /// Point `i`'s entry of each axis, by its place: every combination of one entry per
+    /// axis, the first axis slowest.
+    fn places(&self, i: usize) -> impl Iterator<Item = (usize, usize)> {
         let mut rest = i;
         let mut picks = vec![0; self.axes.len()];
         for (pick, axis) in picks.iter_mut().zip(&self.axes).rev() {
             *pick = rest % axis.len();
             rest /= axis.len();
         }
-        self.axes.iter().zip(picks).map(|(axis, pick)| &axis[pick])
+        picks.into_iter().enumerate()
+    }
+
+    /// Point `i`'s entry of each axis.
+    fn picks(&self, i: usize) -> impl Iterator<Item = &Vec<(String, usize, Value)>> {
+        self.places(i).map(|(axis, entry)| &self.axes[axis][entry])
+    }
+
+    /// Point `i`'s keys, dotted, each with its value as the case names show it, of a grid
+    /// whose points were made once (which checked the keys).
+    pub fn cells(&self, i: usize) -> impl Iterator<Item = &(std::sync::Arc<str>, std::sync::Arc<str>)> {
+        self.places(i).flat_map(|(axis, entry)| &self.cells[axis][entry])
     }
 
     /// Point `i`'s keys (parts and value), as [`point`](Grid::point) gives them, of a grid
@@ -130,7 +144,13 @@ impl Grid {
 /// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
 pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigError> {
     let Some(sweep) = sweep else {
-        return Ok(Grid { axes: Vec::new(), labels: Default::default(), parts: Default::default(), len: 1 });
+        return Ok(Grid {
+            axes: Vec::new(),
+            labels: Default::default(),
+            parts: Default::default(),
+            cells: Vec::new(),
+            len: 1,
+        });
     };
     let Value::Table(mut sweep) = sweep else {
         return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
@@ -187,11 +207,28 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
     if let Some((key, _)) = list.iter().find(|(key, _)| grid.iter().any(|(k, _)| k == key)) {
         return Err(err(sources, &format!("sweep.list.{key}"), "is swept in sweep.grid too: sweep a key once"));
     }
-    let parts = paths.iter().filter_map(|p| Some((p.clone(), swept_key(p)?))).collect();
+    let parts: std::collections::HashMap<String, std::sync::Arc<[String]>> =
+        paths.iter().filter_map(|p| Some((p.clone(), swept_key(p)?))).collect();
     let labels = paths.into_iter().zip(labels(&keys)).collect();
     let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
     if count > MAX_POINTS {
         return Err(err(sources, "sweep", format!("makes {count} cases, more than {MAX_POINTS}")));
     }
-    Ok(Grid { axes, labels, parts, len: count })
+    let cells = axes
+        .iter()
+        .map(|axis| {
+            axis.iter()
+                .map(|entry| {
+                    entry
+                        .iter()
+                        .filter_map(|(path, _, value)| {
+                            let parts: &std::sync::Arc<[String]> = parts.get(path)?;
+                            Some((parts.join(".").into(), shown(value).into()))
+                        })
+                        .collect()
+                })
+                .collect()
+        })
+        .collect();
+    Ok(Grid { axes, labels, parts, cells, len: count })
 }
