@@ -72,8 +72,9 @@ pub struct CaseCount {
 }
 
 /// A sweep case's cell in summary.md's grids, for one driven joint: the means of its MSE, its
-/// control effort and its share of cycles at a limit; none without a completed trial.
-type SweepCell = Option<[f64; 3]>;
+/// control effort and its share of cycles at a limit; an MSE of NaN without a completed
+/// trial (8 bytes a cell less than an `Option`, which a sweep has 10⁵ of per joint).
+type SweepCell = [f64; 3];
 
 /// What a run's tables need beyond its trials' outcomes, made in one pass over them. It is
 /// bounded by what the tables list one by one, not by the run's size: summary.json and
@@ -312,8 +313,8 @@ impl Listing {
 /// A joint's cell in the Sweep grids.
 fn sweep_cell(j: &JointSummary) -> SweepCell {
     match (j.get("mse_rad2"), j.get("effort_pwm2_s"), j.get("saturated_fraction")) {
-        (Some(m), Some(e), Some(s)) if m.mean.is_finite() => Some([m.mean, e.mean, s.mean]),
-        _ => None,
+        (Some(m), Some(e), Some(s)) if m.mean.is_finite() => [m.mean, e.mean, s.mean],
+        _ => [f64::NAN; 3],
     }
 }
 
@@ -718,8 +719,9 @@ impl Summary {
     /// For a sweep: per driven joint, MSE and control effort over the grid of the first two
     /// swept keys (one grid per value of any others), to choose gains by.
     fn write_sweep(&self, infos: &[CaseInfo], w: &mut dyn std::io::Write) -> std::io::Result<()> {
-        let swept: Vec<usize> = (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty()).collect();
-        let Some(&first) = swept.first() else { return Ok(()) };
+        // The swept cases, looked for again each time rather than listed (10⁵ of them).
+        let swept = || (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty());
+        let Some(first) = swept().next() else { return Ok(()) };
         let keys: Vec<&str> = infos[first].sweep.pairs().into_iter().map(|(k, _)| k).collect();
         w.write_all(
             "## Sweep\n\nEach cell: steady-state MSE in mrad² (mean over trials), then the control effort ∫u² dt over \
@@ -756,23 +758,23 @@ impl Summary {
             pairs.drain(..pairs.len().min(2));
             pairs
         };
-        let (rows, row_at) = first_seen(swept.iter().filter_map(|&c| value(c, rows_key)));
-        let (cols, col_at) = first_seen(swept.iter().filter_map(|&c| col(c)));
-        let (groups, group_at) = first_seen(swept.iter().map(|&c| rest(c)));
-        let (joints, _) = first_seen(swept.iter().flat_map(|&c| infos[c].joints.iter().map(String::as_str)));
+        let (rows, row_at) = first_seen(swept().filter_map(|c| value(c, rows_key)));
+        let (cols, col_at) = first_seen(swept().filter_map(col));
+        let (groups, group_at) = first_seen(swept().map(rest));
+        let (joints, _) = first_seen(swept().flat_map(|c| infos[c].joints.iter().map(String::as_str)));
         // Where each case's cells begin: they are laid out joint by joint, case after case.
-        let cells_at: Vec<usize> = infos
+        let cells_at: Vec<u32> = infos
             .iter()
             .scan(0, |at, c| {
                 let here = *at;
-                *at += c.joints.len();
+                *at += c.joints.len() as u32;
                 Some(here)
             })
             .collect();
         // The first case at each (row, column, group), by their places: the grids take one
         // look-up per cell, and a sweep of 10⁵ points has 10⁵ cells.
-        let mut place: HashMap<[u32; 3], u32> = HashMap::with_capacity(swept.len());
-        for &c in &swept {
+        let mut place: HashMap<[u32; 3], u32> = HashMap::with_capacity(infos.len());
+        for c in swept() {
             if let (Some(r), Some(k)) = (value(c, rows_key), col(c)) {
                 place.entry([row_at[r], col_at[k], group_at[&rest(c)]]).or_insert(c as u32);
             }
@@ -799,14 +801,14 @@ impl Summary {
                         let cell = place.get(&[r as u32, k as u32, g as u32]).and_then(|&c| {
                             let c = c as usize;
                             let j = infos[c].joints.iter().position(|j| j == joint)?;
-                            Some(self.cells[cells_at[c] + j])
+                            Some(self.cells[cells_at[c] as usize + j])
                         });
                         match cell {
                             None => write!(w, " – |")?,
-                            Some(Some([mse, effort, saturated])) => {
+                            Some([mse, _, _]) if mse.is_nan() => write!(w, " no completed trial |")?,
+                            Some([mse, effort, saturated]) => {
                                 write!(w, " {:.3} · {:.0} · {:.2} |", mse * 1e6, effort, saturated)?
                             }
-                            Some(None) => write!(w, " no completed trial |")?,
                         }
                     }
                     writeln!(w)?;

@@ -423,6 +423,8 @@ pub fn execute(
         return Err(RunError::Stopped { dir: run_dir.display().to_string(), source: Box::new(e) });
     }
     let offsets = crate::records::journal::finished_offsets(run_dir, all.len())?;
+    // What the trials needed goes before the tables are made: a number per trial and case.
+    drop((all, todo));
     let trials = report::Trials::Journal {
         path: run_dir.join(crate::records::journal::FILE_NAME),
         offsets: offsets.into_iter().flatten().collect(),

@@ -400,6 +400,55 @@ impl CaseInfo {
 mod tests {
     use super::*;
 
+    fn load(file: &str, sets: &[&str]) -> Plan {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments").join(file);
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        crate::experiment::config::load(&path, &sets).unwrap()
+    }
+
+    /// Every trial of a plan whose cases have different numbers of repetitions, one case
+    /// none, is made from its index as the flat list of every case's repetitions has it.
+    #[test]
+    fn a_trial_made_from_its_index_is_the_one_at_that_place_in_every_cases_repetitions() {
+        let mut plan = load("paper.toml", &[]);
+        for (case, repetitions) in plan.cases.iter_mut().zip([3, 0, 1, 5, 2]) {
+            case.repetitions = repetitions;
+        }
+        let flat: Vec<(usize, u32)> =
+            plan.cases.iter().enumerate().flat_map(|(c, case)| (0..case.repetitions).map(move |r| (c, r))).collect();
+        let list = TrialList::of(&plan);
+        assert_eq!(list.len(), flat.len());
+        assert_eq!(list.len() as u64, plan.trials());
+        for (i, (spec, &(c, r))) in list.iter().zip(&flat).enumerate() {
+            assert_eq!((spec.index, spec.repetition), (i, r));
+            assert!(std::ptr::eq(spec.case, &plan.cases[c]), "trial {i}");
+            assert_eq!(spec.seed, trial_seed(plan.cases[c].seed, &plan.cases[c].name, r));
+        }
+    }
+
+    /// A sweep point's record is its grid and its place, and it is written and read back as
+    /// the pairs the case has.
+    #[test]
+    fn a_sweep_points_record_holds_its_grid_and_reads_back_as_its_pairs() {
+        let plan = load("sweep-gains.toml", &[]);
+        let infos = CaseInfo::of(&plan);
+        for (info, case) in infos.iter().zip(&plan.cases) {
+            assert!(matches!(info.sweep, SweepPoint::Grid(..)), "{}", case.name);
+            let sweep = case.sweep();
+            let pairs: Vec<(&str, &str)> = sweep.iter().map(|(k, v)| (&**k, &**v)).collect();
+            assert!(!pairs.is_empty());
+            assert_eq!(info.sweep.pairs(), pairs);
+            assert_eq!(info.sweep.value(pairs[0].0), Some(pairs[0].1));
+            let written = serde_json::to_value(info).unwrap();
+            assert_eq!(written["sweep"], serde_json::to_value(&pairs).unwrap());
+            let back: CaseInfo = serde_json::from_value(written).unwrap();
+            assert!(matches!(back.sweep, SweepPoint::Listed(_)));
+            assert_eq!(&back, info);
+        }
+        assert_eq!(CaseInfo::of_cases(plan.cases.clone()), infos);
+        assert!(CaseInfo::of(&load("q1.toml", &[]))[0].sweep.is_empty());
+    }
+
     #[test]
     fn every_trial_is_in_exactly_one_shard() {
         for n in 1..=7 {
