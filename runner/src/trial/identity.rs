@@ -271,8 +271,9 @@ impl TrialOutcome {
 
 /// What the tables need to know about a case besides its trials' outcomes: run.json and
 /// each trial's MCAP metadata carry it, so merge and report need no experiment file. A run
-/// holds one per case from start to end, so what cases have alike is one allocation: the
-/// description, the joints, each swept key and each value a key takes.
+/// makes one per case once the trials are run, from the case, and shares with it what the
+/// case shares with others: its name and description, its joints' names (with the case
+/// before), and a sweep point's keys and values (its grid's).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CaseInfo {
     pub name: Arc<str>,
@@ -360,16 +361,7 @@ impl CaseInfo {
     }
 
     fn made<C: std::borrow::Borrow<Case>>(cases: impl ExactSizeIterator<Item = C>) -> Vec<CaseInfo> {
-        let mut strings: std::collections::HashSet<Arc<str>> = std::collections::HashSet::new();
         let mut joints: Option<Arc<[String]>> = None;
-        let mut shared = |s: &str| -> Arc<str> {
-            if let Some(kept) = strings.get(s) {
-                return kept.clone();
-            }
-            let kept: Arc<str> = s.into();
-            strings.insert(kept.clone());
-            kept
-        };
         let mut infos = Vec::with_capacity(cases.len());
         infos.extend(cases.map(|c| {
             let c = c.borrow();
@@ -380,7 +372,7 @@ impl CaseInfo {
             };
             CaseInfo {
                 name: c.name.clone(),
-                description: shared(&c.description),
+                description: c.description.clone(),
                 joints,
                 repetitions: c.repetitions,
                 steps: c.steps,
