@@ -105,10 +105,11 @@ struct Sharing {
 type JointKey = [u8; 32];
 
 /// What tells a joint's plan from another, if it can be had cheaply: the digest of its
-/// `Debug` text, which spells every `f64` so that it reads back exactly (the text itself, a
-/// kilobyte or two, was 15 MB for a sweep's 10⁴ plans). A recording's would be its samples,
-/// and a topic's feed is live, so a joint that follows either is shared only with the case
-/// before.
+/// `Debug` text, which spells every `f64` so that it reads back exactly (the text itself, some
+/// 600 characters, was kept for every distinct plan, 10⁴ of them in a sweep of 10⁵ points, to
+/// the end of planning, and for every point of a batch in flight). A recording's would be its
+/// samples, and a topic's feed is live, so a joint that follows either is shared only with the
+/// case before.
 fn joint_key(joint: &JointPlan) -> Option<JointKey> {
     use crate::experiment::trajectory::Shape;
     use sha2::Digest;
