@@ -16,7 +16,7 @@ fn real_log() -> &'static [u8] {
             ["repetitions=1", "trial.duration_s=0.05", "trial.steady_state_window.start_s=0.02"].map(String::from).to_vec();
         let plan = softtrack::experiment::config::load(std::path::Path::new(q1), &sets).unwrap();
         let out = std::env::temp_dir().join(format!("softtrack-fuzz-mcap-{}", std::process::id()));
-        let run = softtrack::running::run::run(&plan, &softtrack::running::run::RunOptions::new(&out), &softtrack::records::provenance::Provenance::now())
+        let run = softtrack::running::run::run(plan, &softtrack::running::run::RunOptions::new(&out), &softtrack::records::provenance::Provenance::now())
             .unwrap();
         let bytes = std::fs::read(run.run_dir.join("trials/q1-001.mcap")).unwrap();
         let _ = std::fs::remove_dir_all(&out);
