@@ -29,9 +29,11 @@ use crate::trial::identity::{Shard, trial_seed};
 
 pub(crate) const FILE_NAME: &str = "run.json";
 
-/// A run folder's run.json: the parts softtrack reads back, and the whole record as written.
+/// run.json but its cases: what a resume reads, which then compares the cases with its plan
+/// one at a time from the file ([`RunHead::case_difference`]) and writes them again from the
+/// plan, so that it holds no more of the record than a run does.
 #[derive(Clone, Debug)]
-pub(crate) struct RunRecord {
+pub(crate) struct RunHead {
     pub experiment: String,
     /// The experiment file as the command line named it.
     pub experiment_file: String,
@@ -39,9 +41,17 @@ pub(crate) struct RunRecord {
     pub experiment_file_absolute: Option<PathBuf>,
     pub overrides: Vec<String>,
     pub shard: Option<Shard>,
-    pub cases: Vec<CaseInfo>,
     /// Every key as written, `cases` a placeholder where the map puts it.
-    head: Map<String, Value>,
+    keys: Map<String, Value>,
+    /// The run.json it was read from.
+    path: PathBuf,
+}
+
+/// A run folder's run.json whole: its head, and its cases as written.
+#[derive(Clone, Debug)]
+pub(crate) struct RunRecord {
+    pub head: RunHead,
+    pub cases: Vec<CaseInfo>,
     /// Each entry of `cases` as written, text (a tree of values is several times its size).
     case_records: Vec<Box<RawValue>>,
 }
@@ -259,90 +269,41 @@ fn parsed(case: &RawValue) -> Value {
     serde_json::from_str(case.get()).expect("a case entry read back is JSON")
 }
 
-impl RunRecord {
-    /// The record of a new run of `plan` (shard `shard`) started as `provenance` says.
-    pub(crate) fn new<'a>(provenance: &Provenance, plan: &'a Plan, shard: Option<Shard>) -> NewRecord<'a> {
-        NewRecord { head: head(provenance, plan, shard), plan }
+impl RunHead {
+    /// The head of the run.json in `dir`, read from the file with its cases read past.
+    pub(crate) fn read(dir: &Path) -> Result<RunHead, RunJsonError> {
+        let path = dir.join(FILE_NAME);
+        let keys = stream(dir, &path, HeadKeys)?;
+        RunHead::of(keys, path).map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
     }
 
-    fn parse(text: &str) -> Result<RunRecord, serde_json::Error> {
-        let Layout { head, cases } = serde_json::from_str(text)?;
-        let p = Parts::deserialize(&head)?;
-        let infos = cases.iter().map(|c| serde_json::from_str::<CaseInfo>(c.get())).collect::<Result<_, _>>()?;
-        Ok(RunRecord {
+    fn of(keys: Map<String, Value>, path: PathBuf) -> Result<RunHead, serde_json::Error> {
+        let p = Parts::deserialize(&keys)?;
+        Ok(RunHead {
             experiment: p.experiment,
             experiment_file: p.experiment_file,
             experiment_file_absolute: p.experiment_file_absolute,
             overrides: p.overrides,
             shard: p.shard,
-            cases: infos,
-            head,
-            case_records: cases,
+            keys,
+            path,
         })
     }
 
-    /// Whether `dir` holds a run: it has a run.json.
-    pub(crate) fn exists(dir: &Path) -> bool {
-        dir.join(FILE_NAME).exists()
-    }
-
-    pub(crate) fn read(dir: &Path) -> Result<RunRecord, RunJsonError> {
-        let not_a_run = |why: String| RunJsonError::NotARun { dir: dir.display().to_string(), why };
-        let text =
-            crate::storage::read_text(&dir.join(FILE_NAME), Limit::RunRecord).map_err(|e| not_a_run(e.to_string()))?;
-        RunRecord::parse(&text).map_err(|e| not_a_run(format!("{FILE_NAME} does not parse: {e}")))
-    }
-
-    /// Case `i`'s resolved configuration, as the run recorded it: whole, or a sweep point's
-    /// base with its keys and the run's `--set`s laid over it. `Err` says what is wrong.
-    pub(crate) fn resolved_config(&self, i: usize) -> Result<Value, String> {
-        let mut case = self.case_records.get(i).map(|c| parsed(c)).ok_or("is not in run.json")?;
-        if let Some(whole) = case.get_mut("resolved_config") {
-            return Ok(whole.take());
-        }
-        let point = case.get("resolved_point").ok_or("has neither resolved_config nor resolved_point in run.json")?;
-        let base = point["base"]
-            .as_u64()
-            .and_then(|k| self.head.get("sweep_bases")?.get(usize::try_from(k).ok()?))
-            .ok_or("has a resolved_point whose base is not in run.json's sweep_bases")?;
-        let bad = |e: &dyn std::fmt::Display| format!("has a resolved_point that does not load: {e}");
-        let base: toml::Table = serde_json::from_value(base.clone()).map_err(|e| bad(&e))?;
-        let keys = point["keys"].as_object().ok_or("has a resolved_point without its keys")?;
-        let keys = keys
-            .iter()
-            .map(|(k, v)| Ok((k.as_str(), serde_json::from_value::<toml::Value>(v.clone())?)))
-            .collect::<Result<Vec<_>, serde_json::Error>>()
-            .map_err(|e| bad(&e))?;
-        let table = crate::experiment::config::point_table(base, &keys, &self.overrides).map_err(|e| bad(&e))?;
-        Ok(toml_to_json(&table))
-    }
-
-    /// Write it to `dir`, atomically.
-    pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
-        write_record(dir, &Written { head: &self.head, cases: &self.case_records })
-    }
-
-    /// How `plan`'s cases differ from these (the run's), if they do: a resume must run the
-    /// same cases, with the same resolved configurations and seeds. One case at a time.
-    pub(crate) fn case_difference(&self, plan: &Plan) -> Option<String> {
-        if self.case_records.len() != plan.cases.len() {
-            return Some("it has a different number of cases".into());
-        }
+    /// How `plan`'s cases differ from the run's, if they do: a resume must run the same
+    /// cases, with the same resolved configurations and seeds. The cases are read from the
+    /// file again, one at a time, each compared and let go.
+    pub(crate) fn case_difference(&self, plan: &Plan) -> Result<Option<String>, RunJsonError> {
+        let dir = self.path.parent().unwrap_or(Path::new("."));
         let bases = sweep_bases(plan);
-        let by_case = self.case_records.iter().zip(&plan.cases).find_map(|(old, case)| {
-            let old = parsed(old);
-            let mut new = case_record(case, &bases);
-            // A run recorded before `sweep_bases` has every case's configuration whole.
-            if old.get("resolved_config").is_some() && new.get("resolved_point").is_some() {
-                new["resolved_config"] = toml_to_json(&case.resolved.table());
-                new.as_object_mut().map(|m| m.remove("resolved_point"));
-            }
-            difference(&old, &new)
-        });
+        let (count, by_case) = stream(dir, &self.path, CompareCases { plan, bases: &bases })?;
+        if count != plan.cases.len() {
+            return Ok(Some("it has a different number of cases".into()));
+        }
         // A base that differs is told by its first point, as the field that holds it. The
         // `--set`s are laid over every point, so other ones change them all.
-        let recorded = self.head.get("sweep_bases").and_then(Value::as_array);
-        by_case.or_else(|| {
+        let recorded = self.keys.get("sweep_bases").and_then(Value::as_array);
+        Ok(by_case.or_else(|| {
             let recorded = recorded?;
             let overrides_differ = self.overrides != plan.overrides;
             let k = (0..recorded.len().max(bases.len()))
@@ -354,7 +315,7 @@ impl RunRecord {
                 Some(c) => format!("case {:?} differs in resolved_config", c.name),
                 None => format!("its sweep {k} is gone"),
             })
-        })
+        }))
     }
 
     /// Say when and by what the run was resumed (one entry per resume, in order).
@@ -375,26 +336,208 @@ impl RunRecord {
             "trials_to_run": trials_to_run,
             "journal_repaired": repaired,
         });
-        match self.head.get_mut("resumed").and_then(Value::as_array_mut) {
+        match self.keys.get_mut("resumed").and_then(Value::as_array_mut) {
             Some(list) => list.push(entry),
             None => {
-                self.head.insert("resumed".into(), json!([entry]));
+                self.keys.insert("resumed".into(), json!([entry]));
             }
         }
     }
 
+    /// Write this head to `dir`, atomically, with its cases made again from `plan`, which
+    /// [`case_difference`](Self::case_difference) found to be the run's. They are written as
+    /// a new run writes them, so a record of an older softtrack comes out in today's form.
+    pub(crate) fn write_with_cases_of(&self, dir: &Path, plan: &Plan) -> Result<(), WriteError> {
+        let mut keys = self.keys.clone();
+        keys.insert("sweep_bases".into(), sweep_bases(plan).iter().map(|b| toml_to_json(b)).collect());
+        write_record(dir, &Written { head: &keys, cases: Cases(plan) })
+    }
+}
+
+fn not_a_run(dir: &Path, why: String) -> RunJsonError {
+    RunJsonError::NotARun { dir: dir.display().to_string(), why }
+}
+
+/// What `seed` reads from the run.json at `path` (in run folder `dir`), read as a stream: the
+/// file is never held, only what `seed` keeps of it.
+fn stream<'de, S: serde::de::DeserializeSeed<'de>>(dir: &Path, path: &Path, seed: S) -> Result<S::Value, RunJsonError> {
+    let (file, _) = crate::storage::open_regular(path).map_err(|e| not_a_run(dir, e.to_string()))?;
+    let mut de = serde_json::Deserializer::from_reader(std::io::BufReader::new(file));
+    let value = seed.deserialize(&mut de).and_then(|v| de.end().map(|()| v));
+    value.map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
+}
+
+/// A run.json's keys but `cases`, which it reads past, leaving a placeholder.
+struct HeadKeys;
+
+impl<'de> serde::de::DeserializeSeed<'de> for HeadKeys {
+    type Value = Map<String, Value>;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for HeadKeys {
+    type Value = Map<String, Value>;
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a run record (an object)")
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        let mut keys = Map::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let value = if key == "cases" {
+                map.next_value::<serde::de::IgnoredAny>()?;
+                Value::Null
+            } else {
+                map.next_value()?
+            };
+            keys.insert(key, value);
+        }
+        if !keys.contains_key("cases") {
+            return Err(serde::de::Error::missing_field("cases"));
+        }
+        Ok(keys)
+    }
+}
+
+/// A run.json's cases, each compared with the plan's case in its place as it is read: how
+/// many there are, and the first that differs.
+struct CompareCases<'p> {
+    plan: &'p Plan,
+    bases: &'p [&'p std::sync::Arc<toml::Table>],
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for CompareCases<'_> {
+    type Value = (usize, Option<String>);
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for CompareCases<'_> {
+    type Value = (usize, Option<String>);
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a run record (an object)")
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        let mut compared = None;
+        while let Some(key) = map.next_key::<String>()? {
+            if key == "cases" {
+                compared = Some(map.next_value_seed(EachCase(self.plan, self.bases))?);
+            } else {
+                map.next_value::<serde::de::IgnoredAny>()?;
+            }
+        }
+        compared.ok_or_else(|| serde::de::Error::missing_field("cases"))
+    }
+}
+
+/// The `cases` list inside [`CompareCases`].
+struct EachCase<'p>(&'p Plan, &'p [&'p std::sync::Arc<toml::Table>]);
+
+impl<'de> serde::de::DeserializeSeed<'de> for EachCase<'_> {
+    type Value = (usize, Option<String>);
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        d.deserialize_seq(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for EachCase<'_> {
+    type Value = (usize, Option<String>);
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a list of cases")
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+        let (mut count, mut first) = (0, None);
+        // Once one differs, the rest are only counted.
+        while first.is_none() {
+            let Some(old) = seq.next_element::<Value>()? else { return Ok((count, first)) };
+            first = self.0.cases.get(count).and_then(|case| case_differs(&old, case, self.1));
+            count += 1;
+        }
+        while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+            count += 1;
+        }
+        Ok((count, first))
+    }
+}
+
+/// How the plan's `case` differs from the run's record of it, `old`, if it does.
+fn case_differs(old: &Value, case: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> Option<String> {
+    let mut new = case_record(case, bases);
+    // A run recorded before `sweep_bases` has every case's configuration whole.
+    if old.get("resolved_config").is_some() && new.get("resolved_point").is_some() {
+        new["resolved_config"] = toml_to_json(&case.resolved.table());
+        new.as_object_mut().map(|m| m.remove("resolved_point"));
+    }
+    difference(old, &new)
+}
+
+impl RunRecord {
+    /// The record of a new run of `plan` (shard `shard`) started as `provenance` says.
+    pub(crate) fn new<'a>(provenance: &Provenance, plan: &'a Plan, shard: Option<Shard>) -> NewRecord<'a> {
+        NewRecord { head: head(provenance, plan, shard), plan }
+    }
+
+    fn parse(text: &str, path: PathBuf) -> Result<RunRecord, serde_json::Error> {
+        let Layout { head, cases } = serde_json::from_str(text)?;
+        let infos = cases.iter().map(|c| serde_json::from_str::<CaseInfo>(c.get())).collect::<Result<_, _>>()?;
+        Ok(RunRecord { head: RunHead::of(head, path)?, cases: infos, case_records: cases })
+    }
+
+    /// Whether `dir` holds a run: it has a run.json.
+    pub(crate) fn exists(dir: &Path) -> bool {
+        dir.join(FILE_NAME).exists()
+    }
+
+    pub(crate) fn read(dir: &Path) -> Result<RunRecord, RunJsonError> {
+        let path = dir.join(FILE_NAME);
+        let text = crate::storage::read_text(&path, Limit::RunRecord).map_err(|e| not_a_run(dir, e.to_string()))?;
+        RunRecord::parse(&text, path).map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
+    }
+
+    /// Case `i`'s resolved configuration, as the run recorded it: whole, or a sweep point's
+    /// base with its keys and the run's `--set`s laid over it. `Err` says what is wrong.
+    pub(crate) fn resolved_config(&self, i: usize) -> Result<Value, String> {
+        let mut case = self.case_records.get(i).map(|c| parsed(c)).ok_or("is not in run.json")?;
+        if let Some(whole) = case.get_mut("resolved_config") {
+            return Ok(whole.take());
+        }
+        let point = case.get("resolved_point").ok_or("has neither resolved_config nor resolved_point in run.json")?;
+        let base = point["base"]
+            .as_u64()
+            .and_then(|k| self.head.keys.get("sweep_bases")?.get(usize::try_from(k).ok()?))
+            .ok_or("has a resolved_point whose base is not in run.json's sweep_bases")?;
+        let bad = |e: &dyn std::fmt::Display| format!("has a resolved_point that does not load: {e}");
+        let base: toml::Table = serde_json::from_value(base.clone()).map_err(|e| bad(&e))?;
+        let keys = point["keys"].as_object().ok_or("has a resolved_point without its keys")?;
+        let keys = keys
+            .iter()
+            .map(|(k, v)| Ok((k.as_str(), serde_json::from_value::<toml::Value>(v.clone())?)))
+            .collect::<Result<Vec<_>, serde_json::Error>>()
+            .map_err(|e| bad(&e))?;
+        let table = crate::experiment::config::point_table(base, &keys, &self.head.overrides).map_err(|e| bad(&e))?;
+        Ok(toml_to_json(&table))
+    }
+
+    /// Write it to `dir`, atomically.
+    pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
+        write_record(dir, &Written { head: &self.head.keys, cases: &self.case_records })
+    }
+
     /// The record of the run joined from the shard folders `from`, of which this is one.
     pub(crate) fn merged(&self, from: &[PathBuf]) -> RunRecord {
-        let mut merged = RunRecord { shard: None, ..self.clone() };
-        merged.head.insert("shard".into(), Value::Null);
-        merged.head.insert("merged_from".into(), from.iter().map(|d| d.display().to_string()).collect());
+        let mut merged = self.clone();
+        merged.head.shard = None;
+        merged.head.keys.insert("shard".into(), Value::Null);
+        merged.head.keys.insert("merged_from".into(), from.iter().map(|d| d.display().to_string()).collect());
         merged
     }
 
     /// Whether `other` records the same experiment and resolved cases (the shards of one run).
     pub(crate) fn same_run(&self, other: &RunRecord) -> bool {
-        self.experiment == other.experiment
-            && self.head.get("sweep_bases") == other.head.get("sweep_bases")
+        self.head.experiment == other.head.experiment
+            && self.head.keys.get("sweep_bases") == other.head.keys.get("sweep_bases")
             && self.case_records.len() == other.case_records.len()
             && self
                 .case_records
@@ -424,7 +567,12 @@ mod tests {
 
     fn record(cases: Value) -> RunRecord {
         let text = json!({ "experiment": "e", "experiment_file": "e.toml", "cases": cases }).to_string();
-        RunRecord::parse(&text).unwrap()
+        RunRecord::parse(&text, PathBuf::from(FILE_NAME)).unwrap()
+    }
+
+    /// The head of the record in `dir`, and how `plan` differs from its cases.
+    fn difference_from(dir: &Path, plan: &Plan) -> Option<String> {
+        RunHead::read(dir).unwrap().case_difference(plan).unwrap()
     }
 
     fn case(name: &str, seed: u64) -> Value {
@@ -461,14 +609,17 @@ mod tests {
         let dir = folder("diff");
         let plan = sweep_gains(&["seed=7"]);
         RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
-        let run = RunRecord::read(&dir).unwrap();
-        assert_eq!(run.case_difference(&plan), None);
+        assert_eq!(difference_from(&dir, &plan), None);
         let other = sweep_gains(&["seed=8"]);
         let first = &other.cases[0].name;
-        assert_eq!(run.case_difference(&other).unwrap(), format!("case \"{first}\" differs in seed"));
+        assert_eq!(difference_from(&dir, &other).unwrap(), format!("case \"{first}\" differs in seed"));
         let mut fewer = sweep_gains(&["seed=7"]);
         fewer.cases.pop();
-        assert_eq!(run.case_difference(&fewer).unwrap(), "it has a different number of cases");
+        assert_eq!(difference_from(&dir, &fewer).unwrap(), "it has a different number of cases");
+        // A case changed past the first difference still counts: the number is told first.
+        let mut changed_and_fewer = sweep_gains(&["seed=8"]);
+        changed_and_fewer.cases.pop();
+        assert_eq!(difference_from(&dir, &changed_and_fewer).unwrap(), "it has a different number of cases");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -488,19 +639,19 @@ mod tests {
             assert_eq!(run.resolved_config(i).unwrap(), toml_to_json(&case.resolved.table()), "{}", case.name);
         }
         assert_eq!(run.resolved_config(0).unwrap()["joints"]["abad"]["controller"]["xi"], 1.0);
-        assert_eq!(run.case_difference(&plan), None);
+        assert_eq!(difference_from(&dir, &plan), None);
         // A base that changed is told by its first point.
         let other = sweep_gains(&["joints.fe.controller.xi=0.9", "joints.abad.controller.xi=1.0"]);
         let first = &other.cases[0].name;
-        assert_eq!(run.case_difference(&other).unwrap(), format!("case \"{first}\" differs in resolved_config"));
+        assert_eq!(difference_from(&dir, &other).unwrap(), format!("case \"{first}\" differs in resolved_config"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// A run folder written before `sweep_bases` has each point's configuration whole: it
-    /// still resumes, and still reads back.
+    /// still resumes, and still reads back; resumed, it is written in today's form.
     #[test]
     fn a_sweep_recorded_with_every_configuration_whole_still_compares_equal() {
-        let plan = sweep_gains(&[]);
+        let (dir, plan) = (folder("whole"), sweep_gains(&[]));
         let bases = sweep_bases(&plan);
         let cases: Vec<Value> = plan
             .cases
@@ -513,8 +664,21 @@ mod tests {
             })
             .collect();
         let run = record(Value::Array(cases));
-        assert_eq!(run.case_difference(&plan), None);
+        run.write(&dir).unwrap();
+        assert_eq!(difference_from(&dir, &plan), None);
         assert_eq!(run.resolved_config(3).unwrap(), toml_to_json(&plan.cases[3].resolved.table()));
+        let mut head = RunHead::read(&dir).unwrap();
+        assert!(head.keys.get("sweep_bases").is_none());
+        head.add_resume(&Provenance::now(), &[], 1, 11, &None::<String>);
+        head.write_with_cases_of(&dir, &plan).unwrap();
+        let resumed = RunRecord::read(&dir).unwrap();
+        assert_eq!(difference_from(&dir, &plan), None);
+        assert_eq!(resumed.head.keys["sweep_bases"].as_array().unwrap().len(), 1);
+        assert_eq!(resumed.head.keys["resumed"].as_array().unwrap().len(), 1);
+        for (i, case) in plan.cases.iter().enumerate() {
+            assert_eq!(resumed.resolved_config(i).unwrap(), toml_to_json(&case.resolved.table()), "{}", case.name);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -524,8 +688,8 @@ mod tests {
         std::fs::create_dir_all(&first).unwrap();
         std::fs::create_dir_all(&again).unwrap();
         let mut run = record(json!([case("a", 1), case("b", 2)]));
-        run.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
-        run.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
+        run.head.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
+        run.head.add_resume(&Provenance::now(), &[], 1, 0, &None::<String>);
         run.write(&first).unwrap();
         let back = RunRecord::read(&first).unwrap();
         back.write(&again).unwrap();
@@ -536,7 +700,7 @@ mod tests {
         assert_eq!(whole["cases"][1], case("b", 2));
         assert_eq!(back.cases.iter().map(|c| &*c.name).collect::<Vec<_>>(), ["a", "b"]);
         let merged = back.merged(std::slice::from_ref(&first));
-        assert!(merged.same_run(&back) && merged.shard.is_none());
+        assert!(merged.same_run(&back) && merged.head.shard.is_none());
         assert!(!merged.same_run(&record(json!([case("a", 1), case("b", 3)]))));
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -558,20 +722,32 @@ mod tests {
 
     /// Regression: resume parsed a sweep's run.json into one tree of values and built a second
     /// for the plan to compare with: 4.1 GB at the peak for a 10⁵-case sweep whose run held
-    /// 1.5 GB. The cases are now held as their text and parsed one at a time.
+    /// 1.5 GB. Then it held each case's text (401 MB at the peak for the same sweep, whose run
+    /// held 62 MB). Now it reads the head, then the cases one at a time from the file, each
+    /// compared and let go: what it holds does not grow with the number of cases.
     #[test]
-    fn resume_holds_a_sweeps_record_as_its_text_not_as_a_tree_of_values() {
-        let (dir, plan) = (folder("peak"), sweep_gains(&[]));
-        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
-        let (difference, peak) = crate::counting::peak_during(|| RunRecord::read(&dir).unwrap().case_difference(&plan));
-        assert_eq!(difference, None);
-        // The text, each case's text again, one case parsed at a time: under what the file
-        // parsed whole takes alone (here 2.7 and 4.4 times the file's size).
-        let text = std::fs::read_to_string(dir.join(FILE_NAME)).unwrap();
-        let (_, tree) = crate::counting::peak_during(|| serde_json::from_str::<Value>(&text).unwrap());
+    fn resume_compares_a_sweeps_record_one_case_at_a_time_from_the_file() {
+        let dir = folder("peak");
+        let (one, many) = (dir.join("one"), dir.join("many"));
+        let mut first = sweep_gains(&[]);
+        first.cases.truncate(1);
+        let all = sweep_gains(&[]);
+        let mut peaks = Vec::new();
+        for (dir, plan) in [(&one, &first), (&many, &all)] {
+            std::fs::create_dir_all(dir).unwrap();
+            RunRecord::new(&Provenance::now(), plan, None).write(dir).unwrap();
+            let (difference, peak) = crate::counting::peak_during(|| difference_from(dir, plan));
+            assert_eq!(difference, None);
+            peaks.push(peak);
+        }
+        let size = |d: &Path| std::fs::metadata(d.join(FILE_NAME)).unwrap().len();
+        // Twelve cases' record is several times one case's; what comparing it holds is not.
+        assert!(size(&many) > 3 * size(&one), "{} B and {} B", size(&many), size(&one));
         assert!(
-            peak < tree,
-            "reading and comparing run.json held {peak} B at the peak; the file parsed whole, {tree} B"
+            peaks[1] * 4 < peaks[0] * 5,
+            "comparing one case's record held {} B at the peak, twelve cases' {} B",
+            peaks[0],
+            peaks[1]
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -15,7 +15,7 @@ use crate::analysis::report::{self, Summary};
 use crate::experiment::config::{self, Plan};
 use crate::records::journal;
 use crate::records::provenance::Provenance;
-use crate::records::run_json::{RunJsonError, RunRecord};
+use crate::records::run_json::{RunHead, RunJsonError, RunRecord};
 use crate::running::exit::Exit;
 use crate::running::finish::{FinishError, Manifest, finish};
 use crate::running::run::{self, RunError, RunOptions, RunOutput};
@@ -88,7 +88,7 @@ pub(crate) struct Resumed {
 /// Check that `run_dir` can be resumed, reload its plan, and move the logs of trials that
 /// will run again to `trials/partial/`.
 pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
-    let mut record = RunRecord::read(run_dir)?;
+    let mut record = RunHead::read(run_dir)?;
     refuse_if_alive(run_dir)?;
     let (plan, provenance) = reload(run_dir, &record)?;
     // A torn last line is cut off before anything is appended after it.
@@ -107,13 +107,13 @@ pub(crate) fn prepare_resume(run_dir: &Path) -> Result<Resumed, BatchError> {
         set_aside.extend(run::set_aside(&run_dir.join("trials"), &all.get(i).file_name())?);
     }
     record.add_resume(&provenance, &plan.inputs, kept, todo.len(), &torn);
-    record.write(run_dir)?;
+    record.write_with_cases_of(run_dir, &plan)?;
     Ok(Resumed { plan, run_dir: run_dir.to_path_buf(), todo, kept, kept_logs, set_aside, torn, provenance })
 }
 
 /// The plan of the run in `run_dir` (as `record`, its run.json, says), reloaded from its
 /// experiment file with its overrides, and refused if it is not the same plan.
-fn reload(run_dir: &Path, record: &RunRecord) -> Result<(Plan, Provenance), BatchError> {
+fn reload(run_dir: &Path, record: &RunHead) -> Result<(Plan, Provenance), BatchError> {
     // Where it was, else where the run was started from, relative to here (another machine).
     let file = record
         .experiment_file_absolute
@@ -123,7 +123,7 @@ fn reload(run_dir: &Path, record: &RunRecord) -> Result<(Plan, Provenance), Batc
     let plan = config::load(&file, &record.overrides).map_err(BatchError::Reload)?;
     let provenance = Provenance { run_id: dir_name(run_dir), ..Provenance::now() };
     // The same plan: the same cases, resolved configurations and seeds as run.json recorded.
-    if let Some(what) = record.case_difference(&plan) {
+    if let Some(what) = record.case_difference(&plan)? {
         return Err(BatchError::Changed {
             file: record.experiment_file.clone(),
             dir: run_dir.display().to_string(),
@@ -146,7 +146,7 @@ pub(crate) struct Rerun {
 /// Check that `cases` of the run in `run_dir` can be run again the same (simulated, not
 /// following a topic, every trial finished), and make their folder.
 pub(crate) fn prepare_rerun(run_dir: &Path, cases: &[String]) -> Result<Rerun, BatchError> {
-    let record = RunRecord::read(run_dir)?;
+    let record = RunHead::read(run_dir)?;
     let (mut plan, provenance) = reload(run_dir, &record)?;
     let refuse = |why: String| BatchError::NotRerunnable { dir: run_dir.display().to_string(), why };
     for name in cases {
@@ -236,7 +236,7 @@ impl Rerun {
 /// `softtrack run --run-id ID` when the run's folder already holds a run: the same plan goes
 /// on where it stopped (a requeued cluster task), another plan is refused.
 pub(crate) fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) -> Result<Resumed, BatchError> {
-    let record = RunRecord::read(run_dir)?;
+    let record = RunHead::read(run_dir)?;
     let other = |what: String| BatchError::Changed {
         file: plan.source.display().to_string(),
         dir: run_dir.display().to_string(),
@@ -245,7 +245,7 @@ pub(crate) fn continue_run(run_dir: &Path, plan: &Plan, shard: Option<Shard>) ->
     if record.shard != shard {
         return Err(other("it is another shard".into()));
     }
-    if let Some(what) = record.case_difference(plan) {
+    if let Some(what) = record.case_difference(plan)? {
         return Err(other(what));
     }
     prepare_resume(run_dir)
@@ -312,6 +312,7 @@ pub(crate) fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError>
     for dir in dirs {
         let record = RunRecord::read(dir)?;
         let shard = record
+            .head
             .shard
             .ok_or_else(|| shards_err(format!("{} is not a shard: it was not run with --shard K/N", dir.display())))?;
         shards.push((dir, record, shard));
@@ -392,7 +393,7 @@ pub(crate) fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError>
     let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
     // No trial ran here: every trace for the plots is read back from its log.
     let bands = crate::analysis::plots::Collector::new(&first.cases);
-    let finished = finish(out, &first.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
+    let finished = finish(out, &first.head.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
     Ok(finished.summary)
 }
 

@@ -95,7 +95,7 @@ pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, Fi
             bands.add(&log.case, &log.trace);
         }
     })?;
-    finish(run_dir, &record.experiment, &record.cases, Trials::Held(outcomes), bands, &[], manifest)
+    finish(run_dir, &record.head.experiment, &record.cases, Trials::Held(outcomes), bands, &[], manifest)
 }
 
 /// The summary files, and the manifest if asked, each written atomically. The files are
