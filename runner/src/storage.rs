@@ -25,7 +25,9 @@ pub enum Limit {
     Csv,
     /// A trial's MCAP log (an hour of a two-joint trial at 1 kHz is about 1 GiB).
     Log,
-    /// journal.jsonl (about 1 KiB a trial) and run.json (about 2 KiB a case).
+    /// run.json (about 1 KiB a case), read whole by `report`, `merge` and `export`. (A
+    /// journal is read a line at a time, and a resume reads run.json as a stream: neither has
+    /// a limit.)
     RunRecord,
     /// heartbeat.json.
     Small,
@@ -47,7 +49,7 @@ impl Limit {
             Limit::Experiment => "an experiment file",
             Limit::Csv => "a CSV",
             Limit::Log => "a trial log",
-            Limit::RunRecord => "a run folder's journal or run.json",
+            Limit::RunRecord => "a run folder's run.json",
             Limit::Small => "a heartbeat",
         }
     }

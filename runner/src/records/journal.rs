@@ -123,25 +123,54 @@ impl std::fmt::Display for TornTail {
 /// Cut a torn last line (one without its newline, as a crash in the middle of a write or a
 /// power cut leaves) off `<run_dir>/journal.jsonl`, so that what is appended next starts on a
 /// line of its own. Reading alone needs no repair: a torn last line is ignored.
+///
+/// Only the file's end is read to find that line, and its number is counted through the file
+/// a block at a time: a sweep's journal is most of a gigabyte, and a resume opens it.
 pub fn repair(run_dir: &Path) -> Result<Option<TornTail>, JournalError> {
+    use std::io::{Read, Seek, SeekFrom};
     let path = run_dir.join(FILE_NAME);
     let shown = || path.display().to_string();
-    let bytes = match crate::storage::read(&path, crate::storage::Limit::RunRecord) {
-        Ok(b) => b,
+    let (mut file, size) = match crate::storage::open_regular(&path) {
+        Ok(opened) => opened,
         Err(e) if e.is_not_found() => return Ok(None),
         Err(e) => return Err(JournalError::Unreadable(e)),
     };
-    if bytes.is_empty() || bytes.ends_with(b"\n") {
+    if size == 0 {
         return Ok(None);
     }
-    let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-    let line = bytes[..keep].iter().filter(|&&b| b == b'\n').count() + 1;
+    let read_err = |source| JournalError::Read { path: shown(), source };
+    // The blocks before `end`, last first, until one holds a newline: where the torn line starts.
+    let mut block = vec![0u8; 64 << 10];
+    let (mut end, mut keep) = (size, 0);
+    while end > 0 {
+        let start = end.saturating_sub(block.len() as u64);
+        let part = &mut block[..(end - start) as usize];
+        file.seek(SeekFrom::Start(start)).and_then(|_| file.read_exact(part)).map_err(read_err)?;
+        if end == size && part.last() == Some(&b'\n') {
+            return Ok(None);
+        }
+        if let Some(i) = part.iter().rposition(|&b| b == b'\n') {
+            keep = start + i as u64 + 1;
+            break;
+        }
+        end = start;
+    }
+    let mut lines = 0;
+    file.seek(SeekFrom::Start(0)).map_err(read_err)?;
+    let mut kept = (&mut file).take(keep);
+    loop {
+        let n = kept.read(&mut block).map_err(read_err)?;
+        if n == 0 {
+            break;
+        }
+        lines += block[..n].iter().filter(|&&b| b == b'\n').count();
+    }
     let file =
         OpenOptions::new().write(true).open(&path).map_err(|source| JournalError::Write { path: shown(), source })?;
-    file.set_len(keep as u64)
+    file.set_len(keep)
         .and_then(|()| file.sync_all())
         .map_err(|source| JournalError::Write { path: shown(), source })?;
-    Ok(Some(TornTail { line, bytes: (bytes.len() - keep) as u64 }))
+    Ok(Some(TornTail { line: lines + 1, bytes: size - keep }))
 }
 
 impl Journal {
@@ -385,19 +414,20 @@ pub struct Replay {
 /// Read `<run_dir>/journal.jsonl`. A missing journal is an empty one (the run died before
 /// its first trial). A last line without its newline was torn by a crash and is ignored; any
 /// other line that does not parse is an error, since the journal would then be lying.
+/// It is read a line at a time, so no limit on its size applies.
 pub fn read(run_dir: &Path) -> Result<Replay, JournalError> {
     let path = run_dir.join(FILE_NAME);
-    let bytes = match crate::storage::read(&path, crate::storage::Limit::RunRecord) {
-        Ok(b) => b,
+    let file = match crate::storage::open_regular(&path) {
+        Ok((file, _)) => file,
         Err(e) if e.is_not_found() => return Ok(Replay::default()),
         Err(e) => return Err(e.into()),
     };
-    parse(&bytes, &path.display().to_string())
+    parse(std::io::BufReader::new(file), &path.display().to_string())
 }
 
 /// [`read`] of a journal's bytes, `shown` naming it in errors. The torn last line may end
 /// anywhere, even inside a character.
-pub fn parse(bytes: &[u8], shown: &str) -> Result<Replay, JournalError> {
+pub fn parse(bytes: impl std::io::BufRead, shown: &str) -> Result<Replay, JournalError> {
     let mut replay = Replay::default();
     each_line(bytes, shown, |line| match line {
         Line::Started { trial, .. } => replay.started.push(trial),
@@ -546,6 +576,46 @@ mod tests {
         assert_eq!(r.started, [0, 1]);
         assert_eq!(r.finished.len(), 2);
         // Nothing to repair the second time.
+        assert_eq!(repair(&dir).unwrap(), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The repair reads the journal's end a block at a time: a torn line longer than a block,
+    /// one that starts just after a block's first byte, and a journal of only a torn line are
+    /// cut where the whole file says, with the line number the whole file gives.
+    #[test]
+    fn a_torn_line_is_found_from_the_end_across_blocks() {
+        let dir = temp("blocks");
+        let block = 64 << 10;
+        let line = |i: usize| format!("{{\"state\":\"started\",\"trial\":{i},\"file\":\"q1-{i:06}.mcap\"}}\n");
+        let whole: String = (0..5000).map(line).collect();
+        assert!(whole.len() > 3 * block);
+        let lines = 5000;
+        for (kept, torn) in [
+            (whole.len(), 3 * block + 17),
+            (whole.len(), 1),
+            // The kept part ends one byte into the last block read.
+            (2 * block + 1 - line(0).len(), block - 1),
+            (0, block + 3),
+            (0, 5),
+        ] {
+            let kept_text = &whole.as_bytes()[..kept];
+            // Cut at a line's end, as a journal is.
+            let kept = kept_text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            let bytes = [&whole.as_bytes()[..kept], &vec![b'x'; torn][..]].concat();
+            std::fs::write(dir.join(FILE_NAME), &bytes).unwrap();
+            let line_no = bytes[..kept].iter().filter(|&&b| b == b'\n').count() + 1;
+            assert_eq!(
+                repair(&dir).unwrap(),
+                Some(TornTail { line: line_no, bytes: torn as u64 }),
+                "kept {kept}, torn {torn}"
+            );
+            assert_eq!(std::fs::read(dir.join(FILE_NAME)).unwrap(), &bytes[..kept]);
+            assert!(line_no <= lines + 1);
+        }
+        std::fs::write(dir.join(FILE_NAME), whole.as_bytes()).unwrap();
+        assert_eq!(repair(&dir).unwrap(), None);
+        std::fs::write(dir.join(FILE_NAME), b"").unwrap();
         assert_eq!(repair(&dir).unwrap(), None);
         std::fs::remove_dir_all(&dir).unwrap();
     }
