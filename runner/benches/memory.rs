@@ -9,9 +9,13 @@
 //! - `wide`: q5 (both joints, 30 s at 100 Hz, the paper's length) over 100 × 10 × 10 gains
 //!   of AB/AD's ωn and ξ and F/E's ωn, one trial each, `trial.log = "none"`: 10⁴ cases, the
 //!   gain sweep a user runs before touching the rig, on every core.
-//! - `killed`: the wide sweep through the binary, once whole, then SIGKILLed at a random
-//!   instant, resumed, SIGKILLed again and resumed to the end; its tables must be the whole
-//!   run's, byte for byte (the bench fails if not).
+//! - `large`: the wide sweep with ten times the points, 100 × 100 × 10 (10⁵ cases), through
+//!   the binary as a user runs it, with `--jobs` the machine's cores: its wall time, its peak
+//!   (the kernel's `ru_maxrss` of the process), and its folder, each beside the limit a sweep
+//!   of that size is held to (20 s on two cores, 64 MiB, 100 MB), and whether it is met.
+//!   Then it is SIGKILLed at a random instant, resumed, SIGKILLed again and resumed to the
+//!   end; its tables must be the whole run's, byte for byte (the bench fails if not), and the
+//!   last resume's time and peak are printed too.
 
 use std::path::Path;
 use std::process::Command;
@@ -44,7 +48,7 @@ move_s = 1.0
         ),
         _ => format!(
             r#"extends = "{}"
-name = "wide-sweep"
+name = "{kind}-sweep"
 repetitions = 1
 [trial]
 log = "none"
@@ -55,7 +59,7 @@ log = "none"
 "#,
             experiments.join("q5.toml").display(),
             values(100, 4.0, 8.0),
-            values(10, 0.6, 1.1),
+            values(if kind == "large" { 100 } else { 10 }, 0.6, 1.1),
             values(10, 8.0, 12.0),
         ),
     };
@@ -114,9 +118,18 @@ fn fraction(from: f64, to: f64) -> f64 {
     from + (to - from) * f64::from(nanos % 1_000_000) / 1e6
 }
 
+/// The `finished` lines in the run's journal, read a line at a time. This process must stay
+/// small: a child spawned from it starts its peak from this process's (Linux counts the
+/// memory shared until the child's `exec` in the child's `ru_maxrss`), and at 10⁵ trials the
+/// journal is 200 MB.
 fn finished(run_dir: &Path) -> usize {
-    let journal = std::fs::read_to_string(run_dir.join("journal.jsonl")).unwrap_or_default();
-    journal.lines().filter(|l| l.contains(r#""state":"finished""#)).count()
+    use std::io::BufRead;
+    let Ok(journal) = std::fs::File::open(run_dir.join("journal.jsonl")) else { return 0 };
+    std::io::BufReader::new(journal)
+        .split(b'\n')
+        .map_while(Result::ok)
+        .filter(|l| l.windows(18).any(|w| w == br#""state":"finished""#))
+        .count()
 }
 
 /// The one run folder under `results`, once there is one.
@@ -143,15 +156,44 @@ fn run_args<'a>(results: &'a Path, file: &'a Path) -> [&'a std::ffi::OsStr; 5] {
     ["run".as_ref(), "--quiet".as_ref(), "--results".as_ref(), results.as_os_str(), file.as_os_str()]
 }
 
+/// Run the binary with `args` to its end: whether it succeeded, its wall time, and its peak
+/// resident memory in KiB (its `ru_maxrss`, from `wait4`: the child's own, not this process's).
+fn measured(args: &[&std::ffi::OsStr]) -> (bool, std::time::Duration, u64) {
+    let start = std::time::Instant::now();
+    let child =
+        Command::new(env!("CARGO_BIN_EXE_softtrack")).args(args).stdout(std::process::Stdio::null()).spawn().unwrap();
+    let pid = libc::pid_t::try_from(child.id()).unwrap();
+    let (mut status, mut usage) = (0, unsafe { std::mem::zeroed::<libc::rusage>() });
+    // SAFETY: `pid` is this process's unwaited child; `status` and `usage` are ours to write.
+    let waited = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(waited, pid, "wait4: {}", std::io::Error::last_os_error());
+    let succeeded = libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
+    (succeeded, start.elapsed(), u64::try_from(usage.ru_maxrss).unwrap_or(0))
+}
+
+/// `value` beside `limit`, and whether it is within it.
+fn against(value: f64, unit: &str, limit: f64) -> String {
+    let met = if value < limit { "met" } else { "not met" };
+    format!("{value:.1} {unit} (limit {limit} {unit}: {met})")
+}
+
 fn killed_twice() {
     let dir = std::env::temp_dir().join(format!("softtrack-memory-bench-killed-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let file = sweep_file(&dir, "wide");
+    let file = sweep_file(&dir, "large");
     let (whole_results, results) = (dir.join("whole"), dir.join("killed"));
-    let start = std::time::Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_softtrack")).args(run_args(&whole_results, &file)).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let whole = start.elapsed();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()).to_string();
+    let mut whole_args = run_args(&whole_results, &file).to_vec();
+    whole_args.extend([std::ffi::OsStr::new("--jobs"), std::ffi::OsStr::new(&cores)]);
+    let (succeeded, whole, peak) = measured(&whole_args);
+    assert!(succeeded, "softtrack {whole_args:?} failed");
+    let whole_dir = only_run(&whole_results).unwrap();
+    println!(
+        "large sweep of 10^5 trials, --jobs {cores}: wall {}, peak resident memory {}, run folder {}",
+        against(whole.as_secs_f64(), "s", 20.0),
+        against(peak as f64 / 1024.0, "MiB", 64.0),
+        against(bytes_under(&whole_dir) as f64 / 1e6, "MB", 100.0),
+    );
     let (first, second) = (whole.mul_f64(fraction(0.1, 0.4)), whole.mul_f64(fraction(0.02, 0.1)));
     killed_while_running(&run_args(&results, &file), &results, 0, first);
     let run_dir = only_run(&results).unwrap();
@@ -159,21 +201,20 @@ fn killed_twice() {
     let resume = ["resume".as_ref(), "--quiet".as_ref(), run_dir.as_os_str()];
     killed_while_running(&resume, &results, after_first, second);
     let after_second = finished(&run_dir);
-    let status =
-        Command::new(env!("CARGO_BIN_EXE_softtrack")).args(resume).stdout(std::process::Stdio::null()).status();
-    assert!(status.unwrap().success());
-    let whole_dir = only_run(&whole_results).unwrap();
+    let (succeeded, resumed, resume_peak) = measured(&resume);
+    assert!(succeeded, "softtrack {resume:?} failed");
     for table in ["summary.csv", "summary.json", "summary.md", "manifest.json", "report.md"] {
         let read = |d: &Path| std::fs::read(d.join(table)).unwrap();
         assert!(read(&run_dir) == read(&whole_dir), "{table} of the run killed twice differs from the whole run's");
     }
     println!(
-        "wide sweep run whole in {:.2} s; killed {:.2} s after its first trial ({after_first} finished), resumed and \
-         killed {:.2} s after the resume's first trial ({after_second}), resumed: summary.csv, summary.json, \
-         summary.md, manifest.json and report.md are the whole run's, byte for byte",
-        whole.as_secs_f64(),
+        "large sweep killed {:.2} s after its first trial ({after_first} finished), resumed and killed {:.2} s after \
+         the resume's first trial ({after_second}), resumed ({:.2} s, peak resident memory {:.1} MiB): summary.csv, \
+         summary.json, summary.md, manifest.json and report.md are the whole run's, byte for byte",
         first.as_secs_f64(),
         second.as_secs_f64(),
+        resumed.as_secs_f64(),
+        resume_peak as f64 / 1024.0,
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
