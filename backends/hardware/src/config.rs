@@ -472,7 +472,9 @@ impl ImuConfig {
                 if let Ok(h) = detect::listen(imu, b, detect::LISTEN_PER_BAUD)
                     && h.valid()
                 {
-                    found = Some(h);
+                    // Found: listen longer at this baud for the rate the message gives.
+                    let longer = detect::listen(imu, b, detect::LISTEN_FOR_RATE).ok().filter(detect::Heard::valid);
+                    found = Some(longer.unwrap_or(h));
                     break;
                 }
             }

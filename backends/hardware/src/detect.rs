@@ -15,6 +15,12 @@ pub const LISTEN: Duration = Duration::from_millis(500);
 /// How long each other baud is tried for when nothing valid came at the configured one.
 pub const LISTEN_PER_BAUD: Duration = Duration::from_millis(300);
 
+/// How long a sensor found at a baud is listened to again for its rate. [`LISTEN_PER_BAUD`]
+/// holds three frames of a factory sensor's 10 Hz, and one of them late (a loaded machine, a
+/// USB-serial adapter's latency timer) reads as 6.67 Hz; a second holds ten, and one late
+/// still reads within a fifth of 10 Hz.
+pub const LISTEN_FOR_RATE: Duration = Duration::from_secs(1);
+
 /// The order bauds are tried in: the factory setting first, then the one softtrack sets up,
 /// then the rest.
 pub const BAUD_ORDER: [u32; 9] = [9600, 115_200, 19_200, 38_400, 57_600, 230_400, 460_800, 921_600, 4800];
@@ -149,6 +155,28 @@ mod tests {
             configure_line("imu", 115_200, 100.0),
             "imu.configure = { rate_hz = 100, outputs = [\"quaternion\", \"angle\"], save = true }"
         );
+    }
+
+    /// The same factory sensor, its 10 Hz frames arriving on time but one 100 ms late, heard
+    /// over the per-baud window and over [`LISTEN_FOR_RATE`].
+    #[test]
+    fn a_slow_sensors_rate_is_read_over_a_second_since_one_late_frame_in_three_misleads() {
+        let heard = |window_ms: u64, n: usize| {
+            let last = Duration::from_millis(100 * (n as u64 - 1) + 100);
+            Heard {
+                baud: 9600,
+                window: Duration::from_millis(window_ms),
+                bytes: 44 * n,
+                frames: [(0x53, n)].into(),
+                arrivals: [(0x53, (Duration::ZERO, last))].into(),
+                bad_sums: 0,
+            }
+        };
+        let short = heard(LISTEN_PER_BAUD.as_millis() as u64, 3);
+        assert!((short.rate_hz(0x53) - 20.0 / 3.0).abs() < 1e-9);
+        assert_ne!(short.output_rate_hz(), 10.0);
+        let long = heard(LISTEN_FOR_RATE.as_millis() as u64, 10);
+        assert_eq!(long.output_rate_hz(), 10.0);
     }
 
     #[test]

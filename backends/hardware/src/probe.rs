@@ -74,7 +74,7 @@ pub fn probe(port: &str) -> std::io::Result<Found> {
         bytes += heard.bytes;
         if heard.valid() {
             // Found: listen longer at this baud for its rate, then ask its registers.
-            let heard = detect::listen(&mut link, baud, Duration::from_secs(1))?;
+            let heard = detect::listen(&mut link, baud, detect::LISTEN_FOR_RATE)?;
             let registers = read_registers(&mut link)?;
             return Ok(Found::Imu { heard, registers });
         }
