@@ -43,8 +43,8 @@ pub(crate) struct RunHead {
     pub shard: Option<Shard>,
     /// Every key as written, `cases` a placeholder where the map puts it.
     keys: Map<String, Value>,
-    /// The run.json it was read from.
-    path: PathBuf,
+    /// The run folder whose run.json it was read from.
+    dir: PathBuf,
 }
 
 /// A run folder's run.json whole: its head, and its cases as written.
@@ -231,36 +231,44 @@ impl NewRecord<'_> {
     }
 }
 
-/// The head and each case's text of a run.json, the cases left unparsed.
-struct Layout {
-    head: Map<String, Value>,
-    cases: Vec<Box<RawValue>>,
+/// A run.json's top level as it is read: `cases` is read by the seed `cases` (held as text,
+/// compared with a plan, or read past), and every other key is kept (`keep`) or read past.
+/// It gives the keys kept, `cases` among them as a placeholder, and what `cases` read.
+struct TopLevel<C> {
+    cases: C,
+    keep: bool,
 }
 
-impl<'de> Deserialize<'de> for Layout {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Layout, D::Error> {
-        struct Visit;
-        impl<'de> serde::de::Visitor<'de> for Visit {
-            type Value = Layout;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a run record (an object)")
-            }
-            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Layout, A::Error> {
-                let (mut head, mut cases) = (Map::new(), None);
-                while let Some(key) = map.next_key::<String>()? {
-                    if key == "cases" {
-                        cases = Some(map.next_value::<Vec<Box<RawValue>>>()?);
-                        head.insert(key, Value::Null);
-                    } else {
-                        let value = map.next_value()?;
-                        head.insert(key, value);
-                    }
+impl<'de, C: serde::de::DeserializeSeed<'de>> serde::de::DeserializeSeed<'de> for TopLevel<C> {
+    type Value = (Map<String, Value>, C::Value);
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de, C: serde::de::DeserializeSeed<'de>> serde::de::Visitor<'de> for TopLevel<C> {
+    type Value = (Map<String, Value>, C::Value);
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a run record (an object)")
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        let (mut keys, mut seed, mut cases) = (Map::new(), Some(self.cases), None);
+        while let Some(key) = map.next_key::<String>()? {
+            if key == "cases" {
+                let seed = seed.take().ok_or_else(|| serde::de::Error::duplicate_field("cases"))?;
+                cases = Some(map.next_value_seed(seed)?);
+                if self.keep {
+                    keys.insert(key, Value::Null);
                 }
-                let cases = cases.ok_or_else(|| serde::de::Error::missing_field("cases"))?;
-                Ok(Layout { head, cases })
+            } else if self.keep {
+                let value = map.next_value()?;
+                keys.insert(key, value);
+            } else {
+                map.next_value::<serde::de::IgnoredAny>()?;
             }
         }
-        d.deserialize_map(Visit)
+        let cases = cases.ok_or_else(|| serde::de::Error::missing_field("cases"))?;
+        Ok((keys, cases))
     }
 }
 
@@ -272,12 +280,12 @@ fn parsed(case: &RawValue) -> Value {
 impl RunHead {
     /// The head of the run.json in `dir`, read from the file with its cases read past.
     pub(crate) fn read(dir: &Path) -> Result<RunHead, RunJsonError> {
-        let path = dir.join(FILE_NAME);
-        let keys = stream(dir, &path, HeadKeys)?;
-        RunHead::of(keys, path).map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
+        let cases = std::marker::PhantomData::<serde::de::IgnoredAny>;
+        let (keys, _) = stream(dir, TopLevel { cases, keep: true })?;
+        RunHead::of(keys, dir.to_path_buf()).map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
     }
 
-    fn of(keys: Map<String, Value>, path: PathBuf) -> Result<RunHead, serde_json::Error> {
+    fn of(keys: Map<String, Value>, dir: PathBuf) -> Result<RunHead, serde_json::Error> {
         let p = Parts::deserialize(&keys)?;
         Ok(RunHead {
             experiment: p.experiment,
@@ -286,7 +294,7 @@ impl RunHead {
             overrides: p.overrides,
             shard: p.shard,
             keys,
-            path,
+            dir,
         })
     }
 
@@ -294,9 +302,8 @@ impl RunHead {
     /// cases, with the same resolved configurations and seeds. The cases are read from the
     /// file again, one at a time, each compared and let go.
     pub(crate) fn case_difference(&self, plan: &Plan) -> Result<Option<String>, RunJsonError> {
-        let dir = self.path.parent().unwrap_or(Path::new("."));
         let bases = sweep_bases(plan);
-        let (count, by_case) = stream(dir, &self.path, CompareCases { plan, bases: &bases })?;
+        let (_, (count, by_case)) = stream(&self.dir, TopLevel { cases: EachCase(plan, &bases), keep: false })?;
         if count != plan.cases.len() {
             return Ok(Some("it has a different number of cases".into()));
         }
@@ -358,81 +365,17 @@ fn not_a_run(dir: &Path, why: String) -> RunJsonError {
     RunJsonError::NotARun { dir: dir.display().to_string(), why }
 }
 
-/// What `seed` reads from the run.json at `path` (in run folder `dir`), read as a stream: the
-/// file is never held, only what `seed` keeps of it.
-fn stream<'de, S: serde::de::DeserializeSeed<'de>>(dir: &Path, path: &Path, seed: S) -> Result<S::Value, RunJsonError> {
-    let (file, _) = crate::storage::open_regular(path).map_err(|e| not_a_run(dir, e.to_string()))?;
+/// What `seed` reads from the run.json in `dir`, read as a stream: the file is never held,
+/// only what `seed` keeps of it.
+fn stream<'de, S: serde::de::DeserializeSeed<'de>>(dir: &Path, seed: S) -> Result<S::Value, RunJsonError> {
+    let (file, _) = crate::storage::open_regular(&dir.join(FILE_NAME)).map_err(|e| not_a_run(dir, e.to_string()))?;
     let mut de = serde_json::Deserializer::from_reader(std::io::BufReader::new(file));
     let value = seed.deserialize(&mut de).and_then(|v| de.end().map(|()| v));
     value.map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
 }
 
-/// A run.json's keys but `cases`, which it reads past, leaving a placeholder.
-struct HeadKeys;
-
-impl<'de> serde::de::DeserializeSeed<'de> for HeadKeys {
-    type Value = Map<String, Value>;
-    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
-        d.deserialize_map(self)
-    }
-}
-
-impl<'de> serde::de::Visitor<'de> for HeadKeys {
-    type Value = Map<String, Value>;
-    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("a run record (an object)")
-    }
-    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
-        let mut keys = Map::new();
-        while let Some(key) = map.next_key::<String>()? {
-            let value = if key == "cases" {
-                map.next_value::<serde::de::IgnoredAny>()?;
-                Value::Null
-            } else {
-                map.next_value()?
-            };
-            keys.insert(key, value);
-        }
-        if !keys.contains_key("cases") {
-            return Err(serde::de::Error::missing_field("cases"));
-        }
-        Ok(keys)
-    }
-}
-
-/// A run.json's cases, each compared with the plan's case in its place as it is read: how
+/// A run.json's `cases`, each compared with the plan's case in its place as it is read: how
 /// many there are, and the first that differs.
-struct CompareCases<'p> {
-    plan: &'p Plan,
-    bases: &'p [&'p std::sync::Arc<toml::Table>],
-}
-
-impl<'de> serde::de::DeserializeSeed<'de> for CompareCases<'_> {
-    type Value = (usize, Option<String>);
-    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
-        d.deserialize_map(self)
-    }
-}
-
-impl<'de> serde::de::Visitor<'de> for CompareCases<'_> {
-    type Value = (usize, Option<String>);
-    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("a run record (an object)")
-    }
-    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
-        let mut compared = None;
-        while let Some(key) = map.next_key::<String>()? {
-            if key == "cases" {
-                compared = Some(map.next_value_seed(EachCase(self.plan, self.bases))?);
-            } else {
-                map.next_value::<serde::de::IgnoredAny>()?;
-            }
-        }
-        compared.ok_or_else(|| serde::de::Error::missing_field("cases"))
-    }
-}
-
-/// The `cases` list inside [`CompareCases`].
 struct EachCase<'p>(&'p Plan, &'p [&'p std::sync::Arc<toml::Table>]);
 
 impl<'de> serde::de::DeserializeSeed<'de> for EachCase<'_> {
@@ -479,10 +422,14 @@ impl RunRecord {
         NewRecord { head: head(provenance, plan, shard), plan }
     }
 
-    fn parse(text: &str, path: PathBuf) -> Result<RunRecord, serde_json::Error> {
-        let Layout { head, cases } = serde_json::from_str(text)?;
+    fn parse(text: &str, dir: PathBuf) -> Result<RunRecord, serde_json::Error> {
+        use serde::de::DeserializeSeed;
+        let mut de = serde_json::Deserializer::from_str(text);
+        let cases = std::marker::PhantomData::<Vec<Box<RawValue>>>;
+        let (head, cases) = TopLevel { cases, keep: true }.deserialize(&mut de)?;
+        de.end()?;
         let infos = cases.iter().map(|c| serde_json::from_str::<CaseInfo>(c.get())).collect::<Result<_, _>>()?;
-        Ok(RunRecord { head: RunHead::of(head, path)?, cases: infos, case_records: cases })
+        Ok(RunRecord { head: RunHead::of(head, dir)?, cases: infos, case_records: cases })
     }
 
     /// Whether `dir` holds a run: it has a run.json.
@@ -491,9 +438,10 @@ impl RunRecord {
     }
 
     pub(crate) fn read(dir: &Path) -> Result<RunRecord, RunJsonError> {
-        let path = dir.join(FILE_NAME);
-        let text = crate::storage::read_text(&path, Limit::RunRecord).map_err(|e| not_a_run(dir, e.to_string()))?;
-        RunRecord::parse(&text, path).map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
+        let text = crate::storage::read_text(&dir.join(FILE_NAME), Limit::RunRecord)
+            .map_err(|e| not_a_run(dir, e.to_string()))?;
+        RunRecord::parse(&text, dir.to_path_buf())
+            .map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
     }
 
     /// Case `i`'s resolved configuration, as the run recorded it: whole, or a sweep point's
@@ -567,7 +515,7 @@ mod tests {
 
     fn record(cases: Value) -> RunRecord {
         let text = json!({ "experiment": "e", "experiment_file": "e.toml", "cases": cases }).to_string();
-        RunRecord::parse(&text, PathBuf::from(FILE_NAME)).unwrap()
+        RunRecord::parse(&text, PathBuf::from(".")).unwrap()
     }
 
     /// The head of the record in `dir`, and how `plan` differs from its cases.
