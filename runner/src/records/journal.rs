@@ -580,9 +580,9 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
-    /// The repair reads the journal's end a block at a time: a torn line longer than a block,
-    /// one that starts just after a block's first byte, and a journal of only a torn line are
-    /// cut where the whole file says, with the line number the whole file gives.
+    /// The repair reads the journal's end a block at a time: a torn line longer than three
+    /// blocks, one of a byte, one that straddles a block's edge, and a journal of only a torn
+    /// line are cut where the whole file says, with the line number the whole file gives.
     #[test]
     fn a_torn_line_is_found_from_the_end_across_blocks() {
         let dir = temp("blocks");
@@ -590,11 +590,10 @@ mod tests {
         let line = |i: usize| format!("{{\"state\":\"started\",\"trial\":{i},\"file\":\"q1-{i:06}.mcap\"}}\n");
         let whole: String = (0..5000).map(line).collect();
         assert!(whole.len() > 3 * block);
-        let lines = 5000;
         for (kept, torn) in [
             (whole.len(), 3 * block + 17),
             (whole.len(), 1),
-            // The kept part ends one byte into the last block read.
+            // Kept lines end short of two blocks; the torn line runs past that edge.
             (2 * block + 1 - line(0).len(), block - 1),
             (0, block + 3),
             (0, 5),
@@ -611,12 +610,31 @@ mod tests {
                 "kept {kept}, torn {torn}"
             );
             assert_eq!(std::fs::read(dir.join(FILE_NAME)).unwrap(), &bytes[..kept]);
-            assert!(line_no <= lines + 1);
         }
         std::fs::write(dir.join(FILE_NAME), whole.as_bytes()).unwrap();
         assert_eq!(repair(&dir).unwrap(), None);
         std::fs::write(dir.join(FILE_NAME), b"").unwrap();
         assert_eq!(repair(&dir).unwrap(), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Regression: the repair read the whole journal, under the 1 GiB limit of a run record,
+    /// so a resume refused a sweep's journal past 1 GiB (some 5·10⁵ trials). A sparse file
+    /// past 1 GiB whose last line is whole is left alone, its end alone read. (Counting a torn
+    /// line's number reads through the file, block by block, as the test above checks; here it
+    /// would read a gigabyte.)
+    #[test]
+    fn regression_a_journal_over_a_gibibyte_is_repaired() {
+        use std::io::{Seek, SeekFrom, Write};
+        let dir = temp("huge");
+        let size = (1 << 30) + 1;
+        let mut file = std::fs::File::create(dir.join(FILE_NAME)).unwrap();
+        file.set_len(size).unwrap();
+        file.seek(SeekFrom::End(-1)).unwrap();
+        file.write_all(b"\n").unwrap();
+        drop(file);
+        assert_eq!(repair(&dir).unwrap(), None);
+        assert_eq!(std::fs::metadata(dir.join(FILE_NAME)).unwrap().len(), size);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
