@@ -294,9 +294,11 @@ pub(crate) fn write_atomic(path: &Path, contents: &str) -> Result<(), WriteError
 /// Write what `write` writes to a temporary name, sync it, rename it over `path` and sync
 /// the folder: a reader sees the old file or the new one, never half of one, and after a
 /// power cut the new one is there. Streamed through a buffer rather than built in memory.
+/// `write` gets the buffer itself, not a `dyn Write`: a table of 10⁵ cases is hundreds of
+/// millions of small writes, and through a `dyn Write` each is a call that cannot inline.
 pub(crate) fn write_atomic_with(
     path: &Path,
-    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+    write: impl FnOnce(&mut std::io::BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<(), WriteError> {
     let tmp = temporary(path);
     let result = (|| {

@@ -379,7 +379,7 @@ impl Serialize for Num {
 }
 
 /// manifest.json: every trial's outcome, as the journal has it.
-pub(crate) fn write_manifest(w: &mut dyn Write, trials: &Trials) -> std::io::Result<()> {
+pub(crate) fn write_manifest<W: Write + ?Sized>(w: &mut W, trials: &Trials) -> std::io::Result<()> {
     struct All<'a>(&'a Trials);
     impl Serialize for All<'_> {
         fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
@@ -440,7 +440,7 @@ struct TrialJson<'a> {
 impl Summary {
     /// summary.json: everything, deterministically (no time, no path, no run id), written
     /// as it is serialised. `infos` are the run's cases, in plan order.
-    pub fn write_json(&self, infos: &[CaseInfo], w: &mut dyn Write) -> std::io::Result<()> {
+    pub fn write_json<W: Write + ?Sized>(&self, infos: &[CaseInfo], w: &mut W) -> std::io::Result<()> {
         #[derive(Serialize)]
         struct SummaryJson<'a, C, T> {
             experiment: &'a str,
@@ -516,7 +516,7 @@ impl Summary {
 
     /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
     /// joint. `infos` are the run's cases, in plan order.
-    pub fn write_csv(&self, infos: &[CaseInfo], out: &mut dyn Write) -> std::io::Result<()> {
+    pub fn write_csv<W: Write + ?Sized>(&self, infos: &[CaseInfo], out: &mut W) -> std::io::Result<()> {
         let io = std::io::Error::other;
         let names = &self.columns;
         write!(out, "case,joint,row,status,seed")?;
@@ -524,7 +524,17 @@ impl Summary {
             write!(out, ",{n}")?;
         }
         writeln!(out)?;
-        let cell = |x: Option<f64>| x.filter(|x| x.is_finite()).map_or(String::new(), |x| x.to_string());
+        // A cell: the shortest text that reads back to the same bits; empty where the row has
+        // no such metric or it is not finite. Written in place rather than made as a String.
+        fn cell<W: Write + ?Sized>(out: &mut W, x: Option<f64>) -> std::io::Result<()> {
+            match x.filter(|x| x.is_finite()) {
+                Some(x) => write!(out, ",{x}"),
+                None => out.write_all(b","),
+            }
+        }
+        // Whether a row's fields are the columns, in their order, as nearly every row's are:
+        // then its cells need no lookup by name (each a search of the row, 10⁵ rows and more).
+        let in_columns = |fields: &mut dyn Iterator<Item = &str>| fields.eq(names.iter().copied());
         self.trials.visit(io, |t| {
             if t.metrics.is_empty() {
                 writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()))?;
@@ -532,8 +542,14 @@ impl Summary {
             for (joint, m) in &t.metrics {
                 let f = m.fields();
                 write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed)?;
-                for n in names {
-                    write!(out, ",{}", cell(f.iter().find(|(k, _)| k == n).map(|(_, v)| *v)))?;
+                if in_columns(&mut f.iter().map(|(k, _)| *k)) {
+                    for (_, v) in &f {
+                        cell(out, Some(*v))?;
+                    }
+                } else {
+                    for n in names {
+                        cell(out, f.iter().find(|(k, _)| k == n).map(|(_, v)| *v))?;
+                    }
                 }
                 writeln!(out)?;
             }
@@ -546,10 +562,17 @@ impl Summary {
             |_| {},
             |_, c| {
                 for j in &c.joints {
+                    let ordered = in_columns(&mut j.metrics.iter().map(|(k, _)| *k));
                     for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
                         write!(out, "{},{},{row},,", c.case, j.joint)?;
-                        for n in names {
-                            write!(out, ",{}", cell(j.get(n).map(pick)))?;
+                        if ordered {
+                            for (_, s) in &j.metrics {
+                                cell(out, Some(pick(*s)))?;
+                            }
+                        } else {
+                            for n in names {
+                                cell(out, j.get(n).map(pick))?;
+                            }
                         }
                         writeln!(out)?;
                     }
@@ -586,7 +609,7 @@ impl Summary {
 
     /// Write summary.md. `infos` are the run's cases, in plan order. Streamed: a sweep's
     /// section has a cell for every point, megabytes for 10⁵ of them.
-    pub fn write_markdown(&self, infos: &[CaseInfo], w: &mut dyn std::io::Write) -> std::io::Result<()> {
+    pub fn write_markdown<W: Write + ?Sized>(&self, infos: &[CaseInfo], w: &mut W) -> std::io::Result<()> {
         let mut out = format!("# {}: steady-state tracking errors\n\n", self.experiment);
         out += "Errors are e = θ − θd of the measured angle over each case's steady-state window, averaged \
                 over its completed trials. Cells: MSE in mrad² (RMSE in mrad), then the paper's value \
@@ -718,7 +741,7 @@ impl Summary {
 
     /// For a sweep: per driven joint, MSE and control effort over the grid of the first two
     /// swept keys (one grid per value of any others), to choose gains by.
-    fn write_sweep(&self, infos: &[CaseInfo], w: &mut dyn std::io::Write) -> std::io::Result<()> {
+    fn write_sweep<W: Write + ?Sized>(&self, infos: &[CaseInfo], w: &mut W) -> std::io::Result<()> {
         // The swept cases, looked for again each time rather than listed (10⁵ of them).
         let swept = || (0..infos.len()).filter(|&c| !infos[c].sweep.is_empty());
         let Some(first) = swept().next() else { return Ok(()) };

@@ -176,7 +176,7 @@ impl<C: serde::Serialize> serde::Serialize for Written<'_, C> {
 fn write_record(dir: &Path, record: &impl serde::Serialize) -> Result<(), WriteError> {
     crate::storage::write_atomic_with(&dir.join(FILE_NAME), |w| {
         serde_json::to_writer_pretty(&mut *w, record)?;
-        w.write_all(b"\n")
+        std::io::Write::write_all(w, b"\n")
     })
 }
 
