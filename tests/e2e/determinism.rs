@@ -32,3 +32,22 @@ fn a_serial_run_gives_the_parallel_runs_summary_bit_for_bit() {
         assert_eq!(read(&serial), read(&parallel), "{file}");
     }
 }
+
+/// glibc picks its `sin` and `cos` by CPU (an ifunc): on x86-64 its FMA variant where the CPU
+/// has FMA, else its SSE2 one, and the two differ in the last bit for some angles. With them,
+/// harmonic-a's trials came out other bits on a CPU without FMA (the tunable below makes this
+/// one such). The plant and the harmonic references now take libm's (pure Rust). Where the
+/// tunable changes nothing (no FMA, or not glibc) the two runs are alike anyway, and this test
+/// shows nothing there.
+#[test]
+fn regression_a_run_gives_the_same_bits_whichever_sin_the_system_libm_picks() {
+    let tmp = TempDir::new("libm");
+    let fma = run_experiment("harmonic-a.toml", &[] as &[&str], &tmp);
+    let mut cmd = crate::util::experiment_command("harmonic-a.toml", &[] as &[&str], &tmp);
+    let sse2 = crate::util::finished(cmd.env("GLIBC_TUNABLES", "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX").output().unwrap());
+    assert!(sse2.output.status.success(), "{}", sse2.stderr());
+    for file in ["summary.json", "summary.csv"] {
+        let read = |r: &crate::util::Run| std::fs::read(r.dir.join(file)).unwrap();
+        assert!(read(&fma) == read(&sse2), "{file} differs between glibc's FMA and SSE2 sin and cos");
+    }
+}

@@ -338,7 +338,9 @@ impl Plant {
             let share = |to: usize| self.coupling[to].first().map_or(0.0, |&(_, c)| c);
             let gravity = self.params.fe_gravity_load_pwm;
             // Skipped when there is no load, which keeps the linear preset free of trigonometry.
-            let g = if gravity == 0.0 { 0.0 } else { gravity * x[0][0].cos() * x[1][0].sin() };
+            // libm's, not the system's: glibc picks its sin and cos by CPU, and its FMA and
+            // SSE2 variants differ in the last bit for some angles.
+            let g = if gravity == 0.0 { 0.0 } else { gravity * libm::cos(x[0][0]) * libm::sin(x[1][0]) };
             let v = [u1 + share(0) * u2 - l1, u2 + share(1) * u1 - l2 - g];
             for i in 0..2 {
                 x[i] = d[i].phi * x[i] + d[i].gamma * v[i];

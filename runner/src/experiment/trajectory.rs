@@ -59,7 +59,9 @@ impl Harmonic {
     pub fn at(&self, t: f64) -> Reference {
         let (a, f) = (self.amplitude_rad / 2.0, self.frequency_rad_per_s);
         let arg = f * t + self.phase_rad;
-        Reference { angle: a * arg.sin() + a, velocity: a * f * arg.cos(), acceleration: -a * f * f * arg.sin() }
+        // libm's sin and cos, as the plant's: the same bits on every machine.
+        let (sin, cos) = (libm::sin(arg), libm::cos(arg));
+        Reference { angle: a * sin + a, velocity: a * f * cos, acceleration: -a * f * f * sin }
     }
 }
 
