@@ -524,17 +524,26 @@ impl Summary {
             write!(out, ",{n}")?;
         }
         writeln!(out)?;
-        // A cell: the shortest text that reads back to the same bits; empty where the row has
-        // no such metric or it is not finite. Written in place rather than made as a String.
-        fn cell<W: Write + ?Sized>(out: &mut W, x: Option<f64>) -> std::io::Result<()> {
-            match x.filter(|x| x.is_finite()) {
-                Some(x) => write!(out, ",{x}"),
-                None => out.write_all(b","),
+        // A row's cells, in the columns' order: each the shortest text that reads back to the
+        // same bits, empty where the row has no such metric or it is not finite. Written in
+        // place, and without a lookup by name when the row's fields are the columns in order,
+        // as nearly every row's are (10⁵ rows and more).
+        fn cells<W: Write + ?Sized, T>(
+            out: &mut W,
+            names: &[&str],
+            fields: &[(&str, T)],
+            value: impl Fn(&T) -> f64,
+        ) -> std::io::Result<()> {
+            let in_order = fields.len() == names.len() && fields.iter().zip(names).all(|((k, _), n)| k == n);
+            for (i, n) in names.iter().enumerate() {
+                let field = if in_order { fields.get(i) } else { fields.iter().find(|(k, _)| k == n) };
+                match field.map(|(_, v)| value(v)).filter(|x| x.is_finite()) {
+                    Some(x) => write!(out, ",{x}")?,
+                    None => out.write_all(b",")?,
+                }
             }
+            Ok(())
         }
-        // Whether a row's fields are the columns, in their order, as nearly every row's are:
-        // then its cells need no lookup by name (each a search of the row, 10⁵ rows and more).
-        let in_columns = |fields: &mut dyn Iterator<Item = &str>| fields.eq(names.iter().copied());
         self.trials.visit(io, |t| {
             if t.metrics.is_empty() {
                 writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()))?;
@@ -542,15 +551,7 @@ impl Summary {
             for (joint, m) in &t.metrics {
                 let f = m.fields();
                 write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed)?;
-                if in_columns(&mut f.iter().map(|(k, _)| *k)) {
-                    for (_, v) in &f {
-                        cell(out, Some(*v))?;
-                    }
-                } else {
-                    for n in names {
-                        cell(out, f.iter().find(|(k, _)| k == n).map(|(_, v)| *v))?;
-                    }
-                }
+                cells(out, names, &f, |v| *v)?;
                 writeln!(out)?;
             }
             Ok(())
@@ -562,18 +563,9 @@ impl Summary {
             |_| {},
             |_, c| {
                 for j in &c.joints {
-                    let ordered = in_columns(&mut j.metrics.iter().map(|(k, _)| *k));
                     for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
                         write!(out, "{},{},{row},,", c.case, j.joint)?;
-                        if ordered {
-                            for (_, s) in &j.metrics {
-                                cell(out, Some(pick(*s)))?;
-                            }
-                        } else {
-                            for n in names {
-                                cell(out, j.get(n).map(pick))?;
-                            }
-                        }
+                        cells(out, names, &j.metrics, |s| pick(*s))?;
                         writeln!(out)?;
                     }
                 }
