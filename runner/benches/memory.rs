@@ -15,7 +15,8 @@
 //!   of that size is held to (20 s on two cores, 64 MiB, 100 MB), and whether it is met.
 //!   Then it is SIGKILLed at a random instant, resumed, SIGKILLed again and resumed to the
 //!   end; its tables must be the whole run's, byte for byte (the bench fails if not), and the
-//!   last resume's time and peak are printed too.
+//!   last resume's time and peak are printed too. The tables compared are summary.csv,
+//!   summary.json, summary.md, summary.parquet, manifest.json and report.md.
 
 use std::path::Path;
 use std::process::Command;
@@ -203,14 +204,14 @@ fn killed_twice() {
     let after_second = finished(&run_dir);
     let (succeeded, resumed, resume_peak) = measured(&resume);
     assert!(succeeded, "softtrack {resume:?} failed");
-    for table in ["summary.csv", "summary.json", "summary.md", "manifest.json", "report.md"] {
+    for table in ["summary.csv", "summary.json", "summary.md", "summary.parquet", "manifest.json", "report.md"] {
         let read = |d: &Path| std::fs::read(d.join(table)).unwrap();
         assert!(read(&run_dir) == read(&whole_dir), "{table} of the run killed twice differs from the whole run's");
     }
     println!(
         "large sweep killed {:.2} s after its first trial ({after_first} finished), resumed and killed {:.2} s after \
          the resume's first trial ({after_second}), resumed ({:.2} s, peak resident memory {:.1} MiB): summary.csv, \
-         summary.json, summary.md, manifest.json and report.md are the whole run's, byte for byte",
+         summary.json, summary.md, summary.parquet, manifest.json and report.md are the whole run's, byte for byte",
         first.as_secs_f64(),
         second.as_secs_f64(),
         resumed.as_secs_f64(),

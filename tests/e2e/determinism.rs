@@ -27,7 +27,7 @@ fn a_serial_run_gives_the_parallel_runs_summary_bit_for_bit() {
     let mut cmd = crate::util::experiment_command("q5.toml", &[] as &[&str], &tmp);
     let serial = crate::util::finished(cmd.args(["--jobs", "1"]).output().unwrap());
     assert!(serial.output.status.success(), "{}", serial.stderr());
-    for file in ["summary.json", "summary.csv", "manifest.json"] {
+    for file in ["summary.json", "summary.csv", "summary.parquet", "manifest.json"] {
         let read = |r: &crate::util::Run| std::fs::read(r.dir.join(file)).unwrap();
         assert_eq!(read(&serial), read(&parallel), "{file}");
     }
@@ -46,7 +46,7 @@ fn regression_a_run_gives_the_same_bits_whichever_sin_the_system_libm_picks() {
     let mut cmd = crate::util::experiment_command("harmonic-a.toml", &[] as &[&str], &tmp);
     let sse2 = crate::util::finished(cmd.env("GLIBC_TUNABLES", "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX").output().unwrap());
     assert!(sse2.output.status.success(), "{}", sse2.stderr());
-    for file in ["summary.json", "summary.csv"] {
+    for file in ["summary.json", "summary.csv", "summary.parquet"] {
         let read = |r: &crate::util::Run| std::fs::read(r.dir.join(file)).unwrap();
         assert!(read(&fma) == read(&sse2), "{file} differs between glibc's FMA and SSE2 sin and cos");
     }

@@ -20,8 +20,11 @@ fn rebuilds_the_tables_bit_for_bit(encoding: &str) {
     let dir = &run.dir;
     let files = ["summary.json", "summary.csv", "summary.md", "report.md", "plots/q5.svg", "plots/harmonic-a.svg"];
     let before: Vec<String> = files.iter().map(|f| std::fs::read_to_string(dir.join(f)).unwrap()).collect();
+    let parquet = std::fs::read(dir.join("summary.parquet")).unwrap();
     // Nothing but run.json (the case list) and the logs.
-    for f in ["summary.json", "summary.csv", "summary.md", "report.md", "manifest.json", "journal.jsonl"] {
+    for f in
+        ["summary.json", "summary.csv", "summary.md", "summary.parquet", "report.md", "manifest.json", "journal.jsonl"]
+    {
         std::fs::remove_file(dir.join(f)).unwrap();
     }
     std::fs::remove_dir_all(dir.join("plots")).unwrap();
@@ -30,6 +33,7 @@ fn rebuilds_the_tables_bit_for_bit(encoding: &str) {
     for (f, text) in files.iter().zip(&before) {
         assert_eq!(&std::fs::read_to_string(dir.join(f)).unwrap(), text, "{f} differs");
     }
+    assert!(std::fs::read(dir.join("summary.parquet")).unwrap() == parquet, "summary.parquet differs");
     // The plot is the paper's layout: angle, input and error for each of q5's two joints.
     let svg = &before[4];
     for title in ["angle θ1 (AB/AD)", "angle θ2 (F/E)", "control input u, fe", "error e = θ − θd, abad", "true θ"]

@@ -355,7 +355,8 @@ fn figure(name: &str) -> &'static str {
 fn report_page(cases: &[CaseInfo], summary: &Summary, plotted: &[Option<PathBuf>]) -> String {
     let mut out = format!("# {}: report\n\n", summary.experiment);
     out += "Tables: [summary.md](summary.md) (the paper's layout, with its values and our ratio), \
-            [summary.csv](summary.csv) (one row per trial and joint), [summary.json](summary.json); \
+            [summary.csv](summary.csv) (one row per trial and joint), [summary.json](summary.json), \
+            [summary.parquet](summary.parquet) (summary.csv's rows of every case, typed); \
             per-trial logs in [trials/](trials/) (MCAP; Foxglove opens them); provenance in \
             [run.json](run.json).\n\n";
     out += "Each plot is one case: per driven joint (rows) the angle, the control input and the \

@@ -12,6 +12,9 @@ use crate::trial::identity::{CaseInfo, Status, TrialOutcome};
 use crate::trial::metrics::Spread;
 use crate::trial::supervisor::FaultKind;
 
+/// The table of every case and trial, whatever the run's size (`analysis::parquet`).
+pub(crate) const PARQUET_FILE: &str = "summary.parquet";
+
 /// Most cases a run's tables list one by one (summary.md, the terminal): a page's worth.
 pub(crate) const LISTED_CASES: usize = 50;
 /// How many cases, the best, they list when a run has more.
@@ -57,6 +60,9 @@ impl JointSummary {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct CaseSummary {
+    /// Its place in the run's cases.
+    #[serde(skip)]
+    pub index: usize,
     pub case: String,
     pub trials: u32,
     pub completed: u32,
@@ -96,6 +102,9 @@ pub struct Summary {
     /// For a sweep, every case's cells, joint by joint, in plan order. Empty outside a sweep.
     cells: Vec<SweepCell>,
     pub trials: Trials,
+    /// The places in `trials` of the trials that did not complete or have loop timing: what
+    /// summary.md and manifest.json list of a run's trials besides the listed cases'.
+    notable: Vec<usize>,
     pub counts: Counts,
 }
 
@@ -129,6 +138,16 @@ impl Trials {
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The trials at `places` (ascending places in these), in that order.
+    fn subset(&self, places: &[usize]) -> Trials {
+        match self {
+            Trials::Held(v) => Trials::Held(places.iter().map(|&i| v[i].clone()).collect()),
+            Trials::Journal { path, offsets } => {
+                Trials::Journal { path: path.clone(), offsets: places.iter().map(|&i| offsets[i]).collect() }
+            }
+        }
     }
 
     /// `f` on each outcome in order. A journal that cannot be read back is an error that
@@ -193,7 +212,7 @@ impl CaseAccumulator {
         CaseAccumulator { trials: 0, completed: 0, per_trial: vec![Vec::new(); joints] }
     }
 
-    fn finish(self, case: &CaseInfo) -> CaseSummary {
+    fn finish(self, index: usize, case: &CaseInfo) -> CaseSummary {
         let joints = case
             .joints
             .iter()
@@ -210,6 +229,7 @@ impl CaseAccumulator {
             })
             .collect();
         CaseSummary {
+            index,
             case: case.name.to_string(),
             trials: self.trials,
             completed: self.completed,
@@ -219,40 +239,53 @@ impl CaseAccumulator {
     }
 }
 
+/// What [`each_case`] hands on, in order: each trial, and each case once its trials are over.
+enum Visit<'a> {
+    Trial(&'a TrialOutcome),
+    /// A case's place in the run and its summary.
+    Case(usize, CaseSummary),
+}
+
 /// Each case's summary in plan order, made from `trials` (in plan order, so a case's trials
-/// are together) and handed to `f` one case at a time; a case with no trial here (another
-/// shard's) has an empty one. `each` sees every trial first.
+/// are together) and handed to `f` one case at a time, after its trials; a case with no trial
+/// here (another shard's) has an empty one.
 fn each_case<E>(
     infos: &[CaseInfo],
     trials: &Trials,
     err: impl Fn(String) -> E,
-    mut each: impl FnMut(&TrialOutcome),
-    mut f: impl FnMut(usize, CaseSummary) -> Result<(), E>,
+    mut f: impl FnMut(Visit<'_>) -> Result<(), E>,
 ) -> Result<(), E> {
-    let empty = |c: usize| CaseAccumulator::new(infos[c].joints.len()).finish(&infos[c]);
-    // A trial's case by its name: a sweep of 10⁵ cases would search them for every trial.
-    let index: HashMap<&str, usize> = infos.iter().enumerate().map(|(i, c)| (&*c.name, i)).collect();
+    let empty = |c: usize| CaseAccumulator::new(infos[c].joints.len()).finish(c, &infos[c]);
     let mut current: Option<(usize, CaseAccumulator)> = None;
     // The first case neither handed on nor current.
     let mut next = 0;
     trials.visit(&err, |o| {
-        each(o);
-        let i = *index
-            .get(o.case.as_str())
-            .ok_or_else(|| err(format!("trial {} is of case {}, which the run does not have", o.trial, o.case)))?;
+        // A trial's case is the current one or, the trials being in plan order, one after it:
+        // looked for from there on, it is found in one pass over the cases for all the trials
+        // (a map of 10⁵ names was 3 MB more at the run's peak).
+        let i = match &current {
+            Some((c, _)) if *infos[*c].name == *o.case => *c,
+            _ => match (next..infos.len()).find(|&c| *infos[c].name == *o.case) {
+                Some(i) => i,
+                None if infos.iter().any(|c| *c.name == *o.case) => {
+                    return Err(err(format!("trial {} of case {} is out of plan order", o.trial, o.case)));
+                }
+                None => {
+                    return Err(err(format!("trial {} is of case {}, which the run does not have", o.trial, o.case)));
+                }
+            },
+        };
         if current.as_ref().is_none_or(|(c, _)| *c != i) {
             if let Some((c, acc)) = current.take() {
-                f(c, acc.finish(&infos[c]))?;
-            }
-            if i < next {
-                return Err(err(format!("trial {} of case {} is out of plan order", o.trial, o.case)));
+                f(Visit::Case(c, acc.finish(c, &infos[c])))?;
             }
             for c in next..i {
-                f(c, empty(c))?;
+                f(Visit::Case(c, empty(c)))?;
             }
             next = i + 1;
             current = Some((i, CaseAccumulator::new(infos[i].joints.len())));
         }
+        f(Visit::Trial(o))?;
         let (_, acc) = current.as_mut().expect("set just now");
         acc.trials += 1;
         if o.status == Status::Completed {
@@ -266,9 +299,9 @@ fn each_case<E>(
         Ok(())
     })?;
     if let Some((c, acc)) = current {
-        f(c, acc.finish(&infos[c]))?;
+        f(Visit::Case(c, acc.finish(c, &infos[c])))?;
     }
-    (next..infos.len()).try_for_each(|c| f(c, empty(c)))
+    (next..infos.len()).try_for_each(|c| f(Visit::Case(c, empty(c))))
 }
 
 /// The cases a run's tables list one by one, chosen as the cases come (see
@@ -328,32 +361,41 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
     // Made to size: grown by doubling, 10⁵ points' cells held the old and the new room at once.
     let mut cells = Vec::with_capacity(if swept { infos.iter().map(|c| c.joints.len()).sum() } else { 0 });
     let mut listing = Listing::new(infos.len());
+    let (mut at, mut notable) = (0, Vec::new());
     each_case(
         infos,
         &trials,
         |e| e,
-        |o| {
-            if o.status != Status::Completed {
-                counts.not_completed += 1;
-            }
-            match o.fault_kind {
-                Some(FaultKind::Interrupted) => counts.interrupted = true,
-                Some(FaultKind::NotReady) => counts.not_ready = true,
-                _ => {}
-            }
-            for m in o.metrics.values() {
-                let fields = m.fields();
-                if fields.len() > columns.len() {
-                    columns = fields.into_iter().map(|(n, _)| n).collect();
+        |visit| {
+            match visit {
+                Visit::Trial(o) => {
+                    if o.status != Status::Completed {
+                        counts.not_completed += 1;
+                    }
+                    if o.status != Status::Completed || o.loop_timing.is_some() {
+                        notable.push(at);
+                    }
+                    at += 1;
+                    match o.fault_kind {
+                        Some(FaultKind::Interrupted) => counts.interrupted = true,
+                        Some(FaultKind::NotReady) => counts.not_ready = true,
+                        _ => {}
+                    }
+                    for m in o.metrics.values() {
+                        let fields = m.fields();
+                        if fields.len() > columns.len() {
+                            columns = fields.into_iter().map(|(n, _)| n).collect();
+                        }
+                    }
+                }
+                Visit::Case(c, case) => {
+                    by_case.push(CaseCount { trials: case.trials, completed: case.completed });
+                    if swept {
+                        cells.extend(case.joints.iter().map(sweep_cell));
+                    }
+                    listing.offer(c, case);
                 }
             }
-        },
-        |c, case| {
-            by_case.push(CaseCount { trials: case.trials, completed: case.completed });
-            if swept {
-                cells.extend(case.joints.iter().map(sweep_cell));
-            }
-            listing.offer(c, case);
             Ok(())
         },
     )?;
@@ -364,6 +406,7 @@ pub(crate) fn summarise(experiment: &str, infos: &[CaseInfo], trials: Trials) ->
         columns,
         cells,
         trials,
+        notable,
         counts,
     })
 }
@@ -378,22 +421,30 @@ impl Serialize for Num {
     }
 }
 
-/// manifest.json: every trial's outcome, as the journal has it.
-pub(crate) fn write_manifest<W: Write + ?Sized>(w: &mut W, trials: &Trials) -> std::io::Result<()> {
-    struct All<'a>(&'a Trials);
-    impl Serialize for All<'_> {
+/// manifest.json: each trial's outcome, as the journal has it: every trial's, or in a run of
+/// more than [`LISTED_CASES`] cases those of the cases summary.md lists and every trial that
+/// did not complete.
+pub(crate) fn write_manifest<W: Write + ?Sized>(w: &mut W, summary: &Summary) -> std::io::Result<()> {
+    struct Shown<'a>(&'a Summary, &'a Trials);
+    impl Serialize for Shown<'_> {
         fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
             use serde::ser::{Error, SerializeSeq};
-            let mut seq = s.serialize_seq(Some(self.0.len()))?;
-            self.0.visit(S::Error::custom, |t| seq.serialize_element(t))?;
+            let mut seq = s.serialize_seq(None)?;
+            self.1.visit(S::Error::custom, |t| {
+                if self.0.shows(&t.case) || t.status != Status::Completed { seq.serialize_element(t) } else { Ok(()) }
+            })?;
             seq.end()
         }
     }
     #[derive(Serialize)]
     struct Manifest<'a> {
-        trials: All<'a>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        listed: Option<Unlisted>,
+        trials: Shown<'a>,
     }
-    serde_json::to_writer_pretty(&mut *w, &Manifest { trials: All(trials) })?;
+    let shown = summary.shown_trials();
+    let trials = Shown(summary, shown.as_ref().unwrap_or(&summary.trials));
+    serde_json::to_writer_pretty(&mut *w, &Manifest { listed: summary.unlisted(), trials })?;
     w.write_all(b"\n")
 }
 
@@ -425,6 +476,23 @@ struct CaseJson<'a> {
     joints: BTreeMap<&'a str, JointJson>,
 }
 
+impl CaseJson<'_> {
+    fn of(c: &CaseSummary) -> CaseJson<'_> {
+        let joints = c
+            .joints
+            .iter()
+            .map(|j| {
+                let metrics =
+                    j.metrics.iter().map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) })).collect();
+                let paper =
+                    paper_value(&c.case, &j.joint).map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
+                (j.joint.as_str(), JointJson { metrics, paper })
+            })
+            .collect();
+        CaseJson { case: &c.case, trials: c.trials, completed: c.completed, aborted: c.aborted, joints }
+    }
+}
+
 #[derive(Serialize)]
 struct TrialJson<'a> {
     case: &'a str,
@@ -437,61 +505,72 @@ struct TrialJson<'a> {
     loop_timing: Option<&'a crate::trial::metrics::LoopTiming>,
 }
 
+/// What a row of summary.csv and summary.parquet is of.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum RowOf {
+    /// A trial: its repetition (from 1), how it ended, its seed.
+    Trial { repetition: u32, status: Status, seed: u64 },
+    /// The mean over the case's completed trials.
+    Mean,
+    /// Their SD.
+    Sd,
+}
+
+/// One row of summary.csv and summary.parquet: a trial's joint (a trial with no metrics has
+/// one row, with no joint), or the mean or the SD of a case's joint.
+pub(crate) struct Row<'a> {
+    pub case: &'a str,
+    pub joint: Option<&'a str>,
+    pub of: RowOf,
+    /// The values of the metric columns ([`Summary::columns`]): NaN where the row has no such
+    /// metric or it is not finite.
+    pub values: &'a [f64],
+}
+
+/// `values` from `fields` by the columns' `names`: without a lookup when the fields are the
+/// columns in order, as nearly every row's are; else by name (a truth column in some trials
+/// only). NaN where a field is missing or not finite.
+fn fill<T>(values: &mut [f64], names: &[&str], fields: &[(&str, T)], value: impl Fn(&T) -> f64) {
+    let in_order = fields.len() == names.len() && fields.iter().zip(names).all(|((k, _), n)| k == n);
+    for (i, (n, v)) in names.iter().zip(values.iter_mut()).enumerate() {
+        let field = if in_order { fields.get(i) } else { fields.iter().find(|(k, _)| k == n) };
+        *v = field.map(|(_, x)| value(x)).filter(|x| x.is_finite()).unwrap_or(f64::NAN);
+    }
+}
+
+/// In summary.json and manifest.json of a run of more than [`LISTED_CASES`]: what they hold
+/// of it.
+#[derive(Serialize)]
+struct Unlisted {
+    cases_in_run: usize,
+    cases_listed: usize,
+    chosen_by: &'static str,
+    every_case_in: &'static str,
+}
+
 impl Summary {
-    /// summary.json: everything, deterministically (no time, no path, no run id), written
-    /// as it is serialised. `infos` are the run's cases, in plan order.
-    pub fn write_json<W: Write + ?Sized>(&self, infos: &[CaseInfo], w: &mut W) -> std::io::Result<()> {
+    /// summary.json: the cases it shows ([`Summary::lists_every_case`]) and their trials,
+    /// every metric, deterministically (no time, no path, no run id), written as it is
+    /// serialised.
+    pub fn write_json<W: Write + ?Sized>(&self, w: &mut W) -> std::io::Result<()> {
         #[derive(Serialize)]
-        struct SummaryJson<'a, C, T> {
+        struct SummaryJson<'a, T> {
             experiment: &'a str,
-            cases: C,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            listed: Option<Unlisted>,
+            cases: Vec<CaseJson<'a>>,
             trials: T,
         }
-        /// The cases' rows, each made from its trials as it is written: a sweep may have 10⁵.
-        struct CaseRows<'a>(&'a [CaseInfo], &'a Trials);
-        impl Serialize for CaseRows<'_> {
-            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                use serde::ser::{Error, SerializeSeq};
-                let mut seq = s.serialize_seq(Some(self.0.len()))?;
-                each_case(
-                    self.0,
-                    self.1,
-                    S::Error::custom,
-                    |_| {},
-                    |_, c| {
-                        seq.serialize_element(&CaseJson {
-                            case: &c.case,
-                            trials: c.trials,
-                            completed: c.completed,
-                            aborted: c.aborted,
-                            joints: c
-                                .joints
-                                .iter()
-                                .map(|j| {
-                                    let metrics = j
-                                        .metrics
-                                        .iter()
-                                        .map(|(n, s)| (*n, MeanSd { mean: Num(s.mean), sd: Num(s.sd) }))
-                                        .collect();
-                                    let paper = paper_value(&c.case, &j.joint)
-                                        .map(|(mse_mrad2, rmse_mrad)| PaperCell { mse_mrad2, rmse_mrad });
-                                    (j.joint.as_str(), JointJson { metrics, paper })
-                                })
-                                .collect(),
-                        })
-                    },
-                )?;
-                seq.end()
-            }
-        }
-        let cases = CaseRows(infos, &self.trials);
         /// The trials' rows, read one at a time.
-        struct TrialRows<'a>(&'a Trials);
+        struct TrialRows<'a>(&'a Summary, &'a Trials);
         impl Serialize for TrialRows<'_> {
             fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
                 use serde::ser::{Error, SerializeSeq};
-                let mut seq = s.serialize_seq(Some(self.0.len()))?;
-                self.0.visit(S::Error::custom, |t| {
+                let mut seq = s.serialize_seq(None)?;
+                self.1.visit(S::Error::custom, |t| {
+                    if !self.0.shows(&t.case) {
+                        return Ok(());
+                    }
                     seq.serialize_element(&TrialJson {
                         case: &t.case,
                         repetition: t.repetition + 1,
@@ -509,69 +588,155 @@ impl Summary {
                 seq.end()
             }
         }
-        let trials = TrialRows(&self.trials);
-        serde_json::to_writer_pretty(&mut *w, &SummaryJson { experiment: &self.experiment, cases, trials })?;
+        let cases = self.listed_in_order().into_iter().map(CaseJson::of).collect();
+        let shown = self.shown_trials();
+        let trials = TrialRows(self, shown.as_ref().unwrap_or(&self.trials));
+        let json = SummaryJson { experiment: &self.experiment, listed: self.unlisted(), cases, trials };
+        serde_json::to_writer_pretty(&mut *w, &json)?;
         w.write_all(b"\n")
     }
 
-    /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
-    /// joint. `infos` are the run's cases, in plan order.
-    pub fn write_csv<W: Write + ?Sized>(&self, infos: &[CaseInfo], out: &mut W) -> std::io::Result<()> {
-        let io = std::io::Error::other;
+    /// Whether a run of this many cases has every case in summary.csv, summary.json and
+    /// manifest.json; a larger one has there only the cases summary.md lists.
+    pub fn lists_every_case(&self) -> bool {
+        self.by_case.len() <= LISTED_CASES
+    }
+
+    /// Whether summary.csv, summary.json and manifest.json show the trials of `case`.
+    fn shows(&self, case: &str) -> bool {
+        self.lists_every_case() || self.listed.iter().any(|c| c.case == case)
+    }
+
+    /// The listed cases in the run's order (the listing is best first).
+    fn listed_in_order(&self) -> Vec<&CaseSummary> {
+        let mut listed: Vec<&CaseSummary> = self.listed.iter().collect();
+        listed.sort_by_key(|c| c.index);
+        listed
+    }
+
+    /// Where each listed case's trials are in `trials`, in the run's order: a case's trials
+    /// are together, in plan order, so its place follows from the counts of the cases before.
+    fn listed_places(&self) -> Vec<(&CaseSummary, std::ops::Range<usize>)> {
+        let listed = self.listed_in_order();
+        let mut out = Vec::with_capacity(listed.len());
+        let (mut case, mut at) = (0, 0usize);
+        for c in listed {
+            at += self.by_case[case..c.index].iter().map(|n| n.trials as usize).sum::<usize>();
+            let n = self.by_case[c.index].trials as usize;
+            out.push((c, at..at + n));
+            (case, at) = (c.index + 1, at + n);
+        }
+        out
+    }
+
+    /// The trials summary.json, summary.md and manifest.json look at: none is `trials`
+    /// itself (every case is listed); else those of the listed cases, and every trial that
+    /// did not complete or has loop timing, in plan order.
+    fn shown_trials(&self) -> Option<Trials> {
+        if self.lists_every_case() {
+            return None;
+        }
+        let mut places: Vec<usize> = self.listed_places().into_iter().flat_map(|(_, r)| r).collect();
+        places.extend(&self.notable);
+        places.sort_unstable();
+        places.dedup();
+        Some(self.trials.subset(&places))
+    }
+
+    /// The rows of summary.csv (`every` false: of the cases it shows) or of summary.parquet
+    /// (`every`: of every case), case by case in the run's order: each of the case's trials'
+    /// rows, in plan order, then its mean and SD rows. `infos` are the run's cases, in plan
+    /// order.
+    pub(crate) fn each_row<E>(
+        &self,
+        infos: &[CaseInfo],
+        every: bool,
+        err: impl Fn(String) -> E,
+        mut f: impl FnMut(&Row<'_>) -> Result<(), E>,
+    ) -> Result<(), E> {
         let names = &self.columns;
+        let mut values = vec![f64::NAN; names.len()];
+        let mut trial_rows = |t: &TrialOutcome, f: &mut dyn FnMut(&Row<'_>) -> Result<(), E>| {
+            let of = RowOf::Trial { repetition: t.repetition + 1, status: t.status, seed: t.seed };
+            if t.metrics.is_empty() {
+                values.fill(f64::NAN);
+                f(&Row { case: &t.case, joint: None, of, values: &values })?;
+            }
+            for (joint, m) in &t.metrics {
+                fill(&mut values, names, &m.fields(), |v| *v);
+                f(&Row { case: &t.case, joint: Some(joint), of, values: &values })?;
+            }
+            Ok(())
+        };
+        let mut values = vec![f64::NAN; names.len()];
+        let mut case_rows = |c: &CaseSummary, f: &mut dyn FnMut(&Row<'_>) -> Result<(), E>| {
+            for j in &c.joints {
+                for (of, pick) in
+                    [(RowOf::Mean, (|s: Spread| s.mean) as fn(Spread) -> f64), (RowOf::Sd, |s: Spread| s.sd)]
+                {
+                    fill(&mut values, names, &j.metrics, |s| pick(*s));
+                    f(&Row { case: &c.case, joint: Some(&j.joint), of, values: &values })?;
+                }
+            }
+            Ok(())
+        };
+        if every || self.lists_every_case() {
+            // One pass over the trials, each case's summary made again as its trials end.
+            return each_case(infos, &self.trials, &err, |visit| match visit {
+                Visit::Trial(t) => trial_rows(t, &mut f),
+                Visit::Case(_, c) => case_rows(&c, &mut f),
+            });
+        }
+        // Only the listed cases: each one's trials from where they are, and its summary.
+        for (c, places) in self.listed_places() {
+            self.trials.subset(&places.collect::<Vec<_>>()).visit(&err, |t| trial_rows(t, &mut f))?;
+            case_rows(c, &mut f)?;
+        }
+        Ok(())
+    }
+
+    /// summary.csv's and summary.parquet's metric columns, after `case`, `joint`, `row`,
+    /// `status` and `seed`.
+    pub(crate) fn columns(&self) -> &[&'static str] {
+        &self.columns
+    }
+
+    /// summary.csv: one row per trial and joint, then a `mean` and an `sd` row per case and
+    /// joint, of the cases it shows ([`Summary::lists_every_case`]). `infos` are the run's
+    /// cases, in plan order.
+    pub fn write_csv<W: Write + ?Sized>(&self, infos: &[CaseInfo], out: &mut W) -> std::io::Result<()> {
         write!(out, "case,joint,row,status,seed")?;
-        for n in names {
+        for n in &self.columns {
             write!(out, ",{n}")?;
         }
         writeln!(out)?;
-        // A row's cells, in the columns' order: each the shortest text that reads back to the
-        // same bits, empty where the row has no such metric or it is not finite. Written in
-        // place, and without a lookup by name when the row's fields are the columns in order,
-        // as nearly every row's are (10⁵ rows and more).
-        fn cells<W: Write + ?Sized, T>(
-            out: &mut W,
-            names: &[&str],
-            fields: &[(&str, T)],
-            value: impl Fn(&T) -> f64,
-        ) -> std::io::Result<()> {
-            let in_order = fields.len() == names.len() && fields.iter().zip(names).all(|((k, _), n)| k == n);
-            for (i, n) in names.iter().enumerate() {
-                let field = if in_order { fields.get(i) } else { fields.iter().find(|(k, _)| k == n) };
-                match field.map(|(_, v)| value(v)).filter(|x| x.is_finite()) {
-                    Some(x) => write!(out, ",{x}")?,
-                    None => out.write_all(b",")?,
+        // Each cell the shortest text that reads back to the same bits, empty where the row
+        // has no such metric or it is not finite; written in place (10⁵ rows and more).
+        self.each_row(infos, false, std::io::Error::other, |r| {
+            write!(out, "{},{},", r.case, r.joint.unwrap_or(""))?;
+            match r.of {
+                RowOf::Trial { repetition, status, seed } => write!(out, "{repetition},{status},{seed}")?,
+                RowOf::Mean => out.write_all(b"mean,,")?,
+                RowOf::Sd => out.write_all(b"sd,,")?,
+            }
+            for x in r.values {
+                match x.is_finite() {
+                    true => write!(out, ",{x}")?,
+                    false => out.write_all(b",")?,
                 }
             }
-            Ok(())
-        }
-        self.trials.visit(io, |t| {
-            if t.metrics.is_empty() {
-                writeln!(out, "{},,{},{},{}{}", t.case, t.repetition + 1, t.status, t.seed, ",".repeat(names.len()))?;
-            }
-            for (joint, m) in &t.metrics {
-                let f = m.fields();
-                write!(out, "{},{joint},{},{},{}", t.case, t.repetition + 1, t.status, t.seed)?;
-                cells(out, names, &f, |v| *v)?;
-                writeln!(out)?;
-            }
-            Ok(())
-        })?;
-        each_case(
-            infos,
-            &self.trials,
-            io,
-            |_| {},
-            |_, c| {
-                for j in &c.joints {
-                    for (row, pick) in [("mean", (|s: Spread| s.mean) as fn(Spread) -> f64), ("sd", |s: Spread| s.sd)] {
-                        write!(out, "{},{},{row},,", c.case, j.joint)?;
-                        cells(out, names, &j.metrics, |s| pick(*s))?;
-                        writeln!(out)?;
-                    }
-                }
-                Ok(())
-            },
-        )
+            out.write_all(b"\n")
+        })
+    }
+
+    /// What summary.json and manifest.json say of the cases they leave out, if any.
+    fn unlisted(&self) -> Option<Unlisted> {
+        (!self.lists_every_case()).then(|| Unlisted {
+            cases_in_run: self.by_case.len(),
+            cases_listed: self.listed.len(),
+            chosen_by: "the lowest MSE summed over the case's joints",
+            every_case_in: PARQUET_FILE,
+        })
     }
 
     /// What the tables say of the cases they leave out, if any.
@@ -579,8 +744,8 @@ impl Summary {
         (self.by_case.len() > LISTED_CASES).then(|| {
             format!(
                 "This run has {} cases, more than {LISTED_CASES}: the tables below list the {BEST_CASES} with \
-                 the lowest MSE (summed over their joints), best first. summary.csv and summary.json hold \
-                 every case{}.\n\n",
+                 the lowest MSE (summed over their joints), best first, and summary.csv and summary.json \
+                 list them too. summary.parquet has the rows of every case and every trial{}.\n\n",
                 self.by_case.len(),
                 if infos.iter().any(|c| !c.sweep.is_empty()) {
                     ", and the Sweep section shows them all over the grid"
@@ -691,7 +856,8 @@ impl Summary {
         // Only rig trials have loop timing and few trials abort: these lists stay short.
         let mut timed: Vec<(String, u32, crate::trial::metrics::LoopTiming)> = Vec::new();
         let mut aborted: Vec<(String, u32, String)> = Vec::new();
-        self.trials.visit(std::io::Error::other, |t| {
+        let shown = self.shown_trials();
+        shown.as_ref().unwrap_or(&self.trials).visit(std::io::Error::other, |t| {
             if let Some(l) = t.loop_timing {
                 timed.push((t.case.clone(), t.repetition, l));
             }
@@ -862,7 +1028,7 @@ impl Summary {
         if self.by_case.len() > LISTED_CASES {
             let _ = writeln!(
                 out,
-                "(the {BEST_CASES} of {} cases with the lowest MSE; summary.csv has every case)",
+                "(the {BEST_CASES} of {} cases with the lowest MSE; summary.parquet has every case)",
                 self.by_case.len()
             );
         }
@@ -883,11 +1049,11 @@ fn mse_cell(case: &str, j: &JointSummary) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::trial::metrics::{ByJoint, ErrorStats, JointMetrics};
 
-    fn case(name: &str, repetitions: u32) -> CaseInfo {
+    pub(crate) fn case(name: &str, repetitions: u32) -> CaseInfo {
         CaseInfo {
             name: name.into(),
             description: "".into(),
@@ -900,7 +1066,7 @@ mod tests {
         }
     }
 
-    fn completed(trial: usize, case: &str, repetition: u32, mse_rad2: f64) -> TrialOutcome {
+    pub(crate) fn completed(trial: usize, case: &str, repetition: u32, mse_rad2: f64) -> TrialOutcome {
         let m = JointMetrics {
             samples: 50,
             measured: ErrorStats { mse_rad2, rmse_rad: mse_rad2.sqrt(), ..Default::default() },
@@ -912,7 +1078,7 @@ mod tests {
         }
     }
 
-    fn aborted(trial: usize, case: &str, repetition: u32, kind: FaultKind) -> TrialOutcome {
+    pub(crate) fn aborted(trial: usize, case: &str, repetition: u32, kind: FaultKind) -> TrialOutcome {
         TrialOutcome {
             status: Status::Aborted,
             fault_kind: Some(kind),
@@ -921,11 +1087,11 @@ mod tests {
         }
     }
 
-    fn mixed_cases() -> [CaseInfo; 2] {
+    pub(crate) fn mixed_cases() -> [CaseInfo; 2] {
         [case("q1", 3), case("q2", 1)]
     }
 
-    fn summary(trials: Vec<TrialOutcome>) -> Summary {
+    pub(crate) fn summary(trials: Vec<TrialOutcome>) -> Summary {
         summarise("e", &mixed_cases(), Trials::Held(trials)).unwrap()
     }
 
@@ -940,7 +1106,7 @@ mod tests {
     }
 
     #[test]
-    fn a_run_of_many_cases_lists_its_best_in_the_tables_and_keeps_every_case_in_the_csv() {
+    fn a_run_of_many_cases_lists_its_best_in_the_tables() {
         // 60 cases whose MSE falls and rises again; the one with no completed trial is last.
         let names: Vec<String> = (0..60).map(|i| format!("c{i:02}")).collect();
         let infos: Vec<CaseInfo> = names.iter().map(|n| case(n, 1)).collect();
@@ -973,11 +1139,38 @@ mod tests {
         assert!(!md.contains("| c00 |"), "a case with no completed trial ranks last");
         let terminal = s.to_terminal();
         assert_eq!(terminal.lines().skip(1).filter(|l| l.starts_with('c')).count(), 20, "{terminal}");
-        assert!(terminal.ends_with("(the 20 of 60 cases with the lowest MSE; summary.csv has every case)\n"));
+        assert!(terminal.ends_with("(the 20 of 60 cases with the lowest MSE; summary.parquet has every case)\n"));
+        // summary.csv, summary.json and manifest.json: the 20, in the run's order; and in
+        // summary.json and the manifest, what they leave out. summary.parquet: every case.
         let mut csv = Vec::new();
         s.write_csv(&infos, &mut csv).unwrap();
         let csv = String::from_utf8(csv).unwrap();
-        assert!(names.iter().all(|n| csv.contains(&format!("\n{n},abad,"))), "{csv}");
+        let cases_of = |rows: &[String]| -> Vec<String> {
+            let mut cases: Vec<String> = rows.iter().map(|r| r.split(',').next().unwrap().to_string()).collect();
+            cases.dedup();
+            cases
+        };
+        let csv_rows: Vec<String> = csv.lines().skip(1).map(String::from).collect();
+        let listed: Vec<String> = (21..=40).map(|i| format!("c{i}")).collect();
+        // Case by case: its trial's row, then its mean and SD rows.
+        assert_eq!(cases_of(&csv_rows), listed, "{csv}");
+        assert_eq!(csv_rows.len(), 20 * 3);
+        let mut json = Vec::new();
+        s.write_json(&mut json).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        let json_cases: Vec<&str> =
+            json["cases"].as_array().unwrap().iter().map(|c| c["case"].as_str().unwrap()).collect();
+        assert_eq!(json_cases, listed);
+        assert_eq!(json["trials"].as_array().unwrap().len(), 20);
+        assert_eq!(json["listed"]["cases_in_run"], 60);
+        assert_eq!(json["listed"]["every_case_in"], "summary.parquet");
+        let mut manifest = Vec::new();
+        write_manifest(&mut manifest, &s).unwrap();
+        let manifest: serde_json::Value = serde_json::from_slice(&manifest).unwrap();
+        let trials: Vec<&str> =
+            manifest["trials"].as_array().unwrap().iter().map(|t| t["case"].as_str().unwrap()).collect();
+        // c00 did not complete: the manifest has it too.
+        assert_eq!(trials, [&["c00"], &listed.iter().map(String::as_str).collect::<Vec<_>>()[..]].concat());
         // Up to 50 cases, every one is listed in the run's order, with no note.
         let s = summarise("e", &infos[..50], Trials::Held((1..50).map(|i| completed(i, &names[i], 0, 1e-6)).collect()))
             .unwrap();
@@ -999,16 +1192,16 @@ mod tests {
         assert_eq!(s.by_case.len(), 2000);
         assert!(s.by_case.iter().all(|c| *c == CaseCount { trials: 1, completed: 1 }));
         let mut json = Vec::new();
-        s.write_json(&infos, &mut json).unwrap();
+        s.write_json(&mut json).unwrap();
         let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
         let cases = json["cases"].as_array().unwrap();
-        assert_eq!(cases.len(), 2000);
-        assert_eq!(cases[1999]["case"], "c1999");
-        assert_eq!(cases[1999]["joints"]["abad"]["metrics"]["mse_rad2"]["mean"], 2e-3);
+        assert_eq!(cases.len(), BEST_CASES);
+        assert_eq!(cases[19]["case"], "c0019");
+        assert_eq!(cases[19]["joints"]["abad"]["metrics"]["mse_rad2"]["mean"], 1e-6 * 20.0);
         let mut csv = Vec::new();
         s.write_csv(&infos, &mut csv).unwrap();
         let means = String::from_utf8(csv).unwrap().lines().filter(|l| l.contains(",mean,")).count();
-        assert_eq!(means, 2000);
+        assert_eq!(means, BEST_CASES);
     }
 
     #[test]
@@ -1017,7 +1210,7 @@ mod tests {
         let s = summary(vec![completed(3, "q2", 0, 5e-6)]);
         assert_eq!(s.by_case, [CaseCount { trials: 0, completed: 0 }, CaseCount { trials: 1, completed: 1 }]);
         let mut json = Vec::new();
-        s.write_json(&mixed_cases(), &mut json).unwrap();
+        s.write_json(&mut json).unwrap();
         let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
         assert_eq!(json["cases"][0]["case"], "q1");
         assert_eq!(json["cases"][0]["trials"], 0);
@@ -1066,14 +1259,16 @@ mod tests {
         s.write_csv(&mixed_cases(), &mut csv).unwrap();
         let csv = String::from_utf8(csv).unwrap();
         let rows: Vec<&str> = csv.lines().collect();
-        // `row` is the repetition, then `mean` and `sd` over the case.
+        // `row` is the repetition, then `mean` and `sd` over the case, case by case.
         assert!(rows[0].starts_with("case,joint,row,status,seed,"), "{}", rows[0]);
         assert_eq!(rows.len(), 1 + 4 + 2 * 2, "{csv}");
-        assert!(rows[5].starts_with("q1,abad,mean,,"), "{}", rows[5]);
+        assert!(rows[4].starts_with("q1,abad,mean,,"), "{}", rows[4]);
+        assert!(rows[5].starts_with("q1,abad,sd,,"), "{}", rows[5]);
+        assert!(rows[6].starts_with("q2,abad,1,completed,7,"), "{}", rows[6]);
         assert!(rows[1].starts_with("q1,abad,1,completed,7,"), "{}", rows[1]);
         assert!(rows[2].starts_with("q1,,2,aborted,7"), "{}", rows[2]);
         let mut json = Vec::new();
-        s.write_json(&mixed_cases(), &mut json).unwrap();
+        s.write_json(&mut json).unwrap();
         let json: serde_json::Value = serde_json::from_slice(&json).unwrap();
         let reps: Vec<u64> =
             json["trials"].as_array().unwrap().iter().map(|t| t["repetition"].as_u64().unwrap()).collect();

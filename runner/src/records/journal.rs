@@ -7,6 +7,11 @@
 //! has a complete log on disk; one with only `started` was cut off, and its log is partial.
 //! A trial skipped without starting gets only a `finished` line, with status `skipped`.
 //! The run's tables are written from the journal, so a run never holds its outcomes.
+//!
+//! A run of more than 50 cases compresses its journal once its tables are written
+//! ([`compact`]): `journal.jsonl.zst` holds the same lines (`zstdcat` prints them), at about a
+//! fifth of the size, since a sweep's journal is most of its folder. Every reader here reads
+//! either file, and a resume that appends to it makes it plain text again first.
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
@@ -20,6 +25,8 @@ use serde::{Deserialize, Serialize};
 use crate::trial::identity::TrialOutcome;
 
 pub const FILE_NAME: &str = "journal.jsonl";
+/// The journal once compressed ([`compact`]).
+pub const COMPACT_NAME: &str = "journal.jsonl.zst";
 
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(tag = "state", rename_all = "lowercase")]
@@ -173,12 +180,68 @@ pub fn repair(run_dir: &Path) -> Result<Option<TornTail>, JournalError> {
     Ok(Some(TornTail { line: lines + 1, bytes: size - keep }))
 }
 
+/// The journal's lines as written, from journal.jsonl or, compacted, from journal.jsonl.zst,
+/// with the file's name for errors; none if there is neither (the run died before its first
+/// trial).
+fn lines(run_dir: &Path) -> Result<Option<(Box<dyn std::io::BufRead>, String)>, JournalError> {
+    for (name, compressed) in [(FILE_NAME, false), (COMPACT_NAME, true)] {
+        let path = run_dir.join(name);
+        let shown = path.display().to_string();
+        let file = match crate::storage::open_regular(&path) {
+            Ok((file, _)) => file,
+            Err(e) if e.is_not_found() => continue,
+            Err(e) => return Err(e.into()),
+        };
+        if !compressed {
+            return Ok(Some((Box::new(std::io::BufReader::new(file)), shown)));
+        }
+        let decoder = zstd::Decoder::new(file).map_err(|source| JournalError::Read { path: shown.clone(), source })?;
+        return Ok(Some((Box::new(std::io::BufReader::new(decoder)), shown)));
+    }
+    Ok(None)
+}
+
+/// Compress `<run_dir>/journal.jsonl`, which nothing appends to any more, into
+/// `journal.jsonl.zst`, written whole and synced under a temporary name first, then remove
+/// it. zstd's level 1, with its frame's checksum: at 10⁵ trials its 202 MB become about 41 MB
+/// in a second (level 3 made 49 MB, level 9 44 MB in ten times the time).
+pub fn compact(run_dir: &Path) -> Result<(), JournalError> {
+    let path = run_dir.join(FILE_NAME);
+    let (file, _) = crate::storage::open_regular(&path)?;
+    crate::storage::write_atomic_with(&run_dir.join(COMPACT_NAME), |w| {
+        let mut encoder = zstd::Encoder::new(w, 1)?;
+        encoder.include_checksum(true)?;
+        std::io::copy(&mut std::io::BufReader::new(file), &mut encoder)?;
+        encoder.finish().map(drop)
+    })?;
+    std::fs::remove_file(&path).map_err(|source| JournalError::Write { path: path.display().to_string(), source })?;
+    crate::storage::sync_dir(run_dir)?;
+    Ok(())
+}
+
+/// Make a compacted journal plain text again, to be appended to: journal.jsonl is written
+/// whole and synced under a temporary name, then journal.jsonl.zst goes. Nothing to do for a
+/// plain journal (had a crash left both, the plain one is the whole journal too).
+fn expand(run_dir: &Path) -> Result<(), JournalError> {
+    let (path, compacted) = (run_dir.join(FILE_NAME), run_dir.join(COMPACT_NAME));
+    if path.exists() || !compacted.exists() {
+        return Ok(());
+    }
+    let Some((mut lines, _)) = lines(run_dir)? else { return Ok(()) };
+    crate::storage::write_atomic_with(&path, |w| std::io::copy(&mut lines, w).map(drop))?;
+    std::fs::remove_file(&compacted)
+        .map_err(|source| JournalError::Write { path: compacted.display().to_string(), source })?;
+    crate::storage::sync_dir(run_dir)?;
+    Ok(())
+}
+
 impl Journal {
     /// Open `<run_dir>/journal.jsonl` for appending, creating it if needed (durably), after
     /// cutting off a torn last line ([`repair`]), which is returned.
     pub fn open(run_dir: &Path) -> Result<(Journal, Option<TornTail>), JournalError> {
         let path = run_dir.join(FILE_NAME);
         let shown = || path.display().to_string();
+        expand(run_dir)?;
         let torn = repair(run_dir)?;
         let existed = path.exists();
         let file = OpenOptions::new()
@@ -416,13 +479,10 @@ pub struct Replay {
 /// other line that does not parse is an error, since the journal would then be lying.
 /// It is read a line at a time, so no limit on its size applies.
 pub fn read(run_dir: &Path) -> Result<Replay, JournalError> {
-    let path = run_dir.join(FILE_NAME);
-    let file = match crate::storage::open_regular(&path) {
-        Ok((file, _)) => file,
-        Err(e) if e.is_not_found() => return Ok(Replay::default()),
-        Err(e) => return Err(e.into()),
-    };
-    parse(std::io::BufReader::new(file), &path.display().to_string())
+    match lines(run_dir)? {
+        Some((lines, shown)) => parse(lines, &shown),
+        None => Ok(Replay::default()),
+    }
 }
 
 /// [`read`] of a journal's bytes, `shown` naming it in errors. The torn last line may end
@@ -451,14 +511,9 @@ pub struct Ended {
 /// otherwise hold the whole journal and every outcome in it. Every line is still read whole,
 /// so a damaged one is the same error.
 pub fn read_ended(run_dir: &Path) -> Result<BTreeMap<usize, Ended>, JournalError> {
-    let path = run_dir.join(FILE_NAME);
-    let file = match crate::storage::open_regular(&path) {
-        Ok((file, _)) => file,
-        Err(e) if e.is_not_found() => return Ok(BTreeMap::new()),
-        Err(e) => return Err(e.into()),
-    };
+    let Some((lines, shown)) = lines(run_dir)? else { return Ok(BTreeMap::new()) };
     let mut ended = BTreeMap::new();
-    each_line(std::io::BufReader::new(file), &path.display().to_string(), |line| {
+    each_line(lines, &shown, |line| {
         if let Line::Finished { trial, outcome } = line {
             let unfinished = outcome.unfinished();
             let completed = outcome.status == crate::trial::identity::Status::Completed;
@@ -539,6 +594,39 @@ mod tests {
         assert_eq!(back.metrics["abad"].effort_pwm2_s.to_bits(), (0.1f64 + 0.2).to_bits());
         assert_eq!(back.metrics["abad"].measured.mse_rad2.to_bits(), ((0.1f64 + 0.2) / 3.0).to_bits());
         assert_eq!(back.seed, u64::MAX);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_compacted_journal_reads_as_it_was_written_and_is_plain_again_to_be_appended_to() {
+        let dir = temp("compact");
+        let (j, _) = Journal::open(&dir).unwrap();
+        for trial in 0..3 {
+            j.started(trial, "q1-001.mcap").unwrap();
+            j.finished(trial, &TrialOutcome { trial, ..outcome("q1", 1.0 / (trial + 3) as f64) }, None).unwrap();
+        }
+        j.close().unwrap();
+        let plain = std::fs::read(dir.join(FILE_NAME)).unwrap();
+        let (before, ended) = (read(&dir).unwrap(), read_ended(&dir).unwrap());
+        compact(&dir).unwrap();
+        assert!(!dir.join(FILE_NAME).exists());
+        // The same lines, as zstd itself decompresses them, and the same reading.
+        let compacted = std::fs::read(dir.join(COMPACT_NAME)).unwrap();
+        assert!(compacted.len() < plain.len());
+        assert_eq!(zstd::decode_all(&compacted[..]).unwrap(), plain);
+        let after = read(&dir).unwrap();
+        assert_eq!(after.started, before.started);
+        assert_eq!(format!("{:?}", after.finished), format!("{:?}", before.finished));
+        assert_eq!(read_ended(&dir).unwrap(), ended);
+        assert_eq!(repair(&dir).unwrap(), None);
+        // A resume appends: the journal is plain text again, whole, and the compacted one goes.
+        let (j, torn) = Journal::open(&dir).unwrap();
+        assert_eq!(torn, None);
+        j.started(3, "q1-004.mcap").unwrap();
+        j.close().unwrap();
+        assert!(!dir.join(COMPACT_NAME).exists());
+        let text = std::fs::read(dir.join(FILE_NAME)).unwrap();
+        assert!(text.starts_with(&plain) && text.len() > plain.len());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -394,6 +394,9 @@ pub(crate) fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError>
     // No trial ran here: every trace for the plots is read back from its log.
     let bands = crate::analysis::plots::Collector::new(&first.cases);
     let finished = finish(out, &first.head.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
+    if !finished.summary.lists_every_case() {
+        journal::compact(out)?;
+    }
     Ok(finished.summary)
 }
 

@@ -13,7 +13,7 @@ use crate::storage::{WriteError, write_atomic_with};
 use crate::trial::identity::CaseInfo;
 
 pub(crate) const MANIFEST: &str = "manifest.json";
-pub(crate) const SUMMARIES: [&str; 3] = ["summary.json", "summary.csv", "summary.md"];
+pub(crate) const SUMMARIES: [&str; 4] = ["summary.json", "summary.csv", "summary.md", report::PARQUET_FILE];
 
 #[derive(Debug, thiserror::Error)]
 pub enum FinishError {
@@ -102,22 +102,25 @@ pub(crate) fn rebuild(run_dir: &Path, manifest: Manifest) -> Result<Finished, Fi
 /// independent, each reading the trials on its own: written side by side, a sweep of
 /// thousands of short trials waits half as long for its tables.
 fn write_tables(run_dir: &Path, cases: &[CaseInfo], summary: &Summary, manifest: Manifest) -> Result<(), WriteError> {
-    let [json, csv, md] = SUMMARIES.map(|f| run_dir.join(f));
+    let [json, csv, md, parquet] = SUMMARIES.map(|f| run_dir.join(f));
     let markdown = || write_atomic_with(&md, |w| summary.write_markdown(cases, w));
     let summaries = || {
         let (json, (csv, md)) = rayon::join(
-            || write_atomic_with(&json, |w| summary.write_json(cases, w)),
+            || write_atomic_with(&json, |w| summary.write_json(w)),
             || rayon::join(|| write_atomic_with(&csv, |w| summary.write_csv(cases, w)), markdown),
         );
         json.and(csv).and(md)
     };
-    match manifest {
+    let text = match manifest {
         Manifest::Keep => summaries(),
         Manifest::Write => {
             let path = run_dir.join(MANIFEST);
             let (manifest, summaries) =
-                rayon::join(|| write_atomic_with(&path, |w| report::write_manifest(w, &summary.trials)), summaries);
+                rayon::join(|| write_atomic_with(&path, |w| report::write_manifest(w, summary)), summaries);
             manifest.and(summaries)
         }
-    }
+    };
+    // After the others, not beside them: it is the one that reads every trial, and a sweep's
+    // Sweep section beside it made the run's peak memory 3 MB higher.
+    text.and_then(|()| write_atomic_with(&parquet, |w| crate::analysis::parquet::write(summary, cases, w)))
 }

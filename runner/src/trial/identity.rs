@@ -299,14 +299,17 @@ pub struct CaseInfo {
 /// back from run.json, the pairs themselves. Written as the pairs either way.
 #[derive(Clone, Debug)]
 pub enum SweepPoint {
-    Grid(Arc<crate::experiment::config::sweep::Grid>, usize),
-    Listed(Vec<(Arc<str>, Arc<str>)>),
+    /// Its grid and its place there (a grid has at most `sweep::MAX_POINTS`).
+    Grid(Arc<crate::experiment::config::sweep::Grid>, u32),
+    /// Boxed, so that a point is two words and a case's record no larger than its case
+    /// ([`CaseInfo::of_cases`]).
+    Listed(Box<Vec<(Arc<str>, Arc<str>)>>),
 }
 
 impl Default for SweepPoint {
     /// No sweep.
     fn default() -> Self {
-        SweepPoint::Listed(Vec::new())
+        SweepPoint::Listed(Box::default())
     }
 }
 
@@ -314,7 +317,7 @@ impl SweepPoint {
     /// Each swept key with its value, in the sweep's order.
     pub fn pairs(&self) -> Vec<(&str, &str)> {
         match self {
-            SweepPoint::Grid(grid, i) => grid.cells(*i).map(|(k, v)| (&**k, &**v)).collect(),
+            SweepPoint::Grid(grid, i) => grid.cells(*i as usize).map(|(k, v)| (&**k, &**v)).collect(),
             SweepPoint::Listed(pairs) => pairs.iter().map(|(k, v)| (&**k, &**v)).collect(),
         }
     }
@@ -326,7 +329,7 @@ impl SweepPoint {
 
     pub fn is_empty(&self) -> bool {
         match self {
-            SweepPoint::Grid(grid, i) => grid.cells(*i).next().is_none(),
+            SweepPoint::Grid(grid, i) => grid.cells(*i as usize).next().is_none(),
             SweepPoint::Listed(pairs) => pairs.is_empty(),
         }
     }
@@ -346,27 +349,32 @@ impl Serialize for SweepPoint {
 
 impl<'de> Deserialize<'de> for SweepPoint {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        Vec::deserialize(d).map(SweepPoint::Listed)
+        Vec::deserialize(d).map(|pairs| SweepPoint::Listed(Box::new(pairs)))
     }
 }
 
 impl CaseInfo {
     pub fn of(plan: &Plan) -> Vec<CaseInfo> {
-        CaseInfo::made(plan.cases.iter())
+        let mut joints = None;
+        plan.cases.iter().map(|c| CaseInfo::made(c, &mut joints)).collect()
     }
 
-    /// [`of`](CaseInfo::of) a plan's cases, each dropped once its record is made.
+    /// [`of`](CaseInfo::of) a plan's cases, each dropped once its record is made, in the
+    /// cases' own room: a record is no larger than its case, so the collect reuses their
+    /// vector. Made in a new one, both were held at once, 20 MB for 10⁵ cases, and that was
+    /// a sweep's peak.
     pub fn of_cases(cases: Vec<Case>) -> Vec<CaseInfo> {
-        CaseInfo::made(cases.into_iter())
+        const _: () =
+            assert!(size_of::<CaseInfo>() <= size_of::<Case>() && align_of::<CaseInfo>() == align_of::<Case>());
+        let mut joints = None;
+        cases.into_iter().map(|c| CaseInfo::made(&c, &mut joints)).collect()
     }
 
-    fn made<C: std::borrow::Borrow<Case>>(cases: impl ExactSizeIterator<Item = C>) -> Vec<CaseInfo> {
-        let mut joints: Option<Arc<[String]>> = None;
-        let mut infos = Vec::with_capacity(cases.len());
-        infos.extend(cases.map(|c| {
-            let c = c.borrow();
+    /// `c`'s record; its joints' names shared with the case before's (`joints`) when equal.
+    fn made(c: &Case, joints: &mut Option<Arc<[String]>>) -> CaseInfo {
+        {
             let names: Vec<String> = c.joints.iter().map(|j| j.name.clone()).collect();
-            let joints = match &joints {
+            let joints = match &*joints {
                 Some(kept) if **kept == names[..] => kept.clone(),
                 _ => joints.insert(names.into()).clone(),
             };
@@ -380,11 +388,10 @@ impl CaseInfo {
                 sweep: c
                     .resolved
                     .grid_point()
-                    .map_or_else(SweepPoint::default, |(grid, i)| SweepPoint::Grid(grid.clone(), i)),
+                    .map_or_else(SweepPoint::default, |(grid, i)| SweepPoint::Grid(grid.clone(), i as u32)),
                 log: c.log,
             }
-        }));
-        infos
+        }
     }
 }
 
