@@ -9,8 +9,9 @@ unsigned 64-bit integer, an empty CSV cell as a null.
 
 Then it runs, with the binary SOFTTRACK, a sweep of 60 cases (more than the 50 the text tables
 list): summary.csv and summary.json must list 20 cases, and summary.parquet every case and
-trial, each trial row's metrics the journal's outcome bit for bit, each mean and SD row the
-mean and SD of its case's trials. Exits 1 naming what differs; prints what it read.
+trial, each trial row's metrics the journal's outcome bit for bit (the journal read from its
+zstd file by Arrow's own decompressor), each mean and SD row the mean and SD of its case's
+trials. Exits 1 naming what differs; prints what it read.
 """
 
 import json
@@ -91,7 +92,13 @@ def sweep(softtrack, results):
     if len(summary["cases"]) != 20 or len(csv_cases) != 20 or summary["listed"]["cases_in_run"] != 60:
         fail(f"summary.json lists {len(summary['cases'])} cases, summary.csv {len(csv_cases)}; expected 20 of 60")
     outcomes = {}
-    for line in (run_dir / "journal.jsonl").read_text().splitlines():
+    # A run of more than 50 cases compresses its journal once its tables are written: zstd,
+    # read here by Arrow's own zstd stream reader.
+    if (run_dir / "journal.jsonl").exists():
+        fail("the sweep's journal.jsonl is still there; it should be journal.jsonl.zst")
+    with pa.CompressedInputStream(str(run_dir / "journal.jsonl.zst"), "zstd") as stream:
+        journal = stream.read().decode()
+    for line in journal.splitlines():
         entry = json.loads(line)
         if entry["state"] == "finished":
             o = entry["outcome"]
@@ -121,15 +128,16 @@ def sweep(softtrack, results):
                 if r[c] != want:
                     fail(f"{r['case']} {r['row']} {c}: {r[c]!r}, the trials' {want!r}")
     print(f"a sweep of 60 cases: summary.csv and summary.json list 20, summary.parquet has {len(got)} rows "
-          f"(120 trials, each the journal's, and each case's mean and SD)")
+          f"(120 trials, each the journal's, and each case's mean and SD); journal.jsonl.zst "
+          f"{(run_dir / 'journal.jsonl.zst').stat().st_size} bytes for {len(journal)} of text")
 
 
 def book_snippet(run_dir):
-    """docs/src/output.md's python block, as a reader runs it on the paper's run."""
+    """docs/src/output.md's python block that reads summary.parquet, as a reader runs it on the paper's run."""
     page = (Path(__file__).resolve().parents[2] / "docs/src/output.md").read_text()
-    found = re.findall(r"^```python\n(.*?)^```", page, re.S | re.M)
+    found = [b for b in re.findall(r"^```python\n(.*?)^```", page, re.S | re.M) if "read_parquet" in b]
     if len(found) != 1:
-        fail(f"docs/src/output.md: expected its one python block, found {len(found)}")
+        fail(f"docs/src/output.md: expected one python block that reads summary.parquet, found {len(found)}")
     space = {}
     exec(compile(found[0].replace("results/q5/RUN", str(run_dir)), "docs/src/output.md python block", "exec"), space)
     cases = [c["case"] for c in json.loads((run_dir / "summary.json").read_text())["cases"]]
