@@ -200,9 +200,8 @@ impl Group {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::analysis::report::tests::{aborted, case, completed, mixed_cases, summary};
+    use crate::analysis::report::tests::{aborted, case, completed, mixed_cases, sixty_cases, summary};
     use crate::analysis::report::{Trials, summarise};
-    use crate::trial::identity::TrialOutcome;
     use crate::trial::metrics::{ByJoint, ErrorStats, JointMetrics};
     use crate::trial::supervisor::FaultKind;
 
@@ -275,19 +274,9 @@ mod tests {
 
     #[test]
     fn a_large_runs_summary_parquet_has_every_case_and_trial() {
-        // 60 cases, more than the text tables list; the first did not complete, so it has a
-        // trial row without a joint and mean and SD rows without values.
-        let names: Vec<String> = (0..60).map(|i| format!("c{i:02}")).collect();
-        let infos: Vec<CaseInfo> = names.iter().map(|n| case(n, 1)).collect();
-        let trials: Vec<TrialOutcome> = names
-            .iter()
-            .enumerate()
-            .map(|(i, n)| match i {
-                0 => aborted(i, n, 0, FaultKind::Sensor),
-                _ => completed(i, n, 0, 1e-6 * (1.0 + (i as f64 - 30.5).abs())),
-            })
-            .collect();
-        let s = summarise("e", &infos, Trials::Held(trials)).unwrap();
+        // More cases than the text tables list; c00 did not complete, so it has a trial row
+        // without a joint and mean and SD rows without values.
+        let (names, infos, s) = sixty_cases();
         assert!(!s.lists_every_case());
         let rows = parquet_rows(&s, &infos);
         assert_eq!(rows.len(), 60 + 60 * 2);

@@ -1105,9 +1105,9 @@ pub(crate) mod tests {
         ])
     }
 
-    #[test]
-    fn a_run_of_many_cases_lists_its_best_in_the_tables() {
-        // 60 cases whose MSE falls and rises again; the one with no completed trial is last.
+    /// 60 cases (more than the text tables list) whose MSE falls and rises again: c00 did not
+    /// complete, c30 and c31 tie; their names, cases and summary.
+    pub(crate) fn sixty_cases() -> (Vec<String>, Vec<CaseInfo>, Summary) {
         let names: Vec<String> = (0..60).map(|i| format!("c{i:02}")).collect();
         let infos: Vec<CaseInfo> = names.iter().map(|n| case(n, 1)).collect();
         let trials: Vec<TrialOutcome> = names
@@ -1119,6 +1119,13 @@ pub(crate) mod tests {
             })
             .collect();
         let s = summarise("e", &infos, Trials::Held(trials)).unwrap();
+        (names, infos, s)
+    }
+
+    #[test]
+    fn a_run_of_many_cases_lists_its_best_in_the_tables() {
+        // The one with no completed trial is last.
+        let (names, infos, s) = sixty_cases();
         let md = s.to_markdown(&infos).unwrap();
         assert!(md.contains("This run has 60 cases, more than 50: the tables below list the 20"), "{md}");
         let every = md.split("## Every metric").nth(1).unwrap();
