@@ -120,7 +120,8 @@ fn write_tables(run_dir: &Path, cases: &[CaseInfo], summary: &Summary, manifest:
             manifest.and(summaries)
         }
     };
-    // After the others, not beside them: it is the one that reads every trial, and a sweep's
-    // Sweep section beside it made the run's peak memory 3 MB higher.
+    // After the others, not beside them: it is the one that reads every trial, and what the
+    // others hold (summary.md's Sweep grids) is gone by then. At 10⁵ cases the peak was
+    // 63.1 MiB so against 64.4 MiB beside them, one run each.
     text.and_then(|()| write_atomic_with(&parquet, |w| crate::analysis::parquet::write(summary, cases, w)))
 }

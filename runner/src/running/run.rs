@@ -431,7 +431,6 @@ pub fn execute(
     };
     let Plan { name, cases, .. } = plan;
     let infos = crate::trial::identity::CaseInfo::of_cases(cases);
-    give_back_freed_memory();
     let finished =
         crate::running::finish::finish(run_dir, &name, &infos, trials, bands, &kept_logs, Manifest::Write)
             .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
@@ -441,18 +440,6 @@ pub fn execute(
     }
     heartbeat.finish(if crate::trial::supervisor::interrupted() { "interrupted" } else { "finished" });
     Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary: finished.summary, on_rig })
-}
-
-/// Return to the system the memory freed since the trials (the plan, its trial list): glibc
-/// keeps what a thread frees in that thread's arena, and the tables, written on other
-/// threads, would take new memory beside it. At 10⁵ cases the run's peak resident memory
-/// was 66 MiB without this and 60 MiB with it, while its heap never passes 38 MB.
-fn give_back_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only releases free memory; it takes no pointer.
-    unsafe {
-        libc::malloc_trim(0);
-    }
 }
 
 /// Move `trials/<name>` to `trials/partial/<stem>.<n>.mcap`, the first `n` free, if it

@@ -361,8 +361,8 @@ impl CaseInfo {
 
     /// [`of`](CaseInfo::of) a plan's cases, each dropped once its record is made, in the
     /// cases' own room: a record is no larger than its case, so the collect reuses their
-    /// vector. Made in a new one, both were held at once, 20 MB for 10⁵ cases, and that was
-    /// a sweep's peak.
+    /// vector. Made in a new one, both were held at once (20 MB for 10⁵ cases), which
+    /// heaptrack showed as the sweep's peak of heap.
     pub fn of_cases(cases: Vec<Case>) -> Vec<CaseInfo> {
         const _: () =
             assert!(size_of::<CaseInfo>() <= size_of::<Case>() && align_of::<CaseInfo>() == align_of::<Case>());
