@@ -624,3 +624,69 @@ fn a_sweep_cut_short_resumes_against_its_points_keys_to_the_whole_runs_tables() 
     assert_each_of_completed_once(&dir, 12);
     assert_eq!(std::fs::read_to_string(dir.join("summary.json")).unwrap(), expected);
 }
+
+/// A run of more than 50 cases compresses its journal once its tables are written. Cut short
+/// (its compressed journal holding only its first trials, as a kill leaves the text, then
+/// compressed), it resumes from journal.jsonl.zst: the lost trials run again, the tables are
+/// the whole run's (summary.parquet too), and the journal is compressed again at the end.
+#[test]
+fn a_large_sweep_resumes_from_its_compressed_journal_to_the_whole_runs_tables() {
+    let tmp = TempDir::new("large-resume");
+    let wn = (0..6).map(|i| format!("{:.1}", 4.0 + 0.5 * f64::from(i))).collect::<Vec<_>>().join(", ");
+    let xi = (0..10).map(|i| format!("{:.2}", 0.6 + 0.05 * f64::from(i))).collect::<Vec<_>>().join(", ");
+    let file = tmp.path().join("wide.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "extends = \"{}\"\nname = \"wide\"\nrepetitions = 1\n[trial]\nduration_s = 2.0\nlog = \"none\"\n\
+             steady_state_window = {{ start_s = 1.5 }}\n[joints.abad.trajectory]\nmove_s = 1.0\n[sweep.grid]\n\
+             \"joints.abad.controller.wn_rad_per_s\" = [{wn}]\n\"joints.abad.controller.xi\" = [{xi}]\n",
+            root().join("experiments/q1.toml").display()
+        ),
+    )
+    .unwrap();
+    let run = |name: &str| {
+        let out = start_run_with(&file, &tmp.path().join(name), &[]).wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    };
+    let tables = ["summary.json", "summary.csv", "summary.parquet", "summary.md", "manifest.json"];
+    let whole = run("whole");
+    let expected: Vec<Vec<u8>> = tables.iter().map(|t| std::fs::read(whole.join(t)).unwrap()).collect();
+    let dir = run("cut");
+    assert!(!dir.join("journal.jsonl").exists() && dir.join("journal.jsonl.zst").exists());
+    let text = zstd::decode_all(&std::fs::read(dir.join("journal.jsonl.zst")).unwrap()[..]).unwrap();
+    let text = String::from_utf8(text).unwrap();
+    // The lines up to the 20th trial's `finished`: the other 40 run again.
+    let mut finished = 0;
+    let lines: Vec<&str> = text
+        .lines()
+        .take_while(|l| {
+            let go = finished < 20;
+            finished += usize::from(l.contains("\"finished\""));
+            go
+        })
+        .collect();
+    let kept_trials = lines.iter().filter(|l| l.contains("\"finished\"")).count();
+    assert_eq!(kept_trials, 20);
+    let kept: String = lines.iter().map(|l| format!("{l}\n")).collect();
+    std::fs::write(dir.join("journal.jsonl.zst"), zstd::encode_all(kept.as_bytes(), 1).unwrap()).unwrap();
+    let resumed = start_resume(&dir).wait_with_output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    assert!(!dir.join("journal.jsonl").exists() && dir.join("journal.jsonl.zst").exists());
+    // The resume read the compressed journal: it kept what it said, and ran only the rest.
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
+    let resumed = &record["resumed"][0];
+    assert_eq!(
+        (resumed["trials_kept"].as_u64(), resumed["trials_to_run"].as_u64()),
+        (Some(kept_trials as u64), Some(60 - kept_trials as u64)),
+        "{resumed}"
+    );
+    for (t, want) in tables.iter().zip(&expected) {
+        assert!(std::fs::read(dir.join(t)).unwrap() == *want, "{t} differs from the whole run's");
+    }
+    let text = zstd::decode_all(&std::fs::read(dir.join("journal.jsonl.zst")).unwrap()[..]).unwrap();
+    let finished = String::from_utf8(text).unwrap().lines().filter(|l| l.contains("\"finished\"")).count();
+    assert!(finished >= 60, "{finished} finished lines for 60 trials");
+}
