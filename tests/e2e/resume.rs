@@ -629,11 +629,11 @@ fn a_sweep_cut_short_resumes_against_its_points_keys_to_the_whole_runs_tables() 
 /// (its compressed journal holding only its first trials, as a kill leaves the text, then
 /// compressed), it resumes from journal.jsonl.zst: the lost trials run again, the tables are
 /// the whole run's (summary.parquet too), and the journal is compressed again at the end.
-#[test]
-fn a_large_sweep_resumes_from_its_compressed_journal_to_the_whole_runs_tables() {
-    let tmp = TempDir::new("large-resume");
+/// A sweep of 6 × 10 = 60 short trials that log nothing (a large run: more than 50 cases),
+/// written to `tmp`, with the xi values starting at `xi_from`.
+fn sixty_point_sweep(tmp: &TempDir, xi_from: f64) -> PathBuf {
     let wn = (0..6).map(|i| format!("{:.1}", 4.0 + 0.5 * f64::from(i))).collect::<Vec<_>>().join(", ");
-    let xi = (0..10).map(|i| format!("{:.2}", 0.6 + 0.05 * f64::from(i))).collect::<Vec<_>>().join(", ");
+    let xi = (0..10).map(|i| format!("{:.2}", xi_from + 0.05 * f64::from(i))).collect::<Vec<_>>().join(", ");
     let file = tmp.path().join("wide.toml");
     std::fs::write(
         &file,
@@ -645,14 +645,27 @@ fn a_large_sweep_resumes_from_its_compressed_journal_to_the_whole_runs_tables() 
         ),
     )
     .unwrap();
+    file
+}
+
+/// The five tables of a large run, as compared.
+const LARGE_RUN_TABLES: [&str; 5] = ["summary.json", "summary.csv", "summary.parquet", "summary.md", "manifest.json"];
+
+fn tables_of(dir: &Path) -> Vec<Vec<u8>> {
+    LARGE_RUN_TABLES.iter().map(|t| std::fs::read(dir.join(t)).unwrap()).collect()
+}
+
+#[test]
+fn a_large_sweep_resumes_from_its_compressed_journal_to_the_whole_runs_tables() {
+    let tmp = TempDir::new("large-resume");
+    let file = sixty_point_sweep(&tmp, 0.6);
     let run = |name: &str| {
         let out = start_run_with(&file, &tmp.path().join(name), &[]).wait_with_output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
     };
-    let tables = ["summary.json", "summary.csv", "summary.parquet", "summary.md", "manifest.json"];
-    let whole = run("whole");
-    let expected: Vec<Vec<u8>> = tables.iter().map(|t| std::fs::read(whole.join(t)).unwrap()).collect();
+    let tables = LARGE_RUN_TABLES;
+    let expected = tables_of(&run("whole"));
     let dir = run("cut");
     assert!(!dir.join("journal.jsonl").exists() && dir.join("journal.jsonl.zst").exists());
     let text = zstd::decode_all(&std::fs::read(dir.join("journal.jsonl.zst")).unwrap()[..]).unwrap();
@@ -689,4 +702,56 @@ fn a_large_sweep_resumes_from_its_compressed_journal_to_the_whole_runs_tables() 
     let text = zstd::decode_all(&std::fs::read(dir.join("journal.jsonl.zst")).unwrap()[..]).unwrap();
     let finished = String::from_utf8(text).unwrap().lines().filter(|l| l.contains("\"finished\"")).count();
     assert!(finished >= 60, "{finished} finished lines for 60 trials");
+}
+
+/// A large run's run.json records its sweep as its grid, one entry for its 60 points. Its
+/// shards merge to the whole run's tables (regression: a merge read back every completed
+/// trial's log for the plots, and a trial that logs nothing has none, so a merge of such a
+/// sweep failed on its first); a point reruns from that record; a resume refuses a grid that
+/// changed.
+#[test]
+fn regression_a_large_sweep_recorded_as_its_grid_merges_reruns_and_refuses_another_grid() {
+    let tmp = TempDir::new("large-grid");
+    let file = sixty_point_sweep(&tmp, 0.6);
+    let run = |name: &str, sets: &[&str]| {
+        let out = start_run_with(&file, &tmp.path().join(name), sets).wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    };
+    let whole = run("whole", &[]);
+    let text = std::fs::read_to_string(whole.join("run.json")).unwrap();
+    let record: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let cases = record["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 1, "{text}");
+    let points = &cases[0]["points"];
+    assert_eq!((points["first"].as_u64(), points["count"].as_u64()), (Some(0), Some(60)), "{points}");
+    assert_eq!(points["name_prefix"], "wide", "{points}");
+    // The grid's keys in their order, the first the slowest, each with its values.
+    let grid = &points["sweep"]["grid"];
+    assert_eq!(
+        (&grid[0][0], &grid[1][0]),
+        (&"joints.abad.controller.wn_rad_per_s".into(), &"joints.abad.controller.xi".into())
+    );
+    assert_eq!((grid[0][1].as_array().unwrap().len(), grid[1][1].as_array().unwrap().len()), (6, 10), "{points}");
+    assert!(text.len() < 20_000, "run.json is {} bytes", text.len());
+
+    let shards: Vec<PathBuf> = (1..=2).map(|k| run("shards", &["--shard", &format!("{k}/2")])).collect();
+    let merged = tmp.path().join("merged");
+    let out = softtrack().arg("merge").args(&shards).arg("--out").arg(&merged).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(tables_of(&merged) == tables_of(&whole), "the merged tables differ from the whole run's");
+    assert!(merged.join("journal.jsonl.zst").exists() && merged.join("report.md").exists());
+
+    let point = "wide-wn_rad_per_s=5.5-xi=0.85";
+    let out = softtrack().arg("rerun").arg(&whole).args(["--cases", point]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let reruns = std::fs::read_dir(whole.join("reruns")).unwrap().next().unwrap().unwrap().path();
+    assert!(reruns.join(format!("trials/{point}-001.mcap")).exists(), "{}", reruns.display());
+
+    // The same folder against a grid whose xi values moved.
+    sixty_point_sweep(&tmp, 0.65);
+    let out = softtrack().arg("resume").arg(&whole).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("case \"wide-wn_rad_per_s=4.0-xi=0.65\" differs in points"), "{stderr}");
 }

@@ -15,8 +15,7 @@ use crate::trial::supervisor::FaultKind;
 /// The table of every case and trial, whatever the run's size (`analysis::parquet`).
 pub(crate) const PARQUET_FILE: &str = "summary.parquet";
 
-/// Most cases a run's tables list one by one (summary.md, the terminal): a page's worth.
-pub(crate) const LISTED_CASES: usize = 50;
+pub(crate) use crate::experiment::config::LISTED_CASES;
 /// How many cases, the best, they list when a run has more.
 pub(crate) const BEST_CASES: usize = 20;
 

@@ -21,7 +21,8 @@ use serde::Deserialize;
 use serde_json::value::RawValue;
 use serde_json::{Map, Value, json};
 
-use crate::experiment::config::{Case, Plan};
+use crate::experiment::config::sweep::Grid;
+use crate::experiment::config::{Case, LISTED_CASES, Plan};
 use crate::records::provenance::{Provenance, toml_to_json};
 use crate::storage::{Limit, WriteError};
 use crate::trial::identity::CaseInfo;
@@ -51,9 +52,36 @@ pub(crate) struct RunHead {
 #[derive(Clone, Debug)]
 pub(crate) struct RunRecord {
     pub head: RunHead,
+    /// Every case, a sweep's points each one.
     pub cases: Vec<CaseInfo>,
     /// Each entry of `cases` as written, text (a tree of values is several times its size).
-    case_records: Vec<Box<RawValue>>,
+    entries: Vec<Box<RawValue>>,
+    /// Each entry's first case, and for a sweep's points what they are made from.
+    places: Vec<Place>,
+}
+
+/// Where an entry's cases are, and a `points` entry's grid.
+#[derive(Clone, Debug)]
+struct Place {
+    start: usize,
+    points: Option<RecordedPoints>,
+}
+
+#[derive(Clone, Debug)]
+struct RecordedPoints {
+    base: usize,
+    grid: std::sync::Arc<Grid>,
+    first: usize,
+}
+
+/// A `points` entry's `points`, as read.
+#[derive(Deserialize)]
+struct PointsRecord {
+    base: usize,
+    sweep: Value,
+    first: usize,
+    count: usize,
+    name_prefix: String,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -130,27 +158,162 @@ fn configuration(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> (&'static 
     }
 }
 
-/// One case's entry in `cases`.
-fn case_record(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> Value {
-    let (key, configuration) = configuration(c, bases);
-    let mut record = json!({
-        "name": c.name,
+/// What a case's entry says that the points of a sweep can share: all but its name, its
+/// point, its configuration and its trials' seeds.
+fn shared_fields(c: &Case) -> Map<String, Value> {
+    let Value::Object(fields) = json!({
         "description": c.description,
         "joints": c.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
         "repetitions": c.repetitions,
         "steps": c.steps,
         "period_s": c.period_s,
-        "sweep": c.sweep(),
         "log": c.log,
         "seed": c.seed,
-        "trial_seeds": (0..c.repetitions).map(|r| trial_seed(c.seed, &c.name, r)).collect::<Vec<_>>(),
         // A reference from a topic is what another node sent while the trial ran:
         // the seed does not make such a trial again.
         "deterministic": c.reference_topics().next().is_none(),
         "reference_topics": c.reference_topics().map(|(_, t)| t.topic.as_str()).collect::<Vec<_>>(),
+    }) else {
+        unreachable!("a json! object")
+    };
+    fields
+}
+
+/// One case's entry in `cases`.
+fn case_record(c: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> Value {
+    let (key, configuration) = configuration(c, bases);
+    let mut record = shared_fields(c);
+    record.insert("name".into(), json!(c.name));
+    record.insert("sweep".into(), json!(c.sweep()));
+    record.insert("trial_seeds".into(), json!(trial_seeds(c.seed, &c.name, c.repetitions)));
+    record.insert(key.into(), configuration);
+    Value::Object(record)
+}
+
+fn trial_seeds(seed: u64, name: &str, repetitions: u32) -> Vec<u64> {
+    (0..repetitions).map(|r| trial_seed(seed, name, r)).collect()
+}
+
+/// An entry of `cases`, in the plan: one case, or (in a run of more than
+/// [`LISTED_CASES`] cases) the points of a sweep that differ only in what their point gives
+/// them, which is then written as one entry: at 10⁵ points their entries were 100 MB.
+struct Entry<'p> {
+    /// Where its first case is in the plan.
+    start: usize,
+    cases: &'p [Case],
+    points: Option<Points<'p>>,
+}
+
+/// Points `first..` of `grid`, one after the other, laid over the sweep base `base`; each
+/// named `name_prefix` and its suffix ([`Grid::suffix`]).
+struct Points<'p> {
+    grid: &'p std::sync::Arc<Grid>,
+    first: usize,
+    base: usize,
+    name_prefix: &'p str,
+}
+
+/// `plan`'s cases as their entries, in order.
+fn entries<'p>(plan: &'p Plan, bases: &[&std::sync::Arc<toml::Table>]) -> Vec<Entry<'p>> {
+    let one = |start: usize| Entry { start, cases: &plan.cases[start..=start], points: None };
+    if plan.cases.len() <= LISTED_CASES {
+        return (0..plan.cases.len()).map(one).collect();
+    }
+    // Whether run.json's record of a grid makes the same grid again, by grid.
+    let mut recordable: Vec<(*const Grid, bool)> = Vec::new();
+    let mut out = Vec::new();
+    let mut start = 0;
+    while start < plan.cases.len() {
+        let first = &plan.cases[start];
+        let points = first.resolved.grid_point().and_then(|(grid, at)| {
+            let known = recordable.iter().find(|(g, _)| std::ptr::eq(*g, &**grid)).map(|&(_, ok)| ok);
+            let ok = known.unwrap_or_else(|| {
+                let ok = grid_of_record(&sweep_record(grid.table())).is_ok_and(|again| again == **grid);
+                recordable.push((&**grid, ok));
+                ok
+            });
+            let name_prefix = first.name.strip_suffix(&grid.suffix(at)).filter(|_| ok)?;
+            let base = bases.iter().position(|b| std::sync::Arc::ptr_eq(b, first.resolved.base()))?;
+            Some(Points { grid, first: at, base, name_prefix })
+        });
+        let len = match &points {
+            Some(p) => plan.cases[start..].iter().enumerate().take_while(|&(k, c)| p.holds(first, c, k)).count(),
+            None => 1,
+        };
+        match points {
+            Some(p) if len > 1 => out.push(Entry { start, cases: &plan.cases[start..start + len], points: Some(p) }),
+            _ => out.push(one(start)),
+        }
+        start += if len > 1 { len } else { 1 };
+    }
+    out
+}
+
+impl Points<'_> {
+    /// Whether `case` is point `k` of these (the first being `first`): the grid's next point,
+    /// named by it, and otherwise the same as the first.
+    fn holds(&self, first: &Case, case: &Case, k: usize) -> bool {
+        let at = self.first + k;
+        case.resolved.grid_point().is_some_and(|(grid, i)| std::sync::Arc::ptr_eq(grid, self.grid) && i == at)
+            && std::sync::Arc::ptr_eq(case.resolved.base(), first.resolved.base())
+            && case.name.strip_prefix(self.name_prefix).is_some_and(|suffix| suffix == self.grid.suffix(at))
+            && case.description == first.description
+            && case.joints.iter().map(|j| &j.name).eq(first.joints.iter().map(|j| &j.name))
+            && case.repetitions == first.repetitions
+            && case.steps == first.steps
+            && case.period_s.to_bits() == first.period_s.to_bits()
+            && case.log == first.log
+            && case.seed == first.seed
+            && case.reference_topics().map(|(_, t)| &t.topic).eq(first.reference_topics().map(|(_, t)| &t.topic))
+    }
+}
+
+impl Entry<'_> {
+    /// Its record: the case's, or the points' (their shared fields and `points`).
+    fn record(&self, bases: &[&std::sync::Arc<toml::Table>]) -> Value {
+        let Some(p) = &self.points else { return case_record(&self.cases[0], bases) };
+        let mut record = shared_fields(&self.cases[0]);
+        record.insert(
+            "points".into(),
+            json!({
+                "base": p.base,
+                "sweep": sweep_record(p.grid.table()),
+                "first": p.first,
+                "count": self.cases.len(),
+                "name_prefix": p.name_prefix,
+            }),
+        );
+        Value::Object(record)
+    }
+}
+
+/// A `[sweep]` table as a `points` entry records it: each of `grid` and `list` as its keys
+/// with their values, in order, as `[key, [values]]` pairs (a JSON object's keys come back in
+/// any order, and the order of a grid's keys is the order of its points).
+fn sweep_record(sweep: &toml::Table) -> Value {
+    let kinds = sweep.iter().map(|(kind, keys)| {
+        let pairs: Vec<Value> = match keys {
+            toml::Value::Table(keys) => keys.iter().map(|(k, v)| json!([k, v])).collect(),
+            other => vec![json!(other)],
+        };
+        (kind.clone(), Value::Array(pairs))
     });
-    record[key] = configuration;
-    record
+    Value::Object(kinds.collect())
+}
+
+/// The grid a `points` entry's `sweep` records ([`sweep_record`]).
+fn grid_of_record(sweep: &Value) -> Result<Grid, String> {
+    let mut table = toml::Table::new();
+    for (kind, pairs) in sweep.as_object().ok_or("is not an object of `grid` and `list`")? {
+        let mut keys = toml::Table::new();
+        for pair in pairs.as_array().ok_or_else(|| format!("{kind} is not a list of [key, values]"))? {
+            let (key, values): (String, toml::Value) =
+                serde_json::from_value(pair.clone()).map_err(|e| format!("{kind}: {e}"))?;
+            keys.insert(key, values);
+        }
+        table.insert(kind.clone(), toml::Value::Table(keys));
+    }
+    crate::experiment::config::sweep::grid(table).map_err(|e| e.to_string())
 }
 
 /// A record as written: its head's keys in the head's order, `cases` given by `cases`.
@@ -192,22 +355,23 @@ impl serde::Serialize for Cases<'_> {
         // all that is held.
         const CHUNK: usize = 256;
         let bases = sweep_bases(self.0);
-        let mut seq = s.serialize_seq(Some(self.0.cases.len()))?;
-        for chunk in self.0.cases.chunks(CHUNK) {
-            let entries: Vec<Box<RawValue>> = chunk.par_iter().map(|c| case_entry(c, &bases)).collect();
-            for entry in &entries {
-                seq.serialize_element(entry)?;
+        let entries = entries(self.0, &bases);
+        let mut seq = s.serialize_seq(Some(entries.len()))?;
+        for chunk in entries.chunks(CHUNK) {
+            let texts: Vec<Box<RawValue>> = chunk.par_iter().map(|e| entry_text(&e.record(&bases))).collect();
+            for text in &texts {
+                seq.serialize_element(text)?;
             }
         }
         seq.end()
     }
 }
 
-/// `case`'s entry as run.json prints it inside `cases`, two levels deep: printed on its own,
+/// An entry as run.json prints it inside `cases`, two levels deep: printed on its own,
 /// then every line after its first indented by those two levels (a string's newlines are
 /// escapes, never line breaks), which is what printing the record whole gives, byte for byte.
-fn case_entry(case: &Case, bases: &[&std::sync::Arc<toml::Table>]) -> Box<RawValue> {
-    let text = serde_json::to_string_pretty(&case_record(case, bases)).expect("a case's record prints");
+fn entry_text(record: &Value) -> Box<RawValue> {
+    let text = serde_json::to_string_pretty(record).expect("a case's record prints");
     RawValue::from_string(text.replace('\n', "\n    ")).expect("a printed record is JSON")
 }
 
@@ -374,8 +538,8 @@ fn stream<'de, S: serde::de::DeserializeSeed<'de>>(dir: &Path, seed: S) -> Resul
     value.map_err(|e| not_a_run(dir, format!("{FILE_NAME} does not parse: {e}")))
 }
 
-/// A run.json's `cases`, each compared with the plan's case in its place as it is read: how
-/// many there are, and the first that differs.
+/// A run.json's `cases`, each entry compared with the plan's cases in its place as it is
+/// read: how many cases there are, and the first that differs.
 struct EachCase<'p>(&'p Plan, &'p [&'p std::sync::Arc<toml::Table>]);
 
 impl<'de> serde::de::DeserializeSeed<'de> for EachCase<'_> {
@@ -385,23 +549,50 @@ impl<'de> serde::de::DeserializeSeed<'de> for EachCase<'_> {
     }
 }
 
+/// Of an entry read past: how many cases it stands for.
+#[derive(Deserialize)]
+struct Counted {
+    #[serde(default)]
+    points: Option<CountOf>,
+}
+
+#[derive(Deserialize)]
+struct CountOf {
+    count: usize,
+}
+
 impl<'de> serde::de::Visitor<'de> for EachCase<'_> {
     type Value = (usize, Option<String>);
     fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("a list of cases")
     }
     fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
-        let (mut count, mut first) = (0, None);
+        let (plan, bases) = (self.0, self.1);
+        let entries = entries(plan, bases);
+        // `k` is the next case, `e` the plan's first entry that does not end before it.
+        let (mut k, mut e, mut first) = (0, 0, None);
         // Once one differs, the rest are only counted.
         while first.is_none() {
-            let Some(old) = seq.next_element::<Value>()? else { return Ok((count, first)) };
-            first = self.0.cases.get(count).and_then(|case| case_differs(&old, case, self.1));
-            count += 1;
+            let Some(old) = seq.next_element::<Value>()? else { return Ok((k, first)) };
+            let Some(points) = old.get("points") else {
+                first = plan.cases.get(k).and_then(|case| case_differs(&old, case, bases));
+                k += 1;
+                continue;
+            };
+            while entries.get(e).is_some_and(|en| en.start + en.cases.len() <= k) {
+                e += 1;
+            }
+            let name = plan.cases.get(k).map_or("", |c| &*c.name);
+            first = match entries.get(e).filter(|en| en.start == k && en.points.is_some()) {
+                Some(entry) => difference_of_points(&old, &entry.record(bases), name),
+                None => Some(format!("case {name:?} is recorded as a point of a sweep the plan does not have")),
+            };
+            k += points.get("count").and_then(Value::as_u64).unwrap_or(0) as usize;
         }
-        while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
-            count += 1;
+        while let Some(entry) = seq.next_element::<Counted>()? {
+            k += entry.points.map_or(1, |p| p.count);
         }
-        Ok((count, first))
+        Ok((k, first))
     }
 }
 
@@ -416,20 +607,63 @@ fn case_differs(old: &Value, case: &Case, bases: &[&std::sync::Arc<toml::Table>]
     difference(old, &new)
 }
 
+/// How the plan's `points` entry `new`, whose first case is `name`, differs from the run's
+/// `old`, if it does.
+fn difference_of_points(old: &Value, new: &Value, name: &str) -> Option<String> {
+    if old == new {
+        return None;
+    }
+    let field = ["points", "repetitions", "seed", "joints", "description"]
+        .into_iter()
+        .find(|k| old[k] != new[k])
+        .unwrap_or("cases");
+    Some(format!("case {name:?} differs in {field}"))
+}
+
 impl RunRecord {
     /// The record of a new run of `plan` (shard `shard`) started as `provenance` says.
     pub(crate) fn new<'a>(provenance: &Provenance, plan: &'a Plan, shard: Option<Shard>) -> NewRecord<'a> {
         NewRecord { head: head(provenance, plan, shard), plan }
     }
 
-    fn parse(text: &str, dir: PathBuf) -> Result<RunRecord, serde_json::Error> {
+    fn parse(text: &str, dir: PathBuf) -> Result<RunRecord, String> {
         use serde::de::DeserializeSeed;
         let mut de = serde_json::Deserializer::from_str(text);
         let cases = std::marker::PhantomData::<Vec<Box<RawValue>>>;
-        let (head, cases) = TopLevel { cases, keep: true }.deserialize(&mut de)?;
-        de.end()?;
-        let infos = cases.iter().map(|c| serde_json::from_str::<CaseInfo>(c.get())).collect::<Result<_, _>>()?;
-        Ok(RunRecord { head: RunHead::of(head, dir)?, cases: infos, case_records: cases })
+        let (head, entries) = TopLevel { cases, keep: true }.deserialize(&mut de).map_err(|e| e.to_string())?;
+        de.end().map_err(|e| e.to_string())?;
+        let (mut cases, mut places) = (Vec::new(), Vec::with_capacity(entries.len()));
+        for (k, entry) in entries.iter().enumerate() {
+            let start = cases.len();
+            let mut value: Value = serde_json::from_str(entry.get()).map_err(|e| e.to_string())?;
+            let Some(points) = value.as_object_mut().and_then(|m| m.remove("points")) else {
+                cases.push(serde_json::from_value::<CaseInfo>(value).map_err(|e| e.to_string())?);
+                places.push(Place { start, points: None });
+                continue;
+            };
+            let bad = |why: String| format!("cases[{k}].points: {why}");
+            let points: PointsRecord = serde_json::from_value(points).map_err(|e| bad(e.to_string()))?;
+            let grid = std::sync::Arc::new(grid_of_record(&points.sweep).map_err(bad)?);
+            if points.first.checked_add(points.count).is_none_or(|end| end > grid.len()) {
+                return Err(bad(format!(
+                    "points {} on of {} are not its sweep's {}",
+                    points.first,
+                    points.count,
+                    grid.len()
+                )));
+            }
+            // Each point's record is the shared fields with its name and point.
+            value["name"] = json!(points.name_prefix);
+            let shared: CaseInfo = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
+            for at in points.first..points.first + points.count {
+                let name = format!("{}{}", points.name_prefix, grid.suffix(at));
+                let sweep = crate::trial::identity::SweepPoint::Grid(grid.clone(), at as u32);
+                cases.push(CaseInfo { name: name.into(), sweep, ..shared.clone() });
+            }
+            places.push(Place { start, points: Some(RecordedPoints { base: points.base, grid, first: points.first }) });
+        }
+        let head = RunHead::of(head, dir).map_err(|e| e.to_string())?;
+        Ok(RunRecord { head, cases, entries, places })
     }
 
     /// Whether `dir` holds a run: it has a run.json.
@@ -447,30 +681,48 @@ impl RunRecord {
     /// Case `i`'s resolved configuration, as the run recorded it: whole, or a sweep point's
     /// base with its keys and the run's `--set`s laid over it. `Err` says what is wrong.
     pub(crate) fn resolved_config(&self, i: usize) -> Result<Value, String> {
-        let mut case = self.case_records.get(i).map(|c| parsed(c)).ok_or("is not in run.json")?;
-        if let Some(whole) = case.get_mut("resolved_config") {
-            return Ok(whole.take());
+        if i >= self.cases.len() {
+            return Err("is not in run.json".into());
         }
-        let point = case.get("resolved_point").ok_or("has neither resolved_config nor resolved_point in run.json")?;
-        let base = point["base"]
-            .as_u64()
-            .and_then(|k| self.head.keys.get("sweep_bases")?.get(usize::try_from(k).ok()?))
-            .ok_or("has a resolved_point whose base is not in run.json's sweep_bases")?;
+        let k = self.places.partition_point(|p| p.start <= i) - 1;
+        let sweep_base = |base: u64| {
+            let base = usize::try_from(base).ok().and_then(|k| self.head.keys.get("sweep_bases")?.get(k));
+            base.ok_or("has a resolved_point whose base is not in run.json's sweep_bases")
+        };
         let bad = |e: &dyn std::fmt::Display| format!("has a resolved_point that does not load: {e}");
+        let (base, keys) = match &self.places[k].points {
+            Some(p) => {
+                let keys = p.grid.keys(p.first + (i - self.places[k].start));
+                let keys: Vec<(String, toml::Value)> =
+                    keys.into_iter().map(|(parts, v)| (parts.join("."), v)).collect();
+                (sweep_base(p.base as u64)?, keys)
+            }
+            None => {
+                let mut case = parsed(&self.entries[k]);
+                if let Some(whole) = case.get_mut("resolved_config") {
+                    return Ok(whole.take());
+                }
+                let point =
+                    case.get("resolved_point").ok_or("has neither resolved_config nor resolved_point in run.json")?;
+                let base = sweep_base(point["base"].as_u64().unwrap_or(u64::MAX))?;
+                let keys = point["keys"].as_object().ok_or("has a resolved_point without its keys")?;
+                let keys = keys
+                    .iter()
+                    .map(|(k, v)| Ok((k.clone(), serde_json::from_value::<toml::Value>(v.clone())?)))
+                    .collect::<Result<Vec<_>, serde_json::Error>>()
+                    .map_err(|e| bad(&e))?;
+                (base, keys)
+            }
+        };
         let base: toml::Table = serde_json::from_value(base.clone()).map_err(|e| bad(&e))?;
-        let keys = point["keys"].as_object().ok_or("has a resolved_point without its keys")?;
-        let keys = keys
-            .iter()
-            .map(|(k, v)| Ok((k.as_str(), serde_json::from_value::<toml::Value>(v.clone())?)))
-            .collect::<Result<Vec<_>, serde_json::Error>>()
-            .map_err(|e| bad(&e))?;
+        let keys: Vec<(&str, toml::Value)> = keys.iter().map(|(k, v)| (k.as_str(), v.clone())).collect();
         let table = crate::experiment::config::point_table(base, &keys, &self.head.overrides).map_err(|e| bad(&e))?;
         Ok(toml_to_json(&table))
     }
 
     /// Write it to `dir`, atomically.
     pub(crate) fn write(&self, dir: &Path) -> Result<(), WriteError> {
-        write_record(dir, &Written { head: &self.head.keys, cases: &self.case_records })
+        write_record(dir, &Written { head: &self.head.keys, cases: &self.entries })
     }
 
     /// The record of the run joined from the shard folders `from`, of which this is one.
@@ -486,12 +738,8 @@ impl RunRecord {
     pub(crate) fn same_run(&self, other: &RunRecord) -> bool {
         self.head.experiment == other.head.experiment
             && self.head.keys.get("sweep_bases") == other.head.keys.get("sweep_bases")
-            && self.case_records.len() == other.case_records.len()
-            && self
-                .case_records
-                .iter()
-                .zip(&other.case_records)
-                .all(|(a, b)| a.get() == b.get() || parsed(a) == parsed(b))
+            && self.entries.len() == other.entries.len()
+            && self.entries.iter().zip(&other.entries).all(|(a, b)| a.get() == b.get() || parsed(a) == parsed(b))
     }
 }
 
@@ -540,6 +788,62 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("softtrack-run-json-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         dir
+    }
+
+    /// A plan of `experiments/gpi-vs-pid.toml` (two cases) swept over `grid` (TOML lines).
+    fn swept_gpi_vs_pid(dir: &Path, grid: &str) -> Plan {
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let file = dir.join("swept.toml");
+        let text = format!("extends = {:?}\n[sweep.grid]\n{grid}", experiments.join("gpi-vs-pid.toml"));
+        std::fs::write(&file, text).unwrap();
+        crate::experiment::config::load(&file, &["trial.log=\"none\"".to_string()]).unwrap()
+    }
+
+    #[test]
+    fn a_large_runs_sweep_is_recorded_as_its_points_and_read_back_as_its_cases() {
+        let dir = folder("large");
+        // 2 cases × 2 repetitions × 30 targets: each case's points with one repetition, then
+        // those with two, are four entries of points.
+        let targets: Vec<String> = (0..30).map(|i| format!("{:.2}", 0.3 + 0.01 * f64::from(i))).collect();
+        let grid = format!("repetitions = [1, 2]\n\"joints.abad.trajectory.target_rad\" = [{}]\n", targets.join(", "));
+        let plan = swept_gpi_vs_pid(&dir, &grid);
+        assert_eq!(plan.cases.len(), 120);
+
+        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
+        let text = std::fs::read_to_string(dir.join(FILE_NAME)).unwrap();
+        let whole: Value = serde_json::from_str(&text).unwrap();
+        let entries = whole["cases"].as_array().unwrap();
+        let firsts: Vec<_> =
+            entries.iter().map(|e| (e["points"]["first"].as_u64(), e["points"]["count"].as_u64())).collect();
+        assert_eq!(firsts, [(Some(0), Some(30)), (Some(30), Some(30)), (Some(0), Some(30)), (Some(30), Some(30))]);
+        assert_eq!(entries[1]["repetitions"], 2);
+        assert_eq!(entries[2]["points"]["name_prefix"], "pid");
+        // Read back, each case is the plan's, with its configuration, and the plan is the run's.
+        let run = RunRecord::read(&dir).unwrap();
+        assert_eq!(run.cases, CaseInfo::of(&plan));
+        for (i, case) in plan.cases.iter().enumerate() {
+            assert_eq!(run.resolved_config(i).unwrap(), toml_to_json(&case.resolved.table()), "{}", case.name);
+        }
+        assert_eq!(run.resolved_config(120), Err("is not in run.json".into()));
+        assert_eq!(difference_from(&dir, &plan), None);
+        // Written again from the record read (as merge writes it), it is the same file.
+        run.write(&dir).unwrap();
+        assert_eq!(std::fs::read_to_string(dir.join(FILE_NAME)).unwrap(), text);
+        // Another target in the middle of the grid is told by the points' first case.
+        let moved = grid.replace("0.45", "0.455");
+        let other = swept_gpi_vs_pid(&dir, &moved);
+        let first = &other.cases[0].name;
+        assert_eq!(difference_from(&dir, &other).unwrap(), format!("case \"{first}\" differs in points"));
+        // Points that differ in more than their point (here, each its own seed) are recorded
+        // one by one.
+        let seeds: Vec<String> = (1..=30).map(|s| s.to_string()).collect();
+        let plan = swept_gpi_vs_pid(&dir, &format!("seed = [{}]\n", seeds.join(", ")));
+        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
+        let whole: Value = serde_json::from_str(&std::fs::read_to_string(dir.join(FILE_NAME)).unwrap()).unwrap();
+        assert_eq!(whole["cases"].as_array().unwrap().len(), 60);
+        assert!(whole["cases"][0].get("resolved_point").is_some());
+        assert_eq!(RunRecord::read(&dir).unwrap().cases, CaseInfo::of(&plan));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -388,11 +388,15 @@ pub(crate) fn merge(dirs: &[PathBuf], out: &Path) -> Result<Summary, BatchError>
     crate::storage::sync_dir(&trials_dir)?;
     journal.close()?;
     first.merged(dirs).write(out)?;
-    let completed: Vec<String> =
-        outcomes.iter().filter(|(_, o)| o.status == trial::Status::Completed).map(|(_, o)| o.file.clone()).collect();
-    let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
-    // No trial ran here: every trace for the plots is read back from its log.
+    // No trial ran here: every trace for the plots is read back from its log, of the cases
+    // plotted only (a trial that logs nothing has no log to read).
     let bands = crate::analysis::plots::Collector::new(&first.cases);
+    let completed: Vec<String> = outcomes
+        .iter()
+        .filter(|(_, o)| o.status == trial::Status::Completed && bands.plots(&o.case))
+        .map(|(_, o)| o.file.clone())
+        .collect();
+    let held = report::Trials::Held(outcomes.into_iter().map(|(_, o)| o).collect());
     let finished = finish(out, &first.head.experiment, &first.cases, held, bands, &completed, Manifest::Write)?;
     if !finished.summary.lists_every_case() {
         journal::compact(out)?;

@@ -59,6 +59,11 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
+/// Most cases a run's tables list one by one (summary.md, the terminal): a page's worth. A
+/// run of more is large: its tables list the best of them, run.json records a sweep of
+/// it as its grid, and its journal is compressed once the tables are written.
+pub const LISTED_CASES: usize = 50;
+
 /// The validated experiment: everything needed to run it, nothing left to check.
 #[derive(Clone, Debug)]
 pub struct Plan {

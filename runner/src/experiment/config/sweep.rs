@@ -58,6 +58,16 @@ pub struct Grid {
     /// for the tables; a point's are these, shared by every point with that entry.
     cells: Vec<Vec<Vec<(std::sync::Arc<str>, std::sync::Arc<str>)>>>,
     len: usize,
+    /// The `[sweep]` table it was made from, as written: run.json records a large sweep's
+    /// points as it, and [`points`] makes the same grid from it again.
+    table: Table,
+}
+
+impl PartialEq for Grid {
+    /// The same points, in the same order, with the same names: `cells` follow from the rest.
+    fn eq(&self, other: &Grid) -> bool {
+        self.axes == other.axes && self.labels == other.labels && self.parts == other.parts && self.len == other.len
+    }
 }
 
 /// The parts (none empty) of the key a `sweep.<kind>.<key>` path sweeps, if it is one.
@@ -89,6 +99,22 @@ pub fn labels(keys: &[&str]) -> Vec<String> {
 impl Grid {
     pub fn len(&self) -> usize {
         self.len
+    }
+
+    /// The `[sweep]` table it was made from.
+    pub fn table(&self) -> &Table {
+        &self.table
+    }
+
+    /// What point `i`'s case name adds to its case's: `-<label>=<value>` for each key.
+    pub fn suffix(&self, i: usize) -> String {
+        let mut suffix = String::new();
+        for (path, _, value) in self.picks(i).flatten() {
+            if let Some(label) = self.labels.get(path) {
+                suffix += &format!("-{label}={}", shown(value));
+            }
+        }
+        suffix
     }
 
     /// Point `i`'s entry of each axis, by its place: every combination of one entry per
@@ -131,14 +157,20 @@ impl Grid {
                 let Some(parts) = self.parts.get(path) else {
                     return Err(err(sources, path, "expected a dotted key, e.g. \"joints.abad.controller.xi\""));
                 };
-                point.suffix += &format!("-{}={}", self.labels[path], shown(value));
                 let origin = sources.value(&format!("{path}[{index}]"));
                 override_table(parts, Value::Boolean(false), origin, &mut point.sources);
                 point.keys.push((std::sync::Arc::clone(parts), value.clone()));
             }
         }
+        point.suffix = self.suffix(i);
         Ok(point)
     }
+}
+
+/// The grid of a `[sweep]` table as [`Grid::table`] gives it (run.json records a large
+/// sweep's points so): the same points, made by the same rules.
+pub fn grid(table: Table) -> Result<Grid, ConfigError> {
+    points(Some(Value::Table(table)), &Sources::default())
 }
 
 /// The points of `sweep` (the file's `[sweep]` table), or one empty point without one.
@@ -150,11 +182,13 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
             parts: Default::default(),
             cells: Vec::new(),
             len: 1,
+            table: Table::new(),
         });
     };
     let Value::Table(mut sweep) = sweep else {
         return Err(err(sources, "sweep", "must be a table with [sweep.grid] and/or [sweep.list]"));
     };
+    let table = sweep.clone();
     let mut axes: Vec<Vec<Vec<(String, usize, Value)>>> = Vec::new();
     let take = |sweep: &mut Table, kind: &str| -> Result<Vec<(String, Vec<Value>)>, ConfigError> {
         let table = format!("sweep.{kind}");
@@ -230,5 +264,5 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
                 .collect()
         })
         .collect();
-    Ok(Grid { axes, labels, parts, cells, len: count })
+    Ok(Grid { axes, labels, parts, cells, len: count, table })
 }
