@@ -6,7 +6,7 @@ use softtrack::cli::main as run;
 use softtrack::running::exit::Exit;
 
 fn main() -> ExitCode {
-    fix_mmap_threshold();
+    fix_allocator_thresholds();
     match Cli::try_parse() {
         Ok(cli) => run(cli).into(),
         Err(e) => {
@@ -18,17 +18,22 @@ fn main() -> ExitCode {
 }
 
 /// glibc maps a block of its mmap threshold or more on its own and gives it back when freed,
-/// but raises the threshold to the size of each such block freed (up to 32 MiB). A run's
-/// tables free a few blocks of megabytes, and the ones after them then come from the arenas,
-/// where they stay as holes. Fixed at 1 MiB, they do not: the 10⁵-case sweep of
-/// `cargo bench --bench memory` peaked at 66.4 MB with glibc's rule and at 62.0–62.2 MB with
-/// the threshold fixed at 128 KiB, 512 KiB or 1 MiB (one run each, the same hour). Blocks
-/// under 1 MiB, such as a trial log's chunk, stay in the arenas as before.
-fn fix_mmap_threshold() {
+/// and gives back the free top of a heap past its trim threshold; by its own rule both rise
+/// with each large block freed (the mmap threshold to the block's size, up to 32 MiB, the
+/// trim threshold to twice that). A run's tables free a few blocks of megabytes, and then the
+/// later ones came from the arenas and stayed there. Both fixed, the 10⁵-case sweep of
+/// `cargo bench --bench memory` peaked at 62.4 MB against 66.4–67.6 MB by glibc's rule (by
+/// `/usr/bin/time`, one run each, the same hour). The trim threshold is not glibc's fixed
+/// default, 128 KiB: there, a small run's trials gave back and faulted in their buffers trial
+/// after trial, and q1..q8 as eight processes took 314–378 ms against 293–375 ms by glibc's
+/// rule and 290–347 ms at 512 KiB (six rounds each, interleaved). Blocks under 1 MiB, such as
+/// a trial log's chunk, stay in the arenas as before.
+fn fix_allocator_thresholds() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only sets a parameter of glibc's allocator; called first, before any
+    // SAFETY: mallopt only sets parameters of glibc's allocator; called first, before any
     // other thread exists.
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 10);
     }
 }

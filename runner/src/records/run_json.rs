@@ -120,6 +120,7 @@ fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Map<Strin
         "build": Provenance::build(),
         "inputs": crate::records::provenance::inputs(&plan.inputs),
         "sweep_bases": sweep_bases(plan).iter().map(|b| toml_to_json(b)).collect::<Vec<_>>(),
+        "sweep_overrides": sweep_overrides(plan),
         "cases": null,
     });
     let Value::Object(head) = head else { unreachable!("a json! object") };
@@ -138,6 +139,19 @@ fn sweep_bases(plan: &Plan) -> Vec<&std::sync::Arc<toml::Table>> {
         }
     }
     bases
+}
+
+/// For each of [`sweep_bases`], the tables laid over its points' keys
+/// ([`Resolved::overrides`](crate::experiment::config::Resolved::overrides)): the command
+/// line's `--set`s, and in a protocol its `seed` and the entry's `set` before them, which
+/// run.json's `overrides` (the command line's alone) does not say.
+fn sweep_overrides(plan: &Plan) -> Value {
+    let bases = sweep_bases(plan);
+    let first = |b: &std::sync::Arc<toml::Table>| {
+        plan.cases.iter().find(|c| c.resolved.in_sweep() && std::sync::Arc::ptr_eq(c.resolved.base(), b))
+    };
+    let tables = |c: &Case| c.resolved.overrides().iter().map(toml_to_json).collect::<Vec<_>>();
+    bases.iter().map(|b| first(b).map(tables).unwrap_or_default()).collect()
 }
 
 /// How a case's configuration is recorded: whole, or (a sweep point) as its base's index in
@@ -474,9 +488,12 @@ impl RunHead {
         // A base that differs is told by its first point, as the field that holds it. The
         // `--set`s are laid over every point, so other ones change them all.
         let recorded = self.keys.get("sweep_bases").and_then(Value::as_array);
+        // A run recorded before `sweep_overrides` had only the command line's, in `overrides`.
+        let laid_over = self.keys.get("sweep_overrides");
         Ok(by_case.or_else(|| {
             let recorded = recorded?;
-            let overrides_differ = self.overrides != plan.overrides;
+            let overrides_differ =
+                self.overrides != plan.overrides || laid_over.is_some_and(|o| *o != sweep_overrides(plan));
             let k = (0..recorded.len().max(bases.len()))
                 .find(|&k| overrides_differ || recorded.get(k) != bases.get(k).map(|b| toml_to_json(b)).as_ref())?;
             let first = bases.get(k).and_then(|b| {
@@ -521,6 +538,7 @@ impl RunHead {
     pub(crate) fn write_with_cases_of(&self, dir: &Path, plan: &Plan) -> Result<(), WriteError> {
         let mut keys = self.keys.clone();
         keys.insert("sweep_bases".into(), sweep_bases(plan).iter().map(|b| toml_to_json(b)).collect());
+        keys.insert("sweep_overrides".into(), sweep_overrides(plan));
         write_record(dir, &Written { head: &keys, cases: Cases(plan) })
     }
 }
@@ -685,17 +703,12 @@ impl RunRecord {
             return Err("is not in run.json".into());
         }
         let k = self.places.partition_point(|p| p.start <= i) - 1;
-        let sweep_base = |base: u64| {
-            let base = usize::try_from(base).ok().and_then(|k| self.head.keys.get("sweep_bases")?.get(k));
-            base.ok_or("has a resolved_point whose base is not in run.json's sweep_bases")
-        };
         let bad = |e: &dyn std::fmt::Display| format!("has a resolved_point that does not load: {e}");
+        // The point's base (its index in `sweep_bases`) and its keys.
         let (base, keys) = match &self.places[k].points {
             Some(p) => {
                 let keys = p.grid.keys(p.first + (i - self.places[k].start));
-                let keys: Vec<(String, toml::Value)> =
-                    keys.into_iter().map(|(parts, v)| (parts.join("."), v)).collect();
-                (sweep_base(p.base as u64)?, keys)
+                (p.base, keys.into_iter().map(|(parts, v)| (parts.join("."), v)).collect::<Vec<_>>())
             }
             None => {
                 let mut case = parsed(&self.entries[k]);
@@ -704,20 +717,29 @@ impl RunRecord {
                 }
                 let point =
                     case.get("resolved_point").ok_or("has neither resolved_config nor resolved_point in run.json")?;
-                let base = sweep_base(point["base"].as_u64().unwrap_or(u64::MAX))?;
                 let keys = point["keys"].as_object().ok_or("has a resolved_point without its keys")?;
                 let keys = keys
                     .iter()
                     .map(|(k, v)| Ok((k.clone(), serde_json::from_value::<toml::Value>(v.clone())?)))
                     .collect::<Result<Vec<_>, serde_json::Error>>()
                     .map_err(|e| bad(&e))?;
-                (base, keys)
+                (point["base"].as_u64().and_then(|b| usize::try_from(b).ok()).unwrap_or(usize::MAX), keys)
             }
         };
-        let base: toml::Table = serde_json::from_value(base.clone()).map_err(|e| bad(&e))?;
+        let table = self.head.keys.get("sweep_bases").and_then(|all| all.get(base));
+        let table = table.ok_or("has a resolved_point whose base is not in run.json's sweep_bases")?;
+        let table: toml::Table = serde_json::from_value(table.clone()).map_err(|e| bad(&e))?;
+        let overrides = match self.head.keys.get("sweep_overrides") {
+            Some(all) => {
+                let tables = all.get(base).cloned().unwrap_or_default();
+                serde_json::from_value::<Vec<toml::Table>>(tables).map_err(|e| bad(&e))?
+            }
+            // Recorded before `sweep_overrides`: the command line's, which were all but in a
+            // protocol.
+            None => crate::experiment::config::parse_overrides(&self.head.overrides).map_err(|e| bad(&e))?,
+        };
         let keys: Vec<(&str, toml::Value)> = keys.iter().map(|(k, v)| (k.as_str(), v.clone())).collect();
-        let table = crate::experiment::config::point_table(base, &keys, &self.head.overrides).map_err(|e| bad(&e))?;
-        Ok(toml_to_json(&table))
+        Ok(toml_to_json(&crate::experiment::config::point_table(table, &keys, &overrides)))
     }
 
     /// Write it to `dir`, atomically.
@@ -738,6 +760,7 @@ impl RunRecord {
     pub(crate) fn same_run(&self, other: &RunRecord) -> bool {
         self.head.experiment == other.head.experiment
             && self.head.keys.get("sweep_bases") == other.head.keys.get("sweep_bases")
+            && self.head.keys.get("sweep_overrides") == other.head.keys.get("sweep_overrides")
             && self.entries.len() == other.entries.len()
             && self.entries.iter().zip(&other.entries).all(|(a, b)| a.get() == b.get() || parsed(a) == parsed(b))
     }
@@ -843,6 +866,40 @@ mod tests {
         assert_eq!(whole["cases"].as_array().unwrap().len(), 60);
         assert!(whole["cases"][0].get("resolved_point").is_some());
         assert_eq!(RunRecord::read(&dir).unwrap().cases, CaseInfo::of(&plan));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A protocol whose entry is experiments/sweep-gains.toml with `set`, seeded by the
+    /// protocol, written to `dir`.
+    fn protocol_of_a_sweep(dir: &Path, target_rad: &str) -> Plan {
+        let experiments = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let file = dir.join("protocol.toml");
+        let text = format!(
+            "name = \"p\"\nseed = 11\n[[entries]]\nfile = {:?}\nset = [\"joints.abad.trajectory.target_rad={target_rad}\"]\n",
+            experiments.join("sweep-gains.toml")
+        );
+        std::fs::write(&file, text).unwrap();
+        crate::experiment::config::load(&file, &[]).unwrap()
+    }
+
+    /// run.json's `overrides` are the command line's; a protocol lays its `seed` and an
+    /// entry's `set` over its points' keys too. Read back from `overrides` alone, a point of a
+    /// protocol's sweep had neither, and a resume did not see the entry's `set` change.
+    #[test]
+    fn regression_a_protocols_sweep_point_reads_back_with_its_entrys_set_and_seed() {
+        let dir = folder("protocol");
+        let plan = protocol_of_a_sweep(&dir, "0.65");
+        RunRecord::new(&Provenance::now(), &plan, None).write(&dir).unwrap();
+        let run = RunRecord::read(&dir).unwrap();
+        for (i, case) in plan.cases.iter().enumerate() {
+            assert_eq!(run.resolved_config(i).unwrap(), toml_to_json(&case.resolved.table()), "{}", case.name);
+        }
+        let first = run.resolved_config(0).unwrap();
+        assert_eq!((&first["joints"]["abad"]["trajectory"]["target_rad"], &first["seed"]), (&json!(0.65), &json!(11)));
+        assert_eq!(difference_from(&dir, &plan), None);
+        let other = protocol_of_a_sweep(&dir, "0.6");
+        let name = &other.cases[0].name;
+        assert_eq!(difference_from(&dir, &other).unwrap(), format!("case \"{name}\" differs in resolved_config"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -270,6 +270,13 @@ impl Resolved {
         self.point.is_some()
     }
 
+    /// The tables laid over the point's keys: the command line's `--set`s, and in a
+    /// protocol its `seed` and the entry's `set` before them. Every case of a file has the
+    /// same.
+    pub(crate) fn overrides(&self) -> &[Table] {
+        &self.overrides
+    }
+
     /// The sweep point's keys (parts and value); empty outside a sweep.
     pub(crate) fn point(&self) -> Vec<(std::sync::Arc<[String]>, Value)> {
         self.point.as_ref().map(|(grid, i)| grid.keys(*i)).unwrap_or_default()
@@ -278,14 +285,17 @@ impl Resolved {
 
 /// A sweep point's merged configuration from its parts as run.json records them: its base,
 /// its keys (dotted: a swept key is written dotted in `[sweep]`, so no part holds a dot) and
-/// the command line's `--set`s, laid over in that order, as [`Resolved::table`] lays them.
-pub fn point_table(base: Table, keys: &[(&str, Value)], overrides: &[String]) -> Result<Table, ConfigError> {
-    let mut sources = source::Sources::default();
-    let overrides: Vec<Table> =
-        overrides.iter().map(|arg| source::parse_override(arg, &mut sources)).collect::<Result<_, _>>()?;
+/// the tables laid over them (the `--set`s), in that order, as [`Resolved::table`] lays them.
+pub fn point_table(base: Table, keys: &[(&str, Value)], overrides: &[Table]) -> Table {
     let keys: Vec<(Vec<&str>, Value)> =
         keys.iter().map(|(key, value)| (key.split('.').collect(), value.clone())).collect();
-    Ok(laid_over(base, &keys, &overrides))
+    laid_over(base, &keys, overrides)
+}
+
+/// `--set key=value` arguments as the tables they lay over a configuration.
+pub fn parse_overrides(overrides: &[String]) -> Result<Vec<Table>, ConfigError> {
+    let mut sources = source::Sources::default();
+    overrides.iter().map(|arg| source::parse_override(arg, &mut sources)).collect()
 }
 
 impl From<Table> for Resolved {
