@@ -107,6 +107,7 @@ struct Parts {
 
 /// Everything the record of a new run says but its cases (a placeholder for them).
 fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Map<String, Value> {
+    let bases = sweep_bases(plan);
     let head = json!({
         "experiment": plan.name,
         "description": plan.description,
@@ -119,8 +120,8 @@ fn head(provenance: &Provenance, plan: &Plan, shard: Option<Shard>) -> Map<Strin
         "command_line": provenance.command_line,
         "build": Provenance::build(),
         "inputs": crate::records::provenance::inputs(&plan.inputs),
-        "sweep_bases": sweep_bases(plan).iter().map(|b| toml_to_json(b)).collect::<Vec<_>>(),
-        "sweep_overrides": sweep_overrides(plan),
+        "sweep_bases": bases.iter().map(|b| toml_to_json(b)).collect::<Vec<_>>(),
+        "sweep_overrides": sweep_overrides(plan, &bases),
         "cases": null,
     });
     let Value::Object(head) = head else { unreachable!("a json! object") };
@@ -145,8 +146,7 @@ fn sweep_bases(plan: &Plan) -> Vec<&std::sync::Arc<toml::Table>> {
 /// ([`Resolved::overrides`](crate::experiment::config::Resolved::overrides)): the command
 /// line's `--set`s, and in a protocol its `seed` and the entry's `set` before them, which
 /// run.json's `overrides` (the command line's alone) does not say.
-fn sweep_overrides(plan: &Plan) -> Value {
-    let bases = sweep_bases(plan);
+fn sweep_overrides(plan: &Plan, bases: &[&std::sync::Arc<toml::Table>]) -> Value {
     let first = |b: &std::sync::Arc<toml::Table>| {
         plan.cases.iter().find(|c| c.resolved.in_sweep() && std::sync::Arc::ptr_eq(c.resolved.base(), b))
     };
@@ -258,7 +258,7 @@ fn entries<'p>(plan: &'p Plan, bases: &[&std::sync::Arc<toml::Table>]) -> Vec<En
             Some(p) if len > 1 => out.push(Entry { start, cases: &plan.cases[start..start + len], points: Some(p) }),
             _ => out.push(one(start)),
         }
-        start += if len > 1 { len } else { 1 };
+        start += len.max(1);
     }
     out
 }
@@ -493,7 +493,7 @@ impl RunHead {
         Ok(by_case.or_else(|| {
             let recorded = recorded?;
             let overrides_differ =
-                self.overrides != plan.overrides || laid_over.is_some_and(|o| *o != sweep_overrides(plan));
+                self.overrides != plan.overrides || laid_over.is_some_and(|o| *o != sweep_overrides(plan, &bases));
             let k = (0..recorded.len().max(bases.len()))
                 .find(|&k| overrides_differ || recorded.get(k) != bases.get(k).map(|b| toml_to_json(b)).as_ref())?;
             let first = bases.get(k).and_then(|b| {
@@ -537,8 +537,9 @@ impl RunHead {
     /// a new run writes them, so a record of an older softtrack comes out in today's form.
     pub(crate) fn write_with_cases_of(&self, dir: &Path, plan: &Plan) -> Result<(), WriteError> {
         let mut keys = self.keys.clone();
-        keys.insert("sweep_bases".into(), sweep_bases(plan).iter().map(|b| toml_to_json(b)).collect());
-        keys.insert("sweep_overrides".into(), sweep_overrides(plan));
+        let bases = sweep_bases(plan);
+        keys.insert("sweep_bases".into(), bases.iter().map(|b| toml_to_json(b)).collect());
+        keys.insert("sweep_overrides".into(), sweep_overrides(plan, &bases));
         write_record(dir, &Written { head: &keys, cases: Cases(plan) })
     }
 }
@@ -602,7 +603,7 @@ impl<'de> serde::de::Visitor<'de> for EachCase<'_> {
             }
             let name = plan.cases.get(k).map_or("", |c| &*c.name);
             first = match entries.get(e).filter(|en| en.start == k && en.points.is_some()) {
-                Some(entry) => difference_of_points(&old, &entry.record(bases), name),
+                Some(entry) => difference(&old, &entry.record(bases), &json!(name)),
                 None => Some(format!("case {name:?} is recorded as a point of a sweep the plan does not have")),
             };
             k += points.get("count").and_then(Value::as_u64).unwrap_or(0) as usize;
@@ -622,20 +623,7 @@ fn case_differs(old: &Value, case: &Case, bases: &[&std::sync::Arc<toml::Table>]
         new["resolved_config"] = toml_to_json(&case.resolved.table());
         new.as_object_mut().map(|m| m.remove("resolved_point"));
     }
-    difference(old, &new)
-}
-
-/// How the plan's `points` entry `new`, whose first case is `name`, differs from the run's
-/// `old`, if it does.
-fn difference_of_points(old: &Value, new: &Value, name: &str) -> Option<String> {
-    if old == new {
-        return None;
-    }
-    let field = ["points", "repetitions", "seed", "joints", "description"]
-        .into_iter()
-        .find(|k| old[k] != new[k])
-        .unwrap_or("cases");
-    Some(format!("case {name:?} differs in {field}"))
+    difference(old, &new, &old["name"])
 }
 
 impl RunRecord {
@@ -663,12 +651,8 @@ impl RunRecord {
             let points: PointsRecord = serde_json::from_value(points).map_err(|e| bad(e.to_string()))?;
             let grid = std::sync::Arc::new(grid_of_record(&points.sweep).map_err(bad)?);
             if points.first.checked_add(points.count).is_none_or(|end| end > grid.len()) {
-                return Err(bad(format!(
-                    "points {} on of {} are not its sweep's {}",
-                    points.first,
-                    points.count,
-                    grid.len()
-                )));
+                let (from, len) = (points.first, grid.len());
+                return Err(bad(format!("{} points from point {from} are more than its sweep's {len}", points.count)));
             }
             // Each point's record is the shared fields with its name and point.
             value["name"] = json!(points.name_prefix);
@@ -697,7 +681,7 @@ impl RunRecord {
     }
 
     /// Case `i`'s resolved configuration, as the run recorded it: whole, or a sweep point's
-    /// base with its keys and the run's `--set`s laid over it. `Err` says what is wrong.
+    /// base with its keys and its `sweep_overrides` laid over it. `Err` says what is wrong.
     pub(crate) fn resolved_config(&self, i: usize) -> Result<Value, String> {
         if i >= self.cases.len() {
             return Err("is not in run.json".into());
@@ -766,18 +750,18 @@ impl RunRecord {
     }
 }
 
-/// How a case `new` differs from the run's record of it, `old`, if it does: by the first
-/// field that does, in order of what a reader would look for. A field `old` lacks (a run
-/// folder of an older softtrack) is not a difference.
-fn difference(old: &Value, new: &Value) -> Option<String> {
+/// How an entry `new` (a case's, or a sweep's points' whose first case is `name`) differs
+/// from the run's record of it, `old`, if it does: by the first field that does, in order of
+/// what a reader would look for. A field `old` lacks (a run folder of an older softtrack) is
+/// not a difference.
+fn difference(old: &Value, new: &Value, name: &Value) -> Option<String> {
     if !old.as_object().into_iter().flatten().any(|(k, v)| new.get(k) != Some(v)) {
         return None;
     }
-    let field = ["name", "repetitions", "seed", "resolved_config", "resolved_point", "joints", "description"]
-        .into_iter()
-        .find(|k| old[k] != new[k])
-        .unwrap_or("cases");
-    Some(format!("case {} differs in {field}", old["name"]))
+    let fields =
+        ["name", "points", "repetitions", "seed", "resolved_config", "resolved_point", "joints", "description"];
+    let field = fields.into_iter().find(|k| old[k] != new[k]).unwrap_or("cases");
+    Some(format!("case {name} differs in {field}"))
 }
 
 #[cfg(test)]
@@ -905,12 +889,12 @@ mod tests {
 
     #[test]
     fn a_difference_names_the_case_and_the_field() {
-        assert_eq!(difference(&case("a", 1), &case("a", 1)), None);
-        assert_eq!(difference(&case("b", 2), &case("b", 3)).unwrap(), "case \"b\" differs in seed");
+        assert_eq!(difference(&case("a", 1), &case("a", 1), &json!("a")), None);
+        assert_eq!(difference(&case("b", 2), &case("b", 3), &json!("b")).unwrap(), "case \"b\" differs in seed");
         // A field the run's record lacks (an older softtrack's) is not one.
         let mut newer = case("a", 1);
         newer["trial_seeds"] = json!([5]);
-        assert_eq!(difference(&case("a", 1), &newer), None);
+        assert_eq!(difference(&case("a", 1), &newer, &json!("a")), None);
     }
 
     #[test]

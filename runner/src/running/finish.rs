@@ -122,6 +122,6 @@ fn write_tables(run_dir: &Path, cases: &[CaseInfo], summary: &Summary, manifest:
     };
     // After the others, not beside them: it is the one that reads every trial, and what the
     // others hold (summary.md's Sweep grids) is gone by then. At 10⁵ cases the peak was
-    // 63.1 MiB so against 64.4 MiB beside them, one run each.
+    // 63.1 MiB so and 64.4 MiB beside them, one run each.
     text.and_then(|()| write_atomic_with(&parquet, |w| crate::analysis::parquet::write(summary, cases, w)))
 }
