@@ -206,14 +206,27 @@ fn lines(run_dir: &Path) -> Result<Option<(Box<dyn std::io::BufRead>, String)>, 
 /// it. zstd's level 1, with its frame's checksum: at 10⁵ trials its 202 MB become about 41 MB
 /// in a second (level 3 made 49 MB, level 9 44 MB in ten times the time).
 pub fn compact(run_dir: &Path) -> Result<(), JournalError> {
-    let path = run_dir.join(FILE_NAME);
-    let (file, _) = crate::storage::open_regular(&path)?;
+    compress(run_dir)?;
+    remove_plain(run_dir)
+}
+
+/// The first half of [`compact`]: `journal.jsonl.zst` written beside `journal.jsonl`, which
+/// every reader still reads first, so that the tables can be read from it meanwhile.
+pub fn compress(run_dir: &Path) -> Result<(), JournalError> {
+    let (file, _) = crate::storage::open_regular(&run_dir.join(FILE_NAME))?;
     crate::storage::write_atomic_with(&run_dir.join(COMPACT_NAME), |w| {
         let mut encoder = zstd::Encoder::new(w, 1)?;
         encoder.include_checksum(true)?;
         std::io::copy(&mut std::io::BufReader::new(file), &mut encoder)?;
         encoder.finish().map(drop)
     })?;
+    Ok(())
+}
+
+/// The second half of [`compact`]: `journal.jsonl` removed, once [`compress`] wrote the whole
+/// of it into `journal.jsonl.zst`.
+pub fn remove_plain(run_dir: &Path) -> Result<(), JournalError> {
+    let path = run_dir.join(FILE_NAME);
     std::fs::remove_file(&path).map_err(|source| JournalError::Write { path: path.display().to_string(), source })?;
     crate::storage::sync_dir(run_dir)?;
     Ok(())
@@ -291,7 +304,12 @@ impl Journal {
         g.logs.extend(log);
         g.count += 1;
         g.since.get_or_insert_with(Instant::now);
-        self.shared.wake.notify_all();
+        // The committer waits for a group's first line, then for its time or its last: a wake
+        // for any other line would only send it back to sleep, and each costs a system call
+        // (a sweep finishes thousands of trials a second).
+        if g.count == 1 || g.count == GROUP_TRIALS {
+            self.shared.wake.notify_all();
+        }
         Ok(())
     }
 
@@ -756,6 +774,33 @@ mod tests {
         let r = read(&dir).unwrap();
         assert_eq!(r.finished.len(), GROUP_TRIALS + 5);
         assert_eq!(finished_offsets(&dir, GROUP_TRIALS + 5).unwrap().iter().flatten().count(), GROUP_TRIALS + 5);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The committer is woken for a group's first line only: each group still reaches the
+    /// file on its own, long before close.
+    #[test]
+    fn each_group_is_committed_without_waiting_for_close() {
+        let dir = temp("wake");
+        let (j, _) = Journal::open(&dir).unwrap();
+        let committed = |n: usize| {
+            // GROUP_TIME is 100 ms; a lost wake-up would leave the line queued until close.
+            let deadline = Instant::now() + Duration::from_secs(20);
+            while Instant::now() < deadline {
+                if read(&dir).unwrap().finished.len() == n {
+                    return true;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            false
+        };
+        for group in 0..3 {
+            for t in 0..2 {
+                j.finished(2 * group + t, &outcome("q1", t as f64), None).unwrap();
+            }
+            assert!(committed(2 * group + 2), "group {group} was not committed before close");
+        }
+        j.close().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

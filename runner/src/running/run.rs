@@ -431,12 +431,18 @@ pub fn execute(
     };
     let Plan { name, cases, .. } = plan;
     let infos = crate::trial::identity::CaseInfo::of_cases(cases);
-    let finished =
-        crate::running::finish::finish(run_dir, &name, &infos, trials, bands, &kept_logs, Manifest::Write)
-            .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
-    // A sweep's journal is most of its folder, and nothing appends to it now.
-    if !finished.summary.lists_every_case() {
-        crate::records::journal::compact(run_dir)?;
+    // A sweep's journal is most of its folder, and nothing appends to it now: it is
+    // compressed beside the tables, which read it meanwhile, and its plain text goes after.
+    let large = infos.len() > crate::experiment::config::LISTED_CASES;
+    let (finished, compressed) = rayon::join(
+        || crate::running::finish::finish(run_dir, &name, &infos, trials, bands, &kept_logs, Manifest::Write),
+        || large.then(|| crate::records::journal::compress(run_dir)),
+    );
+    let finished = finished
+        .map_err(|e| RunError::Unreported { dir: run_dir.display().to_string(), source: Box::new(e.into()) })?;
+    if let Some(compressed) = compressed {
+        compressed?;
+        crate::records::journal::remove_plain(run_dir)?;
     }
     heartbeat.finish(if crate::trial::supervisor::interrupted() { "interrupted" } else { "finished" });
     Ok(RunOutput { run_dir: run_dir.to_path_buf(), summary: finished.summary, on_rig })
