@@ -30,7 +30,7 @@ struct Ctx<'a> {
 pub(super) struct Memo {
     // Behind locks: a sweep's points are validated on every core.
     excursions: std::sync::Mutex<std::collections::HashMap<String, Option<(f64, f64)>>>,
-    poles: std::sync::Mutex<std::collections::HashMap<String, Vec<nalgebra::Complex<f64>>>>,
+    poles: std::sync::Mutex<std::collections::HashMap<[u64; 8], Vec<nalgebra::Complex<f64>>>>,
     plants: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<PlantParams>>>,
 }
 
@@ -55,7 +55,7 @@ impl Memo {
         model: &JointModel,
         period_s: f64,
     ) -> Vec<nalgebra::Complex<f64>> {
-        let key = format!("{feedback:?} {model:?} {period_s:?}");
+        let key = feedback.poles_key(model, period_s);
         if let Some(poles) = lock(&self.poles).get(&key) {
             return poles.clone();
         }

@@ -104,6 +104,14 @@ impl TustinRealisation {
         self.eps = [eps, self.eps[0]];
     }
 
+    /// What [`closed_loop_poles`](Self::closed_loop_poles) is computed from, as bits: equal
+    /// exactly when the poles are the same computation, so a memo's key, with no text to make
+    /// (a sweep's 10⁵ points spent 7 % of their planning spelling it out).
+    pub fn poles_key(&self, model: &JointModel, period_s: f64) -> [u64; 8] {
+        let [b0, b1, b2] = self.b;
+        [b0, b1, b2, self.rho, model.gamma0, model.gamma1, model.gamma2, period_s].map(f64::to_bits)
+    }
+
     /// The poles of the discrete closed loop with the nominal plant `model` under a
     /// zero-order hold at `period_s`, as roots in z.
     pub fn closed_loop_poles(&self, model: &JointModel, period_s: f64) -> Vec<Complex<f64>> {
@@ -146,6 +154,38 @@ pub(crate) fn roots_of_monic(c: &[f64]) -> Vec<Complex<f64>> {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    /// The memo key holds everything the poles are computed from: realisations and models
+    /// with the same key give the same poles to the bit, and a change to any input they
+    /// depend on changes the key.
+    #[test]
+    fn the_poles_key_changes_exactly_with_what_the_poles_depend_on() {
+        let model = JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 };
+        let law = IntegratingLaw { n: [20736.0, 6219.0, 745.4], p: 43.0 };
+        let bits = |r: &TustinRealisation, m: &JointModel, t: f64| -> Vec<(u64, u64)> {
+            r.closed_loop_poles(m, t).iter().map(|z| (z.re.to_bits(), z.im.to_bits())).collect()
+        };
+        let base = TustinRealisation::new(law, 0.01, 6.1);
+        // Anti-windup and the joint's range do not enter the poles: same key, same poles.
+        let other_aw = TustinRealisation::new(law, 0.01, 3.0);
+        let other_range = JointModel { min_rad: 0.0, max_rad: 2.0, ..model };
+        assert_eq!(base.poles_key(&model, 0.01), other_aw.poles_key(&other_range, 0.01));
+        assert_eq!(bits(&base, &model, 0.01), bits(&other_aw, &other_range, 0.01));
+        // Each input they do depend on moves the key.
+        let key = base.poles_key(&model, 0.01);
+        let moved = [
+            TustinRealisation::new(IntegratingLaw { n: [20736.0, 6219.0, 745.5], p: 43.0 }, 0.01, 6.1)
+                .poles_key(&model, 0.01),
+            TustinRealisation::new(IntegratingLaw { p: 43.1, ..law }, 0.01, 6.1).poles_key(&model, 0.01),
+            base.poles_key(&JointModel { gamma0: 0.0006, ..model }, 0.01),
+            base.poles_key(&JointModel { gamma1: 0.06, ..model }, 0.01),
+            base.poles_key(&JointModel { gamma2: 0.045, ..model }, 0.01),
+            base.poles_key(&model, 0.02),
+        ];
+        for (i, k) in moved.iter().enumerate() {
+            assert_ne!(*k, key, "change {i}");
+        }
+    }
 
     #[test]
     fn tustin_keeps_the_dc_behaviour_of_the_integrator() {
