@@ -30,19 +30,43 @@ pub(crate) fn write<W: Write + Send>(summary: &Summary, infos: &[CaseInfo], w: W
     let props = properties().map_err(std::io::Error::other)?;
     let mut file = SerializedFileWriter::new(w, Arc::new(schema(names).map_err(std::io::Error::other)?), props)
         .map_err(std::io::Error::other)?;
-    let mut group = Group::new(names.len());
-    summary.each_row(infos, true, std::io::Error::other, |row| {
-        group.push(row);
-        if group.rows == ROW_GROUP {
-            group.write(&mut file).map_err(std::io::Error::other)?;
+    // The rows are made here (every trial read back from the journal, every case's summary
+    // made again) while the group before is encoded and compressed on a thread of its own:
+    // one after the other, the two took about as long each. Two groups take turns, so that
+    // no more than two are ever held.
+    let (to_write, written) = std::sync::mpsc::sync_channel::<Group>(0);
+    // Room for both, so that handing a group back never waits.
+    let (to_fill, emptied) = std::sync::mpsc::sync_channel::<Group>(2);
+    to_fill.send(Group::new(names.len())).expect("the channel has room");
+    std::thread::scope(|scope| {
+        let writer = scope.spawn(move || -> Result<(), ParquetError> {
+            for mut group in written {
+                group.write(&mut file)?;
+                // Not wanted any more once the last group is sent.
+                let _ = to_fill.send(group);
+            }
+            file.close().map(drop)
+        });
+        let mut group = Group::new(names.len());
+        // The writer hangs up only on an error, which joining it gives.
+        let stopped = || std::io::Error::other("summary.parquet's writer stopped");
+        let made = summary.each_row(infos, true, std::io::Error::other, |row| {
+            group.push(row);
+            if group.rows == ROW_GROUP {
+                let next = emptied.recv().map_err(|_| stopped())?;
+                to_write.send(std::mem::replace(&mut group, next)).map_err(|_| stopped())?;
+            }
+            Ok(())
+        });
+        if made.is_ok() && group.rows > 0 {
+            let _ = to_write.send(group);
         }
-        Ok(())
-    })?;
-    if group.rows > 0 {
-        group.write(&mut file).map_err(std::io::Error::other)?;
-    }
-    file.close().map_err(std::io::Error::other)?;
-    Ok(())
+        drop((to_write, emptied));
+        let closed = writer.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        // The writer's error first: it is why the rows' side stopped, if it did.
+        closed.map_err(std::io::Error::other)?;
+        made
+    })
 }
 
 fn schema(names: &[&str]) -> Result<Type, ParquetError> {
@@ -285,11 +309,53 @@ mod tests {
         assert_eq!(cases, names);
         assert!(rows[0].starts_with("c00,,1,aborted,7,"), "{}", rows[0]);
         assert_eq!(rows[3], format!("c01,abad,1,completed,7,{}", csv_cells(1e-6 * 30.5)));
-        // 2000 cases: a mean row each, in groups of rows written one after the other.
-        let infos: Vec<CaseInfo> = (0..2000).map(|i| case(&format!("c{i:04}"), 1)).collect();
-        let trials = Trials::Held((0..2000).map(|i| completed(i, &infos[i].name, 0, 1e-6 * (i + 1) as f64)).collect());
-        let rows = parquet_rows(&summarise("e", &infos, trials).unwrap(), &infos);
-        assert_eq!(rows.iter().filter(|l| l.contains(",mean,")).count(), 2000);
-        assert_eq!(rows[3 * 1999], format!("c1999,abad,1,completed,7,{}", csv_cells(1e-6 * 2000.0)));
+        // 6000 cases of three rows: three groups of rows, the last one short, made on one
+        // thread and written on another.
+        let (infos, s) = many_cases(6000);
+        let rows = parquet_rows(&s, &infos);
+        assert!(rows.len() > 2 * ROW_GROUP);
+        assert_eq!(rows.iter().filter(|l| l.contains(",mean,")).count(), 6000);
+        assert_eq!(rows[3 * 5999], format!("c5999,abad,1,completed,7,{}", csv_cells(1e-6 * 6000.0)));
+    }
+
+    /// `n` cases of one completed trial each.
+    fn many_cases(n: usize) -> (Vec<CaseInfo>, Summary) {
+        let infos: Vec<CaseInfo> = (0..n).map(|i| case(&format!("c{i:04}"), 1)).collect();
+        let trials = Trials::Held((0..n).map(|i| completed(i, &infos[i].name, 0, 1e-6 * (i + 1) as f64)).collect());
+        let s = summarise("e", &infos, trials).unwrap();
+        (infos, s)
+    }
+
+    /// A file that takes `room` bytes, then fails as a full disk does.
+    struct Full {
+        room: usize,
+    }
+
+    impl Write for Full {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if buf.len() > self.room {
+                return Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "no space left on device"));
+            }
+            self.room -= buf.len();
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// The writer's thread fails in the first group, a later one or the footer: the write
+    /// returns its error, and neither side waits for the other for ever.
+    #[test]
+    fn a_file_that_cannot_be_written_is_the_error_and_nothing_hangs() {
+        let (infos, s) = many_cases(6000);
+        let mut whole = Vec::new();
+        write(&s, &infos, &mut whole).unwrap();
+        // At its start, a third and two thirds of the way through, and in its footer.
+        let size = whole.len();
+        for room in [0, size / 3, 2 * size / 3, size - 1] {
+            let e = write(&s, &infos, Full { room }).unwrap_err();
+            assert!(e.to_string().contains("no space left on device"), "room {room}: {e}");
+        }
     }
 }
