@@ -18,6 +18,7 @@ differs.
 """
 
 import csv
+import json
 import os
 import struct
 import subprocess
@@ -177,6 +178,12 @@ if moved < 10:
     failures.append(f"the upper arm took only {moved} orientations: the run did not move it")
 if run.returncode != 0:
     failures.append(f"softtrack run exited {run.returncode}")
+    # Why, from the run's manifest, which goes with the temporary folder.
+    manifest = Path(run_dir) / "manifest.json"
+    if manifest.exists():
+        for t in json.loads(manifest.read_text())["trials"]:
+            if t["status"] != "completed":
+                failures.append(f"{t['file'] or t['case']}: {t['status']}: {t.get('fault', '')}")
 else:
     # The run's log as rosbags reads it: Motive's bodies on /tf, the truth in each cycle.
     from mcap.reader import make_reader
