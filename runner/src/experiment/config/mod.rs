@@ -134,6 +134,39 @@ fn joint_key(joint: &JointPlan) -> Option<JointKey> {
     Some(digest.0.finalize().into())
 }
 
+/// The [`joint_key`]s of a case's joints. A joint equal to the one in its place of the last
+/// case keyed on this thread has that one's key: a sweep's points mostly differ in a joint or
+/// two, the others equal from point to point, and spelling a plan out for its key was a
+/// quarter of a 10⁵ sweep's planning. (A key only finds a plan to share: [`Sharing::share`]
+/// shares it only if it is equal.)
+fn joint_keys(joints: &[std::sync::Arc<JointPlan>]) -> Vec<Option<JointKey>> {
+    // Copies, not the plans' Arcs: a case's joints must still be its own when it is shared.
+    thread_local! {
+        static LAST: std::cell::RefCell<Vec<(JointPlan, Option<JointKey>)>> =
+            const { std::cell::RefCell::new(Vec::new()) };
+    }
+    LAST.with_borrow_mut(|last| {
+        last.truncate(joints.len());
+        joints
+            .iter()
+            .enumerate()
+            .map(|(i, joint)| match last.get(i) {
+                Some((plan, key)) if plan == &**joint => *key,
+                _ => {
+                    let key = joint_key(joint);
+                    let kept = (JointPlan::clone(joint), key);
+                    if i < last.len() {
+                        last[i] = kept;
+                    } else {
+                        last.push(kept);
+                    }
+                    key
+                }
+            })
+            .collect()
+    })
+}
+
 impl Sharing {
     /// Share what `case` has alike with the cases before it, `before` the last of them; `keys`
     /// are its joints' [`joint_key`]s.
@@ -505,7 +538,7 @@ fn experiment(
             let prefix = case_name.as_ref().map(|n| format!("cases.{n}.")).unwrap_or_default();
             let case_sources = sources.layered(&prefix, &point.sources.layered("", &override_sources));
             let (raw_header, mut case) = validate::case(case_name.as_deref(), merged, &case_sources, &memo)?;
-            let keys: Vec<Option<JointKey>> = case.joints.iter().map(|j| joint_key(j)).collect();
+            let keys = joint_keys(&case.joints);
             if !point.suffix.is_empty() {
                 case.name = format!("{}{}", case.name, point.suffix).into();
             }
