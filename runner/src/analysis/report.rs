@@ -15,7 +15,7 @@ use crate::trial::supervisor::FaultKind;
 /// The table of every case and trial, whatever the run's size (`analysis::parquet`).
 pub(crate) const PARQUET_FILE: &str = "summary.parquet";
 
-pub(crate) use crate::experiment::config::LISTED_CASES;
+pub(crate) use crate::experiment::config::{LISTED_CASES, is_large};
 /// How many cases, the best, they list when a run has more.
 pub(crate) const BEST_CASES: usize = 20;
 
@@ -313,7 +313,7 @@ struct Listing {
 
 impl Listing {
     fn new(cases: usize) -> Listing {
-        Listing { every: cases <= LISTED_CASES, kept: Vec::new() }
+        Listing { every: !is_large(cases), kept: Vec::new() }
     }
 
     fn offer(&mut self, index: usize, case: CaseSummary) {
@@ -598,7 +598,7 @@ impl Summary {
     /// Whether a run of this many cases has every case in summary.csv, summary.json and
     /// manifest.json; a larger one has there only the cases summary.md lists.
     pub fn lists_every_case(&self) -> bool {
-        self.by_case.len() <= LISTED_CASES
+        !is_large(self.by_case.len())
     }
 
     /// Whether summary.csv, summary.json and manifest.json show the trials of `case`.
@@ -740,7 +740,7 @@ impl Summary {
 
     /// What the tables say of the cases they leave out, if any.
     fn unlisted_note(&self, infos: &[CaseInfo]) -> Option<String> {
-        (self.by_case.len() > LISTED_CASES).then(|| {
+        (!self.lists_every_case()).then(|| {
             format!(
                 "This run has {} cases, more than {LISTED_CASES}: the tables below list the {BEST_CASES} with \
                  the lowest MSE (summed over their joints), best first, and summary.csv and summary.json \
@@ -1024,7 +1024,7 @@ impl Summary {
                 );
             }
         }
-        if self.by_case.len() > LISTED_CASES {
+        if !self.lists_every_case() {
             let _ = writeln!(
                 out,
                 "(the {BEST_CASES} of {} cases with the lowest MSE; summary.parquet has every case)",

@@ -22,7 +22,7 @@ use serde_json::value::RawValue;
 use serde_json::{Map, Value, json};
 
 use crate::experiment::config::sweep::Grid;
-use crate::experiment::config::{Case, LISTED_CASES, Plan};
+use crate::experiment::config::{Case, Plan, is_large};
 use crate::records::provenance::{Provenance, toml_to_json};
 use crate::storage::{Limit, WriteError};
 use crate::trial::identity::CaseInfo;
@@ -208,9 +208,10 @@ fn trial_seeds(seed: u64, name: &str, repetitions: u32) -> Vec<u64> {
     (0..repetitions).map(|r| trial_seed(seed, name, r)).collect()
 }
 
-/// An entry of `cases`, in the plan: one case, or (in a run of more than
-/// [`LISTED_CASES`] cases) the points of a sweep that differ only in what their point gives
-/// them, which is then written as one entry: at 10⁵ points their entries were 100 MB.
+/// An entry of `cases`, in the plan: one case, or (in a large run,
+/// [`is_large`](crate::experiment::config::is_large)) the points of a sweep that differ only in
+/// what their point gives them, which is then written as one entry: at 10⁵ points their
+/// entries were 100 MB.
 struct Entry<'p> {
     /// Where its first case is in the plan.
     start: usize,
@@ -230,7 +231,7 @@ struct Points<'p> {
 /// `plan`'s cases as their entries, in order.
 fn entries<'p>(plan: &'p Plan, bases: &[&std::sync::Arc<toml::Table>]) -> Vec<Entry<'p>> {
     let one = |start: usize| Entry { start, cases: &plan.cases[start..=start], points: None };
-    if plan.cases.len() <= LISTED_CASES {
+    if !is_large(plan.cases.len()) {
         return (0..plan.cases.len()).map(one).collect();
     }
     // Whether run.json's record of a grid makes the same grid again, by grid.

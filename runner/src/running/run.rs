@@ -433,7 +433,7 @@ pub fn execute(
     let infos = crate::trial::identity::CaseInfo::of_cases(cases);
     // A sweep's journal is most of its folder, and nothing appends to it now: it is
     // compressed beside the tables, which read it meanwhile, and its plain text goes after.
-    let large = infos.len() > crate::experiment::config::LISTED_CASES;
+    let large = crate::experiment::config::is_large(infos.len());
     let (finished, compressed) = rayon::join(
         || crate::running::finish::finish(run_dir, &name, &infos, trials, bands, &kept_logs, Manifest::Write),
         || large.then(|| crate::records::journal::compress(run_dir)),

@@ -61,8 +61,13 @@ impl std::error::Error for ConfigError {}
 
 /// Most cases a run's tables list one by one (summary.md, the terminal): a page's worth. A
 /// run of more is large: its tables list the best of them, run.json records a sweep of
-/// it as its grid, and its journal is compressed once the tables are written.
+/// it as its grid, and its journal is compressed beside the tables.
 pub const LISTED_CASES: usize = 50;
+
+/// Whether a run of `cases` cases is large ([`LISTED_CASES`]).
+pub fn is_large(cases: usize) -> bool {
+    cases > LISTED_CASES
+}
 
 /// The validated experiment: everything needed to run it, nothing left to check.
 #[derive(Clone, Debug)]
