@@ -134,39 +134,47 @@ fn joint_key(joint: &JointPlan) -> Option<JointKey> {
     if !matches!(joint.trajectory.shape, Shape::Quintic(_) | Shape::Harmonic(_)) {
         return None;
     }
+    #[cfg(test)]
+    tests::SPELLED_OUT.with(|n| n.set(n.get() + 1));
     let mut digest = Digesting(sha2::Sha256::new());
     std::fmt::write(&mut digest, format_args!("{joint:?}")).ok()?;
     Some(digest.0.finalize().into())
 }
 
-/// The [`joint_key`]s of a case's joints. A joint equal to the one in its place of the last
-/// case keyed on this thread has that one's key: a sweep's points mostly differ in a joint or
-/// two, the others equal from point to point, and spelling a plan out for its key was a
-/// quarter of a 10⁵ sweep's planning. (A key only finds a plan to share: [`Sharing::share`]
-/// shares it only if it is equal.)
+/// How many keyed plans [`joint_keys`] remembers per joint place and thread: a sweep's
+/// fastest axis cycles through its values, and a joint that changes with it comes back to one
+/// of them every point (10 in the 10⁵ bench's grid). A miss costs a comparison with each.
+const KEYS_REMEMBERED: usize = 32;
+
+/// The [`joint_key`]s of a case's joints. A joint equal to one of the last
+/// [`KEYS_REMEMBERED`] formula plans keyed in its place on this thread has that one's key: a
+/// sweep's points mostly differ in a gain or two, so that a joint's plan comes back from point
+/// to point, and spelling a plan out for its key was half of a 10⁵ sweep's planning. (A key
+/// only finds a plan to share: [`Sharing::share`] shares it only if it is equal.)
 fn joint_keys(joints: &[std::sync::Arc<JointPlan>]) -> Vec<Option<JointKey>> {
     // Copies, not the plans' Arcs: a case's joints must still be its own when it is shared.
+    // The most recent first, so that a joint equal to the last point's is found at once.
     thread_local! {
-        static LAST: std::cell::RefCell<Vec<(JointPlan, Option<JointKey>)>> =
+        static RECENT: std::cell::RefCell<Vec<Vec<(JointPlan, JointKey)>>> =
             const { std::cell::RefCell::new(Vec::new()) };
     }
-    LAST.with_borrow_mut(|last| {
-        last.truncate(joints.len());
+    RECENT.with_borrow_mut(|recent| {
+        recent.resize_with(joints.len().max(recent.len()), Vec::new);
         joints
             .iter()
-            .enumerate()
-            .map(|(i, joint)| match last.get(i) {
-                Some((plan, key)) if plan == &**joint => *key,
-                _ => {
-                    let key = joint_key(joint);
-                    let kept = (JointPlan::clone(joint), key);
-                    if i < last.len() {
-                        last[i] = kept;
-                    } else {
-                        last.push(kept);
-                    }
-                    key
+            .zip(recent.iter_mut())
+            .map(|(joint, kept)| {
+                if let Some(at) = kept.iter().position(|(plan, _)| plan == &**joint) {
+                    kept[..=at].rotate_right(1);
+                    return Some(kept[0].1);
                 }
+                // Only a formula's plan has a key; a recording's is not copied to be kept.
+                let key = joint_key(joint)?;
+                if kept.len() == KEYS_REMEMBERED {
+                    kept.pop();
+                }
+                kept.insert(0, (JointPlan::clone(joint), key));
+                Some(key)
             })
             .collect()
     })
@@ -599,6 +607,55 @@ fn experiment(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    thread_local! {
+        /// How many plans [`joint_key`] has spelled out on this thread.
+        pub(super) static SPELLED_OUT: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+    }
+
+    #[test]
+    fn a_joint_plan_seen_a_few_points_back_is_keyed_without_being_spelled_out_again() {
+        let plan = load(&experiments().join("q5.toml"), &[]).unwrap();
+        // On a thread of its own, which has keyed nothing yet.
+        std::thread::spawn(move || seen_a_few_points_back(&plan.cases[0].joints)).join().unwrap();
+    }
+
+    fn seen_a_few_points_back(first: &[std::sync::Arc<JointPlan>]) {
+        // Three F/E plans that come back in turn, as a sweep's fastest axis does, and one
+        // AB/AD plan throughout.
+        let fe: Vec<std::sync::Arc<JointPlan>> = (0..3)
+            .map(|k| {
+                let mut joint = JointPlan::clone(&first[1]);
+                joint.abort_margin_rad += f64::from(k) * 1e-3;
+                std::sync::Arc::new(joint)
+            })
+            .collect();
+        let before = SPELLED_OUT.get();
+        let mut keys = Vec::new();
+        for point in 0..12 {
+            keys.push(joint_keys(&[first[0].clone(), fe[point % 3].clone()]));
+        }
+        assert_eq!(SPELLED_OUT.get() - before, 4, "one AB/AD plan and three F/E plans");
+        for (point, k) in keys.iter().enumerate() {
+            assert_eq!(k[0], joint_key(&first[0]));
+            assert_eq!(k[1], joint_key(&fe[point % 3]));
+        }
+        assert_ne!(keys[0][1], keys[1][1]);
+        // Past what is remembered, a plan is spelled out again, and still gets its own key.
+        let many: Vec<std::sync::Arc<JointPlan>> = (0..=KEYS_REMEMBERED)
+            .map(|k| {
+                let mut joint = JointPlan::clone(&first[1]);
+                joint.abort_margin_rad = 0.5 + k as f64 * 1e-3;
+                std::sync::Arc::new(joint)
+            })
+            .collect();
+        for joint in many.iter().chain(&many[..1]) {
+            joint_keys(&[first[0].clone(), joint.clone()]);
+        }
+        let before = SPELLED_OUT.get();
+        assert_eq!(joint_keys(&[first[0].clone(), many[1].clone()])[1], joint_key(&many[1]));
+        assert_eq!(SPELLED_OUT.get() - before, 2, "many[1] was forgotten, then spelled out once more by the check");
+    }
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("softtrack-config-{name}-{}", std::process::id()));
