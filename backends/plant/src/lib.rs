@@ -223,6 +223,14 @@ impl Discrete {
     }
 }
 
+/// What the shoulder's two-joint step reads on every sub-step, looked up once: the share of
+/// the other joint's drive that reaches each joint, and the gravity load on F/E.
+#[derive(Clone, Copy, Debug)]
+struct Shoulder {
+    share: [f64; 2],
+    gravity_load_pwm: f64,
+}
+
 /// The plant backend. Runs in virtual time: `write` advances the state by one loop period.
 #[derive(Clone, Debug)]
 pub struct Plant {
@@ -239,9 +247,9 @@ pub struct Plant {
     load: Vec<f64>,
     stops: Vec<Option<(f64, f64)>>,
     noise: Vec<f64>,
-    /// Whether the joints are the shoulder's, in its order: then the step is written for its
-    /// two joints, with the gravity load ([`check_joints`] refuses that for any other joints).
-    shoulder: bool,
+    /// When the joints are the shoulder's, in its order: the step is written for its two
+    /// joints, with the gravity load ([`check_joints`] refuses that for any other joints).
+    shoulder: Option<Shoulder>,
     step: u64,
     rng: ChaCha8Rng,
     /// 1 / imu_quantum_rad, so that quantising costs a multiplication.
@@ -259,7 +267,7 @@ impl Plant {
         let n = models.len();
         let index = |name: &str| joints.iter().position(|j| j.name == name);
         // In joint order, so that the sum of a joint's inputs is always taken the same way.
-        let coupling = joints
+        let coupling: Vec<Vec<(usize, f64)>> = joints
             .iter()
             .map(|to| {
                 let from = params.coupling.get(&to.name);
@@ -272,6 +280,10 @@ impl Plant {
         let per_joint = |table: &BTreeMap<String, f64>| -> Vec<f64> {
             joints.iter().map(|j| table.get(&j.name).copied().unwrap_or(0.0)).collect()
         };
+        let shoulder = softtrack_api::is_shoulder(joints).then(|| {
+            let share = |to: usize| coupling[to].first().map_or(0.0, |&(_, c)| c);
+            Shoulder { share: [share(0), share(1)], gravity_load_pwm: params.fe_gravity_load_pwm }
+        });
         Plant {
             discrete: models.iter().map(|m| Discrete::new(m, h)).collect(),
             coupling,
@@ -283,7 +295,7 @@ impl Plant {
             substeps,
             state: vec![Vector2::zeros(); n],
             pwm: vec![0.0; n],
-            shoulder: softtrack_api::is_shoulder(joints),
+            shoulder,
             step: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
             inv_quantum: if params.imu_quantum_rad > 0.0 { 1.0 / params.imu_quantum_rad } else { 0.0 },
@@ -324,36 +336,38 @@ impl Plant {
     // Inlined into `write`, and so into the session loop: a plain `#[inline]` was not taken.
     #[inline(always)]
     fn substep(&mut self) {
-        if self.shoulder {
+        if let Some(Shoulder { share, gravity_load_pwm: gravity }) = self.shoulder {
             // The shoulder's two joints as arrays, so that the coupled step is as unrolled as
             // it was when the plant knew only them. `new` made them all the same length.
-            let (Ok(x), Ok(d), Ok(&[u1, u2]), Ok([l1, l2])) = (
+            let (Ok(x), Ok(d), Ok(&[u1, u2]), Ok([l1, l2]), Ok(stops)) = (
                 <&mut [Vector2<f64>; 2]>::try_from(&mut self.state[..]),
                 <&[Discrete; 2]>::try_from(&self.discrete[..]),
                 <&[f64; 2]>::try_from(&self.pwm[..]),
                 <&[f64; 2]>::try_from(&self.load[..]),
+                <&[Option<(f64, f64)>; 2]>::try_from(&self.stops[..]),
             ) else {
                 unreachable!("the shoulder has two joints")
             };
-            let share = |to: usize| self.coupling[to].first().map_or(0.0, |&(_, c)| c);
-            let gravity = self.params.fe_gravity_load_pwm;
             // Skipped when there is no load, which keeps the linear preset free of trigonometry.
             // libm's, not the system's: glibc picks its sin and cos by CPU, and its FMA and
             // SSE2 variants differ in the last bit for some angles.
             let g = if gravity == 0.0 { 0.0 } else { gravity * libm::cos(x[0][0]) * libm::sin(x[1][0]) };
-            let v = [u1 + share(0) * u2 - l1, u2 + share(1) * u1 - l2 - g];
+            let v = [u1 + share[0] * u2 - l1, u2 + share[1] * u1 - l2 - g];
             for i in 0..2 {
                 x[i] = d[i].phi * x[i] + d[i].gamma * v[i];
-            }
-        } else {
-            for i in 0..self.state.len() {
-                let mut v = self.pwm[i];
-                for &(j, share) in &self.coupling[i] {
-                    v += share * self.pwm[j];
+                if let Some((lo, hi)) = stops[i] {
+                    hold(&mut x[i], lo, hi);
                 }
-                let d = &self.discrete[i];
-                self.state[i] = d.phi * self.state[i] + d.gamma * (v - self.load[i]);
             }
+            return;
+        }
+        for i in 0..self.state.len() {
+            let mut v = self.pwm[i];
+            for &(j, share) in &self.coupling[i] {
+                v += share * self.pwm[j];
+            }
+            let d = &self.discrete[i];
+            self.state[i] = d.phi * self.state[i] + d.gamma * (v - self.load[i]);
         }
         self.apply_stops();
     }
@@ -366,7 +380,8 @@ impl Plant {
         }
     }
 
-    #[inline]
+    // Inlined into `read`: called, its two calls a cycle spilled the loop's registers.
+    #[inline(always)]
     fn measure(&mut self, theta: f64, noise_sd: f64) -> f64 {
         let mut y = theta;
         if noise_sd > 0.0 {
