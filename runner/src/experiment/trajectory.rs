@@ -436,6 +436,27 @@ impl Trajectory {
 
     /// The first loop instant `k · period_s` (k < steps) at which the formula leaves the
     /// range, with the angle there.
+    /// What [`first_excursion`](Self::first_excursion) over `steps` loop instants of
+    /// `period_s` finds from, as bits, for a formula (quintic or harmonic): equal exactly when
+    /// the scan is the same, so a memo's key with no text to make (a sweep's 10⁵ points spent
+    /// 7 % of their planning spelling each trajectory out for it). Each formula is taken apart
+    /// field by field, so that a field added to one cannot be left out of its key. `None` for
+    /// the others: a recording is its samples, and a topic's scan is of its start angle alone.
+    pub fn excursion_key(&self, period_s: f64, steps: u64) -> Option<[u64; 9]> {
+        let (kind, [a, b, c, d]) = match self.shape {
+            Shape::Quintic(Quintic { start_rad, target_rad, delay_s, move_s }) => {
+                (0, [start_rad, target_rad, delay_s, move_s])
+            }
+            Shape::Harmonic(Harmonic { amplitude_rad, frequency_rad_per_s, phase_rad }) => {
+                (1, [amplitude_rad, frequency_rad_per_s, phase_rad, 0.0])
+            }
+            Shape::Recorded(_) | Shape::Topic(_) => return None,
+        };
+        let (lo, hi) = self.range;
+        let bits = [a, b, c, d, lo, hi, period_s].map(f64::to_bits);
+        Some([kind, bits[0], bits[1], bits[2], bits[3], bits[4], bits[5], bits[6], steps])
+    }
+
     pub fn first_excursion(&self, period_s: f64, steps: u64) -> Option<(f64, f64)> {
         let (lo, hi) = self.range;
         (0..steps).map(|k| k as f64 * period_s).find_map(|t| {
@@ -449,6 +470,49 @@ impl Trajectory {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn the_excursion_key_changes_exactly_with_what_the_scan_reads() {
+        let quintic =
+            |q: Quintic, range| Trajectory { shape: Shape::Quintic(q), out_of_range: OutOfRange::Reject, range };
+        let q = Quintic { start_rad: 0.2, target_rad: 0.6981, delay_s: 1.0, move_s: 5.0 };
+        let base = quintic(q, (0.1, 1.4));
+        let key = |t: &Trajectory| t.excursion_key(0.01, 3000).unwrap();
+        // What the scan does not read leaves the key alone.
+        let clamped = Trajectory { out_of_range: OutOfRange::Clamp, ..base.clone() };
+        assert_eq!(key(&clamped), key(&base));
+        let mut moved = vec![
+            quintic(Quintic { start_rad: 0.3, ..q }, base.range),
+            quintic(Quintic { target_rad: 0.7, ..q }, base.range),
+            quintic(Quintic { delay_s: 2.0, ..q }, base.range),
+            quintic(Quintic { move_s: 6.0, ..q }, base.range),
+            quintic(q, (0.0, 1.4)),
+            quintic(q, (0.1, 1.5)),
+        ]
+        .iter()
+        .map(key)
+        .collect::<Vec<_>>();
+        moved.push(base.excursion_key(0.02, 3000).unwrap());
+        moved.push(base.excursion_key(0.01, 2999).unwrap());
+        let h = Harmonic { amplitude_rad: 0.2, frequency_rad_per_s: 1.0, phase_rad: 0.0 };
+        let harmonic = |h: Harmonic| Trajectory { shape: Shape::Harmonic(h), ..base.clone() };
+        for h in [
+            h,
+            Harmonic { amplitude_rad: 0.3, ..h },
+            Harmonic { frequency_rad_per_s: 2.0, ..h },
+            Harmonic { phase_rad: 0.5, ..h },
+        ] {
+            moved.push(key(&harmonic(h)));
+        }
+        // A harmonic whose three numbers are a quintic's first three is still another scan.
+        let alike = Harmonic { amplitude_rad: q.start_rad, frequency_rad_per_s: q.target_rad, phase_rad: q.delay_s };
+        moved.push(key(&harmonic(alike)));
+        moved.push(key(&base));
+        let mut distinct = moved.clone();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!(distinct.len(), moved.len(), "every input moves the key");
+    }
 
     #[test]
     fn quintic_meets_its_six_boundary_conditions() {

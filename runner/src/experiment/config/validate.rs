@@ -24,22 +24,44 @@ struct Ctx<'a> {
 /// The costly checks of a case that its plan's other cases share: a sweep's points mostly
 /// differ in a gain or two, so each trajectory (on its loop) is scanned for excursions once,
 /// each controller's closed-loop poles are found once, and each plant's parameters are made
-/// once and shared by the cases that have them, rather than once a point. Keys are the
-/// inputs' `Debug` text, which spells every `f64` so that it reads back exactly.
+/// once and shared by the cases that have them, rather than once a point. Keys are the bits
+/// of what a trajectory's scan and a controller's poles are computed from, and what a
+/// plant's parameters are made from ([`PlantKey`]): no `f64` is spelt out for them.
 #[derive(Default)]
 pub(super) struct Memo {
     // Behind locks: a sweep's points are validated on every core.
-    excursions: std::sync::Mutex<std::collections::HashMap<String, Option<(f64, f64)>>>,
+    excursions: std::sync::Mutex<std::collections::HashMap<[u64; 9], Option<(f64, f64)>>>,
     poles: std::sync::Mutex<std::collections::HashMap<[u64; 8], Vec<nalgebra::Complex<f64>>>>,
-    plants: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<PlantParams>>>,
+    plants: std::sync::Mutex<std::collections::HashMap<PlantKey, std::sync::Arc<PlantParams>>>,
+}
+
+/// What a plant's parameters are made from ([`PlantParams::preset`] and the user's table over
+/// it): the preset, each joint's name and model, the model as bits (taken apart field by
+/// field, so that a field added to it cannot be left out), and `[backend.plant]` as text.
+#[derive(Clone, Debug, Hash, PartialEq, Eq)]
+struct PlantKey {
+    preset: String,
+    joints: Vec<(String, [u64; 5])>,
+    table: Option<String>,
+}
+
+impl PlantKey {
+    fn new(preset: Preset, robot: &[JointSpec], table: Option<&Table>) -> PlantKey {
+        let joints = robot
+            .iter()
+            .map(|JointSpec { name, model: JointModel { gamma0, gamma1, gamma2, min_rad, max_rad } }| {
+                (name.clone(), [*gamma0, *gamma1, *gamma2, *min_rad, *max_rad].map(f64::to_bits))
+            })
+            .collect();
+        PlantKey { preset: format!("{preset:?}"), joints, table: table.map(|t| format!("{t:?}")) }
+    }
 }
 
 impl Memo {
     fn excursion(&self, trajectory: &Trajectory, period_s: f64, steps: u64) -> Option<(f64, f64)> {
-        let key = match &trajectory.shape {
-            // A recording is its samples: the scan costs little next to reading its CSV.
-            Shape::Recorded(_) => return trajectory.first_excursion(period_s, steps),
-            shape => format!("{shape:?} {:?} {period_s:?} {steps}", trajectory.range),
+        // A recording's scan costs little next to reading its CSV, and a topic's is of one angle.
+        let Some(key) = trajectory.excursion_key(period_s, steps) else {
+            return trajectory.first_excursion(period_s, steps);
         };
         if let Some(&found) = lock(&self.excursions).get(&key) {
             return found;
@@ -97,8 +119,9 @@ impl Ctx<'_> {
     }
 
     /// An error about the value at `key`.
-    fn err(&self, key: &str, message: impl Into<String>) -> ConfigError {
-        ConfigError::at(self.sources.value(key), key, self.show(key), message)
+    fn err(&self, key: impl std::fmt::Display, message: impl Into<String>) -> ConfigError {
+        let key = key.to_string();
+        ConfigError::at(self.sources.value(&key), &key, self.show(&key), message)
     }
 
     /// An error about a key that is absent, placed at its table.
@@ -107,15 +130,15 @@ impl Ctx<'_> {
         ConfigError::at(self.sources.key(table), &full, None, message)
     }
 
-    fn finite(&self, key: &str, x: f64) -> Result<f64> {
+    fn finite(&self, key: impl std::fmt::Display, x: f64) -> Result<f64> {
         if x.is_finite() { Ok(x) } else { Err(self.err(key, "must be a finite number")) }
     }
 
-    fn positive(&self, key: &str, x: f64) -> Result<f64> {
+    fn positive(&self, key: impl std::fmt::Display, x: f64) -> Result<f64> {
         if x.is_finite() && x > 0.0 { Ok(x) } else { Err(self.err(key, "must be a finite number > 0")) }
     }
 
-    fn non_negative(&self, key: &str, x: f64) -> Result<f64> {
+    fn non_negative(&self, key: impl std::fmt::Display, x: f64) -> Result<f64> {
         if x.is_finite() && x >= 0.0 { Ok(x) } else { Err(self.err(key, "must be a finite number >= 0")) }
     }
 
@@ -157,6 +180,20 @@ fn split_path(path: &str) -> Vec<Part<'_>> {
         }
     }
     out
+}
+
+/// A key of a table, `table.name`, spelt out only for an error: a sweep's points are checked
+/// key by key, and making each key's text was a tenth of their planning.
+#[derive(Clone, Copy)]
+struct Key<'a> {
+    table: &'a str,
+    name: &'a str,
+}
+
+impl std::fmt::Display for Key<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}.{}", self.table, self.name)
+    }
 }
 
 fn join(a: &str, b: &str) -> String {
@@ -212,7 +249,21 @@ pub(super) fn case(
     memo: &Memo,
 ) -> Result<((String, String, u64), Case)> {
     let ctx = Ctx { table: &merged, sources, memo };
-    let raw: RawExperiment = shape(&ctx, "", Value::Table(merged.clone()))?;
+    // The whole but its joints, which `robot` reads from `merged` one by one: their tables
+    // are most of a case, and copying them for the whole's shape too was a sixth of a sweep
+    // point's planning. A `joints` that is not a table is refused here, as the whole's shape
+    // refuses it, before any other check.
+    let whole_but_joints = merged.iter().filter(|(key, _)| *key != "joints");
+    let raw: RawExperiment =
+        shape(&ctx, "", Value::Table(whole_but_joints.map(|(k, v)| (k.clone(), v.clone())).collect()))?;
+    let joints = match merged.get("joints") {
+        Some(Value::Table(joints)) => Some(joints),
+        Some(other) => {
+            shape::<Table>(&ctx, "joints", other.clone())?;
+            None
+        }
+        None => None,
+    };
 
     if raw.name.is_empty() || !raw.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
         return Err(
@@ -267,7 +318,7 @@ pub(super) fn case(
     }
 
     // The robot: every declared joint, in the file's order.
-    let (robot, initial_rad, raw_joints) = robot(&ctx, raw.joints.as_ref())?;
+    let (robot, initial_rad, raw_joints) = robot(&ctx, joints)?;
     let ros2 = ros2(&ctx, raw.ros2.as_ref())?;
 
     // The driven joints: those `actuators` names (default all), in the file's order.
@@ -439,7 +490,7 @@ fn robot(ctx: &Ctx<'_>, tables: Option<&Table>) -> Result<(Vec<JointSpec>, Vec<f
 }
 
 fn joint_model(ctx: &Ctx<'_>, prefix: &str, j: &RawJoint) -> Result<(JointModel, f64)> {
-    let k = |name: &str| format!("{prefix}.{name}");
+    let k = |name| Key { table: prefix, name };
     let gamma0 = ctx.positive(&k("gamma0"), j.gamma0)?;
     let gamma1 = ctx.finite(&k("gamma1"), j.gamma1)?;
     let gamma2 = ctx.finite(&k("gamma2"), j.gamma2)?;
@@ -466,7 +517,7 @@ fn joint_plan(
     (period_s, steps): (f64, u64),
     namespace: &str,
 ) -> Result<JointPlan> {
-    let k = |name: &str| format!("{prefix}.{name}");
+    let k = |name| Key { table: prefix, name };
     let pwm_min = ctx.finite(&k("pwm_min"), j.pwm_min)?;
     let pwm_max = ctx.finite(&k("pwm_max"), j.pwm_max)?;
     if !(0.0..100.0).contains(&pwm_min) {
@@ -477,8 +528,9 @@ fn joint_plan(
     }
     let abort_margin_rad = ctx.non_negative(&k("abort_margin_rad"), j.abort_margin_rad)?;
 
-    let (controller, law) = controller(ctx, &k("controller"), &j.controller, &model, pwm_min, pwm_max, period_s)?;
-    let traj_key = k("trajectory");
+    let (controller, law) =
+        controller(ctx, &k("controller").to_string(), &j.controller, &model, pwm_min, pwm_max, period_s)?;
+    let traj_key = k("trajectory").to_string();
     let raw_traj = j.trajectory.as_ref().ok_or_else(|| {
         ctx.missing(
             prefix,
@@ -507,10 +559,10 @@ fn controller(
     pwm_max: f64,
     period_s: f64,
 ) -> Result<(JointController, ControllerLaw)> {
-    let k = |name: &str| format!("{prefix}.{name}");
+    let k = |name| Key { table: prefix, name };
     if c.kind == ControllerKind::OpenLoop {
         ctx.only_keys(prefix, ControllerKind::OpenLoop.keys(), "kind = \"open_loop\"")?;
-        let level = |name: &str, v: Option<f64>| -> Result<f64> {
+        let level = |name: &'static str, v: Option<f64>| -> Result<f64> {
             let v = ctx.finite(&k(name), ctx.required(prefix, name, v, "a PWM level in percent")?)?;
             if !(pwm_min..=pwm_max).contains(&v) {
                 return Err(ctx.err(&k(name), format!("must be within the joint's PWM limits [{pwm_min}, {pwm_max}]")));
@@ -626,9 +678,9 @@ fn trajectory(
     (period_s, steps): (f64, u64),
     namespace: &str,
 ) -> Result<Trajectory> {
-    let k = |name: &str| format!("{prefix}.{name}");
+    let k = |name| Key { table: prefix, name };
     let range = (model.min_rad, model.max_rad);
-    let in_range = |key: &str, x: f64| -> Result<f64> {
+    let in_range = |key: Key<'_>, x: f64| -> Result<f64> {
         let x = ctx.finite(key, x)?;
         if (range.0..=range.1).contains(&x) {
             Ok(x)
@@ -639,9 +691,9 @@ fn trajectory(
     let shape = match t.kind {
         TrajectoryKind::Quintic => {
             ctx.only_keys(prefix, TrajectoryKind::Quintic.keys(), "kind = \"quintic\"")?;
-            let start_rad = in_range(&k("start_rad"), t.start_rad.unwrap_or(initial_rad))?;
+            let start_rad = in_range(k("start_rad"), t.start_rad.unwrap_or(initial_rad))?;
             let target_rad = in_range(
-                &k("target_rad"),
+                k("target_rad"),
                 ctx.required(prefix, "target_rad", t.target_rad, "the end-point angle in rad")?,
             )?;
             let move_s =
@@ -668,7 +720,7 @@ fn trajectory(
                 .ok_or_else(|| ctx.missing(prefix, "file", "missing key, expected the CSV of the demonstration"))?;
             let smoothing = ctx.non_negative(&k("smoothing_s"), t.smoothing_s.unwrap_or(0.1))?;
             // Relative to the file that names it.
-            let base = match ctx.sources.value(&k("file")) {
+            let base = match ctx.sources.value(&k("file").to_string()) {
                 super::Origin::File { path, .. } => path.parent().map(Path::to_path_buf).unwrap_or_default(),
                 super::Origin::Override(_) => Default::default(),
             };
@@ -701,7 +753,7 @@ fn trajectory(
                 timeout_s: ctx.positive(&k("timeout_s"), t.timeout_s.unwrap_or(0.5))?,
                 max_velocity_rad_per_s: ctx
                     .positive(&k("max_velocity_rad_per_s"), t.max_velocity_rad_per_s.unwrap_or(0.5))?,
-                start_rad: in_range(&k("start_rad"), t.start_rad.unwrap_or(initial_rad))?,
+                start_rad: in_range(k("start_rad"), t.start_rad.unwrap_or(initial_rad))?,
                 feed: Default::default(),
             })
         }
@@ -801,7 +853,7 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
     match b.kind {
         BackendKind::Plant => {
             let preset = b.preset.unwrap_or(Preset::Mannequin);
-            let key = format!("{preset:?} {robot:?} {:?}", b.plant);
+            let key = PlantKey::new(preset, robot, b.plant.as_ref());
             if let Some(params) = lock(&ctx.memo.plants).get(&key) {
                 return Ok(BackendPlan::Plant { preset, params: std::sync::Arc::clone(params) });
             }
@@ -860,6 +912,28 @@ fn backend(ctx: &Ctx<'_>, b: &RawBackend, robot: &[JointSpec]) -> Result<Backend
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_plant_key_changes_exactly_with_what_the_parameters_are_made_from() {
+        let model = JointModel { gamma0: 0.0005725, gamma1: 0.05725, gamma2: 0.044, min_rad: 0.1745, max_rad: 1.3963 };
+        let robot = |model: JointModel| vec![JointSpec { name: "abad".into(), model }];
+        let key = |preset, robot: &[JointSpec], table: Option<&Table>| PlantKey::new(preset, robot, table);
+        let base = key(Preset::Linear, &robot(model), None);
+        assert_eq!(key(Preset::Linear, &robot(model), None), base);
+        let table: Table = toml::from_str("imu_quantum_rad = 0.001").unwrap();
+        let mut moved = vec![
+            key(Preset::Mannequin, &robot(model), None),
+            key(Preset::Linear, &[JointSpec { name: "fe".into(), model }], None),
+            key(Preset::Linear, &robot(model), Some(&table)),
+            key(Preset::Linear, &[robot(model), robot(model)].concat(), None),
+        ];
+        for field in 0..5 {
+            let mut m = model;
+            *[&mut m.gamma0, &mut m.gamma1, &mut m.gamma2, &mut m.min_rad, &mut m.max_rad][field] += 1e-9;
+            moved.push(key(Preset::Linear, &robot(m), None));
+        }
+        assert!(moved.iter().all(|k| *k != base), "every input moves the key");
+    }
 
     /// The error `--set`ting `sets` on q1 gives: its key and message.
     fn error(sets: &[&str]) -> (String, String) {
