@@ -57,6 +57,9 @@ pub struct Grid {
     /// Per axis and entry, as `axes`: each key dotted with its value as case names show it,
     /// for the tables; a point's are these, shared by every point with that entry.
     cells: Vec<Vec<Vec<(std::sync::Arc<str>, std::sync::Arc<str>)>>>,
+    /// Per axis and entry, what it adds to a case's name (`-<label>=<value>` for each of its
+    /// keys): made once, not for every point (a tenth of a 10⁵ sweep's planning).
+    suffixes: Vec<Vec<String>>,
     len: usize,
     /// The `[sweep]` table it was made from, as written: run.json records a large sweep's
     /// points as it, and [`points`] makes the same grid from it again.
@@ -64,7 +67,8 @@ pub struct Grid {
 }
 
 impl PartialEq for Grid {
-    /// The same points, in the same order, with the same names: `cells` follow from the rest.
+    /// The same points, in the same order, with the same names: `cells` and `suffixes` follow
+    /// from the rest.
     fn eq(&self, other: &Grid) -> bool {
         self.axes == other.axes && self.labels == other.labels && self.parts == other.parts && self.len == other.len
     }
@@ -108,13 +112,7 @@ impl Grid {
 
     /// What point `i`'s case name adds to its case's: `-<label>=<value>` for each key.
     pub fn suffix(&self, i: usize) -> String {
-        let mut suffix = String::new();
-        for (path, _, value) in self.picks(i).flatten() {
-            if let Some(label) = self.labels.get(path) {
-                suffix += &format!("-{label}={}", shown(value));
-            }
-        }
-        suffix
+        self.places(i).map(|(axis, entry)| self.suffixes[axis][entry].as_str()).collect()
     }
 
     /// Point `i`'s entry of each axis, by its place: every combination of one entry per
@@ -181,6 +179,7 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
             labels: Default::default(),
             parts: Default::default(),
             cells: Vec::new(),
+            suffixes: Vec::new(),
             len: 1,
             table: Table::new(),
         });
@@ -243,7 +242,7 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
     }
     let parts: std::collections::HashMap<String, std::sync::Arc<[String]>> =
         paths.iter().filter_map(|p| Some((p.clone(), swept_key(p)?))).collect();
-    let labels = paths.into_iter().zip(labels(&keys)).collect();
+    let labels: std::collections::HashMap<String, String> = paths.into_iter().zip(labels(&keys)).collect();
     let count = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.len())).unwrap_or(usize::MAX);
     if count > MAX_POINTS {
         return Err(err(sources, "sweep", format!("makes {count} cases, more than {MAX_POINTS}")));
@@ -264,5 +263,21 @@ pub fn points(sweep: Option<Value>, sources: &Sources) -> Result<Grid, ConfigErr
                 .collect()
         })
         .collect();
-    Ok(Grid { axes, labels, parts, cells, len: count, table })
+    let suffixes = axes
+        .iter()
+        .map(|axis| {
+            axis.iter()
+                .map(|entry| {
+                    let mut suffix = String::new();
+                    for (path, _, value) in entry {
+                        if let Some(label) = labels.get(path) {
+                            suffix += &format!("-{label}={}", shown(value));
+                        }
+                    }
+                    suffix
+                })
+                .collect()
+        })
+        .collect();
+    Ok(Grid { axes, labels, parts, cells, suffixes, len: count, table })
 }
