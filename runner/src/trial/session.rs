@@ -79,7 +79,42 @@ impl<B: Backend + ?Sized> Drop for SafeStop<'_, B> {
 }
 
 /// Run one trial of `case` against `backend`. The safe state is sent on every way out.
+///
+/// On an x86-64 CPU with AVX2 the loop runs as compiled for it (its three-operand
+/// instructions: a tenth fewer instructions a cycle on the shoulder), else as compiled for any
+/// x86-64. The two give the same bits: they do the same IEEE operations in the same order,
+/// since Rust never fuses a multiply and an add on its own, and the libm calls are the same
+/// code in both.
 pub fn run_trial<B: Backend + ?Sized, O: Observer + ?Sized>(
+    case: &Case,
+    backend: &mut B,
+    seed: u64,
+    observer: &mut O,
+) -> Ending {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, the one feature `run_trial_avx2` is compiled to use.
+        return unsafe { run_trial_avx2(case, backend, seed, observer) };
+    }
+    run_trial_baseline(case, backend, seed, observer)
+}
+
+/// [`run_trial`]'s loop compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn run_trial_avx2<B: Backend + ?Sized, O: Observer + ?Sized>(
+    case: &Case,
+    backend: &mut B,
+    seed: u64,
+    observer: &mut O,
+) -> Ending {
+    run_trial_baseline(case, backend, seed, observer)
+}
+
+/// [`run_trial`]'s loop, compiled for whatever calls it: inlined into [`run_trial_avx2`] it
+/// takes that function's features.
+#[inline(always)]
+pub(crate) fn run_trial_baseline<B: Backend + ?Sized, O: Observer + ?Sized>(
     case: &Case,
     backend: &mut B,
     seed: u64,
@@ -222,7 +257,10 @@ impl Unsettled {
     /// Log the cycle just run, once its truth is settled: at once when nothing is held and
     /// the backend settles it now (every simulation, every cycle: nothing is copied), else
     /// after the cycles held before it.
+    // Inlined into the loop, which then sums each cycle's metrics in place: called, as it was
+    // from the loop compiled for AVX2, it took back a third of what that saved.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn log<B: Backend + ?Sized, O: Observer + ?Sized>(
         &mut self,
         backend: &mut B,
@@ -520,5 +558,60 @@ mod tests {
         assert_eq!(seen.0.len(), 100);
         assert!(seen.0.iter().all(|(_, truth)| truth.is_none()));
         assert_eq!(seen.1, ["start", "stop"]);
+    }
+
+    /// Every cycle's numbers, as bits.
+    #[derive(Default)]
+    struct Bits(Vec<u64>);
+
+    impl Observer for Bits {
+        fn cycle(&mut self, t: f64, joints: &[JointCycle]) {
+            self.0.push(t.to_bits());
+            for c in joints {
+                let r = c.reference;
+                let o = c.output;
+                let truth = [c.true_angle, c.true_velocity].map(|x| x.map_or(u64::MAX, f64::to_bits));
+                self.0
+                    .extend([r.angle, r.velocity, r.acceleration, c.measured, o.u, o.u_unsat, o.u_d].map(f64::to_bits));
+                self.0.extend(truth);
+            }
+        }
+        fn event(&mut self, _: f64, _: &str, _: &str) {}
+    }
+
+    #[test]
+    fn the_loop_compiled_for_avx2_gives_the_bits_of_the_loop_for_any_x86_64() {
+        // q5 and harmonic-a on the mannequin: both joints, the gravity term's sin and cos,
+        // the noise and the IMU's rounding, for the whole trial.
+        let experiments = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        for (file, sets) in [("q5.toml", vec![]), ("harmonic-a.toml", vec![])] {
+            let plan = crate::experiment::config::load(&experiments.join(file), &sets).unwrap();
+            let case = &plan.cases[0];
+            let crate::experiment::config::BackendPlan::Plant { params, .. } = &case.backend else {
+                panic!("{file} runs on the plant")
+            };
+            let run = |dispatched: bool| {
+                let mut plant = softtrack_plant::Plant::new(
+                    softtrack_plant::PlantParams::clone(params),
+                    &case.robot,
+                    case.period_s,
+                );
+                let mut bits = Bits::default();
+                let ending = match dispatched {
+                    true => run_trial(case, &mut plant, 7, &mut bits),
+                    false => run_trial_baseline(case, &mut plant, 7, &mut bits),
+                };
+                assert_eq!(ending, Ending::Completed, "{file}");
+                bits.0
+            };
+            let (dispatched, baseline) = (run(true), run(false));
+            assert_eq!(dispatched.len(), baseline.len());
+            assert!(dispatched == baseline, "{file}: the two loops differ");
+        }
+        // On a CPU without AVX2 both runs took the same loop, and the test shows nothing.
+        #[cfg(target_arch = "x86_64")]
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("this CPU has no AVX2: both runs took the loop for any x86-64");
+        }
     }
 }
