@@ -434,8 +434,6 @@ impl Trajectory {
         }
     }
 
-    /// The first loop instant `k · period_s` (k < steps) at which the formula leaves the
-    /// range, with the angle there.
     /// What [`first_excursion`](Self::first_excursion) over `steps` loop instants of
     /// `period_s` finds from, as bits, for a formula (quintic or harmonic): equal exactly when
     /// the scan is the same, so a memo's key with no text to make (a sweep's 10⁵ points spent
@@ -457,6 +455,8 @@ impl Trajectory {
         Some([kind, bits[0], bits[1], bits[2], bits[3], bits[4], bits[5], bits[6], steps])
     }
 
+    /// The first loop instant `k · period_s` (k < steps) at which the formula leaves the
+    /// range, with the angle there.
     pub fn first_excursion(&self, period_s: f64, steps: u64) -> Option<(f64, f64)> {
         let (lo, hi) = self.range;
         (0..steps).map(|k| k as f64 * period_s).find_map(|t| {

@@ -584,8 +584,8 @@ mod tests {
         // q5 and harmonic-a on the mannequin: both joints, the gravity term's sin and cos,
         // the noise and the IMU's rounding, for the whole trial.
         let experiments = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
-        for (file, sets) in [("q5.toml", vec![]), ("harmonic-a.toml", vec![])] {
-            let plan = crate::experiment::config::load(&experiments.join(file), &sets).unwrap();
+        for file in ["q5.toml", "harmonic-a.toml"] {
+            let plan = crate::experiment::config::load(&experiments.join(file), &[]).unwrap();
             let case = &plan.cases[0];
             let crate::experiment::config::BackendPlan::Plant { params, .. } = &case.backend else {
                 panic!("{file} runs on the plant")
