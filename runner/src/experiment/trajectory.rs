@@ -434,13 +434,13 @@ impl Trajectory {
         }
     }
 
-    /// What [`first_excursion`](Self::first_excursion) over `steps` loop instants of
-    /// `period_s` finds from, as bits, for a formula (quintic or harmonic): equal exactly when
-    /// the scan is the same, so a memo's key with no text to make (a sweep's 10⁵ points spent
-    /// 7 % of their planning spelling each trajectory out for it). Each formula is taken apart
-    /// field by field, so that a field added to one cannot be left out of its key. `None` for
-    /// the others: a recording is its samples, and a topic's scan is of its start angle alone.
-    pub fn excursion_key(&self, period_s: f64, steps: u64) -> Option<[u64; 9]> {
+    /// The formula (quintic or harmonic) and the range, as bits: equal exactly when the
+    /// formula and its range are, with no text to make, for the memos keyed by a trajectory
+    /// (a sweep's 10⁵ points spent 7 % of their planning spelling each trajectory out for
+    /// one). Each formula is taken apart field by field, so that a field added to one cannot
+    /// be left out of its key. `None` for the others: a recording is its samples, and a
+    /// topic's reference is known only as the trial runs.
+    pub fn formula_key(&self) -> Option<[u64; 7]> {
         let (kind, [a, b, c, d]) = match self.shape {
             Shape::Quintic(Quintic { start_rad, target_rad, delay_s, move_s }) => {
                 (0, [start_rad, target_rad, delay_s, move_s])
@@ -451,8 +451,16 @@ impl Trajectory {
             Shape::Recorded(_) | Shape::Topic(_) => return None,
         };
         let (lo, hi) = self.range;
-        let bits = [a, b, c, d, lo, hi, period_s].map(f64::to_bits);
-        Some([kind, bits[0], bits[1], bits[2], bits[3], bits[4], bits[5], bits[6], steps])
+        let bits = [a, b, c, d, lo, hi].map(f64::to_bits);
+        Some([kind, bits[0], bits[1], bits[2], bits[3], bits[4], bits[5]])
+    }
+
+    /// What [`first_excursion`](Self::first_excursion) over `steps` loop instants of
+    /// `period_s` finds from: the [`formula_key`](Self::formula_key) and the loop, equal
+    /// exactly when the scan is the same (`out_of_range` is not read by the scan).
+    pub fn excursion_key(&self, period_s: f64, steps: u64) -> Option<[u64; 9]> {
+        let [kind, a, b, c, d, lo, hi] = self.formula_key()?;
+        Some([kind, a, b, c, d, lo, hi, period_s.to_bits(), steps])
     }
 
     /// The first loop instant `k · period_s` (k < steps) at which the formula leaves the

@@ -1,4 +1,5 @@
-//! One trial: its loop over any Backend (`session`), the safety checks on every sample and
+//! One trial: its loop over any Backend (`session`), the formula references it remembers
+//! from the trial before (`references`), the safety checks on every sample and
 //! the fault kinds (`supervisor`), which backend it runs on (`backends`, the sim/real swap),
 //! the statistics of its trace (`metrics`), and what a trial is and how it ended (`identity`:
 //! spec, seed, file name, shard, outcome, and what the tables need to know of a case).
@@ -9,5 +10,6 @@
 pub mod backends;
 pub(crate) mod identity;
 pub(crate) mod metrics;
+pub(crate) mod references;
 pub mod session;
 pub(crate) mod supervisor;

@@ -7,7 +7,8 @@ use softtrack_api::{Backend, BodyPose, Command, LateTruth, Sample};
 
 use crate::experiment::config::Case;
 use crate::experiment::control::{Output, Reference};
-use crate::experiment::trajectory::Shape;
+use crate::experiment::trajectory::{Follower, Shape, TopicReference};
+use crate::trial::references::ReferenceTable;
 use crate::trial::supervisor::{Fault, Supervisor};
 
 /// One control cycle of one driven joint.
@@ -127,8 +128,17 @@ pub(crate) fn run_trial_baseline<B: Backend + ?Sized, O: Observer + ?Sized>(
         c.reset();
     }
     let mut cycles = vec![JointCycle::default(); case.joints.len()];
-    // A reference from a topic follows what comes, cycle by cycle; the others are formulas.
-    let mut followers: Vec<_> = case.joints.iter().map(|j| j.trajectory.follower()).collect();
+    let real_time = backend.is_real_time();
+    // A reference from a topic follows what comes, cycle by cycle; the others are formulas,
+    // whose references the trial before on this thread may have worked out already.
+    let mut sources: Vec<_> = case
+        .joints
+        .iter()
+        .map(|j| match (&j.trajectory.shape, j.trajectory.follower()) {
+            (Shape::Topic(topic), Some(follower)) => Source::Topic(follower, topic),
+            _ => Source::Formula(ReferenceTable::take(&j.trajectory, case.steps, real_time)),
+        })
+        .collect();
     let mut held = Unsettled::default();
     // Every way out: the safe state first, then every cycle already run is logged (with
     // the truth that has come by then), then why it ended.
@@ -158,12 +168,11 @@ pub(crate) fn run_trial_baseline<B: Backend + ?Sized, O: Observer + ?Sized>(
         return end(&mut backend, &mut held, observer, 0.0, Some(fault));
     }
     let mut last_time = 0.0;
-    let real_time = backend.is_real_time();
     let (mut missed, mut last_arrival) = (0u64, None::<std::time::Instant>);
     // Made once: a cycle does not allocate. Joints that are not driven keep their 0 %.
     let mut sample = Sample::new(case.robot.len());
     let mut command = Command::safe(case.robot.len());
-    for _ in 0..case.steps {
+    for k in 0..case.steps as usize {
         if let Err(e) = backend.read(&mut sample) {
             return end(&mut backend, &mut held, observer, last_time, Some(e.into()));
         }
@@ -180,20 +189,20 @@ pub(crate) fn run_trial_baseline<B: Backend + ?Sized, O: Observer + ?Sized>(
         if let Err(fault) = supervisor.check(&sample) {
             return end(&mut backend, &mut held, observer, sample.time_s, Some(fault));
         }
-        for (((plan, ctrl), cycle), follower) in
-            case.joints.iter().zip(&mut controllers).zip(&mut cycles).zip(&mut followers)
+        for (((plan, ctrl), cycle), source) in
+            case.joints.iter().zip(&mut controllers).zip(&mut cycles).zip(&mut sources)
         {
             let i = plan.index;
             let js = sample.joints[i];
-            let reference = match (follower, &plan.trajectory.shape) {
-                (Some(f), Shape::Topic(t)) => {
+            let reference = match source {
+                Source::Formula(table) => table.at(&plan.trajectory, k, sample.time_s),
+                Source::Topic(f, t) => {
                     let (reference, change) = f.next(t, sample.time_s, case.period_s, plan.trajectory.range);
                     if let Some(change) = change {
                         observer.event(sample.time_s, change.kind(), &change.describe(&plan.name, t));
                     }
                     reference
                 }
-                _ => plan.trajectory.at(sample.time_s),
             };
             let output = ctrl.update(sample.time_s, reference, js.angle);
             command.pwm_percent[i] = output.u;
@@ -216,6 +225,14 @@ pub(crate) fn run_trial_baseline<B: Backend + ?Sized, O: Observer + ?Sized>(
         }
     }
     end(&mut backend, &mut held, observer, last_time, None)
+}
+
+/// Where a joint's reference comes from, cycle by cycle.
+enum Source<'a> {
+    /// Its formula (or recording), read back where the trial before worked it out.
+    Formula(ReferenceTable),
+    /// The messages of a topic, as they come.
+    Topic(Follower, &'a TopicReference),
 }
 
 /// A real-time cycle's wall-clock timing, as [`Observer::timing`] takes it.
