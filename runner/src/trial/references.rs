@@ -16,6 +16,9 @@ use crate::experiment::trajectory::{OutOfRange, Trajectory};
 /// outside the range.
 type Key = ([u64; 7], OutOfRange);
 
+/// Each cycle's time and reference, in cycle order.
+type Cycles = Vec<(f64, Reference)>;
+
 /// The longest trial remembered, in cycles (32 bytes a cycle: 2 MiB a joint). A longer trial
 /// works its reference out at every cycle, as any trial did before.
 const LONGEST: u64 = 1 << 16;
@@ -25,7 +28,7 @@ const LONGEST: u64 = 1 << 16;
 const KEPT: usize = 8;
 
 thread_local! {
-    static KEPT_TABLES: RefCell<Vec<(Key, Vec<(f64, Reference)>)>> = const { RefCell::new(Vec::new()) };
+    static KEPT_TABLES: RefCell<Vec<(Key, Cycles)>> = const { RefCell::new(Vec::new()) };
 }
 
 /// One joint's references over one trial: those remembered from a trial before, and those
@@ -33,9 +36,9 @@ thread_local! {
 #[derive(Debug)]
 pub(crate) struct ReferenceTable {
     key: Option<Key>,
-    /// Cycle k's time and reference. Its capacity is the trial's cycles, or 0 when nothing is
-    /// remembered: nothing is pushed past it, so the loop never allocates.
-    cycles: Vec<(f64, Reference)>,
+    /// Its capacity is the trial's cycles, or 0 when nothing is remembered: nothing is pushed
+    /// past it, so the loop never allocates.
+    cycles: Cycles,
 }
 
 impl ReferenceTable {
