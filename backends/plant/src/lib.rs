@@ -330,46 +330,64 @@ impl Plant {
         x[1] = 0.0;
     }
 
-    /// One sub-step of every joint: `x ← Φ x + Γ v` with the effective input `v` in PWM
-    /// percent: the joint's own pump drive, plus the shares of the others' that reach it,
-    /// less its load (and on the shoulder, less the gravity load). Then the stops.
+    /// One period of every joint, in sub-steps of `x ← Φ x + Γ v` with the effective input
+    /// `v` in PWM percent: the joint's own pump drive, plus the shares of the others' that
+    /// reach it, less its load (and on the shoulder, less the gravity load). Then the stops.
     // Inlined into `write`, and so into the session loop: a plain `#[inline]` was not taken.
     #[inline(always)]
-    fn substep(&mut self) {
-        if let Some(Shoulder { share, gravity_load_pwm: gravity }) = self.shoulder {
-            // The shoulder's two joints as arrays, so that the coupled step is as unrolled as
-            // it was when the plant knew only them. `new` made them all the same length.
-            let (Ok(x), Ok(d), Ok(&[u1, u2]), Ok([l1, l2]), Ok(stops)) = (
-                <&mut [Vector2<f64>; 2]>::try_from(&mut self.state[..]),
-                <&[Discrete; 2]>::try_from(&self.discrete[..]),
-                <&[f64; 2]>::try_from(&self.pwm[..]),
-                <&[f64; 2]>::try_from(&self.load[..]),
-                <&[Option<(f64, f64)>; 2]>::try_from(&self.stops[..]),
-            ) else {
-                unreachable!("the shoulder has two joints")
-            };
+    fn period(&mut self) {
+        if let Some(shoulder) = self.shoulder {
+            self.shoulder_period(shoulder);
+            return;
+        }
+        for _ in 0..self.substeps {
+            for i in 0..self.state.len() {
+                let mut v = self.pwm[i];
+                for &(j, share) in &self.coupling[i] {
+                    v += share * self.pwm[j];
+                }
+                let d = &self.discrete[i];
+                self.state[i] = d.phi * self.state[i] + d.gamma * (v - self.load[i]);
+            }
+            self.apply_stops();
+        }
+    }
+
+    /// [`period`](Plant::period) for the shoulder's two joints, as arrays, so that the coupled
+    /// step is as unrolled as it was when the plant knew only them. The drive is the same
+    /// over the period, so only the gravity load is worked out again at each sub-step, and
+    /// the state stays in registers between them. The same operations in the same order as
+    /// one sub-step at a time: the same bits.
+    #[inline(always)]
+    fn shoulder_period(&mut self, Shoulder { share, gravity_load_pwm: gravity }: Shoulder) {
+        // `new` made them all the same length.
+        let (Ok(x), Ok(d), Ok(&[u1, u2]), Ok([l1, l2]), Ok(stops)) = (
+            <&mut [Vector2<f64>; 2]>::try_from(&mut self.state[..]),
+            <&[Discrete; 2]>::try_from(&self.discrete[..]),
+            <&[f64; 2]>::try_from(&self.pwm[..]),
+            <&[f64; 2]>::try_from(&self.load[..]),
+            <&[Option<(f64, f64)>; 2]>::try_from(&self.stops[..]),
+        ) else {
+            unreachable!("the shoulder has two joints")
+        };
+        // F/E's input is `u2 + share u1 - l2 - g`, evaluated left to right: all but `g` is the
+        // same at every sub-step.
+        let drive = [u1 + share[0] * u2 - l1, u2 + share[1] * u1 - l2];
+        let mut s = *x;
+        for _ in 0..self.substeps {
             // Skipped when there is no load, which keeps the linear preset free of trigonometry.
             // libm's, not the system's: glibc picks its sin and cos by CPU, and its FMA and
             // SSE2 variants differ in the last bit for some angles.
-            let g = if gravity == 0.0 { 0.0 } else { gravity * libm::cos(x[0][0]) * libm::sin(x[1][0]) };
-            let v = [u1 + share[0] * u2 - l1, u2 + share[1] * u1 - l2 - g];
+            let g = if gravity == 0.0 { 0.0 } else { gravity * libm::cos(s[0][0]) * libm::sin(s[1][0]) };
+            let v = [drive[0], drive[1] - g];
             for i in 0..2 {
-                x[i] = d[i].phi * x[i] + d[i].gamma * v[i];
+                s[i] = d[i].phi * s[i] + d[i].gamma * v[i];
                 if let Some((lo, hi)) = stops[i] {
-                    hold(&mut x[i], lo, hi);
+                    hold(&mut s[i], lo, hi);
                 }
             }
-            return;
         }
-        for i in 0..self.state.len() {
-            let mut v = self.pwm[i];
-            for &(j, share) in &self.coupling[i] {
-                v += share * self.pwm[j];
-            }
-            let d = &self.discrete[i];
-            self.state[i] = d.phi * self.state[i] + d.gamma * (v - self.load[i]);
-        }
-        self.apply_stops();
+        *x = s;
     }
 
     fn apply_stops(&mut self) {
@@ -483,9 +501,7 @@ impl Backend for Plant {
         for (p, u) in self.pwm.iter_mut().zip(&command.pwm_percent) {
             *p = *u;
         }
-        for _ in 0..self.substeps {
-            self.substep();
-        }
+        self.period();
         self.step += 1;
         Ok(())
     }
