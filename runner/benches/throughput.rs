@@ -212,11 +212,12 @@ fn log_compression(c: &mut Criterion) {
     }
 }
 
-/// The chunks of that trial's log compressed by each codec, on their own: LZ4 as the MCAP
-/// writer drives it (the records written one by one into an LZ4 frame whose content
+/// The chunks of that trial's log compressed by each codec, on their own: LZ4 as the mcap
+/// crate's writer drives it (the records written one by one into an LZ4 frame whose content
 /// checksum, XXH32, the lz4 crate turns on), the same without the checksum, LZ4 over the
-/// whole chunk at once without it, and zstd at level 1 (what the writer does for
-/// `log_compression = "zstd"`). Prints each one's bytes; the chunks are the uncompressed log's.
+/// whole chunk at once without it (what softtrack's writer does, records/mcap_writer.rs), and
+/// zstd at level 1 (its `log_compression = "zstd"`). Prints each one's bytes; the chunks are
+/// the uncompressed log's.
 fn chunk_codecs(c: &mut Criterion) {
     use std::io::Write;
     let sets = ["repetitions=1", "trial.log_compression=none"].map(String::from);

@@ -131,7 +131,10 @@ fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), Log
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     const LZ4_MAX_EXPANSION: usize = 255;
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_record_length_limit(bytes.len().saturating_mul(LZ4_MAX_EXPANSION)),
+        LinearReaderOptions::default()
+            .with_record_length_limit(bytes.len().saturating_mul(LZ4_MAX_EXPANSION))
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true),
     );
     let mut rest = bytes;
     while let Some(event) = reader.next_event() {

@@ -9,12 +9,11 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::io::BufWriter;
 use std::path::Path;
 
-use mcap::records::{MessageHeader, Metadata};
-
 use crate::records::live::{Topic, TrialStream};
+use crate::records::mcap_writer::McapWriter;
 use crate::records::messages::{
     self, Cycle, Event, JointCycle, JointState, LogCompression, LogEncoding, LoopTiming, MessageType, Real, TfMessage,
     Time,
@@ -31,13 +30,13 @@ pub enum RecordError {
     Create { path: String, source: std::io::Error },
     // The cause is the error's source, which every caller prints as a chain.
     #[error("cannot write {path}")]
-    Mcap { path: String, source: mcap::McapError },
+    Write { path: String, source: std::io::Error },
 }
 
 /// Writes one trial's MCAP as the trial runs.
 pub struct TrialWriter {
     path: String,
-    writer: mcap::Writer<LogFile>,
+    writer: McapWriter<BufWriter<File>>,
     encoding: LogEncoding,
     joint_states: u16,
     cycles: u16,
@@ -65,7 +64,7 @@ pub struct TrialWriter {
     graph: Option<GraphStream>,
     graph_buf: Vec<u8>,
     /// The first write error; later writes are skipped and `finish` reports it.
-    error: Option<mcap::McapError>,
+    error: Option<std::io::Error>,
 }
 
 impl TrialWriter {
@@ -78,40 +77,26 @@ impl TrialWriter {
         metadata: BTreeMap<String, String>,
     ) -> Result<Self, RecordError> {
         let shown = path.display().to_string();
-        let mcap_err = |source| RecordError::Mcap { path: shown.clone(), source };
+        let write_err = |source| RecordError::Write { path: shown.clone(), source };
         let file = File::create(path).map_err(|source| RecordError::Create { path: shown.clone(), source })?;
         // Each chunk compressed on its own, as `trial.log_compression` says (its doc comment
         // has the measurements behind the default); rosbag2, Foxglove and rosbags read zstd and
-        // LZ4 alike. (logs.rs reads chunks with every length bounded by the file's size.) No
-        // per-chunk CRCs: the writer updates a chunk CRC on every small record write, which
-        // cost 12 % of the run; the summary's CRC still covers the indexes a reader trusts.
-        let (compression, level) = match compression {
-            // Level 1: zstd's fastest standard level, already smaller than LZ4's.
-            LogCompression::Zstd => (Some(mcap::Compression::Zstd), 1),
-            // The lz4 crate's default, which the writer uses unless told.
-            LogCompression::Lz4 => (Some(mcap::Compression::Lz4), 0),
-            LogCompression::None => (None, 0),
-        };
-        let opts = mcap::WriteOptions::new()
-            .compression(compression)
-            .compression_level(level)
-            // One thread: a chunk is tens of kB, and trials already run one per core.
-            .compression_threads(0)
-            .calculate_chunk_crcs(false)
-            // Each chunk is built in memory and written once, instead of written in place and
-            // its header patched by seeking back; the buffer is kept small, as chunks close
-            // every second of trial time anyway (about 30 kB at 100 Hz).
-            .disable_seeking(true)
-            .chunk_size(Some(64 << 10))
-            .profile(encoding.profile())
-            .library(concat!("softtrack ", env!("CARGO_PKG_VERSION")));
-        let mut writer = opts.create(LogFile::new(file)).map_err(mcap_err)?;
+        // LZ4 alike. (logs.rs reads chunks with every length bounded by the file's size.) A
+        // chunk closes every second of trial time (about 30 kB at 100 Hz) and is written in
+        // one call, past the buffer, which gathers only the small records before the first.
+        let mut writer = McapWriter::new(
+            BufWriter::with_capacity(16 << 10, file),
+            encoding.profile(),
+            concat!("softtrack ", env!("CARGO_PKG_VERSION")),
+            compression,
+        )
+        .map_err(write_err)?;
         let joint_states = add_channel(&mut writer, encoding, &messages::JOINT_STATE, messages::JOINT_STATES_TOPIC);
         let cycles = add_channel(&mut writer, encoding, &messages::CYCLE, messages::CYCLE_TOPIC);
         let events = add_channel(&mut writer, encoding, &messages::EVENT, messages::EVENTS_TOPIC);
         let (joint_states, cycles, events) =
-            (joint_states.map_err(mcap_err)?, cycles.map_err(mcap_err)?, events.map_err(mcap_err)?);
-        writer.write_metadata(&Metadata { name: METADATA_NAME.to_string(), metadata }).map_err(mcap_err)?;
+            (joint_states.map_err(write_err)?, cycles.map_err(write_err)?, events.map_err(write_err)?);
+        writer.write_metadata(METADATA_NAME, &metadata).map_err(write_err)?;
         let joint_state = JointState { name: joints.iter().map(|j| j.to_string()).collect(), ..Default::default() };
         Ok(TrialWriter {
             path: shown,
@@ -202,9 +187,7 @@ impl TrialWriter {
                 }
             }
         }
-        let t = messages::ns(time_s);
-        let header = MessageHeader { channel_id: channel, sequence, log_time: t, publish_time: t };
-        if let Err(e) = self.writer.write_to_known_channel(&header, &self.buf) {
+        if let Err(e) = self.writer.write_message(channel, sequence, messages::ns(time_s), &self.buf) {
             self.error = Some(e);
         }
     }
@@ -213,60 +196,22 @@ impl TrialWriter {
     /// group before it says the trial finished. Reports the first error met while writing.
     pub fn finish(mut self) -> Result<File, RecordError> {
         let path = self.path.clone();
-        let mcap_err = |source| RecordError::Mcap { path: path.clone(), source };
+        let write_err = |source| RecordError::Write { path: path.clone(), source };
         if let Some(e) = self.error.take() {
-            return Err(mcap_err(e));
+            return Err(write_err(e));
         }
-        self.writer.finish().map_err(mcap_err)?;
-        self.writer.into_inner().file.into_inner().map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))
-    }
-}
-
-/// A buffered log file that knows where it is. The MCAP writer asks for its position at
-/// every chunk and record it indexes; `BufWriter`'s answer to that is a flush and an lseek,
-/// which was half the syscalls of a sweep of short trials. Real seeks (the writer makes none
-/// with seeking disabled) still flush first.
-struct LogFile {
-    file: BufWriter<File>,
-    position: u64,
-}
-
-impl LogFile {
-    fn new(file: File) -> LogFile {
-        LogFile { file: BufWriter::with_capacity(1 << 20, file), position: 0 }
-    }
-}
-
-impl Write for LogFile {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.file.write(buf)?;
-        self.position += n as u64;
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.file.flush()
-    }
-}
-
-impl Seek for LogFile {
-    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
-        self.position = self.file.seek(to)?;
-        Ok(self.position)
-    }
-
-    fn stream_position(&mut self) -> std::io::Result<u64> {
-        Ok(self.position)
+        let file = self.writer.finish().map_err(write_err)?;
+        file.into_inner().map_err(|e| write_err(e.into_error()))
     }
 }
 
 /// A channel of `ty` on `topic`, with the QoS rosbag2 needs to play it back.
 fn add_channel(
-    writer: &mut mcap::Writer<LogFile>,
+    writer: &mut McapWriter<BufWriter<File>>,
     encoding: LogEncoding,
     ty: &MessageType,
     topic: &str,
-) -> Result<u16, mcap::McapError> {
+) -> std::io::Result<u16> {
     let schema = writer.add_schema(ty.name, encoding.schema_encoding(), encoding.schema(ty).as_bytes())?;
     let mut metadata = BTreeMap::new();
     if encoding == LogEncoding::Cdr {
