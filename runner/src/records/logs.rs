@@ -131,10 +131,13 @@ fn for_each_record(bytes: &[u8], mut f: impl FnMut(Record<'_>) -> Result<(), Log
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     const LZ4_MAX_EXPANSION: usize = 255;
     let mut reader = LinearReader::new_with_options(
+        // Chunk CRCs are checked where a log has them (0, in logs written before softtrack
+        // wrote its own MCAP, means none). The data section's CRC is not: the mcap crate's
+        // writer, which wrote the logs before, wrote a wrong one (the official Python reader
+        // rejects it too), and those logs must still read.
         LinearReaderOptions::default()
             .with_record_length_limit(bytes.len().saturating_mul(LZ4_MAX_EXPANSION))
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true),
+            .with_validate_chunk_crcs(true),
     );
     let mut rest = bytes;
     while let Some(event) = reader.next_event() {
