@@ -13,8 +13,9 @@
 //! taken and it is compressed in one call: q8's run went from 376 to 222 million
 //! instructions (callgrind), with chunk CRCs that it did not have before.
 //!
-//! Layout: magic, Header, then the data section: Schema and Channel records as they are
-//! added, the Metadata record, and Chunks, each followed by its Message Index records; then
+//! Layout: magic, Header, then the data section: the Metadata record, and Chunks, each
+//! followed by its Message Index records, the Schema and Channel records inside the chunk
+//! open when each was added (as the mcap crate's writer put them too); then
 //! Data End (with the data section's CRC), the summary (Schemas, Channels, Statistics, Chunk
 //! Indexes, Metadata Indexes), the Summary Offsets, the Footer (with the summary's CRC) and
 //! the magic again. A chunk closes when it passes `CHUNK_BYTES` or at `flush`, so a log cut
@@ -171,48 +172,48 @@ impl<W: Write> McapWriter<W> {
         written
     }
 
-    /// Adds a schema (ids from 1), written before the chunk that first uses it.
-    pub(crate) fn add_schema(&mut self, name: &str, encoding: &str, data: &[u8]) -> io::Result<u16> {
-        self.close_chunk()?;
+    /// Adds a schema (ids from 1), in the open chunk: compressed with the messages after it
+    /// (a log's schemas and channels are 3 kB, which written uncompressed before the chunks
+    /// made a 2 s trial's log 5 % larger). The summary repeats it.
+    pub(crate) fn add_schema(&mut self, name: &str, encoding: &str, data: &[u8]) -> u16 {
         self.schema_count += 1;
         let id = self.schema_count;
-        self.scratch.clear();
-        Record::new(&mut self.scratch, op::SCHEMA)
+        let start = self.chunk.len();
+        Record::new(&mut self.chunk, op::SCHEMA)
             .u16(id)
             .bytes(name.as_bytes())
             .bytes(encoding.as_bytes())
             .bytes(data)
             .done();
-        self.schemas.extend_from_slice(&self.scratch);
-        self.put_scratch()?;
-        Ok(id)
+        self.schemas.extend_from_slice(&self.chunk[start..]);
+        id
     }
 
-    /// Adds a channel (ids from 0) of schema `schema_id`.
+    /// Adds a channel (ids from 0) of schema `schema_id`, in the open chunk, as a schema is.
     pub(crate) fn add_channel(
         &mut self,
         schema_id: u16,
         topic: &str,
         message_encoding: &str,
         metadata: &BTreeMap<String, String>,
-    ) -> io::Result<u16> {
-        self.close_chunk()?;
+    ) -> u16 {
         let id = self.channel_count;
         self.channel_count += 1;
-        self.scratch.clear();
-        Record::new(&mut self.scratch, op::CHANNEL)
+        let start = self.chunk.len();
+        Record::new(&mut self.chunk, op::CHANNEL)
             .u16(id)
             .u16(schema_id)
             .bytes(topic.as_bytes())
             .bytes(message_encoding.as_bytes())
             .strings(metadata)
             .done();
-        self.channels.extend_from_slice(&self.scratch);
-        self.put_scratch()?;
-        Ok(id)
+        self.channels.extend_from_slice(&self.chunk[start..]);
+        id
     }
 
-    /// Writes a Metadata record (outside any chunk, as the specification has it) and indexes it.
+    /// Writes a Metadata record (outside any chunk, as the specification has it) and indexes
+    /// it. It closes the open chunk: written before the first schema, it leaves the schemas
+    /// and channels in the first chunk with the first messages.
     pub(crate) fn write_metadata(&mut self, name: &str, metadata: &BTreeMap<String, String>) -> io::Result<()> {
         self.close_chunk()?;
         let offset = self.position;
@@ -390,18 +391,19 @@ mod tests {
     /// written without this code: its summary, indexes and CRCs must be what it expects.
     fn written(compression: LogCompression) -> Vec<u8> {
         let mut w = McapWriter::new(Vec::new(), "ros2", "softtrack test", compression).unwrap();
-        let schema = w.add_schema("std_msgs/msg/String", "ros2msg", b"string data").unwrap();
-        let mut qos = BTreeMap::new();
-        qos.insert("offered_qos_profiles".to_string(), "- history: 3".to_string());
-        let a = w.add_channel(schema, "/a", "cdr", &qos).unwrap();
         let mut meta = BTreeMap::new();
         meta.insert("key".to_string(), "value".to_string());
         w.write_metadata("softtrack", &meta).unwrap();
-        // Past one chunk's size, with a channel added in the middle and a chunk closed by hand.
+        let schema = w.add_schema("std_msgs/msg/String", "ros2msg", b"string data");
+        let mut qos = BTreeMap::new();
+        qos.insert("offered_qos_profiles".to_string(), "- history: 3".to_string());
+        let a = w.add_channel(schema, "/a", "cdr", &qos);
+        // Past one chunk's size, with a channel added in the middle of a chunk and a chunk
+        // closed by hand.
         let mut b = None;
         for i in 0..5000u32 {
             if i == 2000 {
-                b = Some(w.add_channel(0, "/b", "json", &BTreeMap::new()).unwrap());
+                b = Some(w.add_channel(schema, "/b", "json", &BTreeMap::new()));
             }
             if i == 3000 {
                 w.flush().unwrap();
@@ -442,13 +444,13 @@ mod tests {
             // Read linearly, with every CRC checked: the messages in order, bit for bit.
             let mut n = 0u32;
             for_each_checked(&bytes, |record| {
-                if let mcap::records::Record::Message { header, data } = record {
-                    if header.channel_id == 0 {
-                        let expected = format!("message {n} {}", n.wrapping_mul(2_654_435_761));
-                        assert_eq!(&*data, expected.as_bytes());
-                        assert_eq!(header.sequence, n);
-                        n += 1;
-                    }
+                if let mcap::records::Record::Message { header, data } = record
+                    && header.channel_id == 0
+                {
+                    let expected = format!("message {n} {}", n.wrapping_mul(2_654_435_761));
+                    assert_eq!(&*data, expected.as_bytes());
+                    assert_eq!(header.sequence, n);
+                    n += 1;
                 }
             })
             .unwrap();
@@ -479,6 +481,36 @@ mod tests {
             }
         }
         Ok(())
+    }
+
+    /// The data section's own records, not opening the chunks: each one's opcode.
+    fn data_section_opcodes(bytes: &[u8]) -> Vec<u8> {
+        let mut at = MAGIC.len();
+        let mut opcodes = Vec::new();
+        while bytes[at] != op::DATA_END {
+            opcodes.push(bytes[at]);
+            let length = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap());
+            at += 9 + length as usize;
+        }
+        opcodes
+    }
+
+    /// The first version wrote each schema and channel before the chunks, uncompressed: 3 kB,
+    /// 1.5 kB more than in a chunk, 5 % of the log of each of a sweep's 2 s trials.
+    #[test]
+    fn regression_schemas_and_channels_are_in_the_chunks_not_before_them() {
+        let opcodes = data_section_opcodes(&written(LogCompression::Lz4));
+        assert_eq!(opcodes[..2], [op::HEADER, op::METADATA]);
+        assert!(opcodes[2..].iter().all(|&o| o == op::CHUNK || o == op::MESSAGE_INDEX), "{opcodes:?}");
+        // The reader finds them all the same: in the summary, and in the chunks.
+        let mut found = (0, 0);
+        for_each_checked(&written(LogCompression::Lz4), |record| match record {
+            mcap::records::Record::Schema { .. } => found.0 += 1,
+            mcap::records::Record::Channel(_) => found.1 += 1,
+            _ => {}
+        })
+        .unwrap();
+        assert_eq!(found, (2, 4), "the chunks' and the summary's");
     }
 
     #[test]

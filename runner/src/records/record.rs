@@ -91,12 +91,12 @@ impl TrialWriter {
             compression,
         )
         .map_err(write_err)?;
+        // The metadata first: it is written outside the chunks, so the schemas and channels
+        // after it go in the first chunk, compressed.
+        writer.write_metadata(METADATA_NAME, &metadata).map_err(write_err)?;
         let joint_states = add_channel(&mut writer, encoding, &messages::JOINT_STATE, messages::JOINT_STATES_TOPIC);
         let cycles = add_channel(&mut writer, encoding, &messages::CYCLE, messages::CYCLE_TOPIC);
         let events = add_channel(&mut writer, encoding, &messages::EVENT, messages::EVENTS_TOPIC);
-        let (joint_states, cycles, events) =
-            (joint_states.map_err(write_err)?, cycles.map_err(write_err)?, events.map_err(write_err)?);
-        writer.write_metadata(METADATA_NAME, &metadata).map_err(write_err)?;
         let joint_state = JointState { name: joints.iter().map(|j| j.to_string()).collect(), ..Default::default() };
         Ok(TrialWriter {
             path: shown,
@@ -206,13 +206,8 @@ impl TrialWriter {
 }
 
 /// A channel of `ty` on `topic`, with the QoS rosbag2 needs to play it back.
-fn add_channel(
-    writer: &mut McapWriter<BufWriter<File>>,
-    encoding: LogEncoding,
-    ty: &MessageType,
-    topic: &str,
-) -> std::io::Result<u16> {
-    let schema = writer.add_schema(ty.name, encoding.schema_encoding(), encoding.schema(ty).as_bytes())?;
+fn add_channel(writer: &mut McapWriter<BufWriter<File>>, encoding: LogEncoding, ty: &MessageType, topic: &str) -> u16 {
+    let schema = writer.add_schema(ty.name, encoding.schema_encoding(), encoding.schema(ty).as_bytes());
     let mut metadata = BTreeMap::new();
     if encoding == LogEncoding::Cdr {
         metadata.insert("offered_qos_profiles".to_string(), messages::OFFERED_QOS_PROFILES.to_string());
@@ -272,13 +267,12 @@ impl Observer for TrialWriter {
         }
         let id = match self.loop_channel {
             Some(id) => id,
-            None => match add_channel(&mut self.writer, self.encoding, &messages::LOOP_TIMING, messages::LOOP_TOPIC) {
-                Ok(id) => *self.loop_channel.insert(id),
-                Err(e) => {
-                    self.error.get_or_insert(e);
-                    return;
-                }
-            },
+            None => *self.loop_channel.insert(add_channel(
+                &mut self.writer,
+                self.encoding,
+                &messages::LOOP_TIMING,
+                messages::LOOP_TOPIC,
+            )),
         };
         let overrun = period_s > 1.5 * self.period_s;
         self.put(
@@ -296,13 +290,12 @@ impl Observer for TrialWriter {
         }
         let id = match self.tf_channel {
             Some(id) => id,
-            None => match add_channel(&mut self.writer, self.encoding, &messages::TF_MESSAGE, messages::TF_TOPIC) {
-                Ok(id) => *self.tf_channel.insert(id),
-                Err(e) => {
-                    self.error.get_or_insert(e);
-                    return;
-                }
-            },
+            None => *self.tf_channel.insert(add_channel(
+                &mut self.writer,
+                self.encoding,
+                &messages::TF_MESSAGE,
+                messages::TF_TOPIC,
+            )),
         };
         let mut tf = std::mem::take(&mut self.tf);
         tf.transforms.resize_with(poses.len(), Default::default);
