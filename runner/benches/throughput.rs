@@ -10,11 +10,14 @@
 //!   (process start, config, run folder, trials, syncs, tables, plots): `q8`, one small run
 //!   (8 trials), where the fixed cost of a run shows; `q1_to_q8`, q1..q8 as eight `softtrack
 //!   run` processes one after the other with full logs, as a user reproduces the end-point
-//!   table. (In this file rather than its own: each bench binary is another fat-LTO link in CI.)
+//!   table; `python_peer_q1_to_q8`, runner/benches/python_peer.py doing the same work, each
+//!   round right after softtrack's eight, with the median ratio of the rounds printed after
+//!   the group. (In this file rather than its own: each bench binary is another fat-LTO link in CI.)
 
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
-use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BatchSize, Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use rayon::prelude::*;
 use softtrack::experiment::config;
 use softtrack::records::provenance::Provenance;
@@ -325,31 +328,63 @@ fn processes(c: &mut Criterion) {
             BatchSize::PerIteration,
         )
     });
-    // The same eight experiments by runner/benches/python_peer.py, one process, side by side.
+    // The same eight experiments by runner/benches/python_peer.py, one process, side by side:
+    // the peer's time varies far more from minute to minute than softtrack's (7.6 to 13.8 s
+    // in six rounds, one day), so two benches minutes apart would give a ratio that is the
+    // hour's as much as the programs'. Each round runs softtrack's eight processes, then the
+    // peer; the bench's time is the peer's, and each round's ratio is kept.
+    let mut ratios = Vec::new();
     match peer_python() {
         Ok(python) => {
-            let files: Vec<String> = (1..=8).map(|q| format!("experiments/q{q}.toml")).collect();
+            group.sampling_mode(SamplingMode::Flat);
             group.bench_function("python_peer_q1_to_q8", |b| {
-                b.iter_batched(
-                    empty,
-                    |()| {
-                        let out = std::process::Command::new(&python)
-                            .current_dir(experiments().join(".."))
-                            .arg("runner/benches/python_peer.py")
-                            .arg(&results)
-                            .args(&files)
-                            .output()
-                            .expect("python runs");
-                        assert!(out.status.success(), "python_peer.py: {}", String::from_utf8_lossy(&out.stderr));
-                    },
-                    BatchSize::PerIteration,
-                )
+                b.iter_custom(|iters| {
+                    let mut peer_total = Duration::ZERO;
+                    for _ in 0..iters {
+                        empty();
+                        let start = Instant::now();
+                        for q in 1..=8 {
+                            run_process(&format!("q{q}.toml"), &results);
+                        }
+                        let softtrack = start.elapsed();
+                        empty();
+                        let start = Instant::now();
+                        run_peer(&python, &results);
+                        let peer = start.elapsed();
+                        ratios.push(peer.as_secs_f64() / softtrack.as_secs_f64());
+                        peer_total += peer;
+                    }
+                    peer_total
+                })
             });
         }
         Err(why) => println!("processes/python_peer_q1_to_q8: not run: {why}"),
     }
     group.finish();
+    if !ratios.is_empty() {
+        ratios.sort_by(f64::total_cmp);
+        println!(
+            "processes/python_peer_q1_to_q8: the peer took {:.1}x softtrack's q1..q8 (median of {} rounds, each the two side by side; {:.1}x to {:.1}x)",
+            ratios[ratios.len() / 2],
+            ratios.len(),
+            ratios[0],
+            ratios[ratios.len() - 1]
+        );
+    }
     let _ = std::fs::remove_dir_all(&results);
+}
+
+/// runner/benches/python_peer.py over q1..q8 into `results`.
+fn run_peer(python: &Path, results: &Path) {
+    let files: Vec<String> = (1..=8).map(|q| format!("experiments/q{q}.toml")).collect();
+    let out = std::process::Command::new(python)
+        .current_dir(experiments().join(".."))
+        .arg("runner/benches/python_peer.py")
+        .arg(results)
+        .args(&files)
+        .output()
+        .expect("python runs");
+    assert!(out.status.success(), "python_peer.py: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// A Python with the official MCAP writer for ROS 2: `SOFTTRACK_PEER_PYTHON`, else the
