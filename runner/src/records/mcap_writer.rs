@@ -10,7 +10,7 @@
 //! was 81 % of the instructions of `softtrack run experiments/q8.toml`. Here a chunk's records
 //! are gathered uncompressed; when the chunk closes, its CRC (MCAP's own, which the LZ4
 //! checksum duplicated and which the crate's per-write updates had made too dear to keep) is
-//! taken and it is compressed in one call: q8's run went from 376 to 222 million
+//! taken and it is compressed in one call: q8's run went from 376 to 223 million
 //! instructions (callgrind), with chunk CRCs that it did not have before.
 //!
 //! Layout: magic, Header, then the data section: the Metadata record, and Chunks, each
