@@ -116,8 +116,14 @@ pub(crate) struct McapWriter<W: Write> {
     channel_count: u16,
     chunk_count: u32,
     metadata_count: u32,
+    /// Each channel's messages and the log times of all, counted as each chunk closes.
     messages: PerChannel,
     times: Option<(u64, u64)>,
+}
+
+/// `times` widened to take in `(first, last)`.
+fn widen(times: Option<(u64, u64)>, (first, last): (u64, u64)) -> Option<(u64, u64)> {
+    Some(times.map_or((first, last), |(a, b)| (a.min(first), b.max(last))))
 }
 
 impl<W: Write> McapWriter<W> {
@@ -244,12 +250,7 @@ impl<W: Write> McapWriter<W> {
             .raw(data)
             .done();
         self.chunk_index.entry(channel).or_default().push((log_time, offset));
-        *self.messages.entry(channel).or_insert(0) += 1;
-        let widen = |times: Option<(u64, u64)>| {
-            Some(times.map_or((log_time, log_time), |(a, b)| (a.min(log_time), b.max(log_time))))
-        };
-        self.chunk_times = widen(self.chunk_times);
-        self.times = widen(self.times);
+        self.chunk_times = widen(self.chunk_times, (log_time, log_time));
         Ok(())
     }
 
@@ -273,7 +274,8 @@ impl<W: Write> McapWriter<W> {
             LogCompression::Lz4 => "lz4",
             LogCompression::Zstd => "zstd",
         };
-        let (start, end) = self.chunk_times.take().unwrap_or((0, 0));
+        let times = self.chunk_times.take();
+        let (start, end) = times.unwrap_or((0, 0));
         // The Chunk record and its Message Indexes are made in `scratch` and written at once,
         // the chunk compressed straight into its place in the record.
         let mut out = std::mem::take(&mut self.scratch);
@@ -305,6 +307,7 @@ impl<W: Write> McapWriter<W> {
         let mut offsets = PerChannel::new();
         for (&channel, entries) in self.chunk_index.iter().filter(|(_, e)| !e.is_empty()) {
             offsets.insert(channel, chunk_start + out.len() as u64);
+            *self.messages.entry(channel).or_insert(0) += entries.len() as u64;
             let r = Record::new(&mut out, op::MESSAGE_INDEX).u16(channel).u32(16 * entries.len() as u32);
             entries.iter().fold(r, |r, &(time, offset)| r.u64(time).u64(offset)).done();
         }
@@ -323,6 +326,9 @@ impl<W: Write> McapWriter<W> {
             .u64(chunk.len() as u64)
             .done();
         self.chunk_count += 1;
+        if let Some(times) = times {
+            self.times = widen(self.times, times);
+        }
         self.chunk_index.values_mut().for_each(Vec::clear);
         let mut chunk = chunk;
         chunk.clear();
@@ -335,7 +341,7 @@ impl<W: Write> McapWriter<W> {
     pub(crate) fn finish(mut self) -> io::Result<W> {
         self.close_chunk()?;
         let mut tail = Vec::new();
-        Record::new(&mut tail, op::DATA_END).u32(self.data_crc.clone().finalize()).done();
+        Record::new(&mut tail, op::DATA_END).u32(self.data_crc.finalize()).done();
         let summary_start = self.position + tail.len() as u64;
         let mut summary = Vec::new();
         let mut groups = Vec::new();
