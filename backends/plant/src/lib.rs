@@ -13,6 +13,9 @@
 //! of [`PlantParams`], most of them per joint (coupling, loads, stops, noise), so that any
 //! robot can have them; none depends on the case being run.
 
+mod lanes;
+
+pub use lanes::{LANES, Lane, PlantLanes};
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
