@@ -18,6 +18,7 @@ use crate::trial::identity::{Shard, Status, TrialList, TrialOutcome, TrialSpec};
 use crate::trial::metrics::{Tally, Trace};
 use crate::trial::session::{Ending, JointCycle, Observer, run_trial};
 use crate::trial::supervisor::{Fault, FaultKind};
+use softtrack_plant::LANES;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -209,20 +210,77 @@ pub fn run_one<B: Backend + ?Sized>(
     });
     let log = writer.map(TrialWriter::finish).transpose()?;
     let file = if log.is_some() { format!("trials/{}", spec.file_name()) } else { String::new() };
+    if let (Some(trace), Ending::Completed) = (&trace, &ending) {
+        bands.add(&case.name, trace);
+    }
+    Ok((outcome(spec, &tally, ending, file), log))
+}
+
+/// A trial's outcome from its sums and how it ended.
+fn outcome(spec: &TrialSpec<'_>, tally: &Tally, ending: Ending, file: String) -> TrialOutcome {
+    let case = spec.case;
     let base = TrialOutcome::started(spec.index, &case.name, spec.repetition, spec.seed, file);
     let keys: Vec<String> = case.joints.iter().map(|j| j.name.clone()).collect();
-    let outcome = match ending {
-        Ending::Completed => {
-            if let Some(trace) = &trace {
-                bands.add(&case.name, trace);
-            }
-            base.ended(&tally, &keys, None)
-        }
+    match ending {
+        Ending::Completed => base.ended(tally, &keys, None),
         Ending::Aborted { time_s, fault } => {
-            base.ended(&tally, &keys, Some((fault.kind(), fault.to_string(), Some(time_s))))
+            base.ended(tally, &keys, Some((fault.kind(), fault.to_string(), Some(time_s))))
         }
+    }
+}
+
+/// Whether the trials of `specs` can run together in lanes, as far as their cases say: each
+/// [`fits`](crate::trial::lanes::fits), and none is plotted (a plotted case keeps its cycles).
+fn lanes_fit(specs: &[TrialSpec<'_>], realtime: bool, bands: &crate::analysis::plots::Collector) -> bool {
+    specs.len() == LANES
+        && specs.iter().all(|s| crate::trial::lanes::fits(s.case, realtime) && !bands.plots(&s.case.name))
+}
+
+/// The trials of `specs` (as many as there are lanes, each of which [`lanes_fit`]) stepped
+/// together, each outcome as [`run_one`] gives it; None, with nothing run, when they cannot
+/// share lanes. A trial a lane cannot finish as the scalar loop would is run alone by
+/// [`run_one`], as is every trial of lanes that panic.
+fn run_in_lanes(
+    specs: &[TrialSpec<'_>; LANES],
+    path: impl Fn(&TrialSpec<'_>) -> PathBuf,
+    provenance: &Provenance,
+    bands: &crate::analysis::plots::Collector,
+    opts: &RunOptions,
+    started: impl Fn(&TrialSpec<'_>) -> Result<(), RunError>,
+) -> Option<Result<[TrialOutcome; LANES], RunError>> {
+    let plants = specs.each_ref().map(|s| match for_trial(s.case, false) {
+        TrialBackend::Plant(plant) => Some(plant),
+        TrialBackend::Other(_) => None,
+    });
+    let plants: [softtrack_plant::Plant; LANES] = plants.into_iter().collect::<Option<Vec<_>>>()?.try_into().ok()?;
+    let mut tallies = specs.each_ref().map(|s| Tally::new(s.case.joints.len(), s.case.window, s.case.period_s));
+    // Nothing is journalled until the lanes are sure to run.
+    let batch = crate::trial::lanes::Batch::new(specs.each_ref().map(|s| s.case), &plants)?;
+    let run = || -> Result<[TrialOutcome; LANES], RunError> {
+        for spec in specs {
+            started(spec)?;
+        }
+        let seeds = specs.each_ref().map(|s| s.seed);
+        let ends = crate::trial::supervisor::guarded(|| batch.run(seeds, &mut tallies)).ok();
+        let mut outcomes = Vec::with_capacity(LANES);
+        for (l, spec) in specs.iter().enumerate() {
+            outcomes.push(match ends.as_ref().map(|e| &e[l]) {
+                Some(crate::trial::lanes::LaneEnd::Ended(ending)) => {
+                    outcome(spec, &tallies[l], ending.clone(), String::new())
+                }
+                _ => match for_trial(spec.case, false) {
+                    TrialBackend::Plant(mut plant) => {
+                        run_one(spec, &mut plant, &path(spec), provenance, bands, opts)?.0
+                    }
+                    TrialBackend::Other(mut other) => {
+                        run_one(spec, &mut *other, &path(spec), provenance, bands, opts)?.0
+                    }
+                },
+            });
+        }
+        Ok(outcomes.try_into().unwrap_or_else(|_| unreachable!("one outcome a lane")))
     };
-    Ok((outcome, log))
+    Some(run())
 }
 
 /// Run every trial of the plan and write the run folder. A plan with hardware cases opens
@@ -310,41 +368,11 @@ pub fn execute(
         journal.finished(spec.index, &out, None)?;
         Ok(out)
     };
-    let one = |spec: &TrialSpec<'_>,
-               rig: Option<&mut (dyn Backend + Send)>|
+    // A trial that has run: its status, its journal line, and the run's progress.
+    let done = |spec: &TrialSpec<'_>,
+                out: TrialOutcome,
+                logged: Option<PathBuf>|
      -> Result<Option<TrialOutcome>, RunError> {
-        if stopped() {
-            return Ok(None);
-        }
-        if crate::trial::supervisor::interrupted() {
-            return skip(spec, FaultKind::Interrupted, "the run was interrupted".into()).map(Some);
-        }
-        if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
-            return skip(spec, FaultKind::FailFast, format!("--fail-fast, and {first} aborted")).map(Some);
-        }
-        let name = spec.file_name();
-        journal.started(spec.index, &name)?;
-        let path = trials_dir.join(&name);
-        let case = spec.case;
-        status(spec, "running", 0, String::new());
-        let ran = match rig {
-            Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, opts),
-            _ => match for_trial(case, realtime) {
-                TrialBackend::Plant(mut plant) => run_one(spec, &mut plant, &path, provenance, &bands, opts),
-                TrialBackend::Other(mut other) => run_one(spec, &mut *other, &path, provenance, &bands, opts),
-            },
-        };
-        let (out, log) = match ran {
-            Ok(done) => done,
-            Err(e) => {
-                // A log that could not be written whole is no trial: it goes where resume
-                // keeps partial logs. (A rename needs no free space.)
-                let _ = set_aside(&trials_dir, &name);
-                return Err(e.into());
-            }
-        };
-        let logged = log.is_some().then_some(path);
-        drop(log);
         match &out.fault {
             None => status(spec, "completed", 0, String::new()),
             Some(why) => status(spec, "aborted", 1, why.clone()),
@@ -357,6 +385,64 @@ pub fn execute(
         progress.set_message(spec.case.name.to_string());
         progress.inc(1);
         Ok(Some(out))
+    };
+    let one =
+        |spec: &TrialSpec<'_>, rig: Option<&mut (dyn Backend + Send)>| -> Result<Option<TrialOutcome>, RunError> {
+            if stopped() {
+                return Ok(None);
+            }
+            if crate::trial::supervisor::interrupted() {
+                return skip(spec, FaultKind::Interrupted, "the run was interrupted".into()).map(Some);
+            }
+            if let Some(first) = failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
+                return skip(spec, FaultKind::FailFast, format!("--fail-fast, and {first} aborted")).map(Some);
+            }
+            let name = spec.file_name();
+            journal.started(spec.index, &name)?;
+            let path = trials_dir.join(&name);
+            let case = spec.case;
+            status(spec, "running", 0, String::new());
+            let ran = match rig {
+                Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, opts),
+                _ => match for_trial(case, realtime) {
+                    TrialBackend::Plant(mut plant) => run_one(spec, &mut plant, &path, provenance, &bands, opts),
+                    TrialBackend::Other(mut other) => run_one(spec, &mut *other, &path, provenance, &bands, opts),
+                },
+            };
+            let (out, log) = match ran {
+                Ok(done) => done,
+                Err(e) => {
+                    // A log that could not be written whole is no trial: it goes where resume
+                    // keeps partial logs. (A rename needs no free space.)
+                    let _ = set_aside(&trials_dir, &name);
+                    return Err(e.into());
+                }
+            };
+            let logged = log.is_some().then_some(path);
+            drop(log);
+            done(spec, out, logged)
+        };
+    // Trials in lanes: started together, each finished as `one` finishes it. When they
+    // cannot share lanes, or the run is stopping, each goes through `one` instead.
+    let in_lanes = |specs: &[TrialSpec<'_>; LANES]| -> Result<(), RunError> {
+        let stopping = stopped()
+            || crate::trial::supervisor::interrupted()
+            || failed.lock().unwrap_or_else(std::sync::PoisonError::into_inner).is_some();
+        let started = |spec: &TrialSpec<'_>| -> Result<(), RunError> {
+            journal.started(spec.index, &spec.file_name())?;
+            status(spec, "running", 0, String::new());
+            Ok(())
+        };
+        let ran = if stopping {
+            None
+        } else {
+            let path = |spec: &TrialSpec<'_>| trials_dir.join(spec.file_name());
+            run_in_lanes(specs, path, provenance, &bands, opts, started)
+        };
+        match ran {
+            None => specs.iter().try_for_each(|spec| one(spec, None).map(drop)),
+            Some(outcomes) => specs.iter().zip(outcomes?).try_for_each(|(spec, out)| done(spec, out, None).map(drop)),
+        }
     };
     // A rig is one arm: its trials run one after the other, and a trial it was not ready for
     // stops the run, since the rig needs someone to look at it. Simulated trials are
@@ -398,7 +484,18 @@ pub fn execute(
                 }
             }
         }
-        None => todo.par_iter().for_each(kept_going),
+        // Simulated trials run side by side on every core, as many at once on each as there
+        // are lanes where they fit.
+        None => todo.par_chunks(LANES).for_each(|chunk| {
+            let specs: Vec<TrialSpec<'_>> = chunk.iter().map(|&i| all.get(i)).collect();
+            let ran = match <&[TrialSpec<'_>; LANES]>::try_from(&specs[..]) {
+                Ok(lanes) if lanes_fit(lanes, realtime, &bands) => in_lanes(lanes),
+                _ => specs.iter().try_for_each(|spec| one(spec, None).map(drop)),
+            };
+            if let Err(e) = ran {
+                stop(e);
+            }
+        }),
     }
     progress.finish_and_clear();
     if let Some(node) = &opts.ros2 {

@@ -97,6 +97,12 @@ impl TustinRealisation {
             + b0 * eps
     }
 
+    /// The weights [`feedback`](TustinRealisation::feedback) gives the error and the last two
+    /// cycles' terms: `(b, [v₁, v₂, w₁, w₂])`.
+    pub(crate) fn weights(&self) -> ([f64; 3], [f64; 4]) {
+        (self.b, self.history)
+    }
+
     /// Shift the history once the applied feedback `w[k]` is known.
     pub fn commit(&mut self, eps: f64, v: f64, w: f64) {
         self.v = [v, self.v[0]];

@@ -5,6 +5,7 @@
 
 pub(crate) mod discrete;
 pub(crate) mod gpi;
+pub(crate) mod lanes;
 pub(crate) mod pid;
 
 pub(crate) use discrete::{IntegratingLaw, TustinRealisation, roots_of_monic};
