@@ -24,7 +24,10 @@ fn topics(path: &Path) -> (BTreeMap<String, usize>, Vec<u64>) {
 #[test]
 fn full_every_and_none_give_the_same_tables_and_log_what_they_say() {
     let tmp = TempDir::new("logging");
-    let sets = |log: &str| ["repetitions=2".to_string(), format!("trial.log={log}")];
+    // Five trials: logging nothing, four of them run together in lanes (`trial::lanes`) and
+    // the fifth alone, against the scalar loop's five when they log; q8 takes AB/AD past π/4,
+    // where the lanes hand the gravity load's cosine to libm.
+    let sets = |log: &str| ["repetitions=5".to_string(), format!("trial.log={log}")];
     let full = run_experiment("q8.toml", &sets("\"full\""), &tmp);
     let every = run_experiment("q8.toml", &sets("{ every = 7 }"), &tmp);
     let none = run_experiment("q8.toml", &sets("\"none\""), &tmp);

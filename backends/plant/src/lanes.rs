@@ -368,8 +368,8 @@ pub(crate) fn sin_lanes(x: Lane) -> Lane {
 }
 
 /// The lanes past the kernel's range, from libm itself. Out of line and cold: inlined, LLVM
-/// fused this loop with the kernel's and left both scalar. The paper's trajectories end at
-/// 0.70 rad at most, inside π/4, so a shoulder sweep seldom comes here.
+/// fused this loop with the kernel's and left both scalar. (AB/AD goes past π/4 in q2, q7
+/// and q8, for most of their trials: there the lanes' other work stays vector.)
 #[cold]
 #[inline(never)]
 fn outside_kernel(out: &mut Lane, x: Lane, f: fn(f64) -> f64) {

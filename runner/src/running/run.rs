@@ -229,11 +229,25 @@ fn outcome(spec: &TrialSpec<'_>, tally: &Tally, ending: Ending, file: String) ->
     }
 }
 
+/// [`run_one`] on the trial's own backend ([`for_trial`]).
+fn run_simulated(
+    spec: &TrialSpec<'_>,
+    realtime: bool,
+    path: &Path,
+    provenance: &Provenance,
+    bands: &crate::analysis::plots::Collector,
+    opts: &RunOptions,
+) -> Result<(TrialOutcome, Option<std::fs::File>), RecordError> {
+    match for_trial(spec.case, realtime) {
+        TrialBackend::Plant(mut plant) => run_one(spec, &mut plant, path, provenance, bands, opts),
+        TrialBackend::Other(mut other) => run_one(spec, &mut *other, path, provenance, bands, opts),
+    }
+}
+
 /// Whether the trials of `specs` can run together in lanes, as far as their cases say: each
 /// [`fits`](crate::trial::lanes::fits), and none is plotted (a plotted case keeps its cycles).
-fn lanes_fit(specs: &[TrialSpec<'_>], realtime: bool, bands: &crate::analysis::plots::Collector) -> bool {
-    specs.len() == LANES
-        && specs.iter().all(|s| crate::trial::lanes::fits(s.case, realtime) && !bands.plots(&s.case.name))
+fn lanes_fit(specs: &[TrialSpec<'_>; LANES], realtime: bool, bands: &crate::analysis::plots::Collector) -> bool {
+    specs.iter().all(|s| crate::trial::lanes::fits(s.case, realtime) && !bands.plots(&s.case.name))
 }
 
 /// The trials of `specs` (as many as there are lanes, each of which [`lanes_fit`]) stepped
@@ -268,14 +282,7 @@ fn run_in_lanes(
                 Some(crate::trial::lanes::LaneEnd::Ended(ending)) => {
                     outcome(spec, &tallies[l], ending.clone(), String::new())
                 }
-                _ => match for_trial(spec.case, false) {
-                    TrialBackend::Plant(mut plant) => {
-                        run_one(spec, &mut plant, &path(spec), provenance, bands, opts)?.0
-                    }
-                    TrialBackend::Other(mut other) => {
-                        run_one(spec, &mut *other, &path(spec), provenance, bands, opts)?.0
-                    }
-                },
+                _ => run_simulated(spec, false, &path(spec), provenance, bands, opts)?.0,
             });
         }
         Ok(outcomes.try_into().unwrap_or_else(|_| unreachable!("one outcome a lane")))
@@ -404,10 +411,7 @@ pub fn execute(
             status(spec, "running", 0, String::new());
             let ran = match rig {
                 Some(rig) if is_run_wide(&case.backend) => run_one(spec, rig, &path, provenance, &bands, opts),
-                _ => match for_trial(case, realtime) {
-                    TrialBackend::Plant(mut plant) => run_one(spec, &mut plant, &path, provenance, &bands, opts),
-                    TrialBackend::Other(mut other) => run_one(spec, &mut *other, &path, provenance, &bands, opts),
-                },
+                _ => run_simulated(spec, realtime, &path, provenance, &bands, opts),
             };
             let (out, log) = match ran {
                 Ok(done) => done,

@@ -23,7 +23,7 @@ use crate::experiment::trajectory::Shape;
 use crate::trial::metrics::Tally;
 use crate::trial::references::ReferenceTable;
 use crate::trial::session::{Ending, JointCycle, Observer};
-use crate::trial::supervisor::Fault;
+use crate::trial::supervisor::{self, Fault, Supervisor};
 
 /// Whether a trial of `case` could go in lanes, as far as the case itself says: on the
 /// plant, not paced, logging nothing, with formula references and closed loops.
@@ -125,22 +125,21 @@ fn run_lanes(
     let mut sources: Vec<References> = (0..driven)
         .map(|j| {
             let trajectory = &first.joints[j].trajectory;
-            // The table's own key: the same formula, range and clamping, the same references.
-            let key = |c: &Case| (c.joints[j].trajectory.formula_key(), c.joints[j].trajectory.out_of_range);
-            if key(first).0.is_some() && cases.iter().all(|c| key(c) == key(first)) {
+            if cases.iter().all(|c| ReferenceTable::same_formula(&c.joints[j].trajectory, trajectory)) {
                 References::Shared(ReferenceTable::take(trajectory, first.steps, false))
             } else {
                 References::Each(Box::new(cases.map(|c| ReferenceTable::take(&c.joints[j].trajectory, c.steps, false))))
             }
         })
         .collect();
-    // The supervisor's limits ([`Supervisor::new`](crate::trial::supervisor::Supervisor)).
-    let limits: Vec<(Lane, Lane)> = (0..driven)
-        .map(|j| {
-            let joint = |c: &Case| (c.joints[j].model, c.joints[j].abort_margin_rad);
-            (cases.map(|c| joint(c).0.min_rad - joint(c).1), cases.map(|c| joint(c).0.max_rad + joint(c).1))
-        })
-        .collect();
+    // Each lane's supervisor's limits, by driven joint.
+    let supervisors = cases.map(|c| Supervisor::new(&c.joints));
+    let mut limits = vec![([0.0; LANES], [0.0; LANES]); driven];
+    for (l, lane) in supervisors.iter().enumerate() {
+        for (j, (_, lo, hi)) in lane.limits().enumerate() {
+            (limits[j].0[l], limits[j].1[l]) = (lo, hi);
+        }
+    }
     let mut ends: [Option<LaneEnd>; LANES] = Default::default();
     let mut measured = vec![[0.0; LANES]; n];
     let mut pwm = vec![[0.0; LANES]; n];
@@ -148,7 +147,7 @@ fn run_lanes(
     let mut references = [Reference::default(); LANES];
     for k in 0..first.steps as usize {
         let time_s = plant.read(&mut measured);
-        if crate::trial::supervisor::interrupted() {
+        if supervisor::interrupted() {
             for end in ends.iter_mut().filter(|e| e.is_none()) {
                 *end = Some(LaneEnd::Ended(Ending::Aborted { time_s, fault: Fault::Interrupted }));
             }
@@ -157,8 +156,7 @@ fn run_lanes(
         for (j, (lo, hi)) in limits.iter().enumerate() {
             let angle = &measured[first.joints[j].index];
             for l in 0..LANES {
-                // The supervisor's two checks: not finite, or outside the limits.
-                if (!angle[l].is_finite() || angle[l] < lo[l] || angle[l] > hi[l]) && ends[l].is_none() {
+                if !supervisor::admits(angle[l], lo[l], hi[l]) && ends[l].is_none() {
                     ends[l] = Some(LaneEnd::Alone);
                 }
             }

@@ -31,6 +31,11 @@ thread_local! {
     static KEPT_TABLES: RefCell<Vec<(Key, Cycles)>> = const { RefCell::new(Vec::new()) };
 }
 
+/// The key a table of `trajectory`'s references is remembered by, if it has a formula.
+fn key(trajectory: &Trajectory) -> Option<Key> {
+    trajectory.formula_key().map(|k| (k, trajectory.out_of_range))
+}
+
 /// One joint's references over one trial: those remembered from a trial before, and those
 /// worked out in this one from where they end. Given back to its thread when dropped.
 #[derive(Debug)]
@@ -47,9 +52,7 @@ impl ReferenceTable {
     /// backend (its clock gives no instant twice, and its loop waits for the sensor anyway),
     /// for a trial longer than [`LONGEST`], or for a trajectory with no formula.
     pub(crate) fn take(trajectory: &Trajectory, steps: u64, real_time: bool) -> ReferenceTable {
-        let key =
-            trajectory.formula_key().filter(|_| !real_time && steps <= LONGEST).map(|k| (k, trajectory.out_of_range));
-        let Some(key) = key else {
+        let Some(key) = key(trajectory).filter(|_| !real_time && steps <= LONGEST) else {
             return ReferenceTable { key: None, cycles: Vec::new() };
         };
         let kept = KEPT_TABLES.with_borrow_mut(|kept| {
@@ -60,6 +63,12 @@ impl ReferenceTable {
         // `steps <= LONGEST`, so the cast is exact.
         cycles.reserve_exact((steps as usize).saturating_sub(cycles.len()));
         ReferenceTable { key: Some(key), cycles }
+    }
+
+    /// Whether `a` and `b` are the same formula, range and clamping, so that one table gives
+    /// the references of both at any instant.
+    pub(crate) fn same_formula(a: &Trajectory, b: &Trajectory) -> bool {
+        key(a).is_some_and(|k| key(b) == Some(k))
     }
 
     /// The reference at cycle `k`, at time `t`: the one remembered when it was for this

@@ -257,15 +257,29 @@ impl Supervisor {
         for (i, joint, lo, hi) in &self.limits {
             let (lo, hi) = (*lo, *hi);
             let angle = sample.joints[*i].angle;
-            if !angle.is_finite() {
-                return Err(Fault::NonFinite { joint: joint.clone(), value: angle });
-            }
-            if angle < lo || angle > hi {
-                return Err(Fault::OutOfRange { joint: joint.clone(), angle, lo, hi });
+            if !admits(angle, lo, hi) {
+                return Err(if angle.is_finite() {
+                    Fault::OutOfRange { joint: joint.clone(), angle, lo, hi }
+                } else {
+                    Fault::NonFinite { joint: joint.clone(), value: angle }
+                });
             }
         }
         Ok(())
     }
+
+    /// Each driven joint's index in the sample and its lowest and highest angle, in the
+    /// joints' order.
+    pub(crate) fn limits(&self) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
+        self.limits.iter().map(|&(i, _, lo, hi)| (i, lo, hi))
+    }
+}
+
+/// Whether [`Supervisor::check`] lets `angle` through between `lo` and `hi`: finite and
+/// within them.
+#[inline(always)]
+pub(crate) fn admits(angle: f64, lo: f64, hi: f64) -> bool {
+    angle.is_finite() && !(angle < lo || angle > hi)
 }
 
 #[cfg(test)]
